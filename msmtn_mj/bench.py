@@ -47,8 +47,6 @@ WARM_TIME = 0.02
 #: chunks of this length (s, at least :data:`_CHUNK_STEPS` steps).
 CHUNK_TIME = 0.02
 _CHUNK_STEPS = 10
-#: Above this many triangles ``msmtn-implicit`` is skipped: its Python Newton solve takes seconds per step there.
-IMPLICIT_MAX_TRIANGLES = 5_000
 #: Probes check their growth every this many steps.
 _CHECK_EVERY = 10
 
@@ -60,8 +58,7 @@ class Settings:
     Attributes:
         repeats: timing batches per variant (interleaved).
         min_seconds: wall time of one timing batch.
-        probe_steps: steps of a stability probe (native callback and MuJoCo's flex).
-        probe_steps_python: steps of a stability probe through the Python callback.
+        probe_steps: steps of a stability probe.
         rtol: relative width of the stable-timestep bracket.
         settle_rtol: steady-state tolerance (module docstring).
         max_time: longest steady-state run, simulated s.
@@ -70,7 +67,6 @@ class Settings:
     repeats: int = 7
     min_seconds: float = 0.2
     probe_steps: int = 300
-    probe_steps_python: int = 200
     rtol: float = 0.02
     settle_rtol: float = 1e-9
     max_time: float = 3.0
@@ -78,7 +74,7 @@ class Settings:
     @classmethod
     def quick(cls) -> "Settings":
         """The ``--quick`` effort."""
-        return cls(repeats=5, min_seconds=0.05, probe_steps_python=60, rtol=0.03)
+        return cls(repeats=5, min_seconds=0.05, rtol=0.03)
 
 
 def machine() -> dict:
@@ -212,12 +208,18 @@ def _batch(sc: bc.Scene, snapshot: np.ndarray, dt: float, calls: int) -> tuple[f
     mujoco.mj_setState(m, d, snapshot, mujoco.mjtState.mjSTATE_FULLPHYSICS)
     with sc.forces(), _QuietMujoco(), np.errstate(all="ignore"):
         mujoco.mj_step(m, d)
-        iterations = sc.implicit.iterations if sc.implicit else 0
+        before = _implicit_stats(sc)
         t0 = time.perf_counter()
         for _ in range(calls):
             mujoco.mj_step(m, d)
         seconds = (time.perf_counter() - t0) / calls
-    return seconds, ((sc.implicit.iterations - iterations) / calls if sc.implicit else 0.0)
+        after = _implicit_stats(sc)
+    return seconds, {k: (after[k] - before[k]) / calls for k in after}
+
+
+def _implicit_stats(sc: bc.Scene) -> dict[str, int]:
+    """The implicit step's counters of the installed native callback (empty for the other variants)."""
+    return sc.installed.implicit_stats() if sc.variant.implicit else {}
 
 
 def _errors(u: np.ndarray, ref: np.ndarray, centre: int) -> tuple[float, float]:
@@ -236,15 +238,10 @@ def case_records(case: bc.Case, variants=bc.VARIANTS, settings: Settings = Setti
     runs = []  # (scene, record, settled)
     for sc in bc.build_scenes(case, variants):
         v, t1 = sc.variant, time.perf_counter()
-        if v.callback == "python" and case.triangles > IMPLICIT_MAX_TRIANGLES:
-            runs.append((sc, {"model": v.model, "integrator": v.integrator, "case": case.name,
-                              "triangles": case.triangles, "callback": v.callback, "stable_dt": None,
-                              "note": f"skipped above {IMPLICIT_MAX_TRIANGLES} triangles (seconds per step)"}, None))
-            continue
         model = "msmtn" if v.model == "msmtn-implicit" else v.model
         est = stable_timestep(case.mesh, bc.MATERIAL, model=model, integrator=v.integrator, fixed=case.fixed,
                               damping=bc.DAMPING).dt_limit  # fmt: skip
-        steps = settings.probe_steps_python if v.callback == "python" else settings.probe_steps
+        steps = settings.probe_steps
         guess = 0.9 * est if math.isfinite(est) else bc.DEFAULT_DT  # below the estimate: bisect from both sides
         lo, hi = bracket_stable_dt(lambda dt: probe(sc, dt, steps), guess, cap=DT_CAP, rtol=settings.rtol)
         base = {"model": v.model, "integrator": v.integrator, "case": case.name, "triangles": case.triangles,
@@ -278,8 +275,9 @@ def case_records(case: bc.Case, variants=bc.VARIANTS, settings: Settings = Setti
         per_s = rec["stable_dt"] if rec["dt_choice"] == "stable" else rec["dt"]
         rec |= {"us_per_step": us, "us_per_step_min": min(ts), "us_per_step_max": max(ts), "repeats": len(ts),
                 "steps_per_batch": calls, "cost_per_simulated_s": us * 1e-6 / per_s}  # fmt: skip
-        if sc.implicit is not None:
-            rec["newton_iterations_per_step"] = float(np.mean(its))
+        if sc.variant.implicit:
+            rec["newton_iterations_per_step"] = float(np.mean([i["iterations"] for i in its]))
+            rec["factorisations_per_step"] = float(np.mean([i["factorisations"] for i in its]))
     out = []
     for sc, rec, s in runs:
         for key in ("us_per_step", "rel_error", "cost_per_simulated_s"):

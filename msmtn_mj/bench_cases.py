@@ -8,8 +8,8 @@ disk (:meth:`~msmtn_mj.mesh.Mesh.disk`) under the nodal loads of a uniform press
 
 A **variant** is one model with one integrator: the spring models through the native callback
 (:func:`msmtn_mj.native.install_native`), ``msmtn-implicit`` (MSMTN with the backward-Euler effective forces of
-:class:`msmtn_mj.implicit.ImplicitStep`, in a Python passive callback: :class:`ImplicitForces`), and MuJoCo's
-own flex membrane under ``euler`` and ``discrete``. Every variant gets the same mass-proportional damping
+:mod:`msmtn_mj.native_implicit`, in the same native callback), and MuJoCo's own flex membrane under ``euler``
+and ``discrete``. Every variant gets the same mass-proportional damping
 :data:`DAMPING`: joint damping, which MuJoCo's Euler and ``discrete`` integrate implicitly (set on the compiled
 model: MuJoCo refuses it on flex vertex bodies at compile time, not at run time), and for ``msmtn-implicit``
 the implicit step's own ``alpha`` instead.
@@ -27,7 +27,6 @@ import numpy as np
 
 from msmtn_mj.callback import membranes_from_model
 from msmtn_mj.forces import SpringModel
-from msmtn_mj.implicit import ImplicitStep
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
 from msmtn_mj.native import NativeModel, binding_from_membrane, install_native
@@ -125,8 +124,13 @@ class Variant:
 
     @property
     def callback(self) -> str:
-        """``"native"`` (numba cfunc), ``"python"`` (implicit step) or ``"none"`` (MuJoCo's flex)."""
-        return {"mujoco-flex": "none", "msmtn-implicit": "python"}.get(self.model, "native")
+        """``"native"`` (numba cfunc) or ``"none"`` (MuJoCo's flex)."""
+        return "none" if self.model == "mujoco-flex" else "native"
+
+    @property
+    def implicit(self) -> bool:
+        """Whether the native callback integrates the membrane by backward Euler (``msmtn-implicit``)."""
+        return self.model == "msmtn-implicit"
 
     @property
     def unconditional(self) -> bool:
@@ -161,41 +165,6 @@ def passive_callback(fn):
         mujoco.set_mjcb_passive(previous)
 
 
-class ImplicitForces:
-    """A Python passive callback adding :class:`~msmtn_mj.implicit.ImplicitStep`'s effective forces.
-
-    The membrane sits at the world origin with identity orientation, so its vertex bodies' slide joints are
-    world-aligned and ``qpos`` is the displacement. The other forces of a step (gravity) are told to the step
-    (exact, not lagged).
-
-    Args:
-        model: the compiled model (the callback ignores others).
-        scene: the :class:`Scene` of the membrane.
-        alpha: mass-proportional damping, 1/s, integrated implicitly by the step.
-    """
-
-    def __init__(self, model: mujoco.MjModel, scene: "Scene", *, alpha: float):
-        self.address, self.scene = model._address, scene
-        self.masses = lumped_masses(scene.case.mesh, MATERIAL)
-        elastic = SpringModel(scene.case.mesh, MATERIAL, "msmtn")
-        self.step = ImplicitStep(elastic, self.masses, scene.free, alpha=alpha)
-        self.iterations = 0
-
-    def __call__(self, m: mujoco.MjModel, d: mujoco.MjData) -> None:
-        """The passive callback: add the effective forces at the free vertices' dofs."""
-        if m._address != self.address:
-            return
-        sc = self.scene
-        x = sc.case.mesh.vertices.copy()
-        x[sc.free] += d.qpos[sc.qadr]
-        v = np.zeros_like(x)
-        v[sc.free] = d.qvel[sc.dof]
-        external = self.masses[:, None] * m.opt.gravity
-        f = self.step.effective_forces(x, v, m.opt.timestep, external)
-        self.iterations += self.step.iterations
-        d.qfrc_passive[sc.dof.ravel()] += f[sc.free].ravel()
-
-
 @dataclass(eq=False)
 class Scene:
     """One variant on one case, compiled, with its data and the addresses of its vertices.
@@ -210,7 +179,7 @@ class Scene:
         dof: ``(f, 3) int`` their dof addresses.
         dof_mass: ``(f, 3) float`` their masses.
         binding: the native callback's binding (native variants), else ``None``.
-        implicit: the :class:`ImplicitForces` (``msmtn-implicit``), else ``None``.
+        installed: the :class:`~msmtn_mj.native.NativeForces` of the last :meth:`forces` (native variants).
     """
 
     case: Case
@@ -222,16 +191,16 @@ class Scene:
     dof: np.ndarray
     dof_mass: np.ndarray
     binding: object | None = None
-    implicit: ImplicitForces | None = field(default=None, repr=False)
+    installed: object | None = field(default=None, repr=False)
 
     def forces(self):
         """Context manager in which MuJoCo steps this scene with its membrane forces and nothing else."""
         if self.variant.callback == "native":
             stack = contextlib.ExitStack()
             stack.enter_context(passive_callback(None))
-            stack.enter_context(install_native(self.model, [self.binding]))
+            self.installed = stack.enter_context(install_native(self.model, [self.binding]))
             return stack
-        return passive_callback(self.implicit)  # None for MuJoCo's flex
+        return passive_callback(None)  # MuJoCo's flex
 
     def displacements(self) -> np.ndarray:
         """``(n, 3) float`` displacements of all vertices (zero at the held ones)."""
@@ -267,10 +236,9 @@ def build_scenes(case: Case, variants=VARIANTS, *, damping: float = DAMPING) -> 
         m.dof_damping[plan.dof] = 0.0 if v.model == "msmtn-implicit" else damping * dof_mass
         sc = Scene(case, v, m, mujoco.MjData(m), plan.free, m.jnt_qposadr[plan.joint], plan.dof, dof_mass)
         if v.callback == "native":
-            native = NativeModel.from_spring_model(SpringModel(case.mesh, MATERIAL, v.model))
-            sc.binding = binding_from_membrane(m, mem, native=native)
-        elif v.callback == "python":
-            sc.implicit = ImplicitForces(m, sc, alpha=damping)
+            native = NativeModel.from_spring_model(SpringModel(case.mesh, MATERIAL, "msmtn" if v.implicit else v.model))
+            options = {"implicit": True, "alpha": damping} if v.implicit else {}
+            sc.binding = binding_from_membrane(m, mem, native=native, **options)
         out.append(sc)
     return out
 

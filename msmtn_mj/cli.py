@@ -71,7 +71,7 @@ def _run(args) -> int:
     try:
         summary = run_scene(
             args.scene, steps=args.steps, viewer=args.viewer, video=args.video, model=args.model,
-            progress=not args.quiet, callback=args.callback,
+            progress=not args.quiet, callback=args.callback, implicit=args.implicit,
         )  # fmt: skip
     except (RunError, FileNotFoundError, ValueError) as exc:
         sys.stderr.write(f"msmtn-mj run: error: {exc}\n")
@@ -133,6 +133,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", default=None, help="elastic model of every membrane, e.g. mujoco-flex, fem, msmtn")
     p.add_argument("--callback", choices=["auto", "python", "native"], default="auto",
                    help="membrane force callback (auto: native where available)")  # fmt: skip
+    p.add_argument("--implicit", action="store_true",
+                   help="backward Euler of the membranes inside the callback (timesteps beyond the explicit limit)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=_run)

@@ -48,6 +48,7 @@ def _compile_kernels() -> None:
     """Compile the kernels for every kind on a one-triangle mesh, once per process."""
     if "kernels" in nk.COMPILE_SECONDS:
         return
+    nk.drop_stale_caches()
     t0 = time.perf_counter()
     x = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
     tri = np.array([[0], [1], [2]], dtype=np.int32)

@@ -58,6 +58,7 @@ from llvmlite import ir
 from numba import carray, cfunc, njit, types
 from numba.extending import intrinsic
 
+from msmtn_mj import native_implicit as ni
 from msmtn_mj import native_kernels as nk
 
 # Registry of installed contexts (int64 words): count, previous callback, context addresses.
@@ -71,7 +72,7 @@ _STATE: dict = {"previous": None, "contexts": []}  # the Python objects behind t
 CTX_MODEL, CTX_QPOS, CTX_QFRC, CTX_TIME, CTX_NQ, CTX_NV, CTX_NMEM, CTX_MEMS = range(8)
 CTX_NSLOT, CTX_KEYS, CTX_SLOTMEM, CTX_SLOTTIME, CTX_CALLOC, CTX_STATS, CTX_BLOCK, CTX_STEPS = range(8, 16)
 CTX_MAXITER, CTX_ENABLED, CTX_FLOATS, CTX_QVEL, CTX_XPOS, CTX_XMAT, CTX_APPLYFT = 16, 17, 18, 19, 20, 21, 22
-CTX_PRESSURE, CTX_MEMF, CTX_SIZE = 23, 24, 25
+CTX_PRESSURE, CTX_MEMF, CTX_TIMESTEP, CTX_SIZE = 23, 24, 25, 26
 # Its floats: tol, then the (3, 3) slave barycentric coordinates.
 CTXF_TOL, CTXF_BARY, CTXF_SIZE = 0, 1, 10
 # One row per membrane: arrays (addresses) and sizes; offsets (in floats) of its x and warm starts in a block.
@@ -79,7 +80,13 @@ MEM_TRI, MEM_M, MEM_K, MEM_ROWS, MEM_KIND, MEM_N, MEM_BASE, MEM_QADR, MEM_TARGET
 MEM_STOFF, MEM_STLEN = 10, 11
 # ... and the loads: per-vertex explicit damping alpha m_i (address, 0: none), Kelvin–Voigt constants, the body
 # that takes the pressure's wrench (-1: none), offset of the velocities in a block.
-MEM_DAMP, MEM_KV, MEM_PARENT, MEM_VOFF, MEM_FIELDS = 12, 13, 14, 15, 16
+MEM_DAMP, MEM_KV, MEM_PARENT, MEM_VOFF = 12, 13, 14, 15
+# ... and the implicit step: the address of its row (IMP_*; 0: explicit) and the offset of its slot state.
+MEM_IMPL, MEM_IOFF, MEM_FIELDS = 16, 17, 18
+# An implicit membrane's row (int64 words): addresses of its arrays (native_implicit.step), system size,
+# envelope size; its slot state is hist, opts, vecs, pts, values (in that order).
+IMP_MASS, IMP_SIDX, IMP_FIRST, IMP_ROWPTR, IMP_PERM, IMP_POS, IMP_DIAG, IMP_OPTS, IMP_N, IMP_SIZE = range(10)
+IMP_FIELDS = 10
 # Floats per membrane: beta, D (row-major), parent origin in the membrane frame, membrane axes in the parent frame.
 MEMF_BETA, MEMF_D, MEMF_CENTER, MEMF_ROT, MEMF_FIELDS = 0, 1, 10, 13, 22
 # A block starts with the kernel scratch, then AUX_SIZE floats: membrane-frame wrench (6), world force, torque.
@@ -218,6 +225,9 @@ def _cold(ctx, ctxf, block):
     for mi in range(ctx[CTX_NMEM]):
         if mems[mi, MEM_KIND] == nk.KIND_EXACT:
             nk.cold_start(carray(_ptr_f64(block + 8 * mems[mi, MEM_STOFF]), (mems[mi, MEM_STLEN],)), bary)
+        if mems[mi, MEM_IMPL] != 0:  # no history, no factor, no output (the counters stay)
+            hist = carray(_ptr_f64(block + 8 * mems[mi, MEM_IOFF]), (ni.HIST_SIZE,))
+            hist[ni.H_HAVE] = hist[ni.H_DT] = hist[ni.H_TIME] = hist[ni.H_OUT] = 0.0
 
 
 @njit(**nk.NJIT_OPTIONS)
@@ -270,6 +280,52 @@ def _loads(ctx, mem, memf, pressure, mptr, dptr, x, v, block):
 
 
 @njit(**nk.NJIT_OPTIONS)
+def _implicit(ctx, ctxf, mem, memf, mptr, dptr, x, v, tri, k, bary, st, block):
+    """Add one membrane's backward-Euler effective forces (:func:`msmtn_mj.native_implicit.step`).
+
+    A second call at the same ``d.time`` (``mj_forward`` before ``mj_step``) adds the same forces again and
+    leaves the history alone.
+    """
+    qvel = carray(_ptr_f64(_word(dptr + ctx[CTX_QVEL])), (ctx[CTX_NV],))
+    qfrc = carray(_ptr_f64(_word(dptr + ctx[CTX_QFRC])), (ctx[CTX_NV],))
+    imp = carray(_ptr_i64(mem[MEM_IMPL]), (IMP_FIELDS,))
+    n, m, nsys, size = mem[MEM_N], mem[MEM_M], imp[IMP_N], imp[IMP_SIZE]
+    target = carray(_ptr_i32(mem[MEM_TARGET]), (n,))
+    sidx = carray(_ptr_i32(imp[IMP_SIDX]), (n,))
+    off = block + 8 * mem[MEM_IOFF]
+    hist = carray(_ptr_f64(off), (ni.HIST_SIZE,))
+    opts = carray(_ptr_f64(off + 8 * ni.HIST_SIZE), (ni.OPT_SIZE,))
+    vecs_at = off + 8 * (ni.HIST_SIZE + ni.OPT_SIZE)
+    vecs = carray(_ptr_f64(vecs_at), (ni.VEC_ROWS, nsys))
+    pts = carray(_ptr_f64(vecs_at + 8 * ni.VEC_ROWS * nsys), (2, n, 3))
+    values = carray(_ptr_f64(vecs_at + 8 * (ni.VEC_ROWS * nsys + 6 * n)), (size,))
+    time = carray(_ptr_f64(dptr + ctx[CTX_TIME]), (1,))[0]
+    if hist[ni.H_OUT] == 0.0 or time != hist[ni.H_TIME]:
+        template = carray(_ptr_f64(imp[IMP_OPTS]), (ni.OPT_SIZE,))
+        for j in range(ni.OPT_SIZE):
+            opts[j] = template[j]
+        opts[ni.O_DT] = carray(_ptr_f64(mptr + ctx[CTX_TIMESTEP]), (1,))[0]
+        for i in range(n):
+            q = target[i]
+            for c in range(3):
+                v[i, c] = qvel[q + c] if q >= 0 else 0.0
+        ni.step(
+            x, v, tri, k, bary, st, mem[MEM_KIND], ctx[CTX_STEPS], ctxf[CTXF_TOL], ctx[CTX_MAXITER],
+            carray(_ptr_f64(mem[MEM_KV]), (nk.KV_ROWS, m)), memf[MEMF_D : MEMF_D + 9],
+            carray(_ptr_f64(imp[IMP_MASS]), (nsys,)), sidx, carray(_ptr_i64(imp[IMP_FIRST]), (nsys,)),
+            carray(_ptr_i64(imp[IMP_ROWPTR]), (nsys + 1,)), carray(_ptr_i64(imp[IMP_PERM]), (nsys,)),
+            carray(_ptr_i64(imp[IMP_POS]), (m, 9, 9)), carray(_ptr_i64(imp[IMP_DIAG]), (nsys,)), values, vecs, pts,
+            carray(_ptr_f64(block), (nk.BUF_ROWS * nk.CHUNK,)), hist, opts,
+        )  # fmt: skip
+        hist[ni.H_TIME], hist[ni.H_OUT] = time, 1.0
+    for i in range(n):
+        q, s = target[i], sidx[i]
+        if q >= 0:
+            for c in range(3):
+                qfrc[q + c] += vecs[ni.V_FEFF, s + c]
+
+
+@njit(**nk.NJIT_OPTIONS)
 def _membranes(ctx, ctxf, mptr, dptr, block):
     """Add every membrane's forces for ``mjData`` ``dptr`` using the slot ``block``."""
     qpos = carray(_ptr_f64(_word(dptr + ctx[CTX_QPOS])), (ctx[CTX_NQ],))
@@ -294,13 +350,15 @@ def _membranes(ctx, ctxf, mptr, dptr, block):
             q = qadr[v]
             for c in range(3):
                 x[v, c] = base[v, c] + (qpos[q + c] if q >= 0 else 0.0)
-        if kind != nk.KIND_NONE:
+        v = carray(_ptr_f64(block + 8 * mems[mi, MEM_VOFF]), (n, 3))
+        if mems[mi, MEM_IMPL] != 0:
+            _implicit(ctx, ctxf, mems[mi], memf[mi], mptr, dptr, x, v, tri, k, bary, st, block)
+        elif kind != nk.KIND_NONE:
             _, rep, fail, _ = nk.accumulate(
                 x, tri, k, bary, st, kind, ctx[CTX_STEPS], ctxf[CTXF_TOL], ctx[CTX_MAXITER], target, qfrc, buf
             )
             repaired += rep
             failed += fail
-        v = carray(_ptr_f64(block + 8 * mems[mi, MEM_VOFF]), (n, 3))
         _loads(ctx, mems[mi], memf[mi], pressure[mi], mptr, dptr, x, v, block)
     return repaired, failed
 
@@ -374,6 +432,7 @@ def make_callback():
     symbol :data:`SYMBOL`: the compiled code holds no address, so numba can cache it on disk.
     """
     llb.add_symbol(SYMBOL, _CELL.ctypes.data)
+    nk.drop_stale_caches()
 
     @cfunc(types.void(types.voidptr, types.voidptr), cache=True)
     def callback(m, d):
@@ -413,6 +472,30 @@ def _offsets_of(d: mujoco.MjData) -> dict[str, set[int]]:
     hits["time"] = set((8 * np.flatnonzero(words == probe)).tolist())
     d.time = 0.0
     return hits
+
+
+_IMPLICIT_INTEGRATORS = (mujoco.mjtIntegrator.mjINT_EULER, mujoco.mjtIntegrator.mjINT_IMPLICITFAST)
+
+
+@functools.lru_cache(maxsize=1)
+def mjmodel_timestep_offset() -> int:
+    """Byte offset of ``opt.timestep`` in ``mjModel``, found at run time by a probe value on two models.
+
+    Raises:
+        RuntimeError: when it is not found at one unambiguous offset.
+    """
+    hits = []
+    for nq in (2, 5):
+        joints = "".join(f'<joint type="slide" axis="{1 + j} 0 0"/>' for j in range(nq))
+        xml = f'<mujoco><worldbody><body>{joints}<geom size=".1"/></body></worldbody></mujoco>'
+        m = mujoco.MjModel.from_xml_string(xml)
+        m.opt.timestep = 0.0123456789012345 + nq
+        words = np.frombuffer(ctypes.string_at(m._address, 4096), dtype=np.float64)
+        hits.append(set((8 * np.flatnonzero(words == m.opt.timestep)).tolist()))
+    common = hits[0] & hits[1]
+    if len(common) != 1:
+        raise RuntimeError(f"mjModel.opt.timestep: no unique offset (candidates {sorted(common)}); unknown layout")
+    return common.pop()
 
 
 @functools.lru_cache(maxsize=1)
@@ -512,11 +595,17 @@ class Binding:
         rotation: ``(3, 3) float`` membrane axes in the parent frame (columns), for that wrench.
         center: ``(3,) float`` parent origin in the membrane frame, for that wrench.
         membrane: the :class:`msmtn_mj.callback.Membrane` handle whose ``pressure`` drives this binding.
+        implicit: a :class:`msmtn_mj.native_implicit.NativeImplicitStep` of ``native`` (its pattern, masses and
+            options; each ``mjData`` gets its own history): the elastic forces and the mass damping are then
+            integrated by backward Euler (``mass_damping`` must be ``None``); ``None``: explicit.
     """
 
     def __init__(self, native, base, qadr, dofadr, *, triangles=None, name="", pressure=0.0, mass_damping=None,
-                 beta=0.0, strain=None, D=None, parent=-1, rotation=None, center=None, membrane=None):  # fmt: skip
-        self.native, self.name, self.membrane = native, str(name), membrane
+                 beta=0.0, strain=None, D=None, parent=-1, rotation=None, center=None, membrane=None,
+                 implicit=None):  # fmt: skip
+        self.native, self.name, self.membrane, self.implicit = native, str(name), membrane, implicit
+        if implicit is not None and (native is None or implicit.native is not native or mass_damping is not None):
+            raise ValueError("an implicit binding needs its own native model and no explicit mass damping")
         self.base = np.ascontiguousarray(base, dtype=np.float64)
         n = native.n_vertices if native is not None else len(self.base)
         self.qadr = np.ascontiguousarray(qadr, dtype=np.int32)
@@ -566,7 +655,8 @@ def _array(name, a, shape) -> np.ndarray:
     return arr
 
 
-def binding_from_membrane(model: mujoco.MjModel, membrane, *, native=None) -> Binding:
+def binding_from_membrane(model: mujoco.MjModel, membrane, *, native=None, implicit: bool = False,
+                          **implicit_options) -> Binding:  # fmt: skip
     """The :class:`Binding` of a :class:`msmtn_mj.callback.Membrane` (its ``Plan`` gives the dof mapping).
 
     Every term of :func:`msmtn_mj.callback.membrane_step` is bound: the elastic forces (spring models; none
@@ -577,6 +667,10 @@ def binding_from_membrane(model: mujoco.MjModel, membrane, *, native=None) -> Bi
         model: the compiled model.
         membrane: the handle (built by :mod:`msmtn_mj.callback` for ``model``).
         native: the packed model; default from ``SpringModel(mesh, material, record.model)``.
+        implicit: integrate the elastic forces and the mass damping by backward Euler
+            (:mod:`msmtn_mj.native_implicit`); spring models only.
+        **implicit_options: ``alpha`` (default: the membrane's mass damping), ``rtol``, ``max_newton`` of
+            :class:`~msmtn_mj.native_implicit.NativeImplicitStep`.
 
     Raises:
         ValueError: for elastic models without a native kernel (the FEM ones, custom instances), or slide
@@ -612,18 +706,25 @@ def binding_from_membrane(model: mujoco.MjModel, membrane, *, native=None) -> Bi
     base[plan.free] = free_rest - model.qpos0[qadr]
     qa, da = np.full(n, -1), np.full(n, -1)
     qa[plan.free], da[plan.free] = qadr[:, 0], dof[:, 0]
-    damping = None
-    if plan.explicit_mass_damping > 0.0:
+    damping, step = None, None
+    kin = membrane.kinematics
+    if implicit:
+        if native is None:
+            raise ValueError(f"membrane {rec.name!r}: the implicit option needs a spring model, not {rec.model!r}")
+        masses = np.zeros(n)
+        masses[plan.free] = plan.mass
+        options = {"alpha": plan.explicit_mass_damping} | implicit_options
+        step = ni.NativeImplicitStep(native, kin, masses, plan.free, **options)
+    elif plan.explicit_mass_damping > 0.0:
         damping = np.zeros(n)
         damping[plan.free] = plan.explicit_mass_damping * plan.mass
-    kin = membrane.kinematics
     strain = np.zeros((nk.KV_ROWS, m))
     strain[nk.KV_G : nk.KV_G + 6] = kin.grads.reshape(m, 6).T
     strain[nk.KV_AT] = kin.at
     return Binding(
         native, base, qa, da, triangles=rec.mesh.triangles, name=rec.name, pressure=membrane.pressure,
         mass_damping=damping, beta=beta, strain=strain, D=kin.D, parent=plan.parent if plan.parent_moves else -1,
-        rotation=plan.rotation, center=-plan.rotation.T @ plan.offset, membrane=membrane,
+        rotation=plan.rotation, center=-plan.rotation.T @ plan.offset, membrane=membrane, implicit=step,
     )  # fmt: skip
 
 
@@ -687,6 +788,10 @@ class NativeForces:
             dofs = np.concatenate([b.dofadr[b.dofadr >= 0] + c for c in range(3)])
             if used.size and (used.max() >= model.nq or dofs.max() >= model.nv):
                 raise ValueError(f"binding addresses out of range for nq={model.nq}, nv={model.nv}")
+            if b.implicit is not None and model.opt.integrator not in _IMPLICIT_INTEGRATORS:
+                bad = mujoco.mjtIntegrator(model.opt.integrator).name
+                raise ValueError(f"binding {b.name!r}: implicit membranes need the Euler or implicitfast integrator, "
+                                 f"model uses {bad}")  # fmt: skip
             if b.parent >= model.nbody:
                 raise ValueError(f"binding {b.name!r}: parent body {b.parent} out of range for nbody={model.nbody}")
         if int(steps) < 0 or int(max_iter) < 1 or not float(tol) >= 0.0 or int(max_data) < 0:
@@ -720,6 +825,7 @@ class NativeForces:
 
     def _context(self) -> None:
         off = mjdata_offsets()
+        self._imps = []
         rows, floats, block = [], [], AUX_OFF + AUX_SIZE
         for b in self.bindings:
             nat, n, m = b.native, len(b.base), b.triangles.shape[1]
@@ -728,9 +834,12 @@ class NativeForces:
             block = stoff + stlen
             k = nat.constants if nat is not None else np.zeros((1, 1))
             damp = 0 if b.mass_damping is None else b.mass_damping.ctypes.data
+            imp, ioff = self._implicit_row(b), block
+            if imp is not None:
+                block += ni.HIST_SIZE + ni.OPT_SIZE + ni.VEC_ROWS * imp[IMP_N] + 6 * n + imp[IMP_SIZE]
             rows.append([b.triangles.ctypes.data, m, k.ctypes.data, k.shape[0], b.kind, n, b.base.ctypes.data,
                          b.qadr.ctypes.data, b.dofadr.ctypes.data, xoff, stoff, stlen, damp, b.strain.ctypes.data,
-                         b.parent, voff])  # fmt: skip
+                         b.parent, voff, 0 if imp is None else imp.ctypes.data, ioff])  # fmt: skip
             floats.append(np.concatenate([[b.beta], b.D.ravel(), b.center, b.rotation.ravel()]))
         self._mems = np.array(rows, dtype=np.int64).reshape(-1, MEM_FIELDS)
         self._memf = np.ascontiguousarray(np.array(floats, dtype=np.float64).reshape(-1, MEMF_FIELDS))
@@ -752,10 +861,35 @@ class NativeForces:
             CTX_STEPS: self.steps, CTX_MAXITER: self.max_iter, CTX_ENABLED: 1, CTX_FLOATS: self._ctxf.ctypes.data,
             CTX_QVEL: off["qvel"], CTX_XPOS: off["xpos"], CTX_XMAT: off["xmat"], CTX_APPLYFT: apply_ft,
             CTX_PRESSURE: self._pressure.ctypes.data, CTX_MEMF: self._memf.ctypes.data,
+            CTX_TIMESTEP: mjmodel_timestep_offset(),
         }  # fmt: skip
         ctx = np.zeros(CTX_SIZE, dtype=np.int64)
         ctx[list(words)] = list(words.values())
         self._ctx = ctx
+
+    def _implicit_row(self, b: Binding) -> np.ndarray | None:
+        """The ``IMP_*`` row of an implicit binding (kept alive by this context), ``None`` for an explicit one."""
+        if b.implicit is None:
+            return None
+        st, env = b.implicit, b.implicit.envelope
+        arrays = (st.mass, st.sidx, env.first, env.rowptr, env.perm, env.pos, env.diag, st.opts)
+        row = np.array([a.ctypes.data for a in arrays] + [len(st.mass), env.size], dtype=np.int64)
+        self._imps.append(row)
+        return row
+
+    def implicit_stats(self) -> dict[str, int]:
+        """The implicit steps' counters (:data:`msmtn_mj.native_implicit.STAT_NAMES`), summed.
+
+        Over every ``mjData`` slot and implicit membrane, while installed (the slots are freed on exit).
+        """
+        total = dict.fromkeys(ni.STAT_NAMES, 0)
+        for block in self._slotmem:
+            for row in self._mems:
+                if block and row[MEM_IMPL]:
+                    hist = np.frombuffer(ctypes.string_at(int(block) + 8 * int(row[MEM_IOFF]), 8 * ni.HIST_SIZE))
+                    for name, value in ni.stats_of(hist).items():
+                        total[name] += value
+        return total
 
     def _attach(self) -> None:
         """Take the bound handles' pressures and have their setters write this context's cells."""
@@ -844,7 +978,7 @@ def set_pressure(forces: NativeForces, name: str, pressure: float) -> None:
     forces.set_pressure(name, pressure)
 
 
-def install_native(model: mujoco.MjModel, membranes, **options) -> NativeForces:
+def install_native(model: mujoco.MjModel, membranes, *, implicit: bool = False, **options) -> NativeForces:
     """The :class:`NativeForces` context adding the membranes' forces natively while it is entered.
 
     Args:
@@ -852,11 +986,15 @@ def install_native(model: mujoco.MjModel, membranes, **options) -> NativeForces:
         membranes: :class:`msmtn_mj.callback.Membrane` handles (one, a list, or the dict of
             :func:`msmtn_mj.callback.membranes_from_model`) or :class:`Binding` s. ``"mujoco-flex"``
             membranes get their pressure and explicit damping; MuJoCo computes their elasticity.
+        implicit: backward Euler of the spring models' elastic forces and mass damping
+            (:mod:`msmtn_mj.native_implicit`), so stiff membranes run at large timesteps; Euler or implicitfast
+            only. Other forces (pressure, Kelvin–Voigt damping, gravity, contact) stay explicit.
         **options: ``steps``, ``tol``, ``max_iter``, ``max_data`` of :class:`NativeForces`.
     """
     if isinstance(membranes, dict):
         membranes = list(membranes.values())
     elif not isinstance(membranes, (list, tuple)):
         membranes = [membranes]
-    bindings = [m if isinstance(m, Binding) else binding_from_membrane(model, m) for m in membranes]
+    bindings = [m if isinstance(m, Binding) else binding_from_membrane(model, m, implicit=implicit)
+                for m in membranes]  # fmt: skip
     return NativeForces(model, bindings, **options)

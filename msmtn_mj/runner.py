@@ -72,6 +72,7 @@ def run_scene(
     model: str | None = None,
     progress: bool = True,
     callback: str = "auto",
+    implicit: bool = False,
     stream=None,
 ) -> dict:
     """Load ``path`` with :func:`msmtn_mj.mjcf.load`, apply its directives, run it, return a summary.
@@ -84,10 +85,11 @@ def run_scene(
         model: override every membrane's elastic model (e.g. ``"mujoco-flex"``).
         progress: draw a progress bar on ``stream``.
         callback: ``"auto"``, ``"python"`` or ``"native"`` (:class:`Simulation`).
+        implicit: backward Euler of the membranes inside the callback (:class:`Simulation`).
         stream: where the progress bar goes (default ``sys.stderr``).
 
     Returns:
-        the summary: ``scene, steps, timestep, sim_time, wall_time, realtime_factor, callback, warnings,
+        the summary: ``scene, steps, timestep, sim_time, wall_time, realtime_factor, callback, implicit, warnings,
         membranes`` (per membrane ``model, vertices, triangles, deflection, peak_deflection, energy`` and,
         where they apply, ``pressure``, ``contact_force``), ``table`` (rows, see :meth:`Simulation.row`) and
         ``video`` / ``frames`` when a video was written.
@@ -98,9 +100,9 @@ def run_scene(
     stream = sys.stderr if stream is None else stream
     if viewer and not display_available():
         raise RunError("the viewer needs a display (DISPLAY / WAYLAND_DISPLAY is not set); use --video out.png")
-    sim = Simulation(path, model=model, callback=callback)
+    sim = Simulation(path, model=model, callback=callback, implicit=implicit)
     m, d = sim.model, sim.data
-    limits = _timestep_limits(sim)
+    limits = {} if implicit else _timestep_limits(sim)  # implicit: the explicit limit does not bind
     steps = int(steps if steps is not None else sim.directives.steps or DEFAULT_STEPS)
     if steps < 0:
         raise RunError(f"steps must be >= 0, got {steps}")
@@ -181,6 +183,7 @@ def run_scene(
         "realtime_factor": float(d.time) / wall if wall > 0 else math.inf,
         "callback": sim.callback,
         "callback_note": sim.callback_note,
+        "implicit": sim.implicit,
         "warnings": sim.warnings(),
         "membranes": membranes,
         "table": rows,
@@ -209,7 +212,8 @@ def format_summary(summary: dict) -> str:
         f"scene            {s['scene']}",
         f"steps            {s['steps']} x {s['timestep']:g} s = {s['sim_time']:.4g} s simulated",
         f"wall time        {s['wall_time']:.3f} s, real-time factor {s['realtime_factor']:.3g} "
-        f"({s['callback']} callback{'; ' + s['callback_note'] if s.get('callback_note') else ''})",
+        f"({s['callback']} callback{', implicit' if s.get('implicit') else ''}"
+        f"{'; ' + s['callback_note'] if s.get('callback_note') else ''})",
     ]  # fmt: skip
     for name, mem in s["membranes"].items():
         extra = "".join(

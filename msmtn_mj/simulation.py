@@ -7,6 +7,7 @@ sphere below the membrane's rest plane.
 
 from __future__ import annotations
 
+import functools
 import time
 
 import mujoco
@@ -21,7 +22,7 @@ from msmtn_mj.video import display_available
 NATIVE_GUARD_EVERY = 10
 
 
-def _native_refusal(model: mujoco.MjModel, membranes: dict, directives) -> str | None:
+def _native_refusal(model: mujoco.MjModel, membranes: dict, directives, implicit: bool = False) -> str | None:
     """Why the native callback cannot run these membranes (``None``: it can), asked without compiling it.
 
     It runs pressure (also scheduled: the handles' setters reach it), damping and ``"mujoco-flex"`` membranes.
@@ -32,26 +33,27 @@ def _native_refusal(model: mujoco.MjModel, membranes: dict, directives) -> str |
         return f"msmtn_mj.native is not available ({exc})"
     for mem in membranes.values():
         try:
-            binding_from_membrane(model, mem)
+            binding_from_membrane(model, mem, implicit=implicit)
         except ValueError as exc:
             return str(exc)
     return None
 
 
-def _installer(kind: str, model: mujoco.MjModel, membranes: dict, directives) -> tuple:
+def _installer(kind: str, model: mujoco.MjModel, membranes: dict, directives, implicit: bool = False) -> tuple:
     """``(install function, label, note)``: ``"auto"`` takes the native callback where it can run the scene."""
     if kind not in ("auto", "python", "native"):
         raise ValueError(f"callback must be 'auto', 'python' or 'native', got {kind!r}")
+    python = functools.partial(py_callback.install, implicit=implicit)
     if kind == "python":
-        return py_callback.install, "python", ""
-    refusal = _native_refusal(model, membranes, directives)
+        return python, "python", ""
+    refusal = _native_refusal(model, membranes, directives, implicit)
     if refusal is None:
         from msmtn_mj.native import install_native
 
-        return install_native, "native", ""
+        return functools.partial(install_native, implicit=implicit), "native", ""
     if kind == "native":
         raise RunError(f"the native callback cannot run this scene: {refusal}")
-    return py_callback.install, "python", f"native refused: {refusal}"
+    return python, "python", f"native refused: {refusal}"
 
 
 class Simulation:
@@ -62,6 +64,8 @@ class Simulation:
         model: override every membrane's elastic model.
         callback: ``"auto"`` (:mod:`msmtn_mj.native`'s callback where it can run every membrane of the scene,
             else the Python one), ``"python"`` or ``"native"``.
+        implicit: integrate the membranes by backward Euler inside the callback (:mod:`msmtn_mj.native_implicit`,
+            or :mod:`msmtn_mj.implicit` in the Python one), for timesteps beyond the explicit limit.
 
     Attributes:
         model: the ``MjModel``.
@@ -72,13 +76,13 @@ class Simulation:
         callback_note: why ``"auto"`` did not take the native callback (empty otherwise).
     """
 
-    def __init__(self, path, *, model: str | None = None, callback: str = "auto"):
-        self.path = str(path)
+    def __init__(self, path, *, model: str | None = None, callback: str = "auto", implicit: bool = False):
+        self.path, self.implicit = str(path), bool(implicit)
         self.model, self.membranes = load(path, model=model)
         self.data = mujoco.MjData(self.model)
         self.directives = read_directives(self.model)
         self._install, self.callback, self.callback_note = _installer(
-            callback, self.model, self.membranes, self.directives
+            callback, self.model, self.membranes, self.directives, self.implicit
         )
         self._context = None
         self._viewer = None

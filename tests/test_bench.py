@@ -26,7 +26,7 @@ _IMPLICIT_RTOL = 1e-5
 #: Keys every trade record carries.
 _KEYS = {"model", "integrator", "case", "triangles", "us_per_step", "rel_error", "stable_dt", "cost_per_simulated_s",
          "us_per_step_min", "us_per_step_max", "machine", "dt", "dt_choice"}  # fmt: skip
-_TINY = bench.Settings(repeats=2, min_seconds=0.005, probe_steps=100, probe_steps_python=20, rtol=0.05,
+_TINY = bench.Settings(repeats=2, min_seconds=0.005, probe_steps=100, rtol=0.05,
                        settle_rtol=1e-7, max_time=2.0)  # fmt: skip
 
 
@@ -81,7 +81,7 @@ def test_smoke_records_have_the_keys_and_msmtn_beats_vangelder():
 
 
 def test_implicit_variant_is_stable_at_two_ms_and_settles_on_the_msmtn_statics():
-    """msmtn-implicit (Python callback) is stable at MuJoCo's 2 ms and its steady state is msmtn's static one."""
+    """msmtn-implicit (native callback) is stable at MuJoCo's 2 ms and its steady state is msmtn's static one."""
     case = _tiny_case()
     (sc,) = bc.build_scenes(case, [bc.Variant("msmtn-implicit")])
     assert bench.probe(sc, bc.DEFAULT_DT, 30)

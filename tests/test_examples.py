@@ -56,6 +56,12 @@ def test_square_membrane_relaxes_to_the_static_solution(capsys):
     assert "solve_static" in capsys.readouterr().out
 
 
+def test_square_membrane_at_mujocos_default_timestep_with_the_implicit_option(capsys):
+    """At 2 ms (2.7x the explicit limit) the implicit run relaxes onto the same static solution."""
+    assert example("square_membrane").main(steps=300, implicit=True, timestep=0.002) < _SQUARE_RTOL
+    assert "implicit" in capsys.readouterr().out
+
+
 def test_ball_resting_on_the_trampoline_deflects_it_as_its_weight_does():
     """Membrane deflection under the resting ball against solve_static under the ball's weight."""
     assert example("trampoline").main(steps=2500, height=0.0) < _TRAMPOLINE_RTOL

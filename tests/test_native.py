@@ -485,3 +485,27 @@ def test_one_newton_step_per_call_tracks_the_converged_slaves():
     (fast, fast_stats), (tight, _) = runs
     assert fast_stats["repaired"] <= model.nq  # the first (cold) call re-solves, the others rarely need to
     assert_forces_close(fast, tight, rtol=_TRACK_RTOL)
+
+
+def test_stale_numba_caches_of_dependent_modules_are_dropped():
+    """A cache file older than the source of a module its code calls is deleted; a newer one stays."""
+    import os
+    import time
+    from pathlib import Path
+
+    folder = Path(nk.__file__).resolve().parent / "__pycache__"
+    folder.mkdir(exist_ok=True)
+    stale = folder / "native_callback.msmtn_test_stale-1.py0.nbi"
+    fresh = folder / "native_callback.msmtn_test_fresh-1.py0.nbi"
+    for f in (stale, fresh):
+        f.write_bytes(b"")
+    upstream = Path(nk.__file__).resolve().stat().st_mtime
+    os.utime(stale, (upstream - 10.0, upstream - 10.0))
+    os.utime(fresh, (time.time() + 10.0, time.time() + 10.0))
+    try:
+        removed = nk.drop_stale_caches.__wrapped__()
+        assert stale.name in removed and not stale.exists()
+        assert fresh.exists() and fresh.name not in removed
+    finally:
+        stale.unlink(missing_ok=True)
+        fresh.unlink(missing_ok=True)

@@ -277,3 +277,21 @@ def test_summary_reports_the_stable_timestep():
     assert 0.6e-3 < dt < 0.8e-3
     assert summary["timestep"] < dt
     assert "stable timestep" in format_summary(summary)
+
+
+def test_implicit_run_settles_where_the_explicit_one_does():
+    """--implicit ends at the explicit run's deflection (the static answer) and says it ran implicitly.
+
+    The explicit limit is then not reported. The Python callback's implicit step follows the native one.
+    """
+    explicit = run_scene(SQUARE, steps=3000, progress=False)
+    implicit = run_scene(SQUARE, steps=3000, progress=False, callback="native", implicit=True)
+    assert implicit["implicit"] and implicit["callback"] == "native" and not explicit["implicit"]
+    a, b = explicit["membranes"]["square"]["deflection"], implicit["membranes"]["square"]["deflection"]
+    assert abs(a - b) < 1e-4 * a
+    assert implicit["membranes"]["square"]["stable_dt"] is None
+    assert "implicit" in format_summary(implicit)
+    native = run_scene(SQUARE, steps=100, progress=False, callback="native", implicit=True)
+    python = run_scene(SQUARE, steps=100, progress=False, callback="python", implicit=True)
+    a, b = native["membranes"]["square"]["deflection"], python["membranes"]["square"]["deflection"]
+    assert python["callback"] == "python" and abs(a - b) < 1e-6 * a

@@ -1,0 +1,569 @@
+r"""Native (numba) backward-Euler step of a membrane: the fast path of :mod:`msmtn_mj.implicit`.
+
+The step minimises the same incremental potential as :class:`msmtn_mj.implicit.ImplicitStep`,
+
+.. math::
+    \Phi(y) = \frac{1}{2h^2}\|y - \hat x\|_M^2 + \frac{\alpha}{2h}\|y - x\|_M^2 + E(y),
+    \qquad \hat x = x + h v + h^2 M^{-1} f_{pred},
+
+and returns the same effective force :math:`M (y - \hat x) / h^2`, with the spring model's own energy and
+forces (:func:`msmtn_mj.native_kernels.accumulate`) in :math:`\Phi` and its gradient: the two agree to the
+Newton tolerance (``tests/test_native_implicit.py``).
+
+**Newton matrix.** :math:`A = M (1/h^2 + \alpha/h) + K(y)` with the spring model's exact tangent
+(:func:`add_spring_tangent`: edge springs and ``msmtn``'s condensed slaves, as
+:meth:`msmtn_mj.forces.SpringModel.tangent`). MSMTN's negative springs can make it indefinite; where its
+Newton step then goes uphill, or for ``msmtn-linear`` (no native exact tangent), :math:`K` is the Saint
+Venant–Kirchhoff constant-strain-triangle tangent of the same material with the compressive part of each
+element's stress dropped from its geometric term (:func:`add_cst_tangent`), positive semidefinite at any state
+and equal to MSMTN's condensed stiffness at rest (that is how its springs are identified).
+
+**Solve.** :math:`A` is factored as :math:`L D L^T` on its envelope in reverse Cuthill–McKee order
+(:mod:`msmtn_mj.native_solve`), and the factor is kept across iterations and steps (a modified Newton method)
+while it earns its keep: a step taken with a kept factor must reduce the gradient norm by
+:data:`REFACTOR_RATIO`, else it is discarded and the matrix rebuilt at the current iterate; also when ``h``
+changes. Each iteration takes the step :math:`-A^{-1}\nabla\Phi` (mass-scaled steepest descent without a
+factor), capped at ``max_move`` per coordinate, and halves it until :math:`\Phi` decreases (Armijo), so every
+iteration decreases :math:`\Phi`; iterations stop when :math:`|\nabla\Phi| \le` ``rtol``
+:math:`(|M(\hat x - x)|/h^2 + |f|)`, as in :mod:`msmtn_mj.implicit`. Trial states whose slaves cannot be
+placed (collapsed or inverted triangles) have :math:`\Phi = \infty`.
+
+**Warm start.** A step starts from the lower of :math:`\Phi(\hat x + d_{prev})`, with :math:`d = y - \hat x`
+the previous step's correction (at a steady state that *is* the answer: the step costs two force
+evaluations), and :math:`\Phi(x)`. The other forces of a step (gravity, contact, the robot) are estimated
+from the previous step's velocity change, as in :mod:`msmtn_mj.implicit`.
+
+**Limits.** Backward Euler of a convex energy is stable at any ``h``; MSMTN's energy is not convex far from
+rest (negative springs), so at very large ``h`` a step can run to a spurious minimum: on the paper's square
+under a point load from flat, 10x the explicit limit settles correctly and 30x does not, for this path and for
+the Python reference alike.
+
+Arrays are in the *system* numbering: the three dofs of free vertex ``i`` at ``sidx[i] + (0, 1, 2)``; fixed
+vertices (``sidx < 0``) stay where they are.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from msmtn_mj import native_kernels as nk
+from msmtn_mj.forces import SLAVE_ACCEPT_TOL
+from msmtn_mj.native_solve import Envelope, envelope_factor, envelope_solve
+
+#: Rows of the per-step vectors ``vecs (VEC_ROWS, N)``: previous velocity, effective force and correction
+#: (the history), then scratch: positions, prediction, velocities, iterate, trial iterate, forces there,
+#: gradient, step, solve work, mass diagonal of the Newton matrix.
+V_PREV, V_FEFF, V_DPREV, V_X, V_XHAT, V_VEL, V_Y, V_YTRIAL, V_F, V_FTRIAL, V_G, V_STEP, V_WORK, V_MDIAG = range(14)
+VEC_ROWS = 14
+#: The history scalars ``hist (HIST_SIZE,)``: history present (0/1), timestep of the current factor (0: none),
+#: time of the last output, output present, then counters (steps, Newton iterations, factorisations, failed
+#: factorisations, line searches that failed, slaves left unconverged, factorisations that fell back to the
+#: CST tangent), and whether the kept factor has negative pivots.
+H_HAVE, H_DT, H_TIME, H_OUT, H_STEPS, H_ITERS, H_FACTORS, H_FACTOR_FAILS, H_STALLS, H_SLAVES, H_CST = range(11)
+H_INDEF, HIST_SIZE = 11, 12
+#: Options ``opts (OPT_SIZE,)``: gradient tolerance, Newton iterations per step, largest move of a coordinate
+#: in one iteration, timestep, mass damping alpha.
+O_RTOL, O_MAX_NEWTON, O_MAX_MOVE, O_DT, O_ALPHA, OPT_SIZE = range(6)
+#: Default gradient tolerance (relative): a millionth of the forces, far below the O(h) error of the step itself
+#: (:data:`msmtn_mj.implicit.NEWTON_RTOL`, the Python reference, uses 1e-8).
+RTOL = 1e-6
+#: Default Newton iterations per step (as :data:`msmtn_mj.implicit.NEWTON_MAX_ITER`).
+MAX_NEWTON = 20
+#: A kept factor is rebuilt (and its step discarded) when its step reduces the gradient norm by less than this.
+REFACTOR_RATIO = 0.25
+#: Halvings of a line search.
+LINE_SEARCH_HALVINGS = 20
+#: Armijo constant of the line search.
+ARMIJO = 1e-4
+#: Changes of the potential below this fraction of it are round-off: a trial there is accepted when it
+#: reduces the gradient norm instead.
+ROUNDOFF = 1e-13
+
+
+@njit(**nk.NJIT_OPTIONS)
+def add_cst_tangent(x, tri, kv, dmat, pos, values):
+    r"""Add every triangle's CST tangent, compressive geometric stress dropped, into ``values`` through ``pos``.
+
+    .. math:: K_{ab} = A t\,\big(B_a^T D B_b + (g_a^T S_+ g_b)\, I_3\big),
+
+    with :math:`B_a` the strain-displacement matrix of the current :math:`F = \sum_a x_a g_a^T` and
+    :math:`S_+` the positive part of the second Piola–Kirchhoff stress :math:`S = D E` (eigenvalues clamped
+    at zero).
+
+    Args:
+        x: ``(n, 3) float`` positions.
+        tri: ``(3, m) int32`` corners.
+        kv: ``(native_kernels.KV_ROWS, m) float`` rest shape gradients and ``A t``.
+        dmat: ``(9,) float`` plane-stress matrix, row-major (Voigt, engineering shear).
+        pos: ``(m, 9, 9) int64`` index in ``values`` of each element entry, ``< 0``: not stored.
+        values: ``(size,) float`` accumulator.
+    """
+    g = np.empty((3, 2))
+    f = np.empty((3, 2))
+    b = np.empty((3, 3, 3))  # corner, strain row, displacement component
+    db = np.empty((3, 3, 3))  # D B of each corner
+    for e in range(tri.shape[1]):
+        at = kv[nk.KV_AT, e]
+        for a in range(3):
+            g[a, 0], g[a, 1] = kv[nk.KV_G + 2 * a, e], kv[nk.KV_G + 2 * a + 1, e]
+        for c in range(3):
+            f[c, 0] = x[tri[0, e], c] * g[0, 0] + x[tri[1, e], c] * g[1, 0] + x[tri[2, e], c] * g[2, 0]
+            f[c, 1] = x[tri[0, e], c] * g[0, 1] + x[tri[1, e], c] * g[1, 1] + x[tri[2, e], c] * g[2, 1]
+        e0 = 0.5 * (f[0, 0] ** 2 + f[1, 0] ** 2 + f[2, 0] ** 2 - 1.0)
+        e1 = 0.5 * (f[0, 1] ** 2 + f[1, 1] ** 2 + f[2, 1] ** 2 - 1.0)
+        e2 = f[0, 0] * f[0, 1] + f[1, 0] * f[1, 1] + f[2, 0] * f[2, 1]
+        s0 = dmat[0] * e0 + dmat[1] * e1 + dmat[2] * e2
+        s1 = dmat[3] * e0 + dmat[4] * e1 + dmat[5] * e2
+        s2 = dmat[6] * e0 + dmat[7] * e1 + dmat[8] * e2
+        s0, s1, s2 = _positive_part(s0, s1, s2)
+        for a in range(3):
+            for c in range(3):
+                b[a, 0, c] = g[a, 0] * f[c, 0]
+                b[a, 1, c] = g[a, 1] * f[c, 1]
+                b[a, 2, c] = g[a, 1] * f[c, 0] + g[a, 0] * f[c, 1]
+            for r in range(3):
+                for c in range(3):
+                    db[a, r, c] = dmat[3 * r] * b[a, 0, c] + dmat[3 * r + 1] * b[a, 1, c] + dmat[3 * r + 2] * b[a, 2, c]
+        for a in range(3):
+            for bb in range(3):
+                geo = g[a, 0] * (s0 * g[bb, 0] + s2 * g[bb, 1]) + g[a, 1] * (s2 * g[bb, 0] + s1 * g[bb, 1])
+                for c in range(3):
+                    for d in range(3):
+                        p = pos[e, 3 * a + c, 3 * bb + d]
+                        if p >= 0:
+                            kab = b[a, 0, c] * db[bb, 0, d] + b[a, 1, c] * db[bb, 1, d] + b[a, 2, c] * db[bb, 2, d]
+                            values[p] += at * (kab + (geo if c == d else 0.0))
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _spring_hessian(kk, v, rest, out):
+    """``out (3, 3)`` := ``kk`` times the Hessian of ``(|v| - rest)^2 / 2`` (:func:`msmtn_mj.forces.spring_hessian`)."""
+    length = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    ratio = rest / length
+    for i in range(3):
+        for j in range(3):
+            nn = v[i] * v[j] / (length * length)
+            out[i, j] = kk * (nn + (1.0 - ratio) * ((1.0 if i == j else 0.0) - nn))
+
+
+@njit(**nk.NJIT_OPTIONS)
+def add_spring_tangent(x, tri, k, st, kind, pos, values):
+    r"""Add the spring model's exact tangent (edge springs; ``msmtn``'s condensed slaves) through ``pos``.
+
+    As :meth:`msmtn_mj.forces.SpringModel.tangent`: a slave at barycentric :math:`\lambda` with springs to the
+    corners contributes :math:`H_{xx} - H_{x\lambda} H_{\lambda\lambda}^{-1} H_{\lambda x}`, the Schur complement
+    of its in-plane coordinates, with the slaves where ``st`` has them (the last force evaluation).
+    ``KIND_LINEAR`` is not covered (the caller uses the CST tangent for it).
+    """
+    hb = np.empty((3, 3, 3))
+    ke = np.empty((9, 9))
+    hxl = np.empty((9, 2))
+    xc = np.empty((3, 3))  # corner a, component
+    tm = np.empty((3, 2))  # T = [x_1 - x_0, x_2 - x_0]
+    v = np.empty(3)
+    q = np.empty(3)
+    cm = np.empty((3, 3))  # lambda_corner - delta(corner, b)
+    for e in range(tri.shape[1]):
+        ke[:, :] = 0.0
+        for a in range(3):
+            for c in range(3):
+                xc[a, c] = x[tri[a, e], c]
+        for c in range(3):
+            tm[c, 0], tm[c, 1] = xc[1, c] - xc[0, c], xc[2, c] - xc[0, c]
+        for a in range(3):  # edge springs ij, jk, ki
+            b = (a + 1) % 3
+            for c in range(3):
+                v[c] = xc[b, c] - xc[a, c]
+            _spring_hessian(k[nk.ROW_EDGE_K + a, e], v, k[nk.ROW_EDGE_L + a, e], hb[0])
+            for i in range(3):
+                for j in range(3):
+                    ke[3 * a + i, 3 * a + j] += hb[0, i, j]
+                    ke[3 * b + i, 3 * b + j] += hb[0, i, j]
+                    ke[3 * a + i, 3 * b + j] -= hb[0, i, j]
+                    ke[3 * b + i, 3 * a + j] -= hb[0, i, j]
+        if kind == nk.KIND_EXACT:
+            lo = (e // nk.CHUNK) * nk.CHUNK
+            for sl in range(3):
+                kc = k[nk.ROW_KC + sl, e]
+                if kc == 0.0:
+                    continue
+                s = st[nk.ST_ROWS * lo + (2 * sl) * nk.CHUNK + e - lo]
+                t = st[nk.ST_ROWS * lo + (2 * sl + 1) * nk.CHUNK + e - lo]
+                for a in range(3):
+                    lam = 1.0 - s - t if a == 0 else (s if a == 1 else t)
+                    for b in range(3):
+                        cm[a, b] = lam - (1.0 if a == b else 0.0)
+                q[:] = 0.0
+                for b in range(3):  # spring from corner b to the slave y = sum_a lambda_a x_a
+                    for c in range(3):
+                        v[c] = cm[0, b] * xc[0, c] + cm[1, b] * xc[1, c] + cm[2, b] * xc[2, c]  # y - x_b
+                    rest = k[nk.ROW_SLAVE_L + 3 * sl + b, e]
+                    _spring_hessian(kc, v, rest, hb[b])
+                    length = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+                    for c in range(3):
+                        q[c] += kc * (length - rest) * v[c] / length
+                _add_slave(cm, hb, q, tm, hxl, ke)
+        for r in range(9):
+            for c in range(9):
+                p = pos[e, r, c]
+                if p >= 0:
+                    values[p] += ke[r, c]
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _add_slave(cm, hb, q, tm, hxl, ke):
+    """Add one slave's condensed 9x9 tangent to ``ke``.
+
+    ``hb (3, 3, 3)`` the springs' Hessians, ``q = dE/dy``, ``cm (3, 3)`` the corner weights of each spring,
+    ``tm (3, 2)`` the edge vectors (``y = x_0 + T (s, t)``).
+    """
+    hxl[:, :] = 0.0
+    hll00 = hll01 = hll11 = 0.0
+    for b in range(3):
+        for c in range(3):
+            for d in range(3):
+                w = cm[c, b] * cm[d, b]
+                for i in range(3):
+                    for j in range(3):
+                        ke[3 * c + i, 3 * d + j] += w * hb[b, i, j]
+        for i in range(3):
+            h0 = hb[b, i, 0] * tm[0, 0] + hb[b, i, 1] * tm[1, 0] + hb[b, i, 2] * tm[2, 0]  # (H_b T)[i, :]
+            h1 = hb[b, i, 0] * tm[0, 1] + hb[b, i, 1] * tm[1, 1] + hb[b, i, 2] * tm[2, 1]
+            for c in range(3):
+                hxl[3 * c + i, 0] += cm[c, b] * h0
+                hxl[3 * c + i, 1] += cm[c, b] * h1
+            hll00 += tm[i, 0] * h0
+            hll01 += tm[i, 0] * h1
+            hll11 += tm[i, 1] * h1
+    for i in range(3):  # the slave's position depends on (s, t) through T: d^2 E / dx d(s, t) gets q
+        hxl[3 + i, 0] += q[i]
+        hxl[i, 0] -= q[i]
+        hxl[6 + i, 1] += q[i]
+        hxl[i, 1] -= q[i]
+    det = hll00 * hll11 - hll01 * hll01
+    i00, i01, i11 = hll11 / det, -hll01 / det, hll00 / det
+    for r in range(9):
+        a0 = i00 * hxl[r, 0] + i01 * hxl[r, 1]
+        a1 = i01 * hxl[r, 0] + i11 * hxl[r, 1]
+        for c in range(9):
+            ke[r, c] -= a0 * hxl[c, 0] + a1 * hxl[c, 1]
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _positive_part(s0, s1, s2):
+    """The symmetric 2x2 stress ``[[s0, s2], [s2, s1]]`` with its negative eigenvalues set to zero."""
+    mean = 0.5 * (s0 + s1)
+    rad = math.sqrt(0.25 * (s0 - s1) ** 2 + s2 * s2)
+    hi, lo = mean + rad, mean - rad
+    if lo >= 0.0:
+        return s0, s1, s2
+    if hi <= 0.0:
+        return 0.0, 0.0, 0.0
+    w = hi / (hi - lo)  # hi times the projector (S - lo I) / (hi - lo) onto hi's eigenvector
+    return w * (s0 - lo), w * (s1 - lo), w * s2
+
+
+@njit(**nk.NJIT_OPTIONS)
+def assemble(x, tri, kv, dmat, pos, diag, mdiag, values):
+    """``values`` := the envelope of ``diag(mdiag) + K_CST(x)`` (``diag``: index of each dof's diagonal)."""
+    values[:] = 0.0
+    for i in range(mdiag.shape[0]):
+        values[diag[i]] += mdiag[i]
+    add_cst_tangent(x, tri, kv, dmat, pos, values)
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _place(yf, x, sidx, out):
+    """``out (n, 3)``: free vertices from the system vector ``yf``, fixed ones from ``x``."""
+    for i in range(x.shape[0]):
+        s = sidx[i]
+        for c in range(3):
+            out[i, c] = yf[s + c] if s >= 0 else x[i, c]
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _potential(yf, ypts, xf, xhat, mass, h, alpha, tri, k, bary, st, kind, steps, tol, max_iter, sidx, f, buf, hist):
+    r""":math:`\Phi` at ``yf`` (positions ``ypts``), the spring forces there into ``f``.
+
+    ``inf`` if not finite or if slaves stayed above :data:`msmtn_mj.forces.SLAVE_ACCEPT_TOL` (a collapsed or
+    inverted triangle).
+    """
+    f[:] = 0.0
+    energy, _, failed, worst = nk.accumulate(ypts, tri, k, bary, st, kind, steps, tol, max_iter, sidx, f, buf)
+    hist[H_SLAVES] += failed
+    if failed > 0 and not worst <= SLAVE_ACCEPT_TOL:  # as the reference: a state it cannot place slaves in
+        return math.inf
+    kin = 0.0
+    for i in range(yf.shape[0]):
+        dy, dx = yf[i] - xhat[i], yf[i] - xf[i]
+        kin += mass[i] * (dy * dy / (h * h) + alpha * dx * dx / h)
+    phi = 0.5 * kin + energy
+    return phi if math.isfinite(phi) else math.inf
+
+
+@njit(**nk.NJIT_OPTIONS)
+def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sidx, first, rowptr, perm, pos, diag,
+         values, vecs, pts, buf, hist, opts):  # fmt: skip
+    """One backward-Euler step of a membrane: ``vecs[V_FEFF]`` becomes the effective forces (module docstring).
+
+    ``x, v (n, 3)``: positions and velocities. ``tri, k, bary, st, kind, steps, tol, max_iter``: the spring
+    model, as for :func:`~msmtn_mj.native_kernels.accumulate`. ``kv, dmat``: rest shape gradients and ``A t``,
+    plane-stress matrix (for the CST matrix). ``mass (N,)``: lumped mass of each free dof; ``sidx (n,) int32``:
+    system index of each vertex's dofs. ``first, rowptr, perm, pos, diag``: the envelope pattern
+    (:class:`msmtn_mj.native_solve.Envelope`); ``values (size,)``: the kept factor (rebuilt as needed).
+    ``vecs (VEC_ROWS, N)``: history and scratch; ``pts (2, n, 3)``: scratch positions; ``buf``: kernel scratch
+    (``native_kernels.BUF_ROWS * CHUNK``). ``hist (HIST_SIZE,)``: history scalars and counters;
+    ``opts (OPT_SIZE,)``: options.
+
+    Returns:
+        Newton iterations taken.
+    """
+    h, alpha, rtol = opts[O_DT], opts[O_ALPHA], opts[O_RTOL]
+    xf, xhat, vel, dprev, mdiag = vecs[V_X], vecs[V_XHAT], vecs[V_VEL], vecs[V_DPREV], vecs[V_MDIAG]
+    yf, trial_f, f, ftrial = vecs[V_Y], vecs[V_YTRIAL], vecs[V_F], vecs[V_FTRIAL]
+    g, dy, work = vecs[V_G], vecs[V_STEP], vecs[V_WORK]
+    y, trial = pts[0], pts[1]
+    nsys = mass.shape[0]
+    for i in range(x.shape[0]):
+        s = sidx[i]
+        if s >= 0:
+            for c in range(3):
+                xf[s + c], vel[s + c] = x[i, c], v[i, c]
+    have = hist[H_HAVE] != 0.0
+    scale = 0.0
+    for i in range(nsys):  # prediction, with the other forces of the previous step (lagged)
+        fpred = mass[i] * (vel[i] - vecs[V_PREV, i]) / h - vecs[V_FEFF, i] if have else 0.0
+        xhat[i] = xf[i] + h * vel[i] + h * h * fpred / mass[i]
+        yf[i] = xhat[i] + (dprev[i] if have else 0.0)
+        mdiag[i] = mass[i] * (1.0 / (h * h) + alpha / h)
+        scale += (mass[i] * (xhat[i] - xf[i])) ** 2
+    _place(yf, x, sidx, y)
+    args = (mass, h, alpha, tri, k, bary, st, kind, steps, tol, max_iter, sidx)
+    phi = _potential(yf, y, xf, xhat, *args, f, buf, hist)
+    # as in msmtn_mj.implicit: start from x where that is lower (the prediction of a stiff membrane
+    # overshoots, and MSMTN's negative springs make far-off states treacherous for Newton)
+    phi_x = _potential(xf, x, xf, xhat, *args, ftrial, buf, hist)
+    if phi_x < phi:
+        yf[:] = xf
+        _place(yf, x, sidx, y)
+        phi, f, ftrial = phi_x, ftrial, f
+    fnorm = 0.0
+    for i in range(nsys):
+        fnorm += f[i] * f[i]
+    scale = math.sqrt(scale) / (h * h) + math.sqrt(fnorm)
+    fresh = False  # whether the factor was built at the current iterate
+    iterations = 0
+    for _ in range(int(opts[O_MAX_NEWTON])):
+        gnorm = 0.0
+        for i in range(nsys):
+            g[i] = mass[i] * ((yf[i] - xhat[i]) / (h * h) + alpha * (yf[i] - xf[i]) / h) - f[i]
+            gnorm += g[i] * g[i]
+        gnorm = math.sqrt(gnorm)
+        if gnorm <= rtol * scale:
+            break
+        if not fresh and hist[H_DT] != h:
+            _potential(yf, y, xf, xhat, *args, work, buf, hist)  # the slaves at y
+            fresh = _refactor(y, kind, tri, k, st, kv, dmat, pos, diag, mdiag, values, first, rowptr, hist, h, False)
+        accepted = False
+        for _attempt in range(3):  # the kept factor; if its step fails, a fresh one; if uphill, the CST one
+            slope = _direction(values, first, rowptr, perm, g, dy, work, mdiag, hist[H_DT] == h, hist[H_INDEF] != 0)
+            if slope == math.inf:
+                fresh = _refactor(y, kind, tri, k, st, kv, dmat, pos, diag, mdiag, values, first, rowptr, hist, h, True)
+                continue
+            big = 0.0
+            for i in range(nsys):
+                big = max(big, abs(dy[i]))
+            t = min(1.0, opts[O_MAX_MOVE] / max(big, 1e-300))
+            for _ in range(LINE_SEARCH_HALVINGS):
+                for i in range(nsys):
+                    trial_f[i] = yf[i] + t * dy[i]
+                _place(trial_f, x, sidx, trial)
+                phi_t = _potential(trial_f, trial, xf, xhat, *args, ftrial, buf, hist)
+                gt = 0.0
+                for i in range(nsys):
+                    r = mass[i] * ((trial_f[i] - xhat[i]) / (h * h) + alpha * (trial_f[i] - xf[i]) / h) - ftrial[i]
+                    gt += r * r
+                gt = math.sqrt(gt)
+                # Armijo; or, for a change of the potential below round-off, a smaller gradient
+                accepted = phi_t <= phi + ARMIJO * t * slope or (phi_t <= phi + ROUNDOFF * abs(phi) and gt < gnorm)
+                if accepted and not fresh and gt > REFACTOR_RATIO * gnorm and gt > rtol * scale:
+                    accepted = False  # a kept factor must earn its keep: a fresh one instead
+                    break
+                if accepted:
+                    break
+                t *= 0.5
+            if accepted or fresh:
+                break
+            _potential(yf, y, xf, xhat, *args, work, buf, hist)
+            fresh = _refactor(y, kind, tri, k, st, kv, dmat, pos, diag, mdiag, values, first, rowptr, hist, h, False)
+        if not accepted:
+            hist[H_STALLS] += 1
+            break
+        yf, trial_f = trial_f, yf
+        y, trial = trial, y
+        f, ftrial = ftrial, f
+        phi = phi_t
+        iterations += 1
+        fresh = False
+    for i in range(nsys):
+        vecs[V_DPREV, i] = yf[i] - xhat[i]
+        vecs[V_FEFF, i] = mass[i] * (yf[i] - xhat[i]) / (h * h)
+        vecs[V_PREV, i] = vel[i]
+    hist[H_HAVE] = 1.0
+    hist[H_STEPS] += 1
+    hist[H_ITERS] += iterations
+    return iterations
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _direction(values, first, rowptr, perm, g, dy, work, mdiag, factored, indefinite):
+    """``dy`` := the Newton step ``-A^{-1} g``, or ``-g / mdiag`` without a factor; returns the slope ``dy . g``.
+
+    An uphill Newton step returns ``inf`` if the factor is indefinite (the caller then takes the CST
+    matrix, positive definite), else falls back to ``-g / mdiag``.
+    """
+    slope = 0.0
+    if factored:
+        envelope_solve(values, first, rowptr, perm, g, dy, work)
+        for i in range(g.shape[0]):
+            dy[i] = -dy[i]
+            slope += dy[i] * g[i]
+        if not slope < 0.0 and indefinite:
+            return math.inf
+    if not slope < 0.0:  # no factor, or a step uphill (NaN included)
+        slope = 0.0
+        for i in range(g.shape[0]):
+            dy[i] = -g[i] / mdiag[i]
+            slope += dy[i] * g[i]
+    return slope
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _refactor(y, kind, tri, k, st, kv, dmat, pos, diag, mdiag, values, first, rowptr, hist, h, cst):
+    """Assemble and factor (``L D L^T``) the Newton matrix at ``y``; ``hist[H_DT]`` becomes ``h`` (0: failed).
+
+    The spring model's exact tangent (``st`` must hold the slaves at ``y``), unless ``cst``, for
+    ``msmtn-linear`` (no exact tangent here) or when its factorisation fails: then the CST tangent without
+    compression, positive definite. ``hist[H_INDEF]`` records whether the factor has negative pivots.
+    """
+    hist[H_FACTORS] += 1
+    if not cst and kind != nk.KIND_LINEAR:
+        values[:] = 0.0
+        for i in range(mdiag.shape[0]):
+            values[diag[i]] += mdiag[i]
+        add_spring_tangent(y, tri, k, st, kind, pos, values)
+        row, negatives = envelope_factor(values, first, rowptr)
+        if row < 0:
+            hist[H_DT], hist[H_INDEF] = h, 1.0 if negatives > 0 else 0.0
+            return True
+    hist[H_CST] += 1
+    assemble(y, tri, kv, dmat, pos, diag, mdiag, values)
+    row, negatives = envelope_factor(values, first, rowptr)
+    if row >= 0:
+        hist[H_FACTOR_FAILS] += 1
+        hist[H_DT] = 0.0
+    else:
+        hist[H_DT], hist[H_INDEF] = h, 1.0 if negatives > 0 else 0.0
+    return True
+
+
+#: Counters of a step's history: steps, Newton iterations, factorisations (those that fell back to the CST
+#: tangent, those that failed), line searches that found no decrease, slaves left unconverged.
+STAT_NAMES = ("steps", "iterations", "factorisations", "cst_factorisations", "failed_factorisations", "stalls",
+              "unconverged_slaves")  # fmt: skip
+_STAT_ROWS = (H_STEPS, H_ITERS, H_FACTORS, H_CST, H_FACTOR_FAILS, H_STALLS, H_SLAVES)
+
+
+def stats_of(hist: np.ndarray) -> dict[str, int]:
+    """``{name: count}`` of :data:`STAT_NAMES` from a history ``hist (HIST_SIZE,)``."""
+    return {name: int(hist[i]) for name, i in zip(STAT_NAMES, _STAT_ROWS)}
+
+
+class NativeImplicitStep:
+    """The native backward-Euler step of one membrane, from Python (the callback runs :func:`step` itself).
+
+    The counterpart of :class:`msmtn_mj.implicit.ImplicitStep`, with its ``effective_forces`` (the other
+    forces of a step estimated from the previous one, lagged).
+
+    Args:
+        native: a :class:`msmtn_mj.native.NativeModel` (its warm starts are used and updated).
+        kinematics: the mesh's :class:`msmtn_mj.damping.StrainKinematics` (rest shape gradients, ``A t``, ``D``).
+        masses: ``(n,) float`` lumped vertex masses (positive at the free vertices).
+        free: ``(k,) int`` free vertices.
+        alpha: mass-proportional damping, 1/s, integrated implicitly too.
+        rtol: gradient tolerance of the Newton iterations (module docstring).
+        max_newton: Newton iterations per step.
+        steps, tol, max_iter: slave options of :func:`~msmtn_mj.native_kernels.accumulate`.
+    """
+
+    def __init__(self, native, kinematics, masses, free, *, alpha=0.0, rtol=RTOL, max_newton=MAX_NEWTON, steps=0,
+                 tol=1e-13, max_iter=50):  # fmt: skip
+        n, m = native.n_vertices, native.n_triangles
+        free = np.unique(np.asarray(free, dtype=np.int64))
+        masses = np.asarray(masses, dtype=np.float64)
+        if masses.shape != (n,) or free.size and (free[0] < 0 or free[-1] >= n):
+            raise ValueError(f"masses must be ({n},) and free vertices in [0, {n}), got {masses.shape}")
+        if not np.all(masses[free] > 0.0) or not np.all(np.isfinite(masses)):
+            raise ValueError("free vertices need positive finite masses")
+        if not (float(alpha) >= 0.0 and float(rtol) >= 0.0 and int(max_newton) >= 1):
+            raise ValueError(f"need alpha >= 0, rtol >= 0, max_newton >= 1; got {alpha}, {rtol}, {max_newton}")
+        nk.drop_stale_caches()
+        self.native, self.free = native, free
+        self.sidx = np.full(n, -1, dtype=np.int32)
+        self.sidx[free] = 3 * np.arange(len(free))
+        self.mass = np.repeat(masses[free], 3)
+        self.envelope = Envelope.from_triangles(native.triangles.T, self.sidx)
+        self.kv = np.zeros((nk.KV_ROWS, m))
+        self.kv[nk.KV_G : nk.KV_G + 6] = kinematics.grads.reshape(m, 6).T
+        self.kv[nk.KV_AT] = kinematics.at
+        self.dmat = np.ascontiguousarray(kinematics.D, dtype=np.float64).ravel()
+        self.values = np.zeros(self.envelope.size)
+        self.vecs = np.zeros((VEC_ROWS, len(self.mass)))
+        self.pts = np.zeros((2, n, 3))
+        self.buf = np.zeros(nk.BUF_ROWS * nk.CHUNK)
+        self.hist = np.zeros(HIST_SIZE)
+        self.opts = np.zeros(OPT_SIZE)
+        self.opts[[O_RTOL, O_MAX_NEWTON, O_MAX_MOVE, O_ALPHA]] = rtol, max_newton, max_move(native), alpha
+        self.slave = (int(steps), float(tol), int(max_iter))
+        self.iterations = 0
+
+    def reset(self) -> None:
+        """Forget the history (other-force estimate, warm start, factor); the counters stay."""
+        self.hist[[H_HAVE, H_DT, H_TIME, H_OUT]] = 0.0
+
+    @property
+    def stats(self) -> dict[str, int]:
+        """The counters of :data:`STAT_NAMES` (:func:`stats_of`)."""
+        return stats_of(self.hist)
+
+    def effective_forces(self, x: np.ndarray, v: np.ndarray, h: float) -> np.ndarray:
+        """``(n, 3)`` forces to apply in one explicit Euler step of size ``h`` from ``(x, v)`` (0 at fixed ones)."""
+        nat, env = self.native, self.envelope
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        v = np.ascontiguousarray(v, dtype=np.float64)
+        if x.shape != (nat.n_vertices, 3) or v.shape != x.shape:
+            raise ValueError(f"x and v must be ({nat.n_vertices}, 3), got {x.shape}, {v.shape}")
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(v))):
+            raise ValueError("x and v must be finite (NaN state)")
+        if not float(h) > 0.0:
+            raise ValueError(f"h must be positive, got {h!r}")
+        self.opts[O_DT] = h
+        steps, tol, max_iter = self.slave
+        self.iterations = step(
+            x, v, nat.triangles, nat.constants, nat.bary, nat.st, nat.kind, steps, tol, max_iter, self.kv,
+            self.dmat, self.mass, self.sidx, env.first, env.rowptr, env.perm, env.pos, env.diag, self.values,
+            self.vecs, self.pts, self.buf, self.hist, self.opts,
+        )  # fmt: skip
+        out = np.zeros((nat.n_vertices, 3))
+        out[self.free] = self.vecs[V_FEFF].reshape(-1, 3)
+        return out
+
+
+def max_move(native) -> float:
+    """Largest move of a coordinate in one Newton iteration: :data:`msmtn_mj.implicit.TRUST_EDGES` median rest edges."""
+    from msmtn_mj.implicit import TRUST_EDGES
+
+    return TRUST_EDGES * float(np.median(native.constants[nk.ROW_EDGE_L : nk.ROW_EDGE_L + 3]))
