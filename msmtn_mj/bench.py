@@ -47,6 +47,8 @@ WARM_TIME = 0.02
 #: chunks of this length (s, at least :data:`_CHUNK_STEPS` steps).
 CHUNK_TIME = 0.02
 _CHUNK_STEPS = 10
+#: Steps of a timing batch at least: an implicit step's cost varies from step to step (refactorisations).
+MIN_BATCH_STEPS = 10
 #: Probes check their growth every this many steps.
 _CHECK_EVERY = 10
 
@@ -262,7 +264,7 @@ def case_records(case: bc.Case, variants=bc.VARIANTS, settings: Settings = Setti
             runs.append((sc, rec, s))
         log(f"{case.name}: {v.label}: stable_dt {lo:.4g} s (2/omega estimate {est:.4g}), "
             f"{time.perf_counter() - t1:.1f} s")
-    timed = [(sc, rec, s, max(1, round(settings.min_seconds / max(s.wall_per_step, 1e-9))))
+    timed = [(sc, rec, s, max(MIN_BATCH_STEPS, round(settings.min_seconds / max(s.wall_per_step, 1e-9))))
              for sc, rec, s in runs if s is not None]  # fmt: skip
     times, iterations = [[] for _ in timed], [[] for _ in timed]
     for _ in range(settings.repeats):  # interleaved: every round times every variant

@@ -124,6 +124,7 @@ def membrane_step(
     kinematics: StrainKinematics | None,
     pressure_forces=None,
     mass_damping: bool = True,
+    elastic_wrench: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """One membrane's passive forces: adds the slide-joint part to ``qfrc`` and returns the parent wrench.
 
@@ -141,6 +142,9 @@ def membrane_step(
         kinematics: strain kinematics of the mesh (needed when ``beta > 0``).
         pressure_forces: ``(x, triangles, p) -> (n, 3)``, needed when ``pressure != 0``.
         mass_damping: apply the plan's explicit mass damping (off when an implicit step already does).
+        elastic_wrench: include ``forces`` in the parent wrench. Elastic forces are internal, so over all
+            vertices (the fixed ones included) they add nothing; an implicit step's effective forces are zero
+            at the fixed vertices and must be left out (``False``): the wrench is the pressure's then.
 
     Returns:
         ``(force, torque, point)`` world wrench on the parent body, ``None`` when there is nothing to apply.
@@ -149,8 +153,10 @@ def membrane_step(
     x = plan.rest.copy()
     x[plan.free] = (xpos[plan.body] - origin) @ rot  # R^T (x_world - origin), row-wise
     f = np.zeros_like(x) if forces is None else np.asarray(forces(x), dtype=np.float64)
+    f_wrench = f if elastic_wrench else np.zeros_like(x)
     if pressure != 0.0:
-        f = f + pressure_forces(x, plan.triangles, pressure)
+        fp = pressure_forces(x, plan.triangles, pressure)
+        f, f_wrench = f + fp, f_wrench + fp
     if beta > 0.0:
         v = np.zeros_like(x)
         v[plan.free] = np.einsum("fjc,fj->fc", xaxis[plan.joint], qvel[plan.dof]) @ rot
@@ -163,6 +169,7 @@ def membrane_step(
         return None
     xw = origin + x @ rot.T
     point = xpos[plan.parent]
+    fw = f_wrench @ rot.T if not elastic_wrench else fw  # Kelvin-Voigt forces are internal too
     return fw.sum(axis=0), np.cross(xw - point, fw).sum(axis=0), point
 
 
@@ -346,6 +353,7 @@ class Membrane:
             wrench = membrane_step(
                 self.plan, d.xpos, d.xmat, d.xaxis, d.qvel, qfrc, forces, self._pressure, beta, self.kinematics,
                 self._pressure_forces, mass_damping=self.implicit is None,  # implicit: inside its step already
+                elastic_wrench=self.implicit is None,
             )  # fmt: skip
         except (RuntimeError, np.linalg.LinAlgError) as err:  # the model cannot evaluate a wrecked state
             if self.guard is None:
@@ -436,6 +444,16 @@ class MembraneForces:
             allowed = (mujoco.mjtIntegrator.mjINT_EULER, mujoco.mjtIntegrator.mjINT_IMPLICITFAST)
             if self.model.opt.integrator not in allowed:
                 raise ValueError(f"implicit membranes need the Euler or implicitfast integrator, model uses {bad}")
+            for mem in self.membranes:
+                if mem.native:
+                    raise ValueError(f"membrane {mem.name!r}: the implicit option needs a spring model, not "
+                                     f"{mem.record.model!r} (MuJoCo's flex stays explicit)")  # fmt: skip
+                if mem.damping.strain > 0.0:
+                    raise ValueError(
+                        f"membrane {mem.name!r}: Kelvin-Voigt damping (strain={mem.damping.strain:g}) stays "
+                        "explicit and limits the timestep; the implicit option integrates mass damping only: "
+                        "use Damping(mass=...)"
+                    )
         for mem in self.membranes:
             mem.guard = DivergenceGuard(mem.name, mem.mesh, material=mem.material) if self.guard else None
             mem._calls = 0

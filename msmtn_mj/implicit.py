@@ -66,7 +66,7 @@ class ImplicitStep:
         self.iterations = 0
         self._f_pred = np.zeros(len(self.dofs))
         self._last = None  # (v, f_eff) of the previous step, to measure the other forces
-        self._last_time, self._last_out = None, None
+        self._last_time, self._last_out, self._last_state = None, None, None
 
     def _potential(self, y, x, xhat, h):
         dy, dx = y.ravel()[self.dofs] - xhat, y.ravel()[self.dofs] - x
@@ -99,12 +99,16 @@ class ImplicitStep:
             h: timestep.
             external: ``(n, 3) float`` the other forces the host will add this step, where known (gravity,
                 applied forces); ``None`` estimates them from the previous step (lagged).
-            time: the host's simulated time; a second call at the same time (``mj_forward`` between steps)
-                returns the same forces and leaves the history alone.
+            time: the host's simulated time; a second call at the same time and state (``mj_forward``
+                between steps) returns the same forces and leaves the history alone; the same time with another
+                state (a reset to new positions) starts a new history.
         """
-        if time is not None and time == self._last_time:
-            return self._last_out.copy()
         x = np.asarray(x, dtype=np.float64)
+        v = np.asarray(v, dtype=np.float64)
+        if time is not None and time == self._last_time:
+            if np.array_equal(x, self._last_state[0]) and np.array_equal(v, self._last_state[1]):
+                return self._last_out.copy()
+            self.reset()
         x_free = x.ravel()[self.dofs]
         v_free = np.asarray(v, dtype=np.float64).ravel()[self.dofs]
         if external is not None:
@@ -150,7 +154,7 @@ class ImplicitStep:
         self._last = (v_free, f_eff)
         out = np.zeros(x.size)
         out[self.dofs] = f_eff
-        self._last_time, self._last_out = time, out.reshape(x.shape)
+        self._last_time, self._last_out, self._last_state = time, out.reshape(x.shape), (x.copy(), v.copy())
         return out.reshape(x.shape).copy()
 
 

@@ -85,8 +85,8 @@ MEM_DAMP, MEM_KV, MEM_PARENT, MEM_VOFF = 12, 13, 14, 15
 MEM_IMPL, MEM_IOFF, MEM_FIELDS = 16, 17, 18
 # An implicit membrane's row (int64 words): addresses of its arrays (native_implicit.step), system size,
 # envelope size; its slot state is hist, opts, vecs, pts, values (in that order).
-IMP_MASS, IMP_SIDX, IMP_FIRST, IMP_ROWPTR, IMP_PERM, IMP_POS, IMP_DIAG, IMP_OPTS, IMP_N, IMP_SIZE = range(10)
-IMP_FIELDS = 10
+IMP_MASS, IMP_SIDX, IMP_FIRST, IMP_ROWPTR, IMP_PERM, IMP_POS, IMP_DIAG, IMP_OPTS, IMP_KV, IMP_DMAT = range(10)
+IMP_N, IMP_SIZE, IMP_FIELDS = 10, 11, 12
 # Floats per membrane: beta, D (row-major), parent origin in the membrane frame, membrane axes in the parent frame.
 MEMF_BETA, MEMF_D, MEMF_CENTER, MEMF_ROT, MEMF_FIELDS = 0, 1, 10, 13, 22
 # A block starts with the kernel scratch, then AUX_SIZE floats: membrane-frame wrench (6), world force, torque.
@@ -280,11 +280,12 @@ def _loads(ctx, mem, memf, pressure, mptr, dptr, x, v, block):
 
 
 @njit(**nk.NJIT_OPTIONS)
-def _implicit(ctx, ctxf, mem, memf, mptr, dptr, x, v, tri, k, bary, st, block):
+def _implicit(ctx, ctxf, mem, mptr, dptr, x, v, tri, k, bary, st, block):
     """Add one membrane's backward-Euler effective forces (:func:`msmtn_mj.native_implicit.step`).
 
-    A second call at the same ``d.time`` (``mj_forward`` before ``mj_step``) adds the same forces again and
-    leaves the history alone.
+    A second call at the same ``d.time`` and state (``mj_forward`` before ``mj_step``) adds the same forces
+    again and leaves the history alone; the same time with another state (a reset to new positions, the
+    next initial state of a one-step rollout) restarts the history.
     """
     qvel = carray(_ptr_f64(_word(dptr + ctx[CTX_QVEL])), (ctx[CTX_NV],))
     qfrc = carray(_ptr_f64(_word(dptr + ctx[CTX_QFRC])), (ctx[CTX_NV],))
@@ -300,18 +301,26 @@ def _implicit(ctx, ctxf, mem, memf, mptr, dptr, x, v, tri, k, bary, st, block):
     pts = carray(_ptr_f64(vecs_at + 8 * ni.VEC_ROWS * nsys), (2, n, 3))
     values = carray(_ptr_f64(vecs_at + 8 * (ni.VEC_ROWS * nsys + 6 * n)), (size,))
     time = carray(_ptr_f64(dptr + ctx[CTX_TIME]), (1,))[0]
-    if hist[ni.H_OUT] == 0.0 or time != hist[ni.H_TIME]:
+    h = carray(_ptr_f64(mptr + ctx[CTX_TIMESTEP]), (1,))[0]
+    if not h > 0.0:  # MuJoCo refuses such a model too; add nothing rather than divide by zero
+        return
+    same = hist[ni.H_OUT] != 0.0 and time == hist[ni.H_TIME]
+    for i in range(n):
+        q, s = target[i], sidx[i]
+        for c in range(3):
+            v[i, c] = qvel[q + c] if q >= 0 else 0.0
+            if same and s >= 0 and (vecs[ni.V_X, s + c] != x[i, c] or vecs[ni.V_VEL, s + c] != v[i, c]):
+                same = False
+    if not same:
+        if hist[ni.H_OUT] != 0.0 and time == hist[ni.H_TIME]:  # same time, another state: a new history
+            hist[ni.H_HAVE] = hist[ni.H_DT] = 0.0
         template = carray(_ptr_f64(imp[IMP_OPTS]), (ni.OPT_SIZE,))
         for j in range(ni.OPT_SIZE):
             opts[j] = template[j]
-        opts[ni.O_DT] = carray(_ptr_f64(mptr + ctx[CTX_TIMESTEP]), (1,))[0]
-        for i in range(n):
-            q = target[i]
-            for c in range(3):
-                v[i, c] = qvel[q + c] if q >= 0 else 0.0
+        opts[ni.O_DT] = h
         ni.step(
             x, v, tri, k, bary, st, mem[MEM_KIND], ctx[CTX_STEPS], ctxf[CTXF_TOL], ctx[CTX_MAXITER],
-            carray(_ptr_f64(mem[MEM_KV]), (nk.KV_ROWS, m)), memf[MEMF_D : MEMF_D + 9],
+            carray(_ptr_f64(imp[IMP_KV]), (nk.KV_ROWS, m)), carray(_ptr_f64(imp[IMP_DMAT]), (9,)),
             carray(_ptr_f64(imp[IMP_MASS]), (nsys,)), sidx, carray(_ptr_i64(imp[IMP_FIRST]), (nsys,)),
             carray(_ptr_i64(imp[IMP_ROWPTR]), (nsys + 1,)), carray(_ptr_i64(imp[IMP_PERM]), (nsys,)),
             carray(_ptr_i64(imp[IMP_POS]), (m, 9, 9)), carray(_ptr_i64(imp[IMP_DIAG]), (nsys,)), values, vecs, pts,
@@ -352,7 +361,7 @@ def _membranes(ctx, ctxf, mptr, dptr, block):
                 x[v, c] = base[v, c] + (qpos[q + c] if q >= 0 else 0.0)
         v = carray(_ptr_f64(block + 8 * mems[mi, MEM_VOFF]), (n, 3))
         if mems[mi, MEM_IMPL] != 0:
-            _implicit(ctx, ctxf, mems[mi], memf[mi], mptr, dptr, x, v, tri, k, bary, st, block)
+            _implicit(ctx, ctxf, mems[mi], mptr, dptr, x, v, tri, k, bary, st, block)
         elif kind != nk.KIND_NONE:
             _, rep, fail, _ = nk.accumulate(
                 x, tri, k, bary, st, kind, ctx[CTX_STEPS], ctxf[CTXF_TOL], ctx[CTX_MAXITER], target, qfrc, buf
@@ -624,6 +633,11 @@ class Binding:
         m = self.triangles.shape[1]
         if self.triangles.shape != (3, m) or (m and (self.triangles.min() < 0 or self.triangles.max() >= n)):
             raise ValueError(f"triangles must be (m, 3) indices below {n}, got shape {self.triangles.shape[::-1]}")
+        if implicit is not None:
+            if not np.array_equal(self.triangles, native.triangles):
+                raise ValueError("an implicit binding's triangles must be its native model's")
+            if not np.array_equal(implicit.sidx >= 0, self.dofadr >= 0):
+                raise ValueError("an implicit binding's free vertices must be its step's (sidx >= 0 where dofadr >= 0)")
         self.pressure, self.beta, self.parent = _finite("pressure", pressure), float(beta), int(parent)
         if not self.beta >= 0.0:
             raise ValueError(f"beta must be >= 0, got {beta!r}")
@@ -634,6 +648,11 @@ class Binding:
         self.center = _array("center", np.zeros(3) if center is None else center, (3,))
         if self.beta > 0.0 and (strain is None or D is None):
             raise ValueError("beta > 0 needs strain and D")
+        if self.beta > 0.0 and implicit is not None:
+            raise ValueError(
+                f"membrane {self.name!r}: Kelvin-Voigt damping (strain={self.beta:g}) stays explicit and limits the "
+                "timestep; the implicit option integrates mass damping only: use Damping(mass=...)"
+            )
 
     @property
     def kind(self) -> int:
@@ -711,6 +730,15 @@ def binding_from_membrane(model: mujoco.MjModel, membrane, *, native=None, impli
     if implicit:
         if native is None:
             raise ValueError(f"membrane {rec.name!r}: the implicit option needs a spring model, not {rec.model!r}")
+        unknown = set(implicit_options) - {"alpha", "rtol", "max_newton"}
+        if unknown:
+            raise ValueError(f"unknown implicit options {sorted(unknown)}; have alpha, rtol, max_newton")
+        mj_mass = model.body_mass[body][:, None] + model.dof_armature[dof]
+        if not np.allclose(mj_mass, plan.mass[:, None], rtol=1e-12, atol=0.0):
+            raise ValueError(
+                f"membrane {rec.name!r}: its vertex bodies' masses in the model (body mass + armature) are not "
+                "the membrane's lumped masses; the implicit step needs them equal"
+            )
         masses = np.zeros(n)
         masses[plan.free] = plan.mass
         options = {"alpha": plan.explicit_mass_damping} | implicit_options
@@ -861,18 +889,27 @@ class NativeForces:
             CTX_STEPS: self.steps, CTX_MAXITER: self.max_iter, CTX_ENABLED: 1, CTX_FLOATS: self._ctxf.ctypes.data,
             CTX_QVEL: off["qvel"], CTX_XPOS: off["xpos"], CTX_XMAT: off["xmat"], CTX_APPLYFT: apply_ft,
             CTX_PRESSURE: self._pressure.ctypes.data, CTX_MEMF: self._memf.ctypes.data,
-            CTX_TIMESTEP: mjmodel_timestep_offset(),
+            CTX_TIMESTEP: self._timestep_offset(),
         }  # fmt: skip
         ctx = np.zeros(CTX_SIZE, dtype=np.int64)
         ctx[list(words)] = list(words.values())
         self._ctx = ctx
+
+    def _timestep_offset(self) -> int:
+        """Offset of ``opt.timestep`` in ``mjModel`` (0 when no membrane is implicit: then it is not read)."""
+        if all(b.implicit is None for b in self.bindings):
+            return 0
+        off = mjmodel_timestep_offset()
+        if ctypes.c_double.from_address(self.model._address + off).value != self.model.opt.timestep:
+            raise RuntimeError("mjModel.opt.timestep is not where it was found on the probe models")
+        return off
 
     def _implicit_row(self, b: Binding) -> np.ndarray | None:
         """The ``IMP_*`` row of an implicit binding (kept alive by this context), ``None`` for an explicit one."""
         if b.implicit is None:
             return None
         st, env = b.implicit, b.implicit.envelope
-        arrays = (st.mass, st.sidx, env.first, env.rowptr, env.perm, env.pos, env.diag, st.opts)
+        arrays = (st.mass, st.sidx, env.first, env.rowptr, env.perm, env.pos, env.diag, st.opts, st.kv, st.dmat)
         row = np.array([a.ctypes.data for a in arrays] + [len(st.mass), env.size], dtype=np.int64)
         self._imps.append(row)
         return row

@@ -11,11 +11,12 @@ forces (:func:`msmtn_mj.native_kernels.accumulate`) in :math:`\Phi` and its grad
 Newton tolerance (``tests/test_native_implicit.py``).
 
 **Newton matrix.** :math:`A = M (1/h^2 + \alpha/h) + K(y)` with the spring model's exact tangent
-(:func:`add_spring_tangent`: edge springs and ``msmtn``'s condensed slaves, as
+(:func:`msmtn_mj.native_tangent.add_spring_tangent`: edge springs and ``msmtn``'s condensed slaves, as
 :meth:`msmtn_mj.forces.SpringModel.tangent`). MSMTN's negative springs can make it indefinite; where its
 Newton step then goes uphill, or for ``msmtn-linear`` (no native exact tangent), :math:`K` is the Saint
 Venant–Kirchhoff constant-strain-triangle tangent of the same material with the compressive part of each
-element's stress dropped from its geometric term (:func:`add_cst_tangent`), positive semidefinite at any state
+element's stress dropped from its geometric term (:func:`~msmtn_mj.native_tangent.add_cst_tangent`), positive
+semidefinite at any state
 and equal to MSMTN's condensed stiffness at rest (that is how its springs are identified).
 
 **Solve.** :math:`A` is factored as :math:`L D L^T` on its envelope in reverse Cuthill–McKee order
@@ -50,6 +51,7 @@ import numpy as np
 from numba import njit
 
 from msmtn_mj import native_kernels as nk
+from msmtn_mj import native_tangent as nt
 from msmtn_mj.forces import SLAVE_ACCEPT_TOL
 from msmtn_mj.native_solve import Envelope, envelope_factor, envelope_solve
 
@@ -61,9 +63,10 @@ VEC_ROWS = 14
 #: The history scalars ``hist (HIST_SIZE,)``: history present (0/1), timestep of the current factor (0: none),
 #: time of the last output, output present, then counters (steps, Newton iterations, factorisations, failed
 #: factorisations, line searches that failed, slaves left unconverged, factorisations that fell back to the
-#: CST tangent), and whether the kept factor has negative pivots.
+#: CST tangent), whether the kept factor has negative pivots, and a counter of steps that started where the
+#: potential cannot be evaluated (slaves that cannot be placed: a wrecked state).
 H_HAVE, H_DT, H_TIME, H_OUT, H_STEPS, H_ITERS, H_FACTORS, H_FACTOR_FAILS, H_STALLS, H_SLAVES, H_CST = range(11)
-H_INDEF, HIST_SIZE = 11, 12
+H_INDEF, H_INFEASIBLE, HIST_SIZE = 11, 12, 13
 #: Options ``opts (OPT_SIZE,)``: gradient tolerance, Newton iterations per step, largest move of a coordinate
 #: in one iteration, timestep, mass damping alpha.
 O_RTOL, O_MAX_NEWTON, O_MAX_MOVE, O_DT, O_ALPHA, OPT_SIZE = range(6)
@@ -73,7 +76,7 @@ RTOL = 1e-6
 #: Default Newton iterations per step (as :data:`msmtn_mj.implicit.NEWTON_MAX_ITER`).
 MAX_NEWTON = 20
 #: A kept factor is rebuilt (and its step discarded) when its step reduces the gradient norm by less than this.
-REFACTOR_RATIO = 0.25
+REFACTOR_RATIO = 0.5
 #: Halvings of a line search.
 LINE_SEARCH_HALVINGS = 20
 #: Armijo constant of the line search.
@@ -81,198 +84,6 @@ ARMIJO = 1e-4
 #: Changes of the potential below this fraction of it are round-off: a trial there is accepted when it
 #: reduces the gradient norm instead.
 ROUNDOFF = 1e-13
-
-
-@njit(**nk.NJIT_OPTIONS)
-def add_cst_tangent(x, tri, kv, dmat, pos, values):
-    r"""Add every triangle's CST tangent, compressive geometric stress dropped, into ``values`` through ``pos``.
-
-    .. math:: K_{ab} = A t\,\big(B_a^T D B_b + (g_a^T S_+ g_b)\, I_3\big),
-
-    with :math:`B_a` the strain-displacement matrix of the current :math:`F = \sum_a x_a g_a^T` and
-    :math:`S_+` the positive part of the second Piola–Kirchhoff stress :math:`S = D E` (eigenvalues clamped
-    at zero).
-
-    Args:
-        x: ``(n, 3) float`` positions.
-        tri: ``(3, m) int32`` corners.
-        kv: ``(native_kernels.KV_ROWS, m) float`` rest shape gradients and ``A t``.
-        dmat: ``(9,) float`` plane-stress matrix, row-major (Voigt, engineering shear).
-        pos: ``(m, 9, 9) int64`` index in ``values`` of each element entry, ``< 0``: not stored.
-        values: ``(size,) float`` accumulator.
-    """
-    g = np.empty((3, 2))
-    f = np.empty((3, 2))
-    b = np.empty((3, 3, 3))  # corner, strain row, displacement component
-    db = np.empty((3, 3, 3))  # D B of each corner
-    for e in range(tri.shape[1]):
-        at = kv[nk.KV_AT, e]
-        for a in range(3):
-            g[a, 0], g[a, 1] = kv[nk.KV_G + 2 * a, e], kv[nk.KV_G + 2 * a + 1, e]
-        for c in range(3):
-            f[c, 0] = x[tri[0, e], c] * g[0, 0] + x[tri[1, e], c] * g[1, 0] + x[tri[2, e], c] * g[2, 0]
-            f[c, 1] = x[tri[0, e], c] * g[0, 1] + x[tri[1, e], c] * g[1, 1] + x[tri[2, e], c] * g[2, 1]
-        e0 = 0.5 * (f[0, 0] ** 2 + f[1, 0] ** 2 + f[2, 0] ** 2 - 1.0)
-        e1 = 0.5 * (f[0, 1] ** 2 + f[1, 1] ** 2 + f[2, 1] ** 2 - 1.0)
-        e2 = f[0, 0] * f[0, 1] + f[1, 0] * f[1, 1] + f[2, 0] * f[2, 1]
-        s0 = dmat[0] * e0 + dmat[1] * e1 + dmat[2] * e2
-        s1 = dmat[3] * e0 + dmat[4] * e1 + dmat[5] * e2
-        s2 = dmat[6] * e0 + dmat[7] * e1 + dmat[8] * e2
-        s0, s1, s2 = _positive_part(s0, s1, s2)
-        for a in range(3):
-            for c in range(3):
-                b[a, 0, c] = g[a, 0] * f[c, 0]
-                b[a, 1, c] = g[a, 1] * f[c, 1]
-                b[a, 2, c] = g[a, 1] * f[c, 0] + g[a, 0] * f[c, 1]
-            for r in range(3):
-                for c in range(3):
-                    db[a, r, c] = dmat[3 * r] * b[a, 0, c] + dmat[3 * r + 1] * b[a, 1, c] + dmat[3 * r + 2] * b[a, 2, c]
-        for a in range(3):
-            for bb in range(3):
-                geo = g[a, 0] * (s0 * g[bb, 0] + s2 * g[bb, 1]) + g[a, 1] * (s2 * g[bb, 0] + s1 * g[bb, 1])
-                for c in range(3):
-                    for d in range(3):
-                        p = pos[e, 3 * a + c, 3 * bb + d]
-                        if p >= 0:
-                            kab = b[a, 0, c] * db[bb, 0, d] + b[a, 1, c] * db[bb, 1, d] + b[a, 2, c] * db[bb, 2, d]
-                            values[p] += at * (kab + (geo if c == d else 0.0))
-
-
-@njit(**nk.NJIT_OPTIONS)
-def _spring_hessian(kk, v, rest, out):
-    """``out (3, 3)`` := ``kk`` times the Hessian of ``(|v| - rest)^2 / 2`` (:func:`msmtn_mj.forces.spring_hessian`)."""
-    length = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-    ratio = rest / length
-    for i in range(3):
-        for j in range(3):
-            nn = v[i] * v[j] / (length * length)
-            out[i, j] = kk * (nn + (1.0 - ratio) * ((1.0 if i == j else 0.0) - nn))
-
-
-@njit(**nk.NJIT_OPTIONS)
-def add_spring_tangent(x, tri, k, st, kind, pos, values):
-    r"""Add the spring model's exact tangent (edge springs; ``msmtn``'s condensed slaves) through ``pos``.
-
-    As :meth:`msmtn_mj.forces.SpringModel.tangent`: a slave at barycentric :math:`\lambda` with springs to the
-    corners contributes :math:`H_{xx} - H_{x\lambda} H_{\lambda\lambda}^{-1} H_{\lambda x}`, the Schur complement
-    of its in-plane coordinates, with the slaves where ``st`` has them (the last force evaluation).
-    ``KIND_LINEAR`` is not covered (the caller uses the CST tangent for it).
-    """
-    hb = np.empty((3, 3, 3))
-    ke = np.empty((9, 9))
-    hxl = np.empty((9, 2))
-    xc = np.empty((3, 3))  # corner a, component
-    tm = np.empty((3, 2))  # T = [x_1 - x_0, x_2 - x_0]
-    v = np.empty(3)
-    q = np.empty(3)
-    cm = np.empty((3, 3))  # lambda_corner - delta(corner, b)
-    for e in range(tri.shape[1]):
-        ke[:, :] = 0.0
-        for a in range(3):
-            for c in range(3):
-                xc[a, c] = x[tri[a, e], c]
-        for c in range(3):
-            tm[c, 0], tm[c, 1] = xc[1, c] - xc[0, c], xc[2, c] - xc[0, c]
-        for a in range(3):  # edge springs ij, jk, ki
-            b = (a + 1) % 3
-            for c in range(3):
-                v[c] = xc[b, c] - xc[a, c]
-            _spring_hessian(k[nk.ROW_EDGE_K + a, e], v, k[nk.ROW_EDGE_L + a, e], hb[0])
-            for i in range(3):
-                for j in range(3):
-                    ke[3 * a + i, 3 * a + j] += hb[0, i, j]
-                    ke[3 * b + i, 3 * b + j] += hb[0, i, j]
-                    ke[3 * a + i, 3 * b + j] -= hb[0, i, j]
-                    ke[3 * b + i, 3 * a + j] -= hb[0, i, j]
-        if kind == nk.KIND_EXACT:
-            lo = (e // nk.CHUNK) * nk.CHUNK
-            for sl in range(3):
-                kc = k[nk.ROW_KC + sl, e]
-                if kc == 0.0:
-                    continue
-                s = st[nk.ST_ROWS * lo + (2 * sl) * nk.CHUNK + e - lo]
-                t = st[nk.ST_ROWS * lo + (2 * sl + 1) * nk.CHUNK + e - lo]
-                for a in range(3):
-                    lam = 1.0 - s - t if a == 0 else (s if a == 1 else t)
-                    for b in range(3):
-                        cm[a, b] = lam - (1.0 if a == b else 0.0)
-                q[:] = 0.0
-                for b in range(3):  # spring from corner b to the slave y = sum_a lambda_a x_a
-                    for c in range(3):
-                        v[c] = cm[0, b] * xc[0, c] + cm[1, b] * xc[1, c] + cm[2, b] * xc[2, c]  # y - x_b
-                    rest = k[nk.ROW_SLAVE_L + 3 * sl + b, e]
-                    _spring_hessian(kc, v, rest, hb[b])
-                    length = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-                    for c in range(3):
-                        q[c] += kc * (length - rest) * v[c] / length
-                _add_slave(cm, hb, q, tm, hxl, ke)
-        for r in range(9):
-            for c in range(9):
-                p = pos[e, r, c]
-                if p >= 0:
-                    values[p] += ke[r, c]
-
-
-@njit(**nk.NJIT_OPTIONS)
-def _add_slave(cm, hb, q, tm, hxl, ke):
-    """Add one slave's condensed 9x9 tangent to ``ke``.
-
-    ``hb (3, 3, 3)`` the springs' Hessians, ``q = dE/dy``, ``cm (3, 3)`` the corner weights of each spring,
-    ``tm (3, 2)`` the edge vectors (``y = x_0 + T (s, t)``).
-    """
-    hxl[:, :] = 0.0
-    hll00 = hll01 = hll11 = 0.0
-    for b in range(3):
-        for c in range(3):
-            for d in range(3):
-                w = cm[c, b] * cm[d, b]
-                for i in range(3):
-                    for j in range(3):
-                        ke[3 * c + i, 3 * d + j] += w * hb[b, i, j]
-        for i in range(3):
-            h0 = hb[b, i, 0] * tm[0, 0] + hb[b, i, 1] * tm[1, 0] + hb[b, i, 2] * tm[2, 0]  # (H_b T)[i, :]
-            h1 = hb[b, i, 0] * tm[0, 1] + hb[b, i, 1] * tm[1, 1] + hb[b, i, 2] * tm[2, 1]
-            for c in range(3):
-                hxl[3 * c + i, 0] += cm[c, b] * h0
-                hxl[3 * c + i, 1] += cm[c, b] * h1
-            hll00 += tm[i, 0] * h0
-            hll01 += tm[i, 0] * h1
-            hll11 += tm[i, 1] * h1
-    for i in range(3):  # the slave's position depends on (s, t) through T: d^2 E / dx d(s, t) gets q
-        hxl[3 + i, 0] += q[i]
-        hxl[i, 0] -= q[i]
-        hxl[6 + i, 1] += q[i]
-        hxl[i, 1] -= q[i]
-    det = hll00 * hll11 - hll01 * hll01
-    i00, i01, i11 = hll11 / det, -hll01 / det, hll00 / det
-    for r in range(9):
-        a0 = i00 * hxl[r, 0] + i01 * hxl[r, 1]
-        a1 = i01 * hxl[r, 0] + i11 * hxl[r, 1]
-        for c in range(9):
-            ke[r, c] -= a0 * hxl[c, 0] + a1 * hxl[c, 1]
-
-
-@njit(**nk.NJIT_OPTIONS)
-def _positive_part(s0, s1, s2):
-    """The symmetric 2x2 stress ``[[s0, s2], [s2, s1]]`` with its negative eigenvalues set to zero."""
-    mean = 0.5 * (s0 + s1)
-    rad = math.sqrt(0.25 * (s0 - s1) ** 2 + s2 * s2)
-    hi, lo = mean + rad, mean - rad
-    if lo >= 0.0:
-        return s0, s1, s2
-    if hi <= 0.0:
-        return 0.0, 0.0, 0.0
-    w = hi / (hi - lo)  # hi times the projector (S - lo I) / (hi - lo) onto hi's eigenvector
-    return w * (s0 - lo), w * (s1 - lo), w * s2
-
-
-@njit(**nk.NJIT_OPTIONS)
-def assemble(x, tri, kv, dmat, pos, diag, mdiag, values):
-    """``values`` := the envelope of ``diag(mdiag) + K_CST(x)`` (``diag``: index of each dof's diagonal)."""
-    values[:] = 0.0
-    for i in range(mdiag.shape[0]):
-        values[diag[i]] += mdiag[i]
-    add_cst_tangent(x, tri, kv, dmat, pos, values)
 
 
 @njit(**nk.NJIT_OPTIONS)
@@ -350,19 +161,15 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
         yf[:] = xf
         _place(yf, x, sidx, y)
         phi, f, ftrial = phi_x, ftrial, f
-    fnorm = 0.0
-    for i in range(nsys):
-        fnorm += f[i] * f[i]
-    scale = math.sqrt(scale) / (h * h) + math.sqrt(fnorm)
+    scale = math.sqrt(scale) / (h * h)
+    if phi == math.inf:  # neither start can be evaluated: the line search accepts only states that can
+        hist[H_INFEASIBLE] += 1
     fresh = False  # whether the factor was built at the current iterate
     iterations = 0
     for _ in range(int(opts[O_MAX_NEWTON])):
-        gnorm = 0.0
-        for i in range(nsys):
-            g[i] = mass[i] * ((yf[i] - xhat[i]) / (h * h) + alpha * (yf[i] - xf[i]) / h) - f[i]
-            gnorm += g[i] * g[i]
-        gnorm = math.sqrt(gnorm)
-        if gnorm <= rtol * scale:
+        gnorm, fnorm = _gradient(yf, xf, xhat, f, mass, h, alpha, g)
+        tol_g = rtol * (scale + fnorm)  # as msmtn_mj.implicit: |M (x_hat - x)| / h^2 + |f| at the iterate
+        if gnorm <= tol_g:
             break
         if not fresh and hist[H_DT] != h:
             _potential(yf, y, xf, xhat, *args, work, buf, hist)  # the slaves at y
@@ -382,14 +189,11 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
                     trial_f[i] = yf[i] + t * dy[i]
                 _place(trial_f, x, sidx, trial)
                 phi_t = _potential(trial_f, trial, xf, xhat, *args, ftrial, buf, hist)
-                gt = 0.0
-                for i in range(nsys):
-                    r = mass[i] * ((trial_f[i] - xhat[i]) / (h * h) + alpha * (trial_f[i] - xf[i]) / h) - ftrial[i]
-                    gt += r * r
-                gt = math.sqrt(gt)
-                # Armijo; or, for a change of the potential below round-off, a smaller gradient
-                accepted = phi_t <= phi + ARMIJO * t * slope or (phi_t <= phi + ROUNDOFF * abs(phi) and gt < gnorm)
-                if accepted and not fresh and gt > REFACTOR_RATIO * gnorm and gt > rtol * scale:
+                gt, _ = _gradient(trial_f, xf, xhat, ftrial, mass, h, alpha, work)
+                # a state that can be evaluated, and Armijo, or for a change below round-off a smaller gradient
+                decrease = phi_t <= phi + ARMIJO * t * slope
+                accepted = phi_t < math.inf and (decrease or (phi_t <= phi + ROUNDOFF * abs(phi) and gt < gnorm))
+                if accepted and not fresh and gt > REFACTOR_RATIO * gnorm and gt > tol_g:
                     accepted = False  # a kept factor must earn its keep: a fresh one instead
                     break
                 if accepted:
@@ -416,6 +220,17 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
     hist[H_STEPS] += 1
     hist[H_ITERS] += iterations
     return iterations
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _gradient(yf, xf, xhat, f, mass, h, alpha, g):
+    r"""``g`` := :math:`\nabla\Phi` at ``yf`` (spring forces ``f`` there); returns ``(|g|, |f|)``."""
+    gnorm, fnorm = 0.0, 0.0
+    for i in range(yf.shape[0]):
+        g[i] = mass[i] * ((yf[i] - xhat[i]) / (h * h) + alpha * (yf[i] - xf[i]) / h) - f[i]
+        gnorm += g[i] * g[i]
+        fnorm += f[i] * f[i]
+    return math.sqrt(gnorm), math.sqrt(fnorm)
 
 
 @njit(**nk.NJIT_OPTIONS)
@@ -451,16 +266,13 @@ def _refactor(y, kind, tri, k, st, kv, dmat, pos, diag, mdiag, values, first, ro
     """
     hist[H_FACTORS] += 1
     if not cst and kind != nk.KIND_LINEAR:
-        values[:] = 0.0
-        for i in range(mdiag.shape[0]):
-            values[diag[i]] += mdiag[i]
-        add_spring_tangent(y, tri, k, st, kind, pos, values)
+        nt.assemble(y, tri, k, st, kind, kv, dmat, pos, diag, mdiag, values, False)
         row, negatives = envelope_factor(values, first, rowptr)
         if row < 0:
             hist[H_DT], hist[H_INDEF] = h, 1.0 if negatives > 0 else 0.0
             return True
     hist[H_CST] += 1
-    assemble(y, tri, kv, dmat, pos, diag, mdiag, values)
+    nt.assemble(y, tri, k, st, kind, kv, dmat, pos, diag, mdiag, values, True)
     row, negatives = envelope_factor(values, first, rowptr)
     if row >= 0:
         hist[H_FACTOR_FAILS] += 1
@@ -471,10 +283,11 @@ def _refactor(y, kind, tri, k, st, kv, dmat, pos, diag, mdiag, values, first, ro
 
 
 #: Counters of a step's history: steps, Newton iterations, factorisations (those that fell back to the CST
-#: tangent, those that failed), line searches that found no decrease, slaves left unconverged.
+#: tangent, those that failed), line searches that found no decrease, slaves left unconverged (in any
+#: evaluation, rejected trials included), steps that started in a state the model cannot evaluate.
 STAT_NAMES = ("steps", "iterations", "factorisations", "cst_factorisations", "failed_factorisations", "stalls",
-              "unconverged_slaves")  # fmt: skip
-_STAT_ROWS = (H_STEPS, H_ITERS, H_FACTORS, H_CST, H_FACTOR_FAILS, H_STALLS, H_SLAVES)
+              "unconverged_slaves", "infeasible_starts")  # fmt: skip
+_STAT_ROWS = (H_STEPS, H_ITERS, H_FACTORS, H_CST, H_FACTOR_FAILS, H_STALLS, H_SLAVES, H_INFEASIBLE)
 
 
 def stats_of(hist: np.ndarray) -> dict[str, int]:
@@ -508,7 +321,7 @@ class NativeImplicitStep:
             raise ValueError(f"masses must be ({n},) and free vertices in [0, {n}), got {masses.shape}")
         if not np.all(masses[free] > 0.0) or not np.all(np.isfinite(masses)):
             raise ValueError("free vertices need positive finite masses")
-        if not (float(alpha) >= 0.0 and float(rtol) >= 0.0 and int(max_newton) >= 1):
+        if not (0.0 <= float(alpha) < math.inf and 0.0 <= float(rtol) < math.inf and int(max_newton) >= 1):
             raise ValueError(f"need alpha >= 0, rtol >= 0, max_newton >= 1; got {alpha}, {rtol}, {max_newton}")
         nk.drop_stale_caches()
         self.native, self.free = native, free
@@ -520,10 +333,8 @@ class NativeImplicitStep:
         self.kv[nk.KV_G : nk.KV_G + 6] = kinematics.grads.reshape(m, 6).T
         self.kv[nk.KV_AT] = kinematics.at
         self.dmat = np.ascontiguousarray(kinematics.D, dtype=np.float64).ravel()
-        self.values = np.zeros(self.envelope.size)
-        self.vecs = np.zeros((VEC_ROWS, len(self.mass)))
-        self.pts = np.zeros((2, n, 3))
-        self.buf = np.zeros(nk.BUF_ROWS * nk.CHUNK)
+        self._work = None  # factor, vectors, positions, kernel scratch: allocated on the first step (the
+        # native callback keeps its own per mjData and uses this object as a template only)
         self.hist = np.zeros(HIST_SIZE)
         self.opts = np.zeros(OPT_SIZE)
         self.opts[[O_RTOL, O_MAX_NEWTON, O_MAX_MOVE, O_ALPHA]] = rtol, max_newton, max_move(native), alpha
@@ -552,13 +363,17 @@ class NativeImplicitStep:
             raise ValueError(f"h must be positive, got {h!r}")
         self.opts[O_DT] = h
         steps, tol, max_iter = self.slave
+        if self._work is None:
+            self._work = (np.zeros(env.size), np.zeros((VEC_ROWS, len(self.mass))), np.zeros((2, nat.n_vertices, 3)),
+                          np.zeros(nk.BUF_ROWS * nk.CHUNK))  # fmt: skip
+        values, vecs, pts, buf = self._work
         self.iterations = step(
             x, v, nat.triangles, nat.constants, nat.bary, nat.st, nat.kind, steps, tol, max_iter, self.kv,
-            self.dmat, self.mass, self.sidx, env.first, env.rowptr, env.perm, env.pos, env.diag, self.values,
-            self.vecs, self.pts, self.buf, self.hist, self.opts,
+            self.dmat, self.mass, self.sidx, env.first, env.rowptr, env.perm, env.pos, env.diag, values, vecs, pts,
+            buf, self.hist, self.opts,
         )  # fmt: skip
         out = np.zeros((nat.n_vertices, 3))
-        out[self.free] = self.vecs[V_FEFF].reshape(-1, 3)
+        out[self.free] = vecs[V_FEFF].reshape(-1, 3)
         return out
 
 

@@ -96,9 +96,10 @@ def unblock_st(st: np.ndarray, m: int) -> np.ndarray:
     return st.reshape(-1, ST_ROWS, CHUNK).transpose(1, 0, 2).reshape(ST_ROWS, -1)[:, :m]
 
 
-#: The native modules in dependency order. numba keys a cached function to its own file only, though its
-#: machine code includes what it calls from the modules before it: :func:`drop_stale_caches`.
-CACHED_MODULES = ("native_kernels", "native_solve", "native_implicit", "native_callback")
+#: The modules of the native code in dependency order (``forces`` for a constant). numba keys a cached function
+#: to its own file only, though its machine code includes what it uses from the modules before it:
+#: :func:`drop_stale_caches`.
+CACHED_MODULES = ("forces", "native_kernels", "native_solve", "native_tangent", "native_implicit", "native_callback")
 
 
 @functools.lru_cache(maxsize=1)
@@ -106,20 +107,18 @@ def drop_stale_caches() -> tuple[str, ...]:
     """Delete the numba cache files of a native module older than the source of a module it calls (once).
 
     Called before the first compilation (never at import); returns the names of the files removed. numba
-    then recompiles them: an edited ``native_kernels.py`` reaches the cached callback too.
+    then recompiles them: an edited ``native_kernels.py`` reaches the cached callback too. Only numba's default
+    cache folder (``__pycache__`` beside the sources) is looked at.
     """
-    from numba.core import config
-
     here = Path(__file__).resolve().parent
-    folders = [here / "__pycache__"] + ([Path(config.CACHE_DIR)] if getattr(config, "CACHE_DIR", "") else [])
+    folder = here / "__pycache__"  # numba's default; a NUMBA_CACHE_DIR of the user's is theirs to clear
     removed, newest = [], 0.0
     for name in CACHED_MODULES:
         newest = max(newest, (here / f"{name}.py").stat().st_mtime)
-        for folder in folders:
-            for f in folder.rglob(f"{name}.*.nb[ic]") if folder.is_dir() else ():
-                if f.stat().st_mtime < newest:
-                    f.unlink(missing_ok=True)
-                    removed.append(f.name)
+        for f in folder.glob(f"{name}.*.nb[ic]") if folder.is_dir() else ():
+            if f.stat().st_mtime < newest:
+                f.unlink(missing_ok=True)
+                removed.append(f.name)
     return tuple(removed)
 
 

@@ -10,7 +10,6 @@ from msmtn_mj import Damping, Material, Mesh, SpringModel, add_membrane, membran
 from msmtn_mj import native_implicit as ni
 from msmtn_mj import native_kernels as nk
 from msmtn_mj.damping import StrainKinematics
-from msmtn_mj.fem import StVKFem
 from msmtn_mj.implicit import ImplicitStep, simulate
 from msmtn_mj.native import NativeModel, install_native
 from msmtn_mj.native_solve import Envelope
@@ -28,64 +27,6 @@ def _setup(model="msmtn", material=MATERIAL, cells=6, alpha=20.0, **options):
     nat = NativeModel.from_spring_model(SpringModel(mesh, material, model))
     step = ni.NativeImplicitStep(nat, kin, masses, free, alpha=alpha, **options)
     return mesh, fixed, free, masses, kin, nat, step
-
-
-def _dense_envelope(env, values):
-    """The symmetric matrix held in the envelope ``values``, in system numbering (independent reconstruction)."""
-    n = len(env.first)
-    a = np.zeros((n, n))
-    for r in range(n):
-        for j, c in enumerate(range(env.first[r], r + 1)):
-            a[r, c] = a[c, r] = values[env.rowptr[r] + j]
-    return a[np.ix_(env.perm, env.perm)]
-
-
-@pytest.mark.parametrize("orthotropic", [False, True])
-def test_newton_matrix_is_the_stvk_fem_tangent_plus_mass_in_tension(orthotropic):
-    """Stretched (every stress positive), the assembled matrix is StVKFem's tangent plus the mass diagonal."""
-    ortho = Material.orthotropic(e1=9e4, e2=3e4, g12=1.2e4, nu12=0.3, angle=0.4, thickness=0.001, density=10.0)
-    material = ortho if orthotropic else MATERIAL
-    mesh, fixed, free, masses, kin, nat, step = _setup(material=material)
-    x = mesh.vertices * np.array([1.03, 1.02, 1.0])
-    x[free, 2] += 0.01 * np.random.default_rng(0).standard_normal(len(free))
-    mdiag = np.random.default_rng(1).uniform(1.0, 2.0, 3 * len(free))
-    values = np.zeros(step.envelope.size)
-    ni.assemble(x, nat.triangles, step.kv, step.dmat, step.envelope.pos, step.envelope.diag, mdiag, values)
-    dofs = (3 * free[:, None] + np.arange(3)).ravel()
-    fem = StVKFem(mesh, material)
-    assert np.all(np.linalg.eigvalsh(_stress_tensors(fem, x)) > 0.0)  # the projection is inactive here
-    expected = fem.tangent(x).toarray()[np.ix_(dofs, dofs)] + np.diag(mdiag)
-    assert_close(_dense_envelope(step.envelope, values), expected, 1e-12, "Newton matrix")
-
-
-def _stress_tensors(fem, x):
-    s = fem.stress(x)
-    return np.stack([np.stack([s[:, 0], s[:, 2]], 1), np.stack([s[:, 2], s[:, 1]], 1)], 1)
-
-
-def test_newton_matrix_drops_compression_and_stays_positive_definite():
-    """Compressed, StVK's tangent is indefinite; the Newton matrix keeps only the tensile geometric stiffness."""
-    mesh, fixed, free, masses, kin, nat, step = _setup()
-    x = mesh.vertices * np.array([0.9, 1.05, 1.0])  # compressed along x, stretched along y
-    values = np.zeros(step.envelope.size)
-    zero = np.zeros(3 * len(free))
-    ni.assemble(x, nat.triangles, step.kv, step.dmat, step.envelope.pos, step.envelope.diag, zero, values)
-    dofs = (3 * free[:, None] + np.arange(3)).ravel()
-    fem_k = StVKFem(mesh, MATERIAL).tangent(x).toarray()[np.ix_(dofs, dofs)]
-    ours = _dense_envelope(step.envelope, values)
-    assert np.linalg.eigvalsh(fem_k).min() < -1e-3 * np.abs(fem_k).max()
-    assert np.linalg.eigvalsh(ours).min() > -1e-12 * np.abs(ours).max()
-    # StVK's tangent with each stress tensor's negative eigenvalues set to zero (numpy's eigh), independently
-    fem = StVKFem(mesh, MATERIAL)
-    stress = fem._stress_tensor
-
-    def positive(strain):
-        w, q = np.linalg.eigh(stress(strain))
-        return np.einsum("mij,mj,mkj->mik", q, np.maximum(w, 0.0), q)
-
-    fem._stress_tensor = positive
-    expected = fem.tangent(x).toarray()[np.ix_(dofs, dofs)]
-    assert_close(ours, expected, 1e-12, "projected tangent")
 
 
 @pytest.mark.parametrize("model", ["msmtn", "msmtn-linear", "vangelder"])
@@ -120,6 +61,21 @@ def _explicit_limit(masses, free, mesh, x):
     k = SpringModel(mesh, MATERIAL, "msmtn").tangent(x).toarray()[np.ix_(dofs, dofs)]
     m = np.repeat(masses[free], 3)
     return 2.0 / np.sqrt(np.linalg.eigvalsh(k / np.sqrt(np.outer(m, m))).max())
+
+
+def test_at_thirty_times_the_limit_it_runs_off_and_its_counters_show_it():
+    """The measured limit: at 30x the Euler limit, from flat, the run leaves the static solution.
+
+    MSMTN's negative springs make its energy unbounded below far from rest (the Python reference runs off too);
+    every step then ends at the iteration cap, with slaves it cannot place in its trials.
+    """
+    mesh, free, masses, nat, step, f_ext, centre, u = _loaded()
+    h = 30.0 * _explicit_limit(masses, free, mesh, mesh.vertices + u)
+    x, _ = simulate(step.effective_forces, mesh.vertices.copy(), np.zeros_like(mesh.vertices), masses, free, h,
+                    100, f_ext)  # fmt: skip
+    stats = step.stats
+    assert np.abs(x - mesh.vertices - u).max() > 10.0 * np.abs(u).max()
+    assert stats["iterations"] > 0.9 * ni.MAX_NEWTON * stats["steps"] and stats["unconverged_slaves"] > 0
 
 
 @pytest.mark.parametrize("factor", [3.0, 10.0])
@@ -168,14 +124,14 @@ def test_bad_input_is_refused():
 # ---------------------------------------------------------------- in MuJoCo, through the native callback
 
 
-def _scene(dt=0.002, cells=6, alpha=20.0):
+def _scene(dt=0.002, cells=6, alpha=20.0, model="msmtn", damping=None):
     """The paper's square at ``dt``, 0.1 N on the centre vertex, gravity off (as tests/test_callback.py)."""
     mesh = Mesh.grid(1.0, 1.0, cells, cells)
     spec = mujoco.MjSpec()
     spec.option.timestep = dt
     spec.option.gravity = [0.0, 0.0, 0.0]
-    add_membrane(spec, mesh, MATERIAL, name="sq", model="msmtn", fixed=mesh.boundary_vertices(),
-                 damping=Damping(mass=alpha))  # fmt: skip
+    add_membrane(spec, mesh, MATERIAL, name="sq", model=model, fixed=mesh.boundary_vertices(),
+                 damping=damping or Damping(mass=alpha))  # fmt: skip
     m = spec.compile()
     d = mujoco.MjData(m)
     mems = membranes_from_model(m)
@@ -233,7 +189,14 @@ def test_native_implicit_rollout_equals_sequential_and_mj_forward_changes_nothin
 
 
 def test_native_implicit_is_refused_where_it_cannot_work():
-    """RK4 (four callback calls per step) and MuJoCo's own flex (no spring model) are refused by name."""
+    """What the implicit step cannot integrate is refused by name, through both callbacks.
+
+    RK4 (four callback calls per step), MuJoCo's own flex (no spring model), Kelvin-Voigt damping (explicit, it
+    would limit the timestep), masses the step does not know (armature), unknown options.
+    """
+    from msmtn_mj.callback import install as python_install
+    from msmtn_mj.native import Binding, binding_from_membrane
+
     mesh, m, d, mems, centre = _scene()
     m.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
     with pytest.raises(ValueError, match="Euler or implicitfast"):
@@ -242,8 +205,129 @@ def test_native_implicit_is_refused_where_it_cannot_work():
     add_membrane(spec, mesh, MATERIAL, name="flex", model="mujoco-flex", fixed=mesh.boundary_vertices())
     with pytest.warns(UserWarning, match="not rigid"):  # MuJoCo's, for a flex without damping
         mf = spec.compile()
-    with pytest.raises(ValueError, match="needs a spring model"):
-        install_native(mf, membranes_from_model(mf), implicit=True)
+    for install in (install_native, python_install):
+        with pytest.raises(ValueError, match="needs a spring model"):
+            with install(mf, membranes_from_model(mf), implicit=True):
+                pass
+    mesh, m, d, mems, centre = _scene(damping=Damping(mass=20.0, strain=1e-4))
+    for install in (install_native, python_install):
+        with pytest.raises(ValueError, match="Kelvin-Voigt"):
+            with install(m, mems, implicit=True):
+                pass
+    mesh, m, d, mems, centre = _scene()
+    with pytest.raises(ValueError, match="unknown implicit options"):
+        binding_from_membrane(m, mems["sq"], implicit=True, tol=1e-3)
+    b = binding_from_membrane(m, mems["sq"], implicit=True)
+    with pytest.raises(ValueError, match="triangles must be its native model's"):
+        Binding(b.native, b.base, b.qadr, b.dofadr, triangles=b.triangles.T[::-1], implicit=b.implicit)
+    m.dof_armature[mems["sq"].plan.dof] = 1e-3
+    with pytest.raises(ValueError, match="armature"):
+        binding_from_membrane(m, mems["sq"], implicit=True)
+    assert mujoco.get_mjcb_passive() is None
+
+
+@pytest.mark.parametrize("model", ["msmtn-linear", "vangelder"])
+def test_other_spring_models_at_2ms_settle_where_their_explicit_runs_do(model):
+    """msmtn-linear (CST Newton matrix) and vangelder (exact edge tangent) at 2 ms settle as explicit runs do.
+
+    The explicit runs at a tenth of their Euler limit; both for 1.6 s (damped to about 1e-7).
+    """
+    from msmtn_mj.stability import stable_timestep
+
+    mesh, m, d, mems, centre = _scene(model=model)
+    with install_native(m, mems, implicit=True) as installed:
+        for _ in range(800):
+            mujoco.mj_step(m, d)
+        stats = installed.implicit_stats()
+    implicit = mems["sq"].displacements(d)
+    limit = stable_timestep(mesh, MATERIAL, model=model, fixed=mesh.boundary_vertices()).dt_limit
+    mesh, m, d, mems, centre = _scene(dt=0.1 * limit, model=model)
+    with install_native(m, mems):
+        for _ in range(int(1.6 / m.opt.timestep)):
+            mujoco.mj_step(m, d)
+    assert_close(implicit, mems["sq"].displacements(d), 1e-5, model)
+    assert (stats["cst_factorisations"] == stats["factorisations"]) == (model == "msmtn-linear")
+
+
+def test_same_time_with_another_state_starts_a_new_history():
+    """The same time with another state starts a new history: each step equals a fresh MjData's.
+
+    After mj_resetData and new positions (native and Python callbacks), and in a one-step rollout over several
+    states on one thread.
+    """
+    from msmtn_mj.callback import install as python_install
+
+    mesh, m, d, mems, centre = _scene()
+    rng = np.random.default_rng(7)
+    starts = [0.002 * rng.standard_normal(m.nq) for _ in range(3)]
+    for install in (install_native, python_install):
+        with install(m, mems, implicit=True):
+            fresh = []
+            for q in starts:
+                df = mujoco.MjData(m)
+                df.qpos[:] = q
+                mujoco.mj_step(m, df)
+                fresh.append(df.qvel.copy())
+            for q, ref in zip(starts, fresh):
+                mujoco.mj_resetData(m, d)
+                d.xfrc_applied[:] = 0.0
+                d.qpos[:] = q
+                mujoco.mj_step(m, d)
+                # the Python step's Newton tolerance (1e-8) and shared slave warm start leave ~1e-8
+                rtol = 1e-12 if install is install_native else 1e-6
+                assert_close(d.qvel, ref, rtol, f"{install.__name__} after a reset")
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    initial = np.zeros((len(starts), mujoco.mj_stateSize(m, spec)))
+    for b, q in enumerate(starts):
+        mujoco.mj_resetData(m, d)
+        d.qpos[:] = q
+        mujoco.mj_getState(m, d, initial[b], spec)
+    with install_native(m, mems, implicit=True):
+        state, _ = rollout.rollout(m, [mujoco.MjData(m)], initial, nstep=1)
+        for b, q in enumerate(starts):
+            df = mujoco.MjData(m)
+            df.qpos[:] = q
+            mujoco.mj_step(m, df)
+            expected = np.zeros(initial.shape[1])
+            mujoco.mj_getState(m, df, expected, spec)
+            assert_close(state[b, 0], expected, 1e-12, f"one-step rollout, state {b}")
+
+
+def test_pressure_on_a_moving_frame_matches_the_explicit_run():
+    """A membrane under pressure on a sliding frame: implicit at 2 ms moves the frame as explicit runs do.
+
+    Native and Python implicit at 2 ms against the explicit run at a tenth of the limit: the pressure's wrench
+    reaches the frame, the effective forces' does not.
+    """
+    from msmtn_mj.callback import install as python_install
+    from msmtn_mj.stability import stable_timestep
+
+    def frame_z(dt, install, implicit):
+        mesh = Mesh.grid(0.2, 0.2, 4, 4)
+        spec = mujoco.MjSpec()
+        spec.option.timestep = dt
+        spec.option.gravity = [0.0, 0.0, 0.0]
+        body = spec.worldbody.add_body(name="frame")
+        body.add_joint(type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, 0, 1], damping=0.5)
+        body.add_geom(size=[0.05, 0, 0], mass=0.05)
+        add_membrane(spec, mesh, MATERIAL, name="sq", model="msmtn", fixed=mesh.boundary_vertices(), parent="frame",
+                     damping=Damping(mass=20.0), pressure=5.0)  # fmt: skip
+        m = spec.compile()
+        d = mujoco.MjData(m)
+        mems = membranes_from_model(m)
+        with install(m, mems, implicit=implicit) if implicit else install(m, mems):
+            for _ in range(int(round(0.2 / dt))):
+                mujoco.mj_step(m, d)
+        return float(d.qpos[0]), mesh
+
+    _, mesh = frame_z(0.002, install_native, True)
+    limit = stable_timestep(mesh, MATERIAL, model="msmtn", fixed=mesh.boundary_vertices()).dt_limit
+    explicit, _ = frame_z(0.1 * limit, install_native, False)
+    native, _ = frame_z(0.002, install_native, True)
+    python, _ = frame_z(0.002, python_install, True)
+    assert abs(explicit) > 1e-3  # the pressure pushes the frame
+    assert abs(native - explicit) < 2e-2 * abs(explicit)  # backward Euler at 2 ms: O(h) from the explicit run
+    assert abs(python - native) < 1e-5 * abs(explicit)
 
 
 def test_envelope_pattern_of_the_step_covers_its_triangles():

@@ -1,0 +1,217 @@
+r"""Native (numba) Newton matrices of the implicit step: tangents assembled into an envelope.
+
+:func:`add_spring_tangent` is the spring model's exact tangent (edge springs; ``msmtn``'s slaves condensed
+by the Schur complement of their in-plane coordinates), as :meth:`msmtn_mj.forces.SpringModel.tangent`;
+:func:`add_cst_tangent` the Saint Venant–Kirchhoff CST tangent of :class:`msmtn_mj.fem.StVKFem` with the
+compressive part of each element's stress dropped from its geometric term (positive semidefinite at any
+state); :func:`assemble` puts either, plus a mass diagonal, into the envelope of
+:class:`msmtn_mj.native_solve.Envelope` through its ``pos`` map. Scalar loops over triangles, one 9x9 element
+matrix at a time.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from msmtn_mj import native_kernels as nk
+
+
+@njit(**nk.NJIT_OPTIONS)
+def add_cst_tangent(x, tri, kv, dmat, pos, values):
+    r"""Add every triangle's CST tangent, compressive geometric stress dropped, into ``values`` through ``pos``.
+
+    .. math:: K_{ab} = A t\,\big(B_a^T D B_b + (g_a^T S_+ g_b)\, I_3\big),
+
+    with :math:`B_a` the strain-displacement matrix of the current :math:`F = \sum_a x_a g_a^T` and
+    :math:`S_+` the positive part of the second Piola–Kirchhoff stress :math:`S = D E` (eigenvalues clamped
+    at zero).
+
+    Args:
+        x: ``(n, 3) float`` positions.
+        tri: ``(3, m) int32`` corners.
+        kv: ``(native_kernels.KV_ROWS, m) float`` rest shape gradients and ``A t``.
+        dmat: ``(9,) float`` plane-stress matrix, row-major (Voigt, engineering shear).
+        pos: ``(m, 9, 9) int64`` index in ``values`` of each element entry, ``< 0``: not stored.
+        values: ``(size,) float`` accumulator.
+    """
+    g = np.empty((3, 2))
+    f = np.empty((3, 2))
+    b = np.empty((3, 3, 3))  # corner, strain row, displacement component
+    db = np.empty((3, 3, 3))  # D B of each corner
+    for e in range(tri.shape[1]):
+        at = kv[nk.KV_AT, e]
+        for a in range(3):
+            g[a, 0], g[a, 1] = kv[nk.KV_G + 2 * a, e], kv[nk.KV_G + 2 * a + 1, e]
+        for c in range(3):
+            f[c, 0] = x[tri[0, e], c] * g[0, 0] + x[tri[1, e], c] * g[1, 0] + x[tri[2, e], c] * g[2, 0]
+            f[c, 1] = x[tri[0, e], c] * g[0, 1] + x[tri[1, e], c] * g[1, 1] + x[tri[2, e], c] * g[2, 1]
+        e0 = 0.5 * (f[0, 0] ** 2 + f[1, 0] ** 2 + f[2, 0] ** 2 - 1.0)
+        e1 = 0.5 * (f[0, 1] ** 2 + f[1, 1] ** 2 + f[2, 1] ** 2 - 1.0)
+        e2 = f[0, 0] * f[0, 1] + f[1, 0] * f[1, 1] + f[2, 0] * f[2, 1]
+        s0 = dmat[0] * e0 + dmat[1] * e1 + dmat[2] * e2
+        s1 = dmat[3] * e0 + dmat[4] * e1 + dmat[5] * e2
+        s2 = dmat[6] * e0 + dmat[7] * e1 + dmat[8] * e2
+        s0, s1, s2 = _positive_part(s0, s1, s2)
+        for a in range(3):
+            for c in range(3):
+                b[a, 0, c] = g[a, 0] * f[c, 0]
+                b[a, 1, c] = g[a, 1] * f[c, 1]
+                b[a, 2, c] = g[a, 1] * f[c, 0] + g[a, 0] * f[c, 1]
+            for r in range(3):
+                for c in range(3):
+                    db[a, r, c] = dmat[3 * r] * b[a, 0, c] + dmat[3 * r + 1] * b[a, 1, c] + dmat[3 * r + 2] * b[a, 2, c]
+        for a in range(3):
+            for bb in range(3):
+                geo = g[a, 0] * (s0 * g[bb, 0] + s2 * g[bb, 1]) + g[a, 1] * (s2 * g[bb, 0] + s1 * g[bb, 1])
+                for c in range(3):
+                    for d in range(3):
+                        p = pos[e, 3 * a + c, 3 * bb + d]
+                        if p >= 0:
+                            kab = b[a, 0, c] * db[bb, 0, d] + b[a, 1, c] * db[bb, 1, d] + b[a, 2, c] * db[bb, 2, d]
+                            values[p] += at * (kab + (geo if c == d else 0.0))
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _spring_hessian(kk, v, rest, out):
+    """``out (3, 3)`` := ``kk`` times the Hessian of ``(|v| - rest)^2 / 2`` (:func:`msmtn_mj.forces.spring_hessian`)."""
+    length = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    ratio = rest / length
+    for i in range(3):
+        for j in range(3):
+            nn = v[i] * v[j] / (length * length)
+            out[i, j] = kk * (nn + (1.0 - ratio) * ((1.0 if i == j else 0.0) - nn))
+
+
+@njit(**nk.NJIT_OPTIONS)
+def add_spring_tangent(x, tri, k, st, kind, pos, values):
+    r"""Add the spring model's exact tangent (edge springs; ``msmtn``'s condensed slaves) through ``pos``.
+
+    As :meth:`msmtn_mj.forces.SpringModel.tangent`: a slave at barycentric :math:`\lambda` with springs to the
+    corners contributes :math:`H_{xx} - H_{x\lambda} H_{\lambda\lambda}^{-1} H_{\lambda x}`, the Schur complement
+    of its in-plane coordinates, with the slaves where ``st`` has them (the last force evaluation).
+    ``KIND_LINEAR`` is not covered (the caller uses the CST tangent for it).
+    """
+    hb = np.empty((3, 3, 3))
+    ke = np.empty((9, 9))
+    hxl = np.empty((9, 2))
+    xc = np.empty((3, 3))  # corner a, component
+    tm = np.empty((3, 2))  # T = [x_1 - x_0, x_2 - x_0]
+    v = np.empty(3)
+    q = np.empty(3)
+    cm = np.empty((3, 3))  # lambda_corner - delta(corner, b)
+    for e in range(tri.shape[1]):
+        ke[:, :] = 0.0
+        for a in range(3):
+            for c in range(3):
+                xc[a, c] = x[tri[a, e], c]
+        for c in range(3):
+            tm[c, 0], tm[c, 1] = xc[1, c] - xc[0, c], xc[2, c] - xc[0, c]
+        for a in range(3):  # edge springs ij, jk, ki
+            b = (a + 1) % 3
+            for c in range(3):
+                v[c] = xc[b, c] - xc[a, c]
+            _spring_hessian(k[nk.ROW_EDGE_K + a, e], v, k[nk.ROW_EDGE_L + a, e], hb[0])
+            for i in range(3):
+                for j in range(3):
+                    ke[3 * a + i, 3 * a + j] += hb[0, i, j]
+                    ke[3 * b + i, 3 * b + j] += hb[0, i, j]
+                    ke[3 * a + i, 3 * b + j] -= hb[0, i, j]
+                    ke[3 * b + i, 3 * a + j] -= hb[0, i, j]
+        if kind == nk.KIND_EXACT:
+            lo = (e // nk.CHUNK) * nk.CHUNK
+            for sl in range(3):
+                kc = k[nk.ROW_KC + sl, e]
+                if kc == 0.0:
+                    continue
+                s = st[nk.ST_ROWS * lo + (2 * sl) * nk.CHUNK + e - lo]
+                t = st[nk.ST_ROWS * lo + (2 * sl + 1) * nk.CHUNK + e - lo]
+                for a in range(3):
+                    lam = 1.0 - s - t if a == 0 else (s if a == 1 else t)
+                    for b in range(3):
+                        cm[a, b] = lam - (1.0 if a == b else 0.0)
+                q[:] = 0.0
+                for b in range(3):  # spring from corner b to the slave y = sum_a lambda_a x_a
+                    for c in range(3):
+                        v[c] = cm[0, b] * xc[0, c] + cm[1, b] * xc[1, c] + cm[2, b] * xc[2, c]  # y - x_b
+                    rest = k[nk.ROW_SLAVE_L + 3 * sl + b, e]
+                    _spring_hessian(kc, v, rest, hb[b])
+                    length = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+                    for c in range(3):
+                        q[c] += kc * (length - rest) * v[c] / length
+                _add_slave(cm, hb, q, tm, hxl, ke)
+        for r in range(9):
+            for c in range(9):
+                p = pos[e, r, c]
+                if p >= 0:
+                    values[p] += ke[r, c]
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _add_slave(cm, hb, q, tm, hxl, ke):
+    """Add one slave's condensed 9x9 tangent to ``ke``.
+
+    ``hb (3, 3, 3)`` the springs' Hessians, ``q = dE/dy``, ``cm (3, 3)`` the corner weights of each spring,
+    ``tm (3, 2)`` the edge vectors (``y = x_0 + T (s, t)``).
+    """
+    hxl[:, :] = 0.0
+    hll00 = hll01 = hll11 = 0.0
+    for b in range(3):
+        for c in range(3):
+            for d in range(3):
+                w = cm[c, b] * cm[d, b]
+                for i in range(3):
+                    for j in range(3):
+                        ke[3 * c + i, 3 * d + j] += w * hb[b, i, j]
+        for i in range(3):
+            h0 = hb[b, i, 0] * tm[0, 0] + hb[b, i, 1] * tm[1, 0] + hb[b, i, 2] * tm[2, 0]  # (H_b T)[i, :]
+            h1 = hb[b, i, 0] * tm[0, 1] + hb[b, i, 1] * tm[1, 1] + hb[b, i, 2] * tm[2, 1]
+            for c in range(3):
+                hxl[3 * c + i, 0] += cm[c, b] * h0
+                hxl[3 * c + i, 1] += cm[c, b] * h1
+            hll00 += tm[i, 0] * h0
+            hll01 += tm[i, 0] * h1
+            hll11 += tm[i, 1] * h1
+    for i in range(3):  # the slave's position depends on (s, t) through T: d^2 E / dx d(s, t) gets q
+        hxl[3 + i, 0] += q[i]
+        hxl[i, 0] -= q[i]
+        hxl[6 + i, 1] += q[i]
+        hxl[i, 1] -= q[i]
+    det = hll00 * hll11 - hll01 * hll01
+    i00, i01, i11 = hll11 / det, -hll01 / det, hll00 / det
+    for r in range(9):
+        a0 = i00 * hxl[r, 0] + i01 * hxl[r, 1]
+        a1 = i01 * hxl[r, 0] + i11 * hxl[r, 1]
+        for c in range(9):
+            ke[r, c] -= a0 * hxl[c, 0] + a1 * hxl[c, 1]
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _positive_part(s0, s1, s2):
+    """The symmetric 2x2 stress ``[[s0, s2], [s2, s1]]`` with its negative eigenvalues set to zero."""
+    mean = 0.5 * (s0 + s1)
+    rad = math.sqrt(0.25 * (s0 - s1) ** 2 + s2 * s2)
+    hi, lo = mean + rad, mean - rad
+    if lo >= 0.0:
+        return s0, s1, s2
+    if hi <= 0.0:
+        return 0.0, 0.0, 0.0
+    w = hi / (hi - lo)  # hi times the projector (S - lo I) / (hi - lo) onto hi's eigenvector
+    return w * (s0 - lo), w * (s1 - lo), w * s2
+
+
+@njit(**nk.NJIT_OPTIONS)
+def assemble(x, tri, k, st, kind, kv, dmat, pos, diag, mdiag, values, cst):
+    """``values`` := the envelope of ``diag(mdiag) + K(x)`` (``diag``: index of each dof's diagonal).
+
+    ``K`` is the CST tangent if ``cst`` (``kv``, ``dmat``), else the spring model's (``k``, ``st``, ``kind``).
+    """
+    values[:] = 0.0
+    for i in range(mdiag.shape[0]):
+        values[diag[i]] += mdiag[i]
+    if cst:
+        add_cst_tangent(x, tri, kv, dmat, pos, values)
+    else:
+        add_spring_tangent(x, tri, k, st, kind, pos, values)
