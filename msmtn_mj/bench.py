@@ -16,6 +16,9 @@ For each case and variant of :mod:`msmtn_mj.bench_cases`:
   (and min, max) of :attr:`Settings.repeats` batches, every variant of the case timed in each round.
 - ``cost_per_simulated_s``: ``us_per_step * 1e-6 / dt``, ``dt`` the stable limit (or 2 ms), i.e. seconds of
   wall time per simulated second.
+- ``settle_cost_per_simulated_s``: wall time per simulated second of the whole steady-state run, from flat to
+  rest (one run, not interleaved): an implicit step's cost varies along it, from the drop's large first
+  corrections to a steady state that costs two force evaluations.
 """
 
 from __future__ import annotations
@@ -184,8 +187,8 @@ def settle(sc: bc.Scene, dt: float, settings: Settings) -> Settled:
     mujoco.mj_getState(m, d, snapshot, spec)
     chunk, warm = max(_CHUNK_STEPS, math.ceil(CHUNK_TIME / dt)), max(1, round(WARM_TIME / dt))
     prev, steps, calm, converged = sc.displacements(), 0, 0, False
-    t0 = time.perf_counter()
     with sc.forces(), _QuietMujoco(), np.errstate(all="ignore"):
+        t0 = time.perf_counter()  # the install (a first compile) is not the run's
         while steps * dt < settings.max_time and not converged:
             for _ in range(chunk):
                 mujoco.mj_step(m, d)
@@ -260,7 +263,8 @@ def case_records(case: bc.Case, variants=bc.VARIANTS, settings: Settings = Setti
                 continue
             s = settle(sc, dt, settings)
             rel, centre = _errors(s.u, ref, case.centre)
-            rec |= {"rel_error": rel, "centre_error": centre, "settle_steps": s.steps, "settled": s.converged}
+            rec |= {"rel_error": rel, "centre_error": centre, "settle_steps": s.steps, "settled": s.converged,
+                    "settle_cost_per_simulated_s": s.wall_per_step / dt}  # fmt: skip
             runs.append((sc, rec, s))
         log(f"{case.name}: {v.label}: stable_dt {lo:.4g} s (2/omega estimate {est:.4g}), "
             f"{time.perf_counter() - t1:.1f} s")
@@ -300,7 +304,8 @@ def trade_records(cases=None, variants=bc.VARIANTS, settings: Settings = Setting
 
 #: Columns of the printed tables.
 TRADE_COLUMNS = ["case", "model", "integrator", "dt_choice", "dt", "stable_dt", "rel_error", "centre_error",
-                 "us_per_step", "us_per_step_min", "us_per_step_max", "cost_per_simulated_s", "note"]  # fmt: skip
+                 "us_per_step", "us_per_step_min", "us_per_step_max", "cost_per_simulated_s",
+                 "settle_cost_per_simulated_s", "note"]  # fmt: skip
 SCALE_COLUMNS = ["triangles", "us_per_step", "us_per_step_bare", "ns_per_triangle", "ns_per_triangle_membrane",
                  "kernel_ns_per_triangle", "model_mb", "data_mb", "arena_peak_mb", "native_mb", "python_peak_mb",
                  "build_s", "rollout_steps_per_s_1", "rollout_steps_per_s_2", "rollout_ratio_2_vs_1",
