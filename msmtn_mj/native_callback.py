@@ -17,10 +17,13 @@ to it through MuJoCo's ``mj_applyFT``, as the Python callback does. The pressure
 the callback reads on every call (:meth:`NativeForces.set_pressure`, or the handle's ``pressure`` setter,
 see :data:`PRESSURE_CELLS`). ``"mujoco-flex"`` membranes get these terms only (kind ``KIND_NONE``).
 
-**Offsets.** The pointer fields of ``mjData`` move between MuJoCo versions. :func:`mjdata_offsets` finds
-``qpos``, ``qfrc_passive`` and ``time`` at run time by matching ``d.qpos.ctypes.data`` (and friends) and a
-probe value of ``d.time`` against the words of the struct at ``d._address``, on two MjData of different
-models, and keeps only offsets that agree.
+**Offsets.** The pointer fields of ``mjData`` move between MuJoCo versions. :mod:`msmtn_mj.native_abi` finds
+``qpos``, ``qfrc_passive``, ``time`` (and, for implicit membranes, ``m.opt.timestep``) at run time by matching
+``d.qpos.ctypes.data`` (and friends) and probe values against the words of the structs, on two models, and
+keeps only offsets that agree.
+
+**Implicit membranes** (:mod:`msmtn_mj.native_implicit`) keep their history, factor and scratch in the same
+slots; the integrator is checked when the context is installed.
 
 **Threads.** Warm starts and scratch live in per-``mjData`` slots: a table of ``max_data`` keys (the
 ``mjData*``) claimed with an atomic compare-and-swap, each slot's block allocated once with ``calloc``
@@ -46,9 +49,6 @@ from __future__ import annotations
 
 import ctypes
 import functools
-import glob
-import os
-import sys
 import time
 
 import llvmlite.binding as llb
@@ -60,6 +60,7 @@ from numba.extending import intrinsic
 
 from msmtn_mj import native_implicit as ni
 from msmtn_mj import native_kernels as nk
+from msmtn_mj.native_abi import _libc_calloc, free_blocks, mjdata_offsets, mjmodel_timestep_offset, mujoco_function
 
 # Registry of installed contexts (int64 words): count, previous callback, context addresses.
 REG_N, REG_PREV, REG_CTX, REG_SIZE = 0, 1, 2, 66
@@ -450,124 +451,7 @@ def make_callback():
     return callback
 
 
-#: The mjData arrays the callback reads or writes (their pointers' offsets, see :func:`mjdata_offsets`).
-_POINTER_FIELDS = ("qpos", "qvel", "qfrc_passive", "xpos", "xmat")
-#: The field declared right after each that shares its address with another pointer: ``qpos`` with the
-#: buffer's, ``xpos`` with empty arrays before it (``plugin``, ...). Its offset is 8 bytes before the next's.
-_NEXT_FIELD = {"qpos": "qvel", "xpos": "xquat", "xmat": "xipos"}
-
-
-def _struct_words(d: mujoco.MjData, wanted) -> np.ndarray:
-    """Words of ``*d`` from its start up to the last one equal to a value in ``wanted`` (read in pages)."""
-    wanted = set(int(w) for w in wanted)
-    pages, found, page = [], set(), 4096
-    while found != wanted:
-        if len(pages) * page > 16 * 2**20:
-            raise RuntimeError(f"mjData fields not found in the first 16 MiB of the struct: {wanted - found}")
-        words = np.frombuffer(ctypes.string_at(d._address + len(pages) * page, page), dtype=np.int64)
-        pages.append(words)
-        found |= wanted & set(words.tolist())
-    return np.concatenate(pages)
-
-
-def _offsets_of(d: mujoco.MjData) -> dict[str, set[int]]:
-    probe = np.float64(0.1234567890123456789 + d.model.nq).view(np.int64)  # stored at d.time
-    d.time = float(probe.view(np.float64))
-    addr = {f: getattr(d, f).ctypes.data for f in set(_POINTER_FIELDS) | set(_NEXT_FIELD.values())}
-    words = _struct_words(d, list(addr.values()) + [int(probe)])
-    hits = {f: set((8 * np.flatnonzero(words == a)).tolist()) for f, a in addr.items()}
-    for f, following in _NEXT_FIELD.items():
-        hits[f] = {o for o in hits[f] if o + 8 in hits[following]}
-    hits["time"] = set((8 * np.flatnonzero(words == probe)).tolist())
-    d.time = 0.0
-    return hits
-
-
 _IMPLICIT_INTEGRATORS = (mujoco.mjtIntegrator.mjINT_EULER, mujoco.mjtIntegrator.mjINT_IMPLICITFAST)
-
-
-@functools.lru_cache(maxsize=1)
-def mjmodel_timestep_offset() -> int:
-    """Byte offset of ``opt.timestep`` in ``mjModel``, found at run time by a probe value on two models.
-
-    Raises:
-        RuntimeError: when it is not found at one unambiguous offset.
-    """
-    hits = []
-    for nq in (2, 5):
-        joints = "".join(f'<joint type="slide" axis="{1 + j} 0 0"/>' for j in range(nq))
-        xml = f'<mujoco><worldbody><body>{joints}<geom size=".1"/></body></worldbody></mujoco>'
-        m = mujoco.MjModel.from_xml_string(xml)
-        m.opt.timestep = 0.0123456789012345 + nq
-        words = np.frombuffer(ctypes.string_at(m._address, 4096), dtype=np.float64)
-        hits.append(set((8 * np.flatnonzero(words == m.opt.timestep)).tolist()))
-    common = hits[0] & hits[1]
-    if len(common) != 1:
-        raise RuntimeError(f"mjModel.opt.timestep: no unique offset (candidates {sorted(common)}); unknown layout")
-    return common.pop()
-
-
-@functools.lru_cache(maxsize=1)
-def mjdata_offsets() -> dict[str, int]:
-    """Byte offsets of the pointers :data:`_POINTER_FIELDS` and of ``time`` in ``mjData``, found at run time.
-
-    Raises:
-        RuntimeError: when a field is not found at one unambiguous offset.
-    """
-    datas = []
-    for nq in (2, 5):  # two models of different sizes: their buffers differ, the struct layout does not
-        joints = "".join(f'<joint type="slide" axis="{1 + j} 0 0"/>' for j in range(nq))
-        xml = f'<mujoco><worldbody><body>{joints}<geom size=".1"/></body></worldbody></mujoco>'
-        datas.append(mujoco.MjData(mujoco.MjModel.from_xml_string(xml)))
-    hits = [_offsets_of(d) for d in datas]
-    out = {}
-    for f in _POINTER_FIELDS + ("time",):
-        common = hits[0][f] & hits[1][f]
-        if len(common) != 1:
-            raise RuntimeError(f"mjData.{f}: no unique offset (candidates {sorted(common)}); unknown mjData layout")
-        out[f] = common.pop()
-    return out
-
-
-@functools.lru_cache(maxsize=None)
-def mujoco_function(name: str) -> int:
-    """Address of the MuJoCo C function ``name``, from the library the ``mujoco`` package loaded.
-
-    Raises:
-        RuntimeError: when the library is not found next to the package.
-    """
-    folder = os.path.dirname(mujoco.__file__)
-    paths = sorted(
-        glob.glob(os.path.join(folder, "libmujoco.so*")) + glob.glob(os.path.join(folder, "libmujoco*.dylib"))
-        + glob.glob(os.path.join(folder, "mujoco.dll"))
-    )  # fmt: skip
-    if not paths:
-        raise RuntimeError(f"the MuJoCo library is not in {folder}: cannot call {name} natively")
-    return ctypes.cast(getattr(ctypes.CDLL(paths[0]), name), ctypes.c_void_p).value
-
-
-def _libc_calloc() -> int:
-    """Address of the C runtime's ``calloc``; and the library for ``free``."""
-    return ctypes.cast(_libc().calloc, ctypes.c_void_p).value
-
-
-@functools.lru_cache(maxsize=1)
-def _libc():
-    if sys.platform == "win32":
-        lib = ctypes.cdll.msvcrt
-    else:
-        lib = ctypes.CDLL(None)
-    lib.calloc.restype = ctypes.c_void_p
-    lib.calloc.argtypes = [ctypes.c_size_t, ctypes.c_size_t]
-    lib.free.argtypes = [ctypes.c_void_p]
-    return lib
-
-
-def free_blocks(addresses) -> None:
-    """``free`` the slot blocks the callback allocated."""
-    for a in addresses:
-        if a:
-            _libc().free(ctypes.c_void_p(int(a)))
 
 
 #: Relative slave residual above which the callback re-solves a slave after its Newton steps. One step from
@@ -1015,7 +899,8 @@ def set_pressure(forces: NativeForces, name: str, pressure: float) -> None:
     forces.set_pressure(name, pressure)
 
 
-def install_native(model: mujoco.MjModel, membranes, *, implicit: bool = False, **options) -> NativeForces:
+def install_native(model: mujoco.MjModel, membranes, *, implicit: bool = False, implicit_options=None,
+                   **options) -> NativeForces:  # fmt: skip
     """The :class:`NativeForces` context adding the membranes' forces natively while it is entered.
 
     Args:
@@ -1025,13 +910,16 @@ def install_native(model: mujoco.MjModel, membranes, *, implicit: bool = False, 
             membranes get their pressure and explicit damping; MuJoCo computes their elasticity.
         implicit: backward Euler of the spring models' elastic forces and mass damping
             (:mod:`msmtn_mj.native_implicit`), so stiff membranes run at large timesteps; Euler or implicitfast
-            only. Other forces (pressure, Kelvin–Voigt damping, gravity, contact) stay explicit.
+            only. Other forces (pressure, gravity, contact) stay explicit; Kelvin–Voigt damping is refused.
+        implicit_options: ``{"alpha": ..., "rtol": ..., "max_newton": ...}`` of
+            :class:`~msmtn_mj.native_implicit.NativeImplicitStep` (``alpha`` defaults to the membrane's mass damping).
         **options: ``steps``, ``tol``, ``max_iter``, ``max_data`` of :class:`NativeForces`.
     """
     if isinstance(membranes, dict):
         membranes = list(membranes.values())
     elif not isinstance(membranes, (list, tuple)):
         membranes = [membranes]
-    bindings = [m if isinstance(m, Binding) else binding_from_membrane(model, m, implicit=implicit)
+    extra = dict(implicit_options or {}) if implicit else {}
+    bindings = [m if isinstance(m, Binding) else binding_from_membrane(model, m, implicit=implicit, **extra)
                 for m in membranes]  # fmt: skip
     return NativeForces(model, bindings, **options)

@@ -217,6 +217,8 @@ def test_native_implicit_is_refused_where_it_cannot_work():
     mesh, m, d, mems, centre = _scene()
     with pytest.raises(ValueError, match="unknown implicit options"):
         binding_from_membrane(m, mems["sq"], implicit=True, tol=1e-3)
+    with pytest.raises(ValueError, match="max_newton"):
+        install_native(m, mems, implicit=True, implicit_options={"max_newton": 0})
     b = binding_from_membrane(m, mems["sq"], implicit=True)
     with pytest.raises(ValueError, match="triangles must be its native model's"):
         Binding(b.native, b.base, b.qadr, b.dofadr, triangles=b.triangles.T[::-1], implicit=b.implicit)
