@@ -16,9 +16,9 @@ For each case and variant of :mod:`msmtn_mj.bench_cases`:
   (and min, max) of :attr:`Settings.repeats` batches, every variant of the case timed in each round.
 - ``cost_per_simulated_s``: ``us_per_step * 1e-6 / dt``, ``dt`` the stable limit (or 2 ms), i.e. seconds of
   wall time per simulated second.
-- ``settle_cost_per_simulated_s``: wall time per simulated second of the whole steady-state run, from flat to
-  rest (one run, not interleaved): an implicit step's cost varies along it, from the drop's large first
-  corrections to a steady state that costs two force evaluations.
+- ``settle_cost_per_simulated_s``: the same from the wall time per step of the whole steady-state run, from
+  flat to rest (one run, not interleaved), over the same ``dt``: an implicit step's cost varies along the run,
+  from the drop's large first corrections to a steady state that costs two force evaluations.
 """
 
 from __future__ import annotations
@@ -263,8 +263,7 @@ def case_records(case: bc.Case, variants=bc.VARIANTS, settings: Settings = Setti
                 continue
             s = settle(sc, dt, settings)
             rel, centre = _errors(s.u, ref, case.centre)
-            rec |= {"rel_error": rel, "centre_error": centre, "settle_steps": s.steps, "settled": s.converged,
-                    "settle_cost_per_simulated_s": s.wall_per_step / dt}  # fmt: skip
+            rec |= {"rel_error": rel, "centre_error": centre, "settle_steps": s.steps, "settled": s.converged}
             runs.append((sc, rec, s))
         log(f"{case.name}: {v.label}: stable_dt {lo:.4g} s (2/omega estimate {est:.4g}), "
             f"{time.perf_counter() - t1:.1f} s")
@@ -280,10 +279,12 @@ def case_records(case: bc.Case, variants=bc.VARIANTS, settings: Settings = Setti
         us = float(np.median(ts))
         per_s = rec["stable_dt"] if rec["dt_choice"] == "stable" else rec["dt"]
         rec |= {"us_per_step": us, "us_per_step_min": min(ts), "us_per_step_max": max(ts), "repeats": len(ts),
-                "steps_per_batch": calls, "cost_per_simulated_s": us * 1e-6 / per_s}  # fmt: skip
+                "steps_per_batch": calls, "cost_per_simulated_s": us * 1e-6 / per_s,
+                "settle_cost_per_simulated_s": s.wall_per_step / per_s}  # fmt: skip
         if sc.variant.implicit:
             rec["newton_iterations_per_step"] = float(np.mean([i["iterations"] for i in its]))
             rec["factorisations_per_step"] = float(np.mean([i["factorisations"] for i in its]))
+            rec["factor_mb"] = sc.binding.implicit.envelope.nbytes / 2**20  # the envelope factor, per mjData
     out = []
     for sc, rec, s in runs:
         for key in ("us_per_step", "rel_error", "cost_per_simulated_s"):

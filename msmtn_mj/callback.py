@@ -448,6 +448,13 @@ class MembraneForces:
                 if mem.native:
                     raise ValueError(f"membrane {mem.name!r}: the implicit option needs a spring model, not "
                                      f"{mem.record.model!r} (MuJoCo's flex stays explicit)")  # fmt: skip
+                plan = mem.plan
+                mj_mass = self.model.body_mass[plan.body][:, None] + self.model.dof_armature[plan.dof]
+                if not np.allclose(mj_mass, plan.mass[:, None], rtol=1e-12, atol=0.0):
+                    raise ValueError(
+                        f"membrane {mem.name!r}: its vertex bodies' masses in the model (body mass + armature) are "
+                        "not the membrane's lumped masses; the implicit step needs them equal"
+                    )
                 if mem.damping.strain > 0.0:
                     raise ValueError(
                         f"membrane {mem.name!r}: Kelvin-Voigt damping (strain={mem.damping.strain:g}) stays "

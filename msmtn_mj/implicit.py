@@ -100,15 +100,19 @@ class ImplicitStep:
             external: ``(n, 3) float`` the other forces the host will add this step, where known (gravity,
                 applied forces); ``None`` estimates them from the previous step (lagged).
             time: the host's simulated time; a second call at the same time and state (``mj_forward``
-                between steps) returns the same forces and leaves the history alone; the same time with another
-                state (a reset to new positions) starts a new history.
+                between steps) returns the same forces and leaves the history alone. The history goes on only
+                at the previous call's time plus ``h`` (as ``mj_step`` advances it); any other time, or another
+                state at the same time (a reset, new positions), starts a new one.
         """
         x = np.asarray(x, dtype=np.float64)
         v = np.asarray(v, dtype=np.float64)
-        if time is not None and time == self._last_time:
-            if np.array_equal(x, self._last_state[0]) and np.array_equal(v, self._last_state[1]):
-                return self._last_out.copy()
-            self.reset()
+        if time is not None and self._last_time is not None:
+            if time == self._last_time:
+                if np.array_equal(x, self._last_state[0]) and np.array_equal(v, self._last_state[1]):
+                    return self._last_out.copy()
+                self.reset()
+            elif time != self._last_time + h:
+                self.reset()
         x_free = x.ravel()[self.dofs]
         v_free = np.asarray(v, dtype=np.float64).ravel()[self.dofs]
         if external is not None:
@@ -143,7 +147,7 @@ class ImplicitStep:
                 trial[self.dofs] += alpha * step
                 trial = trial.reshape(x.shape)
                 phi_try = self._potential(trial, x_free, xhat, h)
-                if phi_try <= phi + 1e-4 * alpha * float(step @ grad):
+                if phi_try < np.inf and phi_try <= phi + 1e-4 * alpha * float(step @ grad):
                     break
                 alpha *= 0.5
             else:

@@ -285,8 +285,9 @@ def _implicit(ctx, ctxf, mem, mptr, dptr, x, v, tri, k, bary, st, block):
     """Add one membrane's backward-Euler effective forces (:func:`msmtn_mj.native_implicit.step`).
 
     A second call at the same ``d.time`` and state (``mj_forward`` before ``mj_step``) adds the same forces
-    again and leaves the history alone; the same time with another state (a reset to new positions, the
-    next initial state of a one-step rollout) restarts the history.
+    again and leaves the history alone. The history goes on only at the next step's time (``d.time`` plus
+    the timestep, as ``mj_step`` adds it); any other time, or another state at the same time (a reset to new
+    positions, the next initial state of a rollout), restarts it.
     """
     qvel = carray(_ptr_f64(_word(dptr + ctx[CTX_QVEL])), (ctx[CTX_NV],))
     qfrc = carray(_ptr_f64(_word(dptr + ctx[CTX_QFRC])), (ctx[CTX_NV],))
@@ -313,8 +314,8 @@ def _implicit(ctx, ctxf, mem, mptr, dptr, x, v, tri, k, bary, st, block):
             if same and s >= 0 and (vecs[ni.V_X, s + c] != x[i, c] or vecs[ni.V_VEL, s + c] != v[i, c]):
                 same = False
     if not same:
-        if hist[ni.H_OUT] != 0.0 and time == hist[ni.H_TIME]:  # same time, another state: a new history
-            hist[ni.H_HAVE] = hist[ni.H_DT] = 0.0
+        if hist[ni.H_OUT] != 0.0 and time != hist[ni.H_TIME] + h:  # not the next step (mj_step adds h exactly):
+            hist[ni.H_HAVE] = hist[ni.H_DT] = 0.0  # a reset, a jump in time, another state at the same time
         template = carray(_ptr_f64(imp[IMP_OPTS]), (ni.OPT_SIZE,))
         for j in range(ni.OPT_SIZE):
             opts[j] = template[j]

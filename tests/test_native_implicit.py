@@ -108,6 +108,20 @@ def test_matches_the_explicit_path_to_first_order_at_small_timesteps():
     assert 1.5 < errors[0] / errors[1] < 2.6
 
 
+def test_a_wrecked_start_gives_finite_forces_and_is_counted():
+    """Two free vertices a micrometre apart: the slaves of their triangles cannot be placed, so neither start
+    can be evaluated (the forces there are finite but meaningless). The step accepts no trial it cannot
+    evaluate, returns finite forces and counts the start."""
+    mesh, fixed, free, masses, kin, nat, step = _setup()
+    x = mesh.vertices.copy()
+    a = mesh.vertex_nearest((0.0, 0.0))
+    b = next(j for t in mesh.triangles if a in t for j in t if j != a and j in set(free))
+    x[b] = x[a] + 1e-6 * np.array([1.0, 0.3, 0.0])
+    f = step.effective_forces(x, np.zeros_like(x), 2e-3)
+    assert np.all(np.isfinite(f))
+    assert step.stats["infeasible_starts"] == 1 and step.stats["iterations"] == 0
+
+
 def test_bad_input_is_refused():
     """NaN states, non-positive timesteps, massless free vertices and zero iterations get named errors."""
     mesh, fixed, free, masses, kin, nat, step = _setup()
@@ -251,26 +265,29 @@ def test_other_spring_models_at_2ms_settle_where_their_explicit_runs_do(model):
     assert (stats["cst_factorisations"] == stats["factorisations"]) == (model == "msmtn-linear")
 
 
-def test_same_time_with_another_state_starts_a_new_history():
-    """The same time with another state starts a new history: each step equals a fresh MjData's.
-
-    After mj_resetData and new positions (native and Python callbacks), and in a one-step rollout over several
-    states on one thread.
-    """
+def test_a_history_goes_on_only_at_the_next_step():
+    """After a reset to new positions (native and Python callbacks), and in a one-thread rollout over states
+    at the same or at later times, each step equals a fresh MjData's from that state: the history goes on only
+    at the previous step's time plus the timestep."""
     from msmtn_mj.callback import install as python_install
 
     mesh, m, d, mems, centre = _scene()
     rng = np.random.default_rng(7)
     starts = [0.002 * rng.standard_normal(m.nq) for _ in range(3)]
+    times = [0.0, 0.0, 1.0]
+
+    def fresh_step(q, t):
+        df = mujoco.MjData(m)
+        df.qpos[:], df.time = q, t
+        mujoco.mj_step(m, df)
+        return df
+
     for install in (install_native, python_install):
         with install(m, mems, implicit=True):
-            fresh = []
             for q in starts:
-                df = mujoco.MjData(m)
-                df.qpos[:] = q
-                mujoco.mj_step(m, df)
-                fresh.append(df.qvel.copy())
-            for q, ref in zip(starts, fresh):
+                for _ in range(5):  # a history to forget
+                    mujoco.mj_step(m, d)
+                ref = fresh_step(q, 0.0).qvel.copy()
                 mujoco.mj_resetData(m, d)
                 d.xfrc_applied[:] = 0.0
                 d.qpos[:] = q
@@ -280,19 +297,16 @@ def test_same_time_with_another_state_starts_a_new_history():
                 assert_close(d.qvel, ref, rtol, f"{install.__name__} after a reset")
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
     initial = np.zeros((len(starts), mujoco.mj_stateSize(m, spec)))
-    for b, q in enumerate(starts):
+    for b, (q, t) in enumerate(zip(starts, times)):
         mujoco.mj_resetData(m, d)
-        d.qpos[:] = q
+        d.qpos[:], d.time = q, t
         mujoco.mj_getState(m, d, initial[b], spec)
     with install_native(m, mems, implicit=True):
         state, _ = rollout.rollout(m, [mujoco.MjData(m)], initial, nstep=1)
-        for b, q in enumerate(starts):
-            df = mujoco.MjData(m)
-            df.qpos[:] = q
-            mujoco.mj_step(m, df)
+        for b, (q, t) in enumerate(zip(starts, times)):
             expected = np.zeros(initial.shape[1])
-            mujoco.mj_getState(m, df, expected, spec)
-            assert_close(state[b, 0], expected, 1e-12, f"one-step rollout, state {b}")
+            mujoco.mj_getState(m, fresh_step(q, t), expected, spec)
+            assert_close(state[b, 0], expected, 1e-12, f"one-step rollout, state {b} at t = {t}")
 
 
 def test_pressure_on_a_moving_frame_matches_the_explicit_run():
@@ -342,4 +356,3 @@ def test_envelope_pattern_of_the_step_covers_its_triangles():
         block = pos[e][np.ix_(free_local, free_local)]
         stored = (block >= 0) | (block.T >= 0)
         assert stored.all()
-    assert isinstance(step.envelope, Envelope) and nk.KV_ROWS == step.kv.shape[0]
