@@ -8,11 +8,9 @@ from mujoco import rollout
 
 from msmtn_mj import Damping, Material, Mesh, SpringModel, add_membrane, membranes_from_model, solve_static
 from msmtn_mj import native_implicit as ni
-from msmtn_mj import native_kernels as nk
 from msmtn_mj.damping import StrainKinematics
 from msmtn_mj.implicit import ImplicitStep, simulate
 from msmtn_mj.native import NativeModel, install_native
-from msmtn_mj.native_solve import Envelope
 from msmtn_mj.scene import lumped_masses
 
 MATERIAL = Material(80000.0, 0.4, 0.001, 10.0)  # the paper's square: total mass 0.01
@@ -109,9 +107,11 @@ def test_matches_the_explicit_path_to_first_order_at_small_timesteps():
 
 
 def test_a_wrecked_start_gives_finite_forces_and_is_counted():
-    """Two free vertices a micrometre apart: the slaves of their triangles cannot be placed, so neither start
-    can be evaluated (the forces there are finite but meaningless). The step accepts no trial it cannot
-    evaluate, returns finite forces and counts the start."""
+    """A start the model cannot evaluate: finite forces, no trial it cannot evaluate accepted, counted.
+
+    Two free vertices a micrometre apart: the slaves of their triangles cannot be placed, so neither start can
+    be evaluated (the kernel's forces there are finite but meaningless).
+    """
     mesh, fixed, free, masses, kin, nat, step = _setup()
     x = mesh.vertices.copy()
     a = mesh.vertex_nearest((0.0, 0.0))
@@ -266,9 +266,11 @@ def test_other_spring_models_at_2ms_settle_where_their_explicit_runs_do(model):
 
 
 def test_a_history_goes_on_only_at_the_next_step():
-    """After a reset to new positions (native and Python callbacks), and in a one-thread rollout over states
-    at the same or at later times, each step equals a fresh MjData's from that state: the history goes on only
-    at the previous step's time plus the timestep."""
+    """The history goes on only at the previous step's time plus the timestep.
+
+    After a reset to new positions (native and Python callbacks), and in a one-thread rollout over states at
+    the same or at later times, each step equals a fresh MjData's from that state.
+    """
     from msmtn_mj.callback import install as python_install
 
     mesh, m, d, mems, centre = _scene()
