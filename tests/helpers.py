@@ -20,3 +20,25 @@ def dense_envelope(env, values):
         for j, c in enumerate(range(env.first[r], r + 1)):
             a[r, c] = a[c, r] = values[env.rowptr[r] + j]
     return a[np.ix_(env.perm, env.perm)]
+
+
+def implicit_square(model="msmtn", material=None, cells=6, **options):
+    """The unit square grid, boundary held, packed for the native implicit step (``options`` of the step).
+
+    Returns ``(mesh, fixed, free, masses, kinematics, native model, NativeImplicitStep)``; the material defaults
+    to the paper's square (total mass 0.01).
+    """
+    from msmtn_mj import Material, Mesh, SpringModel
+    from msmtn_mj.damping import StrainKinematics
+    from msmtn_mj.native import NativeModel
+    from msmtn_mj.native_implicit import NativeImplicitStep
+    from msmtn_mj.scene import lumped_masses
+
+    material = material or Material(80000.0, 0.4, 0.001, 10.0)
+    mesh = Mesh.grid(1.0, 1.0, cells, cells)
+    fixed = mesh.boundary_vertices()
+    free = np.setdiff1d(np.arange(mesh.n_vertices), fixed)
+    masses = lumped_masses(mesh, material)
+    kin = StrainKinematics(mesh.vertices, mesh.triangles, material.thickness, material.D)
+    nat = NativeModel.from_spring_model(SpringModel(mesh, material, model))
+    return mesh, fixed, free, masses, kin, nat, NativeImplicitStep(nat, kin, masses, free, **options)

@@ -3,28 +3,19 @@
 import mujoco
 import numpy as np
 import pytest
-from helpers import assert_close
+from helpers import assert_close, implicit_square
 from mujoco import rollout
 
 from msmtn_mj import Damping, Material, Mesh, SpringModel, add_membrane, membranes_from_model, solve_static
 from msmtn_mj import native_implicit as ni
-from msmtn_mj.damping import StrainKinematics
 from msmtn_mj.implicit import ImplicitStep, simulate
-from msmtn_mj.native import NativeModel, install_native
-from msmtn_mj.scene import lumped_masses
+from msmtn_mj.native import install_native
 
 MATERIAL = Material(80000.0, 0.4, 0.001, 10.0)  # the paper's square: total mass 0.01
 
 
-def _setup(model="msmtn", material=MATERIAL, cells=6, alpha=20.0, **options):
-    mesh = Mesh.grid(1.0, 1.0, cells, cells)
-    fixed = mesh.boundary_vertices()
-    free = np.setdiff1d(np.arange(mesh.n_vertices), fixed)
-    masses = lumped_masses(mesh, material)
-    kin = StrainKinematics(mesh.vertices, mesh.triangles, material.thickness, material.D)
-    nat = NativeModel.from_spring_model(SpringModel(mesh, material, model))
-    step = ni.NativeImplicitStep(nat, kin, masses, free, alpha=alpha, **options)
-    return mesh, fixed, free, masses, kin, nat, step
+def _setup(model="msmtn", alpha=20.0, **options):
+    return implicit_square(model, MATERIAL, alpha=alpha, **options)
 
 
 @pytest.mark.parametrize("model", ["msmtn", "msmtn-linear", "vangelder"])

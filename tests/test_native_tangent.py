@@ -2,28 +2,17 @@
 
 import numpy as np
 import pytest
-from helpers import assert_close, dense_envelope
+from helpers import assert_close, dense_envelope, implicit_square
 
-from msmtn_mj import Material, Mesh, SpringModel
-from msmtn_mj import native_implicit as ni
+from msmtn_mj import Material, SpringModel
 from msmtn_mj import native_tangent as nt
-from msmtn_mj.damping import StrainKinematics
 from msmtn_mj.fem import StVKFem
-from msmtn_mj.native import NativeModel
-from msmtn_mj.scene import lumped_masses
 
 MATERIAL = Material(80000.0, 0.4, 0.001, 10.0)  # the paper's square: total mass 0.01
 
 
-def _setup(model="msmtn", material=MATERIAL, cells=6):
-    mesh = Mesh.grid(1.0, 1.0, cells, cells)
-    fixed = mesh.boundary_vertices()
-    free = np.setdiff1d(np.arange(mesh.n_vertices), fixed)
-    masses = lumped_masses(mesh, material)
-    kin = StrainKinematics(mesh.vertices, mesh.triangles, material.thickness, material.D)
-    nat = NativeModel.from_spring_model(SpringModel(mesh, material, model))
-    step = ni.NativeImplicitStep(nat, kin, masses, free)
-    return mesh, fixed, free, masses, kin, nat, step
+def _setup(model="msmtn", material=MATERIAL):
+    return implicit_square(model, material)
 
 
 def _assemble(x, nat, step, mdiag, values, cst):
