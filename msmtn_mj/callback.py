@@ -104,6 +104,10 @@ class Plan:
     rotation: np.ndarray
     explicit_mass_damping: float
 
+    def dof_mass(self, model: mujoco.MjModel) -> np.ndarray:
+        """``(f, 3) float`` the mass MuJoCo gives each free vertex dof: body mass plus armature."""
+        return model.body_mass[self.body][:, None] + model.dof_armature[self.dof]
+
 
 def membrane_frame(plan: Plan, xpos: np.ndarray, xmat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """World origin ``(3,)`` and axes ``(3, 3)`` (columns) of the membrane frame."""
@@ -437,7 +441,7 @@ class MembraneForces:
     def _attach(self) -> None:
         """Give every membrane its guard and implicit step; check the timestep (warns, never changes it)."""
         from msmtn_mj.divergence import DivergenceGuard
-        from msmtn_mj.implicit import ImplicitStep
+        from msmtn_mj.implicit import ImplicitStep, refuse_unsupported
 
         if self.implicit:
             bad = mujoco.mjtIntegrator(self.model.opt.integrator).name
@@ -445,22 +449,7 @@ class MembraneForces:
             if self.model.opt.integrator not in allowed:
                 raise ValueError(f"implicit membranes need the Euler or implicitfast integrator, model uses {bad}")
             for mem in self.membranes:
-                if mem.native:
-                    raise ValueError(f"membrane {mem.name!r}: the implicit option needs a spring model, not "
-                                     f"{mem.record.model!r} (MuJoCo's flex stays explicit)")  # fmt: skip
-                plan = mem.plan
-                mj_mass = self.model.body_mass[plan.body][:, None] + self.model.dof_armature[plan.dof]
-                if not np.allclose(mj_mass, plan.mass[:, None], rtol=1e-12, atol=0.0):
-                    raise ValueError(
-                        f"membrane {mem.name!r}: its vertex bodies' masses in the model (body mass + armature) are "
-                        "not the membrane's lumped masses; the implicit step needs them equal"
-                    )
-                if mem.damping.strain > 0.0:
-                    raise ValueError(
-                        f"membrane {mem.name!r}: Kelvin-Voigt damping (strain={mem.damping.strain:g}) stays "
-                        "explicit and limits the timestep; the implicit option integrates mass damping only: "
-                        "use Damping(mass=...)"
-                    )
+                refuse_unsupported(self.model, mem)
         for mem in self.membranes:
             mem.guard = DivergenceGuard(mem.name, mem.mesh, material=mem.material) if self.guard else None
             mem._calls = 0

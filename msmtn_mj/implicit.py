@@ -42,6 +42,33 @@ TRUST_EDGES = 1.0
 _LINE_SEARCH_HALVINGS = 20
 
 
+def kelvin_voigt_refusal(name: str, beta: float) -> str:
+    """Why membrane ``name`` with Kelvin–Voigt coefficient ``beta > 0`` cannot be integrated implicitly."""
+    return (
+        f"membrane {name!r}: Kelvin-Voigt damping (strain={beta:g}) stays explicit and limits the timestep; the "
+        "implicit option integrates mass damping only: use Damping(mass=...)"
+    )
+
+
+def refuse_unsupported(model, membrane) -> None:
+    """Raise ``ValueError`` for a membrane an implicit step cannot integrate (Python and native callbacks alike).
+
+    MuJoCo's own flex (its elasticity stays MuJoCo's, explicit), vertex masses in the model that are not the
+    membrane's lumped ones (armature: the step's mass matrix would be wrong), Kelvin–Voigt damping (explicit).
+    """
+    if membrane.native:
+        raise ValueError(f"membrane {membrane.name!r}: the implicit option needs a spring model, not "
+                         f"{membrane.record.model!r} (MuJoCo's flex stays explicit)")  # fmt: skip
+    plan = membrane.plan
+    if not np.allclose(plan.dof_mass(model), plan.mass[:, None], rtol=1e-12, atol=0.0):
+        raise ValueError(
+            f"membrane {membrane.name!r}: its vertex bodies' masses in the model (body mass + armature) are not "
+            "the membrane's lumped masses; the implicit step needs them equal"
+        )
+    if membrane.damping.strain > 0.0:
+        raise ValueError(kelvin_voigt_refusal(membrane.name, membrane.damping.strain))
+
+
 class ImplicitStep:
     """Effective membrane forces of a backward-Euler step, computed by line-searched Newton iterations.
 

@@ -60,6 +60,7 @@ from numba.extending import intrinsic
 
 from msmtn_mj import native_implicit as ni
 from msmtn_mj import native_kernels as nk
+from msmtn_mj.implicit import kelvin_voigt_refusal, refuse_unsupported
 from msmtn_mj.native_abi import _libc_calloc, free_blocks, mjdata_offsets, mjmodel_timestep_offset, mujoco_function
 
 # Registry of installed contexts (int64 words): count, previous callback, context addresses.
@@ -250,6 +251,15 @@ def _parent_wrench(ctx, memf, mptr, dptr, parent, aux_addr):
 
 
 @njit(**nk.NJIT_OPTIONS)
+def _gather_velocities(qvel, target, v):
+    """``v (n, 3)`` := the vertex velocities from ``qvel`` at ``target`` (zero at fixed vertices, ``< 0``)."""
+    for i in range(v.shape[0]):
+        q = target[i]
+        for c in range(3):
+            v[i, c] = qvel[q + c] if q >= 0 else 0.0
+
+
+@njit(**nk.NJIT_OPTIONS)
 def _loads(ctx, mem, memf, pressure, mptr, dptr, x, v, block):
     """Pressure, Kelvin–Voigt and explicit mass damping of one membrane (``mem`` its row, ``memf`` floats)."""
     qvel = carray(_ptr_f64(_word(dptr + ctx[CTX_QVEL])), (ctx[CTX_NV],))
@@ -259,10 +269,7 @@ def _loads(ctx, mem, memf, pressure, mptr, dptr, x, v, block):
     beta = memf[MEMF_BETA]
     if pressure != 0.0 or beta > 0.0:
         if beta > 0.0:
-            for i in range(n):
-                q = target[i]
-                for c in range(3):
-                    v[i, c] = qvel[q + c] if q >= 0 else 0.0
+            _gather_velocities(qvel, target, v)
         aux = carray(_ptr_f64(block + 8 * AUX_OFF), (AUX_SIZE,))
         aux[:6] = 0.0
         tri = carray(_ptr_i32(mem[MEM_TRI]), (3, m))
@@ -306,11 +313,11 @@ def _implicit(ctx, ctxf, mem, mptr, dptr, x, v, tri, k, bary, st, block):
     h = carray(_ptr_f64(mptr + ctx[CTX_TIMESTEP]), (1,))[0]
     if not h > 0.0:  # MuJoCo refuses such a model too; add nothing rather than divide by zero
         return
+    _gather_velocities(qvel, target, v)
     same = hist[ni.H_OUT] != 0.0 and time == hist[ni.H_TIME]
     for i in range(n):
-        q, s = target[i], sidx[i]
+        s = sidx[i]
         for c in range(3):
-            v[i, c] = qvel[q + c] if q >= 0 else 0.0
             if same and s >= 0 and (vecs[ni.V_X, s + c] != x[i, c] or vecs[ni.V_VEL, s + c] != v[i, c]):
                 same = False
     if not same:
@@ -534,10 +541,7 @@ class Binding:
         if self.beta > 0.0 and (strain is None or D is None):
             raise ValueError("beta > 0 needs strain and D")
         if self.beta > 0.0 and implicit is not None:
-            raise ValueError(
-                f"membrane {self.name!r}: Kelvin-Voigt damping (strain={self.beta:g}) stays explicit and limits the "
-                "timestep; the implicit option integrates mass damping only: use Damping(mass=...)"
-            )
+            raise ValueError(kelvin_voigt_refusal(self.name, self.beta))
 
     @property
     def kind(self) -> int:
@@ -604,7 +608,7 @@ def binding_from_membrane(model: mujoco.MjModel, membrane, *, native=None, impli
             f"membrane {rec.name!r}: slide joints must lie along the membrane axes (joint axis error "
             f"{axis_err:.3g}, body orientation error {quat_err:.3g})"
         )
-    n, m = rec.mesh.n_vertices, rec.mesh.n_triangles
+    n = rec.mesh.n_vertices
     base = plan.rest.copy()
     free_rest = (model.body_pos[body] - plan.offset) @ plan.rotation  # R^T (p - o), row-wise
     base[plan.free] = free_rest - model.qpos0[qadr]
@@ -613,17 +617,10 @@ def binding_from_membrane(model: mujoco.MjModel, membrane, *, native=None, impli
     damping, step = None, None
     kin = membrane.kinematics
     if implicit:
-        if native is None:
-            raise ValueError(f"membrane {rec.name!r}: the implicit option needs a spring model, not {rec.model!r}")
+        refuse_unsupported(model, membrane)
         unknown = set(implicit_options) - {"alpha", "rtol", "max_newton"}
         if unknown:
             raise ValueError(f"unknown implicit options {sorted(unknown)}; have alpha, rtol, max_newton")
-        mj_mass = model.body_mass[body][:, None] + model.dof_armature[dof]
-        if not np.allclose(mj_mass, plan.mass[:, None], rtol=1e-12, atol=0.0):
-            raise ValueError(
-                f"membrane {rec.name!r}: its vertex bodies' masses in the model (body mass + armature) are not "
-                "the membrane's lumped masses; the implicit step needs them equal"
-            )
         masses = np.zeros(n)
         masses[plan.free] = plan.mass
         options = {"alpha": plan.explicit_mass_damping} | implicit_options
@@ -631,13 +628,11 @@ def binding_from_membrane(model: mujoco.MjModel, membrane, *, native=None, impli
     elif plan.explicit_mass_damping > 0.0:
         damping = np.zeros(n)
         damping[plan.free] = plan.explicit_mass_damping * plan.mass
-    strain = np.zeros((nk.KV_ROWS, m))
-    strain[nk.KV_G : nk.KV_G + 6] = kin.grads.reshape(m, 6).T
-    strain[nk.KV_AT] = kin.at
     return Binding(
         native, base, qa, da, triangles=rec.mesh.triangles, name=rec.name, pressure=membrane.pressure,
-        mass_damping=damping, beta=beta, strain=strain, D=kin.D, parent=plan.parent if plan.parent_moves else -1,
-        rotation=plan.rotation, center=-plan.rotation.T @ plan.offset, membrane=membrane, implicit=step,
+        mass_damping=damping, beta=beta, strain=nk.kv_table(kin), D=kin.D,
+        parent=plan.parent if plan.parent_moves else -1, rotation=plan.rotation, center=-plan.rotation.T @ plan.offset,
+        membrane=membrane, implicit=step,
     )  # fmt: skip
 
 

@@ -314,7 +314,7 @@ class NativeImplicitStep:
 
     def __init__(self, native, kinematics, masses, free, *, alpha=0.0, rtol=RTOL, max_newton=MAX_NEWTON, steps=0,
                  tol=1e-13, max_iter=50):  # fmt: skip
-        n, m = native.n_vertices, native.n_triangles
+        n = native.n_vertices
         free = np.unique(np.asarray(free, dtype=np.int64))
         masses = np.asarray(masses, dtype=np.float64)
         if masses.shape != (n,) or free.size and (free[0] < 0 or free[-1] >= n):
@@ -329,9 +329,7 @@ class NativeImplicitStep:
         self.sidx[free] = 3 * np.arange(len(free))
         self.mass = np.repeat(masses[free], 3)
         self.envelope = Envelope.from_triangles(native.triangles.T, self.sidx)
-        self.kv = np.zeros((nk.KV_ROWS, m))
-        self.kv[nk.KV_G : nk.KV_G + 6] = kinematics.grads.reshape(m, 6).T
-        self.kv[nk.KV_AT] = kinematics.at
+        self.kv = nk.kv_table(kinematics)
         self.dmat = np.ascontiguousarray(kinematics.D, dtype=np.float64).ravel()
         self._work = None  # factor, vectors, positions, kernel scratch: allocated on the first step (the
         # native callback keeps its own per mjData and uses this object as a template only)

@@ -56,6 +56,15 @@ ROWS = {KIND_EDGES: 6, KIND_EXACT: 21, KIND_LINEAR: 43}
 #: gradient ``g_a`` of corner ``a`` in rows ``2 a, 2 a + 1`` (:class:`msmtn_mj.damping.StrainKinematics`),
 #: then area times thickness.
 KV_G, KV_AT, KV_ROWS = 0, 6, 7
+
+
+def kv_table(kinematics) -> np.ndarray:
+    """``(KV_ROWS, m) float`` of a :class:`msmtn_mj.damping.StrainKinematics`: shape gradients, ``A t``."""
+    m = len(kinematics.at)
+    out = np.zeros((KV_ROWS, m))
+    out[KV_G : KV_G + 6] = kinematics.grads.reshape(m, 6).T
+    out[KV_AT] = kinematics.at
+    return out
 #: Kernel kind of each spring model of :mod:`msmtn_mj.forces`.
 KINDS = {"msmtn": KIND_EXACT, "msmtn-linear": KIND_LINEAR, "vangelder": KIND_EDGES, "lloyd": KIND_EDGES}
 #: Seconds spent compiling or loading kernels and callbacks (see :func:`msmtn_mj.native.compile_seconds`).

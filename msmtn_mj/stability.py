@@ -355,7 +355,7 @@ def _membrane_estimate(mj_model: mujoco.MjModel, mem, data, method: str) -> Time
     rec, plan = mem.record, mem.plan
     name = integrator_name(mj_model.opt.integrator)
     dof_mass = np.ones((rec.mesh.n_vertices, 3))
-    dof_mass[plan.free] = mj_model.body_mass[plan.body][:, None] + mj_model.dof_armature[plan.dof]
+    dof_mass[plan.free] = plan.dof_mass(mj_model)
     joint_alpha = mj_model.dof_damping[plan.dof] / dof_mass[plan.free]
     eulerdamp = not mj_model.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP)
     implicit = name in ("implicit", "implicitfast") or (name in ("euler", "discrete") and eulerdamp)
