@@ -390,6 +390,8 @@ def membranes_from_model(model: mujoco.MjModel, *, models: dict | None = None) -
     unknown = sorted(set(models) - set(records))
     if unknown:
         raise ValueError(f"models given for unknown membranes {unknown}, model has {sorted(records)}")
+    for rec in records.values():
+        scene.check_compiled(model, rec)  # nothing outside the membrane changed its physics
     return {name: Membrane(model, rec, elastic=models.get(name)) for name, rec in records.items()}
 
 

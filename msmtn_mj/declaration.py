@@ -36,7 +36,15 @@ A membrane is declared in MJCF by a 2D flex (normally a ``<flexcomp>``) and a cu
 ``damping_strain`` Kelvin--Voigt ``beta`` (s); default the flexcomp's ``<elasticity damping=>``
 ``damping_edge``   flex edge damping (N s/m); default the flexcomp's ``<edge damping=>``
 ``pressure``       initial follower pressure (Pa), settable at run time on the handle
+``contact_KEY``    contact parameter ``KEY`` of :class:`msmtn_mj.contact.Contact` (``solref``, ``solimp``,
+                   ``friction``, ``condim``, ``margin``, ``gap``, ``priority``, ``contype``, ``conaffinity``,
+                   ``selfcollide``), e.g. ``contact_solref=0.004,1``; overrides the flexcomp's ``<contact>``
 =================  =====================================================================================
+
+**Contact.** A declared flex keeps the contact attributes its ``<contact>`` element sets, except those left at
+MuJoCo's defaults (``solref="0.02 1"``, ``solimp="0.9 0.95 0.001 0.5 2"``, ``priority="0"``,
+``selfcollide="auto"``): those take :class:`msmtn_mj.contact.Contact`'s defaults, tuned for light membrane vertices
+at the scene's timestep. ``contact_*`` fields override both. Every parameter is then written explicitly.
 
 :func:`declare` (which :func:`msmtn_mj.mjcf.prepare` calls for every declaration) turns a declared flex
 into the layout of :mod:`msmtn_mj.scene` **in place**, so the body order, names and every reference to the
@@ -65,6 +73,7 @@ import mujoco
 import numpy as np
 
 from msmtn_mj import scene
+from msmtn_mj.contact import MUJOCO_SOLIMP, MUJOCO_SOLREF, SELFCOLLIDE, Contact
 from msmtn_mj.damping import Damping
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
@@ -72,10 +81,16 @@ from msmtn_mj.mesh import Mesh
 #: Prefix of the custom text declaring a membrane on the flex named by the rest of the text name.
 DECLARATION_PREFIX = "msmtn:"
 #: Keys of a declaration.
+#: Contact parameters a declaration sets as ``contact_KEY``.
+CONTACT_KEYS = (
+    "solref", "solimp", "friction", "condim", "margin", "gap", "priority", "contype", "conaffinity", "selfcollide",
+)  # fmt: skip
 DECLARATION_KEYS = (
     "model", "young", "poisson", "orthotropic", "thickness", "density", "mass", "fixed", "pos", "quat",
-    "damping_mass", "damping_strain", "damping_edge", "pressure",
+    "damping_mass", "damping_strain", "damping_edge", "pressure", *(f"contact_{k}" for k in CONTACT_KEYS),
 )  # fmt: skip
+_CONTACT_SIZES = {"solref": 2, "solimp": 5, "friction": 3}
+_CONTACT_INTS = ("condim", "priority", "contype", "conaffinity")
 
 
 def parse_fields(data: str, *, where: str) -> dict[str, str]:
@@ -112,6 +127,41 @@ def _number(fields: dict, key: str, where: str, default=None):
     if key not in fields:
         return default
     return float(parse_floats(fields[key], key=key, where=where, size=1)[0])
+
+
+def _contact(fields: dict, flex, timestep: float, where: str) -> Contact | None:
+    """The declared flex's resolved :class:`Contact` (module docstring), ``None`` when it does not collide."""
+    names = {int(v): k for k, v in SELFCOLLIDE.items()}
+    current = {
+        "solref": None if np.array_equal(flex.solref, MUJOCO_SOLREF) else tuple(flex.solref),
+        "solimp": None if np.array_equal(flex.solimp, MUJOCO_SOLIMP) else tuple(flex.solimp),
+        "friction": tuple(flex.friction), "condim": int(flex.condim), "margin": float(flex.margin),
+        "gap": float(flex.gap), "priority": int(flex.priority) or Contact.priority, "contype": int(flex.contype),
+        "conaffinity": int(flex.conaffinity),
+        "selfcollide": "none" if int(flex.selfcollide) == int(SELFCOLLIDE["auto"]) else names[int(flex.selfcollide)],
+    }  # fmt: skip
+    for key in CONTACT_KEYS:
+        field_name = f"contact_{key}"
+        if field_name not in fields:
+            continue
+        value = fields[field_name]
+        if key in _CONTACT_SIZES:
+            current[key] = tuple(parse_floats(value, key=field_name, where=where, size=_CONTACT_SIZES[key]))
+        elif key in _CONTACT_INTS:
+            if not re.fullmatch(r"-?\d+", value):
+                raise ValueError(f"{where}: {field_name}={value!r} is not an integer")
+            current[key] = int(value)
+        elif key == "selfcollide":
+            current[key] = value
+        else:
+            current[key] = _number(fields, field_name, where)
+    try:
+        contact = Contact(**current)
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from None
+    if contact.contype == 0 and contact.conaffinity == 0:
+        return None
+    return contact.resolved(timestep, float(flex.radius))
 
 
 def _fixed(value: str | None, mesh: Mesh, where: str) -> np.ndarray:
@@ -251,6 +301,7 @@ def declare(spec: mujoco.MjSpec, name: str, data: str) -> scene.MembraneSpec:
         )
     except ValueError as exc:
         raise ValueError(str(exc) if str(exc).startswith(where) else f"{where}: {exc}") from None
+    contact = _contact(fields, flex, spec.option.timestep, where)
     pinned = np.array([i for i, body in enumerate(owners) if body is None], dtype=np.int64)
     fixed = np.union1d(pinned, _fixed(fields.get("fixed"), mesh, where))
     free = np.setdiff1d(np.arange(mesh.n_vertices), fixed)
@@ -274,8 +325,9 @@ def declare(spec: mujoco.MjSpec, name: str, data: str) -> scene.MembraneSpec:
         flex=name,
         damping=damping,
         pressure=_number(fields, "pressure", where, 0.0),
-        contact=bool(flex.contype or flex.conaffinity),
+        contact=contact is not None,
         radius=float(flex.radius),
+        contact_settings=contact,
     )
     placed = scene.placed_vertices(rec)
     for i in free:

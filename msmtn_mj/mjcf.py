@@ -10,19 +10,23 @@ Two kinds of membranes are found in a parsed spec, and :func:`prepare` makes bot
   bodies and flex by the exact ones, so the reloaded scene compiles to the model Python built.
 
 ``model=`` switches every membrane to another elastic model (:func:`set_model`), e.g. ``"mujoco-flex"`` for
-MuJoCo's own StVK membrane. :func:`compile_spec` silences the one MuJoCo warning that is wrong for membranes
-(it cannot see the callback's passive forces).
+MuJoCo's own StVK membrane. :func:`compile_spec` compiles and checks that nothing outside the membranes changed
+their physics (:func:`msmtn_mj.scene.check_compiled`).
+
+Both kinds also arrive through ``<attach>`` (MuJoCo prefixes the text names: ``p_msmtn:drum`` declares the
+flex ``p_drum``; ``p_msmtn_mj/drum`` records the membrane ``p_drum``) and through ``<include>``. Everything
+the layout adds or rewrites has its physics attributes set explicitly, so a host's ``<default>`` classes
+(which ``<include>`` shares with the included file) do not reach the membrane.
 """
 
 from __future__ import annotations
 
 import json
-import re
-import warnings
 from dataclasses import replace
 from pathlib import Path
 
 import mujoco
+import numpy as np
 
 from msmtn_mj import scene
 from msmtn_mj.declaration import DECLARATION_KEYS, DECLARATION_PREFIX, declare, parse_fields, parse_floats
@@ -32,17 +36,37 @@ __all__ = [
     "parse_fields", "parse_floats", "prepare", "refresh", "set_model", "spec_membranes",
 ]  # fmt: skip
 
-#: MuJoCo's compile-time warning for a flex whose passive forces it cannot see (they come from the callback).
-_SPURIOUS_WARNING = "flex '{}' is not rigid and has no equality constraints or passive forces"
-
 
 def _recorded(spec: mujoco.MjSpec) -> dict[str, tuple[object, scene.MembraneSpec]]:
+    """``{name: (text, record)}`` of the recorded membranes, attached ones renamed by their prefix/suffix."""
     out = {}
     for text in spec.texts:
-        if text.name.startswith(scene.TEXT_PREFIX):
-            rec = scene.parse_metadata(text.name, text.data)
-            out[rec.name] = (text, rec)
+        if scene.TEXT_PREFIX not in text.name:
+            continue
+        rec = scene.parse_metadata(text.name, text.data)
+        names = scene.attached_names(text.name, rec.name)
+        if names is None:
+            raise ValueError(f"custom text {text.name!r} records membrane {rec.name!r}, not one of that name")
+        if names != ("", ""):
+            rec = _attached_spec_record(spec, text, rec, *names)
+        out[rec.name] = (text, rec)
     return out
+
+
+def _attached_spec_record(spec, text, rec: scene.MembraneSpec, prefix: str, suffix: str) -> scene.MembraneSpec:
+    """Rename an attached membrane's record in ``spec`` (text and JSON) to the names MuJoCo gave its elements.
+
+    The parent and placement stay those of the attached spec: the attachment frame lies between (the compiled
+    model gives the placement, :func:`msmtn_mj.scene.read_membranes`). Refreshing such a record only rewrites
+    masses, damping and contact, which do not depend on the frame.
+    """
+
+    def named(n):
+        return None if n is None else f"{prefix}{n}{suffix}"
+
+    new = replace(rec, name=named(rec.name), bodies=tuple(named(b) for b in rec.bodies), flex=named(rec.flex))
+    new = replace(new, parent=named(rec.parent) if rec.parent is not None else None)
+    return new
 
 
 def spec_membranes(spec: mujoco.MjSpec) -> dict[str, scene.MembraneSpec]:
@@ -123,8 +147,9 @@ def prepare(spec: mujoco.MjSpec, *, model: str | None = None) -> dict[str, scene
         ``{name: MembraneSpec}`` of all membranes, declared and recorded, in record order.
     """
     for text in list(spec.texts):
-        if text.name.startswith(DECLARATION_PREFIX):
-            declare(spec, text.name[len(DECLARATION_PREFIX) :], text.data)
+        prefix, sep, rest = text.name.partition(DECLARATION_PREFIX)
+        if sep and rest:  # "p_msmtn:drum" after <attach prefix="p_">: the flex is "p_drum"
+            declare(spec, prefix + rest, text.data)
             spec.delete(text)
     records = refresh(spec)
     if model is not None:
@@ -133,16 +158,44 @@ def prepare(spec: mujoco.MjSpec, *, model: str | None = None) -> dict[str, scene
 
 
 def compile_spec(spec: mujoco.MjSpec) -> mujoco.MjModel:
-    """Compile a spec with membranes, silencing MuJoCo's spurious "no passive forces" warning on their flexes.
+    """Compile a spec with membranes and check them in the compiled model (:func:`~msmtn_mj.scene.check_compiled`).
 
-    MuJoCo cannot see forces that come from the passive callback; every other warning passes through.
+    Raises:
+        ValueError: when the compiled model changed a membrane's physics (e.g. ``<compiler settotalmass>``).
     """
-    with warnings.catch_warnings():
-        for rec in spec_membranes(spec).values():
-            if rec.flex:
-                pattern = re.escape(_SPURIOUS_WARNING.format(rec.flex))
-                warnings.filterwarnings("ignore", message=pattern, category=UserWarning)
-        return spec.compile()
+    model = spec.compile()
+    if _place_attached_flexes(spec, model):
+        model = spec.compile()
+    for rec in scene.read_membranes(model).values():
+        scene.check_compiled(model, rec)
+    return model
+
+
+def _place_attached_flexes(spec: mujoco.MjSpec, model: mujoco.MjModel) -> bool:
+    """Put the fixed points of attached membranes' flexes where the attachment frame put the membranes.
+
+    MuJoCo's ``attach`` moves bodies by the attachment frame but leaves the coordinates of flex points owned by
+    the attached spec's world as they were; the membrane's placement in ``model`` (read from its vertex bodies)
+    says where they belong. Returns whether ``spec`` was changed (then compile it again).
+    """
+    changed = False
+    for rec, attached in scene.recorded_membranes(model):
+        if not attached:
+            continue
+        flex = spec.flex(rec.flex) if rec.flex else None
+        if flex is None or rec.fixed.size == 0:
+            continue
+        placed = scene.placed_vertices(rec)
+        vert = np.array(flex.vert, dtype=np.float64).reshape(-1, 3)
+        owners = list(flex.vertbody)
+        holder = "world" if rec.parent is None else rec.parent
+        for i in rec.fixed:
+            if owners[i] != holder or not np.array_equal(vert[i], placed[i]):
+                owners[i], vert[i] = holder, placed[i]
+                changed = True
+        flex.vertbody = owners
+        flex.vert = vert.ravel()
+    return changed
 
 
 def load_spec(path, *, model: str | None = None) -> tuple[mujoco.MjSpec, dict[str, scene.MembraneSpec]]:

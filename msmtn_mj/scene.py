@@ -11,16 +11,24 @@ Layout of a membrane called ``name`` (all names prefixed by it):
 - **fixed** vertices add no body and no dof: they are points of ``parent``, move with it and pass the
   membrane's reaction to it. Their lumped mass is left out (it belongs to whatever holds them).
 - a ``flex`` (dim 2) over the vertex bodies (fixed vertices are flex vertices of the parent) when
-  ``contact=True`` or ``visual=True``, with MuJoCo's elasticity and edge constraints off, so MuJoCo collides
+  ``contact`` or ``visual`` is asked for, with MuJoCo's elasticity and edge constraints off, so MuJoCo collides
   and draws the membrane while the elasticity comes from :mod:`msmtn_mj.callback`. ``model="mujoco-flex"``
-  instead switches on MuJoCo's own Saint Venant–Kirchhoff membrane on that flex.
+  instead switches on MuJoCo's own Saint Venant–Kirchhoff membrane on that flex. Its contact parameters are
+  a :class:`~msmtn_mj.contact.Contact` (defaults tuned for light membrane vertices, see :mod:`msmtn_mj.contact`).
+- **isolation from the host**: every physics attribute of what is added is set explicitly (slide joints:
+  no limits, range, armature, friction loss, stiffness, spring reference, margin, actuator gravity
+  compensation; joint damping only as below; bodies: no gravity compensation, not mocap; the flex: every
+  contact parameter), so a host model's ``<default>`` classes cannot change the membrane's physics.
+  :func:`check_compiled` verifies the compiled model against the record (``<compiler settotalmass>`` or
+  ``boundmass`` would rescale the vertex masses: that is refused with the reason).
 - damping (:class:`~msmtn_mj.damping.Damping`): ``mass`` becomes slide-joint damping ``alpha m_i`` (implicit
   under MuJoCo's Euler and implicit integrators); MuJoCo refuses joint damping on flex vertex bodies, so with
   a flex the callback applies it instead, explicitly. ``strain`` is applied by the callback (for
   ``"mujoco-flex"`` it is the flex's own elasticity damping), ``edge`` is the flex's edge damping. A flex
   with neither edge nor elasticity damping makes MuJoCo warn at compile time that it "has no equality
-  constraints or passive forces" (it cannot see the callback); a small ``edge`` damping silences it, and
-  :func:`msmtn_mj.mjcf.compile_spec` filters exactly that warning for membrane flexes.
+  constraints or passive forces" (it cannot see the callback); the flex therefore carries a nominal
+  elasticity damping :data:`NOMINAL_FLEX_DAMPING`, which scales MuJoCo's flex stiffness, absent here: it
+  adds exactly nothing (on ``"mujoco-flex"``, without strain damping, it is 1e-300 s of Kelvin–Voigt damping).
 - the metadata (model, material, rest mesh, fixed vertices, parent, placement, damping, pressure, radius
   and, when they are not ``{name}/v{i}``, the vertex body names) as JSON in a custom text ``msmtn_mj/{name}``.
   JSON floats are exact (``to_xml`` writes numerics and body positions with 6 digits), so
@@ -37,11 +45,12 @@ included).
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import mujoco
 import numpy as np
 
+from msmtn_mj.contact import NO_CONTACT, Contact
 from msmtn_mj.damping import Damping
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
@@ -60,6 +69,12 @@ METADATA_VERSION = 1
 DEFAULT_RGBA = (0.35, 0.55, 0.85, 1.0)
 #: Default flex radius (collision and drawing half-thickness) as a fraction of the mean edge length.
 RADIUS_PER_EDGE = 0.05
+#: Elasticity damping of a membrane flex without MuJoCo elasticity: flags passive forces to MuJoCo's compiler
+#: (silencing its "no equality constraints or passive forces" warning) and scales a stiffness that is absent.
+NOMINAL_FLEX_DAMPING = 1e-300
+#: Relative tolerance of :func:`check_compiled` on vertex masses: MuJoCo stores them as given, and a scene written
+#: by ``to_xml`` (6 significant digits) and compiled without :func:`msmtn_mj.mjcf.refresh` is off by up to 5e-6.
+MASS_RTOL = 1e-5
 _AXES = "xyz"
 
 
@@ -85,6 +100,8 @@ class MembraneSpec:
         contact: whether the flex collides.
         elastic: the elastic model instance when one was given, else ``None``.
         radius: flex radius, also the radius of the vertex bodies' nominal sphere inertia.
+        contact_settings: the flex's resolved :class:`~msmtn_mj.contact.Contact` (``None``: not colliding,
+            or metadata written before it was recorded).
     """
 
     name: str
@@ -104,6 +121,7 @@ class MembraneSpec:
     contact: bool = False
     elastic: object | None = field(default=None, repr=False)
     radius: float | None = None
+    contact_settings: Contact | None = None
 
     @property
     def text_name(self) -> str:
@@ -147,6 +165,7 @@ class MembraneSpec:
             "damping": {"mass": self.damping.mass, "strain": self.damping.strain, "edge": self.damping.edge},
             "pressure": self.pressure,
             "contact": self.contact,
+            "contact_settings": None if self.contact_settings is None else self.contact_settings.to_dict(),
             "radius": self.radius,
             **({} if self.bodies == default_bodies(self.name, self.free) else {"bodies": list(self.bodies)}),
         }
@@ -218,9 +237,7 @@ def check_model(model, material: Material) -> tuple[str, object | None]:
             raise ValueError(f"unknown membrane model {model!r}, expected one of {names} or a model instance")
         if model == NATIVE_MODEL:
             if not material.is_isotropic:
-                raise ValueError(
-                    "model 'mujoco-flex' needs an isotropic material (MuJoCo's flex is isotropic)"
-                )
+                raise ValueError("model 'mujoco-flex' needs an isotropic material (MuJoCo's flex is isotropic)")
             if not 0.0 <= material.poisson < 0.5:
                 raise ValueError(f"model 'mujoco-flex' needs 0 <= poisson < 0.5, got {material.poisson!r}")
         return model, None
@@ -249,7 +266,7 @@ def add_membrane(
     parent: str | None = None,
     pos=(0.0, 0.0, 0.0),
     quat=(1.0, 0.0, 0.0, 0.0),
-    contact: bool = False,
+    contact=False,
     visual: bool = False,
     damping=None,
     pressure: float = 0.0,
@@ -272,7 +289,11 @@ def add_membrane(
         parent: name of the body that holds the fixed vertices and the membrane frame; ``None``: the world.
         pos: ``(3,)`` membrane frame origin in the parent frame.
         quat: ``(4,)`` membrane frame orientation in the parent frame (``w x y z``, normalised here).
-        contact: add a colliding flex (MuJoCo's contact machinery; self-collision off).
+        contact: add a colliding flex (MuJoCo's contact machinery): ``True`` for the defaults of
+            :class:`~msmtn_mj.contact.Contact` (tuned for light vertices at the spec's timestep), a
+            :class:`~msmtn_mj.contact.Contact` or a dict of its fields (``solref``, ``solimp``, ``friction``,
+            ``condim``, ``margin``, ``gap``, ``priority``, ``contype``, ``conaffinity``, ``selfcollide``);
+            ``False``: none.
         visual: add a flex that only draws the membrane (implied by ``contact`` and ``"mujoco-flex"``). With a
             flex, mass-proportional damping is explicit (MuJoCo refuses joint damping on flex vertex bodies).
         damping: ``None``, a number (mass-proportional ``alpha`` in 1/s) or a
@@ -311,17 +332,24 @@ def add_membrane(
     if not np.isfinite(pressure):
         raise ValueError(f"pressure must be finite, got {pressure!r}")
     rgba = _vector("rgba", rgba, 4)
-    use_flex = bool(contact or visual or model_name == NATIVE_MODEL)
+    contact = Contact.coerce(contact)
+    use_flex = bool(contact is not None or visual or model_name == NATIVE_MODEL)
     if damping.edge > 0.0 and not use_flex:
         raise ValueError("damping edge needs a flex: pass contact=True or visual=True")
     masses = lumped_masses(mesh, material)
     empty = free_idx[masses[free_idx] <= 0.0]
     if empty.size:
         raise ValueError(f"free vertex {int(empty[0])} belongs to no triangle of positive area (zero mass)")
-    if radius is not None and (isinstance(radius, bool) or not isinstance(radius, (int, float, np.number))
-                               or not np.isfinite(radius) or radius <= 0):
+    if radius is not None and (
+        isinstance(radius, bool)
+        or not isinstance(radius, (int, float, np.number))
+        or not np.isfinite(radius)
+        or radius <= 0
+    ):
         raise ValueError(f"radius must be a finite positive number, got {radius!r}")
     radius = default_radius(mesh) if radius is None else float(radius)
+    if contact is not None:
+        contact = contact.resolved(spec.option.timestep, radius)
 
     bodies = default_bodies(name, free_idx)
     record = MembraneSpec(
@@ -339,9 +367,10 @@ def add_membrane(
         flex=name if use_flex else None,
         damping=damping,
         pressure=pressure,
-        contact=bool(contact),
+        contact=contact is not None,
         elastic=elastic,
         radius=radius,
+        contact_settings=contact,
     )
     body_names, joint_names, flex_names, text_names = _existing_names(spec)
     clash = [b for b in bodies if b in body_names]
@@ -373,18 +402,46 @@ def configure_vertex_body(body, rec: MembraneSpec, i: int, placed: np.ndarray) -
     body.quat = rec.quat
     body.mass = mass
     body.ipos = np.zeros(3)
+    body.iquat = [1.0, 0.0, 0.0, 0.0]
     body.inertia = np.full(3, 0.4 * mass * float(rec.radius) ** 2)
     body.explicitinertial = True
+    body.gravcomp = 0.0
+    body.mocap = False
     joint_damping = 0.0 if rec.flex else rec.damping.mass  # MuJoCo refuses joint damping on flex bodies
     for axis, joint in zip(np.eye(3), body.joints):
-        joint.axis = axis
-        joint.damping = [joint_damping * mass, 0.0, 0.0]
+        configure_slide_joint(joint, axis, joint_damping * mass)
+
+
+def configure_slide_joint(joint, axis: np.ndarray, damping: float) -> None:
+    """Set every physics attribute of a vertex slide joint, so that no ``<default>`` class reaches it.
+
+    Args:
+        joint: the ``MjsJoint``.
+        axis: ``(3,) float`` its axis in the vertex body's frame.
+        damping: its linear damping (N s/m).
+    """
+    joint.type = mujoco.mjtJoint.mjJNT_SLIDE
+    joint.axis = axis
+    joint.pos = np.zeros(3)
+    joint.ref = 0.0
+    joint.damping = [damping, 0.0, 0.0]
+    joint.stiffness = [0.0, 0.0, 0.0]
+    joint.springref = 0.0
+    joint.springdamper = [0.0, 0.0]
+    joint.armature = 0.0
+    joint.frictionloss = 0.0
+    joint.limited = mujoco.mjtLimited.mjLIMITED_FALSE
+    joint.range = [0.0, 0.0]
+    joint.margin = 0.0
+    joint.actfrclimited = mujoco.mjtLimited.mjLIMITED_FALSE
+    joint.actgravcomp = False
 
 
 def configure_flex(flex, rec: MembraneSpec, placed: np.ndarray) -> None:
     """Point ``flex`` at the membrane's vertices and set its elasticity by model (off unless native).
 
-    Leaves contact, radius and drawing attributes alone.
+    Sets its contact parameters from ``rec.contact_settings`` (none: ``rec.contact`` false), leaves radius and
+    drawing attributes alone.
     """
     owner = np.full(rec.mesh.n_vertices, "world" if rec.parent is None else rec.parent, dtype=object)
     owner[rec.free] = rec.bodies
@@ -401,17 +458,19 @@ def configure_flex(flex, rec: MembraneSpec, placed: np.ndarray) -> None:
     flex.poisson = rec.material.poisson if native else 0.0
     flex.thickness = rec.material.thickness if native else -1.0
     flex.elastic2d = 2 if native else 0  # 2: "stretch", the membrane part only
-    flex.damping = rec.damping.strain if native else 0.0
+    flex.damping = max(rec.damping.strain if native else 0.0, NOMINAL_FLEX_DAMPING)
+    if rec.contact_settings is not None:
+        rec.contact_settings.apply(flex)
+    elif not rec.contact:
+        NO_CONTACT.resolved(1.0, 1.0).apply(flex)
 
 
 def add_flex(spec: mujoco.MjSpec, rec: MembraneSpec, rgba, placed: np.ndarray) -> None:
-    """Add the flex ``rec.flex`` of a membrane: radius, colour, contact by ``rec.contact``, self-collision off."""
+    """Add the flex ``rec.flex`` of a membrane: radius, colour, contact by ``rec.contact_settings``."""
     flex = spec.add_flex(name=rec.flex)
     flex.radius = float(rec.radius)
     flex.rgba = rgba
-    flex.selfcollide = mujoco.mjtFlexSelf.mjFLEXSELF_NONE
-    flex.contype = 1 if rec.contact else 0
-    flex.conaffinity = 1 if rec.contact else 0
+    flex.group = 0
     configure_flex(flex, rec, placed)
 
 
@@ -441,6 +500,7 @@ def _record_from_metadata(meta: dict) -> MembraneSpec:
     fixed = np.asarray(meta["fixed"], dtype=np.int64)
     free = np.setdiff1d(np.arange(mesh.n_vertices), fixed)
     name = meta["name"]
+    settings = meta.get("contact_settings")
     return MembraneSpec(
         name=name,
         model=meta["model"],
@@ -458,6 +518,7 @@ def _record_from_metadata(meta: dict) -> MembraneSpec:
         pressure=float(meta["pressure"]),
         contact=bool(meta["contact"]),
         radius=meta.get("radius"),
+        contact_settings=None if settings is None else Contact(**settings),
     )
 
 
@@ -469,8 +530,119 @@ def parse_metadata(text_name: str, raw: str) -> MembraneSpec:
         raise ValueError(f"custom text {text_name!r} is not valid membrane metadata: {exc}") from exc
 
 
+def attached_names(text_name: str, name: str) -> tuple[str, str] | None:
+    """``(prefix, suffix)`` that MuJoCo's ``attach`` gave the membrane ``name`` recorded in ``text_name``.
+
+    ``("", "")`` for a membrane of the spec itself; ``None`` when ``text_name`` is not its record.
+    """
+    k = text_name.find(TEXT_PREFIX)
+    rest = text_name[k + len(TEXT_PREFIX) :] if k >= 0 else ""
+    if k < 0 or not rest.startswith(name):
+        return None
+    return text_name[:k], rest[len(name) :]
+
+
+def attached_record(model: mujoco.MjModel, rec: MembraneSpec, prefix: str, suffix: str) -> MembraneSpec:
+    """The record of a membrane that ``attach`` brought into ``model`` with ``prefix``/``suffix``.
+
+    Its elements are renamed as MuJoCo renamed them; its parent and placement are read from the compiled
+    vertex bodies (an attachment frame moves them): the parent is their parent body, the orientation their
+    common one, the origin ``p_0 - R v_0`` from the first free vertex.
+    """
+
+    def named(n):
+        return None if n is None else f"{prefix}{n}{suffix}"
+
+    bodies = tuple(named(b) for b in rec.bodies)
+    first = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, bodies[0])
+    if first < 0:
+        raise ValueError(f"membrane {named(rec.name)!r}: vertex body {bodies[0]!r} not in the model")
+    parent_id = int(model.body_parentid[first])
+    quat = model.body_quat[first].copy()
+    rot = np.zeros(9)
+    mujoco.mju_quat2Mat(rot, quat)
+    pos = model.body_pos[first] - rot.reshape(3, 3) @ rec.mesh.vertices[rec.free[0]]
+    return replace(
+        rec,
+        name=named(rec.name),
+        bodies=bodies,
+        flex=named(rec.flex),
+        parent=None if parent_id == 0 else mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, parent_id),
+        pos=pos,
+        quat=quat,
+    )
+
+
+def check_compiled(model: mujoco.MjModel, rec: MembraneSpec) -> None:
+    """Refuse a compiled model in which something outside the membrane changed its physics.
+
+    Checks the free vertices' bodies and slide joints against the layout: masses (``<compiler settotalmass>``,
+    ``boundmass`` rescale them), no gravity compensation, and joints without limits, armature, friction loss,
+    stiffness or margin (set explicitly by :func:`configure_slide_joint`; a model edited after compiling can
+    still change them).
+
+    Raises:
+        ValueError: naming the membrane, the vertex, the attribute and the likely cause.
+    """
+    body = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, b) for b in rec.bodies], dtype=int)
+    if np.any(body < 0):
+        raise ValueError(f"membrane {rec.name!r}: vertex body {rec.bodies[int(np.argmin(body))]!r} missing")
+    mass = model.body_mass[body]
+    bad = np.flatnonzero(np.abs(mass - rec.masses[rec.free]) > MASS_RTOL * rec.masses[rec.free])
+    if bad.size:
+        i = int(bad[0])
+        raise ValueError(
+            f"membrane {rec.name!r}: vertex {int(rec.free[i])} has mass {mass[i]:.6g} in the model, its lumped mass "
+            f"is {rec.masses[rec.free[i]]:.6g} (a <compiler settotalmass> or boundmass rescales the vertex bodies: "
+            "remove it, or set the robot's masses on its own bodies)"
+        )
+    joint = (model.body_jntadr[body][:, None] + np.arange(3)).ravel()
+    dof = model.jnt_dofadr[joint]
+    checks = (
+        ("gravity compensation", model.body_gravcomp[body], "body gravcomp"),
+        ("a joint limit", model.jnt_limited[joint], "joint limited/range"),
+        ("armature", model.dof_armature[dof], "joint armature"),
+        ("friction loss", model.dof_frictionloss[dof], "joint frictionloss"),
+        ("joint stiffness", model.jnt_stiffness[joint], "joint stiffness"),
+        ("a joint margin", model.jnt_margin[joint], "joint margin"),
+    )
+    for what, values, attribute in checks:
+        values = np.asarray(values).reshape(len(values), -1)
+        hit = np.flatnonzero(np.any(values != 0, axis=1))
+        if hit.size:
+            k = int(hit[0]) // (1 if len(values) == len(body) else 3)
+            raise ValueError(
+                f"membrane {rec.name!r}: vertex {int(rec.free[k])} has {what} in the model ({attribute}); the "
+                "membrane layout sets none, so the model was edited after it was built"
+            )
+
+
+def recorded_membranes(model: mujoco.MjModel) -> list[tuple[MembraneSpec, bool]]:
+    """``(record, attached)`` of every membrane recorded in a compiled model, in the order they were added.
+
+    ``attached``: MuJoCo's ``attach`` brought it in (its record renamed ``{prefix}msmtn_mj/{name}{suffix}``); the
+    record is then renamed and placed as MuJoCo placed it (:func:`attached_record`).
+    """
+    out = []
+    for i in range(model.ntext):
+        text_name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_TEXT, i) or ""
+        if TEXT_PREFIX not in text_name:
+            continue
+        adr, size = int(model.text_adr[i]), int(model.text_size[i])
+        raw = bytes(model.text_data[adr : adr + size]).split(b"\x00", 1)[0]
+        rec = parse_metadata(text_name, raw.decode("utf-8"))
+        names = attached_names(text_name, rec.name)
+        if names is None:
+            raise ValueError(f"custom text {text_name!r} records membrane {rec.name!r}, not one of that name")
+        attached = names != ("", "")
+        out.append((attached_record(model, rec, *names) if attached else rec, attached))
+    return out
+
+
 def read_membranes(model: mujoco.MjModel) -> dict[str, MembraneSpec]:
     """The membranes recorded in a compiled model, by name, in the order they were added.
+
+    Attached ones (``<attach>``) are renamed and placed as MuJoCo placed them (:func:`recorded_membranes`).
 
     Args:
         model: a model compiled from a spec with :func:`add_membrane` calls (directly or through XML).
@@ -478,14 +650,4 @@ def read_membranes(model: mujoco.MjModel) -> dict[str, MembraneSpec]:
     Returns:
         ``{name: MembraneSpec}``; ``elastic`` is ``None`` (instances are not serialised).
     """
-    out = {}
-    for i in range(model.ntext):
-        text_name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_TEXT, i) or ""
-        if not text_name.startswith(TEXT_PREFIX):
-            continue
-        adr, size = int(model.text_adr[i]), int(model.text_size[i])
-        raw = bytes(model.text_data[adr : adr + size]).split(b"\x00", 1)[0]
-        rec = parse_metadata(text_name, raw.decode("utf-8"))
-        out[rec.name] = rec
-    return out
-
+    return {rec.name: rec for rec, _ in recorded_membranes(model)}
