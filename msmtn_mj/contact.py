@@ -258,3 +258,22 @@ def vertex_contact_forces(model: mujoco.MjModel, data: mujoco.MjData, flex_id: i
         mujoco.mj_mulJacTVec(model, data, qfrc, rows)
     gen = qfrc[dofs]  # (f, 3) force components along each slide axis
     return np.einsum("fa,fac->fc", gen, axes)
+
+
+def membrane_contact(model: mujoco.MjModel, data: mujoco.MjData, membrane) -> ContactReport:
+    """Contact forces on a :class:`msmtn_mj.callback.Membrane` after ``mj_step``/``mj_forward``.
+
+    Zero for a membrane without a colliding flex.
+    """
+    plan = membrane.plan
+    n = membrane.mesh.n_vertices
+    fid = -1
+    if membrane.record.flex is not None and membrane.record.contact:
+        fid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_FLEX, membrane.record.flex)
+    vertex = np.zeros((n, 3))
+    hits = flex_contacts(data, fid)
+    if hits.size == 0:
+        return ContactReport(vertex=vertex, total=np.zeros(3), count=0)
+    axes = data.xaxis[plan.joint]  # (f, 3, 3) world slide axes
+    vertex[plan.free] = vertex_contact_forces(model, data, fid, plan.dof, axes)
+    return ContactReport(vertex=vertex, total=total_contact_force(model, data, fid), count=int(hits.size))
