@@ -9,6 +9,7 @@ import importlib.util
 from pathlib import Path
 
 import mujoco
+import numpy as np
 import pytest
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -25,6 +26,13 @@ _BUBBLE_RTOL = 1e-3
 #: Sheet 0.4 s after the lift stopped, alpha = 20 /s: the stretch wave has decayed to about 0.4 % of the
 #: 1 mm static stretch (measured 3.8e-3).
 _SHEET_RTOL = 1e-2
+#: Action = reaction between the drum's vertices (J^T f) and the fingertips (mj_contactForce): the same contact
+#: forces through two routes, equal to round-off (forces ~1 N).
+_REACTION_ATOL = 1e-9
+#: The drum stops each finger at least this far short of its 1 rad target (measured 0.019 to 0.026 rad); without
+#: the drum's contact the fingers end within _FREE_ATOL of it (measured 3.3e-3, gravity on the links).
+_STOPPED_BY = 0.01
+_FREE_ATOL = 5e-3
 
 
 @pytest.fixture(autouse=True)
@@ -46,7 +54,7 @@ def example(name: str):
 def test_every_example_is_tested():
     """Each script in examples/ has a case here (a new example needs one)."""
     assert {p.stem for p in EXAMPLES.glob("*.py")} == {
-        "square_membrane", "trampoline", "gripper_drum", "soft_bubble", "held_sheet",
+        "square_membrane", "trampoline", "gripper_drum", "soft_bubble", "held_sheet", "hand_drum",
     }  # fmt: skip
 
 
@@ -82,3 +90,16 @@ def test_inflated_bubble_reaches_the_static_dome():
 def test_sheet_on_a_moving_body_settles_on_its_static_hanging_shape():
     """Lifted by its holder, the sheet ends, relative to the holder, on the static shape under its weight."""
     assert example("held_sheet").main(steps=1500) < _SHEET_RTOL
+
+
+def test_hand_closing_on_the_drum_is_stopped_by_it(capsys):
+    """A hand with its own default classes closes on the drum for 2 s: contacts, fingers stopped, action = reaction."""
+    runs = example("hand_drum").main(seconds=2.0)
+    pressed, free = runs["pressed"], runs["free"]
+    assert pressed["contacts"] >= 3  # every finger touches
+    assert np.all(pressed["target"] - pressed["angles"] > _STOPPED_BY)
+    np.testing.assert_allclose(free["angles"], free["target"], atol=_FREE_ATOL)
+    np.testing.assert_allclose(pressed["membrane_force"], -pressed["finger_force"], rtol=0, atol=_REACTION_ATOL)
+    np.testing.assert_allclose(pressed["membrane_total"], -pressed["finger_force"], rtol=0, atol=_REACTION_ATOL)
+    assert pressed["finger_force"][2] > 1.0  # the drum pushes the fingers up with Newtons
+    assert "without its contact" in capsys.readouterr().out
