@@ -1,9 +1,18 @@
-"""What the native callback needs from the MuJoCo and C runtime it runs in, found at run time.
+"""What the native callback needs from the MuJoCo and C runtime it runs in.
 
-The byte offsets of the ``mjData`` pointers and of ``d.time`` (:func:`mjdata_offsets`) and of
-``m.opt.timestep`` (:func:`mjmodel_timestep_offset`), found by matching known addresses and probe values
-against the words of the structs of two small models and keeping only offsets that agree, because they move
-between MuJoCo versions; the addresses of MuJoCo C functions (:func:`mujoco_function`) and of the C runtime's
+**Struct offsets.** The byte offsets of the ``mjData`` pointers and of ``d.time`` (:func:`mjdata_offsets`) and
+of ``m.opt.timestep`` (:func:`mjmodel_timestep_offset`) move between MuJoCo versions, so none is written down
+here. They come from the struct declarations that the ``mujoco`` package ships with the library it loads
+(``mujoco.introspect.structs``, generated from ``mujoco/include/mujoco/mjdata.h`` and ``mjmodel.h``): each
+declaration is rebuilt as a :class:`ctypes.Structure`, so the platform's C alignment rules place the fields, as
+the C compiler did. These offsets are then checked on two small probe models against what the library really
+holds (the address of ``d.qpos.ctypes.data`` and friends, a probe value in ``d.time`` and
+``m.opt.timestep``). Only where the declarations are missing or fail that check are the offsets found by
+the old way, a scan of the structs' words for those addresses and values, kept where both probes agree on one
+offset (:func:`offsets_source` says which way was used). The probe models are well conditioned (one slide
+joint per body, each body with mass): MuJoCo prints no warning for them and writes no ``MUJOCO_LOG.TXT``.
+
+**Functions.** The addresses of MuJoCo C functions (:func:`mujoco_function`) and of the C runtime's
 ``calloc``/``free`` for the per-``mjData`` blocks.
 """
 
@@ -24,76 +33,234 @@ _POINTER_FIELDS = ("qpos", "qvel", "qfrc_passive", "xpos", "xmat")
 #: buffer's, ``xpos`` with empty arrays before it (``plugin``, ...). Its offset is 8 bytes before the next's.
 _NEXT_FIELD = {"qpos": "qvel", "xpos": "xquat", "xmat": "xipos"}
 
+#: C scalar types of the MuJoCo structs' declarations (``mjtype.h``); enums are ``int``.
+_SCALARS = {
+    "mjtNum": ctypes.c_double, "mjtSize": ctypes.c_int64, "mjtBool": ctypes.c_bool, "mjtByte": ctypes.c_ubyte,
+    "char": ctypes.c_char, "unsigned char": ctypes.c_ubyte, "int": ctypes.c_int, "unsigned int": ctypes.c_uint,
+    "float": ctypes.c_float, "double": ctypes.c_double, "size_t": ctypes.c_size_t, "uintptr_t": ctypes.c_void_p,
+    "int64_t": ctypes.c_int64, "uint64_t": ctypes.c_uint64, "int32_t": ctypes.c_int32, "uint8_t": ctypes.c_uint8,
+}  # fmt: skip
+
+#: Where the scan looks for the probe models' addresses: the first this many bytes of ``mjData``.
+_SCAN_LIMIT = 16 * 2**20
+
+#: Number of generalised coordinates of the two probe models (different sizes: different buffers).
+_PROBE_NQ = (2, 5)
+
+
+class _LayoutError(RuntimeError):
+    """The struct declarations are missing or describe a type this module cannot rebuild."""
+
+
+def _ctype(t, structs, enums):
+    """The ctypes type of an ``introspect`` type node (value, array, pointer, anonymous struct or union)."""
+    from mujoco.introspect import ast_nodes as ast
+
+    if isinstance(t, ast.PointerType):
+        return ctypes.c_void_p
+    if isinstance(t, ast.ArrayType):
+        inner = _ctype(t.inner_type, structs, enums)
+        for n in reversed(t.extents):
+            inner = inner * int(n)
+        return inner
+    if isinstance(t, ast.AnonymousStructDecl):  # AnonymousUnionDecl is a subclass
+        return _compose(t, "anonymous", structs, enums)
+    if isinstance(t, ast.ValueType):
+        if t.name in _SCALARS:
+            return _SCALARS[t.name]
+        if t.name in enums:
+            return ctypes.c_int
+        if t.name in structs:
+            return _compose(structs[t.name], t.name, structs, enums)
+    raise _LayoutError(f"cannot lay out the type {t!r}")
+
+
+def _compose(decl, name: str, structs, enums):
+    """A ctypes Structure (or Union) with the fields of ``decl`` in declaration order."""
+    from mujoco.introspect import ast_nodes as ast
+
+    fields = []
+    for i, f in enumerate(decl.fields):
+        if isinstance(f, ast.StructFieldDecl):
+            fields.append((f.name, _ctype(f.type, structs, enums)))
+        else:  # an anonymous member struct or union: its fields are the parent's
+            fields.append((f"_anonymous{i}", _ctype(f, structs, enums)))
+    base = ctypes.Union if isinstance(decl, ast.AnonymousUnionDecl) else ctypes.Structure
+    anonymous = [n for n, _ in fields if n.startswith("_anonymous")]
+    return type(name, (base,), {"_anonymous_": anonymous, "_fields_": fields})
+
+
+@functools.lru_cache(maxsize=None)
+def header_struct(name: str) -> type:
+    """``mujoco.introspect``'s declaration of the MuJoCo struct ``name`` as a :class:`ctypes.Structure`.
+
+    ``header_struct("mjData").qpos.offset`` is the byte offset of ``qpos`` under the platform's C rules;
+    nested structs are Structures of their own (``header_struct("mjModel").opt.offset``).
+
+    Raises:
+        RuntimeError: when ``mujoco.introspect`` is missing or declares a type that cannot be laid out.
+    """
+    try:
+        from mujoco.introspect import enums, structs
+    except ImportError as err:
+        raise _LayoutError(f"mujoco.introspect is not available: {err}") from None
+    if name not in structs.STRUCTS:
+        raise _LayoutError(f"mujoco.introspect declares no struct {name!r}")
+    return _compose(structs.STRUCTS[name], name, structs.STRUCTS, enums.ENUMS)
+
+
+def _probe_models() -> list[mujoco.MjModel]:
+    """Two small well-conditioned models of different sizes: their buffers differ, the struct layouts do not.
+
+    Each of the ``nq`` bodies has its own slide joint and a massive sphere, so the mass matrix is diagonal and
+    positive: MuJoCo compiles them without a warning (parallel joints on one body would be singular).
+    """
+    out = []
+    for nq in _PROBE_NQ:
+        bodies = "".join(
+            f'<body pos="{j} 0 0"><joint type="slide" axis="0 0 1"/><geom size=".1" mass="1"/></body>'
+            for j in range(nq)
+        )
+        out.append(mujoco.MjModel.from_xml_string(f"<mujoco><worldbody>{bodies}</worldbody></mujoco>"))
+    return out
+
+
+def _time_probe(d: mujoco.MjData) -> float:
+    """A value for ``d.time`` unlikely to sit anywhere else in the struct, distinct per probe model."""
+    return 0.1234567890123456789 + d.model.nq
+
+
+def _mjdata_mismatches(off: dict[str, int], d: mujoco.MjData) -> list[str]:
+    """Fields of ``off`` whose word in ``*d`` is not the field's address (or ``d.time``)."""
+    word = ctypes.c_int64.from_address
+    bad = [f for f in _POINTER_FIELDS if word(d._address + off[f]).value != getattr(d, f).ctypes.data]
+    if ctypes.c_double.from_address(d._address + off["time"]).value != d.time:
+        bad.append("time")
+    return bad
+
+
+def check_mjdata_offsets(data: mujoco.MjData) -> None:
+    """Check that :func:`mjdata_offsets` hold ``data``'s pointers and time.
+
+    Raises:
+        RuntimeError: naming the fields that are not where the offsets say.
+    """
+    bad = _mjdata_mismatches(mjdata_offsets(), data)
+    if bad:
+        raise RuntimeError(f"mjData fields {bad} are not at the offsets found for this MuJoCo; unknown layout")
+
 
 def _struct_words(d: mujoco.MjData, wanted) -> np.ndarray:
     """Words of ``*d`` from its start up to the last one equal to a value in ``wanted`` (read in pages)."""
     wanted = set(int(w) for w in wanted)
     pages, found, page = [], set(), 4096
     while found != wanted:
-        if len(pages) * page > 16 * 2**20:
-            raise RuntimeError(f"mjData fields not found in the first 16 MiB of the struct: {wanted - found}")
+        if len(pages) * page > _SCAN_LIMIT:
+            raise RuntimeError(f"mjData fields not found in the first {_SCAN_LIMIT} bytes of the struct")
         words = np.frombuffer(ctypes.string_at(d._address + len(pages) * page, page), dtype=np.int64)
         pages.append(words)
         found |= wanted & set(words.tolist())
     return np.concatenate(pages)
 
 
-def _offsets_of(d: mujoco.MjData) -> dict[str, set[int]]:
-    probe = np.float64(0.1234567890123456789 + d.model.nq).view(np.int64)  # stored at d.time
-    d.time = float(probe.view(np.float64))
+def _scanned_offsets(d: mujoco.MjData) -> dict[str, set[int]]:
+    """Candidate offsets of every field in ``*d``: the words equal to its address (or to ``d.time``)."""
+    probe = np.float64(d.time).view(np.int64)
     addr = {f: getattr(d, f).ctypes.data for f in set(_POINTER_FIELDS) | set(_NEXT_FIELD.values())}
     words = _struct_words(d, list(addr.values()) + [int(probe)])
     hits = {f: set((8 * np.flatnonzero(words == a)).tolist()) for f, a in addr.items()}
     for f, following in _NEXT_FIELD.items():
         hits[f] = {o for o in hits[f] if o + 8 in hits[following]}
     hits["time"] = set((8 * np.flatnonzero(words == probe)).tolist())
-    d.time = 0.0
     return hits
 
 
-def _probe_models() -> list[mujoco.MjModel]:
-    """Two small models of different sizes: their buffers differ, the struct layouts do not."""
-    out = []
-    for nq in (2, 5):
-        joints = "".join(f'<joint type="slide" axis="{1 + j} 0 0"/>' for j in range(nq))
-        xml = f'<mujoco><worldbody><body>{joints}<geom size=".1"/></body></worldbody></mujoco>'
-        out.append(mujoco.MjModel.from_xml_string(xml))
-    return out
-
-
-@functools.lru_cache(maxsize=1)
-def mjmodel_timestep_offset() -> int:
-    """Byte offset of ``opt.timestep`` in ``mjModel``, found at run time by a probe value on two models.
-
-    Raises:
-        RuntimeError: when it is not found at one unambiguous offset.
-    """
-    hits = []
-    for m in _probe_models():
-        m.opt.timestep = 0.0123456789012345 + m.nq
-        words = np.frombuffer(ctypes.string_at(m._address, 4096), dtype=np.float64)
-        hits.append(set((8 * np.flatnonzero(words == m.opt.timestep)).tolist()))
-    common = hits[0] & hits[1]
-    if len(common) != 1:
-        raise RuntimeError(f"mjModel.opt.timestep: no unique offset (candidates {sorted(common)}); unknown layout")
-    return common.pop()
-
-
-@functools.lru_cache(maxsize=1)
-def mjdata_offsets() -> dict[str, int]:
-    """Byte offsets of the pointers :data:`_POINTER_FIELDS` and of ``time`` in ``mjData``, found at run time.
-
-    Raises:
-        RuntimeError: when a field is not found at one unambiguous offset.
-    """
-    hits = [_offsets_of(mujoco.MjData(m)) for m in _probe_models()]
+def _scan(datas: list[mujoco.MjData]) -> dict[str, int]:
+    """Offsets found in the probes' words, each one unambiguous and common to all probes."""
+    hits = [_scanned_offsets(d) for d in datas]
     out = {}
     for f in _POINTER_FIELDS + ("time",):
-        common = hits[0][f] & hits[1][f]
+        common = set.intersection(*(h[f] for h in hits))
         if len(common) != 1:
             raise RuntimeError(f"mjData.{f}: no unique offset (candidates {sorted(common)}); unknown mjData layout")
         out[f] = common.pop()
     return out
+
+
+#: How each offset table was obtained: ``"header"`` (declarations, verified) or ``"scan"`` (fallback).
+_SOURCES: dict[str, str] = {}
+
+
+def offsets_source() -> dict[str, str]:
+    """``{"mjData": how, "mjModel": how}`` for the tables found so far, ``how`` ``"header"`` or ``"scan"``.
+
+    ``"header"``: from the shipped struct declarations, verified on the probe models; ``"scan"``: the
+    declarations were missing or failed that check, and the probe models' words were searched instead.
+    """
+    return dict(_SOURCES)
+
+
+@functools.lru_cache(maxsize=1)
+def mjdata_offsets() -> dict[str, int]:
+    """Byte offsets of the pointers :data:`_POINTER_FIELDS` and of ``time`` in ``mjData``.
+
+    From the shipped declarations, checked on the probe models; the scan where that fails (module docstring).
+
+    Returns:
+        ``{field: offset}`` for ``qpos``, ``qvel``, ``qfrc_passive``, ``xpos``, ``xmat`` and ``time``.
+
+    Raises:
+        RuntimeError: when neither way finds every field at one offset that holds on both probe models.
+    """
+    datas = [mujoco.MjData(m) for m in _probe_models()]
+    for d in datas:
+        d.time = _time_probe(d)
+    try:
+        layout = header_struct("mjData")
+        off = {f: getattr(layout, f).offset for f in _POINTER_FIELDS + ("time",)}
+    except (_LayoutError, AttributeError):
+        off = None
+    if off is not None and not any(_mjdata_mismatches(off, d) for d in datas):
+        _SOURCES["mjData"] = "header"
+        return off
+    off = _scan(datas)
+    _SOURCES["mjData"] = "scan"
+    return off
+
+
+@functools.lru_cache(maxsize=1)
+def mjmodel_timestep_offset() -> int:
+    """Byte offset of ``opt.timestep`` in ``mjModel``.
+
+    From the shipped declarations, checked with a probe value on two models; the scan where that fails.
+
+    Raises:
+        RuntimeError: when it is not found at one unambiguous offset.
+    """
+    models = _probe_models()
+    for m in models:
+        m.opt.timestep = 0.0123456789012345 + m.nq
+
+    def holds(off: int) -> bool:
+        return all(ctypes.c_double.from_address(m._address + off).value == m.opt.timestep for m in models)
+
+    try:
+        layout = header_struct("mjModel")
+        off = layout.opt.offset + header_struct("mjOption").timestep.offset
+    except (_LayoutError, AttributeError):
+        off = None
+    if off is not None and holds(off):
+        _SOURCES["mjModel"] = "header"
+        return off
+    hits = []
+    for m in models:
+        words = np.frombuffer(ctypes.string_at(m._address, 4096), dtype=np.float64)
+        hits.append(set((8 * np.flatnonzero(words == m.opt.timestep)).tolist()))
+    common = set.intersection(*hits)
+    if len(common) != 1:
+        raise RuntimeError(f"mjModel.opt.timestep: no unique offset (candidates {sorted(common)}); unknown layout")
+    _SOURCES["mjModel"] = "scan"
+    return common.pop()
 
 
 @functools.lru_cache(maxsize=None)
