@@ -21,10 +21,11 @@ elastic model:
 - **edge** (MuJoCo's flex edge damping), in N s/m: a dashpot on each edge's length rate, dissipative, only
   with a flex.
 
-Strains are measured per triangle in a frame aligned with the membrane: local x is the membrane's x axis
-projected onto the triangle's rest plane (its y axis where the triangle is perpendicular to x), local y
-completes it with the counter-clockwise normal. For a flat mesh in the xy plane these are the membrane's
-own x and y, so a material's ``D`` (an orthotropic fibre angle is measured from x) applies as given.
+Strains are measured per triangle in its material frame (:func:`msmtn_mj.material.material_axes`): local x
+is the membrane's x axis projected onto the triangle's rest plane (its y axis where the triangle is
+perpendicular to x), local y completes it about the normal oriented towards the membrane's +z, whatever the
+winding. For a flat mesh in the xy plane these are the membrane's own x and y, so a material's ``D`` (an
+orthotropic fibre angle is measured from x) applies as given.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from msmtn_mj import geometry
+from msmtn_mj.material import material_axes
 
 
 @dataclass(frozen=True)
@@ -76,22 +78,22 @@ class Damping:
 
 
 def element_rest_coordinates(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """Corner coordinates of every triangle in its membrane-aligned rest frame (module docstring).
+    """Corner coordinates of every triangle in its material frame (module docstring).
 
     Args:
         vertices: ``(n, 3) float`` rest positions in the membrane frame.
-        triangles: ``(m, 3) int`` vertex indices, counter-clockwise.
+        triangles: ``(m, 3) int`` vertex indices.
 
     Returns:
-        ``(m, 3, 2) float``, counter-clockwise, node ``i`` at the origin.
+        ``(m, 3, 2) float``, node ``i`` at the origin; counter-clockwise where the triangle is wound
+        counter-clockwise about its material normal, clockwise otherwise (a negative signed area).
     """
-    # the same material frame as the elastic models: each triangle's own frame turned so that its x axis is
-    # the membrane's x axis projected onto the triangle (geometry.reference_angles, with its fallback)
+    # the same material frame as the elastic models (material.material_axes): the membrane's axes projected
+    # onto the triangle, oriented by the membrane's normal, not by the winding
     triangles = np.asarray(triangles, dtype=np.int64)
-    rest = geometry.rest_coordinates(vertices, triangles)
-    phi = geometry.reference_angles(vertices, triangles)
-    c, s = np.cos(phi)[:, None], np.sin(phi)[:, None]
-    return np.stack([c * rest[..., 0] + s * rest[..., 1], -s * rest[..., 0] + c * rest[..., 1]], axis=2)
+    pts = np.asarray(vertices, dtype=np.float64)[triangles]
+    axes = material_axes(vertices, triangles)[:, :2]  # (m, 2, 3)
+    return np.einsum("mac,mdc->mad", pts - pts[:, :1], axes)
 
 
 class StrainKinematics:
@@ -99,7 +101,7 @@ class StrainKinematics:
 
     Args:
         vertices: ``(n, 3) float`` rest positions in the membrane frame.
-        triangles: ``(m, 3) int`` vertex indices, counter-clockwise.
+        triangles: ``(m, 3) int`` vertex indices (either winding: strains are taken in the material frame).
         thickness: membrane thickness ``t``.
         D: ``(3, 3) float`` plane-stress matrix (Voigt ``xx, yy, xy``, engineering shear).
     """
@@ -109,7 +111,7 @@ class StrainKinematics:
         self.n_vertices = len(vertices)
         rest = element_rest_coordinates(vertices, self.triangles)
         self.grads = geometry.shape_gradients(rest)  # (m, 3, 2)
-        self.areas = geometry.areas(rest)  # (m,)
+        self.areas = np.abs(geometry.areas(rest))  # (m,) clockwise in the material frame where mirrored
         self.at = self.areas * float(thickness)  # (m,)
         self.D = np.ascontiguousarray(D, dtype=np.float64)
 

@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from msmtn_mj.geometry import triangle_frames
+
 
 def _number(name: str, value) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
@@ -47,20 +49,93 @@ def voigt_rotation(angle: float) -> np.ndarray:
         ``(3, 3) float``.
     """
     c, s = math.cos(angle), math.sin(angle)
-    return np.array(
-        [[c * c, s * s, -c * s], [s * s, c * c, c * s], [2 * c * s, -2 * c * s, c * c - s * s]]
-    )
+    return np.array([[c * c, s * s, -c * s], [s * s, c * c, c * s], [2 * c * s, -2 * c * s, c * c - s * s]])
+
+
+def voigt_strain_map(q: np.ndarray) -> np.ndarray:
+    r"""Matrices ``T(q)`` mapping Voigt strains ``(eps_xx, eps_yy, gamma_xy)`` under in-plane maps ``q``.
+
+    For ``v' = q v`` the strain tensor maps as ``eps' = q eps q^T``; in Voigt form with engineering shear
+
+    .. math::
+        T(q) = \begin{bmatrix} q_{00}^2 & q_{01}^2 & q_{00} q_{01}\\ q_{10}^2 & q_{11}^2 & q_{10} q_{11}\\
+        2 q_{00} q_{10} & 2 q_{01} q_{11} & q_{00} q_{11} + q_{01} q_{10} \end{bmatrix}.
+
+    A rotation by ``angle`` gives :func:`voigt_rotation`; a reflection ``diag(1, -1)`` flips the shear's sign.
+
+    Args:
+        q: ``(..., 2, 2) float``.
+
+    Returns:
+        ``(..., 3, 3) float``.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    a, b, c, d = q[..., 0, 0], q[..., 0, 1], q[..., 1, 0], q[..., 1, 1]
+    rows = [[a * a, b * b, a * b], [c * c, d * d, c * d], [2 * a * c, 2 * b * d, a * d + b * c]]
+    return np.stack([np.stack(r, -1) for r in rows], -2)
+
+
+#: Where ``|n . x|`` of a triangle's unit normal ``n`` exceeds this, the membrane's x axis is (nearly) normal to
+#: the triangle and its y axis is projected instead (see :func:`material_axes`).
+X_NORMAL_COS = 0.99
+
+#: A triangle whose unit normal has ``|n_z|`` (then ``|n_y|``) at most this counts as containing the z (and y)
+#: direction; well above the round-off of a normal (1e-16), well below any intended tilt.
+ORIENTATION_ATOL = 1e-6
+
+
+def material_axes(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """The material frame of every triangle: unit axes ``x_m``, ``y_m`` in its plane and its material normal.
+
+    The frame is defined by the membrane's axes alone, never by the triangles' winding:
+
+    - the material normal ``n_m`` is the triangle's unit normal oriented towards the membrane's +z; for a
+      triangle that contains the z direction, towards -y; for one that also contains y, towards +x;
+    - ``x_m`` is the membrane's x axis projected onto the triangle's plane, normalised; where that axis is
+      (nearly) normal to the triangle (``|n . x| > X_NORMAL_COS``), ``x_m`` is the projected y axis instead;
+    - ``y_m = n_m x x_m``.
+
+    So a flat mesh in the xy plane has the material axes x, y (and an orthotropic fibre at +30 degrees acts at
+    +30 degrees) however its triangles are wound; the xz plane has x, z and the yz plane y, z.
+
+    Args:
+        vertices: ``(n, 3) float`` rest positions in the membrane frame.
+        triangles: ``(m, 3) int`` vertex indices.
+
+    Returns:
+        ``(m, 3, 3) float``: rows ``x_m``, ``y_m``, ``n_m`` of each triangle (a right-handed orthonormal frame).
+    """
+    pts = np.asarray(vertices, dtype=np.float64)[np.asarray(triangles)]
+    n = np.cross(pts[:, 1] - pts[:, 0], pts[:, 2] - pts[:, 0])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    flat_z, flat_y = np.abs(n[:, 2]) > ORIENTATION_ATOL, np.abs(n[:, 1]) > ORIENTATION_ATOL
+    sign = np.where(flat_z, np.sign(n[:, 2]), np.where(flat_y, -np.sign(n[:, 1]), np.sign(n[:, 0])))
+    n *= np.where(sign == 0.0, 1.0, sign)[:, None]
+    ref = np.where(np.abs(n[:, :1]) > X_NORMAL_COS, np.array([0.0, 1.0, 0.0]), np.array([1.0, 0.0, 0.0]))
+    x = ref - np.einsum("mc,mc->m", ref, n)[:, None] * n
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    return np.stack([x, np.cross(n, x), n], axis=1)
+
+
+#: How close a ``D`` given together with ``young`` and ``poisson`` must be to their isotropic matrix (relative
+#: to its largest entry): round-off of the 3x3 formula, so only the matrix those two numbers make is accepted.
+_ISOTROPIC_MATCH_RTOL = 1e-12
 
 
 @dataclass(frozen=True)
 class Material:
     """A membrane material under plane stress.
 
+    One constructor per kind: ``Material(young, poisson, ...)`` is isotropic, :meth:`orthotropic` and
+    :meth:`from_matrix` are anisotropic (their ``young`` and ``poisson`` are NaN). A ``D`` passed together with
+    ``young`` and ``poisson`` must be their isotropic matrix, else ValueError.
+
     Args:
         young: Young's modulus ``E`` (> 0).
         poisson: Poisson ratio ``nu`` in the open interval (-1, 0.5).
         thickness: membrane thickness ``t`` (> 0).
         density: mass density (> 0), so the areal density is ``density * thickness``.
+        D: for the alternative constructors; leave it out.
 
     Attributes:
         D: ``(3, 3) float`` plane-stress constitutive matrix (Voigt, engineering shear).
@@ -77,7 +152,9 @@ class Material:
         density = _positive("density", self.density)
         object.__setattr__(self, "thickness", thickness)
         object.__setattr__(self, "density", density)
-        if self.D is None:
+        if self.D is not None and _is_nan(self.young) and _is_nan(self.poisson):  # from_matrix, orthotropic
+            object.__setattr__(self, "D", _check_spd(self.D))
+        else:
             young = _positive("young", self.young)
             nu = _number("poisson", self.poisson)
             if not math.isfinite(nu) or not -1.0 < nu < 0.5:
@@ -86,9 +163,16 @@ class Material:
                 )
             object.__setattr__(self, "young", young)
             object.__setattr__(self, "poisson", nu)
-            object.__setattr__(self, "D", isotropic_matrix(young, nu))
-        else:
-            object.__setattr__(self, "D", _check_spd(self.D))
+            iso = isotropic_matrix(young, nu)
+            if self.D is not None:
+                given = _check_spd(self.D)
+                if np.abs(given - iso).max() > _ISOTROPIC_MATCH_RTOL * np.abs(iso).max():
+                    raise ValueError(
+                        f"D: Material(young={young!r}, poisson={nu!r}, D=...) got a D that is not the isotropic "
+                        "matrix of that young and poisson; give young and poisson alone for an isotropic material, "
+                        "or use Material.from_matrix(D) or Material.orthotropic(...) for an anisotropic one"
+                    )
+            object.__setattr__(self, "D", iso)
         self.D.setflags(write=False)
 
     @classmethod
@@ -134,31 +218,47 @@ class Material:
     def in_frames(self, angles: np.ndarray) -> np.ndarray:
         """``D`` expressed in frames whose x axis lies at ``-angles`` from the material frame's x axis.
 
-        With ``angles = geometry.reference_angles(...)`` (the material x axis seen from each triangle's frame)
-        this is every triangle's constitutive matrix in its own frame.
-
         Args:
-            angles: ``(m,) float`` radians.
+            angles: ``(m,) float`` radians: the material x axis seen from each frame.
 
         Returns:
             ``(m, 3, 3) float``.
         """
         angles = np.asarray(angles, dtype=np.float64)
-        if self.is_isotropic:
-            return np.broadcast_to(self.D, (len(angles), 3, 3)).copy()
         c, s = np.cos(angles), np.sin(angles)
-        t = np.zeros((len(angles), 3, 3))
-        t[:, 0] = np.stack([c * c, s * s, -c * s], 1)
-        t[:, 1] = np.stack([s * s, c * c, c * s], 1)
-        t[:, 2] = np.stack([2 * c * s, -2 * c * s, c * c - s * s], 1)
-        t_inv = np.linalg.inv(t)
+        return self.in_bases(np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2))
+
+    def in_bases(self, q: np.ndarray) -> np.ndarray:
+        r"""``D`` expressed in frames related to the material frame by orthogonal ``q`` (rotations or reflections).
+
+        With ``v_frame = q v_material`` for in-plane vectors, strains map as ``eps_frame = T(q) eps_material``
+        (Voigt, engineering shear, :func:`voigt_strain_map`) and
+
+        .. math:: D_{frame} = T(q)^{-T} D\, T(q)^{-1},\qquad T(q)^{-1} = T(q^T).
+
+        Args:
+            q: ``(m, 2, 2) float`` orthogonal matrices.
+
+        Returns:
+            ``(m, 3, 3) float``.
+        """
+        q = np.asarray(q, dtype=np.float64)
+        if self.is_isotropic:  # invariant under rotations and reflections
+            return np.broadcast_to(self.D, (len(q), 3, 3)).copy()
+        t_inv = voigt_strain_map(np.swapaxes(q, -1, -2))
         return np.einsum("mji,jk,mkl->mil", t_inv, self.D, t_inv)
 
     def triangle_matrices(self, mesh) -> np.ndarray:
-        """``(m, 3, 3) float`` constitutive matrix of every triangle of ``mesh`` in the triangle's rest frame."""
-        from msmtn_mj.geometry import reference_angles
+        """``(m, 3, 3) float`` constitutive matrix of every triangle of ``mesh`` in the triangle's rest frame.
 
-        return self.in_frames(reference_angles(mesh.vertices, mesh.triangles))
+        ``D`` holds in the material frame of :func:`material_axes` (the membrane's x and y for a flat mesh in
+        the xy plane, whichever way its triangles are wound); each triangle's rest frame
+        (:func:`msmtn_mj.geometry.rest_coordinates`) is rotated from it, and mirrored where the triangle is wound
+        clockwise seen from the material normal.
+        """
+        _, axes, _ = triangle_frames(np.asarray(mesh.vertices, dtype=np.float64)[mesh.triangles])
+        frame = material_axes(mesh.vertices, mesh.triangles)
+        return self.in_bases(np.einsum("mac,mbc->mab", axes, frame[:, :2]))
 
     @property
     def areal_density(self) -> float:
@@ -167,8 +267,12 @@ class Material:
 
     @property
     def is_isotropic(self) -> bool:
-        """Whether the material was given by ``young`` and ``poisson``."""
+        """Whether the material was given by ``young`` and ``poisson`` (then ``D`` is their isotropic matrix)."""
         return math.isfinite(self.young)
+
+
+def _is_nan(value) -> bool:
+    return isinstance(value, (float, np.floating)) and math.isnan(value)
 
 
 def _check_spd(D) -> np.ndarray:

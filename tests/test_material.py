@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from msmtn_mj import Material
+from msmtn_mj.geometry import triangle_frames
 from msmtn_mj.material import voigt_rotation
 
 
@@ -118,3 +119,126 @@ def test_triangle_matrices_put_the_fibre_on_the_membrane_axis():
         s_glob = r.T @ s_tensor @ r
         np.testing.assert_allclose(s_glob[0, 0], mat.D[0, 0] * 1e-3, rtol=1e-12)
         np.testing.assert_allclose(s_glob[1, 1], mat.D[1, 0] * 1e-3, rtol=1e-12)
+
+
+# ------------------------------------------------------------------------------- constructors and frames
+
+#: Per-triangle matrices and stiffnesses built two ways from the same numbers: round-off of a few 3x3 products.
+_FRAME_RTOL = 1e-12
+
+#: An anisotropic D that no rotation makes isotropic (all couplings present).
+_ANISOTROPIC_D = np.array([[9.0, 2.0, 1.5], [2.0, 4.0, -0.7], [1.5, -0.7, 2.5]])
+
+
+def test_young_poisson_with_an_anisotropic_D_is_refused():
+    """Material(young, poisson, D=anisotropic) raises instead of reporting itself isotropic; a matching D passes."""
+    with pytest.raises(ValueError, match="from_matrix"):
+        Material(3.0, 0.25, D=_ANISOTROPIC_D)
+    with pytest.raises(ValueError, match="from_matrix"):
+        Material(3.0, 0.25, D=Material.orthotropic(3.0, 1.0, 0.5, 0.2).D)
+    same = Material(3.0, 0.25, 0.1, 2.0, D=Material(3.0, 0.25).D)
+    assert same.is_isotropic
+    np.testing.assert_array_equal(same.D, Material(3.0, 0.25).D)
+    assert not Material.from_matrix(_ANISOTROPIC_D).is_isotropic
+    assert not Material.orthotropic(3.0, 1.0, 0.5, 0.2).is_isotropic
+
+
+def _rotation_z(theta):
+    c, s = math.cos(theta), math.sin(theta)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _by_hand(D, angle):
+    """``D`` (membrane frame) seen from a frame whose x axis lies at ``angle`` from the membrane's x axis."""
+    t = voigt_rotation(angle)  # eps_membrane = T eps_frame
+    return t.T @ D @ t
+
+
+@pytest.mark.parametrize(
+    "material",
+    [Material.from_matrix(_ANISOTROPIC_D, 0.01), Material.orthotropic(10.0, 2.0, 1.5, 0.3, 0.5, 0.01)],
+    ids=["from_matrix", "orthotropic"],
+)
+def test_rotated_mesh_sees_the_material_rotated_by_hand(material):
+    """On a mesh rotated in its plane, spring constants and CST stiffnesses use D rotated into each triangle."""
+    from msmtn_mj import Mesh
+    from msmtn_mj.fem import cst_stiffness
+    from msmtn_mj.identification import msmtn_constants, spring_constants
+
+    mesh = Mesh.disk(1.0, 0.4).transformed(_rotation_z(0.9))
+    rest = mesh.rest_coordinates()
+    p = mesh.vertices[mesh.triangles]
+    edge_angle = np.arctan2(p[:, 1, 1] - p[:, 0, 1], p[:, 1, 0] - p[:, 0, 0])  # local x: edge ij, ccw mesh
+    by_hand = np.array([_by_hand(material.D, a) for a in edge_angle])
+    np.testing.assert_allclose(material.triangle_matrices(mesh), by_hand, rtol=_FRAME_RTOL, atol=1e-12)
+    k_lib = cst_stiffness(rest, material.triangle_matrices(mesh), material.thickness)
+    k_ref = cst_stiffness(rest, by_hand, material.thickness)
+    np.testing.assert_allclose(k_lib, k_ref, rtol=0, atol=_FRAME_RTOL * np.abs(k_ref).max())
+    edge_k, slave_k = spring_constants(mesh, material)
+    ref_e, ref_s = msmtn_constants(rest, by_hand, material.thickness)
+    scale = np.abs(ref_e).max()
+    np.testing.assert_allclose(edge_k, ref_e, rtol=0, atol=1e-9 * scale)
+    np.testing.assert_allclose(slave_k, ref_s, rtol=0, atol=1e-9 * scale)
+
+
+def _winding_meshes():
+    from msmtn_mj import Mesh
+
+    ccw = Mesh.disk(1.0, 0.35)
+    return {"ccw": ccw, "cw": Mesh(ccw.vertices, ccw.triangles[:, ::-1])}
+
+
+@pytest.mark.parametrize("winding", ["ccw", "cw"])
+def test_orthotropic_fibre_acts_at_its_angle_for_either_winding(winding):
+    """A +30 degree fibre on a flat mesh gives the stress D eps in the membrane frame, wound either way."""
+    mesh = _winding_meshes()[winding]
+    mat = Material.orthotropic(10.0, 1.0, 0.5, 0.3, angle=math.radians(30.0))
+    eps = np.array([1e-3, -4e-4, 6e-4])  # (eps_xx, eps_yy, gamma_xy) in the membrane frame
+    eps_t = np.array([[eps[0], 0.5 * eps[2]], [0.5 * eps[2], eps[1]]])
+    expected = mat.D @ eps
+    _, axes, _ = triangle_frames(mesh.vertices[mesh.triangles])
+    for d_tri, ax in zip(mat.triangle_matrices(mesh), axes):
+        r = ax[:, :2]  # rows: the triangle's local axes in membrane xy (a reflection for a clockwise triangle)
+        e_loc = r @ eps_t @ r.T
+        s_loc = d_tri @ np.array([e_loc[0, 0], e_loc[1, 1], 2 * e_loc[0, 1]])
+        s_glob = r.T @ np.array([[s_loc[0], s_loc[2]], [s_loc[2], s_loc[1]]]) @ r
+        got = np.array([s_glob[0, 0], s_glob[1, 1], s_glob[0, 1]])
+        np.testing.assert_allclose(got, expected, rtol=0, atol=_FRAME_RTOL * np.abs(expected).max())
+
+
+def test_both_windings_store_the_same_energy_under_the_same_strain():
+    """FEM (linear, StVK) and strain-rate kinematics energies of a homogeneous strain match the closed form."""
+    from msmtn_mj.damping import StrainKinematics
+    from msmtn_mj.fem import LinearFem, StVKFem
+
+    mat = Material.orthotropic(10.0, 1.0, 0.5, 0.3, angle=math.radians(30.0), thickness=0.01)
+    F = np.array([[1.02, 0.015], [-0.01, 0.97], [0.0, 0.0]])  # x = F X, in the membrane frame
+    E = 0.5 * (F.T @ F - np.eye(2))
+    green = np.array([E[0, 0], E[1, 1], 2 * E[0, 1]])
+    H = F[:2] - np.eye(2)
+    small = np.array([H[0, 0], H[1, 1], H[0, 1] + H[1, 0]])  # linear strain of the same displacement
+    for winding, mesh in _winding_meshes().items():
+        area = float(np.abs(mesh.areas()).sum())
+        x = mesh.vertices[:, :2] @ F.T
+        kin = StrainKinematics(mesh.vertices, mesh.triangles, mat.thickness, mat.D)
+        closed_green = 0.5 * area * mat.thickness * green @ mat.D @ green
+        closed_small = 0.5 * area * mat.thickness * small @ mat.D @ small
+        assert StVKFem(mesh, mat).energy(x) == pytest.approx(closed_green, rel=1e-12), winding
+        assert kin.energy(x) == pytest.approx(closed_green, rel=1e-12), winding
+        assert LinearFem(mesh, mat).energy(x) == pytest.approx(closed_small, rel=1e-12), winding
+
+
+def test_material_axes_follow_the_membrane_not_the_winding():
+    """The material frame of a flat triangle is (x, y, +z) in the xy plane, (x, z, -y) in xz, (y, z, x) in yz."""
+    from msmtn_mj.material import material_axes
+
+    tri = np.array([[0, 1, 2], [0, 2, 1]])
+    planes = {
+        "xy": (np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]]), np.eye(3)),
+        "xz": (np.array([[0.0, 0, 0], [1, 0, 0], [0, 0, 1]]), np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])),
+        "yz": (np.array([[0.0, 0, 0], [0, 1, 0], [0, 0, 1]]), np.array([[0.0, 1, 0], [0, 0, 1], [1, 0, 0]])),
+    }
+    for name, (pts, expected) in planes.items():
+        axes = material_axes(pts, tri)
+        for a in axes:
+            np.testing.assert_allclose(a, expected, atol=1e-15, err_msg=name)
