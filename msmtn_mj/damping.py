@@ -56,24 +56,32 @@ class Damping:
 
     def __post_init__(self):
         for key in ("mass", "strain", "edge"):
-            value = float(getattr(self, key))
+            value = getattr(self, key)
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+                raise ValueError(f"damping {key} must be a finite number >= 0, got {value!r} ({type(value).__name__})")
+            value = float(value)
             if not math.isfinite(value) or value < 0.0:
                 raise ValueError(f"damping {key} must be a finite number >= 0, got {value!r}")
             object.__setattr__(self, key, value)
 
     @classmethod
     def coerce(cls, damping) -> "Damping":
-        """A :class:`Damping` from ``None`` (none), a number (mass-proportional ``alpha``) or a Damping."""
+        """A :class:`Damping` from ``None`` (none), a number (mass-proportional ``alpha``), a dict or a Damping.
+
+        Raises:
+            ValueError: for anything else (``True``/``False`` and numeric strings included).
+        """
         if damping is None:
             return cls()
         if isinstance(damping, Damping):
             return damping
         if isinstance(damping, dict):
             return cls(**damping)
-        try:
-            alpha = float(damping)
-        except (TypeError, ValueError):
-            raise ValueError(f"damping must be None, a number or a Damping, got {damping!r}") from None
+        if isinstance(damping, (bool, np.bool_)) or not isinstance(damping, (int, float, np.integer, np.floating)):
+            raise ValueError(
+                f"damping must be None, a number (mass-proportional alpha, 1/s), a dict or a Damping, got {damping!r}"
+            )
+        alpha = float(damping)
         return cls(mass=alpha)
 
 

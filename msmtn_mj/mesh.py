@@ -1,7 +1,8 @@
 """Triangle meshes of membranes: construction, generators, loading and validation.
 
 A :class:`Mesh` is checked once, when it is built, so that the kernels downstream can assume clean input:
-finite vertices, integer in-range indices, every vertex used, no duplicate or degenerate triangles, every
+finite vertices (and finite edge lengths and areas: no overflow), integer in-range indices, every vertex
+used, no duplicate or degenerate triangles, every
 edge shared by at most two triangles, and a consistent orientation (two triangles sharing an edge traverse
 it in opposite directions). Triangles that meet at a single vertex only (a "bow tie") are allowed.
 Triangle quality is measured by the smallest corner angle, see :meth:`Mesh.min_angles`; below
@@ -13,23 +14,27 @@ Generators: :meth:`Mesh.grid` (structured, MuJoCo flexcomp numbering), :meth:`Me
 
 from __future__ import annotations
 
+import math
 import os
 
 import numpy as np
 
 from msmtn_mj import geometry
-from msmtn_mj.mesh_checks import (  # noqa: F401  (MIN_ANGLE_LIMIT_DEG is re-exported)
+from msmtn_mj.mesh_checks import (  # noqa: F401  (MIN_ANGLE_LIMIT_DEG, MAX_GENERATED_VERTICES are re-exported)
+    MAX_GENERATED_VERTICES,
     MIN_ANGLE_LIMIT_DEG,
     _as_length,
     _as_triangles,
     _as_vertices,
     _check_degenerate,
+    _check_derived,
     _check_duplicates,
     _check_finite,
     _check_manifold,
     _check_orientation,
     _check_repeated_corners,
     _check_unused,
+    _check_vertex_count,
     _corner_angles,
     _directed_edges,
     _edge_keys,
@@ -42,6 +47,7 @@ from msmtn_mj.meshing import (
     _hex_lattice,
     _inside,
     _merge_coincident,
+    _polygon_point_count,
     _segment_distance,
     _smoothed_interior,
     _subdivide,
@@ -101,6 +107,7 @@ class Mesh:
         _check_repeated_corners(t)
         _check_unused(t, len(v))
         _check_duplicates(t)
+        _check_derived(v, t)
         _check_degenerate(v, t)
         _check_manifold(t, len(v))
         _check_orientation(t, len(v))
@@ -202,6 +209,7 @@ class Mesh:
         nx, ny = _cell_count("nx", nx), _cell_count("ny", ny)
         _as_length(width, "width")
         _as_length(height, "height")
+        _check_vertex_count((nx + 1) * (ny + 1), f"Mesh.grid(nx={nx}, ny={ny})")
         xs = np.linspace(-0.5 * width, 0.5 * width, nx + 1)
         ys = np.linspace(-0.5 * height, 0.5 * height, ny + 1)
         gx, gy = np.meshgrid(xs, ys, indexing="ij")
@@ -238,7 +246,9 @@ class Mesh:
         """
         radius = _as_length(radius, "radius")
         h = _as_length(h, "h")
-        n_rings = max(1, int(np.ceil(radius / h * (1.0 - _COUNT_RTOL))))
+        rings = math.ceil(radius / h * (1.0 - _COUNT_RTOL)) if math.isfinite(radius / h) else math.inf
+        _check_vertex_count(1 + 3 * rings * (rings + 1), f"Mesh.disk(radius={radius!r}, h={h!r})")
+        n_rings = max(1, int(rings))
         ring = np.repeat(np.arange(1, n_rings + 1), 6 * np.arange(1, n_rings + 1))
         slot = np.arange(ring.size) - 3 * ring * (ring - 1)  # ring k starts after 3 k (k - 1) points
         theta = 2.0 * np.pi * slot / (6 * ring)
@@ -270,6 +280,7 @@ class Mesh:
         """
         poly = _as_polygon(points)
         h = _as_length(h, "h")
+        _check_vertex_count(_polygon_point_count(poly, h), f"Mesh.polygon({len(poly)} corners, h={h!r})")
         boundary = _subdivide(poly, h)
         lattice = _hex_lattice(poly.min(axis=0), poly.max(axis=0), h)
         clear = _segment_distance(lattice, poly) >= _INTERIOR_OFFSET * h
@@ -318,15 +329,37 @@ class Mesh:
         Uses ``trimesh.load(path, force="mesh", process=False)`` (several bodies are concatenated) and then
         :meth:`from_trimesh`, which merges exactly coincident vertices if ``merge_vertices``.
 
+        Args:
+            path: a file name (``str`` or path-like).
+            merge_vertices: see :meth:`from_trimesh`.
+
         Raises:
+            TypeError: if ``path`` is not a ``str`` or path-like.
             FileNotFoundError: if ``path`` does not exist.
+            ValueError: naming the file, if trimesh cannot read it (a garbled file, an unknown format, a format
+                that needs an optional package trimesh does not have) or it holds no valid membrane mesh.
         """
         import trimesh
 
-        if not os.path.exists(path):
-            raise FileNotFoundError(f"path: no such mesh file {os.fspath(path)!r}")
-        tm = trimesh.load(path, force="mesh", process=False)
-        return cls.from_trimesh(tm, merge_vertices=merge_vertices)
+        if isinstance(path, bytes) or not isinstance(path, (str, os.PathLike)):
+            raise TypeError(f"path must be a file name (str or path-like), got {type(path).__name__}")
+        name = os.fspath(path)
+        if not os.path.exists(name):
+            raise FileNotFoundError(f"path: no such mesh file {name!r}")
+        if not os.path.isfile(name):
+            raise ValueError(f"path: {name!r} is not a file")
+        try:
+            tm = trimesh.load(name, force="mesh", process=False)
+        except ImportError as err:
+            raise ValueError(
+                f"path: cannot read {name!r}: trimesh needs an optional package for this format ({err})"
+            ) from err
+        except Exception as err:  # trimesh's loaders raise anything on garbage: IndexError, KeyError, ...
+            raise ValueError(f"path: cannot read a mesh from {name!r} ({type(err).__name__}: {err})") from err
+        try:
+            return cls.from_trimesh(tm, merge_vertices=merge_vertices)
+        except ValueError as err:
+            raise ValueError(f"path: {name!r} holds no valid membrane mesh: {err}") from err
 
     def to_trimesh(self):
         """The mesh as a ``trimesh.Trimesh`` (copies, unprocessed, same numbering)."""

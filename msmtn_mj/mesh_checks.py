@@ -15,6 +15,11 @@ MIN_ANGLE_LIMIT_DEG = 0.1
 #: Most offending entries quoted in one error message.
 _MAX_REPORTED = 10
 
+#: Most vertices a generator (:meth:`Mesh.grid`, :meth:`Mesh.disk`, :meth:`Mesh.polygon`) makes: a few hundred
+#: MB of mesh, spring and FEM arrays; MuJoCo holds fewer than 65,534 bodies anyway. The generators count
+#: their vertices before they allocate any and refuse above this.
+MAX_GENERATED_VERTICES = 2_000_000
+
 
 def _quote(entries: list[str], total: int) -> str:
     """Join the first quoted entries of ``total`` offenders, saying how many were left out."""
@@ -81,6 +86,46 @@ def _check_finite(v: np.ndarray) -> None:
         raise ValueError(f"vertices must be finite; NaN or inf at {_quote(quoted, len(bad))}")
 
 
+def _check_vertex_count(count: int, what: str) -> None:
+    """Refuse a generator call that would make more than :data:`MAX_GENERATED_VERTICES` vertices."""
+    if count > MAX_GENERATED_VERTICES:
+        raise ValueError(
+            f"{what} would need {count:.4g} vertices, more than MAX_GENERATED_VERTICES = {MAX_GENERATED_VERTICES}; "
+            "use a coarser mesh (larger h or fewer cells)"
+        )
+
+
+def _check_derived(v: np.ndarray, t: np.ndarray) -> None:
+    """Reject triangles whose edges, squared lengths, twice-areas or their squares overflow (coordinates ~1e77+).
+
+    Finite coordinates can still overflow in the products every model forms (``|e|^2``, ``e1 x e2`` and its
+    norm), which would turn areas, angles and stiffnesses into NaN or inf downstream.
+    """
+    p = v[t]
+    with np.errstate(over="ignore", under="ignore", invalid="ignore"):
+        e1, e2, e3 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0], p[:, 2] - p[:, 1]
+        n = np.cross(e1, e2)
+        squares = [np.einsum("mc,mc->m", e, e)[:, None] for e in (e1, e2, e3, n)]  # |n|^2 = 4 area^2
+        derived = np.concatenate([e1, e2, e3, n, *squares], axis=1)
+    bad = np.flatnonzero(~np.all(np.isfinite(derived), axis=1))
+    if len(bad):
+        quoted = [f"triangles[{i}] = {t[i].tolist()}" for i in bad[:_MAX_REPORTED]]
+        raise ValueError(
+            f"vertices: coordinates too large (max |coordinate| {float(np.abs(v).max()):.3g}): the squared edge "
+            f"lengths or areas of {_quote(quoted, len(bad))} overflow float64; rescale the mesh (e.g. to metres)"
+        )
+    lost = np.zeros(len(t), dtype=bool)  # a nonzero vector whose square underflows to 0
+    for vec, sq in zip((e1, e2, e3, n), squares):
+        lost |= np.any(vec != 0.0, axis=1) & (sq[:, 0] == 0.0)
+    bad = np.flatnonzero(lost)
+    if len(bad):
+        quoted = [f"triangles[{i}] = {t[i].tolist()}" for i in bad[:_MAX_REPORTED]]
+        raise ValueError(
+            f"vertices: coordinates too small: the squared edge lengths or areas of {_quote(quoted, len(bad))} "
+            "underflow to 0 in float64; rescale the mesh (e.g. to metres)"
+        )
+
+
 def _check_repeated_corners(t: np.ndarray) -> None:
     """Reject triangles ``t (m, 3) int`` that use one vertex twice."""
     bad = np.flatnonzero((t[:, 0] == t[:, 1]) | (t[:, 1] == t[:, 2]) | (t[:, 2] == t[:, 0]))
@@ -115,9 +160,7 @@ def _check_degenerate(v: np.ndarray, t: np.ndarray) -> None:
     angle = _corner_angles(v[t]).min(axis=1)
     bad = np.flatnonzero(~(angle >= MIN_ANGLE_LIMIT_DEG))
     if len(bad):
-        quoted = [
-            f"triangles[{i}] = {t[i].tolist()} (min angle {angle[i]:.3g} deg)" for i in bad[:_MAX_REPORTED]
-        ]
+        quoted = [f"triangles[{i}] = {t[i].tolist()} (min angle {angle[i]:.3g} deg)" for i in bad[:_MAX_REPORTED]]
         raise ValueError(
             f"degenerate triangles (zero area or min angle below MIN_ANGLE_LIMIT_DEG = {MIN_ANGLE_LIMIT_DEG} "
             f"deg): {_quote(quoted, len(bad))}"

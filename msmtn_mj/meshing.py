@@ -155,6 +155,14 @@ def _subdivide(poly: np.ndarray, h: float) -> np.ndarray:
     return poly[edge] + (step / count[edge])[:, None] * d[edge]
 
 
+def _polygon_point_count(poly: np.ndarray, h: float) -> float:
+    """Points :func:`_subdivide` and :func:`_hex_lattice` would make for ``poly (k, 2)`` at ``h``, counted first."""
+    size = poly.max(axis=0) - poly.min(axis=0)
+    lattice = (size[0] / h + 2.0) * (size[1] / (h * np.sqrt(3.0) / 2.0) + 2.0)
+    boundary = np.sum(np.linalg.norm(np.roll(poly, -1, axis=0) - poly, axis=1) / h + 1.0)
+    return float(lattice + boundary)
+
+
 def _hex_lattice(lo: np.ndarray, hi: np.ndarray, h: float) -> np.ndarray:
     """``(p, 2) float`` hexagonal lattice of spacing ``h`` covering the box ``lo (2,)`` to ``hi (2,)``."""
     dy = h * np.sqrt(3.0) / 2.0

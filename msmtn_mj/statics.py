@@ -176,9 +176,12 @@ def _check_loads(loads, n: int) -> np.ndarray:
     if loads is None:
         return np.zeros((n, 3))
     try:
-        arr = np.ascontiguousarray(loads, dtype=np.float64)
+        raw = np.asarray(loads)
     except (TypeError, ValueError):
         raise ValueError(f"loads must be an ({n}, 3) array of nodal forces, got {loads!r}") from None
+    if raw.dtype.kind not in "iuf":  # bool, complex, object, strings: not nodal forces, even where they convert
+        raise ValueError(f"loads must be a real ({n}, 3) array of nodal forces, got dtype {raw.dtype}")
+    arr = np.ascontiguousarray(raw, dtype=np.float64)
     if arr.shape != (n, 3):
         raise ValueError(f"loads must have shape ({n}, 3), got {arr.shape}")
     bad = np.argwhere(~np.isfinite(arr))

@@ -21,6 +21,8 @@ MESH = Mesh.grid(1.0, 1.0, 2, 2)  # 9 vertices, 8 triangles
 SQUARE = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0]])
 TWO = np.array([[0, 1, 2], [1, 3, 2]])
 BAD = (ValueError, TypeError)
+#: A refusal computes a count, no mesh: far below a second even on a loaded 2-core machine.
+_REFUSAL_SECONDS = 0.5
 
 
 def _sliver(angle_deg):
@@ -52,6 +54,9 @@ _MESH_CASES = {
     "duplicate triangle": ((SQUARE, [[0, 1, 2], [1, 3, 2], [2, 0, 1]]), "duplicate"),
     "inconsistent orientation": ((SQUARE, [[0, 1, 2], [1, 2, 3]]), "orientation"),
     "empty": ((SQUARE, np.zeros((0, 3), dtype=int)), "empty"),
+    "overflowing coordinates": ((1e160 * SQUARE, TWO), "too large"),
+    "overflowing areas": ((1e100 * SQUARE, TWO), "too large"),
+    "underflowing areas": ((1e-100 * SQUARE, TWO), "too small"),
 }
 
 
@@ -81,6 +86,23 @@ def test_grid_rejects(kwargs, match):
     args = {"width": 1.0, "height": 1.0, "nx": 2, "ny": 2} | kwargs
     with pytest.raises(BAD, match=match):
         Mesh.grid(**args)
+
+
+@pytest.mark.parametrize(
+    "make",
+    [lambda: Mesh.disk(1.0, 1e-5), lambda: Mesh.disk(1.0, 1e-320), lambda: Mesh.grid(1.0, 1.0, 10**5, 10**5),
+     lambda: Mesh.polygon([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]], 1e-5)],
+    ids=["disk", "disk, ratio overflows", "grid", "polygon"],
+)  # fmt: skip
+def test_generators_refuse_a_mesh_too_large_before_allocating(make):
+    """A generator asked for billions of vertices refuses at once, naming the limit and the count."""
+    import time
+
+    start = time.perf_counter()
+    with pytest.raises(ValueError, match="MAX_GENERATED_VERTICES") as info:
+        make()
+    assert time.perf_counter() - start < _REFUSAL_SECONDS  # nothing was allocated or meshed
+    assert "would need" in str(info.value)
 
 
 def test_grid_rejects_fractional_cell_counts():
@@ -321,6 +343,29 @@ def test_solve_static_names_a_bad_pressure(pressure):
     """Pressure is one number: an array or a string is refused with a message naming it."""
     with pytest.raises(BAD, match="pressure"):
         solve_static(MESH, MATERIAL, fixed=[0], pressure=pressure)
+
+
+@pytest.mark.parametrize(
+    "loads", [np.ones((9, 3), dtype=bool), np.ones((9, 3), dtype=complex), np.full((9, 3), "1")], ids=str
+)
+def test_solve_static_refuses_loads_that_are_not_real_numbers(loads):
+    """A bool (or complex, or string) array is not a set of nodal forces, though numpy would convert it."""
+    with pytest.raises(ValueError, match="loads.*dtype"):
+        solve_static(MESH, MATERIAL, fixed=[0], loads=loads)
+
+
+@pytest.mark.parametrize("damping", [True, False, np.bool_(True), "0.1", [0.1]], ids=repr)
+def test_damping_refuses_bools_and_non_numbers(damping):
+    """Damping.coerce (add_membrane's damping=) refuses True/False and strings; so do the fields."""
+    with pytest.raises(ValueError, match="damping"):
+        Damping.coerce(damping)
+    with pytest.raises(ValueError, match="damping mass"):
+        Damping(mass=damping)
+
+
+def test_add_membrane_refuses_damping_true(spec):
+    """damping=True names the argument and leaves the spec alone."""
+    _rejected(spec, "damping", damping=True)
 
 
 def test_solve_static_refuses_a_2d_fixed_array():

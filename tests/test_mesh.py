@@ -33,6 +33,21 @@ def _normals_z(mesh: Mesh) -> np.ndarray:
 # --- validation: one test per invalid input -------------------------------------------------------------
 
 
+@pytest.mark.parametrize("scale, match", [(1e160, "too large"), (1e100, "too large"), (1e-100, "too small")])
+def test_coordinates_whose_areas_overflow_or_underflow_are_refused(scale, match):
+    """Finite coordinates whose squared lengths or areas are not finite (or vanish) in float64 are refused."""
+    with np.errstate(all="raise"):  # the check itself raises no floating-point warning
+        with pytest.raises(ValueError, match=match):
+            Mesh(scale * _SQUARE, [[0, 1, 2], [0, 2, 3]])
+
+
+@pytest.mark.parametrize("scale", [1e70, 1e-70])
+def test_large_and_small_but_representable_meshes_have_finite_areas(scale):
+    """Just inside the limits the mesh is accepted and its areas are the scaled ones."""
+    mesh = Mesh(scale * _SQUARE, [[0, 1, 2], [0, 2, 3]])
+    np.testing.assert_allclose(mesh.areas(), 0.5 * scale**2 * np.ones(2), rtol=_ROUND_OFF)
+
+
 def test_valid_single_triangle():
     """A single counter-clockwise triangle is a valid mesh."""
     mesh = Mesh(_TRIANGLE, [[0, 1, 2]])
@@ -446,6 +461,42 @@ def test_load_missing_file(tmp_path):
     """A missing file raises FileNotFoundError."""
     with pytest.raises(FileNotFoundError, match=r"no such mesh file"):
         Mesh.load(tmp_path / "missing.obj")
+
+
+#: Garbage files and what trimesh does with them: raw IndexError, KeyError, NotImplementedError, a missing
+#: optional package (ModuleNotFoundError), or an empty mesh.
+_GARBAGE = {
+    "bad_index.obj": "v 0 0 0\nv 1 0 0\nf 1 2 5\n",
+    "short.off": "OFF\n3 1 0\n0 0 0\n",
+    "columns.ply": "ply\nformat ascii 1.0\nelement vertex 3\nend_header\n1 2\n",
+    "noise.ply": "garbage",
+    "noise.3mf": "garbage",
+    "noise.xaml": "garbage",
+    "noise.dae": "garbage",
+    "noise.glb": "garbage",
+    "noise.txt": "garbage",
+    "no_extension": "garbage",
+    "empty.stl": "solid\n",
+    "binary.obj": "\x89PNG\r\n\x1a\n" + "x" * 100,
+}
+
+
+@pytest.mark.parametrize("name", list(_GARBAGE))
+def test_load_garbage_raises_a_value_error_naming_the_file(tmp_path, name):
+    """Whatever trimesh's loader raises on a garbage file, Mesh.load raises ValueError naming the file."""
+    path = tmp_path / name
+    path.write_text(_GARBAGE[name])
+    with pytest.raises(ValueError) as info:
+        Mesh.load(path)
+    assert str(path) in str(info.value) and str(info.value).startswith("path:")
+
+
+def test_load_refuses_a_folder_and_a_non_path(tmp_path):
+    """A folder is not a mesh file; a number is not a file name."""
+    with pytest.raises(ValueError, match="not a file"):
+        Mesh.load(tmp_path)
+    with pytest.raises(TypeError, match="path"):
+        Mesh.load(3)
 
 
 def test_from_trimesh_rejects_other_objects():
