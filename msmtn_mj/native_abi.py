@@ -106,7 +106,10 @@ def header_struct(name: str) -> type:
         raise _LayoutError(f"mujoco.introspect is not available: {err}") from None
     if name not in structs.STRUCTS:
         raise _LayoutError(f"mujoco.introspect declares no struct {name!r}")
-    return _compose(structs.STRUCTS[name], name, structs.STRUCTS, enums.ENUMS)
+    try:
+        return _compose(structs.STRUCTS[name], name, structs.STRUCTS, enums.ENUMS)
+    except (TypeError, ValueError) as err:  # an extent that is not a number, a field ctypes refuses, ...
+        raise _LayoutError(f"cannot lay out {name}: {err}") from None
 
 
 def _probe_models() -> list[mujoco.MjModel]:
