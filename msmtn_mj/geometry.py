@@ -81,26 +81,3 @@ def shape_gradients(rest: np.ndarray) -> np.ndarray:
     g[:, 2] = dm_inv[:, 1]
     g[:, 0] = -g[:, 1] - g[:, 2]
     return g
-
-
-#: Where the membrane's x axis is this close to a triangle's normal, its y axis is projected instead.
-_REFERENCE_FALLBACK_COS = 0.99
-
-
-def reference_angles(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """Angle of the membrane's material x axis in each triangle's own rest frame.
-
-    A material's ``D`` is given in the membrane's frame (for a flat mesh in the xy plane: the global axes).
-    Each triangle works in its own frame (x along edge ``ij``), so ``D`` is rotated by the angle of the
-    membrane's x axis, projected onto the triangle's plane, measured in that frame. Where the x axis is
-    nearly normal to a triangle (a curved membrane), the y axis rotated by -90 degrees is used.
-
-    Returns:
-        ``(m,) float`` radians.
-    """
-    pts = np.asarray(vertices, dtype=np.float64)[triangles]
-    _, axes, n = triangle_frames(pts)
-    nn = n / np.linalg.norm(n, axis=1, keepdims=True)
-    fallback = np.cross(np.array([0.0, 1.0, 0.0]), nn)
-    ref = np.where(np.abs(nn[:, :1]) > _REFERENCE_FALLBACK_COS, fallback, np.array([1.0, 0.0, 0.0]))
-    return np.arctan2(np.einsum("mc,mc->m", ref, axes[:, 1]), np.einsum("mc,mc->m", ref, axes[:, 0]))
