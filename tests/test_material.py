@@ -126,6 +126,10 @@ def test_triangle_matrices_put_the_fibre_on_the_membrane_axis():
 #: Per-triangle matrices and stiffnesses built two ways from the same numbers: round-off of a few 3x3 products.
 _FRAME_RTOL = 1e-12
 
+#: Condensed MSMTN springs vs CST: a 6x6 identification solve per triangle (ill-conditioned by at most ~1e3 on a
+#: disk mesh) times round-off.
+_SPRING_RTOL = 1e-12
+
 #: An anisotropic D that no rotation makes isotropic (all couplings present).
 _ANISOTROPIC_D = np.array([[9.0, 2.0, 1.5], [2.0, 4.0, -0.7], [1.5, -0.7, 2.5]])
 
@@ -226,6 +230,20 @@ def test_both_windings_store_the_same_energy_under_the_same_strain():
         assert StVKFem(mesh, mat).energy(x) == pytest.approx(closed_green, rel=1e-12), winding
         assert kin.energy(x) == pytest.approx(closed_green, rel=1e-12), winding
         assert LinearFem(mesh, mat).energy(x) == pytest.approx(closed_small, rel=1e-12), winding
+
+
+def test_both_windings_give_the_same_spring_stiffness():
+    """The MSMTN springs of a clockwise mesh stiffen it exactly like the CST of the counter-clockwise one."""
+    from msmtn_mj import SpringModel
+    from msmtn_mj.fem import LinearFem
+
+    mat = Material.orthotropic(10.0, 1.0, 0.5, 0.3, angle=math.radians(30.0), thickness=0.01)
+    meshes = _winding_meshes()
+    reference = LinearFem(meshes["ccw"], mat).tangent(None).toarray()
+    for winding, mesh in meshes.items():
+        springs = SpringModel(mesh, mat, "msmtn").tangent(mesh.vertices).toarray()
+        scale = np.abs(reference).max()
+        np.testing.assert_allclose(springs, reference, rtol=0, atol=_SPRING_RTOL * scale, err_msg=winding)
 
 
 def test_material_axes_follow_the_membrane_not_the_winding():
