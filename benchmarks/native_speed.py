@@ -9,9 +9,12 @@ Prints two tables (median over repeats, spread = min..max of the repeats):
    callback (defaults: one Newton step per call), + MuJoCo's own membrane (flex dim 2,
    ``elastic2d="stretch"``), measured interleaved in one run, and the ratios to MuJoCo's flex.
 
+3. the cost of the native callback's guard (``NativeForces(checks=...)``): microseconds per ``mj_step`` on the
+   2,048-triangle square with the checks on and off, interleaved in one run, and their ratio.
+
 Material: E = 80000, nu = 0.4, t = 0.001 on the unit square, total mass 0.01.
 
-Usage: ``python benchmarks/native_speed.py [--quick]``.
+Usage: ``python benchmarks/native_speed.py [--quick] [--checks]`` (``--checks``: table 3 only).
 """
 
 # ruff: noqa: T201  (a benchmark script: printing its tables is its job)
@@ -24,8 +27,10 @@ import warnings
 
 import mujoco
 import numpy as np
+from numba import njit
 
 from msmtn_mj import Material, Mesh, bench, native
+from msmtn_mj import native_callback as ncb
 from msmtn_mj import native_kernels as nk
 from msmtn_mj.callback import membranes_from_model
 from msmtn_mj.forces import SPRING_MODELS, SpringModel
@@ -179,13 +184,91 @@ def step_table(sizes, repeats, min_seconds) -> None:
               f"{extra:.2f} | {resolved:.2f} |")  # fmt: skip
 
 
+@njit(cache=False)
+def _checks_loop(qpos, base, qadr, x, memf, tri, guard, lim_area2, lim_stretch2, qfrc, target, save, reps, checks):
+    """``reps`` times what the guard adds to one membrane's call (``checks``), or only the positions (not)."""
+    bad = 0
+    for _ in range(reps):
+        bad += ncb._positions(qpos, base, qadr, x, memf, checks)
+        if checks:
+            bad += ncb._bad_triangles(x, tri, guard, lim_area2, lim_stretch2)
+            ncb._save(qfrc, target, save)
+            bad += ncb._nonfinite_force(qfrc, target)[0] + 1
+    return bad
+
+
+def checks_alone(forces, model, data, reps=2000) -> tuple[float, float]:
+    """Microseconds per call of the checks of ``forces``'s first membrane, on and off, at ``data``'s state."""
+    b = forces.bindings[0]
+    _, guard = ncb._guard_table(model, b)
+    memf = forces._memf[0]
+    x, save = np.zeros((len(b.base), 3)), np.zeros((len(b.base), 3))
+    lim = (ncb.COLLAPSED_AREA_RATIO**2, ncb.MAX_EDGE_STRETCH**2)
+    args = (data.qpos, b.base, b.qadr, x, memf, b.triangles, guard, *lim, data.qfrc_passive, b.dofadr, save)
+    out = []
+    for checks in (True, False):
+        assert _checks_loop(*args, 1, checks) == 0  # compiled, and the state passes
+        t0 = time.perf_counter()
+        _checks_loop(*args, reps, checks)
+        out.append(1e6 * (time.perf_counter() - t0) / reps)
+    return out[0], out[1]
+
+
+def checks_table(size, repeats, min_seconds) -> None:
+    """Table 3: us per mj_step with the guard's checks on and off (two compiled copies, interleaved)."""
+    n = cells_for(size)
+    mesh = Mesh.grid(1.0, 1.0, n, n)
+    models = {}
+    for name in ("bare", "checks on", "checks off"):
+        spec = mujoco.MjSpec()
+        spec.option.timestep = 0.3 * DT_33 * 32 / n
+        spec.memory = ARENA_BYTES
+        add_membrane(spec, mesh, MATERIAL, name="m", model="msmtn", fixed=mesh.boundary_vertices())
+        models[name] = spec.compile()
+    datas = {k: mujoco.MjData(m) for k, m in models.items()}
+    on = native.install_native(models["checks on"], membranes_from_model(models["checks on"]), checks=True)
+    off = native.install_native(models["checks off"], membranes_from_model(models["checks off"]), checks=False)
+    with on, off:
+        for key, m in models.items():
+            for _ in range(WARMUP_STEPS):
+                mujoco.mj_step(m, datas[key])
+        runs = {k: [] for k in models}
+        for _ in range(repeats):
+            for key, m in models.items():
+                d = datas[key]
+                runs[key].append(1e6 * repeat(lambda m=m, d=d: mujoco.mj_step(m, d), 1, min_seconds)[0])
+        on.check()
+        alone = [checks_alone(on, models["checks on"], datas["checks on"]) for _ in range(repeats)]
+    alone_on, alone_off = min(a[0] for a in alone), min(a[1] for a in alone)
+    med = {k: float(np.median(v)) for k, v in runs.items()}
+    low = {k: float(min(v)) for k, v in runs.items()}  # the least disturbed repeat: steadier on a loaded machine
+    fmt = {k: f"{med[k]:.1f} ({low[k]:.1f}..{max(v):.1f})" for k, v in runs.items()}
+    share = (low["checks on"] - low["checks off"]) / max(low["checks off"] - low["bare"], 1e-9)
+    print("\n3. Guard of the native callback: us per mj_step, median (min..max), interleaved, Euler, gravity;")
+    print("   ratios of the medians and (in brackets) of the minima")
+    print("| triangles | bare vertex bodies | native, checks off | native, checks on | on / off step | "
+          "checks / membrane cost (minima) |")  # fmt: skip
+    print("|---|---|---|---|---|---|")
+    print(f"| {mesh.n_triangles:,} | {fmt['bare']} | {fmt['checks off']} | {fmt['checks on']} | "
+          f"{med['checks on'] / med['checks off']:.3f} ({low['checks on'] / low['checks off']:.3f}) | "
+          f"{share:.3f} |")  # fmt: skip
+    print(f"   The checks alone (njit loop over one call's checks, least of {repeats} runs): "
+          f"{alone_on - alone_off:.2f} us per call beyond gathering the positions ({alone_on:.2f} vs {alone_off:.2f} "
+          f"us), {1e3 * (alone_on - alone_off) / mesh.n_triangles:.2f} ns per triangle, "
+          f"{(alone_on - alone_off) / low['checks off']:.3f} of the step without checks (minimum)")  # fmt: skip
+
+
 def main() -> None:
     """Run both tables."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="smaller sizes and shorter timings")
+    parser.add_argument("--checks", action="store_true", help="only the cost of the guard's checks (table 3)")
     args = parser.parse_args()
     repeats, min_seconds = (3, 0.05) if args.quick else (7, 0.2)
     print(f"Machine: {machine()}")
+    if args.checks:
+        checks_table(2_048, 3 * repeats, min_seconds)
+        return
     t0 = time.perf_counter()
     native.NativeModel.from_spring_model(SpringModel(Mesh.grid(1, 1, 1, 1), MATERIAL)).forces(
         Mesh.grid(1, 1, 1, 1).vertices
@@ -194,6 +277,7 @@ def main() -> None:
           f"(first call {time.perf_counter() - t0:.2f} s)")  # fmt: skip
     kernel_table(KERNEL_SIZES[:3] if args.quick else KERNEL_SIZES, repeats, min_seconds)
     step_table(STEP_SIZES[:2] if args.quick else STEP_SIZES, repeats, min_seconds)
+    checks_table(2_048, repeats, min_seconds)
     print(f"\nCallback cfunc compile / cache load: {native.compile_seconds()['callback']:.2f} s")
 
 

@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import ctypes
 import functools
+import math
 import time
 
 import llvmlite.binding as llb
@@ -60,6 +61,8 @@ from numba.extending import intrinsic
 
 from msmtn_mj import native_implicit as ni
 from msmtn_mj import native_kernels as nk
+from msmtn_mj.divergence import COLLAPSED_AREA_RATIO, DivergenceError
+from msmtn_mj.forces import SLAVE_ACCEPT_TOL
 from msmtn_mj.implicit import kelvin_voigt_refusal, refuse_unsupported
 from msmtn_mj.native_abi import _libc_calloc, free_blocks, mjdata_offsets, mjmodel_timestep_offset, mujoco_function
 
@@ -74,9 +77,12 @@ _STATE: dict = {"previous": None, "contexts": []}  # the Python objects behind t
 CTX_MODEL, CTX_QPOS, CTX_QFRC, CTX_TIME, CTX_NQ, CTX_NV, CTX_NMEM, CTX_MEMS = range(8)
 CTX_NSLOT, CTX_KEYS, CTX_SLOTMEM, CTX_SLOTTIME, CTX_CALLOC, CTX_STATS, CTX_BLOCK, CTX_STEPS = range(8, 16)
 CTX_MAXITER, CTX_ENABLED, CTX_FLOATS, CTX_QVEL, CTX_XPOS, CTX_XMAT, CTX_APPLYFT = 16, 17, 18, 19, 20, 21, 22
-CTX_PRESSURE, CTX_MEMF, CTX_TIMESTEP, CTX_SIZE = 23, 24, 25, 26
-# Its floats: tol, then the (3, 3) slave barycentric coordinates.
-CTXF_TOL, CTXF_BARY, CTXF_SIZE = 0, 1, 10
+CTX_PRESSURE, CTX_MEMF, CTX_TIMESTEP = 23, 24, 25
+# ... and the guard: whether to check (0: off), the offence record (FAIL_*, int64) and its floats (FAILF_*).
+CTX_CHECKS, CTX_FAIL, CTX_FAILF, CTX_SIZE = 26, 27, 28, 29
+# Its floats: tol, then the (3, 3) slave barycentric coordinates, then the guard's limits: squared collapsed area
+# ratio, squared edge stretch, slave residual accepted.
+CTXF_TOL, CTXF_BARY, CTXF_AREA2, CTXF_STRETCH2, CTXF_ACCEPT, CTXF_SIZE = 0, 1, 10, 11, 12, 13
 # One row per membrane: arrays (addresses) and sizes; offsets (in floats) of its x and warm starts in a block.
 MEM_TRI, MEM_M, MEM_K, MEM_ROWS, MEM_KIND, MEM_N, MEM_BASE, MEM_QADR, MEM_TARGET, MEM_XOFF = range(10)
 MEM_STOFF, MEM_STLEN = 10, 11
@@ -84,18 +90,49 @@ MEM_STOFF, MEM_STLEN = 10, 11
 # that takes the pressure's wrench (-1: none), offset of the velocities in a block.
 MEM_DAMP, MEM_KV, MEM_PARENT, MEM_VOFF = 12, 13, 14, 15
 # ... and the implicit step: the address of its row (IMP_*; 0: explicit) and the offset of its slot state.
-MEM_IMPL, MEM_IOFF, MEM_FIELDS = 16, 17, 18
+MEM_IMPL, MEM_IOFF = 16, 17
+# ... and the guard: address of its rest table ((4, m) float: squared edge lengths, squared twice-areas), offsets
+# in a block of its saved qfrc_passive entries (3 n) and of its "offended" flag (one float).
+MEM_GUARD, MEM_SAVE, MEM_DEAD, MEM_FIELDS = 18, 19, 20, 21
 # An implicit membrane's row (int64 words): addresses of its arrays (native_implicit.step), system size,
 # envelope size; its slot state is hist, opts, vecs, pts, values (in that order).
 IMP_MASS, IMP_SIDX, IMP_FIRST, IMP_ROWPTR, IMP_PERM, IMP_POS, IMP_DIAG, IMP_OPTS, IMP_KV, IMP_DMAT = range(10)
 IMP_N, IMP_SIZE, IMP_FIELDS = 10, 11, 12
 # Floats per membrane: beta, D (row-major), parent origin in the membrane frame, membrane axes in the parent frame.
-MEMF_BETA, MEMF_D, MEMF_CENTER, MEMF_ROT, MEMF_FIELDS = 0, 1, 10, 13, 22
+MEMF_BETA, MEMF_D, MEMF_CENTER, MEMF_ROT = 0, 1, 10, 13
+# ... and the guard: centroid of the rest positions and the largest distance of a coordinate from it.
+MEMF_CENTROID, MEMF_BOUND, MEMF_FIELDS = 22, 25, 26
 # A block starts with the kernel scratch, then AUX_SIZE floats: membrane-frame wrench (6), world force, torque.
 AUX_OFF, AUX_SIZE = nk.BUF_ROWS * nk.CHUNK, 12
 #: Statistics counters: calls on the model, triangles re-solved, slaves left unconverged, cold starts,
 #: calls without a free slot.
 STATS = ("calls", "repaired", "failed", "cold_starts", "no_slot")
+#: The offence record (int64 words): state (0 none, 1 being written, 2 written), reason (index in
+#: :data:`REASONS`), membrane index, element (triangle, or vertex for the vertex reasons), offences seen.
+FAIL_STATE, FAIL_REASON, FAIL_MEMBRANE, FAIL_ELEMENT, FAIL_COUNT, FAIL_SIZE = range(6)
+#: ... and its floats: ``d.time`` and a value (see :data:`REASONS`).
+FAILF_TIME, FAILF_VALUE, FAILF_SIZE = 0, 1, 2
+#: Offences the callback records, by code: (reason of the :class:`~msmtn_mj.divergence.DivergenceError`, whether
+#: the element is a vertex, what the value says).
+REASONS = (
+    ("", False, ""),
+    ("non-finite position", True, "a coordinate is {value:.4g}"),
+    ("exploding position", True, "{value:.4g} mesh diameters from the rest centroid"),
+    ("collapsed triangle", False, "its area is {value:.3g} of its rest area"),
+    ("stretched triangle", False, "an edge is at {value:.4g} x its rest length"),
+    ("non-finite force", True, "its force is {value:.4g}"),
+    ("slave placement failed", False, "{value:.0f} slave(s) could not be placed (the most collapsed triangle)"),
+    ("implicit step failed", False, "the step started where its potential cannot be evaluated, slaves cannot be "
+     "placed (the most collapsed triangle)"),
+)  # fmt: skip
+R_NAN_X, R_FAR_X, R_COLLAPSED, R_STRETCHED, R_NAN_F, R_SLAVES, R_IMPLICIT = range(1, 8)
+#: A coordinate farther than this many mesh diameters from the rest centroid is an explosion.
+EXPLODE_DIAMETERS = 1e3
+#: An edge at this many times its rest length (100 % strain) or more: far outside what the spring models are
+#: identified for (at rest) and than a working membrane reaches under contact or pressure.
+MAX_EDGE_STRETCH = 2.0
+#: Relative slack on that limit, so that an edge doubled exactly counts whatever its rounding.
+_STRETCH_SLACK = 1e-9
 
 
 @intrinsic
@@ -230,6 +267,151 @@ def _cold(ctx, ctxf, block):
         if mems[mi, MEM_IMPL] != 0:  # no history, no factor, no output (the counters stay)
             hist = carray(_ptr_f64(block + 8 * mems[mi, MEM_IOFF]), (ni.HIST_SIZE,))
             hist[ni.H_HAVE] = hist[ni.H_DT] = hist[ni.H_TIME] = hist[ni.H_OUT] = 0.0
+        carray(_ptr_f64(block + 8 * mems[mi, MEM_DEAD]), (1,))[0] = 0.0  # a new start may run again
+
+
+# --- the guard: checks of one membrane per call (see NativeForces.check) ---------------------------------------
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _offend(ctx, block, mem, mi, reason, element, time, value):
+    """Record an offence of membrane ``mi`` (row ``mem``): it adds nothing more on this ``mjData``.
+
+    Every offence is counted; the context's record keeps the first (compare-and-swap: one writer wins, also
+    across the threads of ``mujoco.rollout``).
+    """
+    carray(_ptr_f64(block + 8 * mem[MEM_DEAD]), (1,))[0] = 1.0
+    rec = ctx[CTX_FAIL]
+    _atomic_add(rec + 8 * FAIL_COUNT, 1)
+    if _cas(rec + 8 * FAIL_STATE, 0, 1) == 0:
+        words = carray(_ptr_i64(rec), (FAIL_SIZE,))
+        floats = carray(_ptr_f64(ctx[CTX_FAILF]), (FAILF_SIZE,))
+        words[FAIL_REASON], words[FAIL_MEMBRANE], words[FAIL_ELEMENT] = reason, mi, element
+        floats[FAILF_TIME], floats[FAILF_VALUE] = time, value
+        _cas(rec + 8 * FAIL_STATE, 1, 2)
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _positions(qpos, base, qadr, x, memf, check):
+    """``x (n, 3)`` := ``base + qpos``; with ``check``, the number of bad coordinates (``0`` without).
+
+    Bad: not finite, or farther than ``memf[MEMF_BOUND]`` from the rest centroid (NaN fails the comparison).
+    """
+    bound = memf[MEMF_BOUND]
+    bad = 0
+    for v in range(x.shape[0]):
+        q = qadr[v]
+        for c in range(3):
+            xc = base[v, c] + (qpos[q + c] if q >= 0 else 0.0)
+            x[v, c] = xc
+            if check:
+                bad += 0 if abs(xc - memf[MEMF_CENTROID + c]) <= bound else 1
+    return bad
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _bad_vertex(x, memf):
+    """``(reason, vertex, value)`` of the first non-finite coordinate, else of the farthest one."""
+    far, at = 0.0, -1
+    for v in range(x.shape[0]):
+        for c in range(3):
+            d = abs(x[v, c] - memf[MEMF_CENTROID + c])
+            if not math.isfinite(d):
+                return R_NAN_X, v, x[v, c]
+            if d > far:
+                far, at = d, v
+    return R_FAR_X, at, far * EXPLODE_DIAMETERS / memf[MEMF_BOUND]
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _triangle_ratios(x, tri, guard, t):
+    """Squared area ratio and largest squared edge stretch of triangle ``t`` (``guard`` its rest table)."""
+    a, b, c = tri[0, t], tri[1, t], tri[2, t]
+    e0, e1, e2 = x[b] - x[a], x[c] - x[b], x[a] - x[c]
+    nx = e0[1] * e2[2] - e0[2] * e2[1]
+    ny = e0[2] * e2[0] - e0[0] * e2[2]
+    nz = e0[0] * e2[1] - e0[1] * e2[0]
+    area2 = (nx * nx + ny * ny + nz * nz) / guard[3, t]
+    s0 = (e0[0] * e0[0] + e0[1] * e0[1] + e0[2] * e0[2]) / guard[0, t]
+    s1 = (e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2]) / guard[1, t]
+    s2 = (e2[0] * e2[0] + e2[1] * e2[1] + e2[2] * e2[2]) / guard[2, t]
+    return area2, max(s0, s1, s2)
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _bad_triangles(x, tri, guard, lim_area2, lim_stretch2):
+    """Number of collapsed or stretched triangles (finite ``x``): a branch-free pass over the corners."""
+    bad = 0
+    for t in range(tri.shape[1]):
+        a, b, c = tri[0, t], tri[1, t], tri[2, t]
+        ax, ay, az = x[a, 0], x[a, 1], x[a, 2]
+        ux, uy, uz = x[b, 0] - ax, x[b, 1] - ay, x[b, 2] - az
+        wx, wy, wz = x[c, 0] - ax, x[c, 1] - ay, x[c, 2] - az
+        vx, vy, vz = wx - ux, wy - uy, wz - uz
+        nx, ny, nz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
+        bad += (nx * nx + ny * ny + nz * nz) < lim_area2 * guard[3, t]
+        bad += (ux * ux + uy * uy + uz * uz) >= lim_stretch2 * guard[0, t]
+        bad += (vx * vx + vy * vy + vz * vz) >= lim_stretch2 * guard[1, t]
+        bad += (wx * wx + wy * wy + wz * wz) >= lim_stretch2 * guard[2, t]
+    return bad
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _bad_triangle(x, tri, guard, lim_area2):
+    """``(reason, triangle, value)`` of the most collapsed triangle if one is collapsed, else the most stretched."""
+    small, at_small, big, at_big = math.inf, 0, 0.0, 0
+    for t in range(tri.shape[1]):
+        area2, stretch2 = _triangle_ratios(x, tri, guard, t)
+        if area2 < small:
+            small, at_small = area2, t
+        if stretch2 > big:
+            big, at_big = stretch2, t
+    if small < lim_area2:
+        return R_COLLAPSED, at_small, math.sqrt(small)
+    return R_STRETCHED, at_big, math.sqrt(big)
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _worst_triangle(x, tri, guard):
+    """The triangle with the smallest area ratio (where slaves fail to be placed)."""
+    worst, at = math.inf, 0
+    for t in range(tri.shape[1]):
+        area2, _ = _triangle_ratios(x, tri, guard, t)
+        if area2 < worst:
+            worst, at = area2, t
+    return at
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _save(qfrc, target, save):
+    """``save (n, 3)`` := ``qfrc_passive`` at the membrane's dofs."""
+    for i in range(target.shape[0]):
+        q = target[i]
+        if q >= 0:
+            for c in range(3):
+                save[i, c] = qfrc[q + c]
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _restore(qfrc, target, save):
+    """Undo what the membrane added: ``qfrc_passive`` at its dofs := ``save``."""
+    for i in range(target.shape[0]):
+        q = target[i]
+        if q >= 0:
+            for c in range(3):
+                qfrc[q + c] = save[i, c]
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _nonfinite_force(qfrc, target):
+    """First vertex whose ``qfrc_passive`` entries are not finite (``-1``: none) and the value."""
+    for i in range(target.shape[0]):
+        q = target[i]
+        if q >= 0:
+            for c in range(3):
+                if not math.isfinite(qfrc[q + c]):
+                    return i, qfrc[q + c]
+    return -1, 0.0
 
 
 @njit(**nk.NJIT_OPTIONS)
@@ -344,8 +526,14 @@ def _implicit(ctx, ctxf, mem, mptr, dptr, x, v, tri, k, bary, st, block):
 
 
 @njit(**nk.NJIT_OPTIONS)
-def _membranes(ctx, ctxf, mptr, dptr, block):
-    """Add every membrane's forces for ``mjData`` ``dptr`` using the slot ``block``."""
+def _membranes(ctx, ctxf, mptr, dptr, block, time):
+    """Add every membrane's forces for ``mjData`` ``dptr`` using the slot ``block``.
+
+    With the checks on (``ctx[CTX_CHECKS]``), a membrane whose positions are not finite or exploding, or whose
+    triangles are collapsed or stretched, adds nothing; one whose forces turn out non-finite, whose slaves
+    cannot be placed or whose implicit step cannot be evaluated has what it added undone. Either records an
+    offence (:func:`_offend`); from then on the membrane adds nothing on this ``mjData`` until a cold start.
+    """
     qpos = carray(_ptr_f64(_word(dptr + ctx[CTX_QPOS])), (ctx[CTX_NQ],))
     qfrc = carray(_ptr_f64(_word(dptr + ctx[CTX_QFRC])), (ctx[CTX_NV],))
     mems = carray(_ptr_i64(ctx[CTX_MEMS]), (ctx[CTX_NMEM], MEM_FIELDS))
@@ -353,31 +541,60 @@ def _membranes(ctx, ctxf, mptr, dptr, block):
     pressure = carray(_ptr_f64(ctx[CTX_PRESSURE]), (ctx[CTX_NMEM],))
     bary = carray(_ptr_f64(ctx[CTX_FLOATS] + 8 * CTXF_BARY), (3, 3))
     buf = carray(_ptr_f64(block), (nk.BUF_ROWS * nk.CHUNK,))
+    checks = ctx[CTX_CHECKS] != 0
+    lim_area2, lim_stretch2 = ctxf[CTXF_AREA2], ctxf[CTXF_STRETCH2]
     repaired = 0
     failed = 0
     for mi in range(ctx[CTX_NMEM]):
-        m, n, kind = mems[mi, MEM_M], mems[mi, MEM_N], mems[mi, MEM_KIND]
-        tri = carray(_ptr_i32(mems[mi, MEM_TRI]), (3, m))
-        k = carray(_ptr_f64(mems[mi, MEM_K]), (mems[mi, MEM_ROWS], m))
-        base = carray(_ptr_f64(mems[mi, MEM_BASE]), (n, 3))
-        qadr = carray(_ptr_i32(mems[mi, MEM_QADR]), (n,))
-        target = carray(_ptr_i32(mems[mi, MEM_TARGET]), (n,))
-        x = carray(_ptr_f64(block + 8 * mems[mi, MEM_XOFF]), (n, 3))
-        st = carray(_ptr_f64(block + 8 * mems[mi, MEM_STOFF]), (mems[mi, MEM_STLEN],))
-        for v in range(n):
-            q = qadr[v]
-            for c in range(3):
-                x[v, c] = base[v, c] + (qpos[q + c] if q >= 0 else 0.0)
-        v = carray(_ptr_f64(block + 8 * mems[mi, MEM_VOFF]), (n, 3))
-        if mems[mi, MEM_IMPL] != 0:
-            _implicit(ctx, ctxf, mems[mi], mptr, dptr, x, v, tri, k, bary, st, block)
+        row = mems[mi]
+        if checks and carray(_ptr_f64(block + 8 * row[MEM_DEAD]), (1,))[0] != 0.0:
+            continue
+        m, n, kind = row[MEM_M], row[MEM_N], row[MEM_KIND]
+        tri = carray(_ptr_i32(row[MEM_TRI]), (3, m))
+        k = carray(_ptr_f64(row[MEM_K]), (row[MEM_ROWS], m))
+        base = carray(_ptr_f64(row[MEM_BASE]), (n, 3))
+        qadr = carray(_ptr_i32(row[MEM_QADR]), (n,))
+        target = carray(_ptr_i32(row[MEM_TARGET]), (n,))
+        x = carray(_ptr_f64(block + 8 * row[MEM_XOFF]), (n, 3))
+        st = carray(_ptr_f64(block + 8 * row[MEM_STOFF]), (row[MEM_STLEN],))
+        guard = carray(_ptr_f64(row[MEM_GUARD]), (4, m))
+        save = carray(_ptr_f64(block + 8 * row[MEM_SAVE]), (n, 3))
+        if _positions(qpos, base, qadr, x, memf[mi], checks) > 0:
+            reason, vertex, value = _bad_vertex(x, memf[mi])
+            _offend(ctx, block, row, mi, reason, vertex, time, value)
+            continue
+        if checks:
+            if _bad_triangles(x, tri, guard, lim_area2, lim_stretch2) > 0:
+                reason, t, value = _bad_triangle(x, tri, guard, lim_area2)
+                _offend(ctx, block, row, mi, reason, t, time, value)
+                continue
+            _save(qfrc, target, save)
+        v = carray(_ptr_f64(block + 8 * row[MEM_VOFF]), (n, 3))
+        fail, worst, infeasible = 0, 0.0, 0.0
+        if row[MEM_IMPL] != 0:
+            hist = carray(_ptr_f64(block + 8 * row[MEM_IOFF]), (ni.HIST_SIZE,))
+            before = hist[ni.H_INFEASIBLE]
+            _implicit(ctx, ctxf, row, mptr, dptr, x, v, tri, k, bary, st, block)
+            infeasible = hist[ni.H_INFEASIBLE] - before
         elif kind != nk.KIND_NONE:
-            _, rep, fail, _ = nk.accumulate(
+            _, rep, fail, worst = nk.accumulate(
                 x, tri, k, bary, st, kind, ctx[CTX_STEPS], ctxf[CTXF_TOL], ctx[CTX_MAXITER], target, qfrc, buf
             )
             repaired += rep
             failed += fail
-        _loads(ctx, mems[mi], memf[mi], pressure[mi], mptr, dptr, x, v, block)
+        _loads(ctx, row, memf[mi], pressure[mi], mptr, dptr, x, v, block)
+        if checks:
+            reason, element, value = 0, -1, 0.0
+            if fail > 0 and not worst <= ctxf[CTXF_ACCEPT]:
+                reason, element, value = R_SLAVES, _worst_triangle(x, tri, guard), float(fail)
+            elif infeasible > 0.0:
+                reason, element, value = R_IMPLICIT, _worst_triangle(x, tri, guard), infeasible
+            else:
+                element, value = _nonfinite_force(qfrc, target)
+                reason = R_NAN_F if element >= 0 else 0
+            if reason != 0:
+                _restore(qfrc, target, save)
+                _offend(ctx, block, row, mi, reason, element, time, value)
     return repaired, failed
 
 
@@ -406,12 +623,12 @@ def passive(mptr, dptr, ctx_addr):
             _cold(ctx, ctxf, block)
         if slot >= 0:
             last[slot] = time
-            rep, fail = _membranes(ctx, ctxf, mptr, dptr, block)
+            rep, fail = _membranes(ctx, ctxf, mptr, dptr, block, time)
     if slot < 0:
         _atomic_add(stats + 32, 1)
         tmp = np.zeros(ctx[CTX_BLOCK])
         _cold(ctx, ctxf, tmp.ctypes.data)
-        rep, fail = _membranes(ctx, ctxf, mptr, dptr, tmp.ctypes.data)
+        rep, fail = _membranes(ctx, ctxf, mptr, dptr, tmp.ctypes.data, time)
     _atomic_add(stats + 8, rep)
     _atomic_add(stats + 16, fail)
 
@@ -505,6 +722,8 @@ class Binding:
                  beta=0.0, strain=None, D=None, parent=-1, rotation=None, center=None, membrane=None,
                  implicit=None):  # fmt: skip
         self.native, self.name, self.membrane, self.implicit = native, str(name), membrane, implicit
+        #: ``MjModel._address`` this binding was made for (``None``: not known, as for a hand-made binding).
+        self.model_address = None
         if implicit is not None and (native is None or implicit.native is not native or mass_damping is not None):
             raise ValueError("an implicit binding needs its own native model and no explicit mass damping")
         self.base = np.ascontiguousarray(base, dtype=np.float64)
@@ -584,6 +803,8 @@ def binding_from_membrane(model: mujoco.MjModel, membrane, *, native=None, impli
         ValueError: for elastic models without a native kernel (the FEM ones, custom instances), or slide
             joints not along the membrane axes.
     """
+    if getattr(membrane, "model_address", model._address) != model._address:
+        raise ValueError(f"membrane {membrane.name!r} was built for another MjModel, not the model given")
     rec, plan = membrane.record, membrane.plan
     if membrane.native:  # "mujoco-flex": MuJoCo's flex has the elasticity and the strain damping
         native, beta = None, 0.0
@@ -628,12 +849,32 @@ def binding_from_membrane(model: mujoco.MjModel, membrane, *, native=None, impli
     elif plan.explicit_mass_damping > 0.0:
         damping = np.zeros(n)
         damping[plan.free] = plan.explicit_mass_damping * plan.mass
-    return Binding(
+    binding = Binding(
         native, base, qa, da, triangles=rec.mesh.triangles, name=rec.name, pressure=membrane.pressure,
         mass_damping=damping, beta=beta, strain=nk.kv_table(kin), D=kin.D,
         parent=plan.parent if plan.parent_moves else -1, rotation=plan.rotation, center=-plan.rotation.T @ plan.offset,
         membrane=membrane, implicit=step,
     )  # fmt: skip
+    binding.model_address = model._address
+    return binding
+
+
+def _guard_table(model: mujoco.MjModel, b: Binding) -> tuple[np.ndarray, np.ndarray]:
+    """Rest positions ``(n, 3)`` of a binding (membrane frame) and its guard's rest table ``(4, m)``.
+
+    The table's rows: squared lengths of the edges (corner 0 to 1, 1 to 2, 2 to 0), squared twice-area; floored
+    at the smallest positive float so that a degenerate rest triangle cannot divide by zero.
+    """
+    rest = b.base.copy()
+    free = b.qadr >= 0
+    rest[free] += model.qpos0[b.qadr[free, None] + np.arange(3)]
+    corners = rest[b.triangles]  # (3, m, 3)
+    e0, e1, e2 = corners[1] - corners[0], corners[2] - corners[1], corners[0] - corners[2]
+    rows = [np.einsum("ij,ij->i", e, e) for e in (e0, e1, e2)]
+    normal = np.cross(e0, e2)
+    rows.append(np.einsum("ij,ij->i", normal, normal))
+    table = np.maximum(np.array(rows).reshape(4, -1), np.finfo(float).tiny)
+    return rest, np.ascontiguousarray(table)
 
 
 @functools.lru_cache(maxsize=None)
@@ -671,7 +912,27 @@ class NativeForces:
     """Context manager installing the native passive callback for ``bindings`` on ``model``.
 
     Contexts (for one model or several) can be nested; each one's membranes are added on its model. Enter
-    and leave them from one thread, while no step is running.
+    and leave them from one thread, while no step is running. They may be left in any order: each one leaving
+    takes only its own membranes out, and the last one out restores the callback installed before the first.
+    Entering the same membranes twice (the same handles, or membranes sharing vertex joints or a name on one
+    model), entering an entered context again or leaving one that is not entered raises ``ValueError``.
+
+    **Guard.** With ``checks`` (the default) the callback checks every membrane on every call (cost: see
+    ``benchmarks/native_speed.py --checks``): non-finite coordinates or ones farther than
+    :data:`EXPLODE_DIAMETERS` mesh diameters from the rest centroid, collapsed triangles (area below
+    :data:`msmtn_mj.divergence.COLLAPSED_AREA_RATIO` of the rest area), edges stretched to
+    :data:`MAX_EDGE_STRETCH` times their rest length, non-finite forces, slaves that cannot be placed (the
+    kernel's failed count, residual above ``SLAVE_ACCEPT_TOL``) and implicit steps that start where the potential
+    cannot be evaluated. The first offence is recorded (first wins, also across ``mujoco.rollout`` threads); the
+    membrane then adds nothing on that ``mjData`` (what it added in that call is undone) until it restarts cold
+    (a new ``mjData`` or ``d.time`` going backwards). :meth:`check` raises it as a
+    :class:`~msmtn_mj.divergence.DivergenceError`, and so does leaving the ``with`` block without another
+    exception.
+
+    **Autoreset.** While a context is entered, MuJoCo's automatic reset is disabled on its model
+    (``mjDSBL_AUTORESET`` set in ``model.opt.disableflags``; restored when the last context on that model
+    leaves), so that a blow-up leaves non-finite positions for the guard to see instead of a silent reset to
+    ``qpos0``. :meth:`check` with ``data`` also reports MuJoCo's own instability warnings.
 
     The pressures are read by the callback on every call, from an array this object owns: set them with
     :meth:`set_pressure`, or on a bound handle (``membrane.pressure = p``), while running.
@@ -683,15 +944,26 @@ class NativeForces:
         tol: relative residual above which a slave is then solved to ``tol``.
         max_iter: step limit of that solve.
         max_data: slots for per-``mjData`` warm starts.
+        checks: run the guard's checks (off: only to measure what they cost).
+        check_timestep: on entering, warn about explicit membranes whose stable timestep the model's exceeds,
+            as :func:`msmtn_mj.callback.install` does (:func:`msmtn_mj.stability.check_timestep`).
     """
 
-    def __init__(self, model, bindings, *, steps=1, tol=CALLBACK_TOL, max_iter=50, max_data=MAX_DATA):
+    def __init__(self, model, bindings, *, steps=1, tol=CALLBACK_TOL, max_iter=50, max_data=MAX_DATA, checks=True,
+                 check_timestep=True):  # fmt: skip
         if not isinstance(model, mujoco.MjModel):
             raise ValueError(f"model must be a mujoco.MjModel, got {type(model).__name__}")
         self.model, self.bindings = model, list(bindings)
-        for b in self.bindings:
+        self.checks, self.check_timestep = bool(checks), bool(check_timestep)
+        for i, b in enumerate(self.bindings):
             if not isinstance(b, Binding):
                 raise ValueError(f"bindings must be Binding objects, got {type(b).__name__}")
+            if b.model_address is not None and b.model_address != model._address:
+                raise ValueError(f"binding {b.name!r} was made for another MjModel, not the model given")
+            for other in self.bindings[:i]:
+                if _overlap(b, other):
+                    raise ValueError(f"membrane {b.name!r} is given twice (or shares vertex joints with "
+                                     f"{other.name!r})")  # fmt: skip
             used = np.concatenate([b.qadr[b.qadr >= 0] + c for c in range(3)])
             dofs = np.concatenate([b.dofadr[b.dofadr >= 0] + c for c in range(3)])
             if used.size and (used.max() >= model.nq or dofs.max() >= model.nv):
@@ -708,6 +980,8 @@ class NativeForces:
             )
         self.steps, self.tol, self.max_iter, self.max_data = int(steps), float(tol), int(max_iter), int(max_data)
         self._pressure = np.array([b.pressure for b in self.bindings], dtype=np.float64)
+        self._fail = np.zeros(FAIL_SIZE, dtype=np.int64)
+        self._failf = np.zeros(FAILF_SIZE)
         self._relayed = []
         self._installed = False
 
@@ -733,7 +1007,7 @@ class NativeForces:
 
     def _context(self) -> None:
         off = mjdata_offsets()
-        self._imps = []
+        self._imps, self._guards = [], []
         rows, floats, block = [], [], AUX_OFF + AUX_SIZE
         for b in self.bindings:
             nat, n, m = b.native, len(b.base), b.triangles.shape[1]
@@ -745,10 +1019,18 @@ class NativeForces:
             imp, ioff = self._implicit_row(b), block
             if imp is not None:
                 block += ni.HIST_SIZE + ni.OPT_SIZE + ni.VEC_ROWS * imp[IMP_N] + 6 * n + imp[IMP_SIZE]
+            rest, table = _guard_table(self.model, b)
+            self._guards.append(table)
+            save, dead = block, block + 3 * n
+            block = dead + 1
             rows.append([b.triangles.ctypes.data, m, k.ctypes.data, k.shape[0], b.kind, n, b.base.ctypes.data,
                          b.qadr.ctypes.data, b.dofadr.ctypes.data, xoff, stoff, stlen, damp, b.strain.ctypes.data,
-                         b.parent, voff, 0 if imp is None else imp.ctypes.data, ioff])  # fmt: skip
-            floats.append(np.concatenate([[b.beta], b.D.ravel(), b.center, b.rotation.ravel()]))
+                         b.parent, voff, 0 if imp is None else imp.ctypes.data, ioff, table.ctypes.data, save,
+                         dead])  # fmt: skip
+            centroid = rest.mean(axis=0) if n else np.zeros(3)
+            diameter = float(np.linalg.norm(rest.max(axis=0) - rest.min(axis=0))) if n else 0.0
+            bound = EXPLODE_DIAMETERS * max(diameter, np.finfo(float).tiny)
+            floats.append(np.concatenate([[b.beta], b.D.ravel(), b.center, b.rotation.ravel(), centroid, [bound]]))
         self._mems = np.array(rows, dtype=np.int64).reshape(-1, MEM_FIELDS)
         self._memf = np.ascontiguousarray(np.array(floats, dtype=np.float64).reshape(-1, MEMF_FIELDS))
         self._keys = np.zeros(self.max_data, dtype=np.int64)
@@ -758,7 +1040,11 @@ class NativeForces:
         self._ctxf = np.zeros(CTXF_SIZE)
         self._ctxf[CTXF_TOL] = self.tol
         natives = [b.native for b in self.bindings if b.native is not None]
-        self._ctxf[CTXF_BARY:] = (natives[0].bary if natives else np.zeros((3, 3))).ravel()
+        self._ctxf[CTXF_BARY : CTXF_BARY + 9] = (natives[0].bary if natives else np.zeros((3, 3))).ravel()
+        self._ctxf[CTXF_AREA2] = COLLAPSED_AREA_RATIO**2
+        self._ctxf[CTXF_STRETCH2] = MAX_EDGE_STRETCH**2 * (1.0 - _STRETCH_SLACK)
+        self._ctxf[CTXF_ACCEPT] = SLAVE_ACCEPT_TOL
+        self._fail[:], self._failf[:] = 0, 0.0
         apply_ft = mujoco_function("mj_applyFT") if any(b.parent >= 0 for b in self.bindings) else 0
         words = {
             CTX_MODEL: self.model._address, CTX_QPOS: off["qpos"], CTX_QFRC: off["qfrc_passive"],
@@ -769,7 +1055,8 @@ class NativeForces:
             CTX_STEPS: self.steps, CTX_MAXITER: self.max_iter, CTX_ENABLED: 1, CTX_FLOATS: self._ctxf.ctypes.data,
             CTX_QVEL: off["qvel"], CTX_XPOS: off["xpos"], CTX_XMAT: off["xmat"], CTX_APPLYFT: apply_ft,
             CTX_PRESSURE: self._pressure.ctypes.data, CTX_MEMF: self._memf.ctypes.data,
-            CTX_TIMESTEP: self._timestep_offset(),
+            CTX_TIMESTEP: self._timestep_offset(), CTX_CHECKS: int(self.checks), CTX_FAIL: self._fail.ctypes.data,
+            CTX_FAILF: self._failf.ctypes.data,
         }  # fmt: skip
         ctx = np.zeros(CTX_SIZE, dtype=np.int64)
         ctx[list(words)] = list(words.values())
@@ -834,6 +1121,13 @@ class NativeForces:
             raise ValueError("this NativeForces is already installed")
         if len(_STATE["contexts"]) >= REG_SIZE - REG_CTX:
             raise ValueError(f"at most {REG_SIZE - REG_CTX} native contexts can be installed at once")
+        self._refuse_installed()
+        if self.check_timestep:
+            handles = [b.membrane for b in self.bindings if b.membrane is not None and b.implicit is None]
+            if handles:
+                from msmtn_mj.stability import check_timestep
+
+                check_timestep(self.model, handles)
         self._context()
         t0 = time.perf_counter()
         callback = make_callback()
@@ -850,6 +1144,7 @@ class NativeForces:
             _STATE["previous"] = current
             _REGISTRY[REG_PREV] = 0 if current is None else ctypes.cast(current, ctypes.c_void_p).value
         self._attach()
+        _disable_autoreset(self.model)
         _STATE["contexts"].append(self)
         _sync_registry()
         if current is not callback.ctypes:
@@ -857,8 +1152,30 @@ class NativeForces:
         self._installed = True
         return self
 
-    def __exit__(self, *exc) -> None:
-        """Remove this context; the last one out restores the callback installed before the first."""
+    def _refuse_installed(self) -> None:
+        """Refuse membranes an installed context already runs on this model (their forces would count twice)."""
+        for ctx in _STATE["contexts"]:
+            if ctx.model._address != self.model._address:
+                continue
+            for b in self.bindings:
+                for other in ctx.bindings:
+                    if _overlap(b, other):
+                        raise ValueError(
+                            f"membrane {b.name!r} is already installed on this model by another NativeForces "
+                            f"(as {other.name!r}): its forces would be added twice; leave that context first"
+                        )
+
+    def __exit__(self, exc_type=None, *exc) -> None:
+        """Remove this context, in any order; the last one out restores the callback installed before the first.
+
+        Then, when the block ended without an exception, raise the guard's first offence (:meth:`check`).
+
+        Raises:
+            ValueError: the context is not entered (left twice, or never entered).
+            msmtn_mj.divergence.DivergenceError: the callback recorded an offence.
+        """
+        if not self._installed or self not in _STATE["contexts"]:
+            raise ValueError("this NativeForces is not installed: it was left already (or never entered)")
         self._ctx[CTX_ENABLED] = 0
         _STATE["contexts"].remove(self)
         _sync_registry()
@@ -866,11 +1183,121 @@ class NativeForces:
         free_blocks(self._slotmem)
         self._slotmem[:] = 0
         self._installed = False
+        _restore_autoreset(self.model)
         if not _STATE["contexts"] and mujoco.get_mjcb_passive() is make_callback().ctypes:
             mujoco.set_mjcb_passive(_STATE["previous"])
             _STATE["previous"] = None
             _REGISTRY[REG_PREV] = 0
         # Else a callback installed over ours may still chain it: it stays valid, chaining the previous one.
+        if exc_type is None:
+            self.check()
+
+    def failure(self) -> dict | None:
+        """The first offence the callback recorded, ``None`` if none.
+
+        Returns:
+            ``{"reason", "membrane", "triangle", "vertex", "time", "value", "count"}``: the
+            :class:`~msmtn_mj.divergence.DivergenceError` reason, the membrane's name, the triangle (for a vertex
+            offence, the first one holding the vertex) and the vertex (``None`` for a triangle offence), ``d.time``,
+            the value :data:`REASONS` describes, and the number of offences recorded so far (all membranes,
+            all ``mjData``).
+        """
+        if self._fail[FAIL_STATE] != 2:
+            return None
+        reason, is_vertex, _ = REASONS[int(self._fail[FAIL_REASON])]
+        b = self.bindings[int(self._fail[FAIL_MEMBRANE])]
+        element = int(self._fail[FAIL_ELEMENT])
+        vertex, triangle = (element, None) if is_vertex else (None, element)
+        if is_vertex and element >= 0:
+            holding = np.flatnonzero((b.triangles == element).any(axis=0))
+            triangle = int(holding[0]) if holding.size else None
+        return {"reason": reason, "membrane": b.name, "triangle": triangle, "vertex": vertex,
+                "time": float(self._failf[FAILF_TIME]), "value": float(self._failf[FAILF_VALUE]),
+                "count": int(self._fail[FAIL_COUNT])}  # fmt: skip
+
+    def clear_failure(self) -> None:
+        """Forget the recorded offence (after handling it, e.g. resetting the data); the next one is recorded."""
+        self._fail[:], self._failf[:] = 0, 0.0
+
+    def check(self, data: mujoco.MjData | None = None) -> None:
+        """Raise the first offence the callback recorded, if any; call it as often as wanted (it is cheap).
+
+        Also after ``mujoco.rollout``: its threads record, this raises in the calling thread.
+
+        Args:
+            data: also report MuJoCo's instability warnings on it (``mjWARN_BADQACC``, ``mjWARN_BADQVEL``,
+                ``mjWARN_BADQPOS``: non-finite or huge accelerations, velocities, positions) as divergence.
+
+        Raises:
+            msmtn_mj.divergence.DivergenceError: naming the membrane, the time, the triangle or vertex, the
+                value and the likely cause (the timestep against the stable estimate, the loads, contact).
+        """
+        rec = self.failure()
+        if rec is not None:
+            b = self.bindings[int(self._fail[FAIL_MEMBRANE])]
+            what = f"vertex {rec['vertex']} (triangle {rec['triangle']})" if rec["vertex"] is not None else (
+                f"triangle {rec['triangle']}")  # fmt: skip
+            detail = REASONS[int(self._fail[FAIL_REASON])][2].format(value=rec["value"])
+            message = (f"membrane {b.name!r} diverged at t = {rec['time']:.6g} s: {rec['reason']} at {what}: {detail} "
+                       f"({rec['count']} offence(s) recorded by the native callback, which stopped adding this "
+                       f"membrane's forces). Likely cause: {self._cause(b, data)}")  # fmt: skip
+            raise DivergenceError(message, membrane=b.name, element=rec["triangle"], time=rec["time"],
+                                  reason=rec["reason"])  # fmt: skip
+        if data is not None:
+            self._check_warnings(data)
+
+    def _check_warnings(self, data: mujoco.MjData) -> None:
+        for kind in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL,
+                     mujoco.mjtWarning.mjWARN_BADQPOS):  # fmt: skip
+            warning = data.warning[kind]
+            if warning.number <= 0:
+                continue
+            dof = int(warning.lastinfo)  # MuJoCo's index of the bad dof (or qpos entry)
+            b, vertex = self.bindings[0] if self.bindings else None, None
+            for cand in self.bindings:
+                hit = np.flatnonzero((cand.dofadr >= 0) & (cand.dofadr <= dof) & (dof < cand.dofadr + 3))
+                if hit.size:
+                    b, vertex = cand, int(hit[0])
+                    break
+            name = b.name if b is not None else ""
+            where = f"vertex {vertex} of membrane {name!r}" if vertex is not None else f"dof {dof} (not a membrane's)"
+            raise DivergenceError(
+                f"MuJoCo reported {mujoco.mjtWarning(kind).name} {warning.number} time(s) (last at {where}) by "
+                f"t = {data.time:.6g} s: the simulation diverged. Likely cause: "
+                f"{self._cause(b, data) if b is not None else 'not a membrane'}",
+                membrane=name, element=None, time=float(data.time), reason="mujoco warning",
+            )  # fmt: skip
+
+    def _cause(self, b: Binding, data) -> str:
+        """A sentence on the likely cause of binding ``b``'s divergence: timestep, loads, contact."""
+        h = float(self.model.opt.timestep)
+        parts = []
+        estimate = None
+        if b.membrane is not None:
+            from msmtn_mj.stability import stable_timestep_for_model
+
+            try:
+                estimate = stable_timestep_for_model(self.model, [b.membrane]).get(b.name)
+            except (ValueError, RuntimeError, ArithmeticError, np.linalg.LinAlgError):
+                estimate = None
+        limit = estimate.dt_limit if estimate is not None else math.nan
+        if not math.isfinite(limit):
+            parts.append(f"the timestep {h:.4g} s (no stable estimate for this membrane)")
+        elif b.implicit is not None:
+            parts.append(f"the implicit step at timestep {h:.4g} s, {h / limit:.3g} x the explicit stable estimate "
+                         f"{limit:.4g} s (backward Euler of MSMTN's non-convex energy holds to ~10 x)")  # fmt: skip
+        elif h > limit:
+            return (f"the timestep {h:.4g} s exceeds the stable estimate {limit:.4g} s ({h / limit:.3g} x, "
+                    "msmtn_mj.stability.stable_timestep_for_model): reduce it")  # fmt: skip
+        else:
+            parts.append(f"not the timestep ({h:.4g} s is within the stable estimate {limit:.4g} s)")
+        pressure = float(self._pressure[self.bindings.index(b)])
+        if pressure != 0.0:
+            parts.append(f"the pressure {pressure:.4g} Pa")
+        if data is not None and data.ncon > 0:
+            parts.append(f"contact ({data.ncon} contacts at t = {data.time:.6g} s)")
+        parts.append("large strain: a load, a contact pressing in too far, or a wrecked initial state")
+        return "; or ".join(parts)
 
     def stats(self) -> dict[str, int]:
         """Counters since install (see :data:`STATS`).
@@ -879,6 +1306,35 @@ class NativeForces:
         above ``tol``), ``cold_starts``, ``no_slot`` (calls run cold because all ``max_data`` slots were taken).
         """
         return dict(zip(STATS, (int(v) for v in self._stats)))
+
+
+def _overlap(a: Binding, b: Binding) -> bool:
+    """Whether two bindings (on one model) are the same membrane: the same handle, name or a shared vertex joint."""
+    if a is b or (a.membrane is not None and a.membrane is b.membrane) or (a.name and a.name == b.name):
+        return True
+    return bool(np.intersect1d(a.qadr[a.qadr >= 0], b.qadr[b.qadr >= 0]).size)
+
+
+def _disable_autoreset(model: mujoco.MjModel) -> None:
+    """Set ``mjDSBL_AUTORESET`` on ``model``, remembering its state for the last context on it to restore."""
+    entry = _STATE.setdefault("autoreset", {}).setdefault(model._address, [0, 0])
+    if entry[0] == 0:
+        entry[1] = int(model.opt.disableflags) & int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+    entry[0] += 1
+    model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+
+
+def _restore_autoreset(model: mujoco.MjModel) -> None:
+    """Undo :func:`_disable_autoreset` when the last context on ``model`` leaves."""
+    table = _STATE.setdefault("autoreset", {})
+    entry = table.get(model._address)
+    if entry is None:
+        return
+    entry[0] -= 1
+    if entry[0] <= 0:
+        bit = int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+        model.opt.disableflags = (int(model.opt.disableflags) & ~bit) | entry[1]
+        del table[model._address]
 
 
 def _sync_registry() -> None:
@@ -909,7 +1365,12 @@ def install_native(model: mujoco.MjModel, membranes, *, implicit: bool = False, 
             only. Other forces (pressure, gravity, contact) stay explicit; Kelvin–Voigt damping is refused.
         implicit_options: ``{"alpha": ..., "rtol": ..., "max_newton": ...}`` of
             :class:`~msmtn_mj.native_implicit.NativeImplicitStep` (``alpha`` defaults to the membrane's mass damping).
-        **options: ``steps``, ``tol``, ``max_iter``, ``max_data`` of :class:`NativeForces`.
+        **options: ``steps``, ``tol``, ``max_iter``, ``max_data``, ``checks``, ``check_timestep`` of
+            :class:`NativeForces` (its guard, the autoreset it disables and the timestep warning).
+
+    Raises:
+        ValueError: membranes built for another ``MjModel``, a membrane given twice, or (on entering) membranes
+            another entered context runs already.
     """
     if isinstance(membranes, dict):
         membranes = list(membranes.values())

@@ -40,6 +40,10 @@ _TERM_SHARE = 1e-3
 
 MATERIAL = Material(80000.0, 0.4, 0.001, 10.0)
 
+# The scenes here compare forces at given states and short runs, not stability: the timestep check of
+# install_native (tested in test_native_guard.py) would only warn about their default 2 ms.
+pytestmark = pytest.mark.filterwarnings("ignore::msmtn_mj.stability.UnstableTimestepWarning")
+
 
 def assert_forces_close(actual, expected, rtol=_REF_RTOL):
     """``actual`` equals ``expected`` to ``rtol`` of the largest ``|expected|`` (forces, qfrc, energies)."""
