@@ -7,7 +7,11 @@ cfunc, which computes the membranes' forces inside ``mj_step`` with no Python an
 threads of ``mujoco.rollout``: the elastic forces, the follower pressure (settable while running,
 :func:`set_pressure`), Kelvin–Voigt strain damping and the explicit mass damping of membranes with a flex.
 In the callback each slave takes ``steps`` Newton steps per call from its warm start (per ``mjData``);
-slaves whose residual is then above ``tol`` are solved to ``tol``.
+slaves whose residual is then above ``tol`` are solved to ``tol``. The callback guards every membrane on every
+call (non-finite or exploding positions, collapsed or over-stretched triangles, non-finite forces, failed slave
+placements, failed implicit steps) and records the first offence; :meth:`NativeForces.check` raises it as a
+:class:`~msmtn_mj.divergence.DivergenceError`, as does leaving the context. While installed, MuJoCo's automatic
+reset is off on the model, so that a blow-up cannot be hidden by a reset to ``qpos0``.
 
 Nothing compiles at import: kernels compile (or load from numba's cache) on first use, the callback when
 installed; :func:`compile_seconds` reports the time spent.

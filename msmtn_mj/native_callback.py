@@ -36,13 +36,28 @@ the callback allocates nothing. Slots are not released while the context is inst
 address may be reused by a new one: it then starts from a stale warm start, which the residual check
 catches).
 
+**Guard.** On every call the callback checks each membrane, for a few nanoseconds per triangle
+(``benchmarks/native_speed.py --checks``): coordinates non-finite or beyond :data:`EXPLODE_DIAMETERS` mesh
+diameters of the rest centroid, triangles collapsed below
+:data:`msmtn_mj.divergence.COLLAPSED_AREA_RATIO` of their rest area or with an edge at :data:`MAX_EDGE_STRETCH`
+times its rest length, non-finite forces, slaves that cannot be placed, and implicit steps that start where their
+potential cannot be evaluated (the ``infeasible_starts`` counter of :mod:`msmtn_mj.native_implicit`; an implicit
+step that runs away shows in the next call's positions). The first offence is written into the context's record
+(compare-and-swap, first wins across threads, :data:`REASONS`); the membrane then adds nothing on that
+``mjData`` (a non-finite or failed call's additions are undone) until it restarts cold.
+:meth:`NativeForces.check` raises the record as a :class:`~msmtn_mj.divergence.DivergenceError` in the calling
+thread, also after ``mujoco.rollout``; leaving the context does too. While a context is entered, MuJoCo's
+automatic reset is disabled on its model (``mjDSBL_AUTORESET``), so that a blow-up leaves non-finite positions
+for the guard instead of a silent reset to ``qpos0``.
+
 **One cfunc.** The process has one native callback (:func:`make_callback`, cached on disk). It reads a
 registry of installed contexts through a linker symbol, so installing needs no compilation and contexts
 (for several models, or several membrane sets) nest: each adds its membranes when MuJoCo calls it with its
 model. A previously installed native callback (a ctypes function pointer) is chained: called first, and
 reinstalled when the last context leaves. A Python callback cannot be called from a thread without the
 GIL, so installing over one is refused (the reverse works: :mod:`msmtn_mj.callback` chains a native one).
-Contexts are entered and left from one thread while no step runs.
+Contexts are entered and left from one thread while no step runs, in any order (each takes only its own
+membranes out); the same membranes cannot be entered twice at once.
 """
 
 from __future__ import annotations

@@ -293,3 +293,23 @@ def test_an_unstable_timestep_warns_as_the_python_install_does():
         warnings.simplefilter("error", UnstableTimestepWarning)
         with native.install_native(compiled, membranes, check_timestep=False):
             pass
+
+
+def test_non_finite_forces_are_not_added():
+    """A NaN velocity under Kelvin–Voigt damping makes the membrane's forces NaN: recorded, none added."""
+    from msmtn_mj.damping import Damping
+
+    compiled, membranes, mesh, _ = _sheet(damping=Damping(strain=0.01))
+    data = mujoco.MjData(compiled)
+    mem = membranes["m"]
+    vertex = int(mem.plan.free[10])
+    data.qvel[compiled.jnt_dofadr[mem.plan.joint[10, 0]]] = np.nan
+    with pytest.raises(DivergenceError, match="non-finite force") as caught:
+        with native.install_native(compiled, membranes) as forces:
+            mujoco.mj_forward(compiled, data)
+            qfrc = data.qfrc_passive.copy()
+    near = np.unique(mesh.triangles[(mesh.triangles == vertex).any(axis=1)])
+    assert forces.failure()["vertex"] in near and caught.value.element in np.flatnonzero(
+        (mesh.triangles == forces.failure()["vertex"]).any(axis=1)
+    )
+    assert np.all(np.isfinite(qfrc))
