@@ -207,7 +207,11 @@ def test_rollout_records_in_its_threads_and_check_raises_after():
         mixed, _ = rollout.rollout(compiled, [threads[0]], initial, nstep=20)  # one thread: crushed, then healthy
         with pytest.raises(DivergenceError, match="collapsed triangle") as caught:
             forces.check()
-        assert caught.value.time == 0.0
+        assert caught.value.time == 0.0 and forces.failure()["count"] == 1
+        forces.clear_failure()
+        rollout.rollout(compiled, threads, initial[[1, 1]], nstep=20)  # both threads offend: the first one wins
+        record = forces.failure()
+        assert record["count"] == 2 and record["reason"] == "collapsed triangle" and record["time"] == 0.0
         forces.clear_failure()
     np.testing.assert_array_equal(mixed[[0, 2]], healthy)  # the crushed state's offence does not leak
 
