@@ -1267,15 +1267,16 @@ class NativeForces:
             warning = data.warning[kind]
             if warning.number <= 0:
                 continue
-            dof = int(warning.lastinfo)  # MuJoCo's index of the bad dof (or qpos entry)
+            dof = int(warning.lastinfo)  # MuJoCo's index of the bad dof (the qpos entry for BADQPOS)
             b, vertex = self.bindings[0] if self.bindings else None, None
             for cand in self.bindings:
-                hit = np.flatnonzero((cand.dofadr >= 0) & (cand.dofadr <= dof) & (dof < cand.dofadr + 3))
+                adr = cand.qadr if kind == mujoco.mjtWarning.mjWARN_BADQPOS else cand.dofadr
+                hit = np.flatnonzero((adr >= 0) & (adr <= dof) & (dof < adr + 3))
                 if hit.size:
                     b, vertex = cand, int(hit[0])
                     break
             name = b.name if b is not None else ""
-            where = f"vertex {vertex} of membrane {name!r}" if vertex is not None else f"dof {dof} (not a membrane's)"
+            where = f"vertex {vertex} of membrane {name!r}" if vertex is not None else f"index {dof} (not a membrane's)"
             raise DivergenceError(
                 f"MuJoCo reported {mujoco.mjtWarning(kind).name} {warning.number} time(s) (last at {where}) by "
                 f"t = {data.time:.6g} s: the simulation diverged. Likely cause: "
