@@ -19,11 +19,23 @@ a native kernel replaces):
 The callback chains whatever passive callback was installed before, ignores models it was not given (keyed
 by the ``mjModel`` address), and is removed, restoring the previous one, on leaving the context, also on
 error.
+
+**No silent failure.** With ``guard=True`` every membrane (MuJoCo's own ``"mujoco-flex"`` ones too) is checked
+on every call (:class:`~msmtn_mj.divergence.DivergenceGuard`), MuJoCo's automatic reset is switched off on the
+model while installed (``mjDSBL_AUTORESET``; it would put a blown-up state back to ``qpos0`` at time 0 and
+hide it), and MuJoCo's warnings of a bad state are watched (:class:`~msmtn_mj.divergence.StateWatch`): each
+is a :class:`~msmtn_mj.divergence.DivergenceError` naming the membrane, time, triangle, vertex and the likely
+cause (:func:`likely_cause`). An exception raised in a thread other than the one that entered the context
+(``mujoco.rollout``'s pool: there it would end the process) is recorded instead, that data's membranes stop
+acting, and it is raised in the entering thread at the next opportunity: its next call, :meth:`MembraneForces.check`
+or leaving the context.
 """
 
 from __future__ import annotations
 
 import ctypes
+import math
+import threading
 from dataclasses import dataclass
 
 import mujoco
@@ -35,6 +47,12 @@ from msmtn_mj.damping import StrainKinematics
 _ACTIVE: set[int] = set()  # addresses of models with an installed MembraneForces
 #: The divergence guard evaluates the elastic energy every this many callback calls (it costs a force evaluation).
 ENERGY_CHECK_EVERY = 25
+#: :func:`likely_cause` names strain above this largest principal Green strain (50 %: no membrane load of a
+#: stable run goes there, a 100 % pre-stretch or a vertex pushed through does).
+CAUSE_STRAIN = 0.5
+#: ... and pressure above this multiple of ``lambda_max(D) t / sqrt(A)`` (the pressure that strains the whole
+#: membrane by order one).
+CAUSE_PRESSURE = 1.0
 
 
 def elastic_model(name: str, mesh, material):
@@ -208,6 +226,7 @@ class Membrane:
         self.implicit = None  # an ImplicitStep while installed with implicit=True (a template)
         self._implicit_steps = {}  # MjData address -> its own ImplicitStep
         self._calls = 0
+        self._dt_limit = None  # the stable-timestep estimate, where known
 
     @staticmethod
     def _plan(model: mujoco.MjModel, rec: scene.MembraneSpec) -> Plan:
@@ -216,21 +235,15 @@ class Membrane:
             parent = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, rec.parent)
             if parent < 0:
                 raise ValueError(f"membrane {rec.name!r}: parent body {rec.parent!r} not in the model")
-        body = np.array(
-            [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, b) for b in rec.bodies], dtype=int
-        )
+        body = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, b) for b in rec.bodies], dtype=int)
         if np.any(body < 0):
-            raise ValueError(
-                f"membrane {rec.name!r}: vertex body {rec.bodies[int(np.argmin(body))]!r} missing"
-            )
+            raise ValueError(f"membrane {rec.name!r}: vertex body {rec.bodies[int(np.argmin(body))]!r} missing")
         body = body.reshape(-1)
         slide = int(mujoco.mjtJoint.mjJNT_SLIDE)
         for b in body:
             jadr = model.body_jntadr[b]
             if model.body_jntnum[b] != 3 or np.any(model.jnt_type[jadr : jadr + 3] != slide):
-                raise ValueError(
-                    f"membrane {rec.name!r}: vertex body {b} must have exactly three slide joints"
-                )
+                raise ValueError(f"membrane {rec.name!r}: vertex body {b} must have exactly three slide joints")
             if model.body_parentid[b] != parent:
                 raise ValueError(f"membrane {rec.name!r}: vertex body {b} is not a child of its parent body")
         joint = model.body_jntadr[body][:, None] + np.arange(3)
@@ -337,23 +350,25 @@ class Membrane:
         """
         forces = None if self.native else self.elastic.forces
         beta = 0.0 if self.native else self.damping.strain  # native: MuJoCo's own flex damping
-        if forces is None and self._pressure == 0.0 and self.plan.explicit_mass_damping == 0.0:
-            return
-        if self.guard is not None or self.implicit is not None:
+        x = None
+        if self.guard is not None:  # also for "mujoco-flex" membranes, which need no forces from here
             x = self.positions(d, frame="membrane")
-            if self.guard is not None:
-                self._calls += 1
-                energy = None
-                if forces is not None and self._calls % ENERGY_CHECK_EVERY == 0 and np.all(np.isfinite(x)):
-                    energy = self.elastic.energy(x)
-                self.guard.check(x, energy, d.time)
+            self._calls += 1
+            energy = None
+            if self._calls % ENERGY_CHECK_EVERY == 0 and np.all(np.isfinite(x)):
+                energy = self.kinematics.energy(x) if self.native else self.elastic.energy(x)
+            self.guard.check(x, energy, d.time)
+        if forces is None and self._pressure == 0.0 and self.plan.explicit_mass_damping == 0.0:
+            self._check_forces(m, d, qfrc)
+            return
+        try:
             if self.implicit is not None:
+                x = self.positions(d, frame="membrane") if x is None else x
                 stepper = self._implicit_steps.get(d._address)
                 if stepper is None:  # the implicit history belongs to one MjData
                     stepper = self._implicit_steps[d._address] = self.implicit.fresh()
                 f_implicit = stepper.effective_forces(x, self.velocities(d), m.opt.timestep, time=d.time)
                 forces = lambda _x: f_implicit  # noqa: E731  (same positions: membrane_step recomputes them)
-        try:
             wrench = membrane_step(
                 self.plan, d.xpos, d.xmat, d.xaxis, d.qvel, qfrc, forces, self._pressure, beta, self.kinematics,
                 self._pressure_forces, mass_damping=self.implicit is None,  # implicit: inside its step already
@@ -366,6 +381,17 @@ class Membrane:
         if wrench is not None:
             force, torque, point = wrench
             mujoco.mj_applyFT(m, d, force, torque, np.array(point), self.plan.parent, qfrc)
+        self._check_forces(m, d, qfrc)
+
+    def _check_forces(self, m: mujoco.MjModel, d: mujoco.MjData, qfrc: np.ndarray) -> None:
+        """With a guard, check the passive forces on the vertices before MuJoCo sees them.
+
+        A rollout would stop quietly on MuJoCo's own warning; for ``"mujoco-flex"`` MuJoCo's elastic forces are
+        in ``qfrc`` already.
+        """
+        if self.guard is not None:
+            move = m.opt.timestep**2 * np.linalg.norm(qfrc[self.plan.dof] / self.plan.dof_mass(m), axis=1)
+            self.guard.check_forces(self.plan.free, move, d.time)
 
     def qfrc(self, m: mujoco.MjModel, d: mujoco.MjData) -> np.ndarray:
         """``(nv,) float`` generalized forces this membrane adds to ``qfrc_passive`` in the current state."""
@@ -401,23 +427,113 @@ def _as_list(membranes) -> list[Membrane]:
     return list(membranes)
 
 
+def likely_cause(
+    model: mujoco.MjModel,
+    membrane: Membrane,
+    x: np.ndarray | None = None,
+    data: mujoco.MjData | None = None,
+    *,
+    implicit: bool = False,
+) -> str:
+    """The likely cause of a divergence of ``membrane``, in words (what a :class:`DivergenceError` quotes).
+
+    Names, where they apply: the timestep against the membrane's stable estimate
+    (:func:`msmtn_mj.stability.stable_timestep_for_model`; not with an implicit step), a largest Green strain
+    above :data:`CAUSE_STRAIN` in ``x`` (a stretched or crushed start, a large load, a vertex pushed
+    through), a pressure above :data:`CAUSE_PRESSURE` times the membrane's stiffness scale, and contacts on
+    its flex in ``data``.
+
+    Args:
+        model: the compiled model.
+        membrane: its runtime handle.
+        x: ``(n, 3) float`` positions in the membrane frame (the last healthy ones), or ``None``.
+        data: the ``MjData`` (for contacts), or ``None``.
+        implicit: the membrane runs an implicit step (the explicit limit does not bind).
+    """
+    from msmtn_mj.divergence import triangle_strain
+
+    parts = []
+    dt = float(model.opt.timestep)
+    if not implicit:
+        if membrane._dt_limit is None:
+            from msmtn_mj.stability import stable_timestep_for_model
+
+            try:
+                membrane._dt_limit = float(stable_timestep_for_model(model, [membrane])[membrane.name].dt_limit)
+            except (ValueError, NotImplementedError, RuntimeError, np.linalg.LinAlgError):
+                membrane._dt_limit = math.nan  # no tangent, or no estimate: nothing to compare with
+        limit = membrane._dt_limit
+        if math.isfinite(limit) and dt > limit:
+            parts.append(f"the timestep {dt:.3g} s is {dt / limit:.3g} x the stable estimate {limit:.3g} s")
+    if x is not None and np.all(np.isfinite(x)):
+        strain = triangle_strain(membrane.mesh, x)
+        worst = int(np.argmax(strain))
+        if strain[worst] > CAUSE_STRAIN:
+            parts.append(
+                f"a Green strain of {strain[worst]:.3g} at triangle {worst} (a stretched or crushed start, a large "
+                "load or a vertex pushed through)"
+            )
+    if membrane.pressure != 0.0:
+        area = float(np.abs(membrane.mesh.areas()).sum())
+        stiffness = float(np.linalg.eigvalsh(membrane.material.D)[-1]) * membrane.material.thickness
+        load = abs(membrane.pressure) * math.sqrt(area) / stiffness
+        if load > CAUSE_PRESSURE:
+            parts.append(f"the pressure {membrane.pressure:.3g} Pa, {load:.3g} x the membrane's stiffness scale")
+    if data is not None and membrane.record.flex:
+        fid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_FLEX, membrane.record.flex)
+        ncon = int(np.sum(np.any(data.contact.flex[: data.ncon] == fid, axis=1))) if fid >= 0 else 0
+        if ncon:
+            parts.append(f"{ncon} contacts on the membrane (contact too stiff for the timestep: solref, margin)")
+    return "; ".join(parts)
+
+
+def _installed_callback_chain_unlink(context: "MembraneForces") -> None:
+    """Take ``context`` out of the chain of passive callbacks, wherever it sits in it (out-of-order exits)."""
+    current = mujoco.get_mjcb_passive()
+    if current is context:
+        mujoco.set_mjcb_passive(context._previous)
+        return
+    node = current
+    while isinstance(node, MembraneForces):
+        if node._previous is context:
+            node._previous = context._previous  # a later context now chains what this one chained
+            return
+        node = node._previous
+    raise RuntimeError(
+        f"cannot restore the passive callback: {current!r} replaced it after these membrane forces were "
+        "installed and does not chain them; leave contexts in the reverse order of entering them (these "
+        "membranes no longer act)"
+    )
+
+
 class MembraneForces:
     """Context manager installing the passive callback that applies ``membranes`` on ``model``.
 
-    Contexts for different models nest (each chains the previous callback); leave them in reverse order.
+    Contexts for different models nest (each chains the previous callback); leave them in reverse order. One
+    left out of order is taken out of the chain where it sits, so every other context keeps acting.
 
     Args:
         model: the compiled model the membranes belong to.
         membranes: a :class:`Membrane`, a list of them, or the dict of :func:`membranes_from_model`.
+        implicit: backward Euler of the membranes (:func:`install`).
+        guard: divergence checks (module docstring); also switches MuJoCo's automatic reset off while installed.
+        check_timestep: warn about an unstable timestep (:func:`install`).
     """
 
-    def __init__(self, model: mujoco.MjModel, membranes, *, implicit: bool = False, guard: bool = True,
-                 check_timestep: bool = True):
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        membranes,
+        *,
+        implicit: bool = False,
+        guard: bool = True,
+        check_timestep: bool = True,
+    ):
         if not isinstance(model, mujoco.MjModel):
             raise TypeError(f"model must be a compiled mujoco.MjModel, got {type(model).__name__}")
         self.model = model
         self.membranes = _as_list(membranes)
-        self.implicit, self.guard, self.check = bool(implicit), bool(guard), bool(check_timestep)
+        self.implicit, self.guard, self.check_timestep = bool(implicit), bool(guard), bool(check_timestep)
         for mem in self.membranes:
             if not isinstance(mem, Membrane):
                 raise ValueError(f"membranes must be Membrane handles, got {type(mem).__name__}")
@@ -427,12 +543,26 @@ class MembraneForces:
         self._address = model._address
         self._previous = None
         self._installed = False
+        self._thread = None  # the thread that entered: the only one where an exception may leave the callback
+        self._failure = None  # the first exception raised in another thread (mujoco.rollout's)
+        self._failed = set()  # addresses of the MjData whose membranes failed there (they stop acting)
+        self._watches = {}  # MjData address -> StateWatch
+        self._autoreset_off = False  # whether autoreset was already disabled before entering
 
     def __enter__(self) -> "MembraneForces":
         if self._installed or self._address in _ACTIVE:
             raise ValueError("membrane forces are already installed for this model")
+        dt = float(self.model.opt.timestep)
+        if not (math.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"the model's timestep must be a finite number > 0, got {dt!r}")
         self._attach()
         self._previous = mujoco.get_mjcb_passive()
+        self._failure, self._failed, self._watches = None, set(), {}
+        self._thread = threading.get_ident()
+        if self.guard:  # MuJoCo's automatic reset would hide a blow-up: off while guarded
+            bit = int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+            self._autoreset_off = bool(self.model.opt.disableflags & bit)
+            self.model.opt.disableflags |= bit
         mujoco.set_mjcb_passive(self)
         _ACTIVE.add(self._address)
         self._installed = True
@@ -451,44 +581,108 @@ class MembraneForces:
             for mem in self.membranes:
                 refuse_unsupported(self.model, mem)
         for mem in self.membranes:
-            mem.guard = DivergenceGuard(mem.name, mem.mesh, material=mem.material) if self.guard else None
-            mem._calls = 0
+            mem.guard = None
+            if self.guard:
+                mem.guard = DivergenceGuard(mem.name, mem.mesh, material=mem.material)
+                mem.guard.explain = self._explainer(mem)
+            mem._calls, mem._dt_limit = 0, None
             mem.implicit, mem._implicit_steps = None, {}
             if self.implicit and not mem.native:
                 masses = np.zeros(mem.mesh.n_vertices)
                 masses[mem.plan.free] = mem.plan.mass
                 alpha = mem.plan.explicit_mass_damping
                 mem.implicit = ImplicitStep(mem.elastic, masses, mem.plan.free, alpha=alpha)
-        if self.check and not self.implicit:
+        if self.check_timestep and not self.implicit:
             from msmtn_mj.stability import check_timestep
 
-            check_timestep(self.model, self.membranes)
+            for name, est in check_timestep(self.model, self.membranes).items():
+                for mem in self.membranes:
+                    if mem.name == name:
+                        mem._dt_limit = float(est.dt_limit)
 
-    def __exit__(self, *exc) -> None:
+    def _explainer(self, mem: Membrane):
+        return lambda x: likely_cause(self.model, mem, x, self._data, implicit=self.implicit)
+
+    _data = None  # the MjData of the current call (for the contacts a cause names)
+
+    def __exit__(self, exc_type=None, exc=None, tb=None) -> None:
+        if not self._installed:
+            raise RuntimeError("these membrane forces are not installed: the context was left twice or never entered")
         for mem in self.membranes:
             mem.guard, mem.implicit = None, None
-        mujoco.set_mjcb_passive(self._previous)
-        _ACTIVE.discard(self._address)
         self._installed = False
-        self._previous = None
+        _ACTIVE.discard(self._address)
+        if self.guard and not self._autoreset_off:
+            self.model.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+        failure, self._failure, self._failed, self._watches, self._data = self._failure, None, set(), {}, None
+        try:
+            _installed_callback_chain_unlink(self)
+        finally:
+            self._previous = None
+        if failure is not None and exc_type is None:
+            raise failure
+
+    def check(self, data: mujoco.MjData | None = None) -> None:
+        """Raise what went wrong since the last look, in the calling thread.
+
+        The first exception recorded in another thread (a ``mujoco.rollout``), and, given ``data``, MuJoCo's
+        warnings of a bad state in it (:class:`~msmtn_mj.divergence.StateWatch`) as a
+        :class:`~msmtn_mj.divergence.DivergenceError`. ``Simulation`` calls it after every step.
+        """
+        failure, self._failure = self._failure, None
+        if failure is not None:
+            raise failure
+        if data is not None and self._installed and self.guard:
+            self._watch(self.model, data)
+
+    def _watch(self, m: mujoco.MjModel, d: mujoco.MjData) -> None:
+        from msmtn_mj.divergence import StateWatch, warning_error
+
+        watch = self._watches.get(d._address)
+        if watch is None:
+            self._watches[d._address] = StateWatch(d)
+            return
+        event = watch.check(d)
+        if event is not None:
+            self._data = d
+            explain = lambda mem, x: likely_cause(m, mem, x, d, implicit=self.implicit)  # noqa: E731
+            raise warning_error(m, self.membranes, event, explain=explain)
 
     def __call__(self, m: mujoco.MjModel, d: mujoco.MjData) -> None:
         """The passive callback: chain the previous one, then add the membranes if ``m`` is ours."""
+        if threading.get_ident() == self._thread:
+            self._apply(m, d)
+            return
+        try:  # another thread (mujoco.rollout's pool): an exception leaving here would end the process
+            self._apply(m, d)
+        except BaseException as exc:  # noqa: BLE001 (recorded, raised in the entering thread)
+            exc.add_note("raised in another thread (e.g. mujoco.rollout's) and re-raised here")
+            if self._failure is None:
+                self._failure = exc
+            self._failed.add(d._address)
+
+    def _apply(self, m: mujoco.MjModel, d: mujoco.MjData) -> None:
         prev = self._previous
         if prev is not None:
             if isinstance(prev, ctypes._CFuncPtr):  # a native callback: it takes the raw pointers
                 prev(m._address, d._address)
             else:
                 prev(m, d)
-        if m._address != self._address:
+        if not self._installed or m._address != self._address or d._address in self._failed:
             return
+        if threading.get_ident() == self._thread:
+            self.check()  # a failure recorded in another thread: raise it here, now
+        if self.guard:
+            self._watch(m, d)
+            self._data = d
         qfrc = d.qfrc_passive
         for mem in self.membranes:
             mem.step(m, d, qfrc)
 
 
-def install(model: mujoco.MjModel, membranes, *, implicit: bool = False, guard: bool = True,
-            check_timestep: bool = True) -> MembraneForces:
+def install(
+    model: mujoco.MjModel, membranes, *, implicit: bool = False, guard: bool = True, check_timestep: bool = True
+) -> MembraneForces:
     """The :class:`MembraneForces` context manager: the membranes act inside a ``with`` block.
 
     Args:
@@ -498,7 +692,8 @@ def install(model: mujoco.MjModel, membranes, *, implicit: bool = False, guard: 
             callback (:class:`msmtn_mj.implicit.ImplicitStep`), so stiff membranes run at large timesteps;
             Euler or implicitfast only. Other forces stay explicit.
         guard: check every step for divergence (:class:`msmtn_mj.divergence.DivergenceGuard`): NaN or
-            collapsed states, and the energy every :data:`ENERGY_CHECK_EVERY` steps.
+            collapsed states, and the energy every :data:`ENERGY_CHECK_EVERY` steps; MuJoCo's warnings of a
+            bad state; and switch MuJoCo's automatic reset off while installed (module docstring).
         check_timestep: warn once per membrane whose stable timestep the model's exceeds
             (:func:`msmtn_mj.stability.check_timestep`); the model is never changed.
     """

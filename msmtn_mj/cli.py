@@ -1,9 +1,14 @@
-"""The ``msmtn-mj`` command line: ``run``, ``validate``, ``bench``, ``stability``, ``conditioning``, ``speed``."""
+"""The ``msmtn-mj`` command line: ``run``, ``validate``, ``bench``, ``stability``, ``conditioning``, ``speed``.
+
+Bad input (a missing file, a bad option, directive or timestep) and a diverging run end with exit status 2
+and one line ``msmtn-mj ...: error: ...`` on stderr, no traceback.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 
 from msmtn_mj.tables import format_table
@@ -21,18 +26,38 @@ def _validate(args) -> int:
 
     records = validate(quick=args.quick)
     cols = ["case", "model", "quantity", "value", "reference", "rel_error", "paper", "seconds", "note"]
-    _emit(records, cols, args.json, "Tensile membrane cases; reference = nonlinear StVK FEM (msmtn_mj.fem) on the "
-          "same mesh; paper = the paper's value for that model where it gives one (ERRATA.md).")
+    _emit(
+        records,
+        cols,
+        args.json,
+        "Tensile membrane cases; reference = nonlinear StVK FEM (msmtn_mj.fem) on the "
+        "same mesh; paper = the paper's value for that model where it gives one (ERRATA.md).",
+    )
     return 0
+
+
+def _fail(command: str, message: str) -> int:
+    """Write the one-line error of ``command`` and return the exit status 2."""
+    line = " ".join(str(message).split())  # one line, whatever the message held
+    sys.stderr.write(f"msmtn-mj {command}: error: {line}\n")
+    return 2
 
 
 def _conditioning(args) -> int:
     from msmtn_mj.speed import conditioning_records
 
+    if not (math.isfinite(args.poisson) and -1.0 < args.poisson < 0.5):
+        return _fail("conditioning", f"--poisson must be in (-1, 0.5) for an isotropic membrane, got {args.poisson:g}")
+
     records = conditioning_records(args.poisson)
     cols = list(records[0])
-    _emit(records, cols, args.json, f"MSMTN spring constants (units of E t) and identification condition number, "
-          f"isosceles triangles, nu = {args.poisson}")
+    _emit(
+        records,
+        cols,
+        args.json,
+        f"MSMTN spring constants (units of E t) and identification condition number, "
+        f"isosceles triangles, nu = {args.poisson}",
+    )
     return 0
 
 
@@ -57,15 +82,32 @@ def _stability(args) -> int:
     from msmtn_mj.stability_table import stability_records
 
     records = stability_records(quick=args.quick)
-    cols = ["extreme", "model", "integrator", "min_angle", "dt_est", "bound/eigen", "dt_stable/dt_est",
-            "unstable_at", "E_max/E0", "E_end/E0", "note"]
-    _emit(records, cols, args.json, "Largest stable timestep in MuJoCo (Python callback, 4 x 4 cells, boundary "
-          "held, no damping) as a fraction of msmtn_mj.stability.stable_timestep; E: motion energy of an "
-          "undamped run at half the estimate, relative to its start.")
+    cols = [
+        "extreme",
+        "model",
+        "integrator",
+        "min_angle",
+        "dt_est",
+        "bound/eigen",
+        "dt_stable/dt_est",
+        "unstable_at",
+        "E_max/E0",
+        "E_end/E0",
+        "note",
+    ]
+    _emit(
+        records,
+        cols,
+        args.json,
+        "Largest stable timestep in MuJoCo (Python callback, 4 x 4 cells, boundary "
+        "held, no damping) as a fraction of msmtn_mj.stability.stable_timestep; E: motion energy of an "
+        "undamped run at half the estimate, relative to its start.",
+    )
     return 0
 
 
 def _run(args) -> int:
+    from msmtn_mj.divergence import DivergenceError
     from msmtn_mj.runner import RunError, format_summary, run_scene
 
     try:
@@ -73,9 +115,8 @@ def _run(args) -> int:
             args.scene, steps=args.steps, viewer=args.viewer, video=args.video, model=args.model,
             progress=not args.quiet, callback=args.callback, implicit=args.implicit,
         )  # fmt: skip
-    except (RunError, FileNotFoundError, ValueError) as exc:
-        sys.stderr.write(f"msmtn-mj run: error: {exc}\n")
-        return 2
+    except (RunError, DivergenceError, OSError, ValueError, TypeError, KeyError) as exc:
+        return _fail("run", exc if not isinstance(exc, KeyError) else f"{type(exc).__name__}: {exc}")
     if args.json:
         sys.stdout.write(json.dumps(summary, indent=1) + "\n")
     else:
@@ -104,10 +145,19 @@ def _bench(args) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line (``prog: error: ...``), status 2, no usage block."""
+
+    def error(self, message: str):
+        """Exit with status 2 and the one-line error."""
+        sys.stderr.write(f"{self.prog}: error: {' '.join(message.split())} (see {self.prog} --help)\n")
+        raise SystemExit(2)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``msmtn-mj``."""
-    parser = argparse.ArgumentParser(prog="msmtn-mj", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = _Parser(prog="msmtn-mj", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     p = sub.add_parser("validate", help="tensile cases, every model against the FEM reference")
     p.add_argument("--quick", action="store_true", help="fewer load levels, coarser disk (under a minute)")
     p.add_argument("--json", action="store_true", help="print the records as one JSON list")
@@ -133,8 +183,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", default=None, help="elastic model of every membrane, e.g. mujoco-flex, fem, msmtn")
     p.add_argument("--callback", choices=["auto", "python", "native"], default="auto",
                    help="membrane force callback (auto: native where available)")  # fmt: skip
-    p.add_argument("--implicit", action="store_true",
-                   help="backward Euler of the membranes inside the callback (timesteps beyond the explicit limit)")
+    p.add_argument(
+        "--implicit",
+        action="store_true",
+        help="backward Euler of the membranes inside the callback (timesteps beyond the explicit limit)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=_run)

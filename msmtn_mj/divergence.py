@@ -9,7 +9,9 @@ and the time when
    collapsed one). The edge-spring models keep finite forces down to zero area, but the exact MSMTN slave
    lies in the triangle's plane, which a zero-area triangle no longer defines (its placement becomes
    singular), and no physical membrane crushes an element to a millionth of its area;
-3. the elastic energy is non-finite or jumps by orders of magnitude (the triangle: the most strained one):
+3. a vertex is farther than :data:`EXPLODED_DIAMETERS` mesh diameters from its rest position, or the forces
+   on it would move it by more than :data:`STEP_MOVE_DIAMETERS` in one step (:meth:`DivergenceGuard.check_forces`);
+4. the elastic energy is non-finite or jumps by orders of magnitude (the triangle: the most strained one):
 
    .. math:: |E_n| > f \max(R_{n-1}, E_s),
 
@@ -52,6 +54,13 @@ ENERGY_FACTOR = 1e6
 ENERGY_SCALE_STRAIN = 1e-3
 #: Largest growth of the reference energy per check.
 REFERENCE_GROWTH = 2.0
+#: A vertex farther than this many mesh diameters from its rest position (membrane frame) has exploded: no
+#: membrane deforms by ten times its size, a numerical blow-up gets there before MuJoCo's own checks (1e10).
+EXPLODED_DIAMETERS = 10.0
+#: Forces that would move a vertex by more than this many mesh diameters in one step (``h^2 |f| / m``) explode.
+#: Checked before MuJoCo sees them, so that ``mujoco.rollout`` (which stops a trajectory quietly on MuJoCo's
+#: warning) cannot hide it.
+STEP_MOVE_DIAMETERS = 1.0
 
 
 class DivergenceError(RuntimeError):
@@ -60,13 +69,28 @@ class DivergenceError(RuntimeError):
     Attributes:
         membrane: membrane name.
         element: index of the offending triangle (``None`` if the mesh has none to blame).
-        time: simulated time of the check, s.
-        reason: ``"non-finite position"``, ``"non-finite energy"``, ``"collapsed triangle"`` or ``"energy"``.
+        time: simulated time of the check, s (for a state MuJoCo reset: the last time before the reset).
+        reason: ``"non-finite position"``, ``"non-finite energy"``, ``"collapsed triangle"``, ``"energy"``,
+            ``"elastic model failed"`` or ``"MuJoCo warning mjWARN_..."`` (see :data:`STATE_WARNINGS`).
+        vertex: index of the vertex where it started, ``None`` if unknown.
+        cause: the likely cause in words (timestep against its stable estimate, strain, contact, pressure),
+            empty if none was found.
     """
 
-    def __init__(self, message: str, *, membrane: str, element: int | None, time: float, reason: str):
+    def __init__(
+        self,
+        message: str,
+        *,
+        membrane: str,
+        element: int | None,
+        time: float,
+        reason: str,
+        vertex: int | None = None,
+        cause: str = "",
+    ):
         super().__init__(message)
         self.membrane, self.element, self.time, self.reason = membrane, element, time, reason
+        self.vertex, self.cause = vertex, cause
 
 
 class InvertedTriangleWarning(RuntimeWarning):
@@ -164,6 +188,11 @@ class DivergenceGuard:
         reference: the running reference energy ``R`` (``None`` before the first check).
         inverted: ``(m,) bool`` inverted triangles at the last check.
         first_inversion: simulated time of the first inversion seen, ``None`` if none.
+        last_x: ``(n, 3) float`` positions of the last check that passed (``None`` before): what the state
+            looked like before MuJoCo reset it.
+        last_time: simulated time of that check.
+        explain: ``explain(x) -> str``, the likely cause of a divergence at positions ``x`` (``(n, 3)`` or
+            ``None``), quoted in the errors; set by the callback that knows the model, ``None``: no cause.
     """
 
     def __init__(
@@ -195,25 +224,43 @@ class DivergenceGuard:
         self._topology = _Topology(mesh)
         self.scale, self.factor, self.growth = float(energy_scale), float(factor), float(growth)
         self.collapse_ratio = float(collapse_ratio)
+        v = mesh.vertices
+        self.diameter = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
         self.reference: float | None = None
         self.inverted = np.zeros(mesh.n_triangles, dtype=bool)
         self.first_inversion: float | None = None
+        self.last_x: np.ndarray | None = None
+        self.last_time: float | None = None
+        self.explain = None
 
     def reset(self) -> None:
-        """Forget the reference and the inversions (a new run)."""
+        """Forget the reference, the inversions and the last healthy state (a new run)."""
         self.reference, self.first_inversion = None, None
+        self.last_x, self.last_time = None, None
         self.inverted[:] = False
 
-    def _fail(self, reason: str, element: int | None, time: float, detail: str):
-        where = "" if element is None else f" at triangle {element} (vertices {self.mesh.triangles[element].tolist()})"
-        raise DivergenceError(
-            f"membrane {self.name!r} diverged at t = {time:.6g} s: {reason}{where}; {detail}. Reduce the "
-            "timestep (msmtn_mj.stability.stable_timestep), add damping, or soften/coarsen the membrane.",
-            membrane=self.name,
-            element=element,
-            time=time,
-            reason=reason,
-        )
+    def start_vertex(self, element: int | None, x: np.ndarray | None) -> int | None:
+        """The vertex of triangle ``element`` that moved farthest from its rest position in ``x``."""
+        if element is None:
+            return None
+        corners = self.mesh.triangles[element]
+        if x is None or not np.all(np.isfinite(x[corners])):
+            return int(corners[0])
+        moved = np.linalg.norm(x[corners] - self.mesh.vertices[corners], axis=1)
+        return int(corners[int(np.argmax(moved))])
+
+    def cause(self, x: np.ndarray | None) -> str:
+        """The likely cause from :attr:`explain` (empty without one; never raises)."""
+        if self.explain is None:
+            return ""
+        try:
+            return str(self.explain(x))
+        except Exception as exc:  # noqa: BLE001 (the cause is a hint; the divergence is the error)
+            return f"(no cause found: {type(exc).__name__}: {exc})"
+
+    def _fail(self, reason: str, element: int | None, time: float, detail: str, x=None, vertex=None):
+        vertex = self.start_vertex(element, x) if vertex is None else vertex
+        raise make_error(self.name, self.mesh, reason, element, vertex, time, detail, self.cause(x))
 
     def model_failed(self, x: np.ndarray, time: float, error: Exception) -> None:
         """Raise :class:`DivergenceError` for an elastic model that could not evaluate ``x``.
@@ -222,7 +269,25 @@ class DivergenceGuard:
         """
         strain = self._topology.strain(np.asarray(x, dtype=np.float64)) if np.all(np.isfinite(x)) else None
         element = int(np.nanargmax(strain)) if strain is not None else None
-        self._fail("elastic model failed", element, time, str(error))
+        self._fail("elastic model failed", element, time, str(error), x=x)
+
+    def check_forces(self, vertices: np.ndarray, move: np.ndarray, time: float = 0.0) -> None:
+        """Raise :class:`DivergenceError` where the forces would move a vertex too far in one step.
+
+        Args:
+            vertices: ``(k,) int`` vertex indices.
+            move: ``(k,) float`` ``h^2 |f_i| / m_i``, the distance the forces alone move each in one step.
+            time: simulated time, s.
+        """
+        move = np.asarray(move, dtype=np.float64)
+        bad = np.flatnonzero(~(move <= STEP_MOVE_DIAMETERS * self.diameter))  # NaN included
+        if bad.size:
+            worst = int(bad[np.argmax(np.nan_to_num(move[bad], nan=np.inf))])
+            vertex = int(vertices[worst])
+            element = int(np.flatnonzero((self.mesh.triangles == vertex).any(axis=1))[0])
+            detail = (f"the forces on vertex {vertex} would move it {move[worst]:.3g} m in one step, over "
+                      f"{STEP_MOVE_DIAMETERS:g} mesh diameter")  # fmt: skip
+            self._fail("exploding force", element, float(time), detail, x=self.last_x, vertex=vertex)
 
     def check(self, x: np.ndarray, energy: float | None = None, time: float = 0.0) -> None:
         """Raise :class:`DivergenceError` if the state has diverged; update the reference otherwise.
@@ -239,7 +304,14 @@ class DivergenceGuard:
         bad = np.flatnonzero(~np.isfinite(x).all(axis=1))
         if bad.size:
             element = int(np.flatnonzero((self.mesh.triangles == bad[0]).any(axis=1))[0])
-            self._fail("non-finite position", element, time, f"vertex {int(bad[0])} is at {x[bad[0]].tolist()}")
+            detail = f"vertex {int(bad[0])} is at {x[bad[0]].tolist()}"
+            self._fail("non-finite position", element, time, detail, x=self.last_x, vertex=int(bad[0]))
+        moved = np.linalg.norm(x - self.mesh.vertices, axis=1)
+        far = int(np.argmax(moved))
+        if moved[far] > EXPLODED_DIAMETERS * self.diameter:
+            element = int(np.flatnonzero((self.mesh.triangles == far).any(axis=1))[0])
+            detail = f"vertex {far} moved {moved[far]:.3g} m, over {EXPLODED_DIAMETERS:g} mesh diameters"
+            self._fail("exploded position", element, time, detail, x=self.last_x, vertex=far)
         ratio, inverted = self._topology.health(x)
         worst = int(np.argmin(np.abs(ratio)))
         if abs(ratio[worst]) < self.collapse_ratio:
@@ -248,6 +320,7 @@ class DivergenceGuard:
                 worst,
                 time,
                 f"area ratio {abs(ratio[worst]):.3g} < {self.collapse_ratio:g} of the rest area",
+                x=x,
             )
         self.inverted = inverted
         if inverted.any() and self.first_inversion is None:
@@ -260,13 +333,15 @@ class DivergenceGuard:
                 stacklevel=2,
             )
         if energy is None:
+            self.last_x, self.last_time = x, time
             return
         energy = float(energy)
         if not math.isfinite(energy):
-            self._fail("non-finite energy", int(np.argmax(self._topology.strain(x))), time, f"energy {energy}")
+            self._fail("non-finite energy", int(np.argmax(self._topology.strain(x))), time, f"energy {energy}", x=x)
         energy = abs(energy)  # spring models with negative springs reach negative energies when wrecked
         if self.reference is None:
             self.reference = energy
+            self.last_x, self.last_time = x, time
             return
         level = max(self.reference, self.scale)
         if energy > self.factor * level:
@@ -278,5 +353,135 @@ class DivergenceGuard:
                 time,
                 f"elastic energy {energy:.4g} J > {self.factor:g} x {level:.4g} J "
                 f"(reference), largest Green strain {strain[element]:.3g}",
+                x=x,
             )
         self.reference = max(self.reference, min(energy, self.growth * level))
+        self.last_x, self.last_time = x, time
+
+
+def make_error(
+    name: str,
+    mesh: Mesh,
+    reason: str,
+    element: int | None,
+    vertex: int | None,
+    time: float,
+    detail: str,
+    cause: str = "",
+) -> DivergenceError:
+    """The :class:`DivergenceError` of membrane ``name``, its message naming the triangle, vertex and cause."""
+    where = "" if element is None else f" at triangle {element} (vertices {mesh.triangles[element].tolist()})"
+    if vertex is not None:
+        where += f", starting at vertex {vertex}"
+    because = f" Likely cause: {cause}." if cause else ""
+    return DivergenceError(
+        f"membrane {name!r} diverged at t = {time:.6g} s: {reason}{where}; {detail}.{because} Reduce the "
+        "timestep (msmtn_mj.stability.stable_timestep), add damping, or soften/coarsen the membrane.",
+        membrane=name,
+        element=element,
+        time=time,
+        reason=reason,
+        vertex=vertex,
+        cause=cause,
+    )
+
+
+#: MuJoCo's warnings of a state that blew up; unless ``autoreset`` is disabled MuJoCo then resets the state to
+#: ``qpos0`` at time 0, so that the positions never show it: each one is a divergence.
+STATE_WARNINGS = ("mjWARN_BADQPOS", "mjWARN_BADQVEL", "mjWARN_BADQACC")
+_WARNING_TEXT = {
+    "mjWARN_BADQPOS": "NaN, Inf or huge position (QPOS)",
+    "mjWARN_BADQVEL": "NaN, Inf or huge velocity (QVEL)",
+    "mjWARN_BADQACC": "NaN, Inf or huge acceleration (QACC)",
+}
+
+
+def state_warnings(data) -> np.ndarray:
+    """``(3,) int`` MuJoCo's counters of :data:`STATE_WARNINGS` in ``data`` (an ``MjData``)."""
+    import mujoco
+
+    return np.array([int(data.warning[int(getattr(mujoco.mjtWarning, w))].number) for w in STATE_WARNINGS])
+
+
+class StateWatch:
+    """Watches one ``MjData`` for MuJoCo's :data:`STATE_WARNINGS` and for time going backwards.
+
+    A warning counter that grows since the last look is a divergence (with ``autoreset`` on, MuJoCo has reset
+    the state: time went backwards); time going backwards with no new warning is the user's own reset
+    (``mj_resetData`` clears the counters) and starts a new baseline.
+
+    Args:
+        data: the ``MjData``.
+
+    Attributes:
+        counts: ``(3,) int`` counters at the last look.
+        time: simulated time at the last look.
+    """
+
+    def __init__(self, data):
+        self.counts = state_warnings(data)
+        self.time = float(data.time)
+
+    def check(self, data) -> tuple[str, int, float, bool] | None:
+        """``(warning name, MuJoCo's info on it (a dof index), last time seen before it, time went back)``.
+
+        ``None`` when nothing happened; the baseline moves on either way (one report per event).
+        """
+        import mujoco
+
+        counts, now = state_warnings(data), float(data.time)
+        grew = np.flatnonzero(counts > self.counts)
+        before, self.counts = self.time, counts
+        self.time = now
+        if grew.size == 0:
+            return None
+        names = [STATE_WARNINGS[i] for i in grew]
+        name = "mjWARN_BADQACC" if "mjWARN_BADQACC" in names else names[0]  # acceleration: where it began
+        info = int(data.warning[int(getattr(mujoco.mjtWarning, name))].lastinfo)
+        return name, info, before, now < before
+
+
+def warning_error(model, membranes, event: tuple[str, int, float, bool], explain=None) -> DivergenceError:
+    """The :class:`DivergenceError` of a :class:`StateWatch` event on ``model`` running ``membranes``.
+
+    Args:
+        model: the ``MjModel``.
+        membranes: the runtime handles (:class:`msmtn_mj.callback.Membrane`), at least one.
+        event: from :meth:`StateWatch.check`.
+        explain: ``explain(membrane, x) -> str`` the likely cause, ``x`` ``(n, 3)`` or ``None``.
+
+    The membrane is the one owning the dof MuJoCo named (else the first); the triangle is the most strained
+    one of its last healthy state (its guard's :attr:`DivergenceGuard.last_x`) or one holding that vertex.
+    """
+    import mujoco
+
+    name, dof, before, went_back = event
+    membranes = list(membranes)
+    owner, vertex, ours = membranes[0], None, False
+    for mem in membranes:
+        rows = np.flatnonzero((np.asarray(mem.plan.dof) == dof).any(axis=1))
+        if rows.size:
+            owner, vertex, ours = mem, int(mem.plan.free[rows[0]]), True
+            break
+    guard = getattr(owner, "guard", None)
+    x = None if guard is None else guard.last_x
+    element = None
+    if x is not None and np.all(np.isfinite(x)):  # where the last healthy state was worst
+        element = int(np.argmax(triangle_strain(owner.mesh, x)))
+        vertex = guard.start_vertex(element, x)
+    elif vertex is not None:
+        element = int(np.flatnonzero((owner.mesh.triangles == vertex).any(axis=1))[0])
+    if not ours and 0 <= dof < model.nv:
+        joint = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, int(model.dof_jntid[dof])) or "unnamed"
+        detail = f"MuJoCo warned of a {_WARNING_TEXT[name]} at dof {dof} (joint {joint!r}, not a membrane vertex)"
+    else:
+        detail = f"MuJoCo warned of a {_WARNING_TEXT[name]} at dof {dof}"
+    if went_back:
+        detail += " and reset the state to qpos0 and time 0 (automatic reset): the positions no longer show it"
+    cause = ""
+    if explain is not None:
+        try:
+            cause = str(explain(owner, x))
+        except Exception as exc:  # noqa: BLE001 (the cause is a hint; the divergence is the error)
+            cause = f"(no cause found: {type(exc).__name__}: {exc})"
+    return make_error(owner.name, owner.mesh, f"MuJoCo warning {name}", element, vertex, before, detail, cause)

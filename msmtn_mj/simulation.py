@@ -1,5 +1,10 @@
 """A loaded scene with its run directives applied, stepped under the membrane forces: :class:`Simulation`.
 
+No step of a run that diverged is reported as if it had run: after every step the context's ``check(data)``
+raises what its callback recorded, and MuJoCo's warnings of a bad state (the ones its automatic reset hides)
+are watched in both callbacks (:class:`~msmtn_mj.divergence.StateWatch`), each a
+:class:`~msmtn_mj.divergence.DivergenceError`.
+
 Deflection is the largest vertex displacement from the rest mesh (membrane frame); contact force is the sum
 of the normal forces of the contacts on the membrane's flex; indentation is the depth of an ``indent:``
 sphere below the membrane's rest plane.
@@ -18,7 +23,8 @@ from msmtn_mj.directives import RUN_TEXT, RunError, read_directives
 from msmtn_mj.mjcf import load
 from msmtn_mj.video import display_available
 
-#: With the native callback, the divergence guard (non-finite or collapsed states) runs every this many steps.
+#: With a native callback that has no ``check`` of its own, the divergence guard (non-finite or collapsed
+#: states) runs every this many steps.
 NATIVE_GUARD_EVERY = 10
 
 
@@ -79,6 +85,9 @@ class Simulation:
     def __init__(self, path, *, model: str | None = None, callback: str = "auto", implicit: bool = False):
         self.path, self.implicit = str(path), bool(implicit)
         self.model, self.membranes = load(path, model=model)
+        dt = float(self.model.opt.timestep)
+        if not (np.isfinite(dt) and dt > 0.0):
+            raise RunError(f'the scene\'s timestep must be a finite number > 0, got <option timestep="{dt:g}"/>')
         self.data = mujoco.MjData(self.model)
         self.directives = read_directives(self.model)
         self._install, self.callback, self.callback_note = _installer(
@@ -117,14 +126,17 @@ class Simulation:
         self.apply_schedules()
 
     def __enter__(self) -> "Simulation":
-        self._context = self._install(self.model, self.membranes)
-        self._context.__enter__()
-        # the Python callback guards every step itself; the native one is checked from here
-        self._guards = {}
-        if self.callback == "native":
-            from msmtn_mj.divergence import DivergenceGuard
+        from msmtn_mj.divergence import DivergenceGuard, StateWatch
 
+        context = self._install(self.model, self.membranes)
+        context.__enter__()
+        self._context = context
+        self._check = getattr(context, "check", None)
+        # a callback without check() of its own (an older native one) is guarded from here
+        self._guards = {}
+        if self._check is None:
             self._guards = {n: DivergenceGuard(n, m.mesh, material=m.material) for n, m in self.membranes.items()}
+        self._watch = StateWatch(self.data)
         self._steps = 0
         return self
 
@@ -151,9 +163,27 @@ class Simulation:
             self.apply_schedules()
             mujoco.mj_step(self.model, self.data)
             self._steps += 1
-            if self._guards and self._steps % NATIVE_GUARD_EVERY == 0:
-                for name, guard in self._guards.items():
-                    guard.check(self.membranes[name].positions(self.data, frame="membrane"), None, self.data.time)
+            self.check()
+
+    def check(self) -> None:
+        """Raise :class:`~msmtn_mj.divergence.DivergenceError` if the run has diverged (called after every step).
+
+        The callback's own ``check(data)`` where it has one, else the guard every :data:`NATIVE_GUARD_EVERY`
+        steps; and MuJoCo's warnings of a bad state, also where the callback did not see them.
+        """
+        from msmtn_mj.divergence import warning_error
+
+        if self._check is not None:
+            self._check(self.data)
+        elif self._steps % NATIVE_GUARD_EVERY == 0:
+            for name, guard in self._guards.items():
+                guard.check(self.membranes[name].positions(self.data, frame="membrane"), None, self.data.time)
+        event = self._watch.check(self.data)
+        if event is not None:
+            from msmtn_mj.callback import likely_cause
+
+            explain = lambda mem, x: likely_cause(self.model, mem, x, self.data, implicit=self.implicit)  # noqa: E731
+            raise warning_error(self.model, list(self.membranes.values()), event, explain=explain)
 
     def run(self, steps: int, *, viewer: bool = False) -> None:
         """``steps`` steps (inside ``with``); with ``viewer``, shown in MuJoCo's passive viewer at real time at most.
