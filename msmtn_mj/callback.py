@@ -47,8 +47,8 @@ from msmtn_mj.damping import StrainKinematics
 _ACTIVE: set[int] = set()  # addresses of models with an installed MembraneForces
 #: The divergence guard evaluates the elastic energy every this many callback calls (it costs a force evaluation).
 ENERGY_CHECK_EVERY = 25
-#: :func:`likely_cause` names strain above this largest principal Green strain (50 %: no membrane load of a
-#: stable run goes there, a 100 % pre-stretch or a vertex pushed through does).
+#: :func:`likely_cause` names strain from this largest principal Green strain on (50 %: no membrane load of a
+#: stable run goes there; a 100 % pre-stretch, a vertex pushed through or a crushed triangle, 0.5, do).
 CAUSE_STRAIN = 0.5
 #: ... and pressure above this multiple of ``lambda_max(D) t / sqrt(A)`` (the pressure that strains the whole
 #: membrane by order one).
@@ -468,7 +468,7 @@ def likely_cause(
     if x is not None and np.all(np.isfinite(x)):
         strain = triangle_strain(membrane.mesh, x)
         worst = int(np.argmax(strain))
-        if strain[worst] > CAUSE_STRAIN:
+        if strain[worst] >= CAUSE_STRAIN:
             parts.append(
                 f"a Green strain of {strain[worst]:.3g} at triangle {worst} (a stretched or crushed start, a large "
                 "load or a vertex pushed through)"
@@ -656,7 +656,8 @@ class MembraneForces:
         try:  # another thread (mujoco.rollout's pool): an exception leaving here would end the process
             self._apply(m, d)
         except BaseException as exc:  # noqa: BLE001 (recorded, raised in the entering thread)
-            exc.add_note("raised in another thread (e.g. mujoco.rollout's) and re-raised here")
+            if hasattr(exc, "add_note"):  # Python >= 3.11
+                exc.add_note("raised in another thread (e.g. mujoco.rollout's) and re-raised here")
             if self._failure is None:
                 self._failure = exc
             self._failed.add(d._address)

@@ -438,7 +438,7 @@ class StateWatch:
         names = [STATE_WARNINGS[i] for i in grew]
         name = "mjWARN_BADQACC" if "mjWARN_BADQACC" in names else names[0]  # acceleration: where it began
         info = int(data.warning[int(getattr(mujoco.mjtWarning, name))].lastinfo)
-        return name, info, before, now < before
+        return name, info, before, now <= before  # reset to 0, then maybe one step: not past where it was
 
 
 def warning_error(model, membranes, event: tuple[str, int, float, bool], explain=None) -> DivergenceError:
