@@ -42,6 +42,7 @@ import mujoco
 import numpy as np
 
 from msmtn_mj import scene
+from msmtn_mj.contact import ContactReport, membrane_contact
 from msmtn_mj.damping import StrainKinematics
 
 _ACTIVE: set[int] = set()  # addresses of models with an installed MembraneForces
@@ -332,6 +333,17 @@ class Membrane:
         Membrane-aligned triangle frames, see :mod:`msmtn_mj.damping`.
         """
         return self.kinematics.stress(self.strain(d))
+
+    def contact_force(self, m: mujoco.MjModel, d: mujoco.MjData) -> ContactReport:
+        """Contact forces on this membrane after ``mj_step``/``mj_forward`` (:func:`msmtn_mj.contact.membrane_contact`).
+
+        Returns:
+            a :class:`~msmtn_mj.contact.ContactReport`: ``vertex (n, 3)`` and ``total (3,)`` forces in the world
+            frame, and the number of contacts.
+        """
+        if m._address != self.model_address:
+            raise ValueError(f"membrane {self.name!r} was built for another MjModel")
+        return membrane_contact(m, d, self)
 
     def spring_forces(self, d: mujoco.MjData):
         """Per-spring forces of spring models that expose ``spring_forces(x)``."""

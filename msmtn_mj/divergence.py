@@ -70,8 +70,11 @@ class DivergenceError(RuntimeError):
         membrane: membrane name.
         element: index of the offending triangle (``None`` if the mesh has none to blame).
         time: simulated time of the check, s (for a state MuJoCo reset: the last time before the reset).
-        reason: ``"non-finite position"``, ``"non-finite energy"``, ``"collapsed triangle"``, ``"energy"``,
-            ``"elastic model failed"`` or ``"MuJoCo warning mjWARN_..."`` (see :data:`STATE_WARNINGS`).
+        reason: the Python guard's ``"non-finite position"``, ``"exploded position"``, ``"exploding force"``,
+            ``"non-finite energy"``, ``"collapsed triangle"``, ``"energy"``, ``"elastic model failed"`` or
+            ``"MuJoCo warning mjWARN_..."`` (see :data:`STATE_WARNINGS`); the native callback's
+            (:data:`msmtn_mj.native_callback.REASONS`) ``"stretched triangle"``,
+            ``"non-finite force"``, ``"slave placement failed"``, ``"implicit step failed"``, ``"mujoco warning"``.
         vertex: index of the vertex where it started, ``None`` if unknown.
         cause: the likely cause in words (timestep against its stable estimate, strain, contact, pressure),
             empty if none was found.

@@ -132,7 +132,7 @@ FAILF_TIME, FAILF_VALUE, FAILF_SIZE = 0, 1, 2
 REASONS = (
     ("", False, ""),
     ("non-finite position", True, "a coordinate is {value:.4g}"),
-    ("exploding position", True, "{value:.4g} mesh diameters from the rest centroid"),
+    ("exploded position", True, "{value:.4g} mesh diameters from the rest centroid"),
     ("collapsed triangle", False, "its area is {value:.3g} of its rest area"),
     ("stretched triangle", False, "an edge is at {value:.4g} x its rest length"),
     ("non-finite force", True, "its force is {value:.4g}"),

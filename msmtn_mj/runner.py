@@ -163,7 +163,9 @@ def run_scene(
                 if name in sim.directives.pressure or mem.pressure:
                     entry["pressure"] = mem.pressure
                 if name in sim._flex:
-                    entry["contact_force"] = sim.contact_force(name)
+                    report = sim.contacts(name)
+                    entry["contact_force"] = float(np.linalg.norm(report.total))
+                    entry["contacts"] = report.count
                 if name in sim._indent:
                     entry["indentation"] = sim.indentation(name)
                 membranes[name] = entry
@@ -225,6 +227,8 @@ def format_summary(summary: dict) -> str:
             )  # fmt: skip
             if key in mem
         )
+        if "contacts" in mem:
+            extra += f" ({mem['contacts']} contacts)"
         if mem.get("stable_dt") is not None:
             used = s["timestep"] / mem["stable_dt"]
             extra += f"; stable timestep <= {mem['stable_dt']:.3g} s ({used:.2f} of it used)"

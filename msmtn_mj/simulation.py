@@ -222,15 +222,12 @@ class Simulation:
         return float(np.linalg.norm(self.membranes[name].displacements(self.data), axis=1).max())
 
     def contact_force(self, name: str) -> float:
-        """Sum of the normal forces of the contacts on membrane ``name``'s flex (0 without contact)."""
-        fid = self._flex.get(name)
-        if fid is None:
-            return 0.0
-        d, f6, total = self.data, np.zeros(6), 0.0
-        for i in np.flatnonzero(np.any(d.contact.flex[: d.ncon] == fid, axis=1)):
-            mujoco.mj_contactForce(self.model, d, int(i), f6)
-            total += f6[0]
-        return float(total)
+        """Magnitude of the total contact force on membrane ``name`` (N; 0 without contact), see :meth:`contacts`."""
+        return float(np.linalg.norm(self.contacts(name).total))
+
+    def contacts(self, name: str):
+        """The :class:`~msmtn_mj.contact.ContactReport` of membrane ``name``: per-vertex and total forces, count."""
+        return self.membranes[name].contact_force(self.model, self.data)
 
     def indentation(self, name: str) -> float:
         """Depth of the ``indent:`` sphere below membrane ``name``'s rest plane (negative: above it)."""

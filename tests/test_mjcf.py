@@ -159,7 +159,7 @@ def test_model_override_switches_to_mujocos_membrane():
     for model, membranes in ((flex_model, flex_membranes), (fem_model, fem_membranes)):
         data = mujoco.MjData(model)
         data.qpos[:] = qpos
-        with install(model, membranes):
+        with install(model, membranes, guard=False):  # a random, wildly strained state: compare forces only
             mujoco.mj_forward(model, data)
         forces.append(data.qfrc_passive[7:].copy())
     assert np.abs(forces[0]).max() > 0.0

@@ -139,7 +139,7 @@ def test_a_huge_pressure_raises():
     compiled, membranes, _, _ = _sheet(pressure=1e12)
     data = mujoco.MjData(compiled)
     err = _diverge(compiled, membranes, data)
-    assert err.reason in ("stretched triangle", "exploding position", "non-finite position")
+    assert err.reason in ("stretched triangle", "exploded position", "non-finite position")
     assert "pressure 1e+12 Pa" in str(err)
 
 
