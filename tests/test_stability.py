@@ -309,7 +309,8 @@ def test_guard_catches_an_unstable_run_within_a_few_steps():
     err, step, grown_at = _guarded_run(probe, est, 3.0, 0.0)
     assert err is not None and grown_at is not None and step - grown_at <= _CATCH_STEPS
     assert err.membrane == "m" and 0 <= err.element < probe.extreme.mesh.n_triangles
-    assert err.time == pytest.approx(probe.d.time) and err.reason in ("energy", "non-finite position", "exploding force")
+    assert err.time == pytest.approx(probe.d.time)
+    assert err.reason in ("energy", "non-finite position", "exploding force")
     assert f"triangle {err.element}" in str(err) and "'m'" in str(err) and "t = " in str(err)
 
 
