@@ -17,10 +17,10 @@ to it through MuJoCo's ``mj_applyFT``, as the Python callback does. The pressure
 the callback reads on every call (:meth:`NativeForces.set_pressure`, or the handle's ``pressure`` setter,
 see :data:`PRESSURE_CELLS`). ``"mujoco-flex"`` membranes get these terms only (kind ``KIND_NONE``).
 
-**Offsets.** The pointer fields of ``mjData`` move between MuJoCo versions. :mod:`msmtn_mj.native_abi` finds
-``qpos``, ``qfrc_passive``, ``time`` (and, for implicit membranes, ``m.opt.timestep``) at run time by matching
-``d.qpos.ctypes.data`` (and friends) and probe values against the words of the structs, on two models, and
-keeps only offsets that agree.
+**Offsets.** The pointer fields of ``mjData`` move between MuJoCo versions. :mod:`msmtn_mj.native_abi` lays
+out ``mjData``/``mjModel`` from the declarations that ``mujoco.introspect`` ships (generated from MuJoCo's
+headers) and checks ``qpos``, ``qfrc_passive``, ``time`` (and ``m.opt.timestep``) against ``d.qpos.ctypes.data``,
+probe values and friends on two quiet probe models; a scan of the structs' words is only the checked fallback.
 
 **Implicit membranes** (:mod:`msmtn_mj.native_implicit`) keep their history, factor and scratch in the same
 slots; the integrator is checked when the context is installed.
