@@ -24,6 +24,20 @@ membrane at rest under a steady load sits exactly at its equilibrium (not ``h^2 
 prediction includes the other forces of the previous step, :math:`\hat x = x + h v + h^2 M^{-1} f_{pred}`,
 measured from the velocity change they caused (a lagged, exact-at-steady-state estimate), and the effective
 force subtracts them again.
+
+**Contact.** MuJoCo's constraint solver runs after the callback and sees the lumped vertex masses only. The
+lagged estimate of the other forces equals the previous step's ``qfrc_constraint`` plus gravity at the vertex
+dofs (measured: the same trajectory to four digits), so contact forces enter the prediction one step late;
+a finger pressing a drum at 2 ms then gives the contact force and penetration of an explicit run at 0.1 ms
+(``tests/test_implicit_contact.py``). A contact force ``f`` on a vertex of mass ``m`` moves the prediction
+by :math:`h^2 f / m`, a good part of an edge on light vertices (1.6 cm on a 2.5 cm edge for a finger on a
+drum at 2 ms) while the vertex moves by a millimetre, and MSMTN's energy is not convex (negative springs).
+Where fingers press hard enough that :math:`M/h^2 + K` is indefinite near the state, the incremental
+potential has no minimum close by: the Newton iterations run into the region where MSMTN's energy is
+negative and unbounded below (deflections of metres, then kilometres, all finite), whatever the trust
+region; at 1 ms the same scene runs as long as the explicit one. Such a step is counted
+(``negative_energy_steps`` here, ``negative_energy`` in the native counters): its elastic energy is below
+:func:`energy_floor`, which no physical state reaches.
 """
 
 from __future__ import annotations
@@ -40,6 +54,20 @@ NEWTON_MAX_ITER = 20
 TRUST_EDGES = 1.0
 #: Halvings of the line search on the incremental potential.
 _LINE_SEARCH_HALVINGS = 20
+#: A step that ends with an elastic energy below this fraction of the membrane's energy scale
+#: (:func:`energy_floor`) has run away (module docstring, "Contact"): far above round-off, and a physical
+#: elastic energy is never negative.
+NEGATIVE_ENERGY_RTOL = 1e-9
+
+
+def energy_floor(D: np.ndarray, at: np.ndarray) -> float:
+    r"""Energy below which a step counts as a runaway: :math:`-` :data:`NEGATIVE_ENERGY_RTOL` :math:`\max|D| \sum A t`.
+
+    Args:
+        D: ``(3, 3) float`` plane-stress matrix.
+        at: ``(m,) float`` rest area times thickness of each triangle.
+    """
+    return -NEGATIVE_ENERGY_RTOL * float(np.abs(D).max()) * float(np.sum(at))
 
 
 def kelvin_voigt_refusal(name: str, beta: float) -> str:
@@ -81,7 +109,7 @@ class ImplicitStep:
     """
 
     def __init__(self, model, masses: np.ndarray, free: np.ndarray, *, alpha: float = 0.0,
-                 max_iter: int = NEWTON_MAX_ITER):
+                 max_iter: int = NEWTON_MAX_ITER):  # fmt: skip
         self.model = model
         self.free = np.asarray(free, dtype=np.int64)
         self.dofs = (3 * self.free[:, None] + np.arange(3)).ravel()
@@ -91,6 +119,12 @@ class ImplicitStep:
         edges = np.linalg.norm(x0[model.mesh.triangles] - x0[np.roll(model.mesh.triangles, 1, axis=1)], axis=2)
         self.max_move = TRUST_EDGES * float(np.median(edges))
         self.iterations = 0
+        material = getattr(model, "material", None)
+        at = model.mesh.areas() * material.thickness if material is not None else np.zeros(1)
+        #: energy below which a step counts as a runaway (:func:`energy_floor`; 0 for a model without material)
+        self.energy_floor = energy_floor(material.D, at) if material is not None else 0.0
+        #: steps that ended below :attr:`energy_floor` (module docstring, "Contact")
+        self.negative_energy_steps = 0
         self._f_pred = np.zeros(len(self.dofs))
         self._last = None  # (v, f_eff) of the previous step, to measure the other forces
         self._last_time, self._last_out, self._last_state = None, None, None
@@ -109,6 +143,7 @@ class ImplicitStep:
         out.__dict__.update(self.__dict__)
         out._f_pred = np.zeros(len(self.dofs))
         out._last, out._last_time, out._last_out = None, None, None
+        out.negative_energy_steps = 0
         return out
 
     def reset(self) -> None:
@@ -117,7 +152,7 @@ class ImplicitStep:
         self._last, self._last_time, self._last_out = None, None, None
 
     def effective_forces(self, x: np.ndarray, v: np.ndarray, h: float, external: np.ndarray | None = None,
-                         time: float | None = None):
+                         time: float | None = None):  # fmt: skip
         """``(n, 3)`` forces to apply in one explicit Euler step of size ``h`` from state ``(x, v)``.
 
         Args:
@@ -182,6 +217,11 @@ class ImplicitStep:
             y, phi = trial, phi_try
             self.iterations += 1
         f_eff = self.m * (y.ravel()[self.dofs] - xhat) / h**2
+        try:
+            if self.model.energy(y) < self.energy_floor:
+                self.negative_energy_steps += 1
+        except (RuntimeError, np.linalg.LinAlgError):  # a wrecked state: counted as a runaway too
+            self.negative_energy_steps += 1
         self._last = (v_free, f_eff)
         out = np.zeros(x.size)
         out[self.dofs] = f_eff
@@ -190,7 +230,7 @@ class ImplicitStep:
 
 
 def simulate(step_forces, x0: np.ndarray, v0: np.ndarray, masses: np.ndarray, free: np.ndarray, h: float,
-             steps: int, external: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+             steps: int, external: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """Semi-implicit Euler (MuJoCo's ``Euler``: ``v += h f / m``, then ``x += h v``) of a free-floating membrane.
 
     A small reference integrator, independent of MuJoCo, to test the implicit step.

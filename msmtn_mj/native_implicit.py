@@ -53,6 +53,7 @@ from numba import njit
 from msmtn_mj import native_kernels as nk
 from msmtn_mj import native_tangent as nt
 from msmtn_mj.forces import SLAVE_ACCEPT_TOL
+from msmtn_mj.implicit import energy_floor
 from msmtn_mj.native_solve import Envelope, envelope_factor, envelope_solve
 
 #: Rows of the per-step vectors ``vecs (VEC_ROWS, N)``: previous velocity, effective force and correction
@@ -63,13 +64,14 @@ VEC_ROWS = 14
 #: The history scalars ``hist (HIST_SIZE,)``: history present (0/1), timestep of the current factor (0: none),
 #: time of the last output, output present, then counters (steps, Newton iterations, factorisations, failed
 #: factorisations, line searches that failed, slaves left unconverged, factorisations that fell back to the
-#: CST tangent), whether the kept factor has negative pivots, and a counter of steps that started where the
-#: potential cannot be evaluated (slaves that cannot be placed: a wrecked state).
+#: CST tangent), whether the kept factor has negative pivots, a counter of steps that started where the
+#: potential cannot be evaluated (slaves that cannot be placed: a wrecked state), the elastic energy of the last
+#: evaluation (scratch) and a counter of steps that ended below the energy floor (a runaway, module docstring).
 H_HAVE, H_DT, H_TIME, H_OUT, H_STEPS, H_ITERS, H_FACTORS, H_FACTOR_FAILS, H_STALLS, H_SLAVES, H_CST = range(11)
-H_INDEF, H_INFEASIBLE, HIST_SIZE = 11, 12, 13
+H_INDEF, H_INFEASIBLE, H_ENERGY, H_NEGATIVE, HIST_SIZE = 11, 12, 13, 14, 15
 #: Options ``opts (OPT_SIZE,)``: gradient tolerance, Newton iterations per step, largest move of a coordinate
-#: in one iteration, timestep, mass damping alpha.
-O_RTOL, O_MAX_NEWTON, O_MAX_MOVE, O_DT, O_ALPHA, OPT_SIZE = range(6)
+#: in one iteration, timestep, mass damping alpha, energy floor (:func:`msmtn_mj.implicit.energy_floor`).
+O_RTOL, O_MAX_NEWTON, O_MAX_MOVE, O_DT, O_ALPHA, O_EFLOOR, OPT_SIZE = range(7)
 #: Default gradient tolerance (relative): a millionth of the forces, far below the O(h) error of the step itself
 #: (:data:`msmtn_mj.implicit.NEWTON_RTOL`, the Python reference, uses 1e-8).
 RTOL = 1e-6
@@ -105,6 +107,7 @@ def _potential(yf, ypts, xf, xhat, mass, h, alpha, tri, k, bary, st, kind, steps
     f[:] = 0.0
     energy, _, failed, worst = nk.accumulate(ypts, tri, k, bary, st, kind, steps, tol, max_iter, sidx, f, buf)
     hist[H_SLAVES] += failed
+    hist[H_ENERGY] = energy
     if failed > 0 and not worst <= SLAVE_ACCEPT_TOL:  # as the reference: a state it cannot place slaves in
         return math.inf
     kin = 0.0
@@ -154,10 +157,12 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
     _place(yf, x, sidx, y)
     args = (mass, h, alpha, tri, k, bary, st, kind, steps, tol, max_iter, sidx)
     phi = _potential(yf, y, xf, xhat, *args, f, buf, hist)
+    energy = hist[H_ENERGY]  # of the current iterate
     # as in msmtn_mj.implicit: start from x where that is lower (the prediction of a stiff membrane
     # overshoots, and MSMTN's negative springs make far-off states treacherous for Newton)
     phi_x = _potential(xf, x, xf, xhat, *args, ftrial, buf, hist)
     if phi_x < phi:
+        energy = hist[H_ENERGY]
         yf[:] = xf
         _place(yf, x, sidx, y)
         phi, f, ftrial = phi_x, ftrial, f
@@ -189,6 +194,7 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
                     trial_f[i] = yf[i] + t * dy[i]
                 _place(trial_f, x, sidx, trial)
                 phi_t = _potential(trial_f, trial, xf, xhat, *args, ftrial, buf, hist)
+                energy_t = hist[H_ENERGY]
                 gt, _ = _gradient(trial_f, xf, xhat, ftrial, mass, h, alpha, work)
                 # a state that can be evaluated, and Armijo, or for a change below round-off a smaller gradient
                 decrease = phi_t <= phi + ARMIJO * t * slope
@@ -209,7 +215,7 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
         yf, trial_f = trial_f, yf
         y, trial = trial, y
         f, ftrial = ftrial, f
-        phi = phi_t
+        phi, energy = phi_t, energy_t
         iterations += 1
         fresh = False
     for i in range(nsys):
@@ -218,6 +224,8 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
         vecs[V_PREV, i] = vel[i]
     hist[H_HAVE] = 1.0
     hist[H_STEPS] += 1
+    if energy < opts[O_EFLOOR]:
+        hist[H_NEGATIVE] += 1
     hist[H_ITERS] += iterations
     return iterations
 
@@ -286,8 +294,8 @@ def _refactor(y, kind, tri, k, st, kv, dmat, pos, diag, mdiag, values, first, ro
 #: tangent, those that failed), line searches that found no decrease, slaves left unconverged (in any
 #: evaluation, rejected trials included), steps that started in a state the model cannot evaluate.
 STAT_NAMES = ("steps", "iterations", "factorisations", "cst_factorisations", "failed_factorisations", "stalls",
-              "unconverged_slaves", "infeasible_starts")  # fmt: skip
-_STAT_ROWS = (H_STEPS, H_ITERS, H_FACTORS, H_CST, H_FACTOR_FAILS, H_STALLS, H_SLAVES, H_INFEASIBLE)
+              "unconverged_slaves", "infeasible_starts", "negative_energy")  # fmt: skip
+_STAT_ROWS = (H_STEPS, H_ITERS, H_FACTORS, H_CST, H_FACTOR_FAILS, H_STALLS, H_SLAVES, H_INFEASIBLE, H_NEGATIVE)
 
 
 def stats_of(hist: np.ndarray) -> dict[str, int]:
@@ -336,6 +344,7 @@ class NativeImplicitStep:
         self.hist = np.zeros(HIST_SIZE)
         self.opts = np.zeros(OPT_SIZE)
         self.opts[[O_RTOL, O_MAX_NEWTON, O_MAX_MOVE, O_ALPHA]] = rtol, max_newton, max_move(native), alpha
+        self.opts[O_EFLOOR] = energy_floor(kinematics.D, kinematics.at)
         self.slave = (int(steps), float(tol), int(max_iter))
         self.iterations = 0
 

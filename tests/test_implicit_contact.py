@@ -1,0 +1,243 @@
+"""Tests for the implicit step with contact (implicit.py "Contact", native_implicit.py): rigid bodies on membranes.
+
+Each case runs the native implicit step at 1–2 ms and compares with an explicit run at a fraction of the
+explicit stability limit (``msmtn_mj.stability``), the reference.
+"""
+
+import re
+import warnings
+
+import mujoco
+import numpy as np
+import pytest
+from helpers import implicit_square
+
+from msmtn_mj import Material, SpringModel
+from msmtn_mj.implicit import ImplicitStep, simulate
+from msmtn_mj.mjcf import load_string
+from msmtn_mj.native import install_native
+from msmtn_mj.simulation import Simulation
+from msmtn_mj.stability import stable_timestep_for_model
+
+#: The drum of ``models/gripper_drum``: 0.2 m square rubber sheet on 9 x 9 vertices, edges clamped.
+DRUM = """
+    <body name="drum_frame" pos="0 0 0.1">
+      <flexcomp name="drum" type="grid" dim="2" count="9 9 1" spacing="0.025 0.025 1" radius="0.002">
+        <contact selfcollide="none" condim="1" solref="0.002 1"/>
+        <edge damping="1e-6"/>
+      </flexcomp>
+    </body>"""
+DRUM_TEXT = ('<custom><text name="msmtn:drum" data="model=msmtn young=1000000 poisson=0.45 thickness=0.0005 '
+             'density=1000 fixed=boundary damping_mass=100"/></custom>')  # fmt: skip
+#: Tip radius of the pressing sphere, m.
+TIP = 0.012
+#: The explicit reference runs at this fraction of the estimated explicit limit.
+REFERENCE_FRACTION = 0.2
+#: Steady contact force, implicit (2 ms) against the reference: the lagged contact force is exact at steady
+#: state, so only the transient's decay is left (measured 2e-5).
+STEADY_FORCE_RTOL = 0.01
+#: Largest force difference over the whole press, relative to the peak force: the O(h) error of the transient
+#: at 2 ms, 20 times the reference step (measured 0.037).
+TRANSIENT_FORCE_RTOL = 0.1
+#: Steady penetration (implicit against reference): MuJoCo's soft contact sees the same lumped masses in both
+#: (measured 3e-4).
+PENETRATION_RTOL = 0.05
+#: The bundled scenes at 2 ms against their own explicit timestep after 0.5 s (measured: 0.3 % in deflection,
+#: 1.2 % in force and peak deflection, 1 % in the trampoline's final deflection, mid-bounce: a phase error).
+SCENE_RTOL = 0.05
+
+
+def _pressed_drum(dt: float) -> str:
+    """A sphere on a vertical slide, gravity-compensated, lowered by a position servo into the drum."""
+    return f"""<mujoco model="pressed_drum">
+  <option timestep="{dt}" integrator="Euler"/>
+  <worldbody>{DRUM}
+    <body name="pusher" gravcomp="1" pos="0 0 {0.1 + TIP + 0.002}">
+      <joint name="lift" type="slide" axis="0 0 1" damping="2"/>
+      <geom name="tip" type="sphere" size="{TIP}" mass="0.05"/>
+    </body>
+  </worldbody>
+  <actuator><position name="press" joint="lift" kp="2000"/></actuator>
+  {DRUM_TEXT}
+</mujoco>"""
+
+
+def _press(t: float) -> np.ndarray:
+    """The servo target: 30 mm down over 0.2 s after 0.02 s."""
+    return np.array([-0.03 * min(max((t - 0.02) / 0.2, 0.0), 1.0)])
+
+
+def _hand(dt: float) -> str:
+    """A palm lowered onto the drum on a slide; three two-link fingers with 8 mm tips close on it."""
+    fingers = ""
+    for i, angle in enumerate(np.radians([0.0, 120.0, 240.0])):
+        c, s = np.cos(angle), np.sin(angle)
+        axis = f"{-s:.5f} {c:.5f} 0"
+        fingers += f"""
+      <body name="f{i}" pos="{0.05 * c:.5f} {0.05 * s:.5f} 0">
+        <joint name="j{i}a" type="hinge" axis="{axis}" range="-60 60"/>
+        <geom type="capsule" fromto="0 0 0 0 0 -0.05" size="0.006" mass="0.02"/>
+        <body pos="0 0 -0.05">
+          <joint name="j{i}b" type="hinge" axis="{axis}" range="-60 60"/>
+          <geom type="capsule" fromto="0 0 0 0 0 -0.03" size="0.005" mass="0.01"/>
+          <geom name="tip{i}" type="sphere" pos="0 0 -0.035" size="0.008" mass="0.005" contype="1" conaffinity="1"/>
+        </body>
+      </body>"""
+    acts = "".join(f'<position joint="j{i}a" kp="5" ctrlrange="-1 1"/><position joint="j{i}b" kp="5" '
+                   'ctrlrange="-1 1"/>' for i in range(3))  # fmt: skip
+    return f"""<mujoco model="hand">
+  <option timestep="{dt}" integrator="Euler"/>
+  <default><default class="robot"><joint armature="0.001" damping="0.01" frictionloss="0.001" limited="true"/><geom contype="0" conaffinity="0"/></default></default>
+  <worldbody>
+    <body name="drum_frame" pos="0 0 0.1">
+      <flexcomp name="drum" type="grid" dim="2" count="9 9 1" spacing="0.025 0.025 1" radius="0.002">
+        <contact selfcollide="none" condim="1" solref="0.002 1"/>
+        <edge damping="1e-6"/>
+      </flexcomp>
+    </body>
+    <body name="palm" pos="0 0 0.21" childclass="robot">
+      <joint name="lift" type="slide" axis="0 0 1" range="-0.1 0.1" damping="20"/>
+      <geom type="cylinder" size="0.06 0.01" mass="0.3"/>
+      {fingers}
+    </body>
+  </worldbody>
+  <actuator><position name="lift" joint="lift" kp="3000" ctrlrange="-0.1 0.1"/>{acts}</actuator>
+  {DRUM_TEXT}
+</mujoco>"""  # noqa: E501  (one line per default, as written by hand)
+
+
+def _grip(t: float) -> np.ndarray:
+    """Palm 40 mm down over 0.3 s, then every finger joint 0.5 rad inwards over 0.3 s."""
+    close = -0.5 * min(max((t - 0.3) / 0.3, 0.0), 1.0)
+    return np.array([-0.01 - 0.03 * min(t / 0.3, 1.0)] + [close] * 6)
+
+
+def _contacts(m, d, flex: int) -> tuple[float, float]:
+    """Total normal force of the contacts on flex ``flex`` and their deepest penetration (0 without)."""
+    force, depth, f6 = 0.0, 0.0, np.zeros(6)
+    for i in np.flatnonzero(np.any(d.contact.flex[: d.ncon] == flex, axis=1)):
+        mujoco.mj_contactForce(m, d, int(i), f6)
+        force += f6[0]
+        depth = max(depth, -float(d.contact.dist[i]))
+    return force, depth
+
+
+def _run(xml: str, duration: float, implicit: bool, ctrl):
+    """Native run: ``(rows (steps, 4): t, contact force, penetration, largest displacement; stats, bad-QACC count)``."""
+    m, mems = load_string(xml)
+    d, mem = mujoco.MjData(m), mems["drum"]
+    flex = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_FLEX, mem.record.flex)
+    rows = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the timestep warning of the explicit reference's estimate
+        with install_native(m, mems, implicit=implicit) as installed:
+            for _ in range(int(round(duration / m.opt.timestep))):
+                d.ctrl[:] = ctrl(d.time)
+                mujoco.mj_step(m, d)
+                rows.append((d.time, *_contacts(m, d, flex), np.abs(mem.displacements(d)).max()))
+            stats = installed.implicit_stats() if implicit else {}
+    return np.array(rows), stats, int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
+
+
+def _reference_dt(xml: str) -> float:
+    m, mems = load_string(xml)
+    return REFERENCE_FRACTION * stable_timestep_for_model(m, mems)["drum"].dt_limit
+
+
+def test_pressed_drum_at_2ms_gives_the_contact_force_and_penetration_of_the_explicit_reference():
+    """A sphere servoed 30 mm into the drum: implicit at 2 ms against explicit at a fifth of its limit."""
+    h_ref = _reference_dt(_pressed_drum(0.001))
+    assert h_ref < 2e-4  # the reference runs at a tenth of the implicit step or less
+    ref, _, ref_bad = _run(_pressed_drum(h_ref), 0.5, False, _press)
+    imp, stats, bad = _run(_pressed_drum(0.002), 0.5, True, _press)
+    assert ref_bad == 0 and bad == 0 and stats["negative_energy"] == 0
+    last_ref, last = ref[ref[:, 0] > 0.4], imp[imp[:, 0] > 0.4]
+    f_ref = last_ref[:, 1].mean()
+    assert f_ref > 0.5  # a real press (about 1.3 N)
+    assert abs(last[:, 1].mean() - f_ref) <= STEADY_FORCE_RTOL * f_ref
+    f_at = np.interp(ref[:, 0], imp[:, 0], imp[:, 1])
+    assert np.abs(f_at - ref[:, 1]).max() <= TRANSIENT_FORCE_RTOL * ref[:, 1].max()
+    pen_ref = last_ref[:, 2].mean()
+    assert abs(last[:, 2].mean() - pen_ref) <= PENETRATION_RTOL * pen_ref
+    assert imp[:, 2].max() <= (1.0 + PENETRATION_RTOL) * ref[:, 2].max() and imp[:, 2].max() < 0.5 * TIP
+
+
+def _scene_at(tmp_path, name: str, dt: float | None):
+    text = open(f"models/{name}/scene.xml").read()
+    if dt is not None:
+        text = re.sub(r'timestep="[0-9.eE+-]+"', f'timestep="{dt}"', text, count=1)
+    path = tmp_path / f"{name}_{dt}.xml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("name, bound", [("gripper_drum", 0.05), ("trampoline", 0.5)])
+def test_bundled_scenes_at_2ms_stay_bounded_and_follow_their_explicit_runs(tmp_path, name, bound):
+    """0.5 s at 2 ms with the native implicit step: bounded, no MuJoCo warning, close to the scene's own run.
+
+    ``bound``: the physical limit of the deflection (the finger's stroke; the frame's height above the floor).
+    """
+    runs = {}
+    for dt, implicit in ((0.002, True), (None, False)):
+        sim = Simulation(_scene_at(tmp_path, name, dt), callback="native", implicit=implicit)
+        membrane = next(iter(sim.membranes))
+        peak = 0.0
+        with sim:
+            for _ in range(int(round(0.5 / sim.model.opt.timestep))):
+                sim.step()
+                peak = max(peak, sim.deflection(membrane))
+            stats = sim._context.implicit_stats() if implicit else {"negative_energy": 0}
+        assert sim.warnings() == {} and stats["negative_energy"] == 0
+        assert abs(sim.data.time - 0.5) < 1e-9  # no automatic reset
+        runs[implicit] = (peak, sim.deflection(membrane), sim.contact_force(membrane))
+    (peak, final, force), (peak_ref, final_ref, force_ref) = runs[True], runs[False]
+    assert peak < bound
+    assert abs(peak - peak_ref) <= SCENE_RTOL * peak_ref and abs(final - final_ref) <= SCENE_RTOL * final_ref
+    assert abs(force - force_ref) <= SCENE_RTOL * max(force_ref, 1e-3)
+
+
+def test_a_hand_gripping_the_drum_too_hard_for_2ms_is_flagged_before_it_runs_away():
+    """Three fingers closing on the drum: at 2 ms the step runs away, and the first such step is counted.
+
+    The explicit reference stays within 23 mm up to 0.45 s (the fingertips push through later); at 2 ms the
+    incremental potential has no minimum near the state at 0.36 s and the iterations run to negative energies,
+    counted while the deflection is still physical; at 1 ms the step follows the reference, with no count.
+    """
+    ref, _, ref_bad = _run(_hand(1e-4), 0.45, False, _grip)
+    assert ref_bad == 0 and ref[:, 3].max() < 0.03
+    rows, stats, _ = _run(_hand(0.001), 0.45, True, _grip)
+    assert stats["negative_energy"] == 0 and rows[:, 3].max() < 1.1 * ref[:, 3].max()
+    m, mems = load_string(_hand(0.002))
+    d, mem = mujoco.MjData(m), mems["drum"]
+    with install_native(m, mems, implicit=True) as installed:
+        while d.time < 0.45 and installed.implicit_stats()["negative_energy"] == 0:
+            d.ctrl[:] = _grip(d.time)
+            mujoco.mj_step(m, d)
+        assert installed.implicit_stats()["negative_energy"] == 1
+    assert d.time < 0.45 and np.abs(mem.displacements(d)).max() < 1.2 * ref[:, 3].max()
+
+
+def test_python_and_native_steps_count_the_same_runaways():
+    """The paper's square from flat under a point load, 5 steps: none at 3x the explicit limit, equal counts at 30x.
+
+    (At 30x the step runs off from the second step on: ``test_native_implicit.py``.)
+    """
+    material = Material(80000.0, 0.4, 0.001, 10.0)
+    mesh, fixed, free, masses, kin, nat, native = implicit_square("msmtn", material, alpha=20.0)
+    f_ext = np.zeros((mesh.n_vertices, 3))
+    f_ext[mesh.vertex_nearest((0.0, 0.0)), 2] = 0.1
+    model = SpringModel(mesh, material, "msmtn")
+    dofs = (3 * free[:, None] + np.arange(3)).ravel()
+    k = model.tangent(mesh.vertices).toarray()[np.ix_(dofs, dofs)]
+    m = np.repeat(masses[free], 3)
+    limit = 2.0 / np.sqrt(np.linalg.eigvalsh(k / np.sqrt(np.outer(m, m))).max())
+    counts = {}
+    for factor in (3.0, 30.0):
+        native = implicit_square("msmtn", material, alpha=20.0)[-1]
+        python = ImplicitStep(model, masses, free, alpha=20.0)
+        x0, v0 = mesh.vertices.copy(), np.zeros_like(mesh.vertices)
+        simulate(native.effective_forces, x0, v0, masses, free, factor * limit, 5, f_ext)
+        simulate(python.effective_forces, x0, v0, masses, free, factor * limit, 5, f_ext)
+        counts[factor] = (native.stats["negative_energy"], python.negative_energy_steps)
+    assert counts[3.0] == (0, 0)
+    assert counts[30.0][0] == counts[30.0][1] > 0
