@@ -34,8 +34,8 @@ by :math:`h^2 f / m`, a good part of an edge on light vertices (1.6 cm on a 2.5 
 drum at 2 ms) while the vertex moves by a millimetre, and MSMTN's energy is not convex (negative springs).
 Where fingers press hard enough that :math:`M/h^2 + K` is indefinite near the state, the incremental
 potential has no minimum close by: the Newton iterations run into the region where MSMTN's energy is
-negative and unbounded below (deflections of metres, then kilometres, all finite), whatever the trust
-region; at 1 ms the same scene runs as long as the explicit one. Such a step is counted
+negative and unbounded below (deflections of metres, then kilometres, all finite), here even with a
+trust region of a fiftieth of an edge; at 1 ms the same scene runs as long as the explicit one. Such a step is counted
 (``negative_energy_steps`` here, ``negative_energy`` in the native counters): its elastic energy is below
 :func:`energy_floor`, which no physical state reaches.
 """
