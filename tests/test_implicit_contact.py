@@ -6,6 +6,7 @@ explicit stability limit (``msmtn_mj.stability``), the reference.
 
 import re
 import warnings
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -19,6 +20,7 @@ from msmtn_mj.native import install_native
 from msmtn_mj.simulation import Simulation
 from msmtn_mj.stability import stable_timestep_for_model
 
+MODELS = Path(__file__).resolve().parents[1] / "models"
 #: The drum of ``models/gripper_drum``: 0.2 m square rubber sheet on 9 x 9 vertices, edges clamped.
 DRUM = """
     <body name="drum_frame" pos="0 0 0.1">
@@ -163,7 +165,7 @@ def test_pressed_drum_at_2ms_gives_the_contact_force_and_penetration_of_the_expl
 
 
 def _scene_at(tmp_path, name: str, dt: float | None):
-    text = open(f"models/{name}/scene.xml").read()
+    text = (MODELS / name / "scene.xml").read_text()
     if dt is not None:
         text = re.sub(r'timestep="[0-9.eE+-]+"', f'timestep="{dt}"', text, count=1)
     path = tmp_path / f"{name}_{dt}.xml"
