@@ -379,7 +379,13 @@ class Membrane:
                 stepper = self._implicit_steps.get(d._address)
                 if stepper is None:  # the implicit history belongs to one MjData
                     stepper = self._implicit_steps[d._address] = self.implicit.fresh()
+                negative = stepper.negative_energy_steps
                 f_implicit = stepper.effective_forces(x, self.velocities(d), m.opt.timestep, time=d.time)
+                if self.guard is not None and stepper.negative_energy_steps > negative:
+                    raise RuntimeError(
+                        "the implicit step ran away: its elastic energy fell below zero (MSMTN's energy has no "
+                        "minimum near this state, a hard, uneven press); halve the timestep or soften the press"
+                    )
                 forces = lambda _x: f_implicit  # noqa: E731  (same positions: membrane_step recomputes them)
             wrench = membrane_step(
                 self.plan, d.xpos, d.xmat, d.xaxis, d.qvel, qfrc, forces, self._pressure, beta, self.kinematics,

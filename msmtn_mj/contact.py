@@ -14,13 +14,14 @@ vertex of mass ``m`` it penetrates about
 
 with ``tau, zeta = solref`` and ``d`` the impedance (``solimp``) at that depth (MuJoCo's
 ``b = 2 / (d_max tau)``, ``k = d(r) / (d_max^2 tau^2 zeta^2)``). MuJoCo's own default ``solref = (0.02, 1)``,
-``solimp = (0.9, 0.95, 0.001)`` lets a finger pressing 1 N on a 0.1 g vertex sink about 0.2 m. The default here is
-the stiffest contact MuJoCo integrates stably, ``tau = 2 h`` (its ``refsafe`` floor, ``h`` the scene's timestep
-when the membrane is added, see :func:`default_solref`) at critical damping, with an impedance that reaches
-``0.99`` within a tenth of the flex radius; at ``h = 1`` ms the same finger sinks about 0.4 mm. ``priority = 1``
-makes these parameters win over geoms of MuJoCo's default priority 0 (equal priorities average them). Softer
-contact (a tactile skin's foam) is a larger ``tau``; a membrane that should let rigid bodies through is
-``contype = conaffinity = 0``.
+``solimp = (0.9, 0.95, 0.001)`` lets a finger pressing 1 N on a 0.1 g vertex sink about 0.2 m. The default here
+keeps MuJoCo's time constant at its default timestep's stability floor, ``tau = 4`` ms (``refsafe``: twice the
+timestep; MuJoCo raises it to ``2 h`` by itself above ``h = 2`` ms), so that the contact, and a run's result, do not
+change with the timestep, and makes the contact nearly hard instead: an impedance of ``0.999`` reached within a
+tenth of the flex radius, so ``(1 - d) / d^2 = 1e-3``. The same finger then sinks about 0.16 mm.
+``priority = 1`` makes these parameters win over geoms of MuJoCo's default priority 0 (equal priorities average
+them). Softer contact (a tactile skin's foam) is a larger ``tau`` or a lower ``dmax``; a membrane that should let
+rigid bodies through is ``contype = conaffinity = 0``.
 
 **Contact forces** (:func:`vertex_contact_forces`, :func:`total_contact_force`) are read from the constraint
 solver's result of the last ``mj_step`` or ``mj_forward``: per free vertex, ``J^T f`` of the contact rows that
@@ -31,16 +32,15 @@ force on whatever touches it.
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
 
 import mujoco
 import numpy as np
 
-#: ``refsafe``: MuJoCo integrates a soft constraint stably when its time constant is at least this many timesteps.
-REFSAFE_TIMESTEPS = 2.0
-#: Impedance of the default contact at full depth (``solimp`` ``dmin``, ``dmax``).
-DEFAULT_IMPEDANCE = (0.95, 0.99)
+#: Default contact time constant (s): MuJoCo's ``refsafe`` floor (twice the timestep) at its default 2 ms timestep.
+DEFAULT_TIMECONST = 0.004
+#: Impedance of the default contact at zero and at full depth (``solimp`` ``dmin``, ``dmax``).
+DEFAULT_IMPEDANCE = (0.99, 0.999)
 #: Depth, as a fraction of the flex radius, over which the default impedance ramps from ``dmin`` to ``dmax``.
 IMPEDANCE_WIDTH_PER_RADIUS = 0.1
 #: Self-collision modes of a flex, by name (MuJoCo's ``selfcollide``).
@@ -56,11 +56,9 @@ MUJOCO_SOLREF = (0.02, 1.0)
 MUJOCO_SOLIMP = (0.9, 0.95, 0.001, 0.5, 2.0)
 
 
-def default_solref(timestep: float) -> tuple[float, float]:
-    """``(REFSAFE_TIMESTEPS * timestep, 1)``: the stiffest contact MuJoCo integrates stably, critically damped."""
-    if not (math.isfinite(timestep) and timestep > 0.0):
-        raise ValueError(f"timestep must be a finite number > 0, got {timestep!r}")
-    return (REFSAFE_TIMESTEPS * float(timestep), 1.0)
+def default_solref() -> tuple[float, float]:
+    """``(DEFAULT_TIMECONST, 1)``: critically damped, the same at every timestep (MuJoCo clamps it above 2 ms)."""
+    return (DEFAULT_TIMECONST, 1.0)
 
 
 def default_solimp(radius: float) -> tuple[float, float, float, float, float]:
@@ -87,8 +85,8 @@ def _int(name: str, value, low: int, high: int | None = None) -> int:
 class Contact:
     """Contact parameters of a membrane's flex (MuJoCo's geom semantics, see the module docstring).
 
-    ``None`` for ``solref``/``solimp`` means the defaults of :func:`default_solref` (the scene's timestep) and
-    :func:`default_solimp` (the flex radius), resolved by :meth:`resolved`.
+    ``None`` for ``solref``/``solimp`` means the defaults of :func:`default_solref` and :func:`default_solimp` (from
+    the flex radius), resolved by :meth:`resolved`.
 
     Args:
         solref: ``(2,)`` time constant (s) and damping ratio, or ``(-stiffness, -damping)``.
@@ -154,11 +152,11 @@ class Contact:
             return cls(**contact)
         raise ValueError(f"contact must be a bool, a dict or a msmtn_mj.Contact, got {contact!r}")
 
-    def resolved(self, timestep: float, radius: float) -> "Contact":
-        """This contact with ``solref``/``solimp`` defaults filled in for ``timestep`` and flex ``radius``."""
+    def resolved(self, radius: float) -> "Contact":
+        """This contact with ``solref``/``solimp`` defaults filled in (``solimp``'s width for flex ``radius``)."""
         return Contact(
             **(asdict(self) | {
-                "solref": self.solref if self.solref is not None else default_solref(timestep),
+                "solref": self.solref if self.solref is not None else default_solref(),
                 "solimp": self.solimp if self.solimp is not None else default_solimp(radius),
             })
         )  # fmt: skip
@@ -228,6 +226,8 @@ def total_contact_force(model: mujoco.MjModel, data: mujoco.MjData, flex_id: int
     total = np.zeros(3)
     con = data.contact
     for i in flex_contacts(data, flex_id):
+        if con.flex[i, 0] == con.flex[i, 1]:  # self-collision: equal and opposite on the same membrane
+            continue
         f = _world_force(model, data, i)
         # the contact normal points from side 1 to side 2; the force pushes side 2 along it
         total += f if con.flex[i, 1] == flex_id else -f

@@ -44,7 +44,7 @@ A membrane is declared in MJCF by a 2D flex (normally a ``<flexcomp>``) and a cu
 **Contact.** A declared flex keeps the contact attributes its ``<contact>`` element sets, except those left at
 MuJoCo's defaults (``solref="0.02 1"``, ``solimp="0.9 0.95 0.001 0.5 2"``, ``priority="0"``,
 ``selfcollide="auto"``): those take :class:`msmtn_mj.contact.Contact`'s defaults, tuned for light membrane vertices
-at the scene's timestep. ``contact_*`` fields override both. Every parameter is then written explicitly.
+whatever the timestep. ``contact_*`` fields override both. Every parameter is then written explicitly.
 
 :func:`declare` (which :func:`msmtn_mj.mjcf.prepare` calls for every declaration) turns a declared flex
 into the layout of :mod:`msmtn_mj.scene` **in place**, so the body order, names and every reference to the
@@ -129,7 +129,7 @@ def _number(fields: dict, key: str, where: str, default=None):
     return float(parse_floats(fields[key], key=key, where=where, size=1)[0])
 
 
-def _contact(fields: dict, flex, timestep: float, where: str) -> Contact | None:
+def _contact(fields: dict, flex, where: str) -> Contact | None:
     """The declared flex's resolved :class:`Contact` (module docstring), ``None`` when it does not collide."""
     names = {int(v): k for k, v in SELFCOLLIDE.items()}
     current = {
@@ -161,7 +161,7 @@ def _contact(fields: dict, flex, timestep: float, where: str) -> Contact | None:
         raise ValueError(f"{where}: {exc}") from None
     if contact.contype == 0 and contact.conaffinity == 0:
         return None
-    return contact.resolved(timestep, float(flex.radius))
+    return contact.resolved(float(flex.radius))
 
 
 def _fixed(value: str | None, mesh: Mesh, where: str) -> np.ndarray:
@@ -301,7 +301,7 @@ def declare(spec: mujoco.MjSpec, name: str, data: str) -> scene.MembraneSpec:
         )
     except ValueError as exc:
         raise ValueError(str(exc) if str(exc).startswith(where) else f"{where}: {exc}") from None
-    contact = _contact(fields, flex, spec.option.timestep, where)
+    contact = _contact(fields, flex, where)
     pinned = np.array([i for i, body in enumerate(owners) if body is None], dtype=np.int64)
     fixed = np.union1d(pinned, _fixed(fields.get("fixed"), mesh, where))
     free = np.setdiff1d(np.arange(mesh.n_vertices), fixed)

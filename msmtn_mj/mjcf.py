@@ -163,6 +163,9 @@ def compile_spec(spec: mujoco.MjSpec) -> mujoco.MjModel:
     Raises:
         ValueError: when the compiled model changed a membrane's physics (e.g. ``<compiler settotalmass>``).
     """
+    for rec in spec_membranes(spec).values():
+        if rec.flex:
+            scene.silence_flex_warning(rec.flex)
     model = spec.compile()
     if _place_attached_flexes(spec, model):
         model = spec.compile()

@@ -139,8 +139,11 @@ REASONS = (
     ("slave placement failed", False, "{value:.0f} slave(s) could not be placed (the most collapsed triangle)"),
     ("implicit step failed", False, "the step started where its potential cannot be evaluated, slaves cannot be "
      "placed (the most collapsed triangle)"),
+    ("implicit step ran away", False, "its elastic energy fell to {value:.4g} J, below zero: MSMTN's energy has no "
+     "minimum near this state (a hard, uneven press); halve the timestep or soften the press (the "
+     "triangle of smallest area ratio)"),
 )  # fmt: skip
-R_NAN_X, R_FAR_X, R_COLLAPSED, R_STRETCHED, R_NAN_F, R_SLAVES, R_IMPLICIT = range(1, 8)
+R_NAN_X, R_FAR_X, R_COLLAPSED, R_STRETCHED, R_NAN_F, R_SLAVES, R_IMPLICIT, R_RUNAWAY = range(1, 9)
 #: A coordinate farther than this many mesh diameters from the rest centroid is an explosion.
 EXPLODE_DIAMETERS = 1e3
 #: An edge at this many times its rest length (100 % strain) or more: far outside what the spring models are
@@ -585,12 +588,13 @@ def _membranes(ctx, ctxf, mptr, dptr, block, time):
                 continue
             _save(qfrc, target, save)
         v = carray(_ptr_f64(block + 8 * row[MEM_VOFF]), (n, 3))
-        fail, worst, infeasible = 0, 0.0, 0.0
+        fail, worst, infeasible, runaway, energy = 0, 0.0, 0.0, 0.0, 0.0
         if row[MEM_IMPL] != 0:
             hist = carray(_ptr_f64(block + 8 * row[MEM_IOFF]), (ni.HIST_SIZE,))
-            before = hist[ni.H_INFEASIBLE]
+            before, negative = hist[ni.H_INFEASIBLE], hist[ni.H_NEGATIVE]
             _implicit(ctx, ctxf, row, mptr, dptr, x, v, tri, k, bary, st, block)
             infeasible = hist[ni.H_INFEASIBLE] - before
+            runaway, energy = hist[ni.H_NEGATIVE] - negative, hist[ni.H_ENERGY]
         elif kind != nk.KIND_NONE:
             _, rep, fail, worst = nk.accumulate(
                 x, tri, k, bary, st, kind, ctx[CTX_STEPS], ctxf[CTXF_TOL], ctx[CTX_MAXITER], target, qfrc, buf
@@ -604,6 +608,8 @@ def _membranes(ctx, ctxf, mptr, dptr, block, time):
                 reason, element, value = R_SLAVES, _worst_triangle(x, tri, guard), float(fail)
             elif infeasible > 0.0:
                 reason, element, value = R_IMPLICIT, _worst_triangle(x, tri, guard), infeasible
+            elif runaway > 0.0:
+                reason, element, value = R_RUNAWAY, _worst_triangle(x, tri, guard), energy
             else:
                 element, value = _nonfinite_force(qfrc, target)
                 reason = R_NAN_F if element >= 0 else 0

@@ -26,9 +26,9 @@ Layout of a membrane called ``name`` (all names prefixed by it):
   a flex the callback applies it instead, explicitly. ``strain`` is applied by the callback (for
   ``"mujoco-flex"`` it is the flex's own elasticity damping), ``edge`` is the flex's edge damping. A flex
   with neither edge nor elasticity damping makes MuJoCo warn at compile time that it "has no equality
-  constraints or passive forces" (it cannot see the callback); the flex therefore carries a nominal
-  elasticity damping :data:`NOMINAL_FLEX_DAMPING`, which scales MuJoCo's flex stiffness, absent here: it
-  adds exactly nothing (on ``"mujoco-flex"``, without strain damping, it is 1e-300 s of Kelvin–Voigt damping).
+  constraints or passive forces" (it cannot see the callback). Any nominal damping that would silence it
+  switches MuJoCo's flex passive path on, which costs 60–80 % of a step (measured on 800 triangles), so
+  :func:`silence_flex_warning` filters exactly that warning for each membrane flex instead, process-wide.
 - the metadata (model, material, rest mesh, fixed vertices, parent, placement, damping, pressure, radius
   and, when they are not ``{name}/v{i}``, the vertex body names) as JSON in a custom text ``msmtn_mj/{name}``.
   JSON floats are exact (``to_xml`` writes numerics and body positions with 6 digits), so
@@ -45,6 +45,8 @@ included).
 from __future__ import annotations
 
 import json
+import re
+import warnings
 from dataclasses import dataclass, field, replace
 
 import mujoco
@@ -69,9 +71,8 @@ METADATA_VERSION = 1
 DEFAULT_RGBA = (0.35, 0.55, 0.85, 1.0)
 #: Default flex radius (collision and drawing half-thickness) as a fraction of the mean edge length.
 RADIUS_PER_EDGE = 0.05
-#: Elasticity damping of a membrane flex without MuJoCo elasticity: flags passive forces to MuJoCo's compiler
-#: (silencing its "no equality constraints or passive forces" warning) and scales a stiffness that is absent.
-NOMINAL_FLEX_DAMPING = 1e-300
+#: MuJoCo's compile-time warning for a flex whose passive forces it cannot see (they come from the callback).
+SPURIOUS_FLEX_WARNING = "flex '{}' is not rigid and has no equality constraints or passive forces"
 #: Relative tolerance of :func:`check_compiled` on vertex masses: MuJoCo stores them as given, and a scene written
 #: by ``to_xml`` (6 significant digits) and compiled without :func:`msmtn_mj.mjcf.refresh` is off by up to 5e-6.
 MASS_RTOL = 1e-5
@@ -349,7 +350,7 @@ def add_membrane(
         raise ValueError(f"radius must be a finite positive number, got {radius!r}")
     radius = default_radius(mesh) if radius is None else float(radius)
     if contact is not None:
-        contact = contact.resolved(spec.option.timestep, radius)
+        contact = contact.resolved(radius)
 
     bodies = default_bodies(name, free_idx)
     record = MembraneSpec(
@@ -458,11 +459,23 @@ def configure_flex(flex, rec: MembraneSpec, placed: np.ndarray) -> None:
     flex.poisson = rec.material.poisson if native else 0.0
     flex.thickness = rec.material.thickness if native else -1.0
     flex.elastic2d = 2 if native else 0  # 2: "stretch", the membrane part only
-    flex.damping = max(rec.damping.strain if native else 0.0, NOMINAL_FLEX_DAMPING)
+    flex.damping = rec.damping.strain if native else 0.0
+    silence_flex_warning(flex.name)
     if rec.contact_settings is not None:
         rec.contact_settings.apply(flex)
     elif not rec.contact:
-        NO_CONTACT.resolved(1.0, 1.0).apply(flex)
+        NO_CONTACT.resolved(1.0).apply(flex)
+
+
+def silence_flex_warning(name: str) -> None:
+    """Filter MuJoCo's "no equality constraints or passive forces" ``UserWarning`` for the membrane flex ``name``.
+
+    The callback supplies that flex's passive forces, which MuJoCo's compiler cannot see; every other warning,
+    and this one for any other flex, still passes. A process-wide filter (``warnings.filterwarnings`` keeps one
+    copy per pattern); :func:`msmtn_mj.mjcf.compile_spec` adds it again for every membrane it compiles, so a
+    ``warnings.catch_warnings`` block that reset the filters in between does not bring the warning back there.
+    """
+    warnings.filterwarnings("ignore", message=re.escape(SPURIOUS_FLEX_WARNING.format(name)), category=UserWarning)
 
 
 def add_flex(spec: mujoco.MjSpec, rec: MembraneSpec, rgba, placed: np.ndarray) -> None:

@@ -96,16 +96,17 @@ def test_contact_parameters_reach_the_model():
     assert model.flex_selfcollide[0] == ct.SELFCOLLIDE["bvh"]
 
 
-def test_default_solref_follows_the_timestep():
-    """Unset solref is twice the spec's timestep (MuJoCo's refsafe floor), solimp's width a tenth of the radius."""
-    spec = mujoco.MjSpec()
-    spec.option.timestep = 0.0007
-    mesh = Mesh.grid(0.1, 0.1, 3, 3)
-    rec = add_membrane(spec, mesh, Material(1e5, 0.3, 1e-3, 1e3), name="m", contact=True, radius=0.004)
-    model = spec.compile()
-    np.testing.assert_allclose(model.flex_solref[0], [0.0014, 1.0], rtol=1e-15)
-    np.testing.assert_allclose(model.flex_solimp[0, :3], [0.95, 0.99, 0.0004], rtol=1e-15)
-    assert rec.contact_settings.priority == 1
+def test_default_contact_is_the_same_at_every_timestep():
+    """Unset solref is (4 ms, 1) whatever the timestep (MuJoCo's refsafe floor at 2 ms), solimp's width r / 10."""
+    for timestep in (0.0001, 0.0007):
+        spec = mujoco.MjSpec()
+        spec.option.timestep = timestep
+        mesh = Mesh.grid(0.1, 0.1, 3, 3)
+        rec = add_membrane(spec, mesh, Material(1e5, 0.3, 1e-3, 1e3), name="m", contact=True, radius=0.004)
+        model = spec.compile()
+        np.testing.assert_array_equal(model.flex_solref[0], [0.004, 1.0])
+        np.testing.assert_allclose(model.flex_solimp[0, :3], [0.99, 0.999, 0.0004], rtol=1e-15)
+        assert rec.contact_settings.priority == 1
 
 
 @pytest.mark.parametrize(
@@ -151,9 +152,9 @@ def _declared(contact: str, fields: str) -> mujoco.MjModel:
 
 
 def test_declared_flex_takes_the_defaults_where_mujoco_defaults_stand():
-    """A flexcomp without contact settings gets the membrane defaults (solref 2 h, priority 1)."""
+    """A flexcomp without contact settings gets the membrane defaults (solref 4 ms, priority 1)."""
     model = _declared("", "")
-    np.testing.assert_allclose(model.flex_solref[0], [0.001, 1.0], rtol=1e-15)
+    np.testing.assert_array_equal(model.flex_solref[0], [0.004, 1.0])
     assert model.flex_priority[0] == 1 and model.flex_selfcollide[0] == ct.SELFCOLLIDE["none"]
 
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from helpers import implicit_square
 
-from msmtn_mj import Material, SpringModel
+from msmtn_mj import DivergenceError, Material, SpringModel
 from msmtn_mj.implicit import ImplicitStep, simulate
 from msmtn_mj.mjcf import load_string
 from msmtn_mj.native import install_native
@@ -25,7 +25,7 @@ MODELS = Path(__file__).resolve().parents[1] / "models"
 DRUM = """
     <body name="drum_frame" pos="0 0 0.1">
       <flexcomp name="drum" type="grid" dim="2" count="9 9 1" spacing="0.025 0.025 1" radius="0.002">
-        <contact selfcollide="none" condim="1" solref="0.002 1"/>
+        <contact selfcollide="none" condim="1"/>
         <edge damping="1e-6"/>
       </flexcomp>
     </body>"""
@@ -93,7 +93,7 @@ def _hand(dt: float) -> str:
   <worldbody>
     <body name="drum_frame" pos="0 0 0.1">
       <flexcomp name="drum" type="grid" dim="2" count="9 9 1" spacing="0.025 0.025 1" radius="0.002">
-        <contact selfcollide="none" condim="1" solref="0.002 1"/>
+        <contact selfcollide="none" condim="1"/>
         <edge damping="1e-6"/>
       </flexcomp>
     </body>
@@ -201,22 +201,25 @@ def test_bundled_scenes_at_2ms_stay_bounded_and_follow_their_explicit_runs(tmp_p
 def test_a_hand_gripping_the_drum_too_hard_for_2ms_is_flagged_before_it_runs_away():
     """Three fingers closing on the drum: at 2 ms the step runs away, and the first such step is counted.
 
-    The explicit reference stays within 23 mm up to 0.45 s (the fingertips push through later); at 2 ms the
-    incremental potential has no minimum near the state at 0.36 s and the iterations run to negative energies,
-    counted while the deflection is still physical; at 1 ms the step follows the reference, with no count.
+    The explicit reference stays within 23 mm up to 0.44 s (the fingertips push through at 0.45 s, which the
+    native guard reports); at 2 ms the incremental potential has no minimum near the state at 0.36 s and the
+    iterations run to negative energies, counted while the deflection is still physical, and the native callback
+    raises it; at 1 ms the step follows the reference, with no count.
     """
-    ref, _, ref_bad = _run(_hand(1e-4), 0.45, False, _grip)
+    ref, _, ref_bad = _run(_hand(1e-4), 0.44, False, _grip)
     assert ref_bad == 0 and ref[:, 3].max() < 0.03
-    rows, stats, _ = _run(_hand(0.001), 0.45, True, _grip)
+    rows, stats, _ = _run(_hand(0.001), 0.44, True, _grip)
     assert stats["negative_energy"] == 0 and rows[:, 3].max() < 1.1 * ref[:, 3].max()
     m, mems = load_string(_hand(0.002))
     d, mem = mujoco.MjData(m), mems["drum"]
-    with install_native(m, mems, implicit=True) as installed:
-        while d.time < 0.45 and installed.implicit_stats()["negative_energy"] == 0:
-            d.ctrl[:] = _grip(d.time)
-            mujoco.mj_step(m, d)
-        assert installed.implicit_stats()["negative_energy"] == 1
-    assert d.time < 0.45 and np.abs(mem.displacements(d)).max() < 1.2 * ref[:, 3].max()
+    with pytest.raises(DivergenceError, match="implicit step ran away") as info:
+        with install_native(m, mems, implicit=True) as installed:
+            while d.time < 0.44 and installed.implicit_stats()["negative_energy"] == 0:
+                d.ctrl[:] = _grip(d.time)
+                mujoco.mj_step(m, d)
+            assert installed.implicit_stats()["negative_energy"] == 1
+    assert info.value.membrane == "drum" and info.value.time < 0.44  # raised on leaving the context
+    assert d.time < 0.44 and np.abs(mem.displacements(d)).max() < 1.2 * ref[:, 3].max()
 
 
 def test_python_and_native_steps_count_the_same_runaways():

@@ -187,6 +187,11 @@ def test_model_edited_after_compiling_refused():
 def test_compile_prints_no_warning():
     """Plain spec.compile() of a spec with membranes (flex, no MuJoCo elasticity) raises no UserWarning."""
     spec = _python_spec(_host())
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
+    with warnings.catch_warnings(record=True) as caught:
         spec.compile()
+    assert not [w for w in caught if issubclass(w.category, UserWarning)]
+    spec.flex("m").name = "renamed"  # the filter is for the membrane's flex only: MuJoCo's warning stays for others
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        spec.compile()
+    assert any("not rigid" in str(w.message) for w in caught)

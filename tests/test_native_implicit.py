@@ -1,5 +1,7 @@
 """Tests for native_implicit.py (and the implicit option of the native callback)."""
 
+import warnings
+
 import mujoco
 import numpy as np
 import pytest
@@ -208,8 +210,9 @@ def test_native_implicit_is_refused_where_it_cannot_work():
         install_native(m, mems, implicit=True)
     spec = mujoco.MjSpec()
     add_membrane(spec, mesh, MATERIAL, name="flex", model="mujoco-flex", fixed=mesh.boundary_vertices())
-    with pytest.warns(UserWarning, match="not rigid"):  # MuJoCo's, for a flex without damping
+    with warnings.catch_warnings(record=True) as caught:  # MuJoCo's spurious "not rigid" warning is filtered
         mf = spec.compile()
+    assert not [w for w in caught if "not rigid" in str(w.message)]
     for install in (install_native, python_install):
         with pytest.raises(ValueError, match="needs a spring model"):
             with install(mf, membranes_from_model(mf), implicit=True):

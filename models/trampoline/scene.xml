@@ -41,7 +41,8 @@
 
   <custom>
     <text name="msmtn:bed"
-          data="model=msmtn young=80000 poisson=0.4 thickness=0.001 density=10 fixed=boundary damping_mass=150"/>
+          data="model=msmtn young=80000 poisson=0.4 thickness=0.001 density=10 fixed=boundary damping_mass=150
+                contact_solref=0.02,1 contact_solimp=0.9,0.95,0.001,0.5,2"/>
     <text name="msmtn-run" data="steps=5000 table=11"/>
   </custom>
 </mujoco>
