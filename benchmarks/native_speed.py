@@ -25,11 +25,12 @@ import warnings
 import mujoco
 import numpy as np
 
-from msmtn_mj import Material, Mesh, bench, native
-from msmtn_mj import native_kernels as nk
-from msmtn_mj.callback import membranes_from_model
-from msmtn_mj.forces import SPRING_MODELS, SpringModel
-from msmtn_mj.scene import add_membrane
+from msmtn_mj import Material, Mesh, native
+from msmtn_mj.app import bench
+from msmtn_mj.elastic.forces import SPRING_MODELS, SpringModel
+from msmtn_mj.native import kernels as nk
+from msmtn_mj.scene.callback import membranes_from_model
+from msmtn_mj.scene.spec import add_membrane
 
 MATERIAL = Material(80000.0, 0.4, 0.001, 10.0)
 KERNEL_SIZES = (200, 2_048, 20_000, 200_000)
@@ -49,7 +50,7 @@ def cells_for(triangles: int) -> int:
 
 
 def machine() -> str:
-    """One line naming the CPU, cores, load and versions (:func:`msmtn_mj.bench.machine`)."""
+    """One line naming the CPU, cores, load and versions (:func:`msmtn_mj.app.bench.machine`)."""
     info = bench.machine()
     load = "" if info["load"] is None else ", load average " + " ".join(f"{x:.2f}" for x in info["load"])
     return (f"{info['cpu']}, {info['cores']} cores{load}; mujoco {info['mujoco']}, numba {info['numba']}, "
@@ -81,7 +82,7 @@ def trajectory(mesh: Mesh, n: int, states: int = 16) -> list[np.ndarray]:
 
 
 def kernel_table(sizes, repeats, min_seconds) -> None:
-    """Table 1: ns per triangle of each kernel (``native_kernels.accumulate`` called directly)."""
+    """Table 1: ns per triangle of each kernel (``native.kernels.accumulate`` called directly)."""
     cols = list(SPRING_MODELS) + ["numpy msmtn"]
     print("\n1. Kernel alone: ns per triangle, median (min..max); warm started along a smooth motion, one")
     print("   Newton step per call and the callback's tolerance (msmtn); numpy: SpringModel.forces")

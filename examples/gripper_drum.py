@@ -16,9 +16,9 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from msmtn_mj.runner import Simulation
+from msmtn_mj.app.runner import Simulation
+from msmtn_mj.app.tables import format_table
 from msmtn_mj.statics import solve_static
-from msmtn_mj.tables import format_table
 
 SCENE = Path(__file__).resolve().parents[1] / "models" / "gripper_drum" / "scene.xml"
 

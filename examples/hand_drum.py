@@ -4,7 +4,7 @@ Runs ``models/hand_drum/scene.xml`` (``hand.xml`` included, with limits, armatur
 main ``<default>``): position servos close the three knuckles towards 1 rad, which would put the fingertips
 29 mm below the drum's rest plane; the drum stops them short. Prints the knuckle angles and the contact force
 on the membrane against time, then checks action = reaction: the membrane's contact force (``J^T f`` at its
-vertices, :func:`msmtn_mj.contact.membrane_contact`) against the contact forces on the fingertips
+vertices, :func:`msmtn_mj.scene.contact.membrane_contact`) against the contact forces on the fingertips
 (``mj_contactForce``), and runs the same hand once more with the drum's contact switched off, where the
 fingers reach their target.
 
@@ -19,9 +19,9 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from msmtn_mj.contact import membrane_contact
-from msmtn_mj.runner import Simulation
-from msmtn_mj.tables import format_table
+from msmtn_mj.app.runner import Simulation
+from msmtn_mj.app.tables import format_table
+from msmtn_mj.scene.contact import membrane_contact
 
 SCENE = Path(__file__).resolve().parents[1] / "models" / "hand_drum" / "scene.xml"
 KNUCKLES = ("knuckle1", "knuckle2", "knuckle3")

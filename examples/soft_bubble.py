@@ -18,8 +18,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from msmtn_mj.callback import install
-from msmtn_mj.mjcf import load
+from msmtn_mj.scene.callback import install
+from msmtn_mj.scene.mjcf import load
 from msmtn_mj.statics import solve_static
 
 SCENE = Path(__file__).resolve().parents[1] / "models" / "soft_bubble" / "scene.xml"
@@ -32,7 +32,7 @@ def main(steps: int = 3000, pressure: float = 200.0, viewer: bool = False) -> fl
     bubble = membranes["bubble"]
     handle = None
     if viewer:
-        from msmtn_mj.runner import open_viewer
+        from msmtn_mj.app.runner import open_viewer
 
         handle = open_viewer(model, data)
     ramp = max(1, int(0.6 * steps))

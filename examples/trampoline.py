@@ -15,7 +15,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from msmtn_mj.runner import Simulation
+from msmtn_mj.app.runner import Simulation
 from msmtn_mj.statics import solve_static
 
 SCENE = Path(__file__).resolve().parents[1] / "models" / "trampoline" / "scene.xml"

@@ -4,20 +4,26 @@ Build a membrane, identify its springs, solve it statically against the FEM refe
 MuJoCo scene whose passive callback supplies its forces.
 """
 
-from msmtn_mj.callback import Membrane, MembraneForces, install, membranes_from_model
+from msmtn_mj.app.runner import run_scene
 from msmtn_mj.damping import Damping
-from msmtn_mj.divergence import DivergenceError, DivergenceGuard
-from msmtn_mj.fem import LinearFem, StVKFem, cst_stiffness
-from msmtn_mj.forces import SPRING_MODELS, SpringModel
-from msmtn_mj.identification import lloyd_constants, spring_constants, vangelder_constants
-from msmtn_mj.implicit import ImplicitStep
+from msmtn_mj.dynamics.divergence import DivergenceError, DivergenceGuard
+from msmtn_mj.dynamics.implicit import ImplicitStep
+from msmtn_mj.dynamics.stability import (
+    UnstableTimestepWarning,
+    check_timestep,
+    stable_timestep,
+    stable_timestep_for_model,
+)
+from msmtn_mj.elastic.fem import LinearFem, StVKFem, cst_stiffness
+from msmtn_mj.elastic.forces import SPRING_MODELS, SpringModel
+from msmtn_mj.elastic.identification import lloyd_constants, spring_constants, vangelder_constants
 from msmtn_mj.loads import pressure_forces
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
-from msmtn_mj.mjcf import load
-from msmtn_mj.runner import run_scene
-from msmtn_mj.scene import MembraneSpec, add_membrane, read_membranes
-from msmtn_mj.stability import UnstableTimestepWarning, check_timestep, stable_timestep, stable_timestep_for_model
+from msmtn_mj.scene.callback import Membrane, MembraneForces, install, membranes_from_model
+from msmtn_mj.scene.mjcf import compile_spec, load
+from msmtn_mj.scene.simulation import Simulation
+from msmtn_mj.scene.spec import MembraneSpec, add_membrane, read_membranes
 from msmtn_mj.statics import MODELS, ConvergenceError, SolveReport, register_model, solve_static
 
 __all__ = [
@@ -34,14 +40,17 @@ __all__ = [
     "MembraneForces",
     "MembraneSpec",
     "Mesh",
+    "Simulation",
     "SolveReport",
     "SpringModel",
     "StVKFem",
     "UnstableTimestepWarning",
     "add_membrane",
     "check_timestep",
+    "compile_spec",
     "cst_stiffness",
     "install",
+    "install_native",
     "load",
     "lloyd_constants",
     "membranes_from_model",
@@ -55,3 +64,12 @@ __all__ = [
     "stable_timestep_for_model",
     "vangelder_constants",
 ]
+
+
+def __getattr__(name: str):
+    """``install_native`` on first use: it imports numba (about a second), which ``import msmtn_mj`` does not."""
+    if name == "install_native":
+        from msmtn_mj.native import install_native
+
+        return install_native
+    raise AttributeError(f"module 'msmtn_mj' has no attribute {name!r}")

@@ -1,5 +1,5 @@
 """``python -m msmtn_mj``: the same as the ``msmtn-mj`` command."""
 
-from msmtn_mj.cli import main
+from msmtn_mj.app.cli import main
 
 raise SystemExit(main())

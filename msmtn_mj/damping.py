@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from msmtn_mj import geometry
+from msmtn_mj.mesh import geometry
 
 
 @dataclass(frozen=True)

@@ -156,7 +156,7 @@ class Material:
 
     def triangle_matrices(self, mesh) -> np.ndarray:
         """``(m, 3, 3) float`` constitutive matrix of every triangle of ``mesh`` in the triangle's rest frame."""
-        from msmtn_mj.geometry import reference_angles
+        from msmtn_mj.mesh.geometry import reference_angles
 
         return self.in_frames(reference_angles(mesh.vertices, mesh.triangles))
 

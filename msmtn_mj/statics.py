@@ -1,7 +1,7 @@
 r"""Static equilibrium of membranes: one load-stepping Newton solver for every elastic model.
 
 :func:`solve_static` finds ``x`` with ``f_int(x) + lambda f_ext(x) = 0`` on the free dofs for ``lambda``
-stepped from 0 to 1, using only the model interface ``energy / forces / tangent`` of :mod:`msmtn_mj.fem`, so
+stepped from 0 to 1, using only the model interface ``energy / forces / tangent`` of :mod:`msmtn_mj.elastic.fem`, so
 the FEM reference and the spring models are solved the same way.
 
 Each Newton step solves
@@ -45,12 +45,11 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.optimize import brentq
 
-from msmtn_mj import geometry
-from msmtn_mj.fem import LinearFem, StVKFem, TriangleAssembler
-from msmtn_mj.forces import SPRING_MODELS, SpringModel
+from msmtn_mj.elastic.fem import LinearFem, StVKFem, TriangleAssembler
+from msmtn_mj.elastic.forces import SPRING_MODELS, SpringModel
 from msmtn_mj.loads import pressure_element_tangent, pressure_forces
 from msmtn_mj.material import Material
-from msmtn_mj.mesh import Mesh
+from msmtn_mj.mesh import Mesh, geometry
 
 #: Fictitious prestress of the step regularisation, relative to the mean tangent diagonal at rest.
 PRESTRESS_REL = 1e-8
@@ -412,8 +411,8 @@ def solve_static(
         loads: ``(n, 3) float`` nodal forces (dead loads), or ``None``.
         pressure: follower pressure ``p`` (:func:`msmtn_mj.loads.pressure_forces`), ``p > 0`` along the
             counter-clockwise normal.
-        model: a name in :data:`MODELS` (``"fem"``: :class:`~msmtn_mj.fem.StVKFem`, ``"fem-linear"``:
-            :class:`~msmtn_mj.fem.LinearFem`, others added by :func:`register_model`) or a model object.
+        model: a name in :data:`MODELS` (``"fem"``: :class:`~msmtn_mj.elastic.fem.StVKFem`, ``"fem-linear"``:
+            :class:`~msmtn_mj.elastic.fem.LinearFem`, others added by :func:`register_model`) or a model object.
         steps: number of nominal load increments.
         tol: relative residual tolerance (see above).
         max_iter: Newton iterations per load increment before it is cut.
@@ -425,7 +424,7 @@ def solve_static(
     Raises:
         ValueError: on invalid input (the message names the argument and the offending entry).
         ConvergenceError: when the increment falls below its minimum, or at once when the tangent is singular
-            along the load (e.g. an out-of-plane load on a flat :class:`~msmtn_mj.fem.LinearFem` membrane).
+            along the load (e.g. an out-of-plane load on a flat :class:`~msmtn_mj.elastic.fem.LinearFem` membrane).
     """
     if not isinstance(mesh, Mesh):
         raise TypeError(f"mesh must be a msmtn_mj.Mesh, got {type(mesh).__name__}")

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from msmtn_mj.damping import Damping
-from msmtn_mj.divergence import DivergenceGuard
+from msmtn_mj.dynamics.divergence import DivergenceGuard
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
-from msmtn_mj.scene import add_membrane
+from msmtn_mj.scene.spec import add_membrane
 from msmtn_mj.statics import solve_static
 
 MATERIAL = Material(1e4, 0.3, 1e-3, 1000.0)

@@ -6,13 +6,13 @@ import sys
 import mujoco
 import numpy as np
 
-from msmtn_mj import bench
-from msmtn_mj import bench_cases as bc
-from msmtn_mj.bench_scale import scale_records
-from msmtn_mj.cli import build_parser
-from msmtn_mj.forces import SpringModel
+from msmtn_mj.app import bench
+from msmtn_mj.app import bench_cases as bc
+from msmtn_mj.app.bench_scale import scale_records
+from msmtn_mj.app.cli import build_parser
+from msmtn_mj.elastic.forces import SpringModel
 from msmtn_mj.mesh import Mesh
-from msmtn_mj.scene import lumped_masses
+from msmtn_mj.scene.spec import lumped_masses
 from msmtn_mj.statics import solve_static
 
 #: Symplectic Euler near its limit keeps the amplitude bounded by 1 / sqrt(1 - (h omega / 2)^2); the probe calls

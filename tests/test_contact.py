@@ -6,9 +6,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from msmtn_mj import Material, Mesh, add_membrane, mjcf
-from msmtn_mj import contact as ct
-from msmtn_mj.callback import install, membranes_from_model
+from msmtn_mj import Material, Mesh, add_membrane
+from msmtn_mj.scene import contact as ct
+from msmtn_mj.scene import mjcf
+from msmtn_mj.scene.callback import install, membranes_from_model
 
 TIMESTEP = 2e-4  # the drum's Euler limit is 0.33 ms
 BALL_MASS = 0.02

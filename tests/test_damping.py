@@ -7,7 +7,7 @@ import pytest
 
 from msmtn_mj import Material, Mesh
 from msmtn_mj.damping import StrainKinematics
-from msmtn_mj.fem import LinearFem, StVKFem
+from msmtn_mj.elastic.fem import LinearFem, StVKFem
 
 #: Two formulas of the same quantity that differ in the order of floating-point operations.
 ROUNDOFF_RTOL = 1e-10

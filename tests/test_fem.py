@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from helpers import assert_close as _assert_close
 
-from msmtn_mj.fem import LinearFem, StVKFem, TriangleAssembler, cst_stiffness
+from msmtn_mj.elastic.fem import LinearFem, StVKFem, TriangleAssembler, cst_stiffness
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
 

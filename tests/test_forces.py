@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from msmtn_mj import Material, Mesh
-from msmtn_mj.fem import LinearFem
-from msmtn_mj.forces import SPRING_MODELS, SpringModel
+from msmtn_mj.elastic.fem import LinearFem
+from msmtn_mj.elastic.forces import SPRING_MODELS, SpringModel
 
 #: Central differences with h = 1e-6 on O(1) coordinates: truncation ~h^2, round-off ~1e-16/h.
 FD_STEP = 1e-6

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from msmtn_mj import Material, Mesh
-from msmtn_mj.fem import cst_stiffness
-from msmtn_mj.identification import (
+from msmtn_mj.elastic.fem import cst_stiffness
+from msmtn_mj.elastic.identification import (
     EDGES,
     identification_condition,
     lloyd_constants,

@@ -3,8 +3,8 @@
 import numpy as np
 
 from msmtn_mj import Material, Mesh, SpringModel, solve_static
-from msmtn_mj.implicit import ImplicitStep, simulate
-from msmtn_mj.scene import lumped_masses
+from msmtn_mj.dynamics.implicit import ImplicitStep, simulate
+from msmtn_mj.scene.spec import lumped_masses
 
 
 def _square():

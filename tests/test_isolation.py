@@ -12,8 +12,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from msmtn_mj import Material, Mesh, add_membrane, mjcf
-from msmtn_mj.callback import install, membranes_from_model
+from msmtn_mj import Material, Mesh, add_membrane
+from msmtn_mj.scene import mjcf
+from msmtn_mj.scene.callback import install, membranes_from_model
 
 #: Defaults of a hand model this package did not write, every physics attribute the membrane must not inherit.
 HOSTILE_DEFAULTS = """

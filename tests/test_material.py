@@ -101,7 +101,7 @@ def test_orthotropic_rejects_inadmissible_poisson():
 def test_triangle_matrices_put_the_fibre_on_the_membrane_axis():
     """Per-triangle D of an orthotropic material gives the same stress along global x on every triangle."""
     from msmtn_mj import Mesh
-    from msmtn_mj.geometry import rest_coordinates, triangle_frames
+    from msmtn_mj.mesh.geometry import rest_coordinates, triangle_frames
 
     mesh = Mesh.grid(1.0, 1.0, 2, 2, diagonal="unionjack")
     mat = Material.orthotropic(10.0, 2.0, 1.5, 0.3, angle=0.0)

@@ -7,12 +7,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from msmtn_mj import mjcf
-from msmtn_mj.callback import install, membranes_from_model
 from msmtn_mj.damping import Damping
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
-from msmtn_mj.scene import add_membrane
+from msmtn_mj.scene import mjcf
+from msmtn_mj.scene.callback import install, membranes_from_model
+from msmtn_mj.scene.spec import add_membrane
 
 #: MuJoCo computes grid points as spacing * (i - (count - 1) / 2), Mesh.grid with linspace: for spacing 0.1 they
 #: differ by an ulp (1e-16 m), which a 200-step damped run carries to about 1e-13 of the motion.

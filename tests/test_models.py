@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from msmtn_mj import mjcf
-from msmtn_mj.callback import install
-from msmtn_mj.runner import Simulation
+from msmtn_mj.app.runner import Simulation
+from msmtn_mj.scene import mjcf
+from msmtn_mj.scene.callback import install
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = sorted((ROOT / "models").glob("*/scene.xml"))

@@ -1,4 +1,4 @@
-"""Tests for native.py (its kernels live in native_kernels.py, its callback in native_callback.py)."""
+"""Tests for native/__init__.py (its kernels live in native/kernels.py, its callback in native/callback.py)."""
 
 import ctypes
 import zlib
@@ -8,18 +8,19 @@ import numpy as np
 import pytest
 from mujoco import rollout
 
-from msmtn_mj import forces, native
-from msmtn_mj import native_kernels as nk
-from msmtn_mj.callback import install as python_install
-from msmtn_mj.callback import membranes_from_model
+from msmtn_mj import native
 from msmtn_mj.damping import Damping
-from msmtn_mj.forces import SPRING_MODELS, SpringModel
+from msmtn_mj.elastic import forces
+from msmtn_mj.elastic.forces import SPRING_MODELS, SpringModel
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
-from msmtn_mj.scene import add_membrane
+from msmtn_mj.native import kernels as nk
+from msmtn_mj.scene.callback import install as python_install
+from msmtn_mj.scene.callback import membranes_from_model
+from msmtn_mj.scene.spec import add_membrane
 
 #: Kernel against the numpy reference, both converged: the kernels work in the Gram form (2D, see
-#: native_kernels.py), so they round differently; at 1 % strain the forces, which are differences of
+#: native/kernels.py), so they round differently; at 1 % strain the forces, which are differences of
 #: lengths, keep about 14 of 16 digits.
 _REF_RTOL = 1e-12
 #: Slave tolerance of the reference in the comparisons. The forces are first order in a slave's residual:
@@ -394,7 +395,7 @@ def test_pressure_set_while_running_takes_effect(tight_reference):
 
 def test_a_handle_setter_that_writes_the_cells_is_used_as_it_is():
     """A handle class whose setter writes PRESSURE_CELLS (the wiring for callback.py) is not relayed."""
-    from msmtn_mj.callback import Membrane
+    from msmtn_mj.scene.callback import Membrane
 
     def fset(self, value):
         Membrane.pressure.fset(self, value)
@@ -495,8 +496,8 @@ def test_stale_numba_caches_of_dependent_modules_are_dropped():
 
     folder = Path(nk.__file__).resolve().parent / "__pycache__"
     folder.mkdir(exist_ok=True)
-    stale = folder / "native_callback.msmtn_test_stale-1.py0.nbi"
-    fresh = folder / "native_callback.msmtn_test_fresh-1.py0.nbi"
+    stale = folder / "callback.msmtn_test_stale-1.py0.nbi"
+    fresh = folder / "callback.msmtn_test_fresh-1.py0.nbi"
     for f in (stale, fresh):
         f.write_bytes(b"")
     upstream = Path(nk.__file__).resolve().stat().st_mtime

@@ -1,12 +1,12 @@
-"""Tests for native_tangent.py: the Newton matrices of the native implicit step against independent tangents."""
+"""Tests for native/tangent.py: the Newton matrices of the native implicit step against independent tangents."""
 
 import numpy as np
 import pytest
 from helpers import assert_close, dense_envelope, implicit_square
 
 from msmtn_mj import Material, SpringModel
-from msmtn_mj import native_tangent as nt
-from msmtn_mj.fem import StVKFem
+from msmtn_mj.elastic.fem import StVKFem
+from msmtn_mj.native import tangent as nt
 
 MATERIAL = Material(80000.0, 0.4, 0.001, 10.0)  # the paper's square: total mass 0.01
 

@@ -11,9 +11,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from msmtn_mj import cli
-from msmtn_mj.runner import RunError, Schedule, Simulation, format_summary, run_scene
-from msmtn_mj.video import VideoWriter, apng_frame_count
+from msmtn_mj.app import cli
+from msmtn_mj.app.runner import RunError, Schedule, Simulation, format_summary, run_scene
+from msmtn_mj.app.video import VideoWriter, apng_frame_count
 
 ROOT = Path(__file__).resolve().parents[1]
 SQUARE = ROOT / "models" / "square_membrane" / "scene.xml"
@@ -219,7 +219,7 @@ def test_auto_takes_the_native_callback_where_it_can(tmp_path):
         pytest.skip("msmtn_mj.native has no install_native")
     from msmtn_mj.material import Material
     from msmtn_mj.mesh import Mesh
-    from msmtn_mj.scene import add_membrane
+    from msmtn_mj.scene.spec import add_membrane
 
     spec = mujoco.MjSpec()
     spec.option.timestep = 0.0004
@@ -240,7 +240,7 @@ def test_auto_takes_the_native_callback_where_it_can(tmp_path):
 
 def test_viewer_opens_once_per_simulation(monkeypatch):
     """Simulation.run(viewer=True) opens one viewer for all calls, syncs every step, closes it on exit."""
-    import msmtn_mj.simulation as simulation
+    import msmtn_mj.scene.simulation as simulation
 
     class FakeViewer:
         opened = 0

@@ -1,4 +1,4 @@
-"""Tests for scene.py."""
+"""Tests for scene/spec.py."""
 
 import json
 
@@ -9,7 +9,7 @@ import pytest
 from msmtn_mj.damping import Damping
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
-from msmtn_mj.scene import NATIVE_MODEL, add_membrane, lumped_masses, read_membranes
+from msmtn_mj.scene.spec import NATIVE_MODEL, add_membrane, lumped_masses, read_membranes
 
 _MASS_RTOL = 1e-12  # sums of a few hundred positive terms
 _XML_ATOL = 1e-5  # to_xml writes body positions with 6 significant digits

@@ -9,28 +9,29 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from msmtn_mj import cli, stability, stability_table
-from msmtn_mj.callback import install, membranes_from_model
+from msmtn_mj.app import cli, stability_table
+from msmtn_mj.app.stability_table import Extreme, StabilityProbe
 from msmtn_mj.damping import Damping
-from msmtn_mj.divergence import (
+from msmtn_mj.dynamics import stability
+from msmtn_mj.dynamics.divergence import (
     DivergenceError,
     DivergenceGuard,
     InvertedTriangleWarning,
     energy_scale,
     triangle_health,
 )
-from msmtn_mj.fem import StVKFem
-from msmtn_mj.material import Material
-from msmtn_mj.mesh import Mesh
-from msmtn_mj.scene import add_membrane, lumped_masses
-from msmtn_mj.stability import (
+from msmtn_mj.dynamics.stability import (
     UnstableTimestepWarning,
     check_timestep,
     stable_timestep,
     stable_timestep_for_model,
     timestep_limit,
 )
-from msmtn_mj.stability_table import Extreme, StabilityProbe
+from msmtn_mj.elastic.fem import StVKFem
+from msmtn_mj.material import Material
+from msmtn_mj.mesh import Mesh
+from msmtn_mj.scene.callback import install, membranes_from_model
+from msmtn_mj.scene.spec import add_membrane, lumped_masses
 
 _EIGEN_RTOL = 1e-9  # dense eigvalsh of the same matrix, round-off only
 _EIGSH_RTOL = 1e-6  # Lanczos Ritz value plus residual against the dense value (EIGSH_TOL is 1e-8)

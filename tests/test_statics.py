@@ -9,7 +9,7 @@ from helpers import assert_close as _assert_close
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
-from msmtn_mj.fem import LinearFem, StVKFem, TriangleAssembler
+from msmtn_mj.elastic.fem import LinearFem, StVKFem, TriangleAssembler
 from msmtn_mj.loads import pressure_forces, pressure_tangent
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh

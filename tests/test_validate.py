@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from msmtn_mj.validate import run_case, square_case, table3_cases, table4_cases
+from msmtn_mj.app.validate import run_case, square_case, table3_cases, table4_cases
 
 #: The issue's bar: MSMTN within 1 % of the nonlinear FEM on the same 200-triangle square.
 SQUARE_RTOL = 0.01

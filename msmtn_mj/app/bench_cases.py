@@ -8,7 +8,7 @@ disk (:meth:`~msmtn_mj.mesh.Mesh.disk`) under the nodal loads of a uniform press
 
 A **variant** is one model with one integrator: the spring models through the native callback
 (:func:`msmtn_mj.native.install_native`), ``msmtn-implicit`` (MSMTN with the backward-Euler effective forces of
-:mod:`msmtn_mj.native_implicit`, in the same native callback), and MuJoCo's own flex membrane under ``euler``
+:mod:`msmtn_mj.native.implicit`, in the same native callback), and MuJoCo's own flex membrane under ``euler``
 and ``discrete``. Every variant gets the same mass-proportional damping
 :data:`DAMPING`: joint damping, which MuJoCo's Euler and ``discrete`` integrate implicitly (set on the compiled
 model: MuJoCo refuses it on flex vertex bodies at compile time, not at run time), and for ``msmtn-implicit``
@@ -25,12 +25,12 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from msmtn_mj.callback import membranes_from_model
-from msmtn_mj.forces import SpringModel
+from msmtn_mj.elastic.forces import SpringModel
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
 from msmtn_mj.native import NativeModel, binding_from_membrane, install_native
-from msmtn_mj.scene import add_membrane, lumped_masses
+from msmtn_mj.scene.callback import membranes_from_model
+from msmtn_mj.scene.spec import add_membrane, lumped_masses
 from msmtn_mj.statics import solve_static
 
 #: The paper's square-membrane material: density 10 gives the unit square a mass of 0.01.

@@ -18,9 +18,9 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from msmtn_mj.bench import Settings, machine
-from msmtn_mj.bench_cases import ARENA_BYTES, MATERIAL, cells_for, passive_callback
-from msmtn_mj.forces import SpringModel
+from msmtn_mj.app.bench import Settings, machine
+from msmtn_mj.app.bench_cases import ARENA_BYTES, MATERIAL, cells_for, passive_callback
+from msmtn_mj.elastic.forces import SpringModel
 from msmtn_mj.mesh import Mesh
 from msmtn_mj.native import CALLBACK_TOL, Binding, NativeModel, install_native
 
@@ -62,7 +62,7 @@ class ScaleScene:
 def scale_scene(triangles: int) -> ScaleScene:
     """The unit square of about ``triangles`` triangles as MuJoCo vertex bodies, for timing at any size.
 
-    :func:`~msmtn_mj.scene.add_membrane` is not used: MuJoCo 4.0.1's ``MjSpec`` takes time linear in the
+    :func:`~msmtn_mj.scene.spec.add_membrane` is not used: MuJoCo 4.0.1's ``MjSpec`` takes time linear in the
     number of elements for each body or joint added (about 1 ms per vertex at 10,000 vertices: quadratic
     overall, half an hour at 200,000 triangles), while an MJCF ``<replicate>`` grid is several times faster.
     Every vertex is a body of the interior lumped mass ``rho t h^2`` with three world-aligned slide joints;

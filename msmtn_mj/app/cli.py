@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from msmtn_mj.tables import format_table
+from msmtn_mj.app.tables import format_table
 
 
 def _emit(records: list[dict], columns: list[str], as_json: bool, title: str) -> None:
@@ -17,17 +17,17 @@ def _emit(records: list[dict], columns: list[str], as_json: bool, title: str) ->
 
 
 def _validate(args) -> int:
-    from msmtn_mj.validate import validate
+    from msmtn_mj.app.validate import validate
 
     records = validate(quick=args.quick)
     cols = ["case", "model", "quantity", "value", "reference", "rel_error", "paper", "seconds", "note"]
-    _emit(records, cols, args.json, "Tensile membrane cases; reference = nonlinear StVK FEM (msmtn_mj.fem) on the "
-          "same mesh; paper = the paper's value for that model where it gives one (ERRATA.md).")
+    _emit(records, cols, args.json, "Tensile membrane cases; reference = nonlinear StVK FEM (msmtn_mj.elastic.fem) "
+          "on the same mesh; paper = the paper's value for that model where it gives one (ERRATA.md).")
     return 0
 
 
 def _conditioning(args) -> int:
-    from msmtn_mj.speed import conditioning_records
+    from msmtn_mj.app.speed import conditioning_records
 
     records = conditioning_records(args.poisson)
     cols = list(records[0])
@@ -37,7 +37,7 @@ def _conditioning(args) -> int:
 
 
 def _speed(args) -> int:
-    from msmtn_mj.speed import force_records, identification_seconds
+    from msmtn_mj.app.speed import force_records, identification_seconds
 
     ident = identification_seconds(args.identify)
     sizes = (200, 2_000, 20_000) if args.quick else (200, 2_000, 20_000, 200_000)
@@ -54,19 +54,19 @@ def _speed(args) -> int:
 
 
 def _stability(args) -> int:
-    from msmtn_mj.stability_table import stability_records
+    from msmtn_mj.app.stability_table import stability_records
 
     records = stability_records(quick=args.quick)
     cols = ["extreme", "model", "integrator", "min_angle", "dt_est", "bound/eigen", "dt_stable/dt_est",
             "unstable_at", "E_max/E0", "E_end/E0", "note"]
     _emit(records, cols, args.json, "Largest stable timestep in MuJoCo (Python callback, 4 x 4 cells, boundary "
-          "held, no damping) as a fraction of msmtn_mj.stability.stable_timestep; E: motion energy of an "
+          "held, no damping) as a fraction of msmtn_mj.dynamics.stability.stable_timestep; E: motion energy of an "
           "undamped run at half the estimate, relative to its start.")
     return 0
 
 
 def _run(args) -> int:
-    from msmtn_mj.runner import RunError, format_summary, run_scene
+    from msmtn_mj.app.runner import RunError, format_summary, run_scene
 
     try:
         summary = run_scene(
@@ -87,7 +87,7 @@ def _bench(args) -> int:
     import time
     from pathlib import Path
 
-    from msmtn_mj.bench import format_report, plot, run
+    from msmtn_mj.app.bench import format_report, plot, run
 
     t0 = time.perf_counter()
     records = run(quick=args.quick, scale_only=args.scale, log=lambda msg: sys.stderr.write(f"bench: {msg}\n"))
@@ -125,7 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="200-step runs, coarser bisection (under a minute)")
     p.add_argument("--json", action="store_true", help="print the records as one JSON list")
     p.set_defaults(func=_stability)
-    p = sub.add_parser("run", help="run an MJCF scene with membranes (msmtn_mj.mjcf) and print a summary")
+    p = sub.add_parser("run", help="run an MJCF scene with membranes (msmtn_mj.scene.mjcf) and print a summary")
     p.add_argument("scene", help="the scene file, e.g. models/square_membrane/scene.xml")
     p.add_argument("--steps", type=int, default=None, help="steps to run (default: the scene's, else 1000)")
     p.add_argument("--viewer", action="store_true", help="show MuJoCo's passive viewer (needs a display)")

@@ -1,9 +1,9 @@
 r"""Run an MJCF scene with membranes: :func:`run_scene`, the ``msmtn-mj run`` command.
 
-It loads the scene with :func:`msmtn_mj.mjcf.load`, applies its run directives (:mod:`msmtn_mj.directives`:
+It loads the scene with :func:`msmtn_mj.scene.mjcf.load`, applies its run directives (:mod:`msmtn_mj.scene.directives`:
 forces, pressure and control schedules, a sampled table), steps it under the membrane forces
-(:class:`msmtn_mj.simulation.Simulation`: the native callback where available, else the Python one),
-optionally in MuJoCo's viewer or into a video (:mod:`msmtn_mj.video`), and returns a summary.
+(:class:`msmtn_mj.scene.simulation.Simulation`: the native callback where available, else the Python one),
+optionally in MuJoCo's viewer or into a video (:mod:`msmtn_mj.app.video`), and returns a summary.
 """
 
 from __future__ import annotations
@@ -15,9 +15,9 @@ import time
 import mujoco
 import numpy as np
 
-from msmtn_mj.directives import RUN_TEXT, RunError, Schedule, read_directives
-from msmtn_mj.simulation import Simulation, open_viewer
-from msmtn_mj.video import RenderingUnavailable, VideoWriter, display_available, offscreen_renderer
+from msmtn_mj.app.video import RenderingUnavailable, VideoWriter, display_available, offscreen_renderer
+from msmtn_mj.scene.directives import RUN_TEXT, RunError, Schedule, read_directives
+from msmtn_mj.scene.simulation import Simulation, open_viewer
 
 __all__ = [
     "RUN_TEXT",
@@ -75,7 +75,7 @@ def run_scene(
     implicit: bool = False,
     stream=None,
 ) -> dict:
-    """Load ``path`` with :func:`msmtn_mj.mjcf.load`, apply its directives, run it, return a summary.
+    """Load ``path`` with :func:`msmtn_mj.scene.mjcf.load`, apply its directives, run it, return a summary.
 
     Args:
         path: the MJCF scene.
@@ -195,7 +195,7 @@ def run_scene(
 
 def _timestep_limits(sim) -> dict:
     """``{membrane: largest stable timestep}`` for the scene's integrator (warns once where it is exceeded)."""
-    from msmtn_mj.stability import check_timestep, stable_timestep_for_model
+    from msmtn_mj.dynamics.stability import check_timestep, stable_timestep_for_model
 
     check_timestep(sim.model, sim.membranes)
     try:
@@ -237,7 +237,7 @@ def format_summary(summary: dict) -> str:
     if "video" in s:
         lines.append(f"video            {s['video']} ({s['frames']} frames)")
     if s["table"]:
-        from msmtn_mj.tables import format_table
+        from msmtn_mj.app.tables import format_table
 
         lines += ["", format_table(s["table"], list(s["table"][0]))]
     return "\n".join(lines)

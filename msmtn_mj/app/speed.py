@@ -10,8 +10,8 @@ import time
 
 import numpy as np
 
-from msmtn_mj.forces import SPRING_MODELS, SpringModel
-from msmtn_mj.identification import EDGES, identification_condition, msmtn_constants
+from msmtn_mj.elastic.forces import SPRING_MODELS, SpringModel
+from msmtn_mj.elastic.identification import EDGES, identification_condition, msmtn_constants
 from msmtn_mj.material import Material, isotropic_matrix
 from msmtn_mj.mesh import Mesh
 

@@ -3,7 +3,7 @@
 For each extreme (nearly incompressible and auxetic materials, slivers, an obtuse triangle, stiff and soft
 materials, large pre-strain, near-zero slave springs), each model and MuJoCo integrator, a bisection on the
 timestep finds the largest one that stays stable over a long run, as a fraction of the estimate of
-:func:`msmtn_mj.stability.stable_timestep`, and whether energy stays bounded without damping.
+:func:`msmtn_mj.dynamics.stability.stable_timestep`, and whether energy stays bounded without damping.
 """
 
 from __future__ import annotations
@@ -17,9 +17,9 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse.linalg
 
+from msmtn_mj.dynamics.stability import _MJ_INTEGRATORS, TimestepEstimate, _resolve_elastic, stable_timestep_for_model
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
-from msmtn_mj.stability import _MJ_INTEGRATORS, TimestepEstimate, _resolve_elastic, stable_timestep_for_model
 
 # ------------------------------------------------------------------------------------------ stability table
 #: Models and MuJoCo integrators of the stability table.
@@ -147,12 +147,12 @@ class StabilityProbe:
     Args:
         extreme: the case.
         model: a name of :data:`TABLE_MODELS`.
-        damping: the membrane's damping (:func:`msmtn_mj.scene.add_membrane`); the table runs undamped.
+        damping: the membrane's damping (:func:`msmtn_mj.scene.spec.add_membrane`); the table runs undamped.
     """
 
     def __init__(self, extreme: Extreme, model: str, *, damping=None):
-        from msmtn_mj.forces import SpringModel
-        from msmtn_mj.scene import add_membrane
+        from msmtn_mj.elastic.forces import SpringModel
+        from msmtn_mj.scene.spec import add_membrane
 
         self.extreme, self.model_name = extreme, model
         rest, mat, s = extreme.mesh, extreme.material, extreme.stretch
@@ -222,7 +222,7 @@ class StabilityProbe:
         return float(lam[0] / lam[-1])
 
     def _membranes(self):
-        from msmtn_mj.callback import membranes_from_model
+        from msmtn_mj.scene.callback import membranes_from_model
 
         return membranes_from_model(self.m, models={"m": self._factory()} if self._factory else None)
 
@@ -268,7 +268,7 @@ class StabilityProbe:
         base = mem.energy(self.d)
         e0 = 0.5 * float(np.sum(self._mass * v0**2))
         e_max = e = 1.0
-        from msmtn_mj.callback import install
+        from msmtn_mj.scene.callback import install
 
         with install(self.m, mems), np.errstate(all="ignore"), _quiet_mujoco():
             for i in range(steps):

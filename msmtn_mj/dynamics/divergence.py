@@ -40,9 +40,8 @@ import warnings
 
 import numpy as np
 
-from msmtn_mj import geometry
 from msmtn_mj.material import Material
-from msmtn_mj.mesh import Mesh
+from msmtn_mj.mesh import Mesh, geometry
 
 #: A triangle whose area falls below this fraction of its rest area has collapsed.
 COLLAPSED_AREA_RATIO = 1e-6
@@ -208,7 +207,7 @@ class DivergenceGuard:
         where = "" if element is None else f" at triangle {element} (vertices {self.mesh.triangles[element].tolist()})"
         raise DivergenceError(
             f"membrane {self.name!r} diverged at t = {time:.6g} s: {reason}{where}; {detail}. Reduce the "
-            "timestep (msmtn_mj.stability.stable_timestep), add damping, or soften/coarsen the membrane.",
+            "timestep (msmtn_mj.dynamics.stability.stable_timestep), add damping, or soften/coarsen the membrane.",
             membrane=self.name,
             element=element,
             time=time,

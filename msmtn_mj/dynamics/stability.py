@@ -182,10 +182,10 @@ def timestep_limit(
 # --------------------------------------------------------------------------------------------- frequencies
 def _resolve_elastic(model, mesh: Mesh, material: Material):
     """``(elastic model instance, factory on another mesh or None)``."""
-    from msmtn_mj import fem
-    from msmtn_mj.callback import elastic_model
-    from msmtn_mj.forces import SpringModel
-    from msmtn_mj.scene import NATIVE_MODEL
+    from msmtn_mj.elastic import fem
+    from msmtn_mj.elastic.forces import SpringModel
+    from msmtn_mj.scene.callback import elastic_model
+    from msmtn_mj.scene.spec import NATIVE_MODEL
 
     if isinstance(model, str):
         name = "fem" if model == NATIVE_MODEL else model
@@ -233,7 +233,7 @@ def _top_eigenvalue(a) -> tuple[float, str]:
 
 
 def _dof_masses(masses, mesh: Mesh, material: Material) -> np.ndarray:
-    from msmtn_mj.scene import lumped_masses
+    from msmtn_mj.scene.spec import lumped_masses
 
     n = mesh.n_vertices
     raw = lumped_masses(mesh, material) if masses is None else masses
@@ -280,7 +280,7 @@ def stable_timestep(
         integrator: one of :data:`INTEGRATORS` or a ``mujoco.mjtIntegrator``.
         fixed: ``(k,) int`` vertices held still (their dofs are left out).
         masses: ``(n,)`` or per-dof ``(n, 3) float`` masses; default the lumped ``density t A / 3`` of each
-            adjacent triangle (:func:`msmtn_mj.scene.lumped_masses`).
+            adjacent triangle (:func:`msmtn_mj.scene.spec.lumped_masses`).
         x: ``(n, 3) float`` state of the tangent (membrane frame); default the rest mesh.
         damping: ``None``, a number (mass-proportional ``alpha``) or a :class:`~msmtn_mj.damping.Damping`.
         method: ``"auto"`` (eigenvalue capped by the bound) or ``"bound"`` (rigorous bound only).
@@ -394,8 +394,8 @@ def stable_timestep_for_model(
 
     Args:
         mj_model: the compiled model.
-        membranes: a :class:`~msmtn_mj.callback.Membrane`, a list, or the dict of
-            :func:`~msmtn_mj.callback.membranes_from_model`.
+        membranes: a :class:`~msmtn_mj.scene.callback.Membrane`, a list, or the dict of
+            :func:`~msmtn_mj.scene.callback.membranes_from_model`.
         data: take the tangent at this state (default: the rest state).
         method: ``"auto"`` or ``"bound"``.
 

@@ -3,11 +3,11 @@
 Both models follow the package's elastic-model interface (``energy``, ``forces``, ``tangent`` of the
 current positions ``x (n, 3)``) and are the reference the mass-spring models are measured against. Every
 triangle is a constant-strain triangle (CST) measured in its own rest plane
-(:func:`msmtn_mj.geometry.rest_coordinates`), so curved membranes need no special treatment.
+(:func:`msmtn_mj.mesh.geometry.rest_coordinates`), so curved membranes need no special treatment.
 
 ``material.D`` is given in the membrane's frame (for a flat mesh in the xy plane, the global axes) and rotated
 into each triangle's rest frame (:meth:`msmtn_mj.material.Material.triangle_matrices`), the same convention
-as :mod:`msmtn_mj.identification`, so FEM and MSMTN stiffnesses agree element by element and an orthotropic
+as :mod:`msmtn_mj.elastic.identification`, so FEM and MSMTN stiffnesses agree element by element and an orthotropic
 fibre angle means the same thing on every triangle.
 """
 
@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from msmtn_mj import geometry
+from msmtn_mj.mesh import geometry
 
 
 class TriangleAssembler:
@@ -145,7 +145,7 @@ class LinearFem:
 class StVKFem:
     r"""Geometrically nonlinear Saint Venant–Kirchhoff CST membrane, total Lagrangian.
 
-    Per triangle, with rest shape gradients ``g_a`` (:func:`msmtn_mj.geometry.shape_gradients`):
+    Per triangle, with rest shape gradients ``g_a`` (:func:`msmtn_mj.mesh.geometry.shape_gradients`):
 
     .. math::
         F = \sum_a x_a g_a^T \in \mathbb{R}^{3\times2},\quad E = \tfrac12 (F^T F - I),\quad

@@ -13,7 +13,7 @@ Models (all vectorised over triangles; positions ``x`` are ``(n, 3) float``):
   coordinates, :math:`F` the element's deformation gradient, :math:`E` its Green strain (zero under any rigid
   motion) and :math:`M` the 2x3 matrix of eq. 11's solve, done once at rest. It agrees with ``"msmtn"`` to
   first order in the strain, needs no iteration, and is conservative (forces are the exact gradient).
-- ``"vangelder"``, ``"lloyd"``: edge springs only, constants from :mod:`msmtn_mj.identification`.
+- ``"vangelder"``, ``"lloyd"``: edge springs only, constants from :mod:`msmtn_mj.elastic.identification`.
 
 Slaves with a negligible spring constant (for example every slave of an equilateral triangle at nu = 1/3)
 are skipped. Slaves carry no mass and no load; their spring forces reach the corners.
@@ -24,9 +24,9 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from msmtn_mj import geometry, identification
+from msmtn_mj.elastic import identification
 from msmtn_mj.material import Material
-from msmtn_mj.mesh import Mesh
+from msmtn_mj.mesh import Mesh, geometry
 
 #: Spring models of this module.
 SPRING_MODELS = ("msmtn", "msmtn-linear", "vangelder", "lloyd")

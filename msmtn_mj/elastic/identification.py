@@ -25,9 +25,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from msmtn_mj import geometry
 from msmtn_mj.material import Material
-from msmtn_mj.mesh import Mesh
+from msmtn_mj.mesh import Mesh, geometry
 
 #: Corner pairs of the three edge springs (ij, jk, ki).
 EDGES = np.array([[0, 1], [1, 2], [2, 0]])
@@ -177,7 +176,7 @@ def lloyd_constants(mesh: Mesh, material: Material) -> np.ndarray:
     Returns:
         ``(m, 3) float`` springs on ij, jk, ki.
     """
-    from msmtn_mj.fem import cst_stiffness
+    from msmtn_mj.elastic.fem import cst_stiffness
 
     rest = mesh.rest_coordinates()
     k_springs = edge_spring_stiffness_6x6(rest)

@@ -17,8 +17,8 @@ import os
 
 import numpy as np
 
-from msmtn_mj import geometry
-from msmtn_mj.mesh_checks import (  # noqa: F401  (MIN_ANGLE_LIMIT_DEG is re-exported)
+from msmtn_mj.mesh import geometry
+from msmtn_mj.mesh.checks import (  # noqa: F401  (MIN_ANGLE_LIMIT_DEG is re-exported)
     MIN_ANGLE_LIMIT_DEG,
     _as_length,
     _as_triangles,
@@ -34,7 +34,7 @@ from msmtn_mj.mesh_checks import (  # noqa: F401  (MIN_ANGLE_LIMIT_DEG is re-exp
     _directed_edges,
     _edge_keys,
 )
-from msmtn_mj.meshing import (
+from msmtn_mj.mesh.meshing import (
     _COUNT_RTOL,
     _INTERIOR_OFFSET,
     _as_polygon,

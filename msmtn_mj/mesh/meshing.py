@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from msmtn_mj import geometry
-from msmtn_mj.mesh_checks import _MAX_REPORTED, MIN_ANGLE_LIMIT_DEG, _edge_keys, _quote
+from msmtn_mj.mesh import geometry
+from msmtn_mj.mesh.checks import _MAX_REPORTED, MIN_ANGLE_LIMIT_DEG, _edge_keys, _quote
 
 #: Interior points of :meth:`Mesh.polygon` keep this many ``h`` from the boundary, so no boundary segment
 #: (length <= h) has an interior point inside its diametral circle and Delaunay keeps the segment.

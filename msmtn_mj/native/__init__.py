@@ -1,8 +1,8 @@
 """Native spring-model forces: numba kernels (:class:`NativeModel`) and a native MuJoCo passive callback.
 
-:class:`NativeModel` packs a :class:`~msmtn_mj.forces.SpringModel` into per-triangle arrays for the kernels
-of :mod:`msmtn_mj.native_kernels`; with the defaults (``steps=0``, the reference tolerance) its forces and
-energy are those of the reference. :func:`install_native` installs :mod:`msmtn_mj.native_callback`'s
+:class:`NativeModel` packs a :class:`~msmtn_mj.elastic.forces.SpringModel` into per-triangle arrays for the kernels
+of :mod:`msmtn_mj.native.kernels`; with the defaults (``steps=0``, the reference tolerance) its forces and
+energy are those of the reference. :func:`install_native` installs :mod:`msmtn_mj.native.callback`'s
 cfunc, which computes the membranes' forces inside ``mj_step`` with no Python and no GIL, also from the
 threads of ``mujoco.rollout``: the elastic forces, the follower pressure (settable while running,
 :func:`set_pressure`), Kelvin–Voigt strain damping and the explicit mass damping of membranes with a flex.
@@ -19,10 +19,11 @@ import time
 
 import numpy as np
 
-from msmtn_mj import forces, geometry, identification
-from msmtn_mj import native_kernels as nk
-from msmtn_mj.forces import SpringModel
-from msmtn_mj.native_callback import (
+from msmtn_mj.elastic import forces, identification
+from msmtn_mj.elastic.forces import SpringModel
+from msmtn_mj.mesh import geometry
+from msmtn_mj.native import kernels as nk
+from msmtn_mj.native.callback import (
     CALLBACK_TOL,
     PRESSURE_CELLS,
     Binding,
@@ -68,15 +69,15 @@ class NativeModel:
 
     Attributes:
         model: spring model name.
-        kind: kernel kind (``native_kernels.KIND_*``).
+        kind: kernel kind (``kernels.KIND_*``).
         n_vertices: ``n``.
         triangles: ``(3, m) int32`` corners, one row per corner.
-        constants: ``(rows, m) float`` per-triangle constants (``native_kernels.ROW_*``): edge springs and
+        constants: ``(rows, m) float`` per-triangle constants (``kernels.ROW_*``): edge springs and
             rest lengths (the per-triangle springs of ``SpringModel.triangle_edge_k``), slave springs, rest
             lengths and tolerance scales, and for ``msmtn-linear`` the shape gradients and eq. 11's ``M``.
         bary: ``(3, 3) float`` rest barycentric coordinates of the slaves.
         st: warm-started ``(s, t)`` of the slaves (``msmtn``; empty otherwise), blocked by chunk (see
-            ``native_kernels.ST_ROWS``); :attr:`warm_start` is the ``(6, m)`` view.
+            ``kernels.ST_ROWS``); :attr:`warm_start` is the ``(6, m)`` view.
     """
 
     def __init__(self, model, kind, n_vertices, triangles, constants, bary, st):
@@ -90,7 +91,7 @@ class NativeModel:
     def from_spring_model(cls, sm: SpringModel) -> "NativeModel":
         """Pack ``sm`` (its constants and current warm start ``sm._st``)."""
         if not isinstance(sm, SpringModel):
-            raise ValueError(f"sm must be a msmtn_mj.forces.SpringModel, got {type(sm).__name__}")
+            raise ValueError(f"sm must be a msmtn_mj.elastic.forces.SpringModel, got {type(sm).__name__}")
         mesh, kind = sm.mesh, nk.KINDS[sm.model]
         m = mesh.n_triangles
         k = np.zeros((nk.ROWS[kind], m))

@@ -2,27 +2,27 @@
 
 The callback reads the vertex positions from ``qpos`` (``x = base + qpos`` at the three slide joints of a
 free vertex, ``base`` its rest position minus ``qpos0``; fixed vertices stay at rest) in the membrane frame,
-runs :func:`msmtn_mj.native_kernels.accumulate` and adds the forces straight into ``qfrc_passive`` at the
+runs :func:`msmtn_mj.native.kernels.accumulate` and adds the forces straight into ``qfrc_passive`` at the
 vertex dofs. That needs each vertex's slide joints to lie along the membrane frame's axes, which
 :func:`binding_from_membrane` checks; their generalized forces are then the membrane-frame force
 components, and ``qvel`` at them is the vertex velocity relative to the membrane frame. The forces of the
 spring models are internal (zero net force and torque for any slave coordinates), so the parent body that
 holds the membrane receives no wrench from them: dropping the fixed vertices' forces is exact.
 
-**Loads and damping**, the other terms of :func:`msmtn_mj.callback.membrane_step`: the follower pressure and
-the Kelvin–Voigt strain damping (:func:`msmtn_mj.native_kernels.add_loads`) and the explicit
+**Loads and damping**, the other terms of :func:`msmtn_mj.scene.callback.membrane_step`: the follower pressure and
+the Kelvin–Voigt strain damping (:func:`msmtn_mj.native.kernels.add_loads`) and the explicit
 mass-proportional damping ``-alpha m_i qvel`` of a membrane with a flex. The damping forces are internal
 too; the pressure's are not: when the parent body moves, their sum and torque (fixed vertices included) go
 to it through MuJoCo's ``mj_applyFT``, as the Python callback does. The pressure lives in a float64 array
 the callback reads on every call (:meth:`NativeForces.set_pressure`, or the handle's ``pressure`` setter,
 see :data:`PRESSURE_CELLS`). ``"mujoco-flex"`` membranes get these terms only (kind ``KIND_NONE``).
 
-**Offsets.** The pointer fields of ``mjData`` move between MuJoCo versions. :mod:`msmtn_mj.native_abi` finds
+**Offsets.** The pointer fields of ``mjData`` move between MuJoCo versions. :mod:`msmtn_mj.native.abi` finds
 ``qpos``, ``qfrc_passive``, ``time`` (and, for implicit membranes, ``m.opt.timestep``) at run time by matching
 ``d.qpos.ctypes.data`` (and friends) and probe values against the words of the structs, on two models, and
 keeps only offsets that agree.
 
-**Implicit membranes** (:mod:`msmtn_mj.native_implicit`) keep their history, factor and scratch in the same
+**Implicit membranes** (:mod:`msmtn_mj.native.implicit`) keep their history, factor and scratch in the same
 slots; the integrator is checked when the context is installed.
 
 **Threads.** Warm starts and scratch live in per-``mjData`` slots: a table of ``max_data`` keys (the
@@ -41,7 +41,7 @@ registry of installed contexts through a linker symbol, so installing needs no c
 (for several models, or several membrane sets) nest: each adds its membranes when MuJoCo calls it with its
 model. A previously installed native callback (a ctypes function pointer) is chained: called first, and
 reinstalled when the last context leaves. A Python callback cannot be called from a thread without the
-GIL, so installing over one is refused (the reverse works: :mod:`msmtn_mj.callback` chains a native one).
+GIL, so installing over one is refused (the reverse works: :mod:`msmtn_mj.scene.callback` chains a native one).
 Contexts are entered and left from one thread while no step runs.
 """
 
@@ -58,10 +58,10 @@ from llvmlite import ir
 from numba import carray, cfunc, njit, types
 from numba.extending import intrinsic
 
-from msmtn_mj import native_implicit as ni
-from msmtn_mj import native_kernels as nk
-from msmtn_mj.implicit import kelvin_voigt_refusal, refuse_unsupported
-from msmtn_mj.native_abi import _libc_calloc, free_blocks, mjdata_offsets, mjmodel_timestep_offset, mujoco_function
+from msmtn_mj.dynamics.implicit import kelvin_voigt_refusal, refuse_unsupported
+from msmtn_mj.native import implicit as ni
+from msmtn_mj.native import kernels as nk
+from msmtn_mj.native.abi import _libc_calloc, free_blocks, mjdata_offsets, mjmodel_timestep_offset, mujoco_function
 
 # Registry of installed contexts (int64 words): count, previous callback, context addresses.
 REG_N, REG_PREV, REG_CTX, REG_SIZE = 0, 1, 2, 66
@@ -85,7 +85,7 @@ MEM_STOFF, MEM_STLEN = 10, 11
 MEM_DAMP, MEM_KV, MEM_PARENT, MEM_VOFF = 12, 13, 14, 15
 # ... and the implicit step: the address of its row (IMP_*; 0: explicit) and the offset of its slot state.
 MEM_IMPL, MEM_IOFF, MEM_FIELDS = 16, 17, 18
-# An implicit membrane's row (int64 words): addresses of its arrays (native_implicit.step), system size,
+# An implicit membrane's row (int64 words): addresses of its arrays (implicit.step), system size,
 # envelope size; its slot state is hist, opts, vecs, pts, values (in that order).
 IMP_MASS, IMP_SIDX, IMP_FIRST, IMP_ROWPTR, IMP_PERM, IMP_POS, IMP_DIAG, IMP_OPTS, IMP_KV, IMP_DMAT = range(10)
 IMP_N, IMP_SIZE, IMP_FIELDS = 10, 11, 12
@@ -289,7 +289,7 @@ def _loads(ctx, mem, memf, pressure, mptr, dptr, x, v, block):
 
 @njit(**nk.NJIT_OPTIONS)
 def _implicit(ctx, ctxf, mem, mptr, dptr, x, v, tri, k, bary, st, block):
-    """Add one membrane's backward-Euler effective forces (:func:`msmtn_mj.native_implicit.step`).
+    """Add one membrane's backward-Euler effective forces (:func:`msmtn_mj.native.implicit.step`).
 
     A second call at the same ``d.time`` and state (``mj_forward`` before ``mj_step``) adds the same forces
     again and leaves the history alone. The history goes on only at the next step's time (``d.time`` plus
@@ -467,7 +467,7 @@ _IMPLICIT_INTEGRATORS = (mujoco.mjtIntegrator.mjINT_EULER, mujoco.mjtIntegrator.
 CALLBACK_TOL = 1e-9
 #: Most MjData with their own warm start per installed callback (more run cold, correct but slower).
 MAX_DATA = 64
-#: Attribute of a :class:`msmtn_mj.callback.Membrane` handle while native contexts run it: a list of ``(1,)``
+#: Attribute of a :class:`msmtn_mj.scene.callback.Membrane` handle while native contexts run it: a list of ``(1,)``
 #: float64 arrays (one per context, the cell its callback reads) that the handle's ``pressure`` setter writes,
 #: ``for cell in getattr(self, PRESSURE_CELLS, ()): cell[0] = value``. While the handle's class does not do
 #: that, an installed context relays the setter (:func:`_relay_class`).
@@ -490,13 +490,13 @@ class Binding:
         mass_damping: ``(n,) float`` explicit damping ``alpha m_i`` of each vertex (N s/m; fixed ones
             ignored); ``None``: none.
         beta: Kelvin–Voigt coefficient (s, ``0``: none).
-        strain: ``(native_kernels.KV_ROWS, m) float`` rest shape gradients and ``A t`` (needed for ``beta``).
+        strain: ``(kernels.KV_ROWS, m) float`` rest shape gradients and ``A t`` (needed for ``beta``).
         D: ``(3, 3) float`` plane-stress matrix (needed for ``beta``).
         parent: body id that takes the pressure's wrench; ``-1``: none (the parent does not move).
         rotation: ``(3, 3) float`` membrane axes in the parent frame (columns), for that wrench.
         center: ``(3,) float`` parent origin in the membrane frame, for that wrench.
-        membrane: the :class:`msmtn_mj.callback.Membrane` handle whose ``pressure`` drives this binding.
-        implicit: a :class:`msmtn_mj.native_implicit.NativeImplicitStep` of ``native`` (its pattern, masses and
+        membrane: the :class:`msmtn_mj.scene.callback.Membrane` handle whose ``pressure`` drives this binding.
+        implicit: a :class:`msmtn_mj.native.implicit.NativeImplicitStep` of ``native`` (its pattern, masses and
             options; each ``mjData`` gets its own history): the elastic forces and the mass damping are then
             integrated by backward Euler (``mass_damping`` must be ``None``); ``None``: explicit.
     """
@@ -545,7 +545,7 @@ class Binding:
 
     @property
     def kind(self) -> int:
-        """Kernel kind, ``native_kernels.KIND_NONE`` without a native model."""
+        """Kernel kind, ``kernels.KIND_NONE`` without a native model."""
         return nk.KIND_NONE if self.native is None else self.native.kind
 
 
@@ -565,20 +565,20 @@ def _array(name, a, shape) -> np.ndarray:
 
 def binding_from_membrane(model: mujoco.MjModel, membrane, *, native=None, implicit: bool = False,
                           **implicit_options) -> Binding:  # fmt: skip
-    """The :class:`Binding` of a :class:`msmtn_mj.callback.Membrane` (its ``Plan`` gives the dof mapping).
+    """The :class:`Binding` of a :class:`msmtn_mj.scene.callback.Membrane` (its ``Plan`` gives the dof mapping).
 
-    Every term of :func:`msmtn_mj.callback.membrane_step` is bound: the elastic forces (spring models; none
+    Every term of :func:`msmtn_mj.scene.callback.membrane_step` is bound: the elastic forces (spring models; none
     for ``"mujoco-flex"``), the pressure (its current value, then driven by the handle), the Kelvin–Voigt
     damping and the explicit mass damping of a membrane with a flex.
 
     Args:
         model: the compiled model.
-        membrane: the handle (built by :mod:`msmtn_mj.callback` for ``model``).
+        membrane: the handle (built by :mod:`msmtn_mj.scene.callback` for ``model``).
         native: the packed model; default from ``SpringModel(mesh, material, record.model)``.
         implicit: integrate the elastic forces and the mass damping by backward Euler
-            (:mod:`msmtn_mj.native_implicit`); spring models only.
+            (:mod:`msmtn_mj.native.implicit`); spring models only.
         **implicit_options: ``alpha`` (default: the membrane's mass damping), ``rtol``, ``max_newton`` of
-            :class:`~msmtn_mj.native_implicit.NativeImplicitStep`.
+            :class:`~msmtn_mj.native.implicit.NativeImplicitStep`.
 
     Raises:
         ValueError: for elastic models without a native kernel (the FEM ones, custom instances), or slide
@@ -590,7 +590,7 @@ def binding_from_membrane(model: mujoco.MjModel, membrane, *, native=None, impli
     else:
         beta = rec.damping.strain
     if native is None and not membrane.native:
-        from msmtn_mj.forces import SpringModel
+        from msmtn_mj.elastic.forces import SpringModel
         from msmtn_mj.native import NativeModel  # imports this module
 
         if rec.model not in nk.KINDS:
@@ -795,7 +795,7 @@ class NativeForces:
         return row
 
     def implicit_stats(self) -> dict[str, int]:
-        """The implicit steps' counters (:data:`msmtn_mj.native_implicit.STAT_NAMES`), summed.
+        """The implicit steps' counters (:data:`msmtn_mj.native.implicit.STAT_NAMES`), summed.
 
         Over every ``mjData`` slot and implicit membrane, while installed (the slots are freed on exit).
         """
@@ -901,14 +901,14 @@ def install_native(model: mujoco.MjModel, membranes, *, implicit: bool = False, 
 
     Args:
         model: the compiled model.
-        membranes: :class:`msmtn_mj.callback.Membrane` handles (one, a list, or the dict of
-            :func:`msmtn_mj.callback.membranes_from_model`) or :class:`Binding` s. ``"mujoco-flex"``
+        membranes: :class:`msmtn_mj.scene.callback.Membrane` handles (one, a list, or the dict of
+            :func:`msmtn_mj.scene.callback.membranes_from_model`) or :class:`Binding` s. ``"mujoco-flex"``
             membranes get their pressure and explicit damping; MuJoCo computes their elasticity.
         implicit: backward Euler of the spring models' elastic forces and mass damping
-            (:mod:`msmtn_mj.native_implicit`), so stiff membranes run at large timesteps; Euler or implicitfast
+            (:mod:`msmtn_mj.native.implicit`), so stiff membranes run at large timesteps; Euler or implicitfast
             only. Other forces (pressure, gravity, contact) stay explicit; Kelvin–Voigt damping is refused.
         implicit_options: ``{"alpha": ..., "rtol": ..., "max_newton": ...}`` of
-            :class:`~msmtn_mj.native_implicit.NativeImplicitStep` (``alpha`` defaults to the membrane's mass damping).
+            :class:`~msmtn_mj.native.implicit.NativeImplicitStep` (``alpha`` defaults to the membrane's mass damping).
         **options: ``steps``, ``tol``, ``max_iter``, ``max_data`` of :class:`NativeForces`.
     """
     if isinstance(membranes, dict):

@@ -1,38 +1,38 @@
-r"""Native (numba) backward-Euler step of a membrane: the fast path of :mod:`msmtn_mj.implicit`.
+r"""Native (numba) backward-Euler step of a membrane: the fast path of :mod:`msmtn_mj.dynamics.implicit`.
 
-The step minimises the same incremental potential as :class:`msmtn_mj.implicit.ImplicitStep`,
+The step minimises the same incremental potential as :class:`msmtn_mj.dynamics.implicit.ImplicitStep`,
 
 .. math::
     \Phi(y) = \frac{1}{2h^2}\|y - \hat x\|_M^2 + \frac{\alpha}{2h}\|y - x\|_M^2 + E(y),
     \qquad \hat x = x + h v + h^2 M^{-1} f_{pred},
 
 and returns the same effective force :math:`M (y - \hat x) / h^2`, with the spring model's own energy and
-forces (:func:`msmtn_mj.native_kernels.accumulate`) in :math:`\Phi` and its gradient: the two agree to the
+forces (:func:`msmtn_mj.native.kernels.accumulate`) in :math:`\Phi` and its gradient: the two agree to the
 Newton tolerance (``tests/test_native_implicit.py``).
 
 **Newton matrix.** :math:`A = M (1/h^2 + \alpha/h) + K(y)` with the spring model's exact tangent
-(:func:`msmtn_mj.native_tangent.add_spring_tangent`: edge springs and ``msmtn``'s condensed slaves, as
-:meth:`msmtn_mj.forces.SpringModel.tangent`). MSMTN's negative springs can make it indefinite; where its
+(:func:`msmtn_mj.native.tangent.add_spring_tangent`: edge springs and ``msmtn``'s condensed slaves, as
+:meth:`msmtn_mj.elastic.forces.SpringModel.tangent`). MSMTN's negative springs can make it indefinite; where its
 Newton step then goes uphill, or for ``msmtn-linear`` (no native exact tangent), :math:`K` is the Saint
 Venant–Kirchhoff constant-strain-triangle tangent of the same material with the compressive part of each
-element's stress dropped from its geometric term (:func:`~msmtn_mj.native_tangent.add_cst_tangent`), positive
+element's stress dropped from its geometric term (:func:`~msmtn_mj.native.tangent.add_cst_tangent`), positive
 semidefinite at any state
 and equal to MSMTN's condensed stiffness at rest (that is how its springs are identified).
 
 **Solve.** :math:`A` is factored as :math:`L D L^T` on its envelope in reverse Cuthill–McKee order
-(:mod:`msmtn_mj.native_solve`), and the factor is kept across iterations and steps (a modified Newton method)
+(:mod:`msmtn_mj.native.solve`), and the factor is kept across iterations and steps (a modified Newton method)
 while it earns its keep: a step taken with a kept factor must reduce the gradient norm by
 :data:`REFACTOR_RATIO`, else it is discarded and the matrix rebuilt at the current iterate; also when ``h``
 changes. Each iteration takes the step :math:`-A^{-1}\nabla\Phi` (mass-scaled steepest descent without a
 factor), capped at ``max_move`` per coordinate, and halves it until :math:`\Phi` decreases (Armijo), so every
 iteration decreases :math:`\Phi`; iterations stop when :math:`|\nabla\Phi| \le` ``rtol``
-:math:`(|M(\hat x - x)|/h^2 + |f|)`, as in :mod:`msmtn_mj.implicit`. Trial states whose slaves cannot be
+:math:`(|M(\hat x - x)|/h^2 + |f|)`, as in :mod:`msmtn_mj.dynamics.implicit`. Trial states whose slaves cannot be
 placed (collapsed or inverted triangles) have :math:`\Phi = \infty`.
 
 **Warm start.** A step starts from the lower of :math:`\Phi(\hat x + d_{prev})`, with :math:`d = y - \hat x`
 the previous step's correction (at a steady state that *is* the answer: the step costs two force
 evaluations), and :math:`\Phi(x)`. The other forces of a step (gravity, contact, the robot) are estimated
-from the previous step's velocity change, as in :mod:`msmtn_mj.implicit`.
+from the previous step's velocity change, as in :mod:`msmtn_mj.dynamics.implicit`.
 
 **Limits.** Backward Euler of a convex energy is stable at any ``h``; MSMTN's energy is not convex far from
 rest (negative springs), so at very large ``h`` a step can run to a spurious minimum: on the paper's square
@@ -50,10 +50,10 @@ import math
 import numpy as np
 from numba import njit
 
-from msmtn_mj import native_kernels as nk
-from msmtn_mj import native_tangent as nt
-from msmtn_mj.forces import SLAVE_ACCEPT_TOL
-from msmtn_mj.native_solve import Envelope, envelope_factor, envelope_solve
+from msmtn_mj.elastic.forces import SLAVE_ACCEPT_TOL
+from msmtn_mj.native import kernels as nk
+from msmtn_mj.native import tangent as nt
+from msmtn_mj.native.solve import Envelope, envelope_factor, envelope_solve
 
 #: Rows of the per-step vectors ``vecs (VEC_ROWS, N)``: previous velocity, effective force and correction
 #: (the history), then scratch: positions, prediction, velocities, iterate, trial iterate, forces there,
@@ -71,9 +71,9 @@ H_INDEF, H_INFEASIBLE, HIST_SIZE = 11, 12, 13
 #: in one iteration, timestep, mass damping alpha.
 O_RTOL, O_MAX_NEWTON, O_MAX_MOVE, O_DT, O_ALPHA, OPT_SIZE = range(6)
 #: Default gradient tolerance (relative): a millionth of the forces, far below the O(h) error of the step itself
-#: (:data:`msmtn_mj.implicit.NEWTON_RTOL`, the Python reference, uses 1e-8).
+#: (:data:`msmtn_mj.dynamics.implicit.NEWTON_RTOL`, the Python reference, uses 1e-8).
 RTOL = 1e-6
-#: Default Newton iterations per step (as :data:`msmtn_mj.implicit.NEWTON_MAX_ITER`).
+#: Default Newton iterations per step (as :data:`msmtn_mj.dynamics.implicit.NEWTON_MAX_ITER`).
 MAX_NEWTON = 20
 #: A kept factor is rebuilt (and its step discarded) when its step reduces the gradient norm by less than this.
 REFACTOR_RATIO = 0.5
@@ -99,7 +99,7 @@ def _place(yf, x, sidx, out):
 def _potential(yf, ypts, xf, xhat, mass, h, alpha, tri, k, bary, st, kind, steps, tol, max_iter, sidx, f, buf, hist):
     r""":math:`\Phi` at ``yf`` (positions ``ypts``), the spring forces there into ``f``.
 
-    ``inf`` if not finite or if slaves stayed above :data:`msmtn_mj.forces.SLAVE_ACCEPT_TOL` (a collapsed or
+    ``inf`` if not finite or if slaves stayed above :data:`msmtn_mj.elastic.forces.SLAVE_ACCEPT_TOL` (a collapsed or
     inverted triangle).
     """
     f[:] = 0.0
@@ -121,12 +121,12 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
     """One backward-Euler step of a membrane: ``vecs[V_FEFF]`` becomes the effective forces (module docstring).
 
     ``x, v (n, 3)``: positions and velocities. ``tri, k, bary, st, kind, steps, tol, max_iter``: the spring
-    model, as for :func:`~msmtn_mj.native_kernels.accumulate`. ``kv, dmat``: rest shape gradients and ``A t``,
+    model, as for :func:`~msmtn_mj.native.kernels.accumulate`. ``kv, dmat``: rest shape gradients and ``A t``,
     plane-stress matrix (for the CST matrix). ``mass (N,)``: lumped mass of each free dof; ``sidx (n,) int32``:
     system index of each vertex's dofs. ``first, rowptr, perm, pos, diag``: the envelope pattern
-    (:class:`msmtn_mj.native_solve.Envelope`); ``values (size,)``: the kept factor (rebuilt as needed).
+    (:class:`msmtn_mj.native.solve.Envelope`); ``values (size,)``: the kept factor (rebuilt as needed).
     ``vecs (VEC_ROWS, N)``: history and scratch; ``pts (2, n, 3)``: scratch positions; ``buf``: kernel scratch
-    (``native_kernels.BUF_ROWS * CHUNK``). ``hist (HIST_SIZE,)``: history scalars and counters;
+    (``kernels.BUF_ROWS * CHUNK``). ``hist (HIST_SIZE,)``: history scalars and counters;
     ``opts (OPT_SIZE,)``: options.
 
     Returns:
@@ -154,7 +154,7 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
     _place(yf, x, sidx, y)
     args = (mass, h, alpha, tri, k, bary, st, kind, steps, tol, max_iter, sidx)
     phi = _potential(yf, y, xf, xhat, *args, f, buf, hist)
-    # as in msmtn_mj.implicit: start from x where that is lower (the prediction of a stiff membrane
+    # as in msmtn_mj.dynamics.implicit: start from x where that is lower (the prediction of a stiff membrane
     # overshoots, and MSMTN's negative springs make far-off states treacherous for Newton)
     phi_x = _potential(xf, x, xf, xhat, *args, ftrial, buf, hist)
     if phi_x < phi:
@@ -168,7 +168,7 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
     iterations = 0
     for _ in range(int(opts[O_MAX_NEWTON])):
         gnorm, fnorm = _gradient(yf, xf, xhat, f, mass, h, alpha, g)
-        tol_g = rtol * (scale + fnorm)  # as msmtn_mj.implicit: |M (x_hat - x)| / h^2 + |f| at the iterate
+        tol_g = rtol * (scale + fnorm)  # as msmtn_mj.dynamics.implicit: |M (x_hat - x)| / h^2 + |f| at the iterate
         if gnorm <= tol_g:
             break
         if not fresh and hist[H_DT] != h:
@@ -298,7 +298,7 @@ def stats_of(hist: np.ndarray) -> dict[str, int]:
 class NativeImplicitStep:
     """The native backward-Euler step of one membrane, from Python (the callback runs :func:`step` itself).
 
-    The counterpart of :class:`msmtn_mj.implicit.ImplicitStep`, with its ``effective_forces`` (the other
+    The counterpart of :class:`msmtn_mj.dynamics.implicit.ImplicitStep`, with its ``effective_forces`` (the other
     forces of a step estimated from the previous one, lagged).
 
     Args:
@@ -309,7 +309,7 @@ class NativeImplicitStep:
         alpha: mass-proportional damping, 1/s, integrated implicitly too.
         rtol: gradient tolerance of the Newton iterations (module docstring).
         max_newton: Newton iterations per step.
-        steps, tol, max_iter: slave options of :func:`~msmtn_mj.native_kernels.accumulate`.
+        steps, tol, max_iter: slave options of :func:`~msmtn_mj.native.kernels.accumulate`.
     """
 
     def __init__(self, native, kinematics, masses, free, *, alpha=0.0, rtol=RTOL, max_newton=MAX_NEWTON, steps=0,
@@ -376,7 +376,10 @@ class NativeImplicitStep:
 
 
 def max_move(native) -> float:
-    """Largest move of a coordinate in one Newton iteration: :data:`msmtn_mj.implicit.TRUST_EDGES` median rest edges."""
-    from msmtn_mj.implicit import TRUST_EDGES
+    """Largest move of a coordinate in one Newton iteration.
+
+    :data:`msmtn_mj.dynamics.implicit.TRUST_EDGES` median rest edges.
+    """
+    from msmtn_mj.dynamics.implicit import TRUST_EDGES
 
     return TRUST_EDGES * float(np.median(native.constants[nk.ROW_EDGE_L : nk.ROW_EDGE_L + 3]))

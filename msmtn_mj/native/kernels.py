@@ -1,4 +1,4 @@
-r"""Native (numba) force kernels of the spring models of :mod:`msmtn_mj.forces`.
+r"""Native (numba) force kernels of the spring models of :mod:`msmtn_mj.elastic.forces`.
 
 A triangle is described by its edge vectors :math:`e_1 = x_j - x_i`, :math:`e_2 = x_k - x_i` and their Gram
 matrix :math:`G = T^T T`, :math:`T = [e_1\, e_2]`. A slave at barycentric :math:`(1 - s - t, s, t)` sees
@@ -11,7 +11,7 @@ and Newton on :math:`(s, t)` (gradient :math:`\sum_b (1 - L_b/l_b)\, G u_b`, Hes
 :math:`\sum_b (1 - L_b/l_b)\, G + L_b l_b^{-3} (G u_b)(G u_b)^T`) runs in 2D. Every corner force is
 :math:`\alpha_c e_1 + \beta_c e_2`; only the final assembly is 3D. Edge springs are kept per triangle
 (``SpringModel.triangle_edge_k``): a shared edge's two springs have one rest length, so they sum to the
-merged spring of :class:`~msmtn_mj.forces.SpringModel`.
+merged spring of :class:`~msmtn_mj.elastic.forces.SpringModel`.
 
 Per call, chunks of :data:`CHUNK` triangles go through four loops: a scalar loop gathers the edge vectors
 into a 1D scratch with rows :data:`CHUNK` apart; the branch-free triangle loops (one Newton step per slave,
@@ -65,7 +65,7 @@ def kv_table(kinematics) -> np.ndarray:
     out[KV_G : KV_G + 6] = kinematics.grads.reshape(m, 6).T
     out[KV_AT] = kinematics.at
     return out
-#: Kernel kind of each spring model of :mod:`msmtn_mj.forces`.
+#: Kernel kind of each spring model of :mod:`msmtn_mj.elastic.forces`.
 KINDS = {"msmtn": KIND_EXACT, "msmtn-linear": KIND_LINEAR, "vangelder": KIND_EDGES, "lloyd": KIND_EDGES}
 #: Seconds spent compiling or loading kernels and callbacks (see :func:`msmtn_mj.native.compile_seconds`).
 COMPILE_SECONDS: dict[str, float] = {}
@@ -75,7 +75,7 @@ BUF_E, BUF_F, BUF_EN, BUF_RES, BUF_ROWS = 0, 9, 18, 19, 20
 #: takes another vectorised Newton step (at most ``VECTOR_PASSES`` times) before the scalar re-solve: a
 #: scalar re-solve costs about as much as 16 triangles of a vectorised pass.
 VECTOR_PASS_SHARE, VECTOR_PASSES = 16, 3
-#: Largest step of the barycentric coordinates (:data:`msmtn_mj.forces.SLAVE_MAX_STEP`).
+#: Largest step of the barycentric coordinates (:data:`msmtn_mj.elastic.forces.SLAVE_MAX_STEP`).
 MAX_STEP = 0.25
 #: Rows of the warm-start array per chunk: ``(s, t)`` of slave ``sl`` in rows ``2 sl, 2 sl + 1``. The array
 #: is blocked like the scratch: chunk ``c``, row ``r``, column ``j`` at ``(ST_ROWS c + r) CHUNK + j``, so the
@@ -105,10 +105,12 @@ def unblock_st(st: np.ndarray, m: int) -> np.ndarray:
     return st.reshape(-1, ST_ROWS, CHUNK).transpose(1, 0, 2).reshape(ST_ROWS, -1)[:, :m]
 
 
-#: The modules of the native code in dependency order (``forces`` for a constant). numba keys a cached function
-#: to its own file only, though its machine code includes what it uses from the modules before it:
-#: :func:`drop_stale_caches`.
-CACHED_MODULES = ("forces", "native_kernels", "native_solve", "native_tangent", "native_implicit", "native_callback")
+#: The modules of the native code in dependency order (``forces`` for a constant), as paths in the package. numba
+#: keys a cached function to its own file only, though its machine code includes what it uses from the modules
+#: before it: :func:`drop_stale_caches`.
+CACHED_MODULES = (
+    "elastic/forces", "native/kernels", "native/solve", "native/tangent", "native/implicit", "native/callback",
+)  # fmt: skip
 
 
 @functools.lru_cache(maxsize=1)
@@ -116,15 +118,16 @@ def drop_stale_caches() -> tuple[str, ...]:
     """Delete the numba cache files of a native module older than the source of a module it calls (once).
 
     Called before the first compilation (never at import); returns the names of the files removed. numba
-    then recompiles them: an edited ``native_kernels.py`` reaches the cached callback too. Only numba's default
-    cache folder (``__pycache__`` beside the sources) is looked at.
+    then recompiles them: an edited ``native/kernels.py`` reaches the cached callback too. Only numba's default
+    cache folder (``__pycache__`` beside each source) is looked at.
     """
-    here = Path(__file__).resolve().parent
-    folder = here / "__pycache__"  # numba's default; a NUMBA_CACHE_DIR of the user's is theirs to clear
+    root = Path(__file__).resolve().parent.parent  # the msmtn_mj package
     removed, newest = [], 0.0
     for name in CACHED_MODULES:
-        newest = max(newest, (here / f"{name}.py").stat().st_mtime)
-        for f in folder.glob(f"{name}.*.nb[ic]") if folder.is_dir() else ():
+        source = root / f"{name}.py"
+        folder = source.parent / "__pycache__"  # numba's default; a NUMBA_CACHE_DIR of the user's is theirs to clear
+        newest = max(newest, source.stat().st_mtime)
+        for f in folder.glob(f"{source.stem}.*.nb[ic]") if folder.is_dir() else ():
             if f.stat().st_mtime < newest:
                 f.unlink(missing_ok=True)
                 removed.append(f.name)

@@ -1,11 +1,11 @@
 r"""Native (numba) Newton matrices of the implicit step: tangents assembled into an envelope.
 
 :func:`add_spring_tangent` is the spring model's exact tangent (edge springs; ``msmtn``'s slaves condensed
-by the Schur complement of their in-plane coordinates), as :meth:`msmtn_mj.forces.SpringModel.tangent`;
-:func:`add_cst_tangent` the Saint Venant–Kirchhoff CST tangent of :class:`msmtn_mj.fem.StVKFem` with the
+by the Schur complement of their in-plane coordinates), as :meth:`msmtn_mj.elastic.forces.SpringModel.tangent`;
+:func:`add_cst_tangent` the Saint Venant–Kirchhoff CST tangent of :class:`msmtn_mj.elastic.fem.StVKFem` with the
 compressive part of each element's stress dropped from its geometric term (positive semidefinite at any
 state); :func:`assemble` puts either, plus a mass diagonal, into the envelope of
-:class:`msmtn_mj.native_solve.Envelope` through its ``pos`` map. Scalar loops over triangles, one 9x9 element
+:class:`msmtn_mj.native.solve.Envelope` through its ``pos`` map. Scalar loops over triangles, one 9x9 element
 matrix at a time.
 """
 
@@ -16,7 +16,7 @@ import math
 import numpy as np
 from numba import njit
 
-from msmtn_mj import native_kernels as nk
+from msmtn_mj.native import kernels as nk
 
 
 @njit(**nk.NJIT_OPTIONS)
@@ -32,7 +32,7 @@ def add_cst_tangent(x, tri, kv, dmat, pos, values):
     Args:
         x: ``(n, 3) float`` positions.
         tri: ``(3, m) int32`` corners.
-        kv: ``(native_kernels.KV_ROWS, m) float`` rest shape gradients and ``A t``.
+        kv: ``(kernels.KV_ROWS, m) float`` rest shape gradients and ``A t``.
         dmat: ``(9,) float`` plane-stress matrix, row-major (Voigt, engineering shear).
         pos: ``(m, 9, 9) int64`` index in ``values`` of each element entry, ``< 0``: not stored.
         values: ``(size,) float`` accumulator.
@@ -76,7 +76,10 @@ def add_cst_tangent(x, tri, kv, dmat, pos, values):
 
 @njit(**nk.NJIT_OPTIONS)
 def _spring_hessian(kk, v, rest, out):
-    """``out (3, 3)`` := ``kk`` times the Hessian of ``(|v| - rest)^2 / 2`` (:func:`msmtn_mj.forces.spring_hessian`)."""
+    """``out (3, 3)`` := ``kk`` times the Hessian of ``(|v| - rest)^2 / 2``.
+
+    As :func:`msmtn_mj.elastic.forces.spring_hessian`.
+    """
     length = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
     ratio = rest / length
     for i in range(3):
@@ -89,7 +92,7 @@ def _spring_hessian(kk, v, rest, out):
 def add_spring_tangent(x, tri, k, st, kind, pos, values):
     r"""Add the spring model's exact tangent (edge springs; ``msmtn``'s condensed slaves) through ``pos``.
 
-    As :meth:`msmtn_mj.forces.SpringModel.tangent`: a slave at barycentric :math:`\lambda` with springs to the
+    As :meth:`msmtn_mj.elastic.forces.SpringModel.tangent`: a slave at barycentric :math:`\lambda` with springs to the
     corners contributes :math:`H_{xx} - H_{x\lambda} H_{\lambda\lambda}^{-1} H_{\lambda x}`, the Schur complement
     of its in-plane coordinates, with the slaves where ``st`` has them (the last force evaluation).
     ``KIND_LINEAR`` is not covered (the caller uses the CST tangent for it).

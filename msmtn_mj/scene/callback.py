@@ -29,8 +29,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from msmtn_mj import scene
 from msmtn_mj.damping import StrainKinematics
+from msmtn_mj.scene import spec as scene
 
 _ACTIVE: set[int] = set()  # addresses of models with an installed MembraneForces
 #: The divergence guard evaluates the elastic energy every this many callback calls (it costs a force evaluation).
@@ -41,14 +41,14 @@ def elastic_model(name: str, mesh, material):
     """Build the elastic model ``name`` from :data:`msmtn_mj.statics.MODELS`, looked up when called.
 
     Until :mod:`msmtn_mj.statics` exists, ``"fem"`` and ``"fem-linear"`` fall back to
-    :class:`msmtn_mj.fem.StVKFem` and :class:`msmtn_mj.fem.LinearFem`.
+    :class:`msmtn_mj.elastic.fem.StVKFem` and :class:`msmtn_mj.elastic.fem.LinearFem`.
     """
     try:
         from msmtn_mj.statics import MODELS
     except ModuleNotFoundError as exc:
         if exc.name != "msmtn_mj.statics":
             raise
-        from msmtn_mj import fem
+        from msmtn_mj.elastic import fem
 
         MODELS = {"fem": fem.StVKFem, "fem-linear": fem.LinearFem}
     if name not in MODELS:
@@ -182,8 +182,8 @@ class Membrane:
 
     Args:
         model: the compiled ``MjModel``.
-        record: its :class:`~msmtn_mj.scene.MembraneSpec` (from :func:`~msmtn_mj.scene.add_membrane` or
-            :func:`~msmtn_mj.scene.read_membranes`).
+        record: its :class:`~msmtn_mj.scene.spec.MembraneSpec` (from :func:`~msmtn_mj.scene.spec.add_membrane` or
+            :func:`~msmtn_mj.scene.spec.read_membranes`).
         elastic: elastic model instance; default ``record.elastic`` or, by name, :func:`elastic_model`
             (built on first use). ``"mujoco-flex"`` membranes have none: MuJoCo computes their elasticity.
     """
@@ -331,9 +331,10 @@ class Membrane:
         """Add this membrane's passive forces to ``qfrc`` (``(nv,)``, normally ``d.qfrc_passive``).
 
         With a :attr:`guard` (installed by :func:`install`), the state is checked first: non-finite or
-        collapsed states raise :class:`~msmtn_mj.divergence.DivergenceError` before any NaN reaches MuJoCo, and
+        collapsed states raise :class:`~msmtn_mj.dynamics.divergence.DivergenceError` before any NaN reaches MuJoCo, and
         the energy is checked every :data:`ENERGY_CHECK_EVERY` calls. With an :attr:`implicit` step, the
-        elastic forces are replaced by the effective forces of a backward-Euler step (:mod:`msmtn_mj.implicit`).
+        elastic forces are replaced by the effective forces of a backward-Euler step
+        (:mod:`msmtn_mj.dynamics.implicit`).
         """
         forces = None if self.native else self.elastic.forces
         beta = 0.0 if self.native else self.damping.strain  # native: MuJoCo's own flex damping
@@ -442,8 +443,8 @@ class MembraneForces:
 
     def _attach(self) -> None:
         """Give every membrane its guard and implicit step; check the timestep (warns, never changes it)."""
-        from msmtn_mj.divergence import DivergenceGuard
-        from msmtn_mj.implicit import ImplicitStep, refuse_unsupported
+        from msmtn_mj.dynamics.divergence import DivergenceGuard
+        from msmtn_mj.dynamics.implicit import ImplicitStep, refuse_unsupported
 
         if self.implicit:
             bad = mujoco.mjtIntegrator(self.model.opt.integrator).name
@@ -462,7 +463,7 @@ class MembraneForces:
                 alpha = mem.plan.explicit_mass_damping
                 mem.implicit = ImplicitStep(mem.elastic, masses, mem.plan.free, alpha=alpha)
         if self.check and not self.implicit:
-            from msmtn_mj.stability import check_timestep
+            from msmtn_mj.dynamics.stability import check_timestep
 
             check_timestep(self.model, self.membranes)
 
@@ -497,11 +498,11 @@ def install(model: mujoco.MjModel, membranes, *, implicit: bool = False, guard: 
         model: the compiled model.
         membranes: a :class:`Membrane`, a list of them, or the dict of :func:`membranes_from_model`.
         implicit: integrate each membrane's stiffness (and its mass damping) by backward Euler inside the
-            callback (:class:`msmtn_mj.implicit.ImplicitStep`), so stiff membranes run at large timesteps;
+            callback (:class:`msmtn_mj.dynamics.implicit.ImplicitStep`), so stiff membranes run at large timesteps;
             Euler or implicitfast only. Other forces stay explicit.
-        guard: check every step for divergence (:class:`msmtn_mj.divergence.DivergenceGuard`): NaN or
+        guard: check every step for divergence (:class:`msmtn_mj.dynamics.divergence.DivergenceGuard`): NaN or
             collapsed states, and the energy every :data:`ENERGY_CHECK_EVERY` steps.
         check_timestep: warn once per membrane whose stable timestep the model's exceeds
-            (:func:`msmtn_mj.stability.check_timestep`); the model is never changed.
+            (:func:`msmtn_mj.dynamics.stability.check_timestep`); the model is never changed.
     """
     return MembraneForces(model, membranes, implicit=implicit, guard=guard, check_timestep=check_timestep)

@@ -36,27 +36,27 @@ A membrane is declared in MJCF by a 2D flex (normally a ``<flexcomp>``) and a cu
 ``damping_strain`` Kelvin--Voigt ``beta`` (s); default the flexcomp's ``<elasticity damping=>``
 ``damping_edge``   flex edge damping (N s/m); default the flexcomp's ``<edge damping=>``
 ``pressure``       initial follower pressure (Pa), settable at run time on the handle
-``contact_KEY``    contact parameter ``KEY`` of :class:`msmtn_mj.contact.Contact` (``solref``, ``solimp``,
+``contact_KEY``    contact parameter ``KEY`` of :class:`msmtn_mj.scene.contact.Contact` (``solref``, ``solimp``,
                    ``friction``, ``condim``, ``margin``, ``gap``, ``priority``, ``contype``, ``conaffinity``,
                    ``selfcollide``), e.g. ``contact_solref=0.004,1``; overrides the flexcomp's ``<contact>``
 =================  =====================================================================================
 
 **Contact.** A declared flex keeps the contact attributes its ``<contact>`` element sets, except those left at
 MuJoCo's defaults (``solref="0.02 1"``, ``solimp="0.9 0.95 0.001 0.5 2"``, ``priority="0"``,
-``selfcollide="auto"``): those take :class:`msmtn_mj.contact.Contact`'s defaults, tuned for light membrane vertices
-at the scene's timestep. ``contact_*`` fields override both. Every parameter is then written explicitly.
+``selfcollide="auto"``): those take :class:`msmtn_mj.scene.contact.Contact`'s defaults, tuned for light membrane
+vertices at the scene's timestep. ``contact_*`` fields override both. Every parameter is then written explicitly.
 
-:func:`declare` (which :func:`msmtn_mj.mjcf.prepare` calls for every declaration) turns a declared flex
-into the layout of :mod:`msmtn_mj.scene` **in place**, so the body order, names and every reference to the
+:func:`declare` (which :func:`msmtn_mj.scene.mjcf.prepare` calls for every declaration) turns a declared flex
+into the layout of :mod:`msmtn_mj.scene.spec` **in place**, so the body order, names and every reference to the
 flex stay as written: the vertex bodies get lumped masses ``density t A / 3``, the layout's nominal inertia
 and their rest pose, their joints are named ``{body}/x|y|z``, vertices fixed by ``fixed=`` lose their body
 and become points of the parent, MuJoCo's elasticity and edge stiffness on the flex are switched off (on,
 with the material, for ``mujoco-flex``), the flex's contact, radius and drawing settings are kept, and the
-JSON record ``msmtn_mj/{name}`` that :func:`msmtn_mj.scene.read_membranes` reads is added. A flex equality
+JSON record ``msmtn_mj/{name}`` that :func:`msmtn_mj.scene.spec.read_membranes` reads is added. A flex equality
 constraint on a declared flex is refused (it would make the membrane inextensible).
 
 Equivalence with Python: an MJCF-declared membrane compiles to the same model as
-:func:`msmtn_mj.scene.add_membrane` with the same mesh, material, ``fixed``, ``parent``, ``pos``, ``quat``,
+:func:`msmtn_mj.scene.spec.add_membrane` with the same mesh, material, ``fixed``, ``parent``, ``pos``, ``quat``,
 damping, ``radius`` and ``visual=True`` (or ``contact=True``), declared at the same place in the tree.
 MuJoCo computes grid points as ``spacing * (i - (count - 1) / 2)`` (:meth:`Mesh.grid` uses ``linspace``: equal
 for dyadic spacings, within 1 ulp otherwise) and reads mesh files in single precision (write them with
@@ -72,11 +72,11 @@ import re
 import mujoco
 import numpy as np
 
-from msmtn_mj import scene
-from msmtn_mj.contact import MUJOCO_SOLIMP, MUJOCO_SOLREF, SELFCOLLIDE, Contact
 from msmtn_mj.damping import Damping
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
+from msmtn_mj.scene import spec as scene
+from msmtn_mj.scene.contact import MUJOCO_SOLIMP, MUJOCO_SOLREF, SELFCOLLIDE, Contact
 
 #: Prefix of the custom text declaring a membrane on the flex named by the rest of the text name.
 DECLARATION_PREFIX = "msmtn:"
@@ -264,7 +264,7 @@ def declare(spec: mujoco.MjSpec, name: str, data: str) -> scene.MembraneSpec:
     text itself, if any, is left to the caller (:func:`prepare` deletes it).
 
     Returns:
-        the :class:`~msmtn_mj.scene.MembraneSpec`.
+        the :class:`~msmtn_mj.scene.spec.MembraneSpec`.
     """
     where = f"custom text {DECLARATION_PREFIX + name!r}"
     fields = parse_fields(data, where=where)

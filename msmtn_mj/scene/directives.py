@@ -1,10 +1,10 @@
 r"""Run directives of a scene: the custom text :data:`RUN_TEXT` read by :func:`read_directives`.
 
 A scene may carry run directives in a custom text named :data:`RUN_TEXT`, whitespace-separated fields in the
-format of :mod:`msmtn_mj.declaration`:
+format of :mod:`msmtn_mj.scene.declaration`:
 
 =========================  ==========================================================================
-``steps=N``                steps when the caller gives none (default :data:`msmtn_mj.runner.DEFAULT_STEPS`)
+``steps=N``                steps when the caller gives none (default :data:`msmtn_mj.app.runner.DEFAULT_STEPS`)
 ``xfrc:BODY=fx,fy,fz``     constant world-frame force (and optional torque ``,tx,ty,tz``) on a body,
                            e.g. a membrane vertex body ``square_60`` (``xfrc_applied``)
 ``pressure:NAME=SCHED``    follower pressure schedule of membrane ``NAME`` (Pa)
@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from msmtn_mj.declaration import parse_fields, parse_floats
+from msmtn_mj.scene.declaration import parse_fields, parse_floats
 
 #: Name of the custom text holding run directives.
 RUN_TEXT = "msmtn-run"

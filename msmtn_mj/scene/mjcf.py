@@ -3,15 +3,15 @@
 Two kinds of membranes are found in a parsed spec, and :func:`prepare` makes both ready:
 
 - **declared** ones, a 2D flex (normally a ``<flexcomp>``) with a custom text ``msmtn:NAME``, in the format of
-  :mod:`msmtn_mj.declaration` (also in ``models/README.md``): each is turned into the layout of
-  :mod:`msmtn_mj.scene` in place, MuJoCo's elasticity on it switched off;
-- **recorded** ones, added by :func:`msmtn_mj.scene.add_membrane` to a spec later written with ``to_xml``: they
+  :mod:`msmtn_mj.scene.declaration` (also in ``models/README.md``): each is turned into the layout of
+  :mod:`msmtn_mj.scene.spec` in place, MuJoCo's elasticity on it switched off;
+- **recorded** ones, added by :func:`msmtn_mj.scene.spec.add_membrane` to a spec later written with ``to_xml``: they
   are :func:`refresh`-ed from their JSON record, which replaces the 6-digit numbers ``to_xml`` wrote for their
   bodies and flex by the exact ones, so the reloaded scene compiles to the model Python built.
 
 ``model=`` switches every membrane to another elastic model (:func:`set_model`), e.g. ``"mujoco-flex"`` for
 MuJoCo's own StVK membrane. :func:`compile_spec` compiles and checks that nothing outside the membranes changed
-their physics (:func:`msmtn_mj.scene.check_compiled`).
+their physics (:func:`msmtn_mj.scene.spec.check_compiled`).
 
 Both kinds also arrive through ``<attach>`` (MuJoCo prefixes the text names: ``p_msmtn:drum`` declares the
 flex ``p_drum``; ``p_msmtn_mj/drum`` records the membrane ``p_drum``) and through ``<include>``. Everything
@@ -28,8 +28,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from msmtn_mj import scene
-from msmtn_mj.declaration import DECLARATION_KEYS, DECLARATION_PREFIX, declare, parse_fields, parse_floats
+from msmtn_mj.scene import spec as scene
+from msmtn_mj.scene.declaration import DECLARATION_KEYS, DECLARATION_PREFIX, declare, parse_fields, parse_floats
 
 __all__ = [
     "DECLARATION_KEYS", "DECLARATION_PREFIX", "compile_spec", "declare", "load", "load_spec", "load_string",
@@ -57,7 +57,7 @@ def _attached_spec_record(spec, text, rec: scene.MembraneSpec, prefix: str, suff
     """Rename an attached membrane's record in ``spec`` (text and JSON) to the names MuJoCo gave its elements.
 
     The parent and placement stay those of the attached spec: the attachment frame lies between (the compiled
-    model gives the placement, :func:`msmtn_mj.scene.read_membranes`). Refreshing such a record only rewrites
+    model gives the placement, :func:`msmtn_mj.scene.spec.read_membranes`). Refreshing such a record only rewrites
     masses, damping and contact, which do not depend on the frame.
     """
 
@@ -70,7 +70,7 @@ def _attached_spec_record(spec, text, rec: scene.MembraneSpec, prefix: str, suff
 
 
 def spec_membranes(spec: mujoco.MjSpec) -> dict[str, scene.MembraneSpec]:
-    """The membranes recorded in an (uncompiled) spec, by name, as :func:`~msmtn_mj.scene.read_membranes`."""
+    """The membranes recorded in an (uncompiled) spec, by name, as :func:`~msmtn_mj.scene.spec.read_membranes`."""
     return {name: rec for name, (_, rec) in _recorded(spec).items()}
 
 
@@ -98,7 +98,7 @@ def refresh(spec: mujoco.MjSpec) -> dict[str, scene.MembraneSpec]:
 
     Sets, from the JSON records, the vertex bodies' poses, masses, inertias and joint damping and the flex's
     vertices, radius and elasticity, so that a scene reloaded from XML compiles to the membranes that
-    :func:`~msmtn_mj.scene.add_membrane` built. Everything else in the scene is as the XML says.
+    :func:`~msmtn_mj.scene.spec.add_membrane` built. Everything else in the scene is as the XML says.
 
     Returns:
         ``{name: MembraneSpec}`` of the membranes in the spec.
@@ -116,7 +116,7 @@ def set_model(spec: mujoco.MjSpec, name: str, model: str) -> scene.MembraneSpec:
     damping is then applied explicitly by the callback (MuJoCo refuses joint damping on flex bodies).
 
     Returns:
-        the updated :class:`~msmtn_mj.scene.MembraneSpec`.
+        the updated :class:`~msmtn_mj.scene.spec.MembraneSpec`.
     """
     texts = _recorded(spec)
     if name not in texts:
@@ -158,7 +158,7 @@ def prepare(spec: mujoco.MjSpec, *, model: str | None = None) -> dict[str, scene
 
 
 def compile_spec(spec: mujoco.MjSpec) -> mujoco.MjModel:
-    """Compile a spec with membranes and check them in the compiled model (:func:`~msmtn_mj.scene.check_compiled`).
+    """Compile a spec with membranes and check them in the compiled model (:func:`~msmtn_mj.scene.spec.check_compiled`).
 
     Raises:
         ValueError: when the compiled model changed a membrane's physics (e.g. ``<compiler settotalmass>``).
@@ -218,17 +218,17 @@ def load_spec(path, *, model: str | None = None) -> tuple[mujoco.MjSpec, dict[st
 def load(path, *, model: str | None = None):
     """Compile an MJCF scene with membranes: ``(mj_model, {name: Membrane})``, ready for ``install``.
 
-    Membranes are those declared with ``msmtn:NAME`` texts (:mod:`msmtn_mj.declaration`) and those recorded by
-    :func:`~msmtn_mj.scene.add_membrane` in a spec written with ``to_xml``.
+    Membranes are those declared with ``msmtn:NAME`` texts (:mod:`msmtn_mj.scene.declaration`) and those recorded by
+    :func:`~msmtn_mj.scene.spec.add_membrane` in a spec written with ``to_xml``.
 
     Args:
         path: the scene file.
         model: override every membrane's elastic model (e.g. ``"mujoco-flex"``).
 
     Returns:
-        ``(mujoco.MjModel, dict[str, msmtn_mj.callback.Membrane])``.
+        ``(mujoco.MjModel, dict[str, msmtn_mj.scene.callback.Membrane])``.
     """
-    from msmtn_mj.callback import membranes_from_model
+    from msmtn_mj.scene.callback import membranes_from_model
 
     spec, _ = load_spec(path, model=model)
     mj_model = compile_spec(spec)
@@ -237,7 +237,7 @@ def load(path, *, model: str | None = None):
 
 def load_string(xml: str, *, model: str | None = None, assets: dict | None = None):
     """:func:`load` for an MJCF string (file assets are resolved against the working directory)."""
-    from msmtn_mj.callback import membranes_from_model
+    from msmtn_mj.scene.callback import membranes_from_model
 
     spec = mujoco.MjSpec.from_string(xml, assets=assets or {})
     prepare(spec, model=model)

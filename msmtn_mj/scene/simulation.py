@@ -13,10 +13,10 @@ import time
 import mujoco
 import numpy as np
 
-from msmtn_mj import callback as py_callback
-from msmtn_mj.directives import RUN_TEXT, RunError, read_directives
-from msmtn_mj.mjcf import load
-from msmtn_mj.video import display_available
+from msmtn_mj.app.video import display_available
+from msmtn_mj.scene import callback as py_callback
+from msmtn_mj.scene.directives import RUN_TEXT, RunError, read_directives
+from msmtn_mj.scene.mjcf import load
 
 #: With the native callback, the divergence guard (non-finite or collapsed states) runs every this many steps.
 NATIVE_GUARD_EVERY = 10
@@ -64,8 +64,8 @@ class Simulation:
         model: override every membrane's elastic model.
         callback: ``"auto"`` (:mod:`msmtn_mj.native`'s callback where it can run every membrane of the scene,
             else the Python one), ``"python"`` or ``"native"``.
-        implicit: integrate the membranes by backward Euler inside the callback (:mod:`msmtn_mj.native_implicit`,
-            or :mod:`msmtn_mj.implicit` in the Python one), for timesteps beyond the explicit limit.
+        implicit: integrate the membranes by backward Euler inside the callback (:mod:`msmtn_mj.native.implicit`,
+            or :mod:`msmtn_mj.dynamics.implicit` in the Python one), for timesteps beyond the explicit limit.
 
     Attributes:
         model: the ``MjModel``.
@@ -122,7 +122,7 @@ class Simulation:
         # the Python callback guards every step itself; the native one is checked from here
         self._guards = {}
         if self.callback == "native":
-            from msmtn_mj.divergence import DivergenceGuard
+            from msmtn_mj.dynamics.divergence import DivergenceGuard
 
             self._guards = {n: DivergenceGuard(n, m.mesh, material=m.material) for n, m in self.membranes.items()}
         self._steps = 0

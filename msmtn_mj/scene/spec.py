@@ -12,9 +12,10 @@ Layout of a membrane called ``name`` (all names prefixed by it):
   membrane's reaction to it. Their lumped mass is left out (it belongs to whatever holds them).
 - a ``flex`` (dim 2) over the vertex bodies (fixed vertices are flex vertices of the parent) when
   ``contact`` or ``visual`` is asked for, with MuJoCo's elasticity and edge constraints off, so MuJoCo collides
-  and draws the membrane while the elasticity comes from :mod:`msmtn_mj.callback`. ``model="mujoco-flex"``
+  and draws the membrane while the elasticity comes from :mod:`msmtn_mj.scene.callback`. ``model="mujoco-flex"``
   instead switches on MuJoCo's own Saint Venant–Kirchhoff membrane on that flex. Its contact parameters are
-  a :class:`~msmtn_mj.contact.Contact` (defaults tuned for light membrane vertices, see :mod:`msmtn_mj.contact`).
+  a :class:`~msmtn_mj.scene.contact.Contact` (defaults tuned for light membrane vertices, see
+  :mod:`msmtn_mj.scene.contact`).
 - **isolation from the host**: every physics attribute of what is added is set explicitly (slide joints:
   no limits, range, armature, friction loss, stiffness, spring reference, margin, actuator gravity
   compensation; joint damping only as below; bodies: no gravity compensation, not mocap; the flex: every
@@ -33,12 +34,12 @@ Layout of a membrane called ``name`` (all names prefixed by it):
   and, when they are not ``{name}/v{i}``, the vertex body names) as JSON in a custom text ``msmtn_mj/{name}``.
   JSON floats are exact (``to_xml`` writes numerics and body positions with 6 digits), so
   :func:`read_membranes` restores the exact rest geometry after compiling, and after a ``to_xml`` /
-  ``MjSpec.from_string`` round trip; :func:`msmtn_mj.mjcf.refresh` writes it back into a reloaded spec (vertex
+  ``MjSpec.from_string`` round trip; :func:`msmtn_mj.scene.mjcf.refresh` writes it back into a reloaded spec (vertex
   body poses, masses, inertias, joint damping, flex vertices), so that the reloaded scene steps like the original.
 
-A membrane declared in MJCF (:mod:`msmtn_mj.declaration`) is a flexcomp turned into this layout in place: its
+A membrane declared in MJCF (:mod:`msmtn_mj.scene.declaration`) is a flexcomp turned into this layout in place: its
 vertex bodies keep the flexcomp's names (``{name}_{i}``), their joints are named ``{body}/x|y|z``.
-:func:`msmtn_mj.mjcf.set_model` switches a recorded membrane to another elastic model (``"mujoco-flex"``
+:func:`msmtn_mj.scene.mjcf.set_model` switches a recorded membrane to another elastic model (``"mujoco-flex"``
 included).
 """
 
@@ -50,10 +51,10 @@ from dataclasses import dataclass, field, replace
 import mujoco
 import numpy as np
 
-from msmtn_mj.contact import NO_CONTACT, Contact
 from msmtn_mj.damping import Damping
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
+from msmtn_mj.scene.contact import NO_CONTACT, Contact
 
 #: Elastic models known by name; :data:`msmtn_mj.statics.MODELS` is the authority once it exists.
 MODEL_NAMES = ("msmtn", "msmtn-linear", "vangelder", "lloyd", "fem", "fem-linear")
@@ -73,7 +74,7 @@ RADIUS_PER_EDGE = 0.05
 #: (silencing its "no equality constraints or passive forces" warning) and scales a stiffness that is absent.
 NOMINAL_FLEX_DAMPING = 1e-300
 #: Relative tolerance of :func:`check_compiled` on vertex masses: MuJoCo stores them as given, and a scene written
-#: by ``to_xml`` (6 significant digits) and compiled without :func:`msmtn_mj.mjcf.refresh` is off by up to 5e-6.
+#: by ``to_xml`` (6 significant digits) and compiled without :func:`msmtn_mj.scene.mjcf.refresh` is off by up to 5e-6.
 MASS_RTOL = 1e-5
 _AXES = "xyz"
 
@@ -100,7 +101,7 @@ class MembraneSpec:
         contact: whether the flex collides.
         elastic: the elastic model instance when one was given, else ``None``.
         radius: flex radius, also the radius of the vertex bodies' nominal sphere inertia.
-        contact_settings: the flex's resolved :class:`~msmtn_mj.contact.Contact` (``None``: not colliding,
+        contact_settings: the flex's resolved :class:`~msmtn_mj.scene.contact.Contact` (``None``: not colliding,
             or metadata written before it was recorded).
     """
 
@@ -284,14 +285,14 @@ def add_membrane(
         name: unique membrane name, prefix of its elements (no whitespace).
         model: elastic model name (:func:`known_models`), ``"mujoco-flex"`` for MuJoCo's native membrane, or
             an instance with ``forces(x)`` (then pass it again to
-            :func:`msmtn_mj.callback.membranes_from_model`).
+            :func:`msmtn_mj.scene.callback.membranes_from_model`).
         fixed: indices of vertices held by ``parent``.
         parent: name of the body that holds the fixed vertices and the membrane frame; ``None``: the world.
         pos: ``(3,)`` membrane frame origin in the parent frame.
         quat: ``(4,)`` membrane frame orientation in the parent frame (``w x y z``, normalised here).
         contact: add a colliding flex (MuJoCo's contact machinery): ``True`` for the defaults of
-            :class:`~msmtn_mj.contact.Contact` (tuned for light vertices at the spec's timestep), a
-            :class:`~msmtn_mj.contact.Contact` or a dict of its fields (``solref``, ``solimp``, ``friction``,
+            :class:`~msmtn_mj.scene.contact.Contact` (tuned for light vertices at the spec's timestep), a
+            :class:`~msmtn_mj.scene.contact.Contact` or a dict of its fields (``solref``, ``solimp``, ``friction``,
             ``condim``, ``margin``, ``gap``, ``priority``, ``contype``, ``conaffinity``, ``selfcollide``);
             ``False``: none.
         visual: add a flex that only draws the membrane (implied by ``contact`` and ``"mujoco-flex"``). With a
