@@ -30,7 +30,9 @@ import mujoco
 import numpy as np
 
 from msmtn_mj.damping import StrainKinematics
+from msmtn_mj.loads import pressure_forces
 from msmtn_mj.scene import spec as scene
+from msmtn_mj.statics import MODELS
 
 _ACTIVE: set[int] = set()  # addresses of models with an installed MembraneForces
 #: The divergence guard evaluates the elastic energy every this many callback calls (it costs a force evaluation).
@@ -38,38 +40,10 @@ ENERGY_CHECK_EVERY = 25
 
 
 def elastic_model(name: str, mesh, material):
-    """Build the elastic model ``name`` from :data:`msmtn_mj.statics.MODELS`, looked up when called.
-
-    Until :mod:`msmtn_mj.statics` exists, ``"fem"`` and ``"fem-linear"`` fall back to
-    :class:`msmtn_mj.elastic.fem.StVKFem` and :class:`msmtn_mj.elastic.fem.LinearFem`.
-    """
-    try:
-        from msmtn_mj.statics import MODELS
-    except ModuleNotFoundError as exc:
-        if exc.name != "msmtn_mj.statics":
-            raise
-        from msmtn_mj.elastic import fem
-
-        MODELS = {"fem": fem.StVKFem, "fem-linear": fem.LinearFem}
+    """Build the elastic model ``name`` from :data:`msmtn_mj.statics.MODELS`, looked up when called."""
     if name not in MODELS:
         raise ValueError(f"elastic model {name!r} is not available, have {sorted(MODELS)}")
     return MODELS[name](mesh, material)
-
-
-def _pressure_fn():
-    try:
-        from msmtn_mj.loads import pressure_forces
-    except ImportError:  # loads not there: the same consistent nodal load, p/6 of twice the area vector
-
-        def pressure_forces(x, triangles, p):
-            pts = x[triangles]
-            f = (p / 6.0) * np.cross(pts[:, 1] - pts[:, 0], pts[:, 2] - pts[:, 0])
-            out = np.zeros_like(x)
-            for c in range(3):
-                out[:, c] = np.bincount(triangles.ravel(), np.repeat(f[:, c], 3), minlength=len(x))
-            return out
-
-    return pressure_forces
 
 
 @dataclass
@@ -202,7 +176,7 @@ class Membrane:
         self.kinematics = StrainKinematics(
             record.mesh.vertices, record.mesh.triangles, record.material.thickness, record.material.D
         )
-        self._pressure_forces = _pressure_fn()
+        self._pressure_forces = pressure_forces
         self.plan = self._plan(model, record)
         self.guard = None  # a DivergenceGuard while installed with guard=True
         self.implicit = None  # an ImplicitStep while installed with implicit=True (a template)

@@ -27,10 +27,8 @@ def _native_refusal(model: mujoco.MjModel, membranes: dict, directives, implicit
 
     It runs pressure (also scheduled: the handles' setters reach it), damping and ``"mujoco-flex"`` membranes.
     """
-    try:
-        from msmtn_mj.native import binding_from_membrane  # the numba callback, where it is installed
-    except ImportError as exc:
-        return f"msmtn_mj.native is not available ({exc})"
+    from msmtn_mj.native import binding_from_membrane  # imports numba: not at the package's import
+
     for mem in membranes.values():
         try:
             binding_from_membrane(model, mem, implicit=implicit)

@@ -55,6 +55,7 @@ from msmtn_mj.damping import Damping
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
 from msmtn_mj.scene.contact import NO_CONTACT, Contact
+from msmtn_mj.statics import MODELS
 
 #: Elastic models known by name; :data:`msmtn_mj.statics.MODELS` is the authority once it exists.
 MODEL_NAMES = ("msmtn", "msmtn-linear", "vangelder", "lloyd", "fem", "fem-linear")
@@ -197,12 +198,6 @@ def known_models() -> tuple[str, ...]:
 
     A documented name whose model is not written yet is accepted here; building its handle then fails.
     """
-    try:
-        from msmtn_mj.statics import MODELS
-    except ModuleNotFoundError as exc:  # statics not there: the documented names only
-        if exc.name != "msmtn_mj.statics":
-            raise
-        MODELS = {}
     return MODEL_NAMES + tuple(k for k in MODELS if k not in MODEL_NAMES) + (NATIVE_MODEL,)
 
 
