@@ -35,8 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from msmtn_mj import geometry
 from msmtn_mj.material import material_axes
+from msmtn_mj.mesh import geometry
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from msmtn_mj.geometry import triangle_frames
+from msmtn_mj.mesh.geometry import triangle_frames
 
 
 def _number(name: str, value) -> float:
@@ -253,7 +253,7 @@ class Material:
 
         ``D`` holds in the material frame of :func:`material_axes` (the membrane's x and y for a flat mesh in
         the xy plane, whichever way its triangles are wound); each triangle's rest frame
-        (:func:`msmtn_mj.geometry.rest_coordinates`) is rotated from it, and mirrored where the triangle is wound
+        (:func:`msmtn_mj.mesh.geometry.rest_coordinates`) is rotated from it, and mirrored where the triangle is wound
         clockwise seen from the material normal.
         """
         _, axes, _ = triangle_frames(np.asarray(mesh.vertices, dtype=np.float64)[mesh.triangles])

@@ -1,7 +1,7 @@
 """Tests for the implicit step with contact (implicit.py "Contact", native_implicit.py): rigid bodies on membranes.
 
 Each case runs the native implicit step at 1–2 ms and compares with an explicit run at a fraction of the
-explicit stability limit (``msmtn_mj.stability``), the reference.
+explicit stability limit (``msmtn_mj.dynamics.stability``), the reference.
 """
 
 import re
@@ -14,11 +14,11 @@ import pytest
 from helpers import implicit_square
 
 from msmtn_mj import DivergenceError, Material, SpringModel
-from msmtn_mj.implicit import ImplicitStep, simulate
-from msmtn_mj.mjcf import load_string
+from msmtn_mj.dynamics.implicit import ImplicitStep, simulate
+from msmtn_mj.dynamics.stability import stable_timestep_for_model
 from msmtn_mj.native import install_native
-from msmtn_mj.simulation import Simulation
-from msmtn_mj.stability import stable_timestep_for_model
+from msmtn_mj.scene.mjcf import load_string
+from msmtn_mj.scene.simulation import Simulation
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 #: The drum of ``models/gripper_drum``: 0.2 m square rubber sheet on 9 x 9 vertices, edges clamped.

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from msmtn_mj import Material
-from msmtn_mj.geometry import triangle_frames
 from msmtn_mj.material import voigt_rotation
+from msmtn_mj.mesh.geometry import triangle_frames
 
 
 def test_isotropic_matrix_is_the_plane_stress_law():
@@ -102,7 +102,7 @@ def test_orthotropic_rejects_inadmissible_poisson():
 def test_triangle_matrices_put_the_fibre_on_the_membrane_axis():
     """Per-triangle D of an orthotropic material gives the same stress along global x on every triangle."""
     from msmtn_mj import Mesh
-    from msmtn_mj.geometry import rest_coordinates, triangle_frames
+    from msmtn_mj.mesh.geometry import rest_coordinates, triangle_frames
 
     mesh = Mesh.grid(1.0, 1.0, 2, 2, diagonal="unionjack")
     mat = Material.orthotropic(10.0, 2.0, 1.5, 0.3, angle=0.0)
@@ -166,8 +166,8 @@ def _by_hand(D, angle):
 def test_rotated_mesh_sees_the_material_rotated_by_hand(material):
     """On a mesh rotated in its plane, spring constants and CST stiffnesses use D rotated into each triangle."""
     from msmtn_mj import Mesh
-    from msmtn_mj.fem import cst_stiffness
-    from msmtn_mj.identification import msmtn_constants, spring_constants
+    from msmtn_mj.elastic.fem import cst_stiffness
+    from msmtn_mj.elastic.identification import msmtn_constants, spring_constants
 
     mesh = Mesh.disk(1.0, 0.4).transformed(_rotation_z(0.9))
     rest = mesh.rest_coordinates()
@@ -213,7 +213,7 @@ def test_orthotropic_fibre_acts_at_its_angle_for_either_winding(winding):
 def test_both_windings_store_the_same_energy_under_the_same_strain():
     """FEM (linear, StVK) and strain-rate kinematics energies of a homogeneous strain match the closed form."""
     from msmtn_mj.damping import StrainKinematics
-    from msmtn_mj.fem import LinearFem, StVKFem
+    from msmtn_mj.elastic.fem import LinearFem, StVKFem
 
     mat = Material.orthotropic(10.0, 1.0, 0.5, 0.3, angle=math.radians(30.0), thickness=0.01)
     F = np.array([[1.02, 0.015], [-0.01, 0.97], [0.0, 0.0]])  # x = F X, in the membrane frame
@@ -235,7 +235,7 @@ def test_both_windings_store_the_same_energy_under_the_same_strain():
 def test_both_windings_give_the_same_spring_stiffness():
     """The MSMTN springs of a clockwise mesh stiffen it exactly like the CST of the counter-clockwise one."""
     from msmtn_mj import SpringModel
-    from msmtn_mj.fem import LinearFem
+    from msmtn_mj.elastic.fem import LinearFem
 
     mat = Material.orthotropic(10.0, 1.0, 0.5, 0.3, angle=math.radians(30.0), thickness=0.01)
     meshes = _winding_meshes()

@@ -1,4 +1,4 @@
-"""Tests for native_abi.py: struct offsets from the shipped declarations, checked, and a quiet install."""
+"""Tests for native/abi.py: struct offsets from the shipped declarations, checked, and a quiet install."""
 
 import ctypes
 import subprocess
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from mujoco.introspect import ast_nodes, structs
 
-from msmtn_mj import native_abi
+from msmtn_mj.native import abi as native_abi
 
 #: A model the probes are not: a free body, a hinge, an actuator (other sizes, other buffer layout).
 _XML = """

@@ -1,4 +1,4 @@
-"""Tests for the guard of native_callback.py: divergence raised, never hidden, and install misuse refused."""
+"""Tests for the guard of native/callback.py: divergence raised, never hidden, and install misuse refused."""
 
 import ctypes
 import warnings
@@ -9,12 +9,12 @@ import pytest
 from mujoco import rollout
 
 from msmtn_mj import native
-from msmtn_mj.callback import membranes_from_model
-from msmtn_mj.divergence import COLLAPSED_AREA_RATIO, DivergenceError
+from msmtn_mj.dynamics.divergence import COLLAPSED_AREA_RATIO, DivergenceError
+from msmtn_mj.dynamics.stability import UnstableTimestepWarning, stable_timestep_for_model
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
-from msmtn_mj.scene import add_membrane
-from msmtn_mj.stability import UnstableTimestepWarning, stable_timestep_for_model
+from msmtn_mj.scene.callback import membranes_from_model
+from msmtn_mj.scene.spec import add_membrane
 
 MATERIAL = Material(80000.0, 0.4, 0.001, 10.0)
 #: The issue's promise: an offence is raised within this many steps of the state going wrong.

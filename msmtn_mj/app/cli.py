@@ -1,0 +1,211 @@
+"""The ``msmtn-mj`` command line: ``run``, ``validate``, ``bench``, ``stability``, ``conditioning``, ``speed``.
+
+Bad input (a missing file, a bad option, directive or timestep) and a diverging run end with exit status 2
+and one line ``msmtn-mj ...: error: ...`` on stderr, no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+from msmtn_mj.app.tables import format_table
+
+
+def _emit(records: list[dict], columns: list[str], as_json: bool, title: str) -> None:
+    if as_json:
+        sys.stdout.write(json.dumps(records, indent=1) + "\n")
+    else:
+        sys.stdout.write(f"{title}\n\n{format_table(records, columns)}\n")
+
+
+def _validate(args) -> int:
+    from msmtn_mj.app.validate import validate
+
+    records = validate(quick=args.quick)
+    cols = ["case", "model", "quantity", "value", "reference", "rel_error", "paper", "seconds", "note"]
+    _emit(
+        records,
+        cols,
+        args.json,
+        "Tensile membrane cases; reference = nonlinear StVK FEM (msmtn_mj.elastic.fem) on the "
+        "same mesh; paper = the paper's value for that model where it gives one (ERRATA.md).",
+    )
+    return 0
+
+
+def _fail(command: str, message: str) -> int:
+    """Write the one-line error of ``command`` and return the exit status 2."""
+    line = " ".join(str(message).split())  # one line, whatever the message held
+    sys.stderr.write(f"msmtn-mj {command}: error: {line}\n")
+    return 2
+
+
+def _conditioning(args) -> int:
+    from msmtn_mj.app.speed import conditioning_records
+
+    if not (math.isfinite(args.poisson) and -1.0 < args.poisson < 0.5):
+        return _fail("conditioning", f"--poisson must be in (-1, 0.5) for an isotropic membrane, got {args.poisson:g}")
+
+    records = conditioning_records(args.poisson)
+    cols = list(records[0])
+    _emit(
+        records,
+        cols,
+        args.json,
+        f"MSMTN spring constants (units of E t) and identification condition number, "
+        f"isosceles triangles, nu = {args.poisson}",
+    )
+    return 0
+
+
+def _speed(args) -> int:
+    from msmtn_mj.app.speed import force_records, identification_seconds
+
+    ident = identification_seconds(args.identify)
+    sizes = (200, 2_000, 20_000) if args.quick else (200, 2_000, 20_000, 200_000)
+    records = force_records(sizes)
+    if args.json:
+        sys.stdout.write(json.dumps({"identification": ident, "forces": records}, indent=1) + "\n")
+        return 0
+    sys.stdout.write(
+        f"Identification of {ident['triangles']} triangles: {ident['seconds']:.3f} s "
+        f"({ident['ns_per_triangle']:.0f} ns per triangle)\n\n"
+    )
+    _emit(records, list(records[0]), False, "Force evaluation (numpy reference kernels), median of repeats")
+    return 0
+
+
+def _stability(args) -> int:
+    from msmtn_mj.app.stability_table import stability_records
+
+    records = stability_records(quick=args.quick)
+    cols = [
+        "extreme",
+        "model",
+        "integrator",
+        "min_angle",
+        "dt_est",
+        "bound/eigen",
+        "dt_stable/dt_est",
+        "unstable_at",
+        "E_max/E0",
+        "E_end/E0",
+        "note",
+    ]
+    _emit(
+        records,
+        cols,
+        args.json,
+        "Largest stable timestep in MuJoCo (Python callback, 4 x 4 cells, boundary "
+        "held, no damping) as a fraction of msmtn_mj.dynamics.stability.stable_timestep; E: motion energy of an "
+        "undamped run at half the estimate, relative to its start.",
+    )
+    return 0
+
+
+def _run(args) -> int:
+    from msmtn_mj.app.runner import RunError, format_summary, run_scene
+    from msmtn_mj.dynamics.divergence import DivergenceError
+
+    try:
+        summary = run_scene(
+            args.scene, steps=args.steps, viewer=args.viewer, video=args.video, model=args.model,
+            progress=not args.quiet, callback=args.callback, implicit=args.implicit,
+        )  # fmt: skip
+    except (RunError, DivergenceError, OSError, ValueError, TypeError, KeyError) as exc:
+        return _fail("run", exc if not isinstance(exc, KeyError) else f"{type(exc).__name__}: {exc}")
+    if args.json:
+        sys.stdout.write(json.dumps(summary, indent=1) + "\n")
+    else:
+        sys.stdout.write(format_summary(summary) + "\n")
+    return 0
+
+
+def _bench(args) -> int:
+    import time
+    from pathlib import Path
+
+    from msmtn_mj.app.bench import format_report, plot, run
+
+    t0 = time.perf_counter()
+    records = run(quick=args.quick, scale_only=args.scale, log=lambda msg: sys.stderr.write(f"bench: {msg}\n"))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    stem = "bench_scale" if args.scale else "bench_quick" if args.quick else "bench"
+    text = format_report(records) + f"\n\nTotal {time.perf_counter() - t0:.0f} s.\n"
+    (out / f"{stem}.json").write_text(json.dumps(records, indent=1) + "\n")
+    (out / f"{stem}.txt").write_text(text)
+    sys.stdout.write(json.dumps(records, indent=1) + "\n" if args.json else text)
+    sys.stderr.write(f"bench: records written to {out / (stem + '.json')}\n")
+    if args.plot:
+        sys.stderr.write(f"bench: {plot(records, args.plot)}\n")
+    return 0
+
+
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line (``prog: error: ...``), status 2, no usage block."""
+
+    def error(self, message: str):
+        """Exit with status 2 and the one-line error."""
+        sys.stderr.write(f"{self.prog}: error: {' '.join(message.split())} (see {self.prog} --help)\n")
+        raise SystemExit(2)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``msmtn-mj``."""
+    parser = _Parser(prog="msmtn-mj", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    p = sub.add_parser("validate", help="tensile cases, every model against the FEM reference")
+    p.add_argument("--quick", action="store_true", help="fewer load levels, coarser disk (under a minute)")
+    p.add_argument("--json", action="store_true", help="print the records as one JSON list")
+    p.set_defaults(func=_validate)
+    p = sub.add_parser("conditioning", help="spring constants and conditioning against the minimum angle")
+    p.add_argument("--poisson", type=float, default=0.3)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_conditioning)
+    p = sub.add_parser("speed", help="identification and force-evaluation cost of every spring model")
+    p.add_argument("--identify", type=int, default=100_000, help="triangles to identify")
+    p.add_argument("--quick", action="store_true", help="skip the 200,000-triangle mesh")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_speed)
+    p = sub.add_parser("stability", help="largest stable timestep per extreme case, model and integrator")
+    p.add_argument("--quick", action="store_true", help="200-step runs, coarser bisection (under a minute)")
+    p.add_argument("--json", action="store_true", help="print the records as one JSON list")
+    p.set_defaults(func=_stability)
+    p = sub.add_parser("run", help="run an MJCF scene with membranes (msmtn_mj.scene.mjcf) and print a summary")
+    p.add_argument("scene", help="the scene file, e.g. models/square_membrane/scene.xml")
+    p.add_argument("--steps", type=int, default=None, help="steps to run (default: the scene's, else 1000)")
+    p.add_argument("--viewer", action="store_true", help="show MuJoCo's passive viewer (needs a display)")
+    p.add_argument("--video", metavar="PATH", default=None, help="write a video (.png: animated PNG; else ffmpeg)")
+    p.add_argument("--model", default=None, help="elastic model of every membrane, e.g. mujoco-flex, fem, msmtn")
+    p.add_argument("--callback", choices=["auto", "python", "native"], default="auto",
+                   help="membrane force callback (auto: native where available)")  # fmt: skip
+    p.add_argument(
+        "--implicit",
+        action="store_true",
+        help="backward Euler of the membranes inside the callback (timesteps beyond the explicit limit)",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=_run)
+    p = sub.add_parser("bench", help="speed-accuracy trade of every model in MuJoCo, and how MSMTN scales")
+    p.add_argument("--quick", action="store_true", help="200 and 2,048 triangles, a small disk (minutes)")
+    p.add_argument("--scale", action="store_true", help="scale section only (to 200,000 triangles; --quick: 20,000)")
+    p.add_argument("--json", action="store_true", help="print the records as one JSON list")
+    p.add_argument("--out", default="bench_out", help="folder for the JSON records and the table (default bench_out)")
+    p.add_argument("--plot", metavar="PATH", default=None, help="PNG: error vs cost per simulated s (matplotlib)")
+    p.set_defaults(func=_bench)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``msmtn-mj``."""
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

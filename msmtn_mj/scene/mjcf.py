@@ -1,0 +1,248 @@
+"""Load MJCF scenes that hold membranes: :func:`load` returns a compiled model and its membrane handles.
+
+Two kinds of membranes are found in a parsed spec, and :func:`prepare` makes both ready:
+
+- **declared** ones, a 2D flex (normally a ``<flexcomp>``) with a custom text ``msmtn:NAME``, in the format of
+  :mod:`msmtn_mj.scene.declaration` (also in ``models/README.md``): each is turned into the layout of
+  :mod:`msmtn_mj.scene.spec` in place, MuJoCo's elasticity on it switched off;
+- **recorded** ones, added by :func:`msmtn_mj.scene.spec.add_membrane` to a spec later written with ``to_xml``: they
+  are :func:`refresh`-ed from their JSON record, which replaces the 6-digit numbers ``to_xml`` wrote for their
+  bodies and flex by the exact ones, so the reloaded scene compiles to the model Python built.
+
+``model=`` switches every membrane to another elastic model (:func:`set_model`), e.g. ``"mujoco-flex"`` for
+MuJoCo's own StVK membrane. :func:`compile_spec` compiles and checks that nothing outside the membranes changed
+their physics (:func:`msmtn_mj.scene.spec.check_compiled`).
+
+Both kinds also arrive through ``<attach>`` (MuJoCo prefixes the text names: ``p_msmtn:drum`` declares the
+flex ``p_drum``; ``p_msmtn_mj/drum`` records the membrane ``p_drum``) and through ``<include>``. Everything
+the layout adds or rewrites has its physics attributes set explicitly, so a host's ``<default>`` classes
+(which ``<include>`` shares with the included file) do not reach the membrane.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from msmtn_mj.scene import spec as scene
+from msmtn_mj.scene.declaration import DECLARATION_KEYS, DECLARATION_PREFIX, declare, parse_fields, parse_floats
+
+__all__ = [
+    "DECLARATION_KEYS", "DECLARATION_PREFIX", "compile_spec", "declare", "load", "load_spec", "load_string",
+    "parse_fields", "parse_floats", "prepare", "refresh", "set_model", "spec_membranes",
+]  # fmt: skip
+
+
+def _recorded(spec: mujoco.MjSpec) -> dict[str, tuple[object, scene.MembraneSpec]]:
+    """``{name: (text, record)}`` of the recorded membranes, attached ones renamed by their prefix/suffix."""
+    out = {}
+    for text in spec.texts:
+        if scene.TEXT_PREFIX not in text.name:
+            continue
+        rec = scene.parse_metadata(text.name, text.data)
+        names = scene.attached_names(text.name, rec.name)
+        if names is None:
+            raise ValueError(f"custom text {text.name!r} records membrane {rec.name!r}, not one of that name")
+        if names != ("", ""):
+            rec = _attached_spec_record(spec, text, rec, *names)
+        out[rec.name] = (text, rec)
+    return out
+
+
+def _attached_spec_record(spec, text, rec: scene.MembraneSpec, prefix: str, suffix: str) -> scene.MembraneSpec:
+    """Rename an attached membrane's record in ``spec`` (text and JSON) to the names MuJoCo gave its elements.
+
+    The parent and placement stay those of the attached spec: the attachment frame lies between (the compiled
+    model gives the placement, :func:`msmtn_mj.scene.spec.read_membranes`). Refreshing such a record only rewrites
+    masses, damping and contact, which do not depend on the frame.
+    """
+
+    def named(n):
+        return None if n is None else f"{prefix}{n}{suffix}"
+
+    new = replace(rec, name=named(rec.name), bodies=tuple(named(b) for b in rec.bodies), flex=named(rec.flex))
+    new = replace(new, parent=named(rec.parent) if rec.parent is not None else None)
+    return new
+
+
+def spec_membranes(spec: mujoco.MjSpec) -> dict[str, scene.MembraneSpec]:
+    """The membranes recorded in an (uncompiled) spec, by name, as :func:`~msmtn_mj.scene.spec.read_membranes`."""
+    return {name: rec for name, (_, rec) in _recorded(spec).items()}
+
+
+def _apply(spec: mujoco.MjSpec, rec: scene.MembraneSpec) -> None:
+    if rec.radius is None:  # metadata written before the radius was recorded
+        flex = spec.flex(rec.flex) if rec.flex else None
+        rec = replace(rec, radius=flex.radius if flex is not None else scene.default_radius(rec.mesh))
+    placed = scene.placed_vertices(rec)
+    slide = mujoco.mjtJoint.mjJNT_SLIDE
+    for i, name in zip(rec.free, rec.bodies):
+        body = spec.body(name)
+        if body is None or len(body.joints) != 3 or any(j.type != slide for j in body.joints):
+            raise ValueError(f"membrane {rec.name!r}: vertex body {name!r} missing or without three slide joints")
+        scene.configure_vertex_body(body, rec, i, placed[i])
+    if rec.flex:
+        flex = spec.flex(rec.flex)
+        if flex is None:
+            raise ValueError(f"membrane {rec.name!r}: flex {rec.flex!r} missing from the spec")
+        scene.configure_flex(flex, rec, placed)
+        flex.radius = float(rec.radius)
+
+
+def refresh(spec: mujoco.MjSpec) -> dict[str, scene.MembraneSpec]:
+    """Write every recorded membrane's exact layout back into ``spec`` (``to_xml`` keeps 6 digits).
+
+    Sets, from the JSON records, the vertex bodies' poses, masses, inertias and joint damping and the flex's
+    vertices, radius and elasticity, so that a scene reloaded from XML compiles to the membranes that
+    :func:`~msmtn_mj.scene.spec.add_membrane` built. Everything else in the scene is as the XML says.
+
+    Returns:
+        ``{name: MembraneSpec}`` of the membranes in the spec.
+    """
+    records = spec_membranes(spec)
+    for rec in records.values():
+        _apply(spec, rec)
+    return records
+
+
+def set_model(spec: mujoco.MjSpec, name: str, model: str) -> scene.MembraneSpec:
+    """Switch the recorded membrane ``name`` to the elastic model ``model`` (a name, e.g. ``"mujoco-flex"``).
+
+    Switching to ``"mujoco-flex"`` adds a drawing-only flex where the membrane had none; its mass-proportional
+    damping is then applied explicitly by the callback (MuJoCo refuses joint damping on flex bodies).
+
+    Returns:
+        the updated :class:`~msmtn_mj.scene.spec.MembraneSpec`.
+    """
+    texts = _recorded(spec)
+    if name not in texts:
+        raise ValueError(f"no membrane {name!r} in the spec, have {sorted(texts)}")
+    if not isinstance(model, str):
+        raise ValueError(f"model must be a model name, got {model!r}")
+    text, rec = texts[name]
+    model_name, _ = scene.check_model(model, rec.material)
+    new = replace(rec, model=model_name)
+    if model_name == scene.NATIVE_MODEL and rec.flex is None:
+        if spec.flex(rec.name) is not None:
+            raise ValueError(f"membrane {name!r}: a flex named {name!r} already exists, cannot add one")
+        new = replace(new, flex=rec.name, radius=rec.radius or scene.default_radius(rec.mesh))
+        scene.add_flex(spec, new, scene.DEFAULT_RGBA, scene.placed_vertices(new))
+    text.data = json.dumps(new.metadata())
+    _apply(spec, new)
+    return new
+
+
+def prepare(spec: mujoco.MjSpec, *, model: str | None = None) -> dict[str, scene.MembraneSpec]:
+    """Declare, refresh and optionally re-model every membrane of ``spec``, in place.
+
+    Args:
+        spec: a spec parsed from MJCF.
+        model: when given, every membrane is switched to this elastic model (:func:`set_model`).
+
+    Returns:
+        ``{name: MembraneSpec}`` of all membranes, declared and recorded, in record order.
+    """
+    for text in list(spec.texts):
+        prefix, sep, rest = text.name.partition(DECLARATION_PREFIX)
+        if sep and rest:  # "p_msmtn:drum" after <attach prefix="p_">: the flex is "p_drum"
+            declare(spec, prefix + rest, text.data)
+            spec.delete(text)
+    records = refresh(spec)
+    if model is not None:
+        records = {name: set_model(spec, name, model) for name in records}
+    return records
+
+
+def compile_spec(spec: mujoco.MjSpec) -> mujoco.MjModel:
+    """Compile a spec with membranes and check them in the compiled model (:func:`~msmtn_mj.scene.spec.check_compiled`).
+
+    Raises:
+        ValueError: when the compiled model changed a membrane's physics (e.g. ``<compiler settotalmass>``).
+    """
+    for rec in spec_membranes(spec).values():
+        if rec.flex:
+            scene.silence_flex_warning(rec.flex)
+    model = spec.compile()
+    if _place_attached_flexes(spec, model):
+        model = spec.compile()
+    for rec in scene.read_membranes(model).values():
+        scene.check_compiled(model, rec)
+    return model
+
+
+def _place_attached_flexes(spec: mujoco.MjSpec, model: mujoco.MjModel) -> bool:
+    """Put the fixed points of attached membranes' flexes where the attachment frame put the membranes.
+
+    MuJoCo's ``attach`` moves bodies by the attachment frame but leaves the coordinates of flex points owned by
+    the attached spec's world as they were; the membrane's placement in ``model`` (read from its vertex bodies)
+    says where they belong. Returns whether ``spec`` was changed (then compile it again).
+    """
+    changed = False
+    for rec, attached in scene.recorded_membranes(model):
+        if not attached:
+            continue
+        flex = spec.flex(rec.flex) if rec.flex else None
+        if flex is None or rec.fixed.size == 0:
+            continue
+        placed = scene.placed_vertices(rec)
+        vert = np.array(flex.vert, dtype=np.float64).reshape(-1, 3)
+        owners = list(flex.vertbody)
+        holder = "world" if rec.parent is None else rec.parent
+        for i in rec.fixed:
+            if owners[i] != holder or not np.array_equal(vert[i], placed[i]):
+                owners[i], vert[i] = holder, placed[i]
+                changed = True
+        flex.vertbody = owners
+        flex.vert = vert.ravel()
+    return changed
+
+
+def load_spec(path, *, model: str | None = None) -> tuple[mujoco.MjSpec, dict[str, scene.MembraneSpec]]:
+    """Parse an MJCF file and :func:`prepare` its membranes; the spec can be edited, compiled or saved.
+
+    Args:
+        path: the scene file (assets resolved relative to it, as MuJoCo does).
+        model: override every membrane's elastic model.
+
+    Returns:
+        ``(spec, {name: MembraneSpec})``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no scene file {str(path)!r}")
+    spec = mujoco.MjSpec.from_file(str(path))
+    return spec, prepare(spec, model=model)
+
+
+def load(path, *, model: str | None = None):
+    """Compile an MJCF scene with membranes: ``(mj_model, {name: Membrane})``, ready for ``install``.
+
+    Membranes are those declared with ``msmtn:NAME`` texts (:mod:`msmtn_mj.scene.declaration`) and those recorded by
+    :func:`~msmtn_mj.scene.spec.add_membrane` in a spec written with ``to_xml``.
+
+    Args:
+        path: the scene file.
+        model: override every membrane's elastic model (e.g. ``"mujoco-flex"``).
+
+    Returns:
+        ``(mujoco.MjModel, dict[str, msmtn_mj.scene.callback.Membrane])``.
+    """
+    from msmtn_mj.scene.callback import membranes_from_model
+
+    spec, _ = load_spec(path, model=model)
+    mj_model = compile_spec(spec)
+    return mj_model, membranes_from_model(mj_model)
+
+
+def load_string(xml: str, *, model: str | None = None, assets: dict | None = None):
+    """:func:`load` for an MJCF string (file assets are resolved against the working directory)."""
+    from msmtn_mj.scene.callback import membranes_from_model
+
+    spec = mujoco.MjSpec.from_string(xml, assets=assets or {})
+    prepare(spec, model=model)
+    mj_model = compile_spec(spec)
+    return mj_model, membranes_from_model(mj_model)

@@ -1,0 +1,662 @@
+"""Membranes in MuJoCo scenes: add them to an ``MjSpec``, read them back from a compiled model.
+
+Layout of a membrane called ``name`` (all names prefixed by it):
+
+- every **free** vertex ``i`` is a body ``{name}/v{i}``, a child of ``parent`` (the world when ``None``),
+  placed at the vertex's rest position, its frame the membrane's placement frame, with three slide joints
+  ``{name}/v{i}/x|y|z`` along the membrane's own axes (as MuJoCo's ``flexcomp`` does). ``qpos`` of a vertex is
+  thus its displacement in the membrane frame, and a rigid motion of the parent carries the membrane along
+  without straining it. Its mass is the lumped mass ``density * thickness * area / 3`` of each adjacent
+  triangle; inertia is that of a small sphere (slide joints never rotate it).
+- **fixed** vertices add no body and no dof: they are points of ``parent``, move with it and pass the
+  membrane's reaction to it. Their lumped mass is left out (it belongs to whatever holds them).
+- a ``flex`` (dim 2) over the vertex bodies (fixed vertices are flex vertices of the parent) when
+  ``contact`` or ``visual`` is asked for, with MuJoCo's elasticity and edge constraints off, so MuJoCo collides
+  and draws the membrane while the elasticity comes from :mod:`msmtn_mj.scene.callback`. ``model="mujoco-flex"``
+  instead switches on MuJoCo's own Saint Venant–Kirchhoff membrane on that flex. Its contact parameters are
+  a :class:`~msmtn_mj.scene.contact.Contact` (defaults tuned for light membrane vertices, see
+  :mod:`msmtn_mj.scene.contact`).
+- **isolation from the host**: every physics attribute of what is added is set explicitly (slide joints:
+  no limits, range, armature, friction loss, stiffness, spring reference, margin, actuator gravity
+  compensation; joint damping only as below; bodies: no gravity compensation, not mocap; the flex: every
+  contact parameter), so a host model's ``<default>`` classes cannot change the membrane's physics.
+  :func:`check_compiled` verifies the compiled model against the record (``<compiler settotalmass>`` or
+  ``boundmass`` would rescale the vertex masses: that is refused with the reason).
+- damping (:class:`~msmtn_mj.damping.Damping`): ``mass`` becomes slide-joint damping ``alpha m_i`` (implicit
+  under MuJoCo's Euler and implicit integrators); MuJoCo refuses joint damping on flex vertex bodies, so with
+  a flex the callback applies it instead, explicitly. ``strain`` is applied by the callback (for
+  ``"mujoco-flex"`` it is the flex's own elasticity damping), ``edge`` is the flex's edge damping. A flex
+  with neither edge nor elasticity damping makes MuJoCo warn at compile time that it "has no equality
+  constraints or passive forces" (it cannot see the callback). Any nominal damping that would silence it
+  switches MuJoCo's flex passive path on, which costs 60–80 % of a step (measured on 800 triangles), so
+  :func:`silence_flex_warning` filters exactly that warning for each membrane flex instead, process-wide.
+- the metadata (model, material, rest mesh, fixed vertices, parent, placement, damping, pressure, radius
+  and, when they are not ``{name}/v{i}``, the vertex body names) as JSON in a custom text ``msmtn_mj/{name}``.
+  JSON floats are exact (``to_xml`` writes numerics and body positions with 6 digits), so
+  :func:`read_membranes` restores the exact rest geometry after compiling, and after a ``to_xml`` /
+  ``MjSpec.from_string`` round trip; :func:`msmtn_mj.scene.mjcf.refresh` writes it back into a reloaded spec (vertex
+  body poses, masses, inertias, joint damping, flex vertices), so that the reloaded scene steps like the original.
+
+A membrane declared in MJCF (:mod:`msmtn_mj.scene.declaration`) is a flexcomp turned into this layout in place: its
+vertex bodies keep the flexcomp's names (``{name}_{i}``), their joints are named ``{body}/x|y|z``.
+:func:`msmtn_mj.scene.mjcf.set_model` switches a recorded membrane to another elastic model (``"mujoco-flex"``
+included).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import warnings
+from dataclasses import dataclass, field, replace
+
+import mujoco
+import numpy as np
+
+from msmtn_mj.damping import Damping
+from msmtn_mj.material import Material
+from msmtn_mj.mesh import Mesh
+from msmtn_mj.scene.contact import NO_CONTACT, Contact
+from msmtn_mj.statics import MODELS
+
+#: Elastic models known by name; :data:`msmtn_mj.statics.MODELS` is the authority once it exists.
+MODEL_NAMES = ("msmtn", "msmtn-linear", "vangelder", "lloyd", "fem", "fem-linear")
+#: MuJoCo's own flex membrane (StVK, isotropic), computed natively by MuJoCo.
+NATIVE_MODEL = "mujoco-flex"
+#: Model name recorded for an elastic model given as an instance.
+CUSTOM_MODEL = "custom"
+#: Prefix of the custom text holding a membrane's metadata.
+TEXT_PREFIX = "msmtn_mj/"
+#: Version of the metadata layout.
+METADATA_VERSION = 1
+#: Default flex colour.
+DEFAULT_RGBA = (0.35, 0.55, 0.85, 1.0)
+#: Default flex radius (collision and drawing half-thickness) as a fraction of the mean edge length.
+RADIUS_PER_EDGE = 0.05
+#: MuJoCo's compile-time warning for a flex whose passive forces it cannot see (they come from the callback).
+SPURIOUS_FLEX_WARNING = "flex '{}' is not rigid and has no equality constraints or passive forces"
+#: Relative tolerance of :func:`check_compiled` on vertex masses: MuJoCo stores them as given, and a scene written
+#: by ``to_xml`` (6 significant digits) and compiled without :func:`msmtn_mj.scene.mjcf.refresh` is off by up to 5e-6.
+MASS_RTOL = 1e-5
+_AXES = "xyz"
+
+
+@dataclass(frozen=True, eq=False)
+class MembraneSpec:
+    """What :func:`add_membrane` added: a membrane's metadata and the names of its MuJoCo elements.
+
+    Attributes:
+        name: membrane name, prefix of all its elements.
+        model: elastic model name (:data:`MODEL_NAMES`, ``"mujoco-flex"``, or ``"custom"`` for an instance).
+        mesh: rest mesh in the membrane frame.
+        material: its material.
+        fixed: ``(k,) int`` fixed vertex indices, sorted.
+        free: ``(n - k,) int`` free vertex indices, sorted.
+        parent: name of the body holding the membrane, ``None`` for the world.
+        pos: ``(3,) float`` membrane frame origin in the parent frame.
+        quat: ``(4,) float`` membrane frame orientation in the parent frame (unit, ``w x y z``).
+        masses: ``(n,) float`` lumped masses of all vertices (the fixed ones are not in the model).
+        bodies: names of the free vertex bodies, in the order of ``free``.
+        flex: name of the flex, ``None`` without one.
+        damping: the :class:`~msmtn_mj.damping.Damping`.
+        pressure: initial follower pressure (``p > 0`` along the counter-clockwise normal).
+        contact: whether the flex collides.
+        elastic: the elastic model instance when one was given, else ``None``.
+        radius: flex radius, also the radius of the vertex bodies' nominal sphere inertia.
+        contact_settings: the flex's resolved :class:`~msmtn_mj.scene.contact.Contact` (``None``: not colliding,
+            or metadata written before it was recorded).
+    """
+
+    name: str
+    model: str
+    mesh: Mesh
+    material: Material
+    fixed: np.ndarray
+    free: np.ndarray
+    parent: str | None
+    pos: np.ndarray
+    quat: np.ndarray
+    masses: np.ndarray
+    bodies: tuple[str, ...]
+    flex: str | None
+    damping: Damping
+    pressure: float = 0.0
+    contact: bool = False
+    elastic: object | None = field(default=None, repr=False)
+    radius: float | None = None
+    contact_settings: Contact | None = None
+
+    @property
+    def text_name(self) -> str:
+        """Name of the custom text holding the metadata."""
+        return TEXT_PREFIX + self.name
+
+    def body(self, i: int) -> str:
+        """Name of the body of free vertex ``i``."""
+        k = int(np.searchsorted(self.free, int(i)))
+        if k >= len(self.free) or self.free[k] != int(i):
+            raise ValueError(f"membrane {self.name!r}: vertex {i!r} is not a free vertex")
+        return self.bodies[k]
+
+    def joints(self, i: int) -> tuple[str, str, str]:
+        """Names of the three slide joints of free vertex ``i`` (``{body}/x|y|z``)."""
+        body = self.body(i)
+        return tuple(f"{body}/{a}" for a in _AXES)
+
+    def metadata(self) -> dict:
+        """The JSON-ready metadata dictionary stored in the spec."""
+        mat = self.material
+        return {
+            "version": METADATA_VERSION,
+            "name": self.name,
+            "model": self.model,
+            "model_class": None if self.elastic is None else type(self.elastic).__qualname__,
+            "material": {
+                "young": mat.young if mat.is_isotropic else None,
+                "poisson": mat.poisson if mat.is_isotropic else None,
+                "thickness": mat.thickness,
+                "density": mat.density,
+                "D": np.asarray(mat.D).ravel().tolist(),
+            },
+            "vertices": self.mesh.vertices.tolist(),
+            "triangles": self.mesh.triangles.tolist(),
+            "fixed": self.fixed.tolist(),
+            "parent": self.parent,
+            "pos": self.pos.tolist(),
+            "quat": self.quat.tolist(),
+            "flex": self.flex,
+            "damping": {"mass": self.damping.mass, "strain": self.damping.strain, "edge": self.damping.edge},
+            "pressure": self.pressure,
+            "contact": self.contact,
+            "contact_settings": None if self.contact_settings is None else self.contact_settings.to_dict(),
+            "radius": self.radius,
+            **({} if self.bodies == default_bodies(self.name, self.free) else {"bodies": list(self.bodies)}),
+        }
+
+
+def default_bodies(name: str, free: np.ndarray) -> tuple[str, ...]:
+    """Names :func:`add_membrane` gives the free vertex bodies: ``{name}/v{i}``."""
+    return tuple(f"{name}/v{int(i)}" for i in free)
+
+
+def lumped_masses(mesh: Mesh, material: Material) -> np.ndarray:
+    r"""``(n,) float`` lumped vertex masses, a third of each adjacent triangle's mass.
+
+    .. math:: m_i = \sum_{e \ni i} \rho\, t\, A_e / 3
+    """
+    share = np.repeat(material.areal_density * np.abs(mesh.areas()) / 3.0, 3)
+    return np.bincount(mesh.triangles.ravel(), weights=share, minlength=mesh.n_vertices)
+
+
+def default_radius(mesh: Mesh) -> float:
+    """Default flex radius: :data:`RADIUS_PER_EDGE` times the mean edge length."""
+    edges = mesh.vertices[mesh.triangles] - mesh.vertices[np.roll(mesh.triangles, 1, axis=1)]
+    return RADIUS_PER_EDGE * float(np.mean(np.linalg.norm(edges, axis=2)))
+
+
+def known_models() -> tuple[str, ...]:
+    """Names accepted for ``model``: :data:`MODEL_NAMES`, :data:`msmtn_mj.statics.MODELS`, native.
+
+    A documented name whose model is not written yet is accepted here; building its handle then fails.
+    """
+    return MODEL_NAMES + tuple(k for k in MODELS if k not in MODEL_NAMES) + (NATIVE_MODEL,)
+
+
+def _vector(name: str, value, size: int) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != (size,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be {size} finite numbers, got {value!r}")
+    return arr
+
+
+def _fixed_indices(fixed, n: int) -> np.ndarray:
+    raw = np.asarray(fixed if fixed is not None else ())
+    if raw.dtype == bool:
+        raise ValueError("fixed must be vertex indices, not a boolean mask (use np.flatnonzero(mask))")
+    try:
+        arr = raw.astype(np.float64).ravel()
+    except (TypeError, ValueError):
+        raise ValueError(f"fixed must be vertex indices (integers), got {fixed!r}") from None
+    if arr.size and (not np.all(np.isfinite(arr)) or np.any(arr != np.round(arr))):
+        raise ValueError(f"fixed must be vertex indices (integers), got {fixed!r}")
+    idx = arr.astype(np.int64)
+    bad = idx[(idx < 0) | (idx >= n)]
+    if bad.size:
+        raise ValueError(f"fixed vertex index {int(bad[0])} out of range for a mesh of {n} vertices")
+    return np.unique(idx)
+
+
+def check_model(model, material: Material) -> tuple[str, object | None]:
+    """``(model name, instance or None)`` of a ``model`` argument, ``ValueError`` if it does not fit."""
+    if isinstance(model, str):
+        names = known_models()
+        if model not in names:
+            raise ValueError(f"unknown membrane model {model!r}, expected one of {names} or a model instance")
+        if model == NATIVE_MODEL:
+            if not material.is_isotropic:
+                raise ValueError("model 'mujoco-flex' needs an isotropic material (MuJoCo's flex is isotropic)")
+            if not 0.0 <= material.poisson < 0.5:
+                raise ValueError(f"model 'mujoco-flex' needs 0 <= poisson < 0.5, got {material.poisson!r}")
+        return model, None
+    if not callable(getattr(model, "forces", None)):
+        raise ValueError(f"model must be a model name or an object with forces(x), got {model!r}")
+    return CUSTOM_MODEL, model
+
+
+def _existing_names(spec: mujoco.MjSpec) -> tuple[set, set, set, set]:
+    return (
+        {b.name for b in spec.bodies},
+        {j.name for j in spec.joints},
+        {f.name for f in spec.flexes},
+        {t.name for t in spec.texts},
+    )
+
+
+def add_membrane(
+    spec: mujoco.MjSpec,
+    mesh: Mesh,
+    material: Material,
+    *,
+    name: str,
+    model="msmtn",
+    fixed=(),
+    parent: str | None = None,
+    pos=(0.0, 0.0, 0.0),
+    quat=(1.0, 0.0, 0.0, 0.0),
+    contact=False,
+    visual: bool = False,
+    damping=None,
+    pressure: float = 0.0,
+    rgba=DEFAULT_RGBA,
+    radius: float | None = None,
+) -> MembraneSpec:
+    """Add a membrane to ``spec`` (see the module docstring for what is added).
+
+    Everything is validated before the spec is touched: on ``ValueError`` it is unchanged.
+
+    Args:
+        spec: the spec to add to.
+        mesh: rest mesh, in the membrane's own frame.
+        material: membrane material.
+        name: unique membrane name, prefix of its elements (no whitespace).
+        model: elastic model name (:func:`known_models`), ``"mujoco-flex"`` for MuJoCo's native membrane, or
+            an instance with ``forces(x)`` (then pass it again to
+            :func:`msmtn_mj.scene.callback.membranes_from_model`).
+        fixed: indices of vertices held by ``parent``.
+        parent: name of the body that holds the fixed vertices and the membrane frame; ``None``: the world.
+        pos: ``(3,)`` membrane frame origin in the parent frame.
+        quat: ``(4,)`` membrane frame orientation in the parent frame (``w x y z``, normalised here).
+        contact: add a colliding flex (MuJoCo's contact machinery): ``True`` for the defaults of
+            :class:`~msmtn_mj.scene.contact.Contact` (tuned for light vertices at the spec's timestep), a
+            :class:`~msmtn_mj.scene.contact.Contact` or a dict of its fields (``solref``, ``solimp``, ``friction``,
+            ``condim``, ``margin``, ``gap``, ``priority``, ``contype``, ``conaffinity``, ``selfcollide``);
+            ``False``: none.
+        visual: add a flex that only draws the membrane (implied by ``contact`` and ``"mujoco-flex"``). With a
+            flex, mass-proportional damping is explicit (MuJoCo refuses joint damping on flex vertex bodies).
+        damping: ``None``, a number (mass-proportional ``alpha`` in 1/s) or a
+            :class:`~msmtn_mj.damping.Damping`.
+        pressure: initial follower pressure, settable later on the runtime handle.
+        rgba: ``(4,)`` flex colour.
+        radius: flex radius; default :data:`RADIUS_PER_EDGE` times the mean edge length.
+
+    Returns:
+        the :class:`MembraneSpec` record.
+    """
+    if not isinstance(spec, mujoco.MjSpec):
+        raise ValueError(f"spec must be a mujoco.MjSpec, got {type(spec).__name__}")
+    if not isinstance(mesh, Mesh):
+        raise ValueError(f"mesh must be a msmtn_mj.Mesh, got {type(mesh).__name__}")
+    if not isinstance(material, Material):
+        raise ValueError(f"material must be a msmtn_mj.Material, got {type(material).__name__}")
+    if not isinstance(name, str) or not name or any(c.isspace() for c in name):
+        raise ValueError(f"name must be a non-empty string without whitespace, got {name!r}")
+    model_name, elastic = check_model(model, material)
+    n = mesh.n_vertices
+    fixed_idx = _fixed_indices(fixed, n)
+    free_idx = np.setdiff1d(np.arange(n), fixed_idx)
+    if parent is not None and (not isinstance(parent, str) or spec.body(parent) is None):
+        raise ValueError(f"parent body {parent!r} does not exist in the spec")
+    pos = _vector("pos", pos, 3)
+    quat = _vector("quat", quat, 4)
+    if np.linalg.norm(quat) == 0.0:
+        raise ValueError(f"quat must not be zero, got {quat.tolist()}")
+    quat = quat / np.linalg.norm(quat)
+    damping = Damping.coerce(damping)
+    try:
+        pressure = float(pressure)
+    except (TypeError, ValueError):
+        raise ValueError(f"pressure must be a finite number, got {pressure!r}") from None
+    if not np.isfinite(pressure):
+        raise ValueError(f"pressure must be finite, got {pressure!r}")
+    rgba = _vector("rgba", rgba, 4)
+    contact = Contact.coerce(contact)
+    use_flex = bool(contact is not None or visual or model_name == NATIVE_MODEL)
+    if damping.edge > 0.0 and not use_flex:
+        raise ValueError("damping edge needs a flex: pass contact=True or visual=True")
+    masses = lumped_masses(mesh, material)
+    empty = free_idx[masses[free_idx] <= 0.0]
+    if empty.size:
+        raise ValueError(f"free vertex {int(empty[0])} belongs to no triangle of positive area (zero mass)")
+    if radius is not None and (
+        isinstance(radius, bool)
+        or not isinstance(radius, (int, float, np.number))
+        or not np.isfinite(radius)
+        or radius <= 0
+    ):
+        raise ValueError(f"radius must be a finite positive number, got {radius!r}")
+    radius = default_radius(mesh) if radius is None else float(radius)
+    if contact is not None:
+        contact = contact.resolved(radius)
+
+    bodies = default_bodies(name, free_idx)
+    record = MembraneSpec(
+        name=name,
+        model=model_name,
+        mesh=mesh,
+        material=material,
+        fixed=fixed_idx,
+        free=free_idx,
+        parent=parent,
+        pos=pos,
+        quat=quat,
+        masses=masses,
+        bodies=bodies,
+        flex=name if use_flex else None,
+        damping=damping,
+        pressure=pressure,
+        contact=contact is not None,
+        elastic=elastic,
+        radius=radius,
+        contact_settings=contact,
+    )
+    body_names, joint_names, flex_names, text_names = _existing_names(spec)
+    clash = [b for b in bodies if b in body_names]
+    clash += [j for i in free_idx for j in record.joints(i) if j in joint_names]
+    if record.text_name in text_names or (use_flex and name in flex_names) or clash:
+        raise ValueError(f"membrane name {name!r} is already used in the spec ({(clash or [name])[0]!r})")
+    _build(spec, record, rgba)
+    return record
+
+
+def placed_vertices(rec: MembraneSpec) -> np.ndarray:
+    """``(n, 3) float`` rest vertices in the parent frame: ``pos + R(quat) v``, as the spec places them."""
+    rot = np.zeros(9)
+    mujoco.mju_quat2Mat(rot, rec.quat)
+    return rec.pos + rec.mesh.vertices @ rot.reshape(3, 3).T
+
+
+def configure_vertex_body(body, rec: MembraneSpec, i: int, placed: np.ndarray) -> None:
+    """Give the body of free vertex ``i`` (with its three slide joints) the layout's pose, mass and damping.
+
+    Args:
+        body: the ``MjsBody``; its first three joints are its slide joints.
+        rec: the membrane record.
+        i: the free vertex index.
+        placed: ``(3,) float`` its rest position in the parent frame.
+    """
+    mass = float(rec.masses[i])
+    body.pos = placed
+    body.quat = rec.quat
+    body.mass = mass
+    body.ipos = np.zeros(3)
+    body.iquat = [1.0, 0.0, 0.0, 0.0]
+    body.inertia = np.full(3, 0.4 * mass * float(rec.radius) ** 2)
+    body.explicitinertial = True
+    body.gravcomp = 0.0
+    body.mocap = False
+    joint_damping = 0.0 if rec.flex else rec.damping.mass  # MuJoCo refuses joint damping on flex bodies
+    for axis, joint in zip(np.eye(3), body.joints):
+        configure_slide_joint(joint, axis, joint_damping * mass)
+
+
+def configure_slide_joint(joint, axis: np.ndarray, damping: float) -> None:
+    """Set every physics attribute of a vertex slide joint, so that no ``<default>`` class reaches it.
+
+    Args:
+        joint: the ``MjsJoint``.
+        axis: ``(3,) float`` its axis in the vertex body's frame.
+        damping: its linear damping (N s/m).
+    """
+    joint.type = mujoco.mjtJoint.mjJNT_SLIDE
+    joint.axis = axis
+    joint.pos = np.zeros(3)
+    joint.ref = 0.0
+    joint.damping = [damping, 0.0, 0.0]
+    joint.stiffness = [0.0, 0.0, 0.0]
+    joint.springref = 0.0
+    joint.springdamper = [0.0, 0.0]
+    joint.armature = 0.0
+    joint.frictionloss = 0.0
+    joint.limited = mujoco.mjtLimited.mjLIMITED_FALSE
+    joint.range = [0.0, 0.0]
+    joint.margin = 0.0
+    joint.actfrclimited = mujoco.mjtLimited.mjLIMITED_FALSE
+    joint.actgravcomp = False
+
+
+def configure_flex(flex, rec: MembraneSpec, placed: np.ndarray) -> None:
+    """Point ``flex`` at the membrane's vertices and set its elasticity by model (off unless native).
+
+    Sets its contact parameters from ``rec.contact_settings`` (none: ``rec.contact`` false), leaves radius and
+    drawing attributes alone.
+    """
+    owner = np.full(rec.mesh.n_vertices, "world" if rec.parent is None else rec.parent, dtype=object)
+    owner[rec.free] = rec.bodies
+    local = placed.copy()
+    local[rec.free] = 0.0
+    flex.dim = 2
+    flex.vertbody = [str(b) for b in owner]
+    flex.vert = local.ravel()
+    flex.elem = rec.mesh.triangles.ravel()
+    flex.edgedamping = rec.damping.edge
+    flex.edgestiffness = 0.0
+    native = rec.model == NATIVE_MODEL
+    flex.young = rec.material.young if native else 0.0
+    flex.poisson = rec.material.poisson if native else 0.0
+    flex.thickness = rec.material.thickness if native else -1.0
+    flex.elastic2d = 2 if native else 0  # 2: "stretch", the membrane part only
+    flex.damping = rec.damping.strain if native else 0.0
+    silence_flex_warning(flex.name)
+    if rec.contact_settings is not None:
+        rec.contact_settings.apply(flex)
+    elif not rec.contact:
+        NO_CONTACT.resolved(1.0).apply(flex)
+
+
+def silence_flex_warning(name: str) -> None:
+    """Filter MuJoCo's "no equality constraints or passive forces" ``UserWarning`` for the membrane flex ``name``.
+
+    The callback supplies that flex's passive forces, which MuJoCo's compiler cannot see; every other warning,
+    and this one for any other flex, still passes. A process-wide filter (``warnings.filterwarnings`` keeps one
+    copy per pattern); :func:`msmtn_mj.scene.mjcf.compile_spec` adds it again for every membrane it compiles, so a
+    ``warnings.catch_warnings`` block that reset the filters in between does not bring the warning back there.
+    """
+    warnings.filterwarnings("ignore", message=re.escape(SPURIOUS_FLEX_WARNING.format(name)), category=UserWarning)
+
+
+def add_flex(spec: mujoco.MjSpec, rec: MembraneSpec, rgba, placed: np.ndarray) -> None:
+    """Add the flex ``rec.flex`` of a membrane: radius, colour, contact by ``rec.contact_settings``."""
+    flex = spec.add_flex(name=rec.flex)
+    flex.radius = float(rec.radius)
+    flex.rgba = rgba
+    flex.group = 0
+    configure_flex(flex, rec, placed)
+
+
+def _build(spec: mujoco.MjSpec, rec: MembraneSpec, rgba: np.ndarray) -> None:
+    holder = spec.worldbody if rec.parent is None else spec.body(rec.parent)
+    placed = placed_vertices(rec)
+    for i, body_name in zip(rec.free, rec.bodies):
+        body = holder.add_body(name=body_name)
+        for joint_name in rec.joints(i):
+            body.add_joint(name=joint_name, type=mujoco.mjtJoint.mjJNT_SLIDE)
+        configure_vertex_body(body, rec, i, placed[i])
+    if rec.flex:
+        add_flex(spec, rec, rgba, placed)
+    spec.add_text(name=rec.text_name, data=json.dumps(rec.metadata()))
+
+
+def _record_from_metadata(meta: dict) -> MembraneSpec:
+    if meta.get("version") != METADATA_VERSION:
+        raise ValueError(f"membrane metadata version {meta.get('version')!r} is not {METADATA_VERSION}")
+    mat = meta["material"]
+    if mat["young"] is not None:
+        material = Material(mat["young"], mat["poisson"], mat["thickness"], mat["density"])
+    else:
+        D = np.reshape(mat["D"], (3, 3))
+        material = Material.from_matrix(D, thickness=mat["thickness"], density=mat["density"])
+    mesh = Mesh(np.asarray(meta["vertices"], dtype=np.float64), np.asarray(meta["triangles"], dtype=np.int64))
+    fixed = np.asarray(meta["fixed"], dtype=np.int64)
+    free = np.setdiff1d(np.arange(mesh.n_vertices), fixed)
+    name = meta["name"]
+    settings = meta.get("contact_settings")
+    return MembraneSpec(
+        name=name,
+        model=meta["model"],
+        mesh=mesh,
+        material=material,
+        fixed=fixed,
+        free=free,
+        parent=meta["parent"],
+        pos=np.asarray(meta["pos"]),
+        quat=np.asarray(meta["quat"]),
+        masses=lumped_masses(mesh, material),
+        bodies=tuple(meta["bodies"]) if "bodies" in meta else default_bodies(name, free),
+        flex=meta["flex"],
+        damping=Damping(**meta["damping"]),
+        pressure=float(meta["pressure"]),
+        contact=bool(meta["contact"]),
+        radius=meta.get("radius"),
+        contact_settings=None if settings is None else Contact(**settings),
+    )
+
+
+def parse_metadata(text_name: str, raw: str) -> MembraneSpec:
+    """The :class:`MembraneSpec` stored as JSON in the custom text ``text_name`` (``ValueError`` naming it)."""
+    try:
+        return _record_from_metadata(json.loads(raw))
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"custom text {text_name!r} is not valid membrane metadata: {exc}") from exc
+
+
+def attached_names(text_name: str, name: str) -> tuple[str, str] | None:
+    """``(prefix, suffix)`` that MuJoCo's ``attach`` gave the membrane ``name`` recorded in ``text_name``.
+
+    ``("", "")`` for a membrane of the spec itself; ``None`` when ``text_name`` is not its record.
+    """
+    k = text_name.find(TEXT_PREFIX)
+    rest = text_name[k + len(TEXT_PREFIX) :] if k >= 0 else ""
+    if k < 0 or not rest.startswith(name):
+        return None
+    return text_name[:k], rest[len(name) :]
+
+
+def attached_record(model: mujoco.MjModel, rec: MembraneSpec, prefix: str, suffix: str) -> MembraneSpec:
+    """The record of a membrane that ``attach`` brought into ``model`` with ``prefix``/``suffix``.
+
+    Its elements are renamed as MuJoCo renamed them; its parent and placement are read from the compiled
+    vertex bodies (an attachment frame moves them): the parent is their parent body, the orientation their
+    common one, the origin ``p_0 - R v_0`` from the first free vertex.
+    """
+
+    def named(n):
+        return None if n is None else f"{prefix}{n}{suffix}"
+
+    bodies = tuple(named(b) for b in rec.bodies)
+    first = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, bodies[0])
+    if first < 0:
+        raise ValueError(f"membrane {named(rec.name)!r}: vertex body {bodies[0]!r} not in the model")
+    parent_id = int(model.body_parentid[first])
+    quat = model.body_quat[first].copy()
+    rot = np.zeros(9)
+    mujoco.mju_quat2Mat(rot, quat)
+    pos = model.body_pos[first] - rot.reshape(3, 3) @ rec.mesh.vertices[rec.free[0]]
+    return replace(
+        rec,
+        name=named(rec.name),
+        bodies=bodies,
+        flex=named(rec.flex),
+        parent=None if parent_id == 0 else mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, parent_id),
+        pos=pos,
+        quat=quat,
+    )
+
+
+def check_compiled(model: mujoco.MjModel, rec: MembraneSpec) -> None:
+    """Refuse a compiled model in which something outside the membrane changed its physics.
+
+    Checks the free vertices' bodies and slide joints against the layout: masses (``<compiler settotalmass>``,
+    ``boundmass`` rescale them), no gravity compensation, and joints without limits, armature, friction loss,
+    stiffness or margin (set explicitly by :func:`configure_slide_joint`; a model edited after compiling can
+    still change them).
+
+    Raises:
+        ValueError: naming the membrane, the vertex, the attribute and the likely cause.
+    """
+    body = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, b) for b in rec.bodies], dtype=int)
+    if np.any(body < 0):
+        raise ValueError(f"membrane {rec.name!r}: vertex body {rec.bodies[int(np.argmin(body))]!r} missing")
+    mass = model.body_mass[body]
+    bad = np.flatnonzero(np.abs(mass - rec.masses[rec.free]) > MASS_RTOL * rec.masses[rec.free])
+    if bad.size:
+        i = int(bad[0])
+        raise ValueError(
+            f"membrane {rec.name!r}: vertex {int(rec.free[i])} has mass {mass[i]:.6g} in the model, its lumped mass "
+            f"is {rec.masses[rec.free[i]]:.6g} (a <compiler settotalmass> or boundmass rescales the vertex bodies: "
+            "remove it, or set the robot's masses on its own bodies)"
+        )
+    joint = (model.body_jntadr[body][:, None] + np.arange(3)).ravel()
+    dof = model.jnt_dofadr[joint]
+    checks = (
+        ("gravity compensation", model.body_gravcomp[body], "body gravcomp"),
+        ("a joint limit", model.jnt_limited[joint], "joint limited/range"),
+        ("armature", model.dof_armature[dof], "joint armature"),
+        ("friction loss", model.dof_frictionloss[dof], "joint frictionloss"),
+        ("joint stiffness", model.jnt_stiffness[joint], "joint stiffness"),
+        ("a joint margin", model.jnt_margin[joint], "joint margin"),
+    )
+    for what, values, attribute in checks:
+        values = np.asarray(values).reshape(len(values), -1)
+        hit = np.flatnonzero(np.any(values != 0, axis=1))
+        if hit.size:
+            k = int(hit[0]) // (1 if len(values) == len(body) else 3)
+            raise ValueError(
+                f"membrane {rec.name!r}: vertex {int(rec.free[k])} has {what} in the model ({attribute}); the "
+                "membrane layout sets none, so the model was edited after it was built"
+            )
+
+
+def recorded_membranes(model: mujoco.MjModel) -> list[tuple[MembraneSpec, bool]]:
+    """``(record, attached)`` of every membrane recorded in a compiled model, in the order they were added.
+
+    ``attached``: MuJoCo's ``attach`` brought it in (its record renamed ``{prefix}msmtn_mj/{name}{suffix}``); the
+    record is then renamed and placed as MuJoCo placed it (:func:`attached_record`).
+    """
+    out = []
+    for i in range(model.ntext):
+        text_name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_TEXT, i) or ""
+        if TEXT_PREFIX not in text_name:
+            continue
+        adr, size = int(model.text_adr[i]), int(model.text_size[i])
+        raw = bytes(model.text_data[adr : adr + size]).split(b"\x00", 1)[0]
+        rec = parse_metadata(text_name, raw.decode("utf-8"))
+        names = attached_names(text_name, rec.name)
+        if names is None:
+            raise ValueError(f"custom text {text_name!r} records membrane {rec.name!r}, not one of that name")
+        attached = names != ("", "")
+        out.append((attached_record(model, rec, *names) if attached else rec, attached))
+    return out
+
+
+def read_membranes(model: mujoco.MjModel) -> dict[str, MembraneSpec]:
+    """The membranes recorded in a compiled model, by name, in the order they were added.
+
+    Attached ones (``<attach>``) are renamed and placed as MuJoCo placed them (:func:`recorded_membranes`).
+
+    Args:
+        model: a model compiled from a spec with :func:`add_membrane` calls (directly or through XML).
+
+    Returns:
+        ``{name: MembraneSpec}``; ``elastic`` is ``None`` (instances are not serialised).
+    """
+    return {rec.name: rec for rec, _ in recorded_membranes(model)}
