@@ -13,7 +13,7 @@ from msmtn_mj.dynamics.divergence import COLLAPSED_AREA_RATIO, DivergenceError
 from msmtn_mj.dynamics.stability import UnstableTimestepWarning, stable_timestep_for_model
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
-from msmtn_mj.scene.callback import membranes_from_model
+from msmtn_mj.scene.callback import install, membranes_from_model
 from msmtn_mj.scene.spec import add_membrane
 
 MATERIAL = Material(80000.0, 0.4, 0.001, 10.0)
@@ -61,7 +61,7 @@ def _diverge(model, membranes, data, steps=STEPS, **options):
             for _ in range(steps):
                 mujoco.mj_step(model, data)
     err = caught.value
-    assert err.membrane == "m" and isinstance(err.element, int)
+    assert err.membrane == "m" and isinstance(err.element, int) and err.cause  # the likely cause, as an attribute
     assert 0.0 <= err.time <= steps * model.opt.timestep
     assert mujoco.get_mjcb_passive() is None
     assert model.opt.disableflags & AUTORESET == 0  # restored
@@ -317,3 +317,30 @@ def test_non_finite_forces_are_not_added():
         (mesh.triangles == forces.failure()["vertex"]).any(axis=1)
     )
     assert np.all(np.isfinite(qfrc))
+
+
+def test_clear_failure_lets_a_stopped_membrane_act_again():
+    """After an offence at t = 0, clear_failure and a reset to a healthy state: the membrane's forces are back."""
+    compiled, membranes, mesh, _ = _sheet(pinned=False)
+    data = mujoco.MjData(compiled)
+    _place(compiled, data, membranes["m"], np.tile(mesh.vertices.mean(axis=0), (mesh.n_vertices, 1)))
+    with native.install_native(compiled, membranes) as forces:
+        mujoco.mj_forward(compiled, data)
+        assert forces.failure()["reason"] == "collapsed triangle"
+        forces.clear_failure()
+        mujoco.mj_resetData(compiled, data)  # back to the rest state, still at t = 0
+        data.qpos[_vertex_qpos(compiled, membranes["m"])[membranes["m"].plan.free[0], 2]] = 0.01
+        mujoco.mj_forward(compiled, data)
+        assert forces.failure() is None
+        acting = np.abs(data.qfrc_passive).max()
+    mujoco.mj_forward(compiled, data)  # the same state without the membrane: no passive force at all
+    assert acting > 0.0 and np.abs(data.qfrc_passive).max() == 0.0
+
+
+def test_the_python_callback_over_the_native_one_is_refused():
+    """install() of membranes install_native already runs would add their forces twice: refused."""
+    compiled, membranes, _, _ = _sheet()
+    with native.install_native(compiled, membranes):
+        with pytest.raises(ValueError, match="already installed by the native callback"):
+            with install(compiled, membranes):
+                pass

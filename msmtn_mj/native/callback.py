@@ -1237,8 +1237,15 @@ class NativeForces:
                 "count": int(self._fail[FAIL_COUNT])}  # fmt: skip
 
     def clear_failure(self) -> None:
-        """Forget the recorded offence (after handling it, e.g. resetting the data); the next one is recorded."""
+        """Forget the recorded offence (after handling it, e.g. resetting the data); the next one is recorded.
+
+        The membranes that stopped on an offence act again on every ``mjData`` (call it while no step runs).
+        """
         self._fail[:], self._failf[:] = 0, 0.0
+        for block in self._slotmem:
+            for row in self._mems:
+                if block:
+                    ctypes.c_double.from_address(int(block) + 8 * int(row[MEM_DEAD])).value = 0.0
 
     def check(self, data: mujoco.MjData | None = None) -> None:
         """Raise the first offence the callback recorded, if any; call it as often as wanted (it is cheap).
@@ -1259,11 +1266,12 @@ class NativeForces:
             what = f"vertex {rec['vertex']} (triangle {rec['triangle']})" if rec["vertex"] is not None else (
                 f"triangle {rec['triangle']}")  # fmt: skip
             detail = REASONS[int(self._fail[FAIL_REASON])][2].format(value=rec["value"])
+            cause = self._cause(b, data)
             message = (f"membrane {b.name!r} diverged at t = {rec['time']:.6g} s: {rec['reason']} at {what}: {detail} "
                        f"({rec['count']} offence(s) recorded by the native callback, which stopped adding this "
-                       f"membrane's forces). Likely cause: {self._cause(b, data)}")  # fmt: skip
+                       f"membrane's forces). Likely cause: {cause}")  # fmt: skip
             raise DivergenceError(message, membrane=b.name, element=rec["triangle"], time=rec["time"],
-                                  reason=rec["reason"])  # fmt: skip
+                                  reason=rec["reason"], vertex=rec["vertex"], cause=cause)  # fmt: skip
         if data is not None:
             self._check_warnings(data)
 
@@ -1283,11 +1291,12 @@ class NativeForces:
                     break
             name = b.name if b is not None else ""
             where = f"vertex {vertex} of membrane {name!r}" if vertex is not None else f"index {dof} (not a membrane's)"
+            cause = self._cause(b, data) if b is not None else "not a membrane"
             raise DivergenceError(
                 f"MuJoCo reported {mujoco.mjtWarning(kind).name} {warning.number} time(s) (last at {where}) by "
-                f"t = {data.time:.6g} s: the simulation diverged. Likely cause: "
-                f"{self._cause(b, data) if b is not None else 'not a membrane'}",
-                membrane=name, element=None, time=float(data.time), reason="mujoco warning",
+                f"t = {data.time:.6g} s: the simulation diverged. Likely cause: {cause}",
+                membrane=name, element=None, time=float(data.time), reason="mujoco warning", vertex=vertex,
+                cause=cause,
             )  # fmt: skip
 
     def _cause(self, b: Binding, data) -> str:
@@ -1357,6 +1366,11 @@ def _restore_autoreset(model: mujoco.MjModel) -> None:
         bit = int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
         model.opt.disableflags = (int(model.opt.disableflags) & ~bit) | entry[1]
         del table[model._address]
+
+
+def installed_contexts() -> tuple["NativeForces", ...]:
+    """The entered :class:`NativeForces` contexts, innermost last."""
+    return tuple(_STATE["contexts"])
 
 
 def _sync_registry() -> None:

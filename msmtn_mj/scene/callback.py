@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import ctypes
 import math
+import sys
 import threading
 from dataclasses import dataclass
 
@@ -549,6 +550,7 @@ class MembraneForces:
     def __enter__(self) -> "MembraneForces":
         if self._installed or self._address in _ACTIVE:
             raise ValueError("membrane forces are already installed for this model")
+        _refuse_natively_installed(self.model, self.membranes)
         dt = float(self.model.opt.timestep)
         if not (math.isfinite(dt) and dt > 0.0):
             raise ValueError(f"the model's timestep must be a finite number > 0, got {dt!r}")
@@ -628,6 +630,7 @@ class MembraneForces:
         """
         failure, self._failure = self._failure, None
         if failure is not None:
+            self._failed = set()  # raised: the failed MjData's membranes act again (a reset, the next rollout)
             raise failure
         if data is not None and self._installed and self.guard:
             self._watch(self.model, data)
@@ -676,6 +679,21 @@ class MembraneForces:
         qfrc = d.qfrc_passive
         for mem in self.membranes:
             mem.step(m, d, qfrc)
+
+
+def _refuse_natively_installed(model: mujoco.MjModel, membranes: list) -> None:
+    """Refuse membranes that an entered native context already runs on ``model`` (their forces would double)."""
+    native = sys.modules.get("msmtn_mj.native.callback")  # not imported: no native context can be installed
+    if native is None:
+        return
+    names = {mem.name for mem in membranes}
+    for ctx in native.installed_contexts():
+        both = sorted(names & {b.name for b in ctx.bindings})
+        if ctx.model._address == model._address and both:
+            raise ValueError(
+                f"membrane {both[0]!r} is already installed by the native callback (install_native) on this model; "
+                "installing the Python callback too would add its forces twice"
+            )
 
 
 def install(
