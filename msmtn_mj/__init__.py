@@ -4,6 +4,10 @@ Build a membrane, identify its springs, solve it statically against the FEM refe
 MuJoCo scene whose passive callback supplies its forces.
 """
 
+from msmtn_mj.mujoco_version import check_mujoco_version
+
+check_mujoco_version()  # before anything reads MuJoCo's structs: a clear ImportError outside the tested versions
+
 from msmtn_mj.app.runner import run_scene
 from msmtn_mj.damping import Damping
 from msmtn_mj.dynamics.divergence import DivergenceError, DivergenceGuard
