@@ -143,6 +143,7 @@ def test_command_runs_a_bundled_scene():
 
 def test_video_headless(tmp_path):
     """--video out.png with no display: an animated PNG (EGL or OSMesa), or a clean error where neither works."""
+    pytest.importorskip("PIL.Image", reason="animated PNG needs Pillow (the video extra)")
     out = tmp_path / "square.png"
     result = msmtn_mj_run(SQUARE, "--steps", 170, "--video", out, "--quiet")
     if result.returncode == 2 and "cannot render offscreen" in result.stderr:
@@ -161,10 +162,11 @@ def test_video_with_an_unusable_backend_is_a_clean_error(tmp_path):
     assert "Traceback" not in result.stderr
 
 
-def read_png_frames(path: Path) -> tuple[int, int, list[bytes]]:
-    """``(width, height, raw frame data)`` of an animated PNG, checking every chunk's CRC."""
+def png_chunks(path: Path) -> tuple[int, int, list[bytes]]:
+    """``(width, height, chunk kinds)`` of a PNG file, checking every chunk's CRC (independently of Pillow)."""
     data = path.read_bytes()
-    at, frames, size = 8, [], None
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    at, kinds, size = 8, [], None
     while at < len(data):
         (length,) = struct.unpack(">I", data[at : at + 4])
         kind, body = data[at + 4 : at + 8], data[at + 8 : at + 8 + length]
@@ -172,34 +174,71 @@ def read_png_frames(path: Path) -> tuple[int, int, list[bytes]]:
         assert crc == zlib.crc32(kind + body) & 0xFFFFFFFF, kind
         if kind == b"IHDR":
             size = struct.unpack(">II", body[:8])
-        elif kind == b"IDAT":
-            frames.append(zlib.decompress(body))
-        elif kind == b"fdAT":
-            frames.append(zlib.decompress(body[4:]))
+        kinds.append(kind)
         at += 12 + length
-    return size[0], size[1], frames
+    return size[0], size[1], kinds
 
 
 def test_apng_writer_round_trip(tmp_path):
-    """Frames written by VideoWriter decode back to the same pixels (filter byte 0 per row)."""
+    """Frames written by VideoWriter decode back to the same pixels, in order, as an animated PNG."""
+    image = pytest.importorskip("PIL.Image", reason="animated PNG needs Pillow (the video extra)")
     rng = np.random.default_rng(0)
     frames = [rng.integers(0, 256, size=(6, 8, 3), dtype=np.uint8) for _ in range(3)]
     with VideoWriter(tmp_path / "v.apng", 8, 6, fps=10) as writer:
         for frame in frames:
             writer.write(frame)
-    width, height, raw = read_png_frames(tmp_path / "v.apng")
-    assert (width, height) == (8, 6) and apng_frame_count(tmp_path / "v.apng") == 3
-    for frame, data in zip(frames, raw):
-        rows = np.frombuffer(data, dtype=np.uint8).reshape(height, 1 + 3 * width)
-        assert np.all(rows[:, 0] == 0)
-        np.testing.assert_array_equal(rows[:, 1:].reshape(height, width, 3), frame)
+    width, height, kinds = png_chunks(tmp_path / "v.apng")
+    assert (width, height) == (8, 6) and kinds.count(b"fcTL") == 3 and b"acTL" in kinds
+    assert apng_frame_count(tmp_path / "v.apng") == 3 and writer.frames == 3
+    with image.open(tmp_path / "v.apng") as decoded:
+        for k, frame in enumerate(frames):
+            decoded.seek(k)
+            np.testing.assert_array_equal(np.asarray(decoded.convert("RGB")), frame)
 
 
-def test_video_format_needs_ffmpeg(tmp_path, monkeypatch):
-    """A non-PNG suffix without ffmpeg on PATH is refused with the remedy."""
-    monkeypatch.setenv("PATH", str(tmp_path))
-    with pytest.raises(ValueError, match="needs ffmpeg"):
-        VideoWriter(tmp_path / "v.mp4", 8, 6)
+def test_mp4_writer_round_trip(tmp_path):
+    """An .mp4 through imageio-ffmpeg holds every frame at the given size; flat colours survive the lossy codec."""
+    imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg", reason="mp4 needs imageio-ffmpeg (the video extra)")
+    colours = [(255, 0, 0), (0, 255, 0), (0, 0, 255), (128, 128, 128)]
+    with VideoWriter(tmp_path / "v.mp4", 32, 16, fps=10) as writer:
+        for colour in colours:
+            writer.write(np.broadcast_to(np.array(colour, dtype=np.uint8), (16, 32, 3)))
+    reader = imageio_ffmpeg.read_frames(str(tmp_path / "v.mp4"))
+    meta = next(reader)
+    decoded = [np.frombuffer(raw, dtype=np.uint8).reshape(16, 32, 3) for raw in reader]
+    assert tuple(meta["size"]) == (32, 16) and len(decoded) == len(colours)
+    for colour, frame in zip(colours, decoded):
+        assert np.abs(frame.reshape(-1, 3).mean(axis=0) - colour).max() < _LOSSY_COLOUR_TOL
+
+
+#: H.264 in yuv420p shifts flat primaries by a few levels (chroma subsampling and the RGB/YUV round trip).
+_LOSSY_COLOUR_TOL = 12.0
+
+
+def test_frame_of_the_wrong_shape_is_refused(tmp_path):
+    """A frame that is not (height, width, 3) is a ValueError naming the shapes."""
+    pytest.importorskip("PIL.Image", reason="animated PNG needs Pillow (the video extra)")
+    with VideoWriter(tmp_path / "v.png", 8, 6) as writer:
+        with pytest.raises(ValueError, match=r"frame: expected shape \(6, 8, 3\)"):
+            writer.write(np.zeros((8, 6, 3), dtype=np.uint8))
+        writer.write(np.zeros((6, 8, 3), dtype=np.uint8))
+
+
+@pytest.mark.parametrize(("suffix", "module", "package"), [(".mp4", "imageio_ffmpeg", "imageio-ffmpeg"),
+                                                           (".png", "PIL.Image", "Pillow")])  # fmt: skip
+def test_video_without_its_package_names_the_extra(tmp_path, monkeypatch, suffix, module, package):
+    """A suffix whose writer is not installed is refused with the package and the extra that provides it."""
+    monkeypatch.setitem(sys.modules, module, None)  # import of it raises ImportError
+    with pytest.raises(ImportError, match=f"needs {package}.*msmtn_mj\\[video\\]"):
+        VideoWriter(tmp_path / f"v{suffix}", 8, 6)
+
+
+def test_not_a_png_is_refused(tmp_path):
+    """apng_frame_count on another file is a ValueError naming it."""
+    pytest.importorskip("PIL.Image", reason="reading PNG needs Pillow (the video extra)")
+    (tmp_path / "x.png").write_bytes(b"not an image")
+    with pytest.raises(ValueError, match="is not a PNG file"):
+        apng_frame_count(tmp_path / "x.png")
 
 
 def test_unknown_model_is_a_clean_error(capsys):

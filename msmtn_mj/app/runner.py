@@ -40,27 +40,31 @@ VIDEO_FPS = 30.0
 
 
 class _Progress:
-    def __init__(self, total: int, stream, enabled: bool):
-        self.total, self.stream, self.enabled = total, stream, enabled
-        self.start = self.last = time.perf_counter()
+    """A tqdm bar over the steps, with simulated time and real-time factor refreshed every :data:`_PROGRESS_EVERY`."""
 
-    def update(self, done: int, sim_time: float, force: bool = False) -> None:
+    def __init__(self, total: int, stream, enabled: bool):
+        from tqdm import tqdm
+
+        self.bar = tqdm(
+            total=total, file=stream, disable=not enabled, mininterval=_PROGRESS_EVERY, dynamic_ncols=True,
+            bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} steps [{elapsed}<{remaining}]{postfix}", ascii=True,
+        )  # fmt: skip
+        self.start = self.last = time.perf_counter()
+        self.done = 0
+
+    def update(self, done: int, sim_time: float) -> None:
         now = time.perf_counter()
-        if not self.enabled or (not force and now - self.last < _PROGRESS_EVERY):
-            return
-        self.last = now
-        frac = done / max(self.total, 1)
-        bar = "#" * int(30 * frac)
-        rtf = sim_time / max(now - self.start, 1e-9)
-        self.stream.write(f"\r[{bar:<30}] {100 * frac:5.1f}%  {done}/{self.total} steps  t={sim_time:.3f} s  "
-                          f"RTF {rtf:.2f} ")  # fmt: skip
-        self.stream.flush()
+        if now - self.last >= _PROGRESS_EVERY:  # the postfix costs a string per call: only when drawn
+            self.last = now
+            rtf = sim_time / max(now - self.start, 1e-9)
+            self.bar.set_postfix_str(f"t={sim_time:.3f} s, RTF {rtf:.2f}", refresh=False)
+        self.bar.update(done - self.done)
+        self.done = done
 
     def close(self, done: int, sim_time: float) -> None:
-        if self.enabled:
-            self.update(done, sim_time, force=True)
-            self.stream.write("\n")
-            self.stream.flush()
+        self.last = -math.inf
+        self.update(done, sim_time)
+        self.bar.close()
 
 
 def run_scene(
@@ -81,7 +85,7 @@ def run_scene(
         path: the MJCF scene.
         steps: steps to run; default the scene's ``steps=`` directive, else :data:`DEFAULT_STEPS`.
         viewer: show MuJoCo's passive viewer (needs a display), paced to real time at most.
-        video: write a video there (``.png``: animated PNG; other suffixes need ffmpeg).
+        video: write a video there (``.png``: animated PNG, ``.mp4``: H.264; the ``video`` extra).
         model: override every membrane's elastic model (e.g. ``"mujoco-flex"``).
         progress: draw a progress bar on ``stream``.
         callback: ``"auto"``, ``"python"`` or ``"native"`` (:class:`Simulation`).
@@ -117,7 +121,7 @@ def run_scene(
             try:
                 renderer = offscreen_renderer(m, *VIDEO_SIZE)
                 writer = VideoWriter(video, *VIDEO_SIZE, fps=VIDEO_FPS)
-            except (RenderingUnavailable, ValueError) as exc:
+            except (RenderingUnavailable, ValueError, ImportError) as exc:
                 raise RunError(str(exc)) from None
         if viewer:
             handle = open_viewer(m, d)
@@ -170,6 +174,7 @@ def run_scene(
                     entry["indentation"] = sim.indentation(name)
                 membranes[name] = entry
     finally:
+        bar.bar.close()  # a no-op after close(); on an error it ends the bar's line
         if handle is not None:
             handle.close()
         if writer is not None:

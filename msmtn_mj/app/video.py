@@ -2,26 +2,23 @@
 
 :func:`offscreen_renderer` makes a ``mujoco.Renderer``; on Linux without a display and with ``MUJOCO_GL``
 unset it renders through EGL, else OSMesa, and says what to set when neither works. :class:`VideoWriter` picks
-the writer by suffix: ``.png`` / ``.apng`` are written here (lossless animated PNG, ``zlib`` and ``struct``
-only; browsers play them); any other suffix (``.mp4``, ``.webm``, ...) pipes raw RGB frames into ``ffmpeg``
-when it is on ``PATH`` and fails with a clear message when it is not.
+the writer by suffix, each from the ``video`` extra (``pip install "msmtn_mj[video]"``): ``.png`` / ``.apng``
+through Pillow (lossless animated PNG; browsers play them), any other suffix (``.mp4``, ``.webm``, ...) through
+imageio-ffmpeg, which ships its own ffmpeg binary, so nothing has to be on ``PATH``.
 """
 
 from __future__ import annotations
 
 import os
-import shutil
-import struct
-import subprocess
 import sys
-import zlib
 from pathlib import Path
 
 import numpy as np
 
-#: Suffixes written as animated PNG without external tools.
+#: Suffixes written as animated PNG (Pillow).
 APNG_SUFFIXES = (".png", ".apng")
-_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+#: How to get the writers.
+_EXTRA = 'pip install "msmtn_mj[video]"'
 
 
 class RenderingUnavailable(RuntimeError):
@@ -35,90 +32,82 @@ def display_available() -> bool:
     return True
 
 
-def _chunk(kind: bytes, data: bytes) -> bytes:
-    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+def _require(module: str, package: str, path: Path):
+    """Import ``module`` or raise an ImportError naming the file, the package and the extra that provides it."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise ImportError(
+            f"video {str(path)!r}: writing {path.suffix or 'suffix-less'} files needs {package} ({_EXTRA})"
+        ) from None
 
 
 class _APNG:
-    """Streaming animated-PNG writer; the frame count in ``acTL`` is patched on close."""
+    """Animated PNG through Pillow; Pillow writes all frames at once, so they are held until :meth:`close`."""
 
-    def __init__(self, path: Path, width: int, height: int, fps: float):
-        self.file = open(path, "wb")
-        self.width, self.height = width, height
-        self.delay = (max(1, round(1000.0 / fps)), 1000)  # frame delay as a fraction of a second
-        self.frames = 0
-        self.sequence = 0
-        self.file.write(_PNG_SIGNATURE)
-        self.file.write(_chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)))
-        self.actl_at = self.file.tell()
-        self.file.write(_chunk(b"acTL", struct.pack(">II", 1, 0)))  # placeholder, 1 frame, loop forever
+    def __init__(self, path: Path, fps: float):
+        self.image = _require("PIL.Image", "Pillow", path)
+        self.path, self.duration = path, max(1, round(1000.0 / fps))  # ms per frame
+        self.held: list[np.ndarray] = []
+
+    @property
+    def frames(self) -> int:
+        return len(self.held)
 
     def write(self, frame: np.ndarray) -> None:
-        rows = np.ascontiguousarray(frame, dtype=np.uint8).reshape(self.height, self.width * 3)
-        raw = np.zeros((self.height, 1 + self.width * 3), dtype=np.uint8)  # filter byte 0 per row
-        raw[:, 1:] = rows
-        data = zlib.compress(raw.tobytes(), 6)
-        fctl = struct.pack(">IIIIIHHBB", self.sequence, self.width, self.height, 0, 0, *self.delay, 0, 0)
-        self.file.write(_chunk(b"fcTL", fctl))
-        self.sequence += 1
-        if self.frames == 0:
-            self.file.write(_chunk(b"IDAT", data))  # the first frame is also the still image
-        else:
-            self.file.write(_chunk(b"fdAT", struct.pack(">I", self.sequence) + data))
-            self.sequence += 1
-        self.frames += 1
+        self.held.append(frame)
 
     def close(self) -> None:
-        self.file.write(_chunk(b"IEND", b""))
-        self.file.seek(self.actl_at)
-        self.file.write(_chunk(b"acTL", struct.pack(">II", max(self.frames, 1), 0)))
-        self.file.close()
+        if not self.held:
+            return
+        first, *rest = (self.image.fromarray(frame) for frame in self.held)
+        first.save(self.path, format="PNG", save_all=True, append_images=rest, duration=self.duration, loop=0)
 
 
 class _FFmpeg:
-    def __init__(self, path: Path, width: int, height: int, fps: float, ffmpeg: str):
-        cmd = [
-            ffmpeg, "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{width}x{height}",
-            "-r", f"{fps:g}", "-i", "-", "-pix_fmt", "yuv420p", str(path),
-        ]  # fmt: skip
-        self.process = subprocess.Popen(cmd, stdin=subprocess.PIPE)
+    """Any format ffmpeg writes, through imageio-ffmpeg's frame generator (streamed, not held)."""
+
+    def __init__(self, path: Path, width: int, height: int, fps: float):
+        imageio_ffmpeg = _require("imageio_ffmpeg", "imageio-ffmpeg", path)
+        # macro_block_size=2: keep the frame size (yuv420p only needs it even) instead of resizing to 16s
+        self.writer = imageio_ffmpeg.write_frames(
+            str(path), (width, height), fps=fps, macro_block_size=2, ffmpeg_log_level="error"
+        )
+        self.writer.send(None)  # start ffmpeg
         self.frames = 0
 
     def write(self, frame: np.ndarray) -> None:
-        self.process.stdin.write(np.ascontiguousarray(frame, dtype=np.uint8).tobytes())
+        self.writer.send(frame)
         self.frames += 1
 
     def close(self) -> None:
-        self.process.stdin.close()
-        if self.process.wait() != 0:
-            raise RuntimeError(f"ffmpeg failed with exit status {self.process.returncode}")
+        self.writer.close()
 
 
 class VideoWriter:
     """Write ``(height, width, 3) uint8`` frames to ``path`` at ``fps``; a context manager.
 
     Args:
-        path: output file; ``.png`` / ``.apng`` is an animated PNG, other suffixes need ``ffmpeg``.
-        width: frame width in pixels (even for most ffmpeg codecs).
-        height: frame height in pixels.
+        path: output file; ``.png`` / ``.apng`` is an animated PNG (Pillow), other suffixes go through
+            imageio-ffmpeg (``.mp4``: H.264).
+        width: frame width in pixels (even for ffmpeg's usual pixel format).
+        height: frame height in pixels (even for ffmpeg).
         fps: frames per second.
 
     Raises:
-        ValueError: an unsupported suffix without ``ffmpeg`` on ``PATH``.
+        ImportError: the package that writes this suffix is not installed (the message names the extra).
+        ValueError: a frame of another shape than ``(height, width, 3)``.
     """
 
     def __init__(self, path, width: int, height: int, fps: float = 30.0):
         self.path = Path(path)
+        self.shape = (int(height), int(width), 3)
         if self.path.suffix.lower() in APNG_SUFFIXES:
-            self._writer = _APNG(self.path, int(width), int(height), float(fps))
+            self._writer = _APNG(self.path, float(fps))
         else:
-            ffmpeg = shutil.which("ffmpeg")
-            if ffmpeg is None:
-                raise ValueError(
-                    f"video {str(self.path)!r}: writing {self.path.suffix or 'suffix-less'} files needs ffmpeg on "
-                    f"PATH; use a .png (animated PNG) file instead"
-                )
-            self._writer = _FFmpeg(self.path, int(width), int(height), float(fps), ffmpeg)
+            self._writer = _FFmpeg(self.path, int(width), int(height), float(fps))
 
     @property
     def frames(self) -> int:
@@ -127,6 +116,9 @@ class VideoWriter:
 
     def write(self, frame: np.ndarray) -> None:
         """Append one ``(height, width, 3) uint8`` frame."""
+        frame = np.ascontiguousarray(frame, dtype=np.uint8)
+        if frame.shape != self.shape:
+            raise ValueError(f"frame: expected shape {self.shape}, got {frame.shape}")
         self._writer.write(frame)
 
     def close(self) -> None:
@@ -141,20 +133,23 @@ class VideoWriter:
 
 
 def apng_frame_count(path) -> int:
-    """Number of frames an animated PNG declares (its ``acTL`` chunk); 1 for a still PNG."""
-    data = Path(path).read_bytes()
-    if not data.startswith(_PNG_SIGNATURE):
-        raise ValueError(f"{str(path)!r} is not a PNG file")
-    at = len(_PNG_SIGNATURE)
-    while at < len(data):
-        (length,) = struct.unpack(">I", data[at : at + 4])
-        kind = data[at + 4 : at + 8]
-        if kind == b"acTL":
-            return struct.unpack(">I", data[at + 8 : at + 12])[0]
-        if kind == b"IDAT":
-            return 1
-        at += 12 + length
-    raise ValueError(f"{str(path)!r} has no image data")
+    """Number of frames in an animated PNG (1 for a still PNG), read by Pillow.
+
+    Pillow merges identical consecutive frames into one longer frame, so a still scene gives fewer frames than
+    were written.
+
+    Raises:
+        ValueError: ``path`` is not a PNG file.
+    """
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as image:
+            if image.format != "PNG":
+                raise ValueError(f"{str(path)!r} is not a PNG file")
+            return int(getattr(image, "n_frames", 1))
+    except UnidentifiedImageError:
+        raise ValueError(f"{str(path)!r} is not a PNG file") from None
 
 
 def _gl_backends() -> list[str]:
