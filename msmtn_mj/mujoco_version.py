@@ -1,7 +1,7 @@
 """The MuJoCo versions this package is tested on, checked when ``msmtn_mj`` is imported.
 
 The native callback reads ``mjData``/``mjModel`` fields at offsets taken from the installed headers, and the
-Python callback relies on MuJoCo behaviour measured on particular releases (``docs/mujoco_notes.md``), so a
+Python callback relies on MuJoCo behaviour measured on particular releases (``docs/MUJOCO_NOTES.md``), so a
 MuJoCo outside the tested range is refused at import with a message naming both versions instead of failing
 later in a less obvious way. Setting ``MSMTN_MJ_ANY_MUJOCO=1`` skips the check (to try a new release).
 

@@ -3,7 +3,7 @@
 Two kinds of membranes are found in a parsed spec, and :func:`prepare` makes both ready:
 
 - **declared** ones, a 2D flex (normally a ``<flexcomp>``) with a custom text ``msmtn:NAME``, in the format of
-  :mod:`msmtn_mj.scene.declaration` (also in ``models/README.md``): each is turned into the layout of
+  :mod:`msmtn_mj.scene.declaration` (also in ``docs/mjcf.md``): each is turned into the layout of
   :mod:`msmtn_mj.scene.spec` in place, MuJoCo's elasticity on it switched off;
 - **recorded** ones, added by :func:`msmtn_mj.scene.spec.add_membrane` to a spec later written with ``to_xml``: they
   are :func:`refresh`-ed from their JSON record, which replaces the 6-digit numbers ``to_xml`` wrote for their
