@@ -179,7 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scene", help="the scene file, e.g. models/square_membrane/scene.xml")
     p.add_argument("--steps", type=int, default=None, help="steps to run (default: the scene's, else 1000)")
     p.add_argument("--viewer", action="store_true", help="show MuJoCo's passive viewer (needs a display)")
-    p.add_argument("--video", metavar="PATH", default=None, help="write a video (.png: animated PNG; else ffmpeg)")
+    p.add_argument("--video", metavar="PATH", default=None, help="write a video (.png: animated PNG, .mp4: H.264)")
     p.add_argument("--model", default=None, help="elastic model of every membrane, e.g. mujoco-flex, fem, msmtn")
     p.add_argument("--callback", choices=["auto", "python", "native"], default="auto",
                    help="membrane force callback (auto: native where available)")  # fmt: skip
