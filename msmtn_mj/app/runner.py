@@ -115,7 +115,7 @@ def run_scene(
     rows, peak = [], dict.fromkeys(sim.membranes, 0.0)
     peak_every = max(1, steps // 500)
     frame_every = max(1, round(1.0 / (VIDEO_FPS * m.opt.timestep)))
-    bar = _Progress(steps, stream, progress)
+    bar = None
     try:
         if video is not None:
             try:
@@ -125,6 +125,7 @@ def run_scene(
                 raise RunError(str(exc)) from None
         if viewer:
             handle = open_viewer(m, d)
+        bar = _Progress(steps, stream, progress)  # after the video and viewer set-up, which may refuse
         with sim:
             start = time.perf_counter()
             for k in range(steps + 1):
@@ -174,7 +175,8 @@ def run_scene(
                     entry["indentation"] = sim.indentation(name)
                 membranes[name] = entry
     finally:
-        bar.bar.close()  # a no-op after close(); on an error it ends the bar's line
+        if bar is not None:
+            bar.bar.close()  # a no-op after close(); on an error it ends the bar's line
         if handle is not None:
             handle.close()
         if writer is not None:
