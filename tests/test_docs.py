@@ -21,7 +21,7 @@ def test_links_resolve_inside_the_repository(page):
     text = page.read_text()
     assert "../shared" not in text
     for target in _LINK.findall(text):
-        if re.match(r"[a-z]+:", target):
+        if re.match(r"[a-z]+:", target) or target.startswith("#"):  # a web address or an anchor on this page
             continue
         path = (page.parent / target.split("#")[0]).resolve()
         assert path.exists(), f"{page.name}: link {target!r} names no file"
