@@ -478,25 +478,31 @@ def test_a_healthy_run_raises_nothing_and_reports_what_ran():
 
 
 _ROLLOUT_AGAIN_SCRIPT = _ROLLOUT_SCRIPT.replace(
-    '''    try:
-        with install(m, membranes_from_model(m)):
-            rollout.rollout([m] * 4, datas, np.tile(state, (4, 1)), nstep=50)
-            print("rollout returned")
-    except DivergenceError as err:
-        print("DivergenceError after the rollout:", err.membrane, err.reason)
-''',
-    '''    with install(m, membranes_from_model(m)) as forces:
-        rollout.rollout([m] * 4, datas, np.tile(state, (4, 1)), nstep=50)
+    textwrap.dedent(
+        """\
         try:
-            forces.check()
+            with install(m, membranes_from_model(m)):
+                rollout.rollout([m] * 4, datas, np.tile(state, (4, 1)), nstep=50)
+                print("rollout returned")
         except DivergenceError as err:
-            print("raised:", err.reason)
-        for d in datas:  # the same MjData, reset and displaced: its membrane must act again
-            mujoco.mj_resetData(m, d)
-            d.qpos[2] = 0.01
-            mujoco.mj_forward(m, d)
-            print("acting:", bool(np.abs(d.qfrc_passive).max() > 0))
-''',
+            print("DivergenceError after the rollout:", err.membrane, err.reason)
+        """
+    ),
+    textwrap.dedent(
+        """\
+        with install(m, membranes_from_model(m)) as forces:
+            rollout.rollout([m] * 4, datas, np.tile(state, (4, 1)), nstep=50)
+            try:
+                forces.check()
+            except DivergenceError as err:
+                print("raised:", err.reason)
+            for d in datas:  # the same MjData, reset and displaced: its membrane must act again
+                mujoco.mj_resetData(m, d)
+                d.qpos[2] = 0.01
+                mujoco.mj_forward(m, d)
+                print("acting:", bool(np.abs(d.qfrc_passive).max() > 0))
+        """
+    ),
 )
 
 
