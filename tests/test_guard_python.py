@@ -515,3 +515,19 @@ def test_after_a_rollout_failure_is_raised_the_membranes_act_again(tmp_path):
     assert result.returncode == 0, result.stderr[-2000:]
     assert "raised: exploding force" in result.stdout
     assert result.stdout.count("acting: True") == 2 and "acting: False" not in result.stdout
+
+
+def test_a_free_sheet_falling_far_is_not_an_explosion():
+    """A sheet with no fixed vertex falls 70 of its diameters under gravity: a rigid drift, no DivergenceError."""
+    mesh = Mesh.grid(0.05, 0.05, 3, 3)
+    spec = mujoco.MjSpec()
+    spec.option.timestep = 5e-4
+    add_membrane(spec, mesh, Material(1e4, 0.3, 1e-3, 100.0), name="m")
+    m = spec.compile()
+    membranes = membranes_from_model(m)
+    d = mujoco.MjData(m)
+    with install(m, membranes):
+        while d.time < 1.0:  # falls g t^2 / 2 = 4.9 m, 70 diameters
+            mujoco.mj_step(m, d)
+    fallen = -membranes["m"].displacements(d)[:, 2].mean()
+    assert fallen == pytest.approx(0.5 * 9.81 * d.time**2, rel=0.02)

@@ -9,7 +9,8 @@ and the time when
    collapsed one). The edge-spring models keep finite forces down to zero area, but the exact MSMTN slave
    lies in the triangle's plane, which a zero-area triangle no longer defines (its placement becomes
    singular), and no physical membrane crushes an element to a millionth of its area;
-3. a vertex is farther than :data:`EXPLODED_DIAMETERS` mesh diameters from its rest position, or the forces
+3. a vertex is farther than :data:`EXPLODED_DIAMETERS` mesh diameters from its rest position, the membrane's
+   mean displacement taken out (a free sheet may fall or drift any distance), or the forces
    on it would move it by more than :data:`STEP_MOVE_DIAMETERS` in one step (:meth:`DivergenceGuard.check_forces`);
 4. the elastic energy is non-finite or jumps by orders of magnitude (the triangle: the most strained one):
 
@@ -53,7 +54,8 @@ ENERGY_FACTOR = 1e6
 ENERGY_SCALE_STRAIN = 1e-3
 #: Largest growth of the reference energy per check.
 REFERENCE_GROWTH = 2.0
-#: A vertex farther than this many mesh diameters from its rest position (membrane frame) has exploded: no
+#: A vertex farther than this many mesh diameters from its rest position (membrane frame, less the membrane's mean
+#: displacement) has exploded: no
 #: membrane deforms by ten times its size, a numerical blow-up gets there before MuJoCo's own checks (1e10).
 EXPLODED_DIAMETERS = 10.0
 #: Forces that would move a vertex by more than this many mesh diameters in one step (``h^2 |f| / m``) explode.
@@ -308,11 +310,13 @@ class DivergenceGuard:
             element = int(np.flatnonzero((self.mesh.triangles == bad[0]).any(axis=1))[0])
             detail = f"vertex {int(bad[0])} is at {x[bad[0]].tolist()}"
             self._fail("non-finite position", element, time, detail, x=self.last_x, vertex=int(bad[0]))
-        moved = np.linalg.norm(x - self.mesh.vertices, axis=1)
+        u = x - self.mesh.vertices
+        moved = np.linalg.norm(u - u.mean(axis=0), axis=1)  # a rigid translation (a free sheet falling) is fine
         far = int(np.argmax(moved))
         if moved[far] > EXPLODED_DIAMETERS * self.diameter:
             element = int(np.flatnonzero((self.mesh.triangles == far).any(axis=1))[0])
-            detail = f"vertex {far} moved {moved[far]:.3g} m, over {EXPLODED_DIAMETERS:g} mesh diameters"
+            detail = (f"vertex {far} moved {moved[far]:.3g} m relative to the membrane's mean displacement, over "
+                      f"{EXPLODED_DIAMETERS:g} mesh diameters")  # fmt: skip
             self._fail("exploded position", element, time, detail, x=self.last_x, vertex=far)
         ratio, inverted = self._topology.health(x)
         worst = int(np.argmin(np.abs(ratio)))
