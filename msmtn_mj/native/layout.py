@@ -1,0 +1,92 @@
+"""The native callback's records, declared once: field offsets for the cfunc and packing for Python.
+
+A record is a flat ``int64`` or ``float64`` array whose fields sit at fixed offsets. :func:`record` declares one
+from its field names (and widths, for a field of several words) and returns a named tuple of the offsets, with
+``size`` the total: the cfunc reads ``ctx[CTX.qpos]`` (numba freezes a global named tuple into constants, so
+this costs nothing), Python writes a whole record with :func:`pack`, by name, refusing a missing or unknown
+field. Adding a field is one edit here plus the value where the record is packed.
+"""
+
+from __future__ import annotations
+
+from collections import namedtuple
+
+import numpy as np
+
+
+def record(name: str, fields) -> tuple:
+    """Offsets of a record's fields: a named tuple ``(field..., size)``.
+
+    Args:
+        name: the record's name (the tuple's type name).
+        fields: field names (one word each) or ``(name, width)`` pairs, in memory order.
+    """
+    names, offsets, at = [], [], 0
+    for field in fields:
+        key, width = (field, 1) if isinstance(field, str) else field
+        if key == "size" or key in names:
+            raise ValueError(f"record {name}: field {key!r} is reserved or repeated")
+        names.append(key)
+        offsets.append(at)
+        at += int(width)
+    return namedtuple(name, [*names, "size"])(*offsets, at)
+
+
+def pack(layout: tuple, dtype=np.int64, **values) -> np.ndarray:
+    """``(layout.size,)`` array with every field of ``layout`` set from ``values`` (by name).
+
+    A field of width ``w`` takes ``w`` values (a sequence or array, flattened).
+
+    Raises:
+        ValueError: a field missing from ``values``, or a name that is not a field.
+    """
+    fields = layout._fields[:-1]
+    missing = [f for f in fields if f not in values]
+    unknown = sorted(set(values) - set(fields))
+    if missing or unknown:
+        raise ValueError(f"{type(layout).__name__}: missing fields {missing}, unknown fields {unknown}")
+    out = np.zeros(layout.size, dtype=dtype)
+    ends = [*layout[1:-1], layout.size]
+    for field, start, end in zip(fields, layout[:-1], ends):
+        out[start:end] = np.ravel(values[field])
+    return out
+
+
+#: Registry of installed contexts (int64 words): count, the callback installed before, context addresses.
+MAX_CONTEXTS = 64
+REG = record("Registry", ("n", "prev", ("ctx", MAX_CONTEXTS)))
+#: A context (int64 words): model, mjData offsets, sizes, membrane table, slot table, options; the guard's
+#: switch (0: off), its offence record (FAIL) and that record's floats (FAILF).
+CTX = record("Context", (
+    "model", "qpos", "qfrc", "time", "nq", "nv", "nmem", "mems", "nslot", "keys", "slotmem", "slottime", "calloc",
+    "stats", "block", "steps", "maxiter", "enabled", "floats", "qvel", "xpos", "xmat", "applyft", "pressure", "memf",
+    "timestep", "checks", "fail", "failf",
+))  # fmt: skip
+#: A context's floats: slave tolerance, the (3, 3) slave barycentric coordinates, the guard's limits (squared
+#: collapsed area ratio, squared edge stretch, accepted slave residual).
+CTXF = record("ContextFloats", ("tol", ("bary", 9), "area2", "stretch2", "accept"))
+#: One row per membrane: arrays (addresses) and sizes; offsets (in floats) of its x and warm starts in a block;
+#: the loads (per-vertex explicit damping alpha m_i, 0: none; Kelvin–Voigt constants; the body that takes the
+#: pressure's wrench, -1: none; offset of the velocities); the implicit step (its IMP row's address, 0: explicit;
+#: offset of its slot state); the guard (its rest table, offsets of the saved qfrc_passive entries and of the
+#: "offended" flag).
+MEM = record("Membrane", (
+    "tri", "m", "k", "rows", "kind", "n", "base", "qadr", "target", "xoff", "stoff", "stlen", "damp", "kv", "parent",
+    "voff", "impl", "ioff", "guard", "save", "dead",
+))  # fmt: skip
+#: An implicit membrane's row (int64 words): addresses of its arrays (``native.implicit.step``), system size,
+#: envelope size; its slot state is hist, opts, vecs, pts, values (in that order).
+IMP = record("Implicit", (
+    "mass", "sidx", "first", "rowptr", "perm", "pos", "diag", "opts", "kv", "dmat", "nsys", "envelope",
+))  # fmt: skip
+#: Floats per membrane: beta, D (row-major), parent origin in the membrane frame, membrane axes in the parent
+#: frame; the guard's rest centroid and the bound on a coordinate's distance from it.
+MEMF = record("MembraneFloats", ("beta", ("d", 9), ("center", 3), ("rot", 9), ("centroid", 3), "bound"))
+#: Statistics counters: calls on the model, triangles re-solved, slaves left unconverged, cold starts, calls
+#: without a free slot.
+STAT = record("Stats", ("calls", "repaired", "failed", "cold_starts", "no_slot"))
+#: The offence record (int64 words): state (0 none, 1 being written, 2 written), reason (index in
+#: ``callback.REASONS``), membrane index, element (triangle, or vertex for the vertex reasons), offences seen.
+FAIL = record("Offence", ("state", "reason", "membrane", "element", "count"))
+#: ... and its floats: ``d.time`` and a value.
+FAILF = record("OffenceFloats", ("time", "value"))

@@ -1,0 +1,42 @@
+"""Tests for native/layout.py: records declared once, packed by name."""
+
+import numpy as np
+import pytest
+
+from msmtn_mj.native import layout
+
+
+def test_offsets_follow_the_widths():
+    """Each field starts where the previous one ends; size is the total."""
+    rec = layout.record("R", ("a", ("b", 3), "c"))
+    assert (rec.a, rec.b, rec.c, rec.size) == (0, 1, 4, 5)
+
+
+def test_pack_places_every_field_by_name():
+    """Pack writes each named value at its offset, a wide field from a sequence."""
+    rec = layout.record("R", ("a", ("b", 3), "c"))
+    np.testing.assert_array_equal(layout.pack(rec, np.float64, c=9.0, a=1.0, b=[2.0, 3.0, 4.0]), [1, 2, 3, 4, 9])
+
+
+def test_pack_refuses_missing_and_unknown_fields():
+    """A record packed without one of its fields, or with a stray one, is refused naming them."""
+    rec = layout.record("R", ("a", "b"))
+    with pytest.raises(ValueError, match=r"missing fields \['b'\]"):
+        layout.pack(rec, a=1)
+    with pytest.raises(ValueError, match=r"unknown fields \['z'\]"):
+        layout.pack(rec, a=1, b=2, z=3)
+
+
+def test_reserved_and_repeated_names_are_refused():
+    """'size' is the record's total and a name may appear once."""
+    with pytest.raises(ValueError, match="reserved or repeated"):
+        layout.record("R", ("size",))
+    with pytest.raises(ValueError, match="reserved or repeated"):
+        layout.record("R", ("a", "a"))
+
+
+def test_the_callback_records_hold_their_arrays():
+    """The membrane floats hold D (3 x 3) and the axes (3 x 3); the registry holds MAX_CONTEXTS contexts."""
+    assert layout.MEMF.center - layout.MEMF.d == 9 and layout.MEMF.centroid - layout.MEMF.rot == 9
+    assert layout.REG.size - layout.REG.ctx == layout.MAX_CONTEXTS
+    assert layout.CTXF.area2 - layout.CTXF.bary == 9
