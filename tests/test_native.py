@@ -514,3 +514,19 @@ def test_stale_numba_caches_of_dependent_modules_are_dropped():
     finally:
         stale.unlink(missing_ok=True)
         fresh.unlink(missing_ok=True)
+
+
+def test_a_handle_setter_that_does_not_write_the_cells_is_refused():
+    """A handle class overriding the pressure setter without writing PRESSURE_CELLS: refused, its class unchanged."""
+    from msmtn_mj.scene.callback import Membrane
+
+    def fset(self, value):
+        self._pressure = float(value)  # forgets the cells: the cfunc would never see the change
+
+    unwired = type("Unwired", (Membrane,), {"pressure": property(Membrane.pressure.fget, fset)})
+    model, membranes = _loaded_scene(("pressure",))
+    mem = membranes["m0"]
+    mem.__class__ = unwired
+    with pytest.raises(ValueError, match="does not write 'pressure_cells'"):
+        native.install_native(model, membranes).__enter__()
+    assert type(mem) is unwired and mujoco.get_mjcb_passive() is None

@@ -437,28 +437,9 @@ CALLBACK_TOL = 1e-9
 MAX_DATA = 64
 #: Attribute of a :class:`msmtn_mj.scene.callback.Membrane` handle while native contexts run it: a list of ``(1,)``
 #: float64 arrays (one per context, the cell its callback reads) that the handle's ``pressure`` setter writes,
-#: ``for cell in getattr(self, PRESSURE_CELLS, ()): cell[0] = value``. While the handle's class does not do
-#: that, an installed context relays the setter (:func:`_relay_class`).
+#: ``for cell in getattr(self, PRESSURE_CELLS, ()): cell[0] = value``, as :class:`msmtn_mj.scene.callback.Membrane`
+#: does; a handle whose setter does not is refused at install (its pressure changes would not reach the cfunc).
 PRESSURE_CELLS = "pressure_cells"
-
-
-@functools.lru_cache(maxsize=None)
-def _relay_class(cls: type) -> type:
-    """Subclass of the handle class ``cls`` whose ``pressure`` setter also writes :data:`PRESSURE_CELLS`.
-
-    A context gives it to a handle it runs while ``cls``'s own setter does not write the cells, and restores
-    ``cls`` on leaving. ``isinstance`` checks still hold.
-    """
-    prop = cls.pressure
-
-    def fset(self, value):
-        prop.fset(self, value)
-        for cell in self.__dict__.get(PRESSURE_CELLS, ()):
-            cell[0] = prop.fget(self)
-
-    namespace = {"pressure": property(prop.fget, fset, doc=prop.__doc__), "_relayed": cls,
-                 "__module__": cls.__module__, "__qualname__": cls.__qualname__}  # fmt: skip
-    return type(cls.__name__, (cls,), namespace)
 
 
 def _setter_writes_cells(mem) -> bool:
@@ -547,7 +528,6 @@ class NativeForces:
         self._pressure = np.array([b.pressure for b in self.bindings], dtype=np.float64)
         self._fail = np.zeros(FAIL.size, dtype=np.int64)
         self._failf = np.zeros(FAILF.size)
-        self._relayed = []
         self._installed = False
 
     def set_pressure(self, name: str, pressure: float) -> None:
@@ -664,26 +644,31 @@ class NativeForces:
                         total[name] += value
         return total
 
+    def _refuse_unwired(self) -> None:
+        """Refuse a handle whose ``pressure`` setter does not write :data:`PRESSURE_CELLS` (``ValueError``)."""
+        for b in self.bindings:
+            mem = b.membrane
+            if mem is not None and isinstance(getattr(type(mem), "pressure", None), property):
+                if not _setter_writes_cells(mem):
+                    raise ValueError(
+                        f"membrane {b.name!r}: the pressure setter of its handle class {type(mem).__name__} does not "
+                        f"write {PRESSURE_CELLS!r}, so pressure changes would not reach the native callback; keep "
+                        "msmtn_mj.scene.callback.Membrane's setter (call it from an override)"
+                    )
+
     def _attach(self) -> None:
-        """Take the bound handles' pressures and have their setters write this context's cells."""
+        """Take the bound handles' pressures and give their setters this context's cells to write."""
         for i, b in enumerate(self.bindings):
             mem = b.membrane
             if mem is None:
                 continue
             self._pressure[i] = mem.pressure
             mem.__dict__.setdefault(PRESSURE_CELLS, []).append(self._pressure[i : i + 1])
-            if isinstance(getattr(type(mem), "pressure", None), property) and not _setter_writes_cells(mem):
-                mem.__class__ = _relay_class(type(mem))
-                self._relayed.append(mem)
 
     def _detach(self) -> None:
         for b in self.bindings:
             cells = b.membrane.__dict__.get(PRESSURE_CELLS, []) if b.membrane is not None else []
             cells[:] = [c for c in cells if c.base is not self._pressure]
-        for mem in self._relayed:
-            if not mem.__dict__.get(PRESSURE_CELLS) and hasattr(type(mem), "_relayed"):
-                mem.__class__ = type(mem)._relayed
-        self._relayed = []
 
     def __enter__(self) -> "NativeForces":
         if self._installed:
@@ -697,6 +682,7 @@ class NativeForces:
                 from msmtn_mj.dynamics.stability import check_timestep
 
                 check_timestep(self.model, handles)
+        self._refuse_unwired()
         self._context()
         t0 = time.perf_counter()
         callback = make_callback()
