@@ -478,25 +478,31 @@ def test_a_healthy_run_raises_nothing_and_reports_what_ran():
 
 
 _ROLLOUT_AGAIN_SCRIPT = _ROLLOUT_SCRIPT.replace(
-    '''    try:
-        with install(m, membranes_from_model(m)):
-            rollout.rollout([m] * 4, datas, np.tile(state, (4, 1)), nstep=50)
-            print("rollout returned")
-    except DivergenceError as err:
-        print("DivergenceError after the rollout:", err.membrane, err.reason)
-''',
-    '''    with install(m, membranes_from_model(m)) as forces:
-        rollout.rollout([m] * 4, datas, np.tile(state, (4, 1)), nstep=50)
+    textwrap.dedent(
+        """\
         try:
-            forces.check()
+            with install(m, membranes_from_model(m)):
+                rollout.rollout([m] * 4, datas, np.tile(state, (4, 1)), nstep=50)
+                print("rollout returned")
         except DivergenceError as err:
-            print("raised:", err.reason)
-        for d in datas:  # the same MjData, reset and displaced: its membrane must act again
-            mujoco.mj_resetData(m, d)
-            d.qpos[2] = 0.01
-            mujoco.mj_forward(m, d)
-            print("acting:", bool(np.abs(d.qfrc_passive).max() > 0))
-''',
+            print("DivergenceError after the rollout:", err.membrane, err.reason)
+        """
+    ),
+    textwrap.dedent(
+        """\
+        with install(m, membranes_from_model(m)) as forces:
+            rollout.rollout([m] * 4, datas, np.tile(state, (4, 1)), nstep=50)
+            try:
+                forces.check()
+            except DivergenceError as err:
+                print("raised:", err.reason)
+            for d in datas:  # the same MjData, reset and displaced: its membrane must act again
+                mujoco.mj_resetData(m, d)
+                d.qpos[2] = 0.01
+                mujoco.mj_forward(m, d)
+                print("acting:", bool(np.abs(d.qfrc_passive).max() > 0))
+        """
+    ),
 )
 
 
@@ -509,3 +515,19 @@ def test_after_a_rollout_failure_is_raised_the_membranes_act_again(tmp_path):
     assert result.returncode == 0, result.stderr[-2000:]
     assert "raised: exploding force" in result.stdout
     assert result.stdout.count("acting: True") == 2 and "acting: False" not in result.stdout
+
+
+def test_a_free_sheet_falling_far_is_not_an_explosion():
+    """A sheet with no fixed vertex falls 70 of its diameters under gravity: a rigid drift, no DivergenceError."""
+    mesh = Mesh.grid(0.05, 0.05, 3, 3)
+    spec = mujoco.MjSpec()
+    spec.option.timestep = 5e-4
+    add_membrane(spec, mesh, Material(1e4, 0.3, 1e-3, 100.0), name="m")
+    m = spec.compile()
+    membranes = membranes_from_model(m)
+    d = mujoco.MjData(m)
+    with install(m, membranes):
+        while d.time < 1.0:  # falls g t^2 / 2 = 4.9 m, 70 diameters
+            mujoco.mj_step(m, d)
+    fallen = -membranes["m"].displacements(d)[:, 2].mean()
+    assert fallen == pytest.approx(0.5 * 9.81 * d.time**2, rel=0.02)
