@@ -86,6 +86,13 @@ MODELS: dict[str, Callable] = {"fem": StVKFem, "fem-linear": LinearFem}
 MODELS.update({name: partial(SpringModel, model=name) for name in SPRING_MODELS})
 
 
+def elastic_model(name: str, mesh, material):
+    """Build the elastic model ``name`` of :data:`MODELS` on ``mesh`` and ``material`` (looked up when called)."""
+    if name not in MODELS:
+        raise ValueError(f"elastic model {name!r} is not available, have {sorted(MODELS)}")
+    return MODELS[name](mesh, material)
+
+
 def register_model(name: str, factory: Callable, *, replace: bool = False) -> None:
     """Make ``solve_static(..., model=name)`` build its model with ``factory(mesh, material)``.
 

@@ -24,16 +24,14 @@ For each case and variant of :mod:`msmtn_mj.app.bench_cases`:
 from __future__ import annotations
 
 import math
-import os
-import platform
 import time
 from dataclasses import dataclass
 
 import mujoco
-import numba
 import numpy as np
 
 from msmtn_mj.app import bench_cases as bc
+from msmtn_mj.app.bench_settings import Settings, machine
 from msmtn_mj.dynamics.stability import stable_timestep
 
 #: Start displacements of the stability probes, in mean edge lengths (small strain: the linear regime).
@@ -54,45 +52,6 @@ _CHUNK_STEPS = 10
 MIN_BATCH_STEPS = 10
 #: Probes check their growth every this many steps.
 _CHECK_EVERY = 10
-
-
-@dataclass(frozen=True)
-class Settings:
-    """Effort of a bench run.
-
-    Attributes:
-        repeats: timing batches per variant (interleaved).
-        min_seconds: wall time of one timing batch.
-        probe_steps: steps of a stability probe.
-        rtol: relative width of the stable-timestep bracket.
-        settle_rtol: steady-state tolerance (module docstring).
-        max_time: longest steady-state run, simulated s.
-    """
-
-    repeats: int = 7
-    min_seconds: float = 0.2
-    probe_steps: int = 300
-    rtol: float = 0.02
-    settle_rtol: float = 1e-9
-    max_time: float = 3.0
-
-    @classmethod
-    def quick(cls) -> "Settings":
-        """The ``--quick`` effort."""
-        return cls(repeats=5, min_seconds=0.05, rtol=0.03)
-
-
-def machine() -> dict:
-    """CPU, cores, load and versions."""
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    load = [round(x, 2) for x in os.getloadavg()] if hasattr(os, "getloadavg") else None
-    return {"cpu": cpu, "cores": os.cpu_count(), "load": load, "mujoco": mujoco.__version__,
-            "numba": numba.__version__, "numpy": np.__version__, "python": platform.python_version()}  # fmt: skip
 
 
 def bracket_stable_dt(is_stable, guess: float, *, cap: float, rtol: float, expand: float = 1.25):

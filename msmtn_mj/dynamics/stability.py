@@ -184,8 +184,8 @@ def _resolve_elastic(model, mesh: Mesh, material: Material):
     """``(elastic model instance, factory on another mesh or None)``."""
     from msmtn_mj.elastic import fem
     from msmtn_mj.elastic.forces import SpringModel
-    from msmtn_mj.scene.callback import elastic_model
     from msmtn_mj.scene.spec import NATIVE_MODEL
+    from msmtn_mj.statics import elastic_model
 
     if isinstance(model, str):
         name = "fem" if model == NATIVE_MODEL else model

@@ -6,8 +6,10 @@ import mujoco
 import numpy as np
 
 from msmtn_mj.dynamics.implicit import kelvin_voigt_refusal, refuse_unsupported
+from msmtn_mj.elastic.forces import SpringModel
 from msmtn_mj.native import implicit as ni
 from msmtn_mj.native import kernels as nk
+from msmtn_mj.native.model import NativeModel
 
 
 class Binding:
@@ -130,9 +132,6 @@ def binding_from_membrane(model: mujoco.MjModel, membrane, *, native=None, impli
     else:
         beta = rec.damping.strain
     if native is None and not membrane.native:
-        from msmtn_mj.elastic.forces import SpringModel
-        from msmtn_mj.native import NativeModel  # imports this module
-
         if rec.model not in nk.KINDS:
             raise ValueError(f"membrane {rec.name!r}: model {rec.model!r} has no native kernel, have {list(nk.KINDS)}")
         native = NativeModel.from_spring_model(SpringModel(rec.mesh, rec.material, rec.model))

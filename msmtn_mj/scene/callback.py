@@ -46,7 +46,7 @@ from msmtn_mj.damping import StrainKinematics
 from msmtn_mj.loads import pressure_forces
 from msmtn_mj.scene import spec as scene
 from msmtn_mj.scene.contact import ContactReport, membrane_contact
-from msmtn_mj.statics import MODELS
+from msmtn_mj.statics import elastic_model
 
 _ACTIVE: set[int] = set()  # addresses of models with an installed MembraneForces
 #: The divergence guard evaluates the elastic energy every this many callback calls (it costs a force evaluation).
@@ -57,13 +57,6 @@ CAUSE_STRAIN = 0.5
 #: ... and pressure above this multiple of ``lambda_max(D) t / sqrt(A)`` (the pressure that strains the whole
 #: membrane by order one).
 CAUSE_PRESSURE = 1.0
-
-
-def elastic_model(name: str, mesh, material):
-    """Build the elastic model ``name`` from :data:`msmtn_mj.statics.MODELS`, looked up when called."""
-    if name not in MODELS:
-        raise ValueError(f"elastic model {name!r} is not available, have {sorted(MODELS)}")
-    return MODELS[name](mesh, material)
 
 
 @dataclass
