@@ -281,3 +281,35 @@ def test_prepared_declaration_saves_and_reloads_bitwise(tmp_path):
     np.testing.assert_array_equal(
         trajectory(first, membranes_from_model(first), steps=100), trajectory(again, membranes, steps=100)
     )
+
+
+def test_load_takes_a_path_a_string_a_spec_and_a_model(tmp_path):
+    """load() of the same scene as a file, an MJCF string, an MjSpec and its compiled MjModel: the same membranes."""
+    xml = declared_xml()
+    path = tmp_path / "scene.xml"
+    path.write_text(xml)
+    spec = mujoco.MjSpec.from_string(xml)
+    compiled, _ = mjcf.load(path)
+    models = [mjcf.load(source)[0] for source in (path, str(path), xml, spec, compiled)]
+    for m in models:
+        assert m.nq == compiled.nq and np.array_equal(m.body_mass, compiled.body_mass)
+        assert list(mjcf.load(m)[1]) == ["sheet"]
+    with pytest.raises(ValueError, match="cannot switch the membranes of a compiled MjModel"):
+        mjcf.load(compiled, model="fem")
+    with pytest.raises(TypeError, match="source must be a path"):
+        mjcf.load(3)
+    assert [mjcf.describe(s) for s in (path, xml, spec, compiled)] == [str(path), "<MJCF string>", "<MjSpec>",
+                                                                       "<MjModel>"]  # fmt: skip
+
+
+def test_simulation_takes_a_spec_and_a_string():
+    """Simulation runs a scene given as an MjSpec or an MJCF string as it runs the file (same trajectory)."""
+    from msmtn_mj.scene.simulation import Simulation
+
+    runs = []
+    for source in (declared_xml(), mujoco.MjSpec.from_string(declared_xml())):
+        with Simulation(source, callback="python") as sim:
+            sim.step(20)
+            runs.append(sim.data.qpos.copy())
+            assert sim.path in ("<MJCF string>", "<MjSpec>")
+    np.testing.assert_array_equal(runs[0], runs[1])

@@ -22,6 +22,7 @@ the layout adds or rewrites has its physics attributes set explicitly, so a host
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import replace
 from pathlib import Path
 
@@ -218,24 +219,52 @@ def load_spec(path, *, model: str | None = None) -> tuple[mujoco.MjSpec, dict[st
     return spec, prepare(spec, model=model)
 
 
-def load(path, *, model: str | None = None):
+def load(source, *, model: str | None = None):
     """Compile an MJCF scene with membranes: ``(mj_model, {name: Membrane})``, ready for ``install``.
 
     Membranes are those declared with ``msmtn:NAME`` texts (:mod:`msmtn_mj.scene.declaration`) and those recorded by
-    :func:`~msmtn_mj.scene.spec.add_membrane` in a spec written with ``to_xml``.
+    :func:`~msmtn_mj.scene.spec.add_membrane` in a spec (or a spec written with ``to_xml``).
 
     Args:
-        path: the scene file.
-        model: override every membrane's elastic model (e.g. ``"mujoco-flex"``).
+        source: the scene: a file path, an MJCF string (its first non-blank character is ``<``), an ``MjSpec``
+            (prepared in place, then compiled) or a compiled ``MjModel`` with membranes.
+        model: override every membrane's elastic model (e.g. ``"mujoco-flex"``); not for an ``MjModel``.
 
     Returns:
         ``(mujoco.MjModel, dict[str, msmtn_mj.scene.callback.Membrane])``.
+
+    Raises:
+        TypeError: ``source`` is none of these.
+        ValueError: ``model`` given with an ``MjModel`` (its membranes are compiled already).
     """
     from msmtn_mj.scene.callback import membranes_from_model
 
-    spec, _ = load_spec(path, model=model)
+    if isinstance(source, mujoco.MjModel):
+        if model is not None:
+            raise ValueError("model= cannot switch the membranes of a compiled MjModel: pass its spec or file")
+        return source, membranes_from_model(source)
+    if isinstance(source, mujoco.MjSpec):
+        prepare(source, model=model)
+        mj_model = compile_spec(source)
+        return mj_model, membranes_from_model(mj_model)
+    if isinstance(source, str) and source.lstrip().startswith("<"):
+        return load_string(source, model=model)
+    if not isinstance(source, (str, os.PathLike)):
+        raise TypeError(f"source must be a path, an MJCF string, an MjSpec or an MjModel, got {type(source).__name__}")
+    spec, _ = load_spec(source, model=model)
     mj_model = compile_spec(spec)
     return mj_model, membranes_from_model(mj_model)
+
+
+def describe(source) -> str:
+    """What :func:`load` was given, for a run's summary: the path, or ``<MjSpec>``/``<MjModel>``/``<MJCF string>``."""
+    if isinstance(source, mujoco.MjModel):
+        return "<MjModel>"
+    if isinstance(source, mujoco.MjSpec):
+        return "<MjSpec>"
+    if isinstance(source, str) and source.lstrip().startswith("<"):
+        return "<MJCF string>"
+    return str(source)
 
 
 def load_string(xml: str, *, model: str | None = None, assets: dict | None = None):

@@ -21,7 +21,7 @@ import numpy as np
 from msmtn_mj.app.video import display_available
 from msmtn_mj.scene import callback as py_callback
 from msmtn_mj.scene.directives import RUN_TEXT, RunError, read_directives
-from msmtn_mj.scene.mjcf import load
+from msmtn_mj.scene.mjcf import describe, load
 
 #: With a native callback that has no ``check`` of its own, the divergence guard (non-finite or collapsed
 #: states) runs every this many steps.
@@ -64,7 +64,7 @@ class Simulation:
     """A loaded scene with its directives applied: step it inside ``with`` (the membrane forces act there).
 
     Args:
-        path: the MJCF scene.
+        path: the scene, as :func:`msmtn_mj.scene.mjcf.load` takes it: a file, an MJCF string, an MjSpec or an MjModel.
         model: override every membrane's elastic model.
         callback: ``"auto"`` (:mod:`msmtn_mj.native`'s callback where it can run every membrane of the scene,
             else the Python one), ``"python"`` or ``"native"``.
@@ -81,7 +81,7 @@ class Simulation:
     """
 
     def __init__(self, path, *, model: str | None = None, callback: str = "auto", implicit: bool = False):
-        self.path, self.implicit = str(path), bool(implicit)
+        self.path, self.implicit = describe(path), bool(implicit)
         self.model, self.membranes = load(path, model=model)
         dt = float(self.model.opt.timestep)
         if not (np.isfinite(dt) and dt > 0.0):
