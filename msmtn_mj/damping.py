@@ -30,11 +30,11 @@ orthotropic fibre angle is measured from x) applies as given.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from msmtn_mj import validation
 from msmtn_mj.material import material_axes
 from msmtn_mj.mesh import geometry
 
@@ -56,12 +56,7 @@ class Damping:
 
     def __post_init__(self):
         for key in ("mass", "strain", "edge"):
-            value = getattr(self, key)
-            if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
-                raise ValueError(f"damping {key} must be a finite number >= 0, got {value!r} ({type(value).__name__})")
-            value = float(value)
-            if not math.isfinite(value) or value < 0.0:
-                raise ValueError(f"damping {key} must be a finite number >= 0, got {value!r}")
+            value = validation.finite_number(f"damping {key}", getattr(self, key), minimum=0.0)
             object.__setattr__(self, key, value)
 
     @classmethod
@@ -77,7 +72,7 @@ class Damping:
             return damping
         if isinstance(damping, dict):
             return cls(**damping)
-        if isinstance(damping, (bool, np.bool_)) or not isinstance(damping, (int, float, np.integer, np.floating)):
+        if not validation.is_real_scalar(damping):
             raise ValueError(
                 f"damping must be None, a number (mass-proportional alpha, 1/s), a dict or a Damping, got {damping!r}"
             )

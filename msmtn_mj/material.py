@@ -11,20 +11,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from msmtn_mj import validation
 from msmtn_mj.mesh.geometry import triangle_frames
 
 
 def _number(name: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise TypeError(f"{name} must be a real number, got {value!r} ({type(value).__name__})")
+    """One real number (NaN and infinities pass: the caller's range check names them)."""
+    if not validation.is_real_scalar(value):
+        raise ValueError(f"{name} must be a real number, got {value!r} ({type(value).__name__})")
     return float(value)
 
 
 def _positive(name: str, value: float) -> float:
-    value = _number(name, value)
-    if not math.isfinite(value) or value <= 0.0:
-        raise ValueError(f"{name} must be a finite positive number, got {value!r}")
-    return value
+    return validation.positive_number(name, value)
 
 
 def isotropic_matrix(young: float, poisson: float) -> np.ndarray:

@@ -37,19 +37,20 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from functools import partial
-from typing import Callable
 
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.optimize import brentq
 
-from msmtn_mj.elastic.fem import LinearFem, StVKFem, TriangleAssembler
-from msmtn_mj.elastic.forces import SPRING_MODELS, SpringModel
+from msmtn_mj import validation
+from msmtn_mj.elastic.fem import TriangleAssembler
+from msmtn_mj.elastic.registry import MODELS, register_model
 from msmtn_mj.loads import pressure_element_tangent, pressure_forces
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh, geometry
+
+__all__ = ["MODELS", "ConvergenceError", "SolveReport", "register_model", "solve_static"]
 
 #: Fictitious prestress of the step regularisation, relative to the mean tangent diagonal at rest.
 PRESTRESS_REL = 1e-8
@@ -80,27 +81,6 @@ _MIN_INCREMENT = 1e-5
 #: Round-off floor of the residual test, in units of eps * (tangent scale) * (coordinate size) * sqrt(dofs):
 #: positions far from the origin lose digits in the edge vectors that the strains are made of.
 _ROUNDOFF_FACTOR = 10.0
-
-#: Elastic models by name: ``factory(mesh, material) -> model``. Extend with :func:`register_model`.
-MODELS: dict[str, Callable] = {"fem": StVKFem, "fem-linear": LinearFem}
-MODELS.update({name: partial(SpringModel, model=name) for name in SPRING_MODELS})
-
-
-def register_model(name: str, factory: Callable, *, replace: bool = False) -> None:
-    """Make ``solve_static(..., model=name)`` build its model with ``factory(mesh, material)``.
-
-    Args:
-        name: model name.
-        factory: callable ``(mesh, material) -> model`` with ``energy``, ``forces`` and ``tangent``.
-        replace: allow replacing a different factory already registered under ``name``.
-    """
-    if not isinstance(name, str) or not name:
-        raise ValueError(f"model name must be a non-empty string, got {name!r}")
-    if not callable(factory):
-        raise TypeError(f"factory for model {name!r} must be callable, got {factory!r}")
-    if name in MODELS and MODELS[name] is not factory and not replace:
-        raise ValueError(f"model {name!r} is already registered ({MODELS[name]!r}); pass replace=True")
-    MODELS[name] = factory
 
 
 class ConvergenceError(RuntimeError):
@@ -143,59 +123,13 @@ class SolveReport:
 
 
 def _resolve_model(model, mesh, material):
-    if isinstance(model, str):
-        if model not in MODELS:
-            raise ValueError(f"unknown model {model!r}; registered models: {sorted(MODELS)}")
-        return MODELS[model](mesh, material)
-    missing = [a for a in ("energy", "forces", "tangent") if not callable(getattr(model, a, None))]
-    if missing:
-        raise TypeError(f"model must be a name in {sorted(MODELS)} or an object with {missing}: {model!r}")
-    own = getattr(model, "mesh", None)
+    name, obj = validation.model_choice(model, MODELS, ("energy", "forces", "tangent"))
+    if name is not None:
+        return MODELS[name](validation.instance_of("mesh", mesh, Mesh, "msmtn_mj.Mesh"), material)
+    own = getattr(obj, "mesh", None)
     if own is not None and own.n_vertices != mesh.n_vertices:
         raise ValueError(f"model was built for {own.n_vertices} vertices, mesh has {mesh.n_vertices}")
-    return model
-
-
-def _check_fixed(fixed, n: int) -> np.ndarray:
-    arr = np.asarray(fixed)
-    if arr.ndim > 1:
-        raise ValueError(f"fixed must be a 1-D array of vertex indices, got shape {arr.shape}")
-    if arr.size == 0:
-        return np.zeros(0, dtype=np.int64)
-    if arr.dtype == bool or not np.issubdtype(arr.dtype, np.integer):
-        raise ValueError(f"fixed must hold integer vertex indices, got dtype {arr.dtype}")
-    arr = arr.ravel().astype(np.int64)
-    bad = np.flatnonzero((arr < 0) | (arr >= n))
-    if bad.size:
-        raise ValueError(f"fixed[{bad[0]}] = {arr[bad[0]]} is not a vertex index in [0, {n})")
-    return np.unique(arr)
-
-
-def _check_loads(loads, n: int) -> np.ndarray:
-    if loads is None:
-        return np.zeros((n, 3))
-    try:
-        raw = np.asarray(loads)
-    except (TypeError, ValueError):
-        raise ValueError(f"loads must be an ({n}, 3) array of nodal forces, got {loads!r}") from None
-    if raw.dtype.kind not in "iuf":  # bool, complex, object, strings: not nodal forces, even where they convert
-        raise ValueError(f"loads must be a real ({n}, 3) array of nodal forces, got dtype {raw.dtype}")
-    arr = np.ascontiguousarray(raw, dtype=np.float64)
-    if arr.shape != (n, 3):
-        raise ValueError(f"loads must have shape ({n}, 3), got {arr.shape}")
-    bad = np.argwhere(~np.isfinite(arr))
-    if bad.size:
-        i, c = bad[0]
-        raise ValueError(f"loads[{i}, {c}] = {arr[i, c]} is not finite")
-    return arr
-
-
-def _check_positive(name: str, value, integer: bool = False):
-    ok = isinstance(value, (int, np.integer)) if integer else isinstance(value, (int, float, np.number))
-    if not ok or isinstance(value, bool) or not math.isfinite(value) or value <= 0:
-        kind = "positive integer" if integer else "finite positive number"
-        raise ValueError(f"{name} must be a {kind}, got {value!r}")
-    return int(value) if integer else float(value)
+    return obj
 
 
 def _swept_volume(x: np.ndarray, triangles: np.ndarray) -> float:
@@ -425,25 +359,23 @@ def solve_static(
         ``(n, 3) float`` displacements ``x - X``, and the :class:`SolveReport` if ``return_report``.
 
     Raises:
-        ValueError: on invalid input (the message names the argument and the offending entry).
+        TypeError: ``mesh`` is not a :class:`~msmtn_mj.mesh.Mesh`, ``material`` not a
+            :class:`~msmtn_mj.material.Material` (with a model name), ``model`` neither a name nor a model object.
+        ValueError: on invalid data (the message names the argument and the offending entry), as
+            :mod:`msmtn_mj.validation` checks it.
         ConvergenceError: when the increment falls below its minimum, or at once when the tangent is singular
             along the load (e.g. an out-of-plane load on a flat :class:`~msmtn_mj.elastic.fem.LinearFem` membrane).
     """
-    if not isinstance(mesh, Mesh):
-        raise TypeError(f"mesh must be a msmtn_mj.Mesh, got {type(mesh).__name__}")
-    if isinstance(model, str) and not isinstance(material, Material):  # a model instance carries its own
-        raise TypeError(f"material must be a msmtn_mj.Material, got {type(material).__name__}")
+    validation.instance_of("mesh", mesh, Mesh, "msmtn_mj.Mesh")
+    if isinstance(model, str):  # a model instance carries its own material
+        validation.instance_of("material", material, Material, "msmtn_mj.Material")
     n = mesh.n_vertices
-    fixed = _check_fixed(fixed, n)
-    loads = _check_loads(loads, n)
-    if isinstance(pressure, bool) or not isinstance(pressure, (int, float, np.integer, np.floating)):
-        raise ValueError(f"pressure must be one finite number (a uniform follower pressure), got {pressure!r}")
-    pressure = float(pressure)
-    if not math.isfinite(pressure):
-        raise ValueError(f"pressure must be finite, got {pressure!r}")
-    steps = _check_positive("steps", steps, integer=True)
-    max_iter = _check_positive("max_iter", max_iter, integer=True)
-    tol = _check_positive("tol", tol)
+    fixed = validation.vertex_indices("fixed", fixed, n)
+    loads = np.zeros((n, 3)) if loads is None else validation.finite_array("loads", loads, (n, 3))
+    pressure = validation.finite_number("pressure", pressure)
+    steps = validation.positive_integer("steps", steps)
+    max_iter = validation.positive_integer("max_iter", max_iter)
+    tol = validation.positive_number("tol", tol)
     model = _resolve_model(model, mesh, material)
 
     X = np.array(mesh.vertices, dtype=np.float64)

@@ -170,7 +170,6 @@ def _snapshot(spec: mujoco.MjSpec):
         ({"fixed": [0.5]}, "fixed"),
         ({"parent": "nobody"}, "parent body 'nobody'"),
         ({"model": "springs"}, "unknown membrane model 'springs'"),
-        ({"model": object()}, "model must be"),
         ({"name": "a"}, "membrane name 'a' is already used"),
         ({"name": "two words"}, "whitespace"),
         ({"quat": [0, 0, 0, 0]}, "quat"),
@@ -188,6 +187,16 @@ def test_invalid_input_raises_and_leaves_the_spec_alone(kwargs, match):
     args = {"name": "b", "model": "fem"} | kwargs
     with pytest.raises(ValueError, match=match):
         add_membrane(spec, Mesh.grid(1, 1, 2, 2), MATERIAL, **args)
+    assert _snapshot(spec) == before
+
+
+def test_a_model_object_without_forces_is_a_type_error_and_leaves_the_spec_alone():
+    """A model that is neither a name nor an object with forces(x) is the wrong type (msmtn_mj.validation's rule)."""
+    spec = spec_with_arm()
+    add_membrane(spec, Mesh.grid(1, 1, 1, 1), MATERIAL, name="a", model="fem")
+    before = _snapshot(spec)
+    with pytest.raises(TypeError, match="membrane model must be"):
+        add_membrane(spec, Mesh.grid(1, 1, 2, 2), MATERIAL, name="b", model=object())
     assert _snapshot(spec) == before
 
 

@@ -42,6 +42,7 @@ import warnings
 
 import numpy as np
 
+from msmtn_mj import validation
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh, geometry
 
@@ -208,24 +209,18 @@ class DivergenceGuard:
         growth: float = REFERENCE_GROWTH,
         collapse_ratio: float = COLLAPSED_AREA_RATIO,
     ):
-        if not isinstance(mesh, Mesh):
-            raise TypeError(f"mesh must be a msmtn_mj.Mesh, got {type(mesh).__name__}")
+        validation.instance_of("mesh", mesh, Mesh, "msmtn_mj.Mesh")
         if energy_scale is None:
-            if not isinstance(material, Material):
+            if material is None:
                 raise ValueError("DivergenceGuard needs material or energy_scale to define the energy scale")
+            material = validation.instance_of("material", material, Material, "msmtn_mj.Material")
             energy_scale = _energy_scale(mesh, material)
-        for key, value, low in (
-            ("energy_scale", energy_scale, 0.0),
-            ("factor", factor, 1.0),
-            ("growth", growth, 1.0),
-            ("collapse_ratio", collapse_ratio, 0.0),
-        ):
-            if not (math.isfinite(float(value)) and float(value) > low):
-                raise ValueError(f"{key} must be a finite number > {low}, got {value!r}")
+        self.scale = validation.positive_number("energy_scale", energy_scale)
+        self.factor = validation.finite_number("factor", factor, above=1.0)
+        self.growth = validation.finite_number("growth", growth, above=1.0)
+        self.collapse_ratio = validation.positive_number("collapse_ratio", collapse_ratio)
         self.name, self.mesh = str(name), mesh
         self._topology = _Topology(mesh)
-        self.scale, self.factor, self.growth = float(energy_scale), float(factor), float(growth)
-        self.collapse_ratio = float(collapse_ratio)
         v = mesh.vertices
         self.diameter = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
         self.reference: float | None = None

@@ -57,7 +57,10 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse.linalg
 
+from msmtn_mj import validation
 from msmtn_mj.damping import Damping
+from msmtn_mj.elastic import fem, registry
+from msmtn_mj.elastic.forces import SpringModel
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
 
@@ -182,16 +185,10 @@ def timestep_limit(
 # --------------------------------------------------------------------------------------------- frequencies
 def _resolve_elastic(model, mesh: Mesh, material: Material):
     """``(elastic model instance, factory on another mesh or None)``."""
-    from msmtn_mj.elastic import fem
-    from msmtn_mj.elastic.forces import SpringModel
-    from msmtn_mj.scene.callback import elastic_model
-    from msmtn_mj.scene.spec import NATIVE_MODEL
-
-    if isinstance(model, str):
-        name = "fem" if model == NATIVE_MODEL else model
-        return elastic_model(name, mesh, material), lambda m: elastic_model(name, m, material)
-    if not callable(getattr(model, "tangent", None)):
-        raise TypeError(f"model must be a model name or an object with tangent(x), got {model!r}")
+    name, model = validation.model_choice(model, registry.scene_models(), ("tangent",))
+    if name is not None:
+        name = "fem" if name == registry.MUJOCO_FLEX else name
+        return registry.build(name, mesh, material), lambda m: registry.build(name, m, material)
     if isinstance(model, SpringModel):
         return model, lambda m: SpringModel(m, model.material, model.model)
     if isinstance(model, (fem.StVKFem, fem.LinearFem)):
@@ -246,14 +243,8 @@ def _dof_masses(masses, mesh: Mesh, material: Material) -> np.ndarray:
 
 
 def _free_mask(fixed, n: int) -> np.ndarray:
-    idx = np.asarray(fixed if fixed is not None else (), dtype=np.float64).ravel()
-    if idx.size and (not np.all(np.isfinite(idx)) or np.any(idx != np.round(idx))):
-        raise ValueError(f"fixed must hold integer vertex indices, got {fixed!r}")
-    bad = idx[(idx < 0) | (idx >= n)]
-    if bad.size:
-        raise ValueError(f"fixed vertex index {int(bad[0])} out of range for a mesh of {n} vertices")
     free = np.ones(n, dtype=bool)
-    free[idx.astype(np.int64)] = False
+    free[validation.vertex_indices("fixed", fixed, n)] = False
     return free
 
 
@@ -290,16 +281,14 @@ def stable_timestep(
     Returns:
         a :class:`TimestepEstimate`.
     """
-    if not isinstance(mesh, Mesh) or not isinstance(material, Material):
-        raise TypeError(f"mesh and material must be a Mesh and a Material, got {type(mesh), type(material)}")
+    validation.instance_of("mesh", mesh, Mesh, "msmtn_mj.Mesh")
+    validation.instance_of("material", material, Material, "msmtn_mj.Material")
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     name = integrator_name(integrator)
     damping = Damping.coerce(damping)
     n = mesh.n_vertices
-    x = mesh.vertices if x is None else np.ascontiguousarray(x, dtype=np.float64)
-    if x.shape != (n, 3) or not np.all(np.isfinite(x)):
-        raise ValueError(f"x must be a finite ({n}, 3) array, got shape {x.shape}")
+    x = mesh.vertices if x is None else validation.finite_array("x", x, (n, 3))
     dof_mass = _dof_masses(masses, mesh, material)
     free = _free_mask(fixed, n)
     if np.any(~(dof_mass[free] > 0)) or not np.all(np.isfinite(dof_mass[free])):

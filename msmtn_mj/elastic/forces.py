@@ -17,6 +17,12 @@ Models (all vectorised over triangles; positions ``x`` are ``(n, 3) float``):
 
 Slaves with a negligible spring constant (for example every slave of an equilateral triangle at nu = 1/3)
 are skipped. Slaves carry no mass and no load; their spring forces reach the corners.
+
+**Warm start.** :meth:`SpringModel.forces` and :meth:`SpringModel.tangent` keep the exact slaves' solution as the
+next call's starting point (``SpringModel._st``, also what the native kernels start from); :meth:`~SpringModel.energy`,
+:meth:`~SpringModel.slave_positions` and :meth:`~SpringModel.spring_forces` read it but never write it. The
+start only changes where the slave Newton stops inside its tolerance (:data:`SLAVE_NEWTON_TOL`), so results
+depend on the order of calls by no more than :data:`CALL_ORDER_RTOL`, and an ``energy`` call changes no later result.
 """
 
 from __future__ import annotations
@@ -41,6 +47,10 @@ SLAVE_NEWTON_MAX_ITER = 50
 SLAVE_ACCEPT_TOL = 1e-8
 #: Largest change of a slave's barycentric coordinates in one Newton step (a trust region).
 SLAVE_MAX_STEP = 0.25
+#: Largest difference, relative to the largest force (or tangent entry), between results at one state reached
+#: from different warm starts: the slave Newton stops anywhere below SLAVE_NEWTON_TOL, and its last step is
+#: quadratic, so the slaves differ by round-off of a few SLAVE_NEWTON_TOL at most.
+CALL_ORDER_RTOL = 1e-11
 
 _I3 = np.eye(3)
 
@@ -159,12 +169,16 @@ class SpringModel:
         length = np.linalg.norm(v, axis=-1)
         return v / length[..., None], length
 
-    def exact_slave_positions(self, x: np.ndarray, *, warm_start: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    def exact_slave_positions(
+        self, x: np.ndarray, *, warm_start: bool = True, remember: bool = False
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Place every active slave at its exact equilibrium in its triangle's current plane.
 
         Args:
             x: ``(n, 3) float`` positions.
-            warm_start: start from the previous call's solution (else from the rest barycentric position).
+            warm_start: start from the kept warm start (else from the rest barycentric position).
+            remember: keep this solution as the warm start of later calls (:meth:`forces` and :meth:`tangent` do;
+                queries such as :meth:`energy` do not, so that they change no later result).
 
         Returns:
             ``(y, lam)``: ``(a, 3)`` slave positions and ``(a, 3)`` their barycentric coordinates.
@@ -207,7 +221,8 @@ class SpringModel:
                     "exact slave placement did not converge: a triangle is collapsed or inverted beyond the "
                     f"model's reach (largest relative in-plane residual {worst * SLAVE_NEWTON_TOL:.3g})"
                 )
-        self._st = st
+        if remember:
+            self._st = st
         lam = np.column_stack([1.0 - st.sum(axis=1), st])
         return xc[:, 0] + np.einsum("aij,aj->ai", t_mat, st), lam
 
@@ -250,14 +265,14 @@ class SpringModel:
 
     # ------------------------------------------------------------------ public API
     def slave_positions(self, x: np.ndarray) -> np.ndarray:
-        """``(a, 3)`` current positions of the active slaves (empty for edge-only models)."""
+        """``(a, 3)`` current positions of the active slaves (empty for edge-only models); keeps no warm start."""
         x = np.asarray(x, dtype=np.float64)
         if self.model == "msmtn-linear":
             return self.linear_slave_positions(x)[0]
         return self.exact_slave_positions(x)[0]
 
     def energy(self, x: np.ndarray) -> float:
-        """Elastic energy of the condensed model at positions ``x (n, 3)``."""
+        """Elastic energy of the condensed model at positions ``x (n, 3)``; keeps no warm start (module docstring)."""
         x = np.asarray(x, dtype=np.float64)
         _, length, _ = self._edge_terms(x)
         total = 0.5 * np.sum(self.edge_k * (length - self.edge_rest) ** 2)
@@ -280,7 +295,7 @@ class SpringModel:
             if self.model == "msmtn-linear":
                 y, f, v = self.linear_slave_positions(x)
             else:
-                y, lam = self.exact_slave_positions(x)
+                y, lam = self.exact_slave_positions(x, remember=True)
             sn, sl = self._slave_springs(y, xc)
             g = (self._slave_kc[:, None] * (sl - self._slave_rest))[..., None] * sn  # dE/dy per spring
             q = g.sum(axis=1)
@@ -313,7 +328,7 @@ class SpringModel:
     def _slave_tangent_exact(self, x):
         """Condensed 9x9 tangent of each exact slave: Schur complement of its (s, t) coordinates."""
         xc = self._corners(x)
-        y, lam = self.exact_slave_positions(x)
+        y, lam = self.exact_slave_positions(x, remember=True)
         sn, sl = self._slave_springs(y, xc)
         kc = self._slave_kc
         hb = kc[:, None, None, None] * spring_hessian(sn, self._slave_rest / sl)  # (a, b, 3, 3)

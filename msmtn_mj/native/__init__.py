@@ -172,7 +172,7 @@ class NativeModel:
             self._target, out.reshape(-1), self._buf,
         )  # fmt: skip
         # As the reference: after max_iter steps, slaves within SLAVE_ACCEPT_TOL are accepted.
-        if self.last_failed and not worst <= max(tol, getattr(forces, "SLAVE_ACCEPT_TOL", tol)):
+        if self.last_failed and not worst <= max(tol, forces.SLAVE_ACCEPT_TOL):
             raise RuntimeError(
                 f"{self.last_failed} slaves did not converge to {tol:g} in {max_iter} steps (largest relative "
                 f"residual {worst:.3g}): a triangle is collapsed or inverted beyond the model's reach"

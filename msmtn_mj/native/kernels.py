@@ -36,6 +36,8 @@ from llvmlite import ir
 from numba import njit, types, uint64
 from numba.extending import intrinsic
 
+from msmtn_mj.elastic.forces import SLAVE_MAX_STEP
+
 #: numba options of every kernel: float64 IEEE arithmetic (no fastmath, so no FMA contraction either), no
 #: Python division checks (``error_model="numpy"``, needed for vectorisation), GIL released, disk cache.
 NJIT_OPTIONS = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
@@ -65,6 +67,8 @@ def kv_table(kinematics) -> np.ndarray:
     out[KV_G : KV_G + 6] = kinematics.grads.reshape(m, 6).T
     out[KV_AT] = kinematics.at
     return out
+
+
 #: Kernel kind of each spring model of :mod:`msmtn_mj.elastic.forces`.
 KINDS = {"msmtn": KIND_EXACT, "msmtn-linear": KIND_LINEAR, "vangelder": KIND_EDGES, "lloyd": KIND_EDGES}
 #: Seconds spent compiling or loading kernels and callbacks (see :func:`msmtn_mj.native.compile_seconds`).
@@ -75,8 +79,9 @@ BUF_E, BUF_F, BUF_EN, BUF_RES, BUF_ROWS = 0, 9, 18, 19, 20
 #: takes another vectorised Newton step (at most ``VECTOR_PASSES`` times) before the scalar re-solve: a
 #: scalar re-solve costs about as much as 16 triangles of a vectorised pass.
 VECTOR_PASS_SHARE, VECTOR_PASSES = 16, 3
-#: Largest step of the barycentric coordinates (:data:`msmtn_mj.elastic.forces.SLAVE_MAX_STEP`).
-MAX_STEP = 0.25
+#: Largest step of the barycentric coordinates: the reference's :data:`msmtn_mj.elastic.forces.SLAVE_MAX_STEP`
+#: (one definition; numba reads it at compile time, and :func:`drop_stale_caches` recompiles when forces.py changes).
+MAX_STEP = SLAVE_MAX_STEP
 #: Rows of the warm-start array per chunk: ``(s, t)`` of slave ``sl`` in rows ``2 sl, 2 sl + 1``. The array
 #: is blocked like the scratch: chunk ``c``, row ``r``, column ``j`` at ``(ST_ROWS c + r) CHUNK + j``, so the
 #: triangle loops update it in place (constant row distances) without copies.

@@ -42,11 +42,12 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from msmtn_mj import validation
 from msmtn_mj.damping import StrainKinematics
+from msmtn_mj.elastic import registry
 from msmtn_mj.loads import pressure_forces
 from msmtn_mj.scene import spec as scene
 from msmtn_mj.scene.contact import ContactReport, membrane_contact
-from msmtn_mj.statics import MODELS
 
 _ACTIVE: set[int] = set()  # addresses of models with an installed MembraneForces
 #: The divergence guard evaluates the elastic energy every this many callback calls (it costs a force evaluation).
@@ -60,10 +61,8 @@ CAUSE_PRESSURE = 1.0
 
 
 def elastic_model(name: str, mesh, material):
-    """Build the elastic model ``name`` from :data:`msmtn_mj.statics.MODELS`, looked up when called."""
-    if name not in MODELS:
-        raise ValueError(f"elastic model {name!r} is not available, have {sorted(MODELS)}")
-    return MODELS[name](mesh, material)
+    """Build the elastic model ``name`` of :data:`msmtn_mj.elastic.registry.MODELS`, looked up when called."""
+    return registry.build(name, mesh, material)
 
 
 @dataclass
@@ -260,9 +259,7 @@ class Membrane:
 
     @pressure.setter
     def pressure(self, value: float) -> None:
-        value = float(value)
-        if not np.isfinite(value):
-            raise ValueError(f"pressure must be finite, got {value!r}")
+        value = validation.finite_number("pressure", value)
         self._pressure = value
         for cell in getattr(self, "pressure_cells", ()):  # native callbacks running this membrane read these
             cell[0] = value

@@ -72,6 +72,7 @@ import re
 import mujoco
 import numpy as np
 
+from msmtn_mj import validation
 from msmtn_mj.damping import Damping
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
@@ -170,12 +171,13 @@ def _fixed(value: str | None, mesh: Mesh, where: str) -> np.ndarray:
         if item == "boundary":
             out.extend(int(i) for i in mesh.boundary_vertices())
         elif re.fullmatch(r"\d+", item):
-            if int(item) >= mesh.n_vertices:
-                raise ValueError(f"{where}: fixed vertex {item} out of range for {mesh.n_vertices} vertices")
             out.append(int(item))
         else:
             raise ValueError(f"{where}: fixed entry {item!r} is neither a vertex index nor 'boundary'")
-    return np.unique(np.asarray(out, dtype=np.int64))
+    try:  # the indices as add_membrane's fixed= takes them
+        return validation.vertex_indices("fixed", np.asarray(out, dtype=np.int64), mesh.n_vertices)
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from None
 
 
 def _material(fields: dict, flex, area: float, where: str) -> Material:

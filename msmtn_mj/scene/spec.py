@@ -53,16 +53,17 @@ from dataclasses import dataclass, field, replace
 import mujoco
 import numpy as np
 
+from msmtn_mj import validation
 from msmtn_mj.damping import Damping
+from msmtn_mj.elastic import registry
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
 from msmtn_mj.scene.contact import NO_CONTACT, Contact
-from msmtn_mj.statics import MODELS
 
-#: Elastic models known by name; :data:`msmtn_mj.statics.MODELS` is the authority once it exists.
-MODEL_NAMES = ("msmtn", "msmtn-linear", "vangelder", "lloyd", "fem", "fem-linear")
+#: The documented elastic models (:data:`msmtn_mj.elastic.registry.BUILTIN_MODELS`).
+MODEL_NAMES = registry.BUILTIN_MODELS
 #: MuJoCo's own flex membrane (StVK, isotropic), computed natively by MuJoCo.
-NATIVE_MODEL = "mujoco-flex"
+NATIVE_MODEL = registry.MUJOCO_FLEX
 #: Model name recorded for an elastic model given as an instance.
 CUSTOM_MODEL = "custom"
 #: Prefix of the custom text holding a membrane's metadata.
@@ -195,52 +196,26 @@ def default_radius(mesh: Mesh) -> float:
 
 
 def known_models() -> tuple[str, ...]:
-    """Names accepted for ``model``: :data:`MODEL_NAMES`, :data:`msmtn_mj.statics.MODELS`, native.
-
-    A documented name whose model is not written yet is accepted here; building its handle then fails.
-    """
-    return MODEL_NAMES + tuple(k for k in MODELS if k not in MODEL_NAMES) + (NATIVE_MODEL,)
-
-
-def _vector(name: str, value, size: int) -> np.ndarray:
-    arr = np.asarray(value, dtype=np.float64)
-    if arr.shape != (size,) or not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be {size} finite numbers, got {value!r}")
-    return arr
-
-
-def _fixed_indices(fixed, n: int) -> np.ndarray:
-    raw = np.asarray(fixed if fixed is not None else ())
-    if raw.dtype == bool:
-        raise ValueError("fixed must be vertex indices, not a boolean mask (use np.flatnonzero(mask))")
-    try:
-        arr = raw.astype(np.float64).ravel()
-    except (TypeError, ValueError):
-        raise ValueError(f"fixed must be vertex indices (integers), got {fixed!r}") from None
-    if arr.size and (not np.all(np.isfinite(arr)) or np.any(arr != np.round(arr))):
-        raise ValueError(f"fixed must be vertex indices (integers), got {fixed!r}")
-    idx = arr.astype(np.int64)
-    bad = idx[(idx < 0) | (idx >= n)]
-    if bad.size:
-        raise ValueError(f"fixed vertex index {int(bad[0])} out of range for a mesh of {n} vertices")
-    return np.unique(idx)
+    """Names accepted for ``model``: :func:`msmtn_mj.elastic.registry.scene_models` (registered ones included)."""
+    return registry.scene_models()
 
 
 def check_model(model, material: Material) -> tuple[str, object | None]:
-    """``(model name, instance or None)`` of a ``model`` argument, ``ValueError`` if it does not fit."""
-    if isinstance(model, str):
-        names = known_models()
-        if model not in names:
-            raise ValueError(f"unknown membrane model {model!r}, expected one of {names} or a model instance")
-        if model == NATIVE_MODEL:
-            if not material.is_isotropic:
-                raise ValueError("model 'mujoco-flex' needs an isotropic material (MuJoCo's flex is isotropic)")
-            if not 0.0 <= material.poisson < 0.5:
-                raise ValueError(f"model 'mujoco-flex' needs 0 <= poisson < 0.5, got {material.poisson!r}")
-        return model, None
-    if not callable(getattr(model, "forces", None)):
-        raise ValueError(f"model must be a model name or an object with forces(x), got {model!r}")
-    return CUSTOM_MODEL, model
+    """``(model name, instance or None)`` of a ``model`` argument.
+
+    Raises:
+        ValueError: an unknown name, or ``"mujoco-flex"`` with a material MuJoCo's flex cannot represent.
+        TypeError: neither a name nor an object with ``forces(x)``.
+    """
+    name, elastic = validation.model_choice(model, known_models(), ("forces",), what="membrane model")
+    if name is None:
+        return CUSTOM_MODEL, elastic
+    if name == NATIVE_MODEL:
+        if not material.is_isotropic:
+            raise ValueError("model 'mujoco-flex' needs an isotropic material (MuJoCo's flex is isotropic)")
+        if not 0.0 <= material.poisson < 0.5:
+            raise ValueError(f"model 'mujoco-flex' needs 0 <= poisson < 0.5, got {material.poisson!r}")
+    return name, None
 
 
 def _existing_names(spec: mujoco.MjSpec) -> tuple[set, set, set, set]:
@@ -272,7 +247,8 @@ def add_membrane(
 ) -> MembraneSpec:
     """Add a membrane to ``spec`` (see the module docstring for what is added).
 
-    Everything is validated before the spec is touched: on ``ValueError`` it is unchanged.
+    Everything is validated before the spec is touched (:mod:`msmtn_mj.validation`): on ``ValueError`` or
+    ``TypeError`` it is unchanged.
 
     Args:
         spec: the spec to add to.
@@ -282,7 +258,7 @@ def add_membrane(
         model: elastic model name (:func:`known_models`), ``"mujoco-flex"`` for MuJoCo's native membrane, or
             an instance with ``forces(x)`` (then pass it again to
             :func:`msmtn_mj.scene.callback.membranes_from_model`).
-        fixed: indices of vertices held by ``parent``.
+        fixed: ``(k,) int`` indices of vertices held by ``parent`` (an integer array: floats and masks are refused).
         parent: name of the body that holds the fixed vertices and the membrane frame; ``None``: the world.
         pos: ``(3,)`` membrane frame origin in the parent frame.
         quat: ``(4,)`` membrane frame orientation in the parent frame (``w x y z``, normalised here).
@@ -302,33 +278,25 @@ def add_membrane(
     Returns:
         the :class:`MembraneSpec` record.
     """
-    if not isinstance(spec, mujoco.MjSpec):
-        raise ValueError(f"spec must be a mujoco.MjSpec, got {type(spec).__name__}")
-    if not isinstance(mesh, Mesh):
-        raise ValueError(f"mesh must be a msmtn_mj.Mesh, got {type(mesh).__name__}")
-    if not isinstance(material, Material):
-        raise ValueError(f"material must be a msmtn_mj.Material, got {type(material).__name__}")
+    validation.instance_of("spec", spec, mujoco.MjSpec, "mujoco.MjSpec")
+    validation.instance_of("mesh", mesh, Mesh, "msmtn_mj.Mesh")
+    validation.instance_of("material", material, Material, "msmtn_mj.Material")
     if not isinstance(name, str) or not name or any(c.isspace() for c in name):
         raise ValueError(f"name must be a non-empty string without whitespace, got {name!r}")
     model_name, elastic = check_model(model, material)
     n = mesh.n_vertices
-    fixed_idx = _fixed_indices(fixed, n)
+    fixed_idx = validation.vertex_indices("fixed", fixed, n)
     free_idx = np.setdiff1d(np.arange(n), fixed_idx)
     if parent is not None and (not isinstance(parent, str) or spec.body(parent) is None):
         raise ValueError(f"parent body {parent!r} does not exist in the spec")
-    pos = _vector("pos", pos, 3)
-    quat = _vector("quat", quat, 4)
+    pos = validation.finite_vector("pos", pos, 3)
+    quat = validation.finite_vector("quat", quat, 4)
     if np.linalg.norm(quat) == 0.0:
         raise ValueError(f"quat must not be zero, got {quat.tolist()}")
     quat = quat / np.linalg.norm(quat)
     damping = Damping.coerce(damping)
-    try:
-        pressure = float(pressure)
-    except (TypeError, ValueError):
-        raise ValueError(f"pressure must be a finite number, got {pressure!r}") from None
-    if not np.isfinite(pressure):
-        raise ValueError(f"pressure must be finite, got {pressure!r}")
-    rgba = _vector("rgba", rgba, 4)
+    pressure = validation.finite_number("pressure", pressure)
+    rgba = validation.finite_vector("rgba", rgba, 4)
     contact = Contact.coerce(contact)
     use_flex = bool(contact is not None or visual or model_name == NATIVE_MODEL)
     if damping.edge > 0.0 and not use_flex:
@@ -337,13 +305,8 @@ def add_membrane(
     empty = free_idx[masses[free_idx] <= 0.0]
     if empty.size:
         raise ValueError(f"free vertex {int(empty[0])} belongs to no triangle of positive area (zero mass)")
-    if radius is not None and (
-        isinstance(radius, bool)
-        or not isinstance(radius, (int, float, np.number))
-        or not np.isfinite(radius)
-        or radius <= 0
-    ):
-        raise ValueError(f"radius must be a finite positive number, got {radius!r}")
+    if radius is not None:
+        radius = validation.positive_number("radius", radius)
     radius = default_radius(mesh) if radius is None else float(radius)
     if contact is not None:
         contact = contact.resolved(radius)
