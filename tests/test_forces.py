@@ -169,3 +169,43 @@ def test_unknown_model_is_rejected():
     """A model name outside SPRING_MODELS names the choices."""
     with pytest.raises(ValueError, match="msmtn-linear"):
         SpringModel(_jittered_grid(), MATERIAL, "springy")
+
+
+def test_energy_and_queries_keep_no_warm_start():
+    """energy(), slave_positions() and spring_forces() leave the warm start alone, so they change no later result."""
+    rng = np.random.default_rng(10)
+    mesh = _jittered_grid()
+    sm = SpringModel(mesh, MATERIAL, "msmtn")
+    x1, x2 = _deformed(mesh, rng, 0.05), _deformed(mesh, rng, 0.05)
+    f1 = sm.forces(x1)
+    st = sm._st.copy()
+    sm.energy(x2)
+    sm.slave_positions(x2)
+    sm.spring_forces(x2)
+    np.testing.assert_array_equal(sm._st, st)
+    np.testing.assert_array_equal(sm.forces(x1), f1)  # bit for bit: nothing in between moved the start
+
+
+@pytest.mark.parametrize("model", SPRING_MODELS)
+def test_results_do_not_depend_on_the_order_of_calls(model):
+    """energy, forces and tangent at a state agree whether computed first or after calls at other states."""
+    from msmtn_mj.elastic.forces import CALL_ORDER_RTOL
+
+    rng = np.random.default_rng(11)
+    mesh = _jittered_grid()
+    x1, x2, x3 = (_deformed(mesh, rng, 0.05) for _ in range(3))
+    fresh = SpringModel(mesh, MATERIAL, model)
+    first = fresh.energy(x2), fresh.forces(x2), fresh.tangent(x2).toarray()
+    used = SpringModel(mesh, MATERIAL, model)
+    used.forces(x1)
+    used.tangent(x3)
+    used.energy(x1)
+    later = used.tangent(x2).toarray(), used.energy(x2), used.forces(x2)  # another order at x2, too
+    later = later[1], later[2], later[0]
+    if model != "msmtn":  # no iteration, no state: bit for bit
+        for a, b in zip(first, later):
+            np.testing.assert_array_equal(a, b)
+        return
+    assert abs(first[0] - later[0]) <= CALL_ORDER_RTOL * abs(first[0])
+    for a, b in zip(first[1:], later[1:]):
+        np.testing.assert_allclose(b, a, rtol=0.0, atol=CALL_ORDER_RTOL * np.abs(a).max())
