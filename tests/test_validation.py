@@ -158,6 +158,24 @@ def test_every_function_takes_the_same_damping(damping):
     assert _stable(damping=damping).omega_max == _stable(damping=expected).omega_max
 
 
+@pytest.mark.parametrize("bad", [None, "scene.xml", "spec"], ids=repr)
+@pytest.mark.parametrize("function", ["install", "membranes_from_model", "stable_timestep_for_model", "check_timestep"])
+def test_every_function_taking_a_compiled_model_refuses_anything_else_with_a_type_error(function, bad):
+    """A compiled MjModel is an object argument: anything else (an MjSpec included) is a TypeError naming MjModel."""
+    from msmtn_mj.dynamics import stability
+    from msmtn_mj.scene import callback
+
+    bad = mujoco.MjSpec() if bad == "spec" else bad
+    calls = {
+        "install": lambda: callback.install(bad, {}),
+        "membranes_from_model": lambda: callback.membranes_from_model(bad),
+        "stable_timestep_for_model": lambda: stability.stable_timestep_for_model(bad, []),
+        "check_timestep": lambda: stability.check_timestep(bad, []),
+    }
+    with pytest.raises(TypeError, match="MjModel"):
+        calls[function]()
+
+
 # --- positive options, integers, arrays ---------------------------------------------------------------------------
 
 _POSITIVE = {

@@ -46,6 +46,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from msmtn_mj import validation
+
 #: Newton iterations of one step stop when |grad Phi| is below this fraction of |M (x_hat - x) / h^2| + |f|.
 NEWTON_RTOL = 1e-8
 #: At most this many Newton iterations per step (1 = the linearly implicit step of Baraff and Witkin).
@@ -106,15 +108,24 @@ class ImplicitStep:
         free: ``(k,) int`` free vertex indices (fixed vertices get no velocity update).
         alpha: mass-proportional damping [1/s], integrated implicitly too.
         max_iter: Newton iterations per step.
+
+    Raises:
+        ValueError: ``free`` not vertex indices, ``masses`` not ``(n,)`` finite and positive on the free vertices,
+            ``alpha < 0`` or ``max_iter < 1`` (checked by :mod:`msmtn_mj.validation`).
     """
 
     def __init__(self, model, masses: np.ndarray, free: np.ndarray, *, alpha: float = 0.0,
                  max_iter: int = NEWTON_MAX_ITER):  # fmt: skip
         self.model = model
-        self.free = np.asarray(free, dtype=np.int64)
+        n = model.mesh.n_vertices
+        self.free = validation.vertex_indices("free", free, n)
+        masses = validation.finite_array("masses", masses, (n,))
+        if not np.all(masses[self.free] > 0.0):
+            raise ValueError(f"masses of the free vertices must be > 0, got {masses[self.free].min()!r}")
         self.dofs = (3 * self.free[:, None] + np.arange(3)).ravel()
-        self.m = np.repeat(np.asarray(masses, dtype=np.float64)[self.free], 3)
-        self.alpha, self.max_iter = float(alpha), int(max_iter)
+        self.m = np.repeat(masses[self.free], 3)
+        self.alpha = validation.finite_number("alpha", alpha, minimum=0.0)
+        self.max_iter = validation.positive_integer("max_iter", max_iter)
         x0 = model.mesh.vertices
         edges = np.linalg.norm(x0[model.mesh.triangles] - x0[np.roll(model.mesh.triangles, 1, axis=1)], axis=2)
         self.max_move = TRUST_EDGES * float(np.median(edges))

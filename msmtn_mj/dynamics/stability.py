@@ -391,6 +391,7 @@ def stable_timestep_for_model(
     Returns:
         ``{membrane name: TimestepEstimate}``.
     """
+    validation.instance_of("mj_model", mj_model, mujoco.MjModel, "compiled mujoco.MjModel")
     return {mem.name: _membrane_estimate(mj_model, mem, data, method) for mem in _as_list(membranes)}
 
 
@@ -410,6 +411,7 @@ def check_timestep(
     Returns:
         ``{name: TimestepEstimate}`` of the membranes whose limit the timestep exceeds (empty when all are fine).
     """
+    validation.instance_of("mj_model", mj_model, mujoco.MjModel, "compiled mujoco.MjModel")
     dt = float(mj_model.opt.timestep)
     out = {}
     for mem in _as_list(membranes):

@@ -404,6 +404,7 @@ def membranes_from_model(model: mujoco.MjModel, *, models: dict | None = None) -
     Returns:
         ``{name: Membrane}`` in the order the membranes were added.
     """
+    validation.instance_of("model", model, mujoco.MjModel, "compiled mujoco.MjModel")
     models = models or {}
     records = scene.read_membranes(model)
     unknown = sorted(set(models) - set(records))
@@ -524,8 +525,7 @@ class MembraneForces:
         guard: bool = True,
         check_timestep: bool = True,
     ):
-        if not isinstance(model, mujoco.MjModel):
-            raise TypeError(f"model must be a compiled mujoco.MjModel, got {type(model).__name__}")
+        validation.instance_of("model", model, mujoco.MjModel, "compiled mujoco.MjModel")
         self.model = model
         self.membranes = _as_list(membranes)
         self.implicit, self.guard, self.check_timestep = bool(implicit), bool(guard), bool(check_timestep)

@@ -121,8 +121,8 @@ def set_model(spec: mujoco.MjSpec, name: str, model: str) -> scene.MembraneSpec:
     texts = _recorded(spec)
     if name not in texts:
         raise ValueError(f"no membrane {name!r} in the spec, have {sorted(texts)}")
-    if not isinstance(model, str):
-        raise ValueError(f"model must be a model name, got {model!r}")
+    if not isinstance(model, str):  # msmtn_mj.validation's rule: the wrong kind of argument
+        raise TypeError(f"model must be a model name, got {model!r}")
     text, rec = texts[name]
     model_name, _ = scene.check_model(model, rec.material)
     new = replace(rec, model=model_name)
