@@ -185,6 +185,8 @@ _POSITIVE = {
     "DivergenceGuard collapse_ratio": lambda v: _guard(collapse_ratio=v),
     "Material thickness": lambda v: Material(1e4, 0.3, v),
     "Material young": lambda v: Material(v, 0.3),
+    "Mesh.grid width": lambda v: Mesh.grid(v, 1.0, 2, 2),
+    "Mesh.disk h": lambda v: Mesh.disk(1.0, v),
 }
 
 
@@ -328,3 +330,11 @@ def test_native_constants_are_the_reference_ones():
     accumulate = inspect.signature(NativeModel.add_forces).parameters
     assert accumulate["tol"].default == forces.SLAVE_NEWTON_TOL
     assert accumulate["max_iter"].default == forces.SLAVE_NEWTON_MAX_ITER
+
+
+def test_the_declaration_format_documents_every_scene_model():
+    """The MJCF declaration's field table lists every built-in model name a scene accepts."""
+    from msmtn_mj.scene import declaration
+
+    for name in registry.BUILTIN_MODELS + (registry.MUJOCO_FLEX,):
+        assert f"``{name}``" in declaration.__doc__, name

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from msmtn_mj import validation
+
 #: Hard limit (degrees) on the smallest angle of a triangle; below it :class:`Mesh` refuses the triangle.
 #: Shape gradients grow like 1 / sin(min angle): at 0.1 deg that is ~570 times the equilateral value and the
 #: rest-shape inverse loses about three digits, so such a triangle is a meshing error, not a modelling choice.
@@ -37,7 +39,9 @@ def _groups(labels: np.ndarray, members: np.ndarray) -> list[tuple[int, np.ndarr
 
 
 def _as_length(value, name: str) -> float:
-    """``value`` as a finite positive float, else ``ValueError`` naming ``name``."""
+    """``value`` as a finite positive float, else ``ValueError`` naming ``name`` (as :mod:`msmtn_mj.validation`)."""
+    if not validation.is_real_scalar(value):
+        raise ValueError(f"{name} must be a finite length > 0, got {value!r} ({type(value).__name__})")
     x = float(value)
     if not (np.isfinite(x) and x > 0):
         raise ValueError(f"{name} must be a finite length > 0, got {value!r}")
