@@ -275,8 +275,7 @@ def test_flex_vertices_follow_bodies_and_parent(contact):
     assert model.flex_edgedamping[f] == 1e-4
     arm = model.body("arm").id
     world_rest = (
-        data.xpos[arm]
-        + (np.array([0, 0, 0.4]) + mesh.vertices @ rotation(rec.quat).T) @ data.xmat[arm].reshape(3, 3).T
+        data.xpos[arm] + (np.array([0, 0, 0.4]) + mesh.vertices @ rotation(rec.quat).T) @ data.xmat[arm].reshape(3, 3).T
     )
     vert = data.flexvert_xpos[model.flex_vertadr[f] : model.flex_vertadr[f] + mesh.n_vertices]
     np.testing.assert_allclose(vert[rec.fixed], world_rest[rec.fixed], atol=_POSE_ATOL)
