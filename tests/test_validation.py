@@ -18,6 +18,7 @@ from msmtn_mj.damping import Damping
 from msmtn_mj.dynamics.divergence import DivergenceGuard
 from msmtn_mj.dynamics.stability import stable_timestep
 from msmtn_mj.elastic import registry
+from msmtn_mj.elastic.fem import StVKFem
 from msmtn_mj.elastic.forces import SPRING_MODELS, SpringModel
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
@@ -56,6 +57,16 @@ def _guard(**kw):
     return DivergenceGuard("m", args.pop("mesh"), **args)
 
 
+def _spring(**kw):
+    args = {"mesh": MESH, "material": MATERIAL} | kw
+    return SpringModel(args["mesh"], args["material"], "msmtn")
+
+
+def _stvk(**kw):
+    args = {"mesh": MESH, "material": MATERIAL} | kw
+    return StVKFem(args["mesh"], args["material"])
+
+
 def _handle_pressure(pressure):
     spec = mujoco.MjSpec()
     add_membrane(spec, MESH, MATERIAL, name="m", fixed=CORNERS, model="fem")
@@ -64,8 +75,22 @@ def _handle_pressure(pressure):
 
 TAKES = {
     "fixed": {"solve_static": _solve, "add_membrane": _add, "stable_timestep": _stable},
-    "mesh": {"solve_static": _solve, "add_membrane": _add, "stable_timestep": _stable, "DivergenceGuard": _guard},
-    "material": {"solve_static": _solve, "add_membrane": _add, "stable_timestep": _stable, "DivergenceGuard": _guard},
+    "mesh": {
+        "solve_static": _solve,
+        "add_membrane": _add,
+        "stable_timestep": _stable,
+        "DivergenceGuard": _guard,
+        "SpringModel": _spring,
+        "StVKFem": _stvk,
+    },
+    "material": {
+        "solve_static": _solve,
+        "add_membrane": _add,
+        "stable_timestep": _stable,
+        "DivergenceGuard": _guard,
+        "SpringModel": _spring,
+        "StVKFem": _stvk,
+    },
     "model": {"solve_static": _solve, "add_membrane": _add, "stable_timestep": _stable},
     "pressure": {
         "solve_static": _solve,

@@ -16,7 +16,9 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from msmtn_mj.mesh import geometry
+from msmtn_mj import validation
+from msmtn_mj.material import Material
+from msmtn_mj.mesh import Mesh, geometry
 
 
 class TriangleAssembler:
@@ -114,8 +116,8 @@ class LinearFem:
     """
 
     def __init__(self, mesh, material):
-        self.mesh = mesh
-        self.material = material
+        self.mesh = validation.instance_of("mesh", mesh, Mesh, "msmtn_mj.Mesh")
+        self.material = validation.instance_of("material", material, Material, "msmtn_mj.Material")
         X = mesh.vertices
         tri = mesh.triangles
         _, axes, _ = geometry.triangle_frames(X[tri])
@@ -163,8 +165,8 @@ class StVKFem:
     """
 
     def __init__(self, mesh, material):
-        self.mesh = mesh
-        self.material = material
+        self.mesh = validation.instance_of("mesh", mesh, Mesh, "msmtn_mj.Mesh")
+        self.material = validation.instance_of("material", material, Material, "msmtn_mj.Material")
         rest = mesh.rest_coordinates()
         self._g = geometry.shape_gradients(rest)  # (m, 3, 2)
         self._at = geometry.areas(rest) * material.thickness  # (m,)
@@ -214,9 +216,7 @@ class StVKFem:
         B = np.zeros((m, 3, 3, 3))  # (element, strain component, corner, displacement component)
         B[:, 0] = np.einsum("ma,mc->mac", g[:, :, 0], F[:, :, 0])
         B[:, 1] = np.einsum("ma,mc->mac", g[:, :, 1], F[:, :, 1])
-        B[:, 2] = np.einsum("ma,mc->mac", g[:, :, 0], F[:, :, 1]) + np.einsum(
-            "ma,mc->mac", g[:, :, 1], F[:, :, 0]
-        )
+        B[:, 2] = np.einsum("ma,mc->mac", g[:, :, 0], F[:, :, 1]) + np.einsum("ma,mc->mac", g[:, :, 1], F[:, :, 0])
         B = B.reshape(m, 3, 9)
         k = np.einsum("mpi,mpj->mij", B, np.einsum("mpq,mqj->mpj", self._D, B))  # material part
         G = np.einsum("mad,mbd->mab", g, np.einsum("mde,mbe->mbd", S, g))  # g_a^T S g_b

@@ -30,6 +30,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from msmtn_mj import validation
 from msmtn_mj.elastic import identification
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh, geometry
@@ -123,6 +124,8 @@ class SpringModel:
     """
 
     def __init__(self, mesh: Mesh, material: Material, model: str = "msmtn"):
+        validation.instance_of("mesh", mesh, Mesh, "msmtn_mj.Mesh")
+        validation.instance_of("material", material, Material, "msmtn_mj.Material")
         if model not in SPRING_MODELS:
             raise ValueError(f"unknown spring model {model!r}; choose one of {SPRING_MODELS}")
         self.mesh, self.material, self.model = mesh, material, model
