@@ -125,7 +125,7 @@ class SolveReport:
 def _resolve_model(model, mesh, material):
     name, obj = validation.model_choice(model, MODELS, ("energy", "forces", "tangent"))
     if name is not None:
-        return MODELS[name](validation.instance_of("mesh", mesh, Mesh, "msmtn_mj.Mesh"), material)
+        return MODELS[name](mesh, material)
     own = getattr(obj, "mesh", None)
     if own is not None and own.n_vertices != mesh.n_vertices:
         raise ValueError(f"model was built for {own.n_vertices} vertices, mesh has {mesh.n_vertices}")
