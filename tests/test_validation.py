@@ -73,24 +73,19 @@ def _handle_pressure(pressure):
     membranes_from_model(spec.compile())["m"].pressure = pressure
 
 
+#: Every function taking a mesh takes a material too.
+_MESH_AND_MATERIAL = {
+    "solve_static": _solve,
+    "add_membrane": _add,
+    "stable_timestep": _stable,
+    "DivergenceGuard": _guard,
+    "SpringModel": _spring,
+    "StVKFem": _stvk,
+}
 TAKES = {
     "fixed": {"solve_static": _solve, "add_membrane": _add, "stable_timestep": _stable},
-    "mesh": {
-        "solve_static": _solve,
-        "add_membrane": _add,
-        "stable_timestep": _stable,
-        "DivergenceGuard": _guard,
-        "SpringModel": _spring,
-        "StVKFem": _stvk,
-    },
-    "material": {
-        "solve_static": _solve,
-        "add_membrane": _add,
-        "stable_timestep": _stable,
-        "DivergenceGuard": _guard,
-        "SpringModel": _spring,
-        "StVKFem": _stvk,
-    },
+    "mesh": _MESH_AND_MATERIAL,
+    "material": _MESH_AND_MATERIAL,
     "model": {"solve_static": _solve, "add_membrane": _add, "stable_timestep": _stable},
     "pressure": {
         "solve_static": _solve,
