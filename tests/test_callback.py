@@ -67,18 +67,13 @@ class StVKStandIn:
         self.D = material.D
 
     def _strain(self, x, e):
-        F = (
-            np.stack([x[self.t[e, 1]] - x[self.t[e, 0]], x[self.t[e, 2]] - x[self.t[e, 0]]], 1)
-            @ self.dm_inv[e]
-        )
+        F = np.stack([x[self.t[e, 1]] - x[self.t[e, 0]], x[self.t[e, 2]] - x[self.t[e, 0]]], 1) @ self.dm_inv[e]
         E = 0.5 * (F.T @ F - np.eye(2))
         return F, E, np.array([E[0, 0], E[1, 1], 2 * E[0, 1]])
 
     def energy(self, x):
         """StVK energy."""
-        return sum(
-            0.5 * self.at[e] * v @ self.D @ v for e in range(len(self.t)) for v in [self._strain(x, e)[2]]
-        )
+        return sum(0.5 * self.at[e] * v @ self.D @ v for e in range(len(self.t)) for v in [self._strain(x, e)[2]])
 
     def forces(self, x):
         """``(n, 3)`` forces, minus the energy gradient."""
@@ -200,8 +195,7 @@ def grid_edges(mesh):
     """Boundary vertices of a rectangular grid."""
     v = mesh.vertices
     return np.flatnonzero(
-        np.isclose(np.abs(v[:, 0]), np.abs(v[:, 0]).max())
-        | np.isclose(np.abs(v[:, 1]), np.abs(v[:, 1]).max())
+        np.isclose(np.abs(v[:, 0]), np.abs(v[:, 0]).max()) | np.isclose(np.abs(v[:, 1]), np.abs(v[:, 1]).max())
     )
 
 
@@ -296,9 +290,7 @@ def test_several_membranes_in_one_model():
     random_state(model, data, np.random.default_rng(2))
     membranes = membranes_from_model(model, models={"a": a_model, "b": b_model})
     bare, on = passive_with(model, data, membranes)
-    expected = mapped_by_hand(model, data, rec_a, a_model.forces) + mapped_by_hand(
-        model, data, rec_b, b_model.forces
-    )
+    expected = mapped_by_hand(model, data, rec_a, a_model.forces) + mapped_by_hand(model, data, rec_b, b_model.forces)
     assert_close(on - bare, expected, _MAP_RTOL)
     np.testing.assert_allclose(
         membranes["b"].spring_forces(data),
@@ -356,20 +348,14 @@ def test_strain_and_stress_of_a_homogeneous_deformation():
     A = np.array([[1.05, 0.02], [0.0, 0.97]])  # x -> A x in the membrane plane
     u = np.zeros_like(mesh.vertices)
     u[:, :2] = mesh.vertices[:, :2] @ (A - np.eye(2)).T
-    for b, i in zip(
-        membrane.plan.body, membrane.record.free
-    ):  # qpos of a vertex: displacement, membrane frame
+    for b, i in zip(membrane.plan.body, membrane.record.free):  # qpos of a vertex: displacement, membrane frame
         data.qpos[model.jnt_qposadr[model.body_jntadr[b]] + np.arange(3)] = u[i]
     mujoco.mj_kinematics(model, data)
     np.testing.assert_allclose(membrane.displacements(data), u, atol=_STRAIN_ATOL)
     E = 0.5 * (A.T @ A - np.eye(2))
     strain = np.array([E[0, 0], E[1, 1], 2 * E[0, 1]])
-    np.testing.assert_allclose(
-        membrane.strain(data), np.tile(strain, (mesh.n_triangles, 1)), atol=_STRAIN_ATOL
-    )
-    np.testing.assert_allclose(
-        membrane.stress(data), np.tile(material.D @ strain, (mesh.n_triangles, 1)), rtol=1e-9
-    )
+    np.testing.assert_allclose(membrane.strain(data), np.tile(strain, (mesh.n_triangles, 1)), atol=_STRAIN_ATOL)
+    np.testing.assert_allclose(membrane.stress(data), np.tile(material.D @ strain, (mesh.n_triangles, 1)), rtol=1e-9)
 
 
 def test_rigid_motion_of_the_parent_does_not_strain():
@@ -441,9 +427,7 @@ def test_damping_power_in_generalized_coordinates(contact):
         if contact:  # MuJoCo refuses joint damping on flex bodies: the callback applies alpha itself
             loss += alpha * np.sum(rec.masses[:, None] * v**2)
         else:
-            assert np.allclose(
-                model.dof_damping[damped.plan.dof.ravel()], alpha * np.repeat(rec.masses[rec.free], 3)
-            )
+            assert np.allclose(model.dof_damping[damped.plan.dof.ravel()], alpha * np.repeat(rec.masses[rec.free], 3))
         power = data.qvel @ qfrc
         assert power <= 0.0
         np.testing.assert_allclose(power, -loss, rtol=_POWER_RTOL)
@@ -466,9 +450,7 @@ def test_relative_velocities_are_the_joint_rates():
     for i, b in zip(rec.free, rec.bodies):
         mujoco.mj_jac(model, data, jac_v, None, x[i], model.body(b).id)
         mujoco.mj_jac(model, data, jac_p, None, x[i], link)
-        np.testing.assert_allclose(
-            membrane.velocities(data)[i], rot.T @ ((jac_v - jac_p) @ data.qvel), atol=1e-12
-        )
+        np.testing.assert_allclose(membrane.velocities(data)[i], rot.T @ ((jac_v - jac_p) @ data.qvel), atol=1e-12)
 
 
 # --- installation ------------------------------------------------------------------------------------------
@@ -479,9 +461,7 @@ def simple_scene(model_name="fem"):
     mesh = Mesh.grid(1.0, 1.0, 4, 4)
     spec = robot_spec()
     spec.option.timestep = 2e-4
-    add_membrane(
-        spec, mesh, MATERIAL, name="m", model=model_name, fixed=grid_edges(mesh), parent="link", damping=5.0
-    )
+    add_membrane(spec, mesh, MATERIAL, name="m", model=model_name, fixed=grid_edges(mesh), parent="link", damping=5.0)
     return spec
 
 
@@ -745,8 +725,7 @@ def _stiff_square_scene(dt, cells=6, alpha=20.0):
     spec = mujoco.MjSpec()
     spec.option.timestep = dt
     spec.option.gravity = [0.0, 0.0, 0.0]
-    add_membrane(spec, mesh, mat, name="sq", model="msmtn", fixed=mesh.boundary_vertices(),
-                 damping=Damping(mass=alpha))
+    add_membrane(spec, mesh, mat, name="sq", model="msmtn", fixed=mesh.boundary_vertices(), damping=Damping(mass=alpha))
     m = spec.compile()
     d = mujoco.MjData(m)
     mems = membranes_from_model(m)
@@ -770,8 +749,13 @@ def test_implicit_membrane_runs_at_2ms_where_explicit_diverges():
     mesh, mat, m, d, mems, centre = _stiff_square_scene(0.002)
     limit = stable_timestep(mesh, mat, model="msmtn", fixed=mesh.boundary_vertices()).dt_limit
     assert 0.002 > 1.5 * limit
-    u = solve_static(mesh, mat, fixed=mesh.boundary_vertices(),
-                     loads=np.eye(1, mesh.n_vertices, centre).T @ np.array([[0.0, 0.0, 0.1]]), model="msmtn")
+    u = solve_static(
+        mesh,
+        mat,
+        fixed=mesh.boundary_vertices(),
+        loads=np.eye(1, mesh.n_vertices, centre).T @ np.array([[0.0, 0.0, 0.1]]),
+        model="msmtn",
+    )
     with install(m, mems, implicit=True):
         for _ in range(400):
             mujoco.mj_step(m, d)

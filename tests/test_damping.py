@@ -33,5 +33,8 @@ def test_kinematics_uses_the_material_frame_of_the_elastic_models(tilt):
     assert kin.energy(x) == pytest.approx(StVKFem(mesh, mat).energy(x), rel=ROUNDOFF_RTOL)
     v = rng.standard_normal(mesh.vertices.shape)
     k = LinearFem(mesh, mat).tangent(mesh.vertices).toarray()
-    np.testing.assert_allclose(kin.kelvin_voigt_forces(mesh.vertices, v, 1.0).ravel(), -k @ v.ravel(),
-                               atol=ROUNDOFF_RTOL * np.abs(k @ v.ravel()).max())
+    np.testing.assert_allclose(
+        kin.kelvin_voigt_forces(mesh.vertices, v, 1.0).ravel(),
+        -k @ v.ravel(),
+        atol=ROUNDOFF_RTOL * np.abs(k @ v.ravel()).max(),
+    )

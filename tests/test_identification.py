@@ -65,9 +65,7 @@ def _random_triangles(rng, count, min_angle_deg):
     while len(out) < count:
         p = rng.uniform(-1.0, 1.0, (3, 2))
         d = [p[1] - p[0], p[2] - p[1], p[0] - p[2]]
-        ang = [
-            math.degrees(math.acos(np.clip(np.dot(_unit(-d[i - 1]), _unit(d[i])), -1, 1))) for i in range(3)
-        ]
+        ang = [math.degrees(math.acos(np.clip(np.dot(_unit(-d[i - 1]), _unit(d[i])), -1, 1))) for i in range(3)]
         if min(ang) >= min_angle_deg:
             cross = (p[1, 0] - p[0, 0]) * (p[2, 1] - p[0, 1]) - (p[1, 1] - p[0, 1]) * (p[2, 0] - p[0, 0])
             out.append(p if cross > 0 else p[[0, 2, 1]])  # counter-clockwise, as mesh rest frames are
@@ -146,8 +144,10 @@ def test_table2_elements_as_corrected_in_errata(alpha, beta, nu, edges, slaves):
 def test_table2_as_printed_edges_are_three_times_ours_and_kc_agree():
     """Paper Table 2 (E t = 100): printed k are 3x the exact ones, printed kc (3 digits) agree."""
     rtol_3_digits = 5e-3
-    printed = {(0.5, math.sqrt(3) / 2, 0.25): ((146, 146, 146), (-12.8, -12.8)),
-               (0.7, 0.6, 0.4): ((460, 74.0, 69.6), (-339, 168))}
+    printed = {
+        (0.5, math.sqrt(3) / 2, 0.25): ((146, 146, 146), (-12.8, -12.8)),
+        (0.7, 0.6, 0.4): ((460, 74.0, 69.6), (-339, 168)),
+    }
     for (alpha, beta, nu), (k_printed, kc_printed) in printed.items():
         edge_k, slave_k = msmtn_constants(_triangle(alpha, beta), isotropic_matrix(100.0, nu), 1.0)
         np.testing.assert_allclose(3 * edge_k[0], k_printed, rtol=rtol_3_digits)
@@ -160,10 +160,17 @@ def test_eq8_with_errata_k0_gives_edge_ij():
     for _ in range(200):
         alpha, beta, nu = rng.uniform(-0.5, 1.5), rng.uniform(0.2, 1.5), rng.uniform(-0.9, 0.49)
         k0 = 1.0 / (108 * beta**3 * (1 - nu**2))
-        k1 = 9 * (
-            -12 * alpha**3 + 6 * alpha**4 + 12 * alpha**2 * (-2 + beta**2) - 6 * alpha * (-5 + 2 * beta**2)
-            + beta**2 * (-5 + 6 * beta**2 - 9 * nu)
-        ) * k0
+        k1 = (
+            9
+            * (
+                -12 * alpha**3
+                + 6 * alpha**4
+                + 12 * alpha**2 * (-2 + beta**2)
+                - 6 * alpha * (-5 + 2 * beta**2)
+                + beta**2 * (-5 + 6 * beta**2 - 9 * nu)
+            )
+            * k0
+        )
         edge_k, _ = msmtn_constants(_triangle(alpha, beta), isotropic_matrix(1.0, nu), 1.0)
         assert edge_k[0, 0] == pytest.approx(k1, rel=1e-9, abs=1e-12)
 

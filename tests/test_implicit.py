@@ -44,8 +44,9 @@ def test_implicit_is_stable_far_beyond_the_explicit_limit_and_returns_to_the_sta
     rng = np.random.default_rng(0)
     x0 = mesh.vertices + u_static
     x0[free] += 2e-3 * rng.standard_normal((len(free), 3))
-    x, v = simulate(lambda x, v, h: step.effective_forces(x, v, h, f_ext), x0, np.zeros_like(x0), masses, free, h,
-                    300, f_ext)
+    x, v = simulate(
+        lambda x, v, h: step.effective_forces(x, v, h, f_ext), x0, np.zeros_like(x0), masses, free, h, 300, f_ext
+    )
     assert np.all(np.isfinite(x))
     w = x[centre, 2] - mesh.vertices[centre, 2]
     assert abs(w / u_static[centre, 2] - 1.0) < 1e-3
@@ -58,8 +59,9 @@ def test_implicit_from_flat_reaches_the_static_solution_at_three_times_the_limit
     h = 3.0 * _explicit_limit(sm, masses, free, mesh.vertices + u_static)
     step = ImplicitStep(sm, masses, free, alpha=20.0)
     # the load is not told to the step: the other forces are estimated from the previous step (lagged)
-    x, _ = simulate(step.effective_forces, mesh.vertices.copy(), np.zeros_like(mesh.vertices), masses, free, h,
-                    250, f_ext)
+    x, _ = simulate(
+        step.effective_forces, mesh.vertices.copy(), np.zeros_like(mesh.vertices), masses, free, h, 250, f_ext
+    )
     assert abs((x[centre, 2] - mesh.vertices[centre, 2]) / u_static[centre, 2] - 1.0) < 1e-3
 
 

@@ -87,5 +87,3 @@ def test_newton_matrix_drops_compression_and_stays_positive_definite():
     fem._stress_tensor = positive
     expected = fem.tangent(x).toarray()[np.ix_(dofs, dofs)]
     assert_close(ours, expected, 1e-12, "projected tangent")
-
-

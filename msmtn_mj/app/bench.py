@@ -224,8 +224,10 @@ def case_records(case: bc.Case, variants=bc.VARIANTS, settings: Settings = Setti
             rel, centre = _errors(s.u, ref, case.centre)
             rec |= {"rel_error": rel, "centre_error": centre, "settle_steps": s.steps, "settled": s.converged}
             runs.append((sc, rec, s))
-        log(f"{case.name}: {v.label}: stable_dt {lo:.4g} s (2/omega estimate {est:.4g}), "
-            f"{time.perf_counter() - t1:.1f} s")
+        log(
+            f"{case.name}: {v.label}: stable_dt {lo:.4g} s (2/omega estimate {est:.4g}), "
+            f"{time.perf_counter() - t1:.1f} s"
+        )
     timed = [(sc, rec, s, max(MIN_BATCH_STEPS, round(settings.min_seconds / max(s.wall_per_step, 1e-9))))
              for sc, rec, s in runs if s is not None]  # fmt: skip
     times, iterations = [[] for _ in timed], [[] for _ in timed]

@@ -241,4 +241,3 @@ def build_scenes(case: Case, variants=VARIANTS, *, damping: float = DAMPING) -> 
             sc.binding = binding_from_membrane(m, mem, native=native, **options)
         out.append(sc)
     return out
-

@@ -22,11 +22,21 @@ from msmtn_mj.statics import ConvergenceError, solve_static
 VALIDATE_MODELS = ("vangelder", "lloyd", "msmtn", "msmtn-linear", "fem-linear", "fem")
 
 # Paper, Table 3 (element 2a): Fy -> (UY MSMTN, UY FEM), units of 1e-2.
-_TABLE3 = {0.1: (0.21162, 0.21163), 0.5: (1.0583, 1.0582), 1.0: (2.1174, 2.1163), 2.0: (4.2391, 4.2326),
-           3.0: (6.3664, 6.3489), 4.0: (8.4999, 8.4652)}
+_TABLE3 = {
+    0.1: (0.21162, 0.21163),
+    0.5: (1.0583, 1.0582),
+    1.0: (2.1174, 2.1163),
+    2.0: (4.2391, 4.2326),
+    3.0: (6.3664, 6.3489),
+    4.0: (8.4999, 8.4652),
+}
 # Paper, Table 4 (element 2b), labels corrected per ERRATA.md: F -> (UX msmtn, UX fem, UY msmtn, UY fem), 1e-3.
-_TABLE4 = {0.01: (0.33598, 0.33600, 0.10082, 0.10080), 0.05: (1.6799, 1.6800, 0.50436, 0.50400),
-           0.1: (3.3594, 3.3600, 1.0094, 1.0080), 0.2: (6.7179, 6.7200, 2.0218, 2.0160)}
+_TABLE4 = {
+    0.01: (0.33598, 0.33600, 0.10082, 0.10080),
+    0.05: (1.6799, 1.6800, 0.50436, 0.50400),
+    0.1: (3.3594, 3.3600, 1.0094, 1.0080),
+    0.2: (6.7179, 6.7200, 2.0218, 2.0160),
+}
 # Paper, section 4.2: centre deflection of the square membrane.
 _SQUARE_PAPER = {"msmtn": 0.0619271, "fem": 0.062164}
 
@@ -59,8 +69,19 @@ def table3_cases(loads=tuple(_TABLE3)) -> list[Case]:
         f = np.zeros((3, 3))
         f[2, 1] = fy
         paper = {("UY", "msmtn"): 1e-2 * _TABLE3[fy][0], ("UY", "fem"): 1e-2 * _TABLE3[fy][1]}
-        out.append(Case(f"table3-element-Fy={fy:g}", mesh, mat, np.array([0, 1]), f, 0.0,
-                        {"UY": lambda u: u[2, 1]}, paper, in_plane=True))
+        out.append(
+            Case(
+                f"table3-element-Fy={fy:g}",
+                mesh,
+                mat,
+                np.array([0, 1]),
+                f,
+                0.0,
+                {"UY": lambda u: u[2, 1]},
+                paper,
+                in_plane=True,
+            )
+        )
     return out
 
 
@@ -72,10 +93,25 @@ def table4_cases(loads=tuple(_TABLE4)) -> list[Case]:
         f = np.zeros((3, 3))
         f[2, :2] = fval
         p = _TABLE4[fval]
-        paper = {("UX", "msmtn"): 1e-3 * p[0], ("UX", "fem"): 1e-3 * p[1],
-                 ("UY", "msmtn"): 1e-3 * p[2], ("UY", "fem"): 1e-3 * p[3]}
-        out.append(Case(f"table4-element-F={fval:g}", mesh, mat, np.array([0, 1]), f, 0.0,
-                        {"UX": lambda u: u[2, 0], "UY": lambda u: u[2, 1]}, paper, in_plane=True))
+        paper = {
+            ("UX", "msmtn"): 1e-3 * p[0],
+            ("UX", "fem"): 1e-3 * p[1],
+            ("UY", "msmtn"): 1e-3 * p[2],
+            ("UY", "fem"): 1e-3 * p[3],
+        }
+        out.append(
+            Case(
+                f"table4-element-F={fval:g}",
+                mesh,
+                mat,
+                np.array([0, 1]),
+                f,
+                0.0,
+                {"UX": lambda u: u[2, 0], "UY": lambda u: u[2, 1]},
+                paper,
+                in_plane=True,
+            )
+        )
     return out
 
 
@@ -88,8 +124,16 @@ def square_case(cells: int = 10, diagonal: str = "unionjack") -> Case:
     f = np.zeros((mesh.n_vertices, 3))
     f[centre, 2] = 0.1
     paper = {("w_centre", m): v for m, v in _SQUARE_PAPER.items()} if cells == 10 else {}
-    return Case(f"square-{cells}x{cells}-{diagonal}-point", mesh, mat, fixed, f, 0.0,
-                {"w_centre": lambda u: u[centre, 2]}, paper)
+    return Case(
+        f"square-{cells}x{cells}-{diagonal}-point",
+        mesh,
+        mat,
+        fixed,
+        f,
+        0.0,
+        {"w_centre": lambda u: u[centre, 2]},
+        paper,
+    )
 
 
 def strip_case(strain: float = 0.05) -> Case:
@@ -105,8 +149,16 @@ def strip_case(strain: float = 0.05) -> Case:
     weight[np.isclose(ys, ys.min()) | np.isclose(ys, ys.max())] = 0.5
     f = np.zeros((mesh.n_vertices, 3))
     f[right, 0] = total * weight / weight.sum()
-    return Case(f"strip-tension-{100 * strain:g}%", mesh, mat, left, f, 0.0,
-                {"ux_end_mean": lambda u: float(u[right, 0].mean())}, in_plane=True)
+    return Case(
+        f"strip-tension-{100 * strain:g}%",
+        mesh,
+        mat,
+        left,
+        f,
+        0.0,
+        {"ux_end_mean": lambda u: float(u[right, 0].mean())},
+        in_plane=True,
+    )
 
 
 def disk_cases(h: float = 0.12) -> list[Case]:
@@ -118,8 +170,10 @@ def disk_cases(h: float = 0.12) -> list[Case]:
     f = np.zeros((mesh.n_vertices, 3))
     f[centre, 2] = 0.5
     q = {"w_centre": lambda u: u[centre, 2]}
-    return [Case(f"disk-h{h:g}-pressure", mesh, mat, fixed, None, 1.0, q),
-            Case(f"disk-h{h:g}-point", mesh, mat, fixed, f, 0.0, dict(q))]
+    return [
+        Case(f"disk-h{h:g}-pressure", mesh, mat, fixed, None, 1.0, q),
+        Case(f"disk-h{h:g}-point", mesh, mat, fixed, f, 0.0, dict(q)),
+    ]
 
 
 def _grid_boundary(mesh: Mesh) -> np.ndarray:
@@ -147,8 +201,9 @@ def run_case(case: Case, models=VALIDATE_MODELS) -> list[dict]:
             continue
         t0 = time.perf_counter()
         try:
-            u = solve_static(case.mesh, case.material, fixed=case.fixed, loads=case.loads, pressure=case.pressure,
-                             model=model)
+            u = solve_static(
+                case.mesh, case.material, fixed=case.fixed, loads=case.loads, pressure=case.pressure, model=model
+            )
             note = ""
         except ConvergenceError as err:  # a model that loses stability before the full load: say so, do not hide it
             u = np.full((case.mesh.n_vertices, 3), np.nan)
@@ -159,12 +214,20 @@ def run_case(case: Case, models=VALIDATE_MODELS) -> list[dict]:
         reference = float(fn(solved["fem"][0]))
         for model, (u, seconds, note) in solved.items():
             value = float(fn(u))
-            records.append({
-                "case": case.name, "model": model, "quantity": qname, "value": value, "reference": reference,
-                "rel_error": (value - reference) / abs(reference) if reference else math.nan,
-                "paper": case.paper.get((qname, model)), "seconds": seconds,
-                "triangles": case.mesh.n_triangles, "note": note,
-            })
+            records.append(
+                {
+                    "case": case.name,
+                    "model": model,
+                    "quantity": qname,
+                    "value": value,
+                    "reference": reference,
+                    "rel_error": (value - reference) / abs(reference) if reference else math.nan,
+                    "paper": case.paper.get((qname, model)),
+                    "seconds": seconds,
+                    "triangles": case.mesh.n_triangles,
+                    "note": note,
+                }
+            )
     return records
 
 
