@@ -338,7 +338,7 @@ def test_a_non_positive_timestep_is_refused(dt):
             pass
 
 
-_ROLLOUT_SCRIPT = textwrap.dedent(
+_ROLLOUT_SETUP = textwrap.dedent(
     """
     import warnings
     import mujoco, numpy as np
@@ -359,6 +359,10 @@ _ROLLOUT_SCRIPT = textwrap.dedent(
     datas[0].qvel[:] = np.random.default_rng(0).normal(scale=1e-2, size=m.nv)
     state = np.zeros(mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS))
     mujoco.mj_getState(m, datas[0], state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    """
+)
+_ROLLOUT_SCRIPT = _ROLLOUT_SETUP + textwrap.dedent(
+    """\
     try:
         with install(m, membranes_from_model(m)):
             rollout.rollout([m] * 4, datas, np.tile(state, (4, 1)), nstep=50)
@@ -477,38 +481,25 @@ def test_a_healthy_run_raises_nothing_and_reports_what_ran():
     assert 0.01 < expected < 0.2  # 0.1 N on a 1 m drum of E t = 80 N/m: centimetres, not a reset's 1e-7 m
 
 
-_ROLLOUT_AGAIN_SCRIPT = _ROLLOUT_SCRIPT.replace(
-    textwrap.dedent(
-        """\
+_ROLLOUT_AGAIN_SCRIPT = _ROLLOUT_SETUP + textwrap.dedent(
+    """\
+    with install(m, membranes_from_model(m)) as forces:
+        rollout.rollout([m] * 4, datas, np.tile(state, (4, 1)), nstep=50)
         try:
-            with install(m, membranes_from_model(m)):
-                rollout.rollout([m] * 4, datas, np.tile(state, (4, 1)), nstep=50)
-                print("rollout returned")
+            forces.check()
         except DivergenceError as err:
-            print("DivergenceError after the rollout:", err.membrane, err.reason)
-        """
-    ),
-    textwrap.dedent(
-        """\
-        with install(m, membranes_from_model(m)) as forces:
-            rollout.rollout([m] * 4, datas, np.tile(state, (4, 1)), nstep=50)
-            try:
-                forces.check()
-            except DivergenceError as err:
-                print("raised:", err.reason)
-            for d in datas:  # the same MjData, reset and displaced: its membrane must act again
-                mujoco.mj_resetData(m, d)
-                d.qpos[2] = 0.01
-                mujoco.mj_forward(m, d)
-                print("acting:", bool(np.abs(d.qfrc_passive).max() > 0))
-        """
-    ),
+            print("raised:", err.reason)
+        for d in datas:  # the same MjData, reset and displaced: its membrane must act again
+            mujoco.mj_resetData(m, d)
+            d.qpos[2] = 0.01
+            mujoco.mj_forward(m, d)
+            print("acting:", bool(np.abs(d.qfrc_passive).max() > 0))
+    """
 )
 
 
 def test_after_a_rollout_failure_is_raised_the_membranes_act_again(tmp_path):
     """Once check() raised a rollout thread's failure, the MjData it happened on get the membrane forces again."""
-    assert "forces.check()" in _ROLLOUT_AGAIN_SCRIPT  # the replacement above took
     result = subprocess.run(
         [sys.executable, "-c", _ROLLOUT_AGAIN_SCRIPT], capture_output=True, text=True, cwd=tmp_path, timeout=300
     )

@@ -49,25 +49,11 @@ def _recorded(spec: mujoco.MjSpec) -> dict[str, tuple[object, scene.MembraneSpec
         if names is None:
             raise ValueError(f"custom text {text.name!r} records membrane {rec.name!r}, not one of that name")
         if names != ("", ""):
-            rec = _attached_spec_record(spec, text, rec, *names)
+            # the placement stays the attached spec's (the attachment frame lies between; the compiled model
+            # gives it, read_membranes): refreshing rewrites masses, damping and contact, which do not depend on it
+            rec = scene.renamed_record(rec, *names)
         out[rec.name] = (text, rec)
     return out
-
-
-def _attached_spec_record(spec, text, rec: scene.MembraneSpec, prefix: str, suffix: str) -> scene.MembraneSpec:
-    """Rename an attached membrane's record in ``spec`` (text and JSON) to the names MuJoCo gave its elements.
-
-    The parent and placement stay those of the attached spec: the attachment frame lies between (the compiled
-    model gives the placement, :func:`msmtn_mj.scene.spec.read_membranes`). Refreshing such a record only rewrites
-    masses, damping and contact, which do not depend on the frame.
-    """
-
-    def named(n):
-        return None if n is None else f"{prefix}{n}{suffix}"
-
-    new = replace(rec, name=named(rec.name), bodies=tuple(named(b) for b in rec.bodies), flex=named(rec.flex))
-    new = replace(new, parent=named(rec.parent) if rec.parent is not None else None)
-    return new
 
 
 def spec_membranes(spec: mujoco.MjSpec) -> dict[str, scene.MembraneSpec]:

@@ -514,35 +514,36 @@ def attached_names(text_name: str, name: str) -> tuple[str, str] | None:
     return text_name[:k], rest[len(name) :]
 
 
-def attached_record(model: mujoco.MjModel, rec: MembraneSpec, prefix: str, suffix: str) -> MembraneSpec:
-    """The record of a membrane that ``attach`` brought into ``model`` with ``prefix``/``suffix``.
-
-    Its elements are renamed as MuJoCo renamed them; its parent and placement are read from the compiled
-    vertex bodies (an attachment frame moves them): the parent is their parent body, the orientation their
-    common one, the origin ``p_0 - R v_0`` from the first free vertex.
-    """
+def renamed_record(rec: MembraneSpec, prefix: str, suffix: str) -> MembraneSpec:
+    """``rec`` with its membrane, vertex bodies, flex and parent named as ``attach`` renames them."""
 
     def named(n):
         return None if n is None else f"{prefix}{n}{suffix}"
 
-    bodies = tuple(named(b) for b in rec.bodies)
-    first = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, bodies[0])
+    return replace(
+        rec, name=named(rec.name), bodies=tuple(named(b) for b in rec.bodies), flex=named(rec.flex),
+        parent=named(rec.parent),
+    )  # fmt: skip
+
+
+def attached_record(model: mujoco.MjModel, rec: MembraneSpec, prefix: str, suffix: str) -> MembraneSpec:
+    """The record of a membrane that ``attach`` brought into ``model`` with ``prefix``/``suffix``.
+
+    Its elements are renamed as MuJoCo renamed them (:func:`renamed_record`); its parent and placement are read
+    from the compiled vertex bodies (an attachment frame moves them): the parent is their parent body, the
+    orientation their common one, the origin ``p_0 - R v_0`` from the first free vertex.
+    """
+    rec = renamed_record(rec, prefix, suffix)
+    first = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, rec.bodies[0])
     if first < 0:
-        raise ValueError(f"membrane {named(rec.name)!r}: vertex body {bodies[0]!r} not in the model")
+        raise ValueError(f"membrane {rec.name!r}: vertex body {rec.bodies[0]!r} not in the model")
     parent_id = int(model.body_parentid[first])
     quat = model.body_quat[first].copy()
     rot = np.zeros(9)
     mujoco.mju_quat2Mat(rot, quat)
     pos = model.body_pos[first] - rot.reshape(3, 3) @ rec.mesh.vertices[rec.free[0]]
-    return replace(
-        rec,
-        name=named(rec.name),
-        bodies=bodies,
-        flex=named(rec.flex),
-        parent=None if parent_id == 0 else mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, parent_id),
-        pos=pos,
-        quat=quat,
-    )
+    parent = None if parent_id == 0 else mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, parent_id)
+    return replace(rec, parent=parent, pos=pos, quat=quat)
 
 
 def check_compiled(model: mujoco.MjModel, rec: MembraneSpec) -> None:
