@@ -12,11 +12,15 @@ import mujoco
 import numpy as np
 import pytest
 from helpers import implicit_square
+from test_native_implicit import MATERIAL
 
 from msmtn_mj import DivergenceError, Material, SpringModel
 from msmtn_mj.dynamics.implicit import ImplicitStep, simulate
 from msmtn_mj.dynamics.stability import stable_timestep_for_model
 from msmtn_mj.native import install_native
+from msmtn_mj.native.binding import binding_from_membrane
+from msmtn_mj.native.constraints import constraint_rows
+from msmtn_mj.native.layout import VEC
 from msmtn_mj.scene.mjcf import load_string
 from msmtn_mj.scene.simulation import Simulation
 
@@ -218,27 +222,130 @@ def test_a_hand_gripping_the_drum_hard_follows_the_reference_at_2ms():
         assert abs(rows[:, 3].max() - ref[:, 3].max()) < 0.1 * ref[:, 3].max()
 
 
-def test_a_hand_gripping_the_classic_drum_too_hard_for_2ms_is_flagged_before_it_runs_away():
-    """``msmtn-classic``: at 2 ms the step runs away, and the first such step is counted.
+def test_a_hand_gripping_the_classic_drum_follows_the_reference_at_2ms_with_the_constraints_in_the_step():
+    """``msmtn-classic``: with the contact lagged the step ran away at 2 ms (0.36 s); held in the step, it follows.
 
-    At 2 ms the incremental potential has no minimum near the state at 0.36 s and the iterations run to negative
-    energies, counted while the deflection is still physical, and the native callback raises it; at 1 ms the step
-    follows the reference, with no count.
+    Its negative springs make the energy unbounded below, so a lagged contact force could push a step to no
+    minimum; MuJoCo's rows in the potential keep the state where the contact holds it (peak within 5 %).
     """
     ref, _, ref_bad = _run(_classic(_hand(1e-4)), 0.44, False, _grip)
     assert ref_bad == 0 and ref[:, 3].max() < 0.03
-    rows, stats, _ = _run(_classic(_hand(0.001)), 0.44, True, _grip)
-    assert stats["negative_energy"] == 0 and rows[:, 3].max() < 1.1 * ref[:, 3].max()
-    m, mems = load_string(_classic(_hand(0.002)))
-    d, mem = mujoco.MjData(m), mems["drum"]
-    with pytest.raises(DivergenceError, match="implicit step ran away") as info:
-        with install_native(m, mems, implicit=True) as installed:
-            while d.time < 0.44 and installed.implicit_stats()["negative_energy"] == 0:
-                d.ctrl[:] = _grip(d.time)
+    rows, stats, bad = _run(_classic(_hand(0.002)), 0.44, True, _grip)
+    assert stats["negative_energy"] == 0 and bad == 0 and stats["constrained"] > 0
+    assert abs(rows[:, 3].max() - ref[:, 3].max()) < 0.05 * ref[:, 3].max()
+
+
+def test_a_runaway_implicit_step_raises_through_the_native_callback():
+    """``msmtn-classic`` on the point-loaded square at 30x the explicit limit runs off (no minimum near the state).
+
+    The native guard stops adding the membrane's forces at the first stretched triangle (at twice its rest
+    length) and the context raises on closing: the run does not end quietly with a wrecked membrane.
+    """
+    from test_native_implicit import _scene
+
+    from msmtn_mj.dynamics.stability import stable_timestep
+
+    mesh, m, d, mems, _ = _scene(model="msmtn-classic")
+    limit = stable_timestep(mesh, MATERIAL, model="msmtn-classic", fixed=mesh.boundary_vertices()).dt_limit
+    m.opt.timestep = 30.0 * limit
+    with pytest.raises(DivergenceError, match="stretched triangle") as info:
+        with install_native(m, mems, implicit=True):
+            for _ in range(50):
                 mujoco.mj_step(m, d)
-            assert installed.implicit_stats()["negative_energy"] == 1
-    assert info.value.membrane == "drum" and info.value.time < 0.44  # raised on leaving the context
-    assert d.time < 0.44 and np.abs(mem.displacements(d)).max() < 1.2 * ref[:, 3].max()
+    assert info.value.membrane == "sq" and info.value.time < 50 * m.opt.timestep
+
+
+def _drum_rows_and_step(dt: float):
+    """The pressed drum of ``_pressed_drum`` with a Python passive callback around the native step's Python twin.
+
+    Returns ``(model, data, membrane, step, system, record)``; the callback builds the rows with
+    :func:`msmtn_mj.native.constraints.constraint_rows` and records the rows, the state and the step's ``y``.
+    """
+    m, mems = load_string(_pressed_drum(dt))
+    d, mem = mujoco.MjData(m), mems["drum"]
+    step = binding_from_membrane(m, mem, implicit=True).implicit
+    plan = mem.plan
+    system = np.full(m.nv, -1)
+    system[plan.dof.ravel()] = np.arange(plan.dof.size)  # the free vertices in order, three dofs each
+    return m, d, mem, step, system
+
+
+def test_the_native_callback_reads_the_rows_the_python_reference_builds():
+    """Native callback against a Python callback (``constraint_rows`` + the same native step): one trajectory."""
+    dt, steps = 0.002, 120  # contact from about 0.05 s on
+    m, d, mem, step, system = _drum_rows_and_step(dt)
+    plan, mesh = mem.plan, mem.mesh
+
+    def python_callback(model, data):
+        x = mesh.vertices + mem.displacements(data)
+        v = np.zeros_like(x)
+        v[plan.free] = data.qvel[plan.dof]
+        fcon = np.zeros_like(x)
+        fcon[plan.free] = data.qfrc_constraint[plan.dof]
+        rows, _ = constraint_rows(model, data, system)
+        data.qfrc_passive[plan.dof] += step.effective_forces(x, v, model.opt.timestep, rows, fcon)[plan.free]
+
+    states = []
+    mujoco.set_mjcb_passive(python_callback)
+    try:
+        for _ in range(steps):
+            d.ctrl[:] = _press(d.time)
+            mujoco.mj_step(m, d)
+            states.append(d.qpos.copy())
+    finally:
+        mujoco.set_mjcb_passive(None)
+    assert step.stats["constrained"] > 0 and d.ncon > 0
+    m2, mems2 = load_string(_pressed_drum(dt))
+    d2 = mujoco.MjData(m2)
+    with install_native(m2, mems2, implicit=True) as installed:
+        for i in range(steps):
+            d2.ctrl[:] = _press(d2.time)
+            mujoco.mj_step(m2, d2)
+            assert np.abs(d2.qpos - states[i]).max() <= 1e-9, f"step {i}"
+        assert installed.implicit_stats()["constrained"] == step.stats["constrained"]
+
+
+def _landing_error(with_rows: bool) -> float:
+    """Largest distance between the step's ``y`` and where MuJoCo's solve then puts a vertex (press, 0.1-0.3 s)."""
+    m, d, mem, step, system = _drum_rows_and_step(0.002)
+    plan, mesh = mem.plan, mem.mesh
+    record = {"y": None, "worst": 0.0}
+
+    def python_callback(model, data):
+        x = mesh.vertices + mem.displacements(data)
+        if record["y"] is not None and data.time > 0.1:  # past the first contacts
+            record["worst"] = max(record["worst"], float(np.abs(x[plan.free] - record["y"]).max()))
+        v = np.zeros_like(x)
+        v[plan.free] = data.qvel[plan.dof]
+        fcon = np.zeros_like(x)
+        fcon[plan.free] = data.qfrc_constraint[plan.dof]
+        rows = constraint_rows(model, data, system)[0] if with_rows else None
+        f = step.effective_forces(x, v, model.opt.timestep, rows, fcon if with_rows else None)
+        vecs = step._work[1]
+        record["y"] = (vecs[VEC.xhat] + vecs[VEC.dprev]).reshape(-1, 3).copy()
+        data.qfrc_passive[plan.dof] += f[plan.free]
+
+    mujoco.set_mjcb_passive(python_callback)
+    try:
+        while d.time < 0.3:
+            d.ctrl[:] = _press(d.time)
+            mujoco.mj_step(m, d)
+    finally:
+        mujoco.set_mjcb_passive(None)
+    assert d.ncon > 0
+    return record["worst"]
+
+
+def test_the_step_lands_the_membrane_where_mujocos_constraint_solve_puts_it():
+    """The step's ``y`` against the positions MuJoCo's solve then gives the vertices, during the press.
+
+    With the contact lagged they differ by the contact's share of a step (measured 0.5 mm, the sphere moving
+    0.3 mm per step); with MuJoCo's rows in the step only what the step cannot know is left, the sphere's change
+    of acceleration (measured 64 um).
+    """
+    held, lagged = _landing_error(True), _landing_error(False)
+    assert lagged > 3e-4
+    assert held < 1e-4 and held < 0.2 * lagged
 
 
 def test_python_and_native_steps_count_the_same_runaways():

@@ -56,6 +56,25 @@ def test_offsets_hold_the_fields_of_a_fresh_model():
     native_abi.check_mjdata_offsets(data)  # raises if not
 
 
+def test_constraint_offsets_hold_a_scene_with_contact_rows():
+    """The implicit step's constraint arrays: on a box resting on a plane (no probe), each pointer and ``nefc``."""
+    model = mujoco.MjModel.from_xml_string(
+        '<mujoco><worldbody><geom type="plane" size="1 1 .1"/><body pos="0 0 .049"><freejoint/>'
+        '<geom type="box" size=".05 .05 .05" mass="1"/></body></worldbody></mujoco>'
+    )
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    assert data.nefc > 0
+    off = native_abi.constraint_offsets()
+    dense = not mujoco.mj_isSparse(model)
+    for field in native_abi.CONSTRAINT_FIELDS:
+        if dense and field.startswith("efc_J_"):
+            continue  # a dense Jacobian leaves the sparse arrays empty
+        assert _word(data._address + off[field]) == getattr(data, field).ctypes.data, field
+    width = ctypes.c_int32 if off["nefc_bytes"] == 4 else ctypes.c_int64
+    assert width.from_address(data._address + off["nefc"]).value == data.nefc
+
+
 @pytest.mark.parametrize("name", ["mjData", "mjModel"])
 def test_declared_layout_places_every_pointer_field(name):
     """Every non-null pointer of the declarations sits where the ctypes layout says (not only the five used)."""

@@ -12,6 +12,7 @@ from msmtn_mj import Damping, Material, Mesh, SpringModel, add_membrane, membran
 from msmtn_mj.dynamics.implicit import ImplicitStep, simulate
 from msmtn_mj.native import implicit as ni
 from msmtn_mj.native import install_native
+from msmtn_mj.native.layout import CROW
 
 MATERIAL = Material(80000.0, 0.4, 0.001, 10.0)  # the paper's square: total mass 0.01
 
@@ -143,6 +144,13 @@ def test_bad_input_is_refused():
         ni.NativeImplicitStep(nat, kin, np.zeros(mesh.n_vertices), free)
     with pytest.raises(ValueError, match="max_newton"):
         ni.NativeImplicitStep(nat, kin, masses, free, max_newton=0)
+    zeros = np.zeros_like(mesh.vertices)
+    with pytest.raises(ValueError, match="rows must be finite"):
+        step.effective_forces(mesh.vertices, zeros, 1e-3, rows=np.zeros((2, 5)))
+    with pytest.raises(ValueError, match="rows must be finite"):
+        step.effective_forces(mesh.vertices, zeros, 1e-3, rows=np.full((1, CROW.size), np.nan))
+    with pytest.raises(ValueError, match="constraint must be finite"):
+        step.effective_forces(mesh.vertices, zeros, 1e-3, constraint=np.zeros((3, 3)))
 
 
 # ---------------------------------------------------------------- in MuJoCo, through the native callback

@@ -25,19 +25,25 @@ prediction includes the other forces of the previous step, :math:`\hat x = x + h
 measured from the velocity change they caused (a lagged, exact-at-steady-state estimate), and the effective
 force subtracts them again.
 
-**Contact.** MuJoCo's constraint solver runs after the callback and sees the lumped vertex masses only. The
-lagged estimate of the other forces equals the previous step's ``qfrc_constraint`` plus gravity at the vertex
-dofs (measured: the same trajectory to four digits), so contact forces enter the prediction one step late;
-a finger pressing a drum at 2 ms then gives the contact force and penetration of an explicit run at 0.1 ms
-(``tests/test_implicit_contact.py``). A contact force ``f`` on a vertex of mass ``m`` moves the prediction
-by :math:`h^2 f / m`, a good part of an edge on light vertices (1.6 cm on a 2.5 cm edge for a finger on a
-drum at 2 ms) while the vertex moves by a millimetre, and MSMTN's energy is not convex (negative springs).
-Where fingers press hard enough that :math:`M/h^2 + K` is indefinite near the state, the incremental
-potential has no minimum close by: the Newton iterations run into the region where MSMTN's energy is
-negative and unbounded below (deflections of metres, then kilometres, all finite), here even with a
-trust region of a fiftieth of an edge; at 1 ms the same scene runs as long as the explicit one. Such a step is counted
-(``negative_energy_steps`` here, ``negative_energy`` in the native counters): its elastic energy is below
-:func:`energy_floor`, which no physical state reaches.
+**Constraints.** MuJoCo's constraint solver runs after the callback and sees the lumped vertex masses only. A
+constraint force lagged into the prediction (the previous step's ``qfrc_constraint``, as the estimate of the other
+forces has it) couples the membrane's stiffness to the contact explicitly: a small, stiff fingertip pressing a
+drum ran away at its first contact even at 2.6x the explicit limit, and on ``msmtn-classic`` (negative springs)
+a hand gripping a drum at 2 ms pushed the step to where its energy has no minimum. So, given MuJoCo's constraint
+rows of the step (``rows``: :func:`msmtn_mj.native.constraints.constraint_rows`), the step holds them itself:
+MuJoCo's soft constraint :math:`R f = a_{ref} - J a` is, on the step's positions :math:`y = x + h v + h^2 a`, the
+force of the penalty :math:`\sum_r g_r^2 / (2 h^2 R_r)`, :math:`g_r = J_r (y - x - h v) - h^2 a_{ref,r}` (one-sided
+rows only where :math:`g_r < 0`), added to :math:`\Phi`, and the previous step's constraint forces leave the
+estimate. The step returns the membrane's own force at :math:`y`; MuJoCo's solve, given it, then puts the
+membrane at :math:`y` up to what the step cannot know (the other side's change of acceleration: 64 µm against
+0.5 mm with the contact lagged, ``tests/test_implicit_contact.py``), and the contact force MuJoCo reports is the
+penalty's. :mod:`msmtn_mj.native.implicit` does the same natively, reading the rows from ``mjData``.
+
+**Runaways.** Where the incremental potential has no minimum close by (``msmtn-classic`` far from rest, very
+large steps), the Newton iterations run into the region where MSMTN's energy is negative and unbounded below
+(deflections of metres, then kilometres, all finite). Such a step is counted (``negative_energy_steps`` here,
+``negative_energy`` in the native counters): its elastic energy is below :func:`energy_floor`, which no physical
+state reaches.
 """
 
 from __future__ import annotations
@@ -57,7 +63,7 @@ TRUST_EDGES = 1.0
 #: Halvings of the line search on the incremental potential.
 _LINE_SEARCH_HALVINGS = 20
 #: A step that ends with an elastic energy below this fraction of the membrane's energy scale
-#: (:func:`energy_floor`) has run away (module docstring, "Contact"): far above round-off, and a physical
+#: (:func:`energy_floor`) has run away (module docstring, "Runaways"): far above round-off, and a physical
 #: elastic energy is never negative.
 NEGATIVE_ENERGY_RTOL = 1e-9
 
@@ -134,19 +140,27 @@ class ImplicitStep:
         at = model.mesh.areas() * material.thickness if material is not None else np.zeros(1)
         #: energy below which a step counts as a runaway (:func:`energy_floor`; 0 for a model without material)
         self.energy_floor = energy_floor(material.D, at) if material is not None else 0.0
-        #: steps that ended below :attr:`energy_floor` (module docstring, "Contact")
+        #: steps that ended below :attr:`energy_floor` (module docstring, "Runaways")
         self.negative_energy_steps = 0
+        #: constraint rows held in steps (module docstring, "Constraints")
+        self.held_rows = 0
         self._f_pred = np.zeros(len(self.dofs))
         self._last = None  # (v, f_eff) of the previous step, to measure the other forces
         self._last_time, self._last_out, self._last_state = None, None, None
 
-    def _potential(self, y, x, xhat, h):
+    def _potential(self, y, x, xhat, h, held=None):
         dy, dx = y.ravel()[self.dofs] - xhat, y.ravel()[self.dofs] - x
         try:
             energy = self.model.energy(y)
         except (RuntimeError, np.linalg.LinAlgError):  # a trial state the model cannot evaluate: reject it
             return np.inf
-        return (0.5 / h**2) * np.sum(self.m * dy * dy) + (0.5 * self.alpha / h) * np.sum(self.m * dx * dx) + energy
+        penalty = 0.0 if held is None else held.energy(y.ravel()[self.dofs])
+        return (
+            (0.5 / h**2) * np.sum(self.m * dy * dy)
+            + (0.5 * self.alpha / h) * np.sum(self.m * dx * dx)
+            + energy
+            + penalty
+        )
 
     def fresh(self) -> "ImplicitStep":
         """A new step with the same model, masses and settings and no history (one per ``MjData``)."""
@@ -154,7 +168,7 @@ class ImplicitStep:
         out.__dict__.update(self.__dict__)
         out._f_pred = np.zeros(len(self.dofs))
         out._last, out._last_time, out._last_out = None, None, None
-        out.negative_energy_steps = 0
+        out.negative_energy_steps, out.held_rows = 0, 0
         return out
 
     def reset(self) -> None:
@@ -163,7 +177,8 @@ class ImplicitStep:
         self._last, self._last_time, self._last_out = None, None, None
 
     def effective_forces(self, x: np.ndarray, v: np.ndarray, h: float, external: np.ndarray | None = None,
-                         time: float | None = None):  # fmt: skip
+                         time: float | None = None, rows: np.ndarray | None = None,
+                         constraint: np.ndarray | None = None):  # fmt: skip
         """``(n, 3)`` forces to apply in one explicit Euler step of size ``h`` from state ``(x, v)``.
 
         Args:
@@ -176,6 +191,10 @@ class ImplicitStep:
                 between steps) returns the same forces and leaves the history alone. The history goes on only
                 at the previous call's time plus ``h`` (as ``mj_step`` advances it); any other time, or another
                 state at the same time (a reset, new positions), starts a new one.
+            rows: ``(R, CROW.size)`` MuJoCo's constraint rows on the membrane this step, their ``dof`` fields
+                indices into ``x.ravel()`` (module docstring, "Constraints"); ``None``: none.
+            constraint: ``(n, 3)`` the constraint forces of the previous step (``qfrc_constraint``), taken out of
+                the estimate of the other forces where ``rows`` hold; ``None``: none.
         """
         x = np.asarray(x, dtype=np.float64)
         v = np.asarray(v, dtype=np.float64)
@@ -193,14 +212,18 @@ class ImplicitStep:
         elif self._last is not None:
             v_prev, f_eff_prev = self._last
             self._f_pred = self.m * (v_free - v_prev) / h - f_eff_prev
-        xhat = x_free + h * v_free + h**2 * self._f_pred / self.m
+        held = _Held.of(rows, self.dofs, x_free, v_free, h) if self._last is not None else None
+        f_other = self._f_pred
+        if held is not None and constraint is not None:  # the rows hold these now
+            f_other = self._f_pred - np.asarray(constraint, dtype=np.float64).ravel()[self.dofs]
+        xhat = x_free + h * v_free + h**2 * f_other / self.m
         y = x.copy().ravel()
         y[self.dofs] = xhat
         y = y.reshape(x.shape)
         mdiag = self.m * (1.0 / h**2 + self.alpha / h)
         scale = np.linalg.norm(self.m * (xhat - x_free)) / h**2
-        phi = self._potential(y, x_free, xhat, h)
-        phi_x = self._potential(x, x_free, xhat, h)
+        phi = self._potential(y, x_free, xhat, h, held)
+        phi_x = self._potential(x, x_free, xhat, h, held)
         if phi_x < phi:  # near equilibrium the minimiser lies closer to x than to the prediction
             y, phi = x.copy(), phi_x
         self.iterations = 0
@@ -208,9 +231,13 @@ class ImplicitStep:
             yf = y.ravel()[self.dofs]
             f = self.model.forces(y).ravel()[self.dofs]
             grad = self.m * (yf - xhat) / h**2 + self.alpha * self.m * (yf - x_free) / h - f
+            if held is not None:
+                grad = grad + held.gradient(yf)
             if np.linalg.norm(grad) <= NEWTON_RTOL * (scale + np.linalg.norm(f)):
                 break
             hess = sp.diags(mdiag) + sp.csr_matrix(self.model.tangent(y))[self.dofs][:, self.dofs]
+            if held is not None:
+                hess = hess + held.hessian(yf)
             step = spla.spsolve(sp.csc_matrix(hess), -grad)
             if not np.all(np.isfinite(step)) or step @ grad >= 0.0:  # indefinite: a mass-scaled descent instead
                 step = -grad / mdiag
@@ -219,7 +246,7 @@ class ImplicitStep:
                 trial = y.ravel().copy()
                 trial[self.dofs] += alpha * step
                 trial = trial.reshape(x.shape)
-                phi_try = self._potential(trial, x_free, xhat, h)
+                phi_try = self._potential(trial, x_free, xhat, h, held)
                 if phi_try < np.inf and phi_try <= phi + 1e-4 * alpha * float(step @ grad):
                     break
                 alpha *= 0.5
@@ -227,7 +254,10 @@ class ImplicitStep:
                 break  # no decrease found: keep the best state so far
             y, phi = trial, phi_try
             self.iterations += 1
-        f_eff = self.m * (y.ravel()[self.dofs] - xhat) / h**2
+        f_eff = self.m * (y.ravel()[self.dofs] - xhat) / h**2  # the membrane's own: MuJoCo applies the rows'
+        if held is not None:
+            f_eff = f_eff + held.gradient(y.ravel()[self.dofs])
+            self.held_rows += held.count
         try:
             if self.model.energy(y) < self.energy_floor:
                 self.negative_energy_steps += 1
@@ -238,6 +268,62 @@ class ImplicitStep:
         out[self.dofs] = f_eff
         self._last_time, self._last_out, self._last_state = time, out.reshape(x.shape), (x.copy(), v.copy())
         return out.reshape(x.shape).copy()
+
+
+class _Held:
+    """MuJoCo's constraint rows held in one step: their penalty on the free dofs (module docstring, "Constraints").
+
+    Args:
+        jac: ``(R, k)`` each row's Jacobian on the step's free dofs (``k = len(dofs)``).
+        target: ``(R,)`` ``J (x + h v) + h^2 a_ref`` on those dofs: where the row would take them without force.
+        pen: ``(R,)`` ``1 / (h^2 R)``.
+        sided: ``(R,) bool`` one-sided rows (a penalty only where they push).
+    """
+
+    def __init__(self, jac, target, pen, sided):
+        self.jac, self.target, self.pen, self.sided = jac, target, pen, sided
+        self.count = len(pen)
+
+    @classmethod
+    def of(cls, rows, dofs, x_free, v_free, h) -> "_Held | None":
+        """The rows of ``rows (R, CROW.size)`` (``dof`` fields: indices into the vertices' ``x.ravel()``)."""
+        from msmtn_mj.native.layout import CROW
+
+        if rows is None or len(rows) == 0:
+            return None
+        rows = validation.finite_array("rows", rows, (len(rows), CROW.size))
+        where = np.full(int(dofs.max()) + 1 if len(dofs) else 1, -1)
+        where[dofs] = np.arange(len(dofs))
+        jac = sp.lil_matrix((len(rows), len(dofs)))
+        for r, row in enumerate(rows):
+            for j in range(9):
+                flat = int(row[CROW.dof + j])
+                if flat >= 0 and flat < len(where) and where[flat] >= 0:
+                    jac[r, where[flat]] = row[CROW.jac + j]
+        jac = jac.tocsr()
+        comp = rows[:, CROW.comp]
+        keep = comp > 0.0
+        target = jac @ (x_free + h * v_free) + h**2 * rows[:, CROW.aref]
+        pen = np.where(keep, 1.0 / (h**2 * np.where(keep, comp, 1.0)), 0.0)
+        return cls(jac, target, pen, rows[:, CROW.sided] != 0.0)
+
+    def _gap(self, yf):
+        gap = self.jac @ yf - self.target
+        return np.where(self.sided, np.minimum(gap, 0.0), gap)
+
+    def energy(self, yf) -> float:
+        """The penalty at ``yf``."""
+        gap = self._gap(yf)
+        return 0.5 * float(np.sum(self.pen * gap * gap))
+
+    def gradient(self, yf) -> np.ndarray:
+        """Its gradient at ``yf``."""
+        return self.jac.T @ (self.pen * self._gap(yf))
+
+    def hessian(self, yf):
+        """Its Hessian at ``yf``: ``J^T diag(pen) J`` over the rows that hold there."""
+        active = (~self.sided) | (self.jac @ yf - self.target < 0.0)
+        return (self.jac.T @ sp.diags(self.pen * active) @ self.jac).tocsr()
 
 
 def simulate(step_forces, x0: np.ndarray, v0: np.ndarray, masses: np.ndarray, free: np.ndarray, h: float,

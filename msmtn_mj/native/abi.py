@@ -231,6 +231,56 @@ def mjdata_offsets() -> dict[str, int]:
     return off
 
 
+#: The arrays an implicit step reads for MuJoCo's constraints (``native.constraints``): the previous step's
+#: constraint forces and accelerations, and the constraint rows, pointers into ``mjData``'s arena set anew every
+#: step. ``nefc``, the rows' count, is an integer field.
+CONSTRAINT_FIELDS = ("qfrc_constraint", "qacc", "efc_type", "efc_id", "efc_J_rownnz", "efc_J_rowadr", "efc_J_colind",
+                     "efc_J", "efc_pos", "efc_R", "efc_KBIP")  # fmt: skip
+#: The ones a dense Jacobian leaves empty.
+_SPARSE_ONLY = ("efc_J_rownnz", "efc_J_rowadr", "efc_J_colind")
+
+
+def _constraint_probe(jacobian: str) -> mujoco.MjData:
+    """A sphere resting on a plane, with a ``dense`` or ``sparse`` Jacobian, after ``mj_forward`` (rows > 0)."""
+    model = mujoco.MjModel.from_xml_string(
+        f'<mujoco><option jacobian="{jacobian}"/><worldbody><geom type="plane" size="1 1 .1"/>'
+        '<body pos="0 0 .09"><freejoint/><geom size=".1" mass="1"/></body></worldbody></mujoco>'
+    )
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    return data
+
+
+@functools.lru_cache(maxsize=1)
+def constraint_offsets() -> dict[str, int]:
+    """Byte offsets of :data:`CONSTRAINT_FIELDS` and of ``nefc`` in ``mjData``, and ``nefc``'s size in bytes.
+
+    From the shipped declarations only (the arrays are empty until a step makes rows, so there is nothing to scan
+    for), checked on a dense and a sparse probe with contact rows.
+
+    Raises:
+        RuntimeError: when the declarations are missing or do not hold (the implicit step then cannot hold
+            MuJoCo's constraints).
+    """
+    try:
+        layout = header_struct("mjData")
+        off = {f: getattr(layout, f).offset for f in CONSTRAINT_FIELDS + ("nefc",)}
+        off["nefc_bytes"] = getattr(layout, "nefc").size
+    except (_LayoutError, AttributeError) as err:
+        raise RuntimeError(f"cannot find mjData's constraint arrays for the implicit step: {err}") from None
+    word = ctypes.c_int64.from_address
+    count = ctypes.c_int32 if off["nefc_bytes"] == 4 else ctypes.c_int64
+    for jacobian in ("dense", "sparse"):  # also the checks of the fields the scan cannot tell apart (qacc)
+        d = _constraint_probe(jacobian)
+        fields = [f for f in CONSTRAINT_FIELDS if jacobian == "sparse" or f not in _SPARSE_ONLY]
+        bad = [f for f in fields if word(d._address + off[f]).value != getattr(d, f).ctypes.data]
+        if count.from_address(d._address + off["nefc"]).value != d.nefc or d.nefc == 0:
+            bad.append("nefc")
+        if bad:
+            raise RuntimeError(f"mjData fields {bad} are not where this MuJoCo's declarations put them")
+    return off
+
+
 @functools.lru_cache(maxsize=1)
 def mjmodel_timestep_offset() -> int:
     """Byte offset of ``opt.timestep`` in ``mjModel``.

@@ -1,6 +1,6 @@
 """A native MuJoCo passive callback (numba ``cfunc``) that adds membrane forces without Python per step.
 
-**Why one module** (about 950 lines): it holds the cfunc's body (slots, loads, the implicit glue, dispatch) and
+**Why one module** (about 1,000 lines): it holds the cfunc's body (slots, loads, the implicit glue, dispatch) and
 :class:`NativeForces`, the context that packs the records that body reads; both follow the record layout of
 :mod:`msmtn_mj.native.layout` and the same block layout of a slot, so they change together. The guard's checks
 are in :mod:`msmtn_mj.native.guard`, the LLVM intrinsics in :mod:`msmtn_mj.native.intrinsics`, the membrane
@@ -82,9 +82,17 @@ from numba.extending import intrinsic
 
 from msmtn_mj.dynamics.divergence import COLLAPSED_AREA_RATIO, DivergenceError
 from msmtn_mj.elastic.forces import SLAVE_ACCEPT_TOL
+from msmtn_mj.native import constraints as nc
 from msmtn_mj.native import implicit as ni
 from msmtn_mj.native import kernels as nk
-from msmtn_mj.native.abi import _libc_calloc, free_blocks, mjdata_offsets, mjmodel_timestep_offset, mujoco_function
+from msmtn_mj.native.abi import (
+    _libc_calloc,
+    constraint_offsets,
+    free_blocks,
+    mjdata_offsets,
+    mjmodel_timestep_offset,
+    mujoco_function,
+)
 from msmtn_mj.native.binding import Binding, _finite, binding_from_membrane
 from msmtn_mj.native.guard import (
     _STRETCH_SLACK,
@@ -119,7 +127,7 @@ from msmtn_mj.native.intrinsics import (
     _ptr_i64,
     _word,
 )  # fmt: skip
-from msmtn_mj.native.layout import CTX, CTXF, FAIL, FAILF, HIST, IMP, MEM, MEMF, OPT, REG, STAT, VEC, pack
+from msmtn_mj.native.layout import CROW, CTX, CTXF, FAIL, FAILF, HIST, IMP, MEM, MEMF, OPT, REG, STAT, VEC, pack
 
 #: Linker symbol holding the registry's address (:data:`msmtn_mj.native.layout.REG`).
 SYMBOL = "msmtn_mj_native_registry"
@@ -259,13 +267,25 @@ def _implicit(ctx, ctxf, mem, mptr, dptr, x, v, tri, k, bary, st, block):
         for j in range(OPT.size):
             opts[j] = template[j]
         opts[OPT.dt] = h
+        qcon = carray(_ptr_f64(_word(dptr + ctx[CTX.qcon])), (ctx[CTX.nv],))  # the previous step's, not yet solved
+        for i in range(n):
+            q, s = target[i], sidx[i]
+            if s >= 0:
+                for c in range(3):
+                    vecs[VEC.fcon, s + c] = qcon[q + c] if q >= 0 else 0.0
+        cap = imp[IMP.rowcap]
+        crow = carray(_ptr_f64(vecs_at + 8 * (VEC.size * nsys + 6 * n + size)), (cap, CROW.size))
+        sysmap = carray(_ptr_i32(imp[IMP.sysmap]), (ctx[CTX.nv],))
+        qacc = carray(_ptr_f64(_word(dptr + ctx[CTX.qacc])), (ctx[CTX.nv],))  # the previous step's
+        ncrow, left_out = nc.read_rows(ctx, dptr, qvel, qacc, sysmap, crow)
+        hist[HIST.dropped_rows] += left_out
         ni.step(
             x, v, tri, k, bary, st, mem[MEM.kind], ctx[CTX.steps], ctxf[CTXF.tol], ctx[CTX.maxiter],
             carray(_ptr_f64(imp[IMP.kv]), (nk.KV_ROWS, m)), carray(_ptr_f64(imp[IMP.dmat]), (9,)),
             carray(_ptr_f64(imp[IMP.mass]), (nsys,)), sidx, carray(_ptr_i64(imp[IMP.first]), (nsys,)),
             carray(_ptr_i64(imp[IMP.rowptr]), (nsys + 1,)), carray(_ptr_i64(imp[IMP.perm]), (nsys,)),
             carray(_ptr_i64(imp[IMP.pos]), (m, 9, 9)), carray(_ptr_i64(imp[IMP.diag]), (nsys,)), values, vecs, pts,
-            carray(_ptr_f64(block), (nk.BUF_ROWS * nk.CHUNK,)), hist, opts,
+            carray(_ptr_f64(block), (nk.BUF_ROWS * nk.CHUNK,)), hist, opts, crow, ncrow,
         )  # fmt: skip
         hist[HIST.time], hist[HIST.out] = time, 1.0
     for i in range(n):
@@ -567,6 +587,7 @@ class NativeForces:
             imp, ioff = self._implicit_row(b), block
             if imp is not None:
                 block += HIST.size + OPT.size + VEC.size * imp[IMP.nsys] + 6 * n + imp[IMP.envelope]
+                block += imp[IMP.rowcap] * CROW.size
             rest, table = _guard_table(self.model, b)
             self._guards.append(table)
             save, dead = block, block + 3 * n
@@ -602,6 +623,7 @@ class NativeForces:
             keys=self._keys.ctypes.data, slotmem=self._slotmem.ctypes.data, slottime=self._slottime.ctypes.data,
             calloc=_libc_calloc(), stats=self._stats.ctypes.data, block=block, steps=self.steps, maxiter=self.max_iter,
             enabled=1, floats=self._ctxf.ctypes.data, qvel=off["qvel"], xpos=off["xpos"], xmat=off["xmat"],
+            **self._constraint_context(),
             applyft=apply_ft, pressure=self._pressure.ctypes.data, memf=self._memf.ctypes.data,
             timestep=self._timestep_offset(), checks=int(self.checks), fail=self._fail.ctypes.data,
             failf=self._failf.ctypes.data,
@@ -616,6 +638,20 @@ class NativeForces:
             raise RuntimeError("mjModel.opt.timestep is not where it was found on the probe models")
         return off
 
+    def _constraint_context(self) -> dict[str, int]:
+        """The CTX fields of MuJoCo's constraint arrays (:func:`msmtn_mj.native.abi.constraint_offsets`).
+
+        All 0 without an implicit membrane (nothing reads them then).
+        """
+        names = {"qcon": "qfrc_constraint", "qacc": "qacc", "nefc": "nefc", "efctype": "efc_type",
+                 "efcid": "efc_id", "rownnz": "efc_J_rownnz", "rowadr": "efc_J_rowadr", "colind": "efc_J_colind",
+                 "efcj": "efc_J", "efcpos": "efc_pos", "efcr": "efc_R", "kbip": "efc_KBIP"}  # fmt: skip
+        if not any(b.implicit is not None for b in self.bindings):
+            return dict.fromkeys([*names, "nefc64", "sparse"], 0)
+        off = constraint_offsets()
+        out = {key: off[field] for key, field in names.items()}
+        return out | {"nefc64": int(off["nefc_bytes"] == 8), "sparse": int(mujoco.mj_isSparse(self.model))}
+
     def _implicit_row(self, b: Binding) -> np.ndarray | None:
         """The :data:`~msmtn_mj.native.layout.IMP` row of an implicit binding (kept alive by this context).
 
@@ -624,13 +660,16 @@ class NativeForces:
         if b.implicit is None:
             return None
         st, env = b.implicit, b.implicit.envelope
+        sysmap = np.full(self.model.nv, -1, dtype=np.int32)  # MuJoCo dof -> system index
+        free = st.sidx >= 0
+        sysmap[(b.dofadr[free, None] + np.arange(3)).ravel()] = (st.sidx[free, None] + np.arange(3)).ravel()
         row = pack(
             IMP, mass=st.mass.ctypes.data, sidx=st.sidx.ctypes.data, first=env.first.ctypes.data,
             rowptr=env.rowptr.ctypes.data, perm=env.perm.ctypes.data, pos=env.pos.ctypes.data,
             diag=env.diag.ctypes.data, opts=st.opts.ctypes.data, kv=st.kv.ctypes.data, dmat=st.dmat.ctypes.data,
-            nsys=len(st.mass), envelope=env.size,
+            nsys=len(st.mass), envelope=env.size, sysmap=sysmap.ctypes.data, rowcap=ni.row_capacity(b.triangles),
         )  # fmt: skip
-        self._imps.append(row)
+        self._imps.append((row, sysmap))
         return row
 
     def implicit_stats(self) -> dict[str, int]:

@@ -31,13 +31,37 @@ placed (collapsed or inverted triangles) have :math:`\Phi = \infty`.
 
 **Warm start.** A step starts from the lower of :math:`\Phi(\hat x + d_{prev})`, with :math:`d = y - \hat x`
 the previous step's correction (at a steady state that *is* the answer: the step costs two force
-evaluations), and :math:`\Phi(x)`. The other forces of a step (gravity, contact, the robot) are estimated
+evaluations), and :math:`\Phi(x)`. The other forces of a step (gravity, the robot) are estimated
 from the previous step's velocity change, as in :mod:`msmtn_mj.dynamics.implicit`.
+
+**Constraints.** MuJoCo's constraint solver runs after the callback and sees the vertices' masses only, so a
+constraint force lagged into :math:`\hat x` couples the membrane's stiffness to the constraint explicitly: a
+1 cm fingertip pressing a rubber drum ran away at its first contact even at 2.6x the explicit limit. So the step
+holds MuJoCo's constraint rows on the membrane itself (contacts, equality constraints, limits;
+:mod:`msmtn_mj.native.constraints`). MuJoCo's soft constraint is :math:`R f = a_{ref} - J a` row by row, and on
+the step's positions, :math:`y = x + h v + h^2 a`, its force is that of the penalty
+
+.. math:: P(y) = \sum_r \frac{1}{2 h^2 R_r}\, g_r(y)^2, \qquad g_r = J_r (y - x - h v) - h^2 a_{ref,r},
+
+(one-sided rows, contacts and limits, only where :math:`g_r < 0`: MuJoCo's own primal cost), which the step adds
+to :math:`\Phi`; the previous step's constraint forces (``qfrc_constraint``) leave the estimate of the other
+forces. The membrane's force at :math:`y` (:math:`\Phi`'s stationarity without :math:`P`'s share) is what
+the step returns, and MuJoCo's solve, given it, lands the membrane at :math:`y` up to what a step changes in
+the rows (new contacts, the other side's acceleration): measured on the pressed drum, 1 µm. The step reads
+the rows MuJoCo has already built for this step (``efc_J``, ``efc_R``, ``efc_pos``, ``efc_KBIP``: the position
+stage runs before the passive callback) and computes :math:`a_{ref} = -B J v - K I r` itself, since
+``efc_aref`` is still the previous step's.
 
 **Limits.** Backward Euler of a convex energy is stable at any ``h``; MSMTN's energy is not convex far from
 rest (negative springs), so at very large ``h`` a step can run to a spurious minimum: on the paper's square
 under a point load from flat, 10x the explicit limit settles correctly and 30x does not, for this path and for
 the Python reference alike.
+
+**Why one module** (about 450 lines): the step's Newton loop, its potential, gradient, direction and
+refactorisation share one set of arrays and one set of decisions (when a kept factor earns its keep, which matrix
+to fall back to), and :class:`NativeImplicitStep` is its Python face with the same arguments; the linear solve
+is in :mod:`msmtn_mj.native.solve`, the Newton matrix in :mod:`msmtn_mj.native.tangent`, the constraint rows in
+:mod:`msmtn_mj.native.constraints`.
 
 Arrays are in the *system* numbering: the three dofs of free vertex ``i`` at ``sidx[i] + (0, 1, 2)``; fixed
 vertices (``sidx < 0``) stay where they are.
@@ -52,9 +76,10 @@ from numba import njit
 
 from msmtn_mj.dynamics.implicit import energy_floor
 from msmtn_mj.elastic.forces import SLAVE_ACCEPT_TOL
+from msmtn_mj.native import constraints as nc
 from msmtn_mj.native import kernels as nk
 from msmtn_mj.native import tangent as nt
-from msmtn_mj.native.layout import HIST, OPT, VEC, pack
+from msmtn_mj.native.layout import CROW, HIST, OPT, VEC, pack
 from msmtn_mj.native.solve import Envelope, envelope_factor, envelope_solve
 
 # The fields of a step's history ``hist``, options ``opts`` and vector rows ``vecs``: the records
@@ -85,9 +110,11 @@ def _place(yf, x, sidx, out):
 
 
 @njit(**nk.NJIT_OPTIONS)
-def _potential(yf, ypts, xf, xhat, mass, h, alpha, tri, k, bary, st, kind, steps, tol, max_iter, sidx, f, buf, hist):
+def _potential(yf, ypts, xf, xhat, mass, h, alpha, tri, k, bary, st, kind, steps, tol, max_iter, sidx, cons, f, buf,
+               hist):  # fmt: skip
     r""":math:`\Phi` at ``yf`` (positions ``ypts``), the spring forces there into ``f``.
 
+    The constraint rows' penalty included (``cons``: ``(crow, ncrow, xf, vel, perm)``, :func:`_penalty`).
     ``inf`` if not finite or if slaves stayed above :data:`msmtn_mj.elastic.forces.SLAVE_ACCEPT_TOL` (a collapsed or
     inverted triangle).
     """
@@ -101,13 +128,13 @@ def _potential(yf, ypts, xf, xhat, mass, h, alpha, tri, k, bary, st, kind, steps
     for i in range(yf.shape[0]):
         dy, dx = yf[i] - xhat[i], yf[i] - xf[i]
         kin += mass[i] * (dy * dy / (h * h) + alpha * dx * dx / h)
-    phi = 0.5 * kin + energy
+    phi = 0.5 * kin + energy + nc.penalty(cons[0], cons[1], yf, xf, cons[3], h, f, False)
     return phi if math.isfinite(phi) else math.inf
 
 
 @njit(**nk.NJIT_OPTIONS)
 def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sidx, first, rowptr, perm, pos, diag,
-         values, vecs, pts, buf, hist, opts):  # fmt: skip
+         values, vecs, pts, buf, hist, opts, crow, ncrow):  # fmt: skip
     """One backward-Euler step of a membrane: ``vecs[VEC.feff]`` becomes the effective forces (module docstring).
 
     ``x, v (n, 3)``: positions and velocities. ``tri, k, bary, st, kind, steps, tol, max_iter``: the spring
@@ -115,9 +142,10 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
     plane-stress matrix (for the CST matrix). ``mass (N,)``: lumped mass of each free dof; ``sidx (n,) int32``:
     system index of each vertex's dofs. ``first, rowptr, perm, pos, diag``: the envelope pattern
     (:class:`msmtn_mj.native.solve.Envelope`); ``values (size,)``: the kept factor (rebuilt as needed).
-    ``vecs (VEC.size, N)``: history and scratch; ``pts (2, n, 3)``: scratch positions; ``buf``: kernel scratch
-    (``kernels.BUF_ROWS * CHUNK``). ``hist (HIST.size,)``: history scalars and counters;
-    ``opts (OPT.size,)``: options.
+    ``vecs (VEC.size, N)``: history and scratch (``vecs[VEC.fcon]``, the previous step's constraint forces, is
+    input); ``pts (2, n, 3)``: scratch positions; ``buf``: kernel scratch (``kernels.BUF_ROWS * CHUNK``).
+    ``hist (HIST.size,)``: history scalars and counters; ``opts (OPT.size,)``: options. ``crow (R, CROW.size)``:
+    MuJoCo's constraint rows on the membrane now, ``ncrow`` of them (module docstring, "Constraints").
 
     Returns:
         Newton iterations taken.
@@ -134,15 +162,22 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
             for c in range(3):
                 xf[s + c], vel[s + c] = x[i, c], v[i, c]
     have = hist[HIST.have] != 0.0
+    held = nc.hold_rows(crow, ncrow, h, have)
+    hist[HIST.constrained] += held
+    signature = nc.rows_signature(crow, ncrow)
+    if signature != hist[HIST.contacts]:  # another set of rows: the kept factor lacks theirs
+        hist[HIST.dt], hist[HIST.contacts] = 0.0, signature
+    cons = (crow, ncrow, xf, vel, perm)
     scale = 0.0
-    for i in range(nsys):  # prediction, with the other forces of the previous step (lagged)
+    for i in range(nsys):  # prediction, with the other forces of the previous step (lagged); constraints apart
         fpred = mass[i] * (vel[i] - vecs[VEC.prev, i]) / h - vecs[VEC.feff, i] if have else 0.0
+        fpred -= vecs[VEC.fcon, i] if held > 0 else 0.0
         xhat[i] = xf[i] + h * vel[i] + h * h * fpred / mass[i]
         yf[i] = xhat[i] + (dprev[i] if have else 0.0)
         mdiag[i] = mass[i] * (1.0 / (h * h) + alpha / h)
         scale += (mass[i] * (xhat[i] - xf[i])) ** 2
     _place(yf, x, sidx, y)
-    args = (mass, h, alpha, tri, k, bary, st, kind, steps, tol, max_iter, sidx)
+    args = (mass, h, alpha, tri, k, bary, st, kind, steps, tol, max_iter, sidx, cons)
     phi = _potential(yf, y, xf, xhat, *args, f, buf, hist)
     energy = hist[HIST.energy]  # of the current iterate
     # as in msmtn_mj.dynamics.implicit: start from x where that is lower (the prediction of a stiff membrane
@@ -156,22 +191,23 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
     scale = math.sqrt(scale) / (h * h)
     if phi == math.inf:  # neither start can be evaluated: the line search accepts only states that can
         hist[HIST.infeasible_starts] += 1
+    model = (kind, tri, k, st, kv, dmat, pos, diag, mdiag, values, first, rowptr, hist, h)
     fresh = False  # whether the factor was built at the current iterate
     iterations = 0
     for _ in range(int(opts[OPT.max_newton])):
-        gnorm, fnorm = _gradient(yf, xf, xhat, f, mass, h, alpha, g)
+        gnorm, fnorm = _gradient(yf, xf, xhat, f, mass, h, alpha, g, cons)
         tol_g = rtol * (scale + fnorm)  # as msmtn_mj.dynamics.implicit: |M (x_hat - x)| / h^2 + |f| at the iterate
         if gnorm <= tol_g:
             break
         if not fresh and hist[HIST.dt] != h:
             _potential(yf, y, xf, xhat, *args, work, buf, hist)  # the slaves at y
-            fresh = _refactor(y, kind, tri, k, st, kv, dmat, pos, diag, mdiag, values, first, rowptr, hist, h, False)
+            fresh = _refactor(y, yf, model, cons, False)
         accepted = False
         for _attempt in range(3):  # the kept factor; if its step fails, a fresh one; if uphill, the CST one
             factored, indefinite = hist[HIST.dt] == h, hist[HIST.indefinite] != 0
             slope = _direction(values, first, rowptr, perm, g, dy, work, mdiag, factored, indefinite)
             if slope == math.inf:
-                fresh = _refactor(y, kind, tri, k, st, kv, dmat, pos, diag, mdiag, values, first, rowptr, hist, h, True)
+                fresh = _refactor(y, yf, model, cons, True)
                 continue
             big = 0.0
             for i in range(nsys):
@@ -183,7 +219,7 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
                 _place(trial_f, x, sidx, trial)
                 phi_t = _potential(trial_f, trial, xf, xhat, *args, ftrial, buf, hist)
                 energy_t = hist[HIST.energy]
-                gt, _ = _gradient(trial_f, xf, xhat, ftrial, mass, h, alpha, work)
+                gt, _ = _gradient(trial_f, xf, xhat, ftrial, mass, h, alpha, work, cons)
                 # a state that can be evaluated, and Armijo, or for a change below round-off a smaller gradient
                 decrease = phi_t <= phi + ARMIJO * t * slope
                 accepted = phi_t < math.inf and (decrease or (phi_t <= phi + ROUNDOFF * abs(phi) and gt < gnorm))
@@ -196,7 +232,7 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
             if accepted or fresh:
                 break
             _potential(yf, y, xf, xhat, *args, work, buf, hist)
-            fresh = _refactor(y, kind, tri, k, st, kv, dmat, pos, diag, mdiag, values, first, rowptr, hist, h, False)
+            fresh = _refactor(y, yf, model, cons, False)
         if not accepted:
             hist[HIST.stalls] += 1
             break
@@ -206,10 +242,11 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
         phi, energy = phi_t, energy_t
         iterations += 1
         fresh = False
-    for i in range(nsys):
+    for i in range(nsys):  # the membrane's own force at y: MuJoCo applies the constraints' (the penalty's)
         vecs[VEC.dprev, i] = yf[i] - xhat[i]
         vecs[VEC.feff, i] = mass[i] * (yf[i] - xhat[i]) / (h * h)
         vecs[VEC.prev, i] = vel[i]
+    nc.penalty(crow, ncrow, yf, xf, vel, h, vecs[VEC.feff], True)
     hist[HIST.have] = 1.0
     hist[HIST.steps] += 1
     if energy < opts[OPT.energy_floor]:
@@ -219,13 +256,17 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
 
 
 @njit(**nk.NJIT_OPTIONS)
-def _gradient(yf, xf, xhat, f, mass, h, alpha, g):
-    r"""``g`` := :math:`\nabla\Phi` at ``yf`` (spring forces ``f`` there); returns ``(|g|, |f|)``."""
-    gnorm, fnorm = 0.0, 0.0
+def _gradient(yf, xf, xhat, f, mass, h, alpha, g, cons):
+    r"""``g`` := :math:`\nabla\Phi` at ``yf`` (spring forces ``f`` there, rows of ``cons``); ``(|g|, |f|)``."""
+    crow, ncrow, _, vel, _ = cons
+    fnorm = 0.0
     for i in range(yf.shape[0]):
         g[i] = mass[i] * ((yf[i] - xhat[i]) / (h * h) + alpha * (yf[i] - xf[i]) / h) - f[i]
-        gnorm += g[i] * g[i]
         fnorm += f[i] * f[i]
+    nc.penalty(crow, ncrow, yf, xf, vel, h, g, True)
+    gnorm = 0.0
+    for i in range(yf.shape[0]):
+        gnorm += g[i] * g[i]
     return math.sqrt(gnorm), math.sqrt(fnorm)
 
 
@@ -253,23 +294,29 @@ def _direction(values, first, rowptr, perm, g, dy, work, mdiag, factored, indefi
 
 
 @njit(**nk.NJIT_OPTIONS)
-def _refactor(y, kind, tri, k, st, kv, dmat, pos, diag, mdiag, values, first, rowptr, hist, h, cst):
-    """Assemble and factor (``L D L^T``) the Newton matrix at ``y``; ``hist[HIST.dt]`` becomes ``h`` (0: failed).
+def _refactor(y, yf, model, cons, cst):
+    """Assemble and factor (``L D L^T``) the Newton matrix at ``y`` (``yf``); ``hist[HIST.dt]`` becomes ``h``.
 
-    The spring model's exact tangent (``st`` must hold the slaves at ``y``), unless ``cst``, for
-    ``msmtn-linear`` and ``msmtn`` with a tension field (no exact tangent here) or when its factorisation
-    fails: then the CST tangent without
-    compression, positive definite. ``hist[HIST.indefinite]`` records whether the factor has negative pivots.
+    ``model``: ``(kind, tri, k, st, kv, dmat, pos, diag, mdiag, values, first, rowptr, hist, h)``; ``cons``:
+    ``(crow, ncrow, xf, vel, perm)``, the constraint rows (their penalty where active at ``yf``). The spring
+    model's exact tangent (``st`` must hold the slaves at ``y``), unless ``cst``, for ``msmtn-linear`` and
+    ``msmtn`` with a tension field (no exact tangent here) or when its factorisation fails: then the CST tangent
+    without compression, positive definite. ``hist[HIST.indefinite]`` records whether the factor has negative
+    pivots; ``hist[HIST.dt]`` is 0 if even that factorisation failed.
     """
+    kind, tri, k, st, kv, dmat, pos, diag, mdiag, values, first, rowptr, hist, h = model
+    crow, ncrow, xf, vel, perm = cons
     hist[HIST.factorisations] += 1
     if not cst and kind != nk.KIND_LINEAR and kind != nk.KIND_GREEN_TF:
         nt.assemble(y, tri, k, st, kind, kv, dmat, pos, diag, mdiag, values, False)
+        nc.add_row_blocks(values, first, rowptr, perm, crow, ncrow, yf, xf, vel, h)
         row, negatives = envelope_factor(values, first, rowptr)
         if row < 0:
             hist[HIST.dt], hist[HIST.indefinite] = h, 1.0 if negatives > 0 else 0.0
             return True
     hist[HIST.cst_factorisations] += 1
     nt.assemble(y, tri, k, st, kind, kv, dmat, pos, diag, mdiag, values, True)
+    nc.add_row_blocks(values, first, rowptr, perm, crow, ncrow, yf, xf, vel, h)
     row, negatives = envelope_factor(values, first, rowptr)
     if row >= 0:
         hist[HIST.failed_factorisations] += 1
@@ -282,9 +329,9 @@ def _refactor(y, kind, tri, k, st, kv, dmat, pos, diag, mdiag, values, first, ro
 #: Counters of a step's history (fields of :data:`~msmtn_mj.native.layout.HIST`): steps, Newton iterations,
 #: factorisations (those that fell back to the CST tangent, those that failed), line searches that found no
 #: decrease, slaves left unconverged (in any evaluation, rejected trials included), steps that started in a state
-#: the model cannot evaluate, steps that ended below the energy floor.
+#: the model cannot evaluate, steps that ended below the energy floor, constrained vertex-steps ("Contact").
 STAT_NAMES = ("steps", "iterations", "factorisations", "cst_factorisations", "failed_factorisations", "stalls",
-              "unconverged_slaves", "infeasible_starts", "negative_energy")  # fmt: skip
+              "unconverged_slaves", "infeasible_starts", "negative_energy", "constrained")  # fmt: skip
 
 
 def stats_of(hist: np.ndarray) -> dict[str, int]:
@@ -345,8 +392,20 @@ class NativeImplicitStep:
         """The counters of :data:`STAT_NAMES` (:func:`stats_of`)."""
         return stats_of(self.hist)
 
-    def effective_forces(self, x: np.ndarray, v: np.ndarray, h: float) -> np.ndarray:
-        """``(n, 3)`` forces to apply in one explicit Euler step of size ``h`` from ``(x, v)`` (0 at fixed ones)."""
+    def effective_forces(self, x: np.ndarray, v: np.ndarray, h: float, rows: np.ndarray | None = None,
+                         constraint: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+        """``(n, 3)`` forces to apply in one explicit Euler step of size ``h`` from ``(x, v)`` (0 at fixed ones).
+
+        Args:
+            x: ``(n, 3)`` positions.
+            v: ``(n, 3)`` velocities.
+            h: the timestep.
+            rows: ``(R, CROW.size)`` MuJoCo's constraint rows on the membrane this step (module docstring,
+                "Constraints"; :func:`msmtn_mj.native.constraints.constraint_rows` builds them); their ``pen``
+                is the step's. ``None``: none.
+            constraint: ``(n, 3)`` the constraint forces the host applied to the vertices in the previous step
+                (MuJoCo's ``qfrc_constraint``); ``None``: none.
+        """
         nat, env = self.native, self.envelope
         x = np.ascontiguousarray(x, dtype=np.float64)
         v = np.ascontiguousarray(v, dtype=np.float64)
@@ -356,20 +415,32 @@ class NativeImplicitStep:
             raise ValueError("x and v must be finite (NaN state)")
         if not float(h) > 0.0:
             raise ValueError(f"h must be positive, got {h!r}")
+        rows = np.zeros((0, CROW.size)) if rows is None else np.ascontiguousarray(rows, dtype=np.float64)
+        if rows.ndim != 2 or rows.shape[1] != CROW.size or not np.all(np.isfinite(rows)):
+            raise ValueError(f"rows must be finite (R, {CROW.size}), got shape {rows.shape}")
+        fcon = np.zeros(x.shape) if constraint is None else np.asarray(constraint, dtype=np.float64)
+        if fcon.shape != x.shape or not np.all(np.isfinite(fcon)):
+            raise ValueError(f"constraint must be finite and ({nat.n_vertices}, 3), got shape {fcon.shape}")
         self.opts[OPT.dt] = h
         steps, tol, max_iter = self.slave
         if self._work is None:
             self._work = (np.zeros(env.size), np.zeros((VEC.size, len(self.mass))), np.zeros((2, nat.n_vertices, 3)),
                           np.zeros(nk.BUF_ROWS * nk.CHUNK))  # fmt: skip
         values, vecs, pts, buf = self._work
+        vecs[VEC.fcon] = fcon[self.free].ravel()
         self.iterations = step(
             x, v, nat.triangles, nat.constants, nat.bary, nat.st, nat.kind, steps, tol, max_iter, self.kv,
             self.dmat, self.mass, self.sidx, env.first, env.rowptr, env.perm, env.pos, env.diag, values, vecs, pts,
-            buf, self.hist, self.opts,
+            buf, self.hist, self.opts, rows, len(rows),
         )  # fmt: skip
         out = np.zeros((nat.n_vertices, 3))
         out[self.free] = vecs[VEC.feff].reshape(-1, 3)
         return out
+
+
+def row_capacity(triangles: np.ndarray) -> int:
+    """Constraint rows a slot holds for a membrane of ``triangles (3, m)``: four per triangle, and 64."""
+    return 4 * int(np.asarray(triangles).shape[-1]) + 64
 
 
 def max_move(native) -> float:

@@ -60,7 +60,8 @@ REG = record("Registry", ("n", "prev", ("ctx", MAX_CONTEXTS)))
 CTX = record("Context", (
     "model", "qpos", "qfrc", "time", "nq", "nv", "nmem", "mems", "nslot", "keys", "slotmem", "slottime", "calloc",
     "stats", "block", "steps", "maxiter", "enabled", "floats", "qvel", "xpos", "xmat", "applyft", "pressure", "memf",
-    "timestep", "checks", "fail", "failf",
+    "timestep", "checks", "fail", "failf", "qcon", "nefc", "nefc64", "efctype", "efcid", "rownnz", "rowadr", "colind",
+    "efcj", "efcpos", "efcr", "kbip", "sparse", "qacc",
 ))  # fmt: skip
 #: A context's floats: slave tolerance, the (3, 3) slave barycentric coordinates, the guard's limits (squared
 #: collapsed area ratio, squared edge stretch, accepted slave residual).
@@ -75,9 +76,11 @@ MEM = record("Membrane", (
     "voff", "impl", "ioff", "guard", "save", "dead",
 ))  # fmt: skip
 #: An implicit membrane's row (int64 words): addresses of its arrays (``native.implicit.step``), system size,
-#: envelope size; its slot state is hist, opts, vecs, pts, values (in that order).
+#: envelope size, the membrane system index of each MuJoCo dof (``(nv,) int32``, -1: not the membrane's) and the
+#: constraint rows a slot holds; its slot state is hist, opts, vecs, pts, values, rows (in that order).
 IMP = record("Implicit", (
-    "mass", "sidx", "first", "rowptr", "perm", "pos", "diag", "opts", "kv", "dmat", "nsys", "envelope",
+    "mass", "sidx", "first", "rowptr", "perm", "pos", "diag", "opts", "kv", "dmat", "nsys", "envelope", "sysmap",
+    "rowcap",
 ))  # fmt: skip
 #: Floats per membrane: beta, D (row-major), parent origin in the membrane frame, membrane axes in the parent
 #: frame; the guard's rest centroid and the bound on a coordinate's distance from it.
@@ -98,17 +101,26 @@ FAILF = record("OffenceFloats", ("time", "value"))
 #: that failed, slaves left unconverged in any evaluation, factorisations that fell back to the CST tangent),
 #: whether the kept factor has negative pivots, a counter of steps that started where the potential cannot be
 #: evaluated (slaves that cannot be placed: a wrecked state), the elastic energy of the last evaluation (scratch)
-#: and a counter of steps that ended below the energy floor (a runaway).
+#: and a counter of steps that ended below the energy floor (a runaway); a signature of the set of vertices
+#: constrained in the kept factor, counters of constraint rows taken and of those left out (beyond the buffer,
+#: or moving too many membrane dofs) (``native.implicit``, "Constraints").
 HIST = record("History", (
     "have", "dt", "time", "out", "steps", "iterations", "factorisations", "failed_factorisations", "stalls",
     "unconverged_slaves", "cst_factorisations", "indefinite", "infeasible_starts", "energy", "negative_energy",
+    "contacts", "constrained", "dropped_rows",
 ))  # fmt: skip
 #: Options: gradient tolerance, Newton iterations per step, largest move of a coordinate in one iteration,
 #: timestep, mass damping alpha, energy floor (``dynamics.implicit.energy_floor``).
 OPT = record("Options", ("rtol", "max_newton", "max_move", "dt", "alpha", "energy_floor"))
 #: Rows of the per-step vectors ``(VEC.size, N)``: previous velocity, effective force and correction (the
 #: history), then scratch: positions, prediction, velocities, iterate, trial iterate, forces there and at the
-#: trial, gradient, step, solve work, mass diagonal of the Newton matrix.
+#: trial, gradient, step, solve work, mass diagonal of the Newton matrix, the constraint forces of the previous
+#: step (MuJoCo's ``qfrc_constraint`` at the dofs).
 VEC = record("Vectors", (
-    "prev", "feff", "dprev", "x", "xhat", "vel", "y", "ytrial", "f", "ftrial", "g", "step", "work", "mdiag",
+    "prev", "feff", "dprev", "x", "xhat", "vel", "y", "ytrial", "f", "ftrial", "g", "step", "work", "mdiag", "fcon",
 ))  # fmt: skip
+#: A constraint row of an implicit step (``native.implicit``, "Constraints"), one of MuJoCo's ``efc`` rows that
+#: moves the membrane: the system indices of the membrane dofs it moves (-1: none) and its Jacobian there, MuJoCo's
+#: compliance ``R`` (``R f = a_ref - J a``) and reference acceleration ``a_ref`` now, whether it is one-sided
+#: (contacts, limits: 1) or not (equality: 0), and the penalty the step gives it.
+CROW = record("ConstraintRow", (("dof", 9), ("jac", 9), "comp", "aref", "sided", "pen"))

@@ -346,7 +346,9 @@ class Membrane:
                 if stepper is None:  # the implicit history belongs to one MjData
                     stepper = self._implicit_steps[d._address] = self.implicit.fresh()
                 negative = stepper.negative_energy_steps
-                f_implicit = stepper.effective_forces(x, self.velocities(d), m.opt.timestep, time=d.time)
+                rows, fcon = self._constraint_rows(m, d)
+                f_implicit = stepper.effective_forces(x, self.velocities(d), m.opt.timestep, time=d.time, rows=rows,
+                                                      constraint=fcon)  # fmt: skip
                 if self.guard is not None and stepper.negative_energy_steps > negative:
                     raise RuntimeError(
                         "the implicit step ran away: its elastic energy fell below zero (MSMTN's energy has no "
@@ -367,14 +369,30 @@ class Membrane:
             mujoco.mj_applyFT(m, d, force, torque, np.array(point), self.plan.parent, qfrc)
         self._check_forces(m, d, qfrc)
 
+    def _constraint_rows(self, m: mujoco.MjModel, d: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
+        """MuJoCo's constraint rows on this membrane this step, and the previous step's constraint forces.
+
+        For the implicit step (:mod:`msmtn_mj.dynamics.implicit`, "Constraints"); the rows' dofs index the
+        vertices' ``x.ravel()`` in the membrane frame, whose axes the slide joints follow.
+        """
+        from msmtn_mj.native.constraints import constraint_rows
+
+        flat = np.full(m.nv, -1)
+        flat[self.plan.dof.ravel()] = (3 * self.plan.free[:, None] + np.arange(3)).ravel()
+        fcon = np.zeros_like(self.plan.rest)
+        fcon[self.plan.free] = d.qfrc_constraint[self.plan.dof]
+        return constraint_rows(m, d, flat)[0], fcon
+
     def _check_forces(self, m: mujoco.MjModel, d: mujoco.MjData, qfrc: np.ndarray) -> None:
         """With a guard, check the passive forces on the vertices before MuJoCo sees them.
 
         A rollout would stop quietly on MuJoCo's own warning; for ``"mujoco-flex"`` MuJoCo's elastic forces are
-        in ``qfrc`` already.
+        in ``qfrc`` already. A finger pressing a light vertex balances a force that alone would throw it far in a
+        step, so the check takes the forces net of the previous step's constraint forces.
         """
-        if self.guard is not None:
-            move = m.opt.timestep**2 * np.linalg.norm(qfrc[self.plan.dof] / self.plan.dof_mass(m), axis=1)
+        if self.guard is not None:  # net of the constraints' forces of the previous step, that hold them now
+            net = qfrc[self.plan.dof] + d.qfrc_constraint[self.plan.dof]
+            move = m.opt.timestep**2 * np.linalg.norm(net / self.plan.dof_mass(m), axis=1)
             self.guard.check_forces(self.plan.free, move, d.time)
 
     def qfrc(self, m: mujoco.MjModel, d: mujoco.MjData) -> np.ndarray:

@@ -1,0 +1,245 @@
+r"""The constraint rows of an implicit step: read from MuJoCo's constraint data, and held as a penalty.
+
+An implicit membrane step (:mod:`msmtn_mj.native.implicit`, "Constraints") holds MuJoCo's constraint rows that
+move the membrane (contacts, equality constraints, limits) inside its own solve: each row's Jacobian on the
+membrane dofs, its compliance ``R`` and its reference acceleration ``a_ref`` (MuJoCo's soft constraint,
+``R f = a_ref - J a``), and whether it is one-sided. :func:`constraint_rows` builds those rows with MuJoCo's
+Python API (the reference, also used by the Python callback's step); :func:`read_rows`, called from the native
+callback, reads the same fields from memory, and a test ties the two. The numba functions after them are the
+rows' penalty in the step's potential (:func:`penalty`), its gradient and its Newton matrix
+(:func:`add_row_blocks`).
+
+**When.** Inside the passive callback of a step, MuJoCo has already built that step's rows (collision and
+``mj_makeConstraint`` run in the position stage): ``efc_J``, ``efc_R``, ``efc_pos`` and ``efc_KBIP`` are the
+step's own. ``efc_vel``, ``efc_aref`` and ``efc_force`` are computed later in the step and still hold the
+previous one's, so ``a_ref = -B (J v) - K I r`` is computed here from the step's ``J``, velocities and ``r``
+(``efc_KBIP`` holds ``K, B, I``). The row's other dofs (a finger's, say) are taken to accelerate as in the last
+step (``qacc``, not yet overwritten): the membrane's side of the row must then reach ``a_ref - J_other a_other``.
+
+**Which rows.** Every row with a nonzero Jacobian entry on a membrane dof, at most :data:`MAX_ROW_DOFS` of them
+(a triangle's three vertices); rows that move more, and friction-loss rows (a box, not a penalty), are left out
+and counted. One-sided: frictionless and pyramidal contacts, an elliptic contact's normal, joint and tendon
+limits. Two-sided: equality constraints, an elliptic contact's friction rows (held, as sticking).
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+from numba import carray, njit
+
+from msmtn_mj.native.intrinsics import _ptr_f64, _ptr_i32, _word
+from msmtn_mj.native.kernels import NJIT_OPTIONS
+from msmtn_mj.native.layout import CROW, CTX
+
+#: Largest number of membrane dofs one row may move (a triangle contact moves nine).
+MAX_ROW_DOFS = 9
+
+_T = mujoco.mjtConstraint
+#: Row types held one-sided (a penalty only where the row pushes).
+ONE_SIDED = (_T.mjCNSTR_CONTACT_FRICTIONLESS, _T.mjCNSTR_CONTACT_PYRAMIDAL, _T.mjCNSTR_LIMIT_JOINT,
+             _T.mjCNSTR_LIMIT_TENDON)  # fmt: skip
+#: Row types left out (friction loss: a force box, not a penalty).
+LEFT_OUT = (_T.mjCNSTR_FRICTION_DOF, _T.mjCNSTR_FRICTION_TENDON)
+
+
+def dense_jacobian(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+    """``(nefc, nv)`` MuJoCo's constraint Jacobian ``efc_J``, dense."""
+    if not mujoco.mj_isSparse(model):
+        return data.efc_J[: data.nefc * model.nv].reshape(data.nefc, model.nv).copy()
+    out = np.zeros((data.nefc, model.nv))
+    if data.nefc:
+        mujoco.mju_sparse2dense(out, data.efc_J, data.efc_J_rownnz, data.efc_J_rowadr, data.efc_J_colind)
+    return out
+
+
+def constraint_rows(model: mujoco.MjModel, data: mujoco.MjData, system: np.ndarray) -> tuple[np.ndarray, int]:
+    """The constraint rows on one membrane, in its passive callback (module docstring).
+
+    Args:
+        model: the compiled model.
+        data: its data, inside the passive callback of a step (or after ``mj_fwdPosition``).
+        system: ``(nv,) int`` the membrane system index of each MuJoCo dof (-1: not the membrane's).
+
+    Returns:
+        ``(rows (R, CROW.size), left_out)``: the rows (``pen`` 0: the step sets it) and the number of rows left
+        out (module docstring, "Which rows").
+    """
+    system = np.asarray(system)
+    jac = dense_jacobian(model, data)
+    rows, left_out = [], 0
+    for i in range(data.nefc):
+        cols = np.flatnonzero((jac[i] != 0.0) & (system >= 0))
+        if cols.size == 0:
+            continue
+        kind = int(data.efc_type[i])
+        if kind in LEFT_OUT or cols.size > MAX_ROW_DOFS:
+            left_out += 1
+            continue
+        row = np.zeros(CROW.size)
+        row[CROW.dof : CROW.dof + MAX_ROW_DOFS] = -1.0
+        row[CROW.dof : CROW.dof + cols.size] = system[cols]
+        row[CROW.jac : CROW.jac + cols.size] = jac[i, cols]
+        k, b, imp = data.efc_KBIP[i, :3]
+        row[CROW.comp] = data.efc_R[i]
+        other = np.where(system >= 0, 0.0, jac[i])  # the row's other side: its acceleration of the last step
+        row[CROW.aref] = -b * float(jac[i] @ data.qvel) - k * imp * data.efc_pos[i] - float(other @ data.qacc)
+        normal = kind == _T.mjCNSTR_CONTACT_ELLIPTIC and data.contact.efc_address[data.efc_id[i]] == i
+        row[CROW.sided] = 1.0 if kind in ONE_SIDED or normal else 0.0
+        rows.append(row)
+    return np.array(rows).reshape(-1, CROW.size), left_out
+
+
+#: MuJoCo's constraint types, as :func:`constraint_rows` sorts them.
+_EQUALITY, _FRICTION_DOF, _FRICTION_TENDON = (int(mujoco.mjtConstraint.mjCNSTR_EQUALITY),
+                                              int(mujoco.mjtConstraint.mjCNSTR_FRICTION_DOF),
+                                              int(mujoco.mjtConstraint.mjCNSTR_FRICTION_TENDON))  # fmt: skip
+_ELLIPTIC = int(mujoco.mjtConstraint.mjCNSTR_CONTACT_ELLIPTIC)
+
+
+@njit(**NJIT_OPTIONS)
+def read_rows(ctx, dptr, qvel, qacc, sysmap, crow):
+    """Fill ``crow`` with MuJoCo's constraint rows on one membrane this step; ``(rows, left out)``.
+
+    The native :func:`constraint_rows` (its docstring says which rows, and what
+    each field holds), from ``mjData``'s arrays at the offsets of :func:`msmtn_mj.native.abi.constraint_offsets`;
+    rows beyond ``crow``'s length are left out too.
+    """
+    nv = ctx[CTX.nv]
+    nefc = _word(dptr + ctx[CTX.nefc]) if ctx[CTX.nefc64] != 0 else carray(_ptr_i32(dptr + ctx[CTX.nefc]), (1,))[0]
+    if nefc <= 0:
+        return 0, 0
+    kinds = carray(_ptr_i32(_word(dptr + ctx[CTX.efctype])), (nefc,))
+    ids = carray(_ptr_i32(_word(dptr + ctx[CTX.efcid])), (nefc,))
+    pos = carray(_ptr_f64(_word(dptr + ctx[CTX.efcpos])), (nefc,))
+    comp = carray(_ptr_f64(_word(dptr + ctx[CTX.efcr])), (nefc,))
+    kbip = carray(_ptr_f64(_word(dptr + ctx[CTX.kbip])), (nefc, 4))
+    sparse = ctx[CTX.sparse] != 0
+    jac_at = _word(dptr + ctx[CTX.efcj])
+    rownnz = carray(_ptr_i32(_word(dptr + ctx[CTX.rownnz])), (nefc,)) if sparse else carray(_ptr_i32(0), (0,))
+    rowadr = carray(_ptr_i32(_word(dptr + ctx[CTX.rowadr])), (nefc,)) if sparse else carray(_ptr_i32(0), (0,))
+    colind_at = _word(dptr + ctx[CTX.colind]) if sparse else 0
+    count, left_out = 0, 0
+    for i in range(nefc):
+        start, nnz = (rowadr[i], rownnz[i]) if sparse else (i * nv, nv)
+        vals = carray(_ptr_f64(jac_at + 8 * start), (nnz,))
+        cols = carray(_ptr_i32(colind_at + 4 * start), (nnz,)) if sparse else carray(_ptr_i32(0), (0,))
+        row = crow[min(count, crow.shape[0] - 1)]
+        taken, jv, other = 0, 0.0, 0.0
+        for t in range(nnz):
+            col = cols[t] if sparse else t
+            jv += vals[t] * qvel[col]
+            s = sysmap[col]
+            other += vals[t] * qacc[col] if s < 0 else 0.0
+            if s >= 0 and vals[t] != 0.0:
+                if taken < 9 and count < crow.shape[0]:
+                    row[CROW.dof + taken], row[CROW.jac + taken] = s, vals[t]
+                taken += 1
+        kind = kinds[i]
+        if taken == 0:
+            continue
+        if taken > 9 or count >= crow.shape[0] or kind == _FRICTION_DOF or kind == _FRICTION_TENDON:
+            left_out += 1
+            continue
+        for j in range(taken, 9):
+            row[CROW.dof + j], row[CROW.jac + j] = -1.0, 0.0
+        row[CROW.comp] = comp[i]
+        row[CROW.aref] = -kbip[i, 1] * jv - kbip[i, 0] * kbip[i, 2] * pos[i] - other
+        normal = kind == _ELLIPTIC and (i == 0 or kinds[i - 1] != _ELLIPTIC or ids[i - 1] != ids[i])
+        row[CROW.sided] = 0.0 if kind == _EQUALITY or (kind == _ELLIPTIC and not normal) else 1.0
+        row[CROW.pen] = 0.0
+        count += 1
+    return count, left_out
+
+
+@njit(**NJIT_OPTIONS)
+def hold_rows(crow, ncrow, h, have):
+    """Give each constraint row its penalty ``1 / (h^2 R)`` (none without a history); returns their count.
+
+    MuJoCo's soft constraint ``R f = a_ref - J a`` is, on the positions ``y = x + h v + h^2 a``, the force of
+    this penalty on :func:`row_gap`.
+    """
+    count = 0
+    for r in range(ncrow):
+        comp = crow[r, CROW.comp]
+        on = have and comp > 0.0
+        crow[r, CROW.pen] = 1.0 / (h * h * comp) if on else 0.0
+        count += 1 if on else 0
+    return count
+
+
+@njit(**NJIT_OPTIONS)
+def row_gap(row, yf, xf, vel, h):
+    """``J (y - x - h v) - h^2 a_ref`` of a row at ``yf``: ``h^2 (J a - a_ref)``, < 0 where the row pushes."""
+    r = -h * h * row[CROW.aref]
+    for j in range(9):
+        s = int(row[CROW.dof + j])
+        if s >= 0:
+            r += row[CROW.jac + j] * (yf[s] - xf[s] - h * vel[s])
+    return r
+
+
+@njit(**NJIT_OPTIONS)
+def active_gap(row, yf, xf, vel, h):
+    """The row's gap where it holds at ``yf`` (two-sided, or one-sided and pushing), else 0."""
+    if row[CROW.pen] <= 0.0:
+        return 0.0
+    gap = row_gap(row, yf, xf, vel, h)
+    return min(gap, 0.0) if row[CROW.sided] != 0.0 else gap
+
+
+@njit(**NJIT_OPTIONS)
+def penalty(crow, ncrow, yf, xf, vel, h, g, gradient):
+    """The constraint rows' penalty energy at ``yf``; with ``gradient``, its gradient added into ``g (N,)``.
+
+    ``pen / 2`` times the active gap squared: MuJoCo's primal cost of the row (one-sided rows: half a quadratic).
+    """
+    energy = 0.0
+    for r in range(ncrow):
+        row = crow[r]
+        gap = active_gap(row, yf, xf, vel, h)
+        if gap != 0.0:
+            energy += 0.5 * row[CROW.pen] * gap * gap
+            if gradient:
+                for j in range(9):
+                    s = int(row[CROW.dof + j])
+                    if s >= 0:
+                        g[s] += row[CROW.pen] * gap * row[CROW.jac + j]
+    return energy
+
+
+@njit(**NJIT_OPTIONS)
+def rows_signature(crow, ncrow):
+    """A number that changes with the set of penalised rows (the kept factor has theirs)."""
+    signature = 0.0
+    for r in range(ncrow):
+        if crow[r, CROW.pen] > 0.0:
+            key = crow[r, CROW.dof] + 2.0
+            signature += key * key
+    return signature
+
+
+@njit(**NJIT_OPTIONS)
+def add_row_blocks(values, first, rowptr, perm, crow, ncrow, yf, xf, vel, h):
+    """Add ``pen J^T J`` of each row active at ``yf`` to the envelope ``values`` (entries it stores).
+
+    An entry outside the envelope (two dofs of one row that share no triangle) is left out: the matrix of the
+    Newton step only, not the potential.
+    """
+    for r in range(ncrow):
+        row = crow[r]
+        if row[CROW.pen] <= 0.0 or (row[CROW.sided] != 0.0 and row_gap(row, yf, xf, vel, h) >= 0.0):
+            continue
+        for j in range(9):
+            sj = int(row[CROW.dof + j])
+            if sj < 0:
+                continue
+            for k in range(j + 1):
+                sk = int(row[CROW.dof + k])
+                if sk < 0:
+                    continue
+                a, b = perm[sj], perm[sk]
+                hi, lo = max(a, b), min(a, b)
+                if lo >= first[hi]:
+                    t = row[CROW.pen] * row[CROW.jac + j] * row[CROW.jac + k]
+                    values[rowptr[hi] + lo - first[hi]] += t
