@@ -46,6 +46,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.optimize import brentq
 
+from msmtn_mj import prestress as _prestress
 from msmtn_mj import validation
 from msmtn_mj.elastic.fem import TriangleAssembler
 from msmtn_mj.elastic.registry import MODELS, register_model
@@ -125,10 +126,15 @@ class SolveReport:
     tolerance: float = 0.0
 
 
-def _resolve_model(model, mesh, material):
+def _resolve_model(model, mesh, material, prestress=None):
     name, obj = validation.model_choice(model, MODELS, ("energy", "forces", "tangent"))
     if name is not None:
-        return MODELS[name](mesh, material)
+        return _prestress.build_model(name, mesh, material, prestress)
+    if prestress is not None:
+        raise ValueError(
+            "prestress needs a model name: a model instance carries its own rest shape (build it on "
+            "msmtn_mj.prestress.build_model's rest shape instead)"
+        )
     own = getattr(obj, "mesh", None)
     if own is not None and own.n_vertices != mesh.n_vertices:
         raise ValueError(f"model was built for {own.n_vertices} vertices, mesh has {mesh.n_vertices}")
@@ -357,6 +363,7 @@ def solve_static(
     pressure: float = 0.0,
     prescribed: dict | None = None,
     model="fem",
+    prestress=None,
     steps: int = 5,
     tol: float = 1e-8,
     max_iter: int = 30,
@@ -384,6 +391,11 @@ def solve_static(
             free-dof forces that the full motion makes at rest (the rest of the mesh undeformed).
         model: a name in :data:`MODELS` (``"fem"``: :class:`~msmtn_mj.elastic.fem.StVKFem`, ``"fem-linear"``:
             :class:`~msmtn_mj.elastic.fem.LinearFem`, others added by :func:`register_model`) or a model object.
+        prestress: in-plane pre-tension of ``mesh``, which is then the tensioned state (the model's rest shape is
+            shrunk so that the membrane carries it there, :mod:`msmtn_mj.prestress`): a number (isotropic Cauchy
+            stress, Pa), ``(sxx, syy)``, ``(sxx, syy, sxy)`` in the material frame (x, y for a flat mesh in the
+            xy plane) or a :class:`msmtn_mj.prestress.Prestress` (e.g. ``Prestress.stretch(1.01)``). Flat meshes
+            and model names only; ``fixed`` vertices are held at the given (tensioned) positions.
         steps: number of nominal load increments.
         tol: relative residual tolerance (see above).
         max_iter: Newton iterations per load increment before it is cut.
@@ -411,7 +423,8 @@ def solve_static(
     max_iter = validation.positive_integer("max_iter", max_iter)
     tol = validation.positive_number("tol", tol)
     moved, targets = _prescribed(prescribed, n, fixed)
-    model = _resolve_model(model, mesh, material)
+    prestress = _prestress.Prestress.coerce(prestress)
+    model = _resolve_model(model, mesh, material, prestress)
 
     X = np.array(mesh.vertices, dtype=np.float64)
     prob = _Problem(mesh, model, fixed, loads, pressure, moved, targets)
