@@ -402,4 +402,3 @@ def uniform_stretch(name: str, mesh: Mesh, material: Material, prestress: Prestr
     if np.abs(stretch - mean).max() > UNIFORM_RTOL * float(np.abs(mean).max()):
         raise ValueError(f"prestress: model {name!r} needs a rest shape per triangle, not one rest mesh")
     return mean
-

@@ -6,10 +6,10 @@ import mujoco
 import numpy as np
 
 from msmtn_mj.dynamics.implicit import kelvin_voigt_refusal, refuse_unsupported
-from msmtn_mj.elastic.forces import SpringModel
 from msmtn_mj.native import implicit as ni
 from msmtn_mj.native import kernels as nk
 from msmtn_mj.native.model import NativeModel
+from msmtn_mj.prestress import build_model
 
 
 class Binding:
@@ -114,7 +114,7 @@ def binding_from_membrane(model: mujoco.MjModel, membrane, *, native=None, impli
     Args:
         model: the compiled model.
         membrane: the handle (built by :mod:`msmtn_mj.scene.callback` for ``model``).
-        native: the packed model; default from ``SpringModel(mesh, material, record.model)``.
+        native: the packed model; default from the record's spring model (its pre-stressed rest shape included).
         implicit: integrate the elastic forces and the mass damping by backward Euler
             (:mod:`msmtn_mj.native.implicit`); spring models only.
         **implicit_options: ``alpha`` (default: the membrane's mass damping), ``rtol``, ``max_newton`` of
@@ -134,7 +134,7 @@ def binding_from_membrane(model: mujoco.MjModel, membrane, *, native=None, impli
     if native is None and not membrane.native:
         if rec.model not in nk.KINDS:
             raise ValueError(f"membrane {rec.name!r}: model {rec.model!r} has no native kernel, have {list(nk.KINDS)}")
-        native = NativeModel.from_spring_model(SpringModel(rec.mesh, rec.material, rec.model))
+        native = NativeModel.from_spring_model(build_model(rec.model, rec.mesh, rec.material, rec.prestress))
     body, joint, dof = plan.body, plan.joint, plan.dof
     qadr = model.jnt_qposadr[joint]
     if np.any(np.diff(qadr, axis=1) != 1) or np.any(np.diff(dof, axis=1) != 1):

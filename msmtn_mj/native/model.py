@@ -11,6 +11,7 @@ from msmtn_mj.elastic.forces import SpringModel
 from msmtn_mj.material import isotropic_moduli
 from msmtn_mj.mesh import geometry
 from msmtn_mj.native import kernels as nk
+from msmtn_mj.prestress import TriangleRest
 
 
 def compile_seconds() -> dict[str, float]:
@@ -88,19 +89,29 @@ class NativeModel:
 
     @classmethod
     def from_spring_model(cls, sm: SpringModel) -> "NativeModel":
-        """Pack ``sm`` (its constants and current warm start ``sm._st``)."""
+        """Pack ``sm`` (its constants and current warm start ``sm._st``).
+
+        ``sm`` may be a :class:`msmtn_mj.prestress.TriangleRest` of a spring model (a rest shape per triangle, from
+        a pre-stress): its tables are per triangle already, so the exploded model's are packed with the mesh's
+        corners.
+        """
+        topology = None
+        if isinstance(sm, TriangleRest) and isinstance(sm.inner, SpringModel):
+            topology, sm = sm.mesh, sm.inner
         if not isinstance(sm, SpringModel):
             raise ValueError(f"sm must be a msmtn_mj.elastic.forces.SpringModel, got {type(sm).__name__}")
         mesh, kind = sm.mesh, nk.KINDS[sm.model]
         m = mesh.n_triangles
-        tri = np.ascontiguousarray(mesh.triangles.T, dtype=np.int32)
+        corners_of = mesh if topology is None else topology
+        tri = np.ascontiguousarray(corners_of.triangles.T, dtype=np.int32)
+        n_vertices = corners_of.n_vertices
         bary = np.ascontiguousarray(identification.SLAVE_BARYCENTRIC, dtype=np.float64)
         corners = mesh.vertices[mesh.triangles]
         edges = np.linalg.norm(corners[:, [1, 2, 0]] - corners, axis=2)
         if kind == nk.KIND_GREEN:
             kind = nk.KIND_GREEN_TF if sm._green.tension_field else kind
             k = np.ascontiguousarray(green_table(sm._green))
-            out = cls(sm.model, kind, mesh.n_vertices, tri, k, bary, np.zeros(0))
+            out = cls(sm.model, kind, n_vertices, tri, k, bary, np.zeros(0))
             out.median_edge = float(np.median(edges))
             return out
         k = np.zeros((nk.ROWS[kind], m))
@@ -125,7 +136,7 @@ class NativeModel:
                 st[sm._slave_tri, 2 * (np.flatnonzero(sm.slave_k.ravel()) % 3)] = sm._st[:, 0]
                 st[sm._slave_tri, 2 * (np.flatnonzero(sm.slave_k.ravel()) % 3) + 1] = sm._st[:, 1]
                 st = nk.block_st(st.T)
-        out = cls(sm.model, kind, mesh.n_vertices, tri, np.ascontiguousarray(k), bary, st)
+        out = cls(sm.model, kind, n_vertices, tri, np.ascontiguousarray(k), bary, st)
         out.median_edge = float(np.median(edges))
         return out
 

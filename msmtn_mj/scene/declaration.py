@@ -39,6 +39,12 @@ A membrane is declared in MJCF by a 2D flex (normally a ``<flexcomp>``) and a cu
 ``pressure``       initial follower pressure (Pa), settable at run time on the handle
 ``tension_field``  ``true`` or ``1``: the membrane wrinkles instead of carrying compression
                    (:mod:`msmtn_mj.elastic.tension_field`; isotropic materials, models ``msmtn`` and ``fem``)
+``prestress``      in-plane pre-tension of the flex as given (the tensioned state), Cauchy stress in Pa:
+                   ``S`` (isotropic), ``SXX,SYY`` or ``SXX,SYY,SXY`` in the material frame (the membrane
+                   frame's x, y for a flat mesh in its xy plane); the rest shape is shrunk so that the
+                   membrane carries it there (:mod:`msmtn_mj.prestress`); flat meshes, tension only
+``prestretch``     instead of ``prestress``: the stretch from rest to the flex as given, ``L`` (isotropic),
+                   ``LXX,LYY`` or ``UXX,UYY,UXY`` (principal stretches >= 1)
 ``contact_KEY``    contact parameter ``KEY`` of :class:`msmtn_mj.scene.contact.Contact` (``solref``, ``solimp``,
                    ``friction``, ``condim``, ``margin``, ``gap``, ``priority``, ``contype``, ``conaffinity``,
                    ``selfcollide``), e.g. ``contact_solref=0.004,1``; overrides the flexcomp's ``<contact>``
@@ -79,6 +85,7 @@ from msmtn_mj import validation
 from msmtn_mj.damping import Damping
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
+from msmtn_mj.prestress import Prestress
 from msmtn_mj.scene import spec as scene
 from msmtn_mj.scene.contact import MUJOCO_SOLIMP, MUJOCO_SOLREF, SELFCOLLIDE, Contact
 
@@ -91,7 +98,7 @@ CONTACT_KEYS = (
 )  # fmt: skip
 DECLARATION_KEYS = (
     "model", "young", "poisson", "orthotropic", "thickness", "density", "mass", "fixed", "pos", "quat",
-    "damping_mass", "damping_strain", "damping_edge", "pressure", "tension_field",
+    "damping_mass", "damping_strain", "damping_edge", "pressure", "tension_field", "prestress", "prestretch",
     *(f"contact_{k}" for k in CONTACT_KEYS),
 )  # fmt: skip
 _CONTACT_SIZES = {"solref": 2, "solimp": 5, "friction": 3}
@@ -208,6 +215,22 @@ def _material(fields: dict, flex, area: float, where: str) -> Material:
     return Material(young, poisson, thickness, density, tension_field=wrinkles)
 
 
+def _prestress(fields: dict, model: str, mesh: Mesh, material: Material, where: str) -> Prestress | None:
+    """The ``prestress=`` or ``prestretch=`` field, checked against the membrane (absent: None)."""
+    if "prestress" in fields and "prestretch" in fields:
+        raise ValueError(f"{where}: give prestress= or prestretch=, not both")
+    key = "prestress" if "prestress" in fields else "prestretch" if "prestretch" in fields else None
+    if key is None:
+        return None
+    values = parse_floats(fields[key], key=key, where=where)
+    value = values[0] if values.size == 1 else values
+    try:
+        ps = Prestress.stress(value, name=key) if key == "prestress" else Prestress.stretch(value, name=key)
+        return scene.check_prestress(ps, model, mesh, material)
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from None
+
+
 def _flag(fields: dict, key: str, where: str) -> bool:
     """A ``key=true|false|1|0`` field (absent: False)."""
     value = fields.get(key, "false").lower()
@@ -317,6 +340,7 @@ def declare(spec: mujoco.MjSpec, name: str, data: str) -> scene.MembraneSpec:
     except ValueError as exc:
         raise ValueError(str(exc) if str(exc).startswith(where) else f"{where}: {exc}") from None
     contact = _contact(fields, flex, where)
+    prestress = _prestress(fields, model_name, mesh, material, where)
     pinned = np.array([i for i, body in enumerate(owners) if body is None], dtype=np.int64)
     fixed = np.union1d(pinned, _fixed(fields.get("fixed"), mesh, where))
     free = np.setdiff1d(np.arange(mesh.n_vertices), fixed)
@@ -326,7 +350,7 @@ def declare(spec: mujoco.MjSpec, name: str, data: str) -> scene.MembraneSpec:
         name, model_name, mesh, material, fixed, bodies=[owners[i].name for i in free],
         parent=None if parent is spec.worldbody else parent.name, pos=pos, quat=quat, flex=name, damping=damping,
         pressure=_number(fields, "pressure", where, 0.0), contact=contact is not None, radius=float(flex.radius),
-        contact_settings=contact,
+        contact_settings=contact, prestress=prestress,
     )  # fmt: skip
     if np.any(rec.masses[free] <= 0.0):
         raise ValueError(f"{where}: free vertex {int(free[rec.masses[free] <= 0.0][0])} is in no triangle")

@@ -32,6 +32,7 @@ from msmtn_mj import validation
 from msmtn_mj.damping import StrainKinematics
 from msmtn_mj.elastic import registry, tension_field
 from msmtn_mj.loads import pressure_forces
+from msmtn_mj.prestress import build_model
 from msmtn_mj.scene import spec as scene
 from msmtn_mj.scene.contact import ContactReport, membrane_contact
 
@@ -39,8 +40,14 @@ from msmtn_mj.scene.contact import ContactReport, membrane_contact
 ENERGY_CHECK_EVERY = 25
 
 
-def elastic_model(name: str, mesh, material):
-    """Build the elastic model ``name`` of :data:`msmtn_mj.elastic.registry.MODELS`, looked up when called."""
+def elastic_model(name: str, mesh, material, prestress=None):
+    """Build the elastic model ``name`` of :data:`msmtn_mj.elastic.registry.MODELS`, looked up when called.
+
+    With a :class:`~msmtn_mj.prestress.Prestress`, ``mesh`` is the tensioned state
+    (:func:`msmtn_mj.prestress.build_model`).
+    """
+    if prestress is not None:
+        return build_model(name, mesh, material, prestress)
     return registry.build(name, mesh, material)
 
 
@@ -228,7 +235,7 @@ class Membrane:
     def elastic(self):
         """The elastic model (``energy``, ``forces``, ``tangent``, membrane frame); ``None`` if native."""
         if self._elastic is None and not self.native:
-            self._elastic = elastic_model(self.record.model, self.mesh, self.material)
+            self._elastic = elastic_model(self.record.model, self.mesh, self.material, self.record.prestress)
         return self._elastic
 
     @property

@@ -10,7 +10,8 @@ Two kinds of membranes are found in a parsed spec, and :func:`prepare` makes bot
   bodies and flex by the exact ones, so the reloaded scene compiles to the model Python built.
 
 ``model=`` switches every membrane to another elastic model (:func:`set_model`), e.g. ``"mujoco-flex"`` for
-MuJoCo's own StVK membrane. :func:`compile_spec` compiles and checks that nothing outside the membranes changed
+MuJoCo's own StVK membrane. :func:`compile_spec` compiles, gives pre-tensioned ``mujoco-flex`` membranes their rest
+shape (:func:`msmtn_mj.scene.spec.apply_flex_prestress`) and checks that nothing outside the membranes changed
 their physics (:func:`msmtn_mj.scene.spec.check_compiled`).
 
 Both kinds also arrive through ``<attach>`` (MuJoCo prefixes the text names: ``p_msmtn:drum`` declares the
@@ -157,6 +158,7 @@ def compile_spec(spec: mujoco.MjSpec) -> mujoco.MjModel:
     if _place_attached_flexes(spec, model):
         model = spec.compile()
     for rec in scene.read_membranes(model).values():
+        scene.apply_flex_prestress(model, rec)  # "mujoco-flex" takes its rest shape from the compiled positions
         scene.check_compiled(model, rec)
     return model
 

@@ -58,6 +58,7 @@ from dataclasses import dataclass, field, replace
 import mujoco
 import numpy as np
 
+from msmtn_mj import prestress as _prestress
 from msmtn_mj import validation
 from msmtn_mj.damping import Damping
 from msmtn_mj.elastic import registry
@@ -111,6 +112,8 @@ class MembraneSpec:
         radius: flex radius, also the radius of the vertex bodies' nominal sphere inertia.
         contact_settings: the flex's resolved :class:`~msmtn_mj.scene.contact.Contact` (``None``: not colliding,
             or metadata written before it was recorded).
+        prestress: the :class:`~msmtn_mj.prestress.Prestress` of the membrane, whose ``mesh`` is then the tensioned
+            state (the elastic model's rest shape is shrunk, :mod:`msmtn_mj.prestress`); ``None``: none.
     """
 
     name: str
@@ -131,6 +134,7 @@ class MembraneSpec:
     elastic: object | None = field(default=None, repr=False)
     radius: float | None = None
     contact_settings: Contact | None = None
+    prestress: _prestress.Prestress | None = None
 
     @classmethod
     def derived(cls, name: str, model: str, mesh: Mesh, material: Material, fixed, *, bodies=None, **fields):
@@ -200,6 +204,7 @@ class MembraneSpec:
             "contact": self.contact,
             "contact_settings": None if self.contact_settings is None else self.contact_settings.to_dict(),
             "radius": self.radius,
+            "prestress": None if self.prestress is None else self.prestress.to_dict(),
             **({} if self.bodies == default_bodies(self.name, self.free) else {"bodies": list(self.bodies)}),
         }
 
@@ -249,6 +254,79 @@ def check_model(model, material: Material) -> tuple[str, object | None]:
     return name, None
 
 
+def check_prestress(prestress, model: str, mesh: Mesh, material: Material) -> _prestress.Prestress | None:
+    """The :class:`~msmtn_mj.prestress.Prestress` of a ``prestress`` argument, checked against the membrane.
+
+    Finds the rest shape once (:func:`msmtn_mj.prestress.rest_stretches`), so that a mesh or stress the model
+    cannot take is refused before anything is built.
+
+    Raises:
+        ValueError: bad components, compression, a curved mesh, a model instance, or a stress the model cannot carry.
+        TypeError: ``prestress`` is not a number, a sequence of numbers or a ``Prestress``.
+    """
+    prestress = _prestress.Prestress.coerce(prestress)
+    if prestress is None:
+        return None
+    if model == CUSTOM_MODEL:
+        raise ValueError("prestress needs a model name: a model instance carries its own rest shape")
+    if model == NATIVE_MODEL:
+        _prestress.uniform_stretch(model, mesh, material, prestress)
+    else:
+        _prestress.rest_stretches(model, mesh, material, prestress)
+    return prestress
+
+
+def _flex_rest_mesh(rec: MembraneSpec) -> Mesh:
+    """The rest mesh of a pre-tensioned ``"mujoco-flex"`` membrane (one stretch for all triangles: StVK)."""
+    stretch = _prestress.uniform_stretch(rec.model, rec.mesh, rec.material, rec.prestress)
+    return _prestress.rest_mesh(rec.mesh, stretch)
+
+
+def apply_flex_prestress(model: mujoco.MjModel, rec: MembraneSpec) -> None:
+    """Give the ``"mujoco-flex"`` flex of a pre-tensioned membrane its rest shape in a compiled ``model``, in place.
+
+    MuJoCo's flex takes its rest edge lengths (``flexedge_length0``) and element stiffnesses (``flex_stiffness``)
+    from the vertex positions it was compiled at, here the tensioned ones. They are replaced by those of the same
+    flex compiled at the rest mesh (:func:`msmtn_mj.prestress.rest_mesh`), so the flex carries the pre-stress at
+    the given positions. ``mj_setConst`` would recompute them from ``qpos0`` (undoing this).
+
+    Raises:
+        ValueError: the flex's edges are not those of the rest compile (it is not the membrane's flex).
+    """
+    if rec.model != NATIVE_MODEL or rec.prestress is None:
+        return
+    rest = _flex_rest_mesh(rec)
+    twin = mujoco.MjSpec()
+    add_membrane(twin, rest, rec.material, name="msmtn_mj_prestress_rest", model=NATIVE_MODEL, fixed=rec.fixed,
+                 radius=rec.radius)  # fmt: skip
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        ref = twin.compile()
+    fid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_FLEX, rec.flex)
+    e0, ne = int(model.flex_edgeadr[fid]), int(model.flex_edgenum[fid])
+    if ne != ref.nflexedge or not np.array_equal(model.flex_edge[e0 : e0 + ne], ref.flex_edge):
+        raise ValueError(f"membrane {rec.name!r}: flex {rec.flex!r} does not have the membrane's edges")
+    s0, size = int(model.flex_stiffnessadr[fid]), ref.flex_stiffness.size
+    model.flexedge_length0[e0 : e0 + ne] = ref.flexedge_length0
+    model.flex_stiffness[s0 : s0 + size] = ref.flex_stiffness
+
+
+def _check_flex_prestress(model: mujoco.MjModel, rec: MembraneSpec) -> None:
+    """ValueError unless a pre-tensioned ``"mujoco-flex"`` flex has its rest lengths (:func:`apply_flex_prestress`)."""
+    if rec.model != NATIVE_MODEL or rec.prestress is None:
+        return
+    rest = _flex_rest_mesh(rec)
+    fid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_FLEX, rec.flex)
+    e0, ne = int(model.flex_edgeadr[fid]), int(model.flex_edgenum[fid])
+    edges = model.flex_edge[e0 : e0 + ne]
+    want = np.linalg.norm(rest.vertices[edges[:, 1]] - rest.vertices[edges[:, 0]], axis=1)
+    if not np.allclose(model.flexedge_length0[e0 : e0 + ne], want, rtol=1e-9, atol=0.0):
+        raise ValueError(
+            f"membrane {rec.name!r}: its 'mujoco-flex' flex was compiled without its pre-stressed rest shape; compile "
+            "the spec with msmtn_mj.compile_spec (or load it with msmtn_mj.load), not spec.compile()"
+        )
+
+
 def _existing_names(spec: mujoco.MjSpec) -> tuple[set, set, set, set]:
     return (
         {b.name for b in spec.bodies},
@@ -275,6 +353,7 @@ def add_membrane(
     pressure: float = 0.0,
     rgba=DEFAULT_RGBA,
     radius: float | None = None,
+    prestress=None,
 ) -> MembraneSpec:
     """Add a membrane to ``spec`` (see the module docstring for what is added).
 
@@ -305,6 +384,15 @@ def add_membrane(
         pressure: initial follower pressure, settable later on the runtime handle.
         rgba: ``(4,)`` flex colour.
         radius: flex radius; default :data:`RADIUS_PER_EDGE` times the mean edge length.
+        prestress: in-plane pre-tension; ``mesh`` is then the tensioned state, where the vertex bodies start
+            and the fixed vertices are held, and the elastic model's rest shape is shrunk so that the membrane
+            carries the pre-stress there (:mod:`msmtn_mj.prestress`): a number (isotropic Cauchy stress, Pa),
+            ``(sxx, syy)`` or ``(sxx, syy, sxy)`` in the material frame (the membrane frame's x, y for a flat
+            mesh in its xy plane), or a :class:`~msmtn_mj.prestress.Prestress` (``Prestress.stretch(1.01)`` for
+            a pre-stretch). Flat meshes and model names only; tension only (principal stresses >= 0). For
+            ``"mujoco-flex"`` the flex's rest shape is set when :func:`msmtn_mj.scene.mjcf.compile_spec` (or
+            :func:`msmtn_mj.scene.mjcf.load`) compiles the spec (:func:`apply_flex_prestress`); a plain
+            ``spec.compile()`` leaves it unstressed, and :func:`check_compiled` refuses that model.
 
     Returns:
         the :class:`MembraneSpec` record.
@@ -335,10 +423,11 @@ def add_membrane(
     radius = default_radius(mesh) if radius is None else float(radius)
     if contact is not None:
         contact = contact.resolved(radius)
+    prestress = check_prestress(prestress, model_name, mesh, material)
     record = MembraneSpec.derived(
         name, model_name, mesh, material, fixed_idx, parent=parent, pos=pos, quat=quat,
         flex=name if use_flex else None, damping=damping, pressure=pressure, contact=contact is not None,
-        elastic=elastic, radius=radius, contact_settings=contact,
+        elastic=elastic, radius=radius, contact_settings=contact, prestress=prestress,
     )  # fmt: skip
     empty = record.free[record.masses[record.free] <= 0.0]
     if empty.size:
@@ -487,6 +576,7 @@ def _record_from_metadata(meta: dict) -> MembraneSpec:
         parent=meta["parent"], pos=np.asarray(meta["pos"]), quat=np.asarray(meta["quat"]), flex=meta["flex"],
         damping=Damping(**meta["damping"]), pressure=float(meta["pressure"]), contact=bool(meta["contact"]),
         radius=meta.get("radius"), contact_settings=None if settings is None else Contact(**settings),
+        prestress=_prestress.Prestress.coerce(meta.get("prestress")),
     )  # fmt: skip
 
 
@@ -550,9 +640,12 @@ def check_compiled(model: mujoco.MjModel, rec: MembraneSpec) -> None:
     stiffness or margin (set explicitly by :func:`configure_slide_joint`; a model edited after compiling can
     still change them).
 
+    A pre-tensioned ``"mujoco-flex"`` membrane must have its flex's rest shape (:func:`apply_flex_prestress`).
+
     Raises:
         ValueError: naming the membrane, the vertex, the attribute and the likely cause.
     """
+    _check_flex_prestress(model, rec)
     body = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, b) for b in rec.bodies], dtype=int)
     if np.any(body < 0):
         raise ValueError(f"membrane {rec.name!r}: vertex body {rec.bodies[int(np.argmin(body))]!r} missing")
