@@ -55,10 +55,12 @@ def boundary_reactions(mesh: Mesh, sigma) -> np.ndarray:
 
 
 def square() -> Mesh:
+    """A 1 x 0.8 grid of 6 x 5 cells (congruent triangles)."""
     return Mesh.grid(1.0, 0.8, 6, 5)
 
 
 def disk() -> Mesh:
+    """An unstructured disk of radius 0.5 (unequal triangles)."""
     return Mesh.disk(0.5, 0.12)
 
 
@@ -203,6 +205,7 @@ def test_zero_prestress_is_none():
 
 
 def _scene(model, fixed, mesh=None, **extra):
+    """``(mesh, spec)``: the square pre-stressed by SIGMA as membrane ``m``, ``fixed`` held by the world."""
     mesh = square() if mesh is None else mesh
     spec = mujoco.MjSpec()
     spec.option.gravity = [0.0, 0.0, 0.0]
