@@ -43,9 +43,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
 
 from msmtn_mj.elastic import registry
+from msmtn_mj.elastic.triangle_rest import TriangleRest
 from msmtn_mj.material import Material, material_axes
 from msmtn_mj.mesh import Mesh, geometry
 
@@ -93,9 +93,8 @@ class Prestress:
     @classmethod
     def stress(cls, value, *, name: str = "prestress") -> "Prestress":
         """A pre-stress: a number (isotropic), ``(sxx, syy)`` or ``(sxx, syy, sxy)`` (Pa), tension ``>= 0``."""
-        v = _components(value, name, isotropic_off=0.0)
-        tensor = _voigt_tensor(v)
-        low = float(np.linalg.eigvalsh(tensor)[0])
+        v = _components(value, name)
+        low = float(np.linalg.eigvalsh(_voigt_tensor(v))[0])
         if low < -1e-12 * float(np.abs(v).max()):
             raise ValueError(
                 f"{name} must be a tension (both principal stresses >= 0), got {v.tolist()} with a principal stress "
@@ -106,7 +105,7 @@ class Prestress:
     @classmethod
     def stretch(cls, value, *, name: str = "prestress") -> "Prestress":
         """A pre-stretch: a number (isotropic), ``(lxx, lyy)`` or ``(uxx, uyy, uxy)`` of ``U``, principal ``>= 1``."""
-        v = _components(value, name, isotropic_off=0.0)
+        v = _components(value, name)
         low = float(np.linalg.eigvalsh(_voigt_tensor(v))[0])
         if not low >= 1.0 - 1e-12:
             raise ValueError(
@@ -148,7 +147,7 @@ class Prestress:
         return _voigt_tensor(np.asarray(self.values))
 
 
-def _components(value, name: str, *, isotropic_off: float) -> np.ndarray:
+def _components(value, name: str) -> np.ndarray:
     if isinstance(value, bool):
         raise TypeError(f"{name} must be a number or a sequence of numbers, got {value!r}")
     try:
@@ -156,9 +155,9 @@ def _components(value, name: str, *, isotropic_off: float) -> np.ndarray:
     except (TypeError, ValueError):
         raise TypeError(f"{name} must be a number or a sequence of numbers, got {value!r}") from None
     if arr.ndim == 0:
-        arr = np.array([arr, arr, isotropic_off])
+        arr = np.array([arr, arr, 0.0])
     elif arr.shape == (2,):
-        arr = np.array([arr[0], arr[1], isotropic_off])
+        arr = np.array([arr[0], arr[1], 0.0])
     elif arr.shape != (3,):
         raise ValueError(f"{name} must be a number, (xx, yy) or (xx, yy, xy), got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -231,6 +230,21 @@ def rest_mesh(mesh: Mesh, stretch: np.ndarray) -> Mesh:
     return Mesh(origin + shrunk @ axes[:2] + np.outer(rel @ axes[2], axes[2]), mesh.triangles)
 
 
+def _rest_corners(mesh: Mesh, stretch: np.ndarray) -> np.ndarray:
+    """``(m, 3, 3)`` rest corners: each triangle of the flat ``mesh`` shrunk by its ``stretch (m, 2, 2)``."""
+    _, axes = _flat_frame(mesh)
+    given = mesh.vertices[mesh.triangles]
+    centre = given.mean(axis=1, keepdims=True)
+    plane = (given - centre) @ axes[:2].T  # (m, 3, 2)
+    return centre + np.einsum("mai,mji,jc->mac", plane, np.linalg.inv(stretch), axes[:2])
+
+
+def _uniform(stretch: np.ndarray) -> np.ndarray | None:
+    """The one stretch of ``stretch (m, 2, 2)`` when all agree to :data:`UNIFORM_RTOL`, else ``None``."""
+    mean = stretch.mean(axis=0)
+    return mean if np.abs(stretch - mean).max() <= UNIFORM_RTOL * float(np.abs(mean).max()) else None
+
+
 def _exploded(corners: np.ndarray) -> Mesh:
     """A mesh of ``corners (m, 3, 3)``, each triangle its own three vertices."""
     m = len(corners)
@@ -279,16 +293,13 @@ def triangle_stretches(factory, mesh: Mesh, material: Material, sigma: np.ndarra
     Raises:
         ValueError: the model carries no such stress in some triangle (the Newton solve failed).
     """
-    origin, axes = _flat_frame(mesh)
+    _, axes = _flat_frame(mesh)
     given = mesh.vertices[mesh.triangles]
-    centre = given.mean(axis=1, keepdims=True)
-    plane = (given - centre) @ axes[:2].T  # (m, 3, 2)
     target = _tensor_voigt(sigma)
     scale = float(np.abs(target).max())
 
     def stress(u: np.ndarray) -> np.ndarray:
-        inv = np.linalg.inv(_voigt_tensor(u))
-        corners = centre + np.einsum("mai,mji,jc->mac", plane, inv, axes[:2])
+        corners = _rest_corners(mesh, _voigt_tensor(u))
         return triangle_stress(factory(_exploded(corners), material), given, axes, material.thickness) - target
 
     u = np.tile(_tensor_voigt(stvk_stretch(material.D, sigma)), (len(given), 1))
@@ -319,52 +330,6 @@ def rest_stretches(name: str, mesh: Mesh, material: Material, prestress: Prestre
     return triangle_stretches(registry.MODELS[name], mesh, material, prestress.tensor)
 
 
-class TriangleRest:
-    """An elastic model with its own rest shape per triangle, on the given mesh's vertices.
-
-    ``inner`` is built on the exploded mesh (vertex ``3 e + a`` is corner ``a`` of triangle ``e``, at its rest
-    position); positions ``x (n, 3)`` of the given mesh are gathered to the corners, forces scattered back.
-
-    Args:
-        inner: the model of the exploded rest mesh (``energy``, ``forces``, ``tangent``).
-        mesh: the given mesh (its vertices are the tensioned state, not a rest shape).
-        material: the material.
-    """
-
-    def __init__(self, inner, mesh: Mesh, material: Material):
-        self.inner, self.mesh, self.material = inner, mesh, material
-        self.model = getattr(inner, "model", None)
-        tri = mesh.triangles
-        cols = (3 * tri[:, :, None] + np.arange(3)).ravel()
-        self._gather = sp.csr_matrix(
-            (np.ones(cols.size), (np.arange(cols.size), cols)), shape=(cols.size, 3 * mesh.n_vertices)
-        )
-
-    def _corners(self, x: np.ndarray) -> np.ndarray:
-        return np.asarray(x, dtype=np.float64)[self.mesh.triangles].reshape(-1, 3)
-
-    def energy(self, x: np.ndarray) -> float:
-        """Elastic energy at ``x (n, 3) float``."""
-        return float(self.inner.energy(self._corners(x)))
-
-    def forces(self, x: np.ndarray) -> np.ndarray:
-        """``(n, 3) float`` internal forces at ``x (n, 3) float``."""
-        fe = np.asarray(self.inner.forces(self._corners(x))).ravel()
-        return (self._gather.T @ fe).reshape(-1, 3)
-
-    def tangent(self, x: np.ndarray) -> sp.csr_matrix:
-        """``(3n, 3n)`` tangent stiffness at ``x (n, 3) float``."""
-        return sp.csr_matrix(self._gather.T @ sp.csr_matrix(self.inner.tangent(self._corners(x))) @ self._gather)
-
-    def stress(self, x: np.ndarray) -> np.ndarray:
-        """Per-triangle stress of ``inner`` (models that have one), triangles in the mesh's order."""
-        return self.inner.stress(self._corners(x))
-
-    def tension_state(self, x: np.ndarray) -> np.ndarray:
-        """Per-triangle tension-field state of ``inner`` (models that have one)."""
-        return self.inner.tension_state(self._corners(x))
-
-
 def build_model(name: str, mesh: Mesh, material: Material, prestress: Prestress | None):
     """The elastic model ``name`` of :data:`msmtn_mj.elastic.registry.MODELS` for ``mesh`` given in its tensioned state.
 
@@ -380,15 +345,10 @@ def build_model(name: str, mesh: Mesh, material: Material, prestress: Prestress 
     if name not in registry.MODELS:
         raise ValueError(f"elastic model {name!r} is not available, have {sorted(registry.MODELS)}")
     stretch = rest_stretches(name, mesh, material, prestress)
-    mean = stretch.mean(axis=0)
-    if np.abs(stretch - mean).max() <= UNIFORM_RTOL * float(np.abs(mean).max()):
-        return registry.MODELS[name](rest_mesh(mesh, mean), material)
-    origin, axes = _flat_frame(mesh)
-    given = mesh.vertices[mesh.triangles]
-    centre = given.mean(axis=1, keepdims=True)
-    plane = (given - centre) @ axes[:2].T
-    corners = centre + np.einsum("mai,mji,jc->mac", plane, np.linalg.inv(stretch), axes[:2])
-    return TriangleRest(registry.MODELS[name](_exploded(corners), material), mesh, material)
+    one = _uniform(stretch)
+    if one is not None:
+        return registry.MODELS[name](rest_mesh(mesh, one), material)
+    return TriangleRest(registry.MODELS[name](_exploded(_rest_corners(mesh, stretch)), material), mesh, material)
 
 
 def uniform_stretch(name: str, mesh: Mesh, material: Material, prestress: Prestress) -> np.ndarray:
@@ -397,8 +357,7 @@ def uniform_stretch(name: str, mesh: Mesh, material: Material, prestress: Prestr
     Raises:
         ValueError: the model's triangles need different stretches.
     """
-    stretch = rest_stretches(name, mesh, material, prestress)
-    mean = stretch.mean(axis=0)
-    if np.abs(stretch - mean).max() > UNIFORM_RTOL * float(np.abs(mean).max()):
+    one = _uniform(rest_stretches(name, mesh, material, prestress))
+    if one is None:
         raise ValueError(f"prestress: model {name!r} needs a rest shape per triangle, not one rest mesh")
-    return mean
+    return one

@@ -8,10 +8,10 @@ import numpy as np
 
 from msmtn_mj.elastic import forces, green, identification
 from msmtn_mj.elastic.forces import SpringModel
+from msmtn_mj.elastic.triangle_rest import TriangleRest
 from msmtn_mj.material import isotropic_moduli
 from msmtn_mj.mesh import geometry
 from msmtn_mj.native import kernels as nk
-from msmtn_mj.prestress import TriangleRest
 
 
 def compile_seconds() -> dict[str, float]:
@@ -91,9 +91,9 @@ class NativeModel:
     def from_spring_model(cls, sm: SpringModel) -> "NativeModel":
         """Pack ``sm`` (its constants and current warm start ``sm._st``).
 
-        ``sm`` may be a :class:`msmtn_mj.prestress.TriangleRest` of a spring model (a rest shape per triangle, from
-        a pre-stress): its tables are per triangle already, so the exploded model's are packed with the mesh's
-        corners.
+        ``sm`` may be a :class:`msmtn_mj.elastic.triangle_rest.TriangleRest` of a spring model (a rest shape per
+        triangle, from a pre-stress): its tables are per triangle already, so the exploded model's are packed with
+        the mesh's corners.
         """
         topology = None
         if isinstance(sm, TriangleRest) and isinstance(sm.inner, SpringModel):
