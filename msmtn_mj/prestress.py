@@ -65,6 +65,9 @@ UNIFORM_RTOL = 1e-9
 _MAX_ITER = 40
 #: Finite-difference step of the per-triangle Jacobian, in units of the stretch.
 _FD_STEP = 1e-7
+#: Inputs whose per-triangle inversion :func:`rest_stretches` remembers, and the memory itself (insertion order).
+_CACHE_SIZE = 8
+_CACHE: dict = {}
 #: The Saint Venant-Kirchhoff models, whose law :func:`stvk_stretch` inverts in closed form.
 STVK_MODELS = ("fem", "msmtn", registry.MUJOCO_FLEX)
 
@@ -280,9 +283,11 @@ def triangle_stress(model, given: np.ndarray, axes: np.ndarray, thickness: float
 def triangle_stretches(factory, mesh: Mesh, material: Material, sigma: np.ndarray) -> np.ndarray:
     """``(m, 2, 2) float`` per-triangle stretch ``U`` at which the model ``factory`` carries ``sigma`` at ``mesh``.
 
-    Newton on the three components of ``U`` per triangle (finite-difference Jacobian, all triangles at once),
-    from the Saint Venant--Kirchhoff stretch (:func:`stvk_stretch`), until every triangle's fitted stress
-    (:func:`triangle_stress`) is within :data:`STRESS_RTOL` of ``sigma``.
+    Chord-Newton on the three components of ``U`` per triangle (all triangles at once), from the Saint
+    Venant--Kirchhoff stretch (:func:`stvk_stretch`), until every triangle's fitted stress
+    (:func:`triangle_stress`) is within :data:`STRESS_RTOL` of ``sigma``. The finite-difference Jacobian is
+    kept while each step cuts the error tenfold (the law is nearly linear at membrane pre-strains, so one
+    Jacobian usually serves: every evaluation builds the model anew).
 
     Args:
         factory: ``(mesh, material) -> model``.
@@ -304,15 +309,23 @@ def triangle_stretches(factory, mesh: Mesh, material: Material, sigma: np.ndarra
 
     u = np.tile(_tensor_voigt(stvk_stretch(material.D, sigma)), (len(given), 1))
     r = stress(u)
+    jac, fresh = None, False
     for _ in range(_MAX_ITER):
         if np.abs(r).max() <= STRESS_RTOL * scale:
             return _voigt_tensor(u)
-        jac = np.stack([(stress(u + _FD_STEP * e) - r) / _FD_STEP for e in np.eye(3)], axis=-1)
+        if jac is None:
+            jac = np.stack([(stress(u + _FD_STEP * e) - r) / _FD_STEP for e in np.eye(3)], axis=-1)
+            fresh = True
         u_new = u - np.linalg.solve(jac, r[..., None])[..., 0]
         r_new = stress(u_new)
         if not np.abs(r_new).max() < np.abs(r).max():
-            break
-        u, r = u_new, r_new
+            if fresh:
+                break
+            jac = None  # a stale Jacobian: refresh it and retry from u
+            continue
+        if np.abs(r_new).max() > 0.1 * np.abs(r).max():
+            jac = None
+        u, r, fresh = u_new, r_new, False
     worst = float(np.abs(r).max() / scale)
     if worst <= 1e3 * STRESS_RTOL:  # stagnated at round-off of the model's forces
         return _voigt_tensor(u)
@@ -320,14 +333,26 @@ def triangle_stretches(factory, mesh: Mesh, material: Material, sigma: np.ndarra
 
 
 def rest_stretches(name: str, mesh: Mesh, material: Material, prestress: Prestress) -> np.ndarray:
-    """``(m, 2, 2) float`` the stretch ``U`` of every triangle of ``mesh`` for model ``name`` (module docstring)."""
+    """``(m, 2, 2) float`` the stretch ``U`` of every triangle of ``mesh`` for model ``name`` (module docstring).
+
+    The per-triangle inversion of a registered model is remembered for the last :data:`_CACHE_SIZE` inputs (a
+    scene builds its model when the membrane is added, when its handle is made and when the native kernels are
+    packed), keyed by the name, the factory, the mesh's and material's numbers and the pre-stress.
+    """
     _flat_frame(mesh)
     m = mesh.n_triangles
     if prestress.kind == "stretch":
         return np.broadcast_to(prestress.tensor, (m, 2, 2)).copy()
     if name in STVK_MODELS:
         return np.broadcast_to(stvk_stretch(material.D, prestress.tensor), (m, 2, 2)).copy()
-    return triangle_stretches(registry.MODELS[name], mesh, material, prestress.tensor)
+    factory = registry.MODELS[name]
+    numbers = (mesh.vertices.tobytes(), mesh.triangles.tobytes(), np.asarray(material.D).tobytes(), repr(material))
+    key = (name, id(factory), numbers, prestress)
+    if key not in _CACHE:
+        if len(_CACHE) >= _CACHE_SIZE:
+            _CACHE.pop(next(iter(_CACHE)))
+        _CACHE[key] = triangle_stretches(factory, mesh, material, prestress.tensor)
+    return _CACHE[key].copy()
 
 
 def build_model(name: str, mesh: Mesh, material: Material, prestress: Prestress | None):

@@ -299,3 +299,24 @@ def test_the_mjcf_declaration_takes_a_prestretch_and_refuses_both():
         load_string(DRUM_XML.format(model="fem", extra="prestress=10 prestretch=1.01"))
     with pytest.raises(ValueError, match="msmtn:drum.*prestress"):
         load_string(DRUM_XML.format(model="fem", extra="prestress=-10"))
+
+
+def test_a_membrane_in_the_xz_plane_takes_its_prestress_along_x_and_z():
+    """The material frame of the xz plane is x, z: the square turned into it is pulled as the flat one, turned."""
+    turn = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # y -> z, z -> -y
+    flat = square()
+    upright = flat.transformed(rotation=turn)
+    for model in ("fem", "vangelder"):
+        f = prestress.build_model(model, upright, MATERIAL, Prestress.stress(SIGMA)).forces(upright.vertices)
+        assert_close(f, boundary_reactions(flat, SIGMA) @ turn.T, _STRESS_RTOL, model)
+
+
+def test_the_per_triangle_inversion_is_remembered():
+    """Building the same pre-stressed spring model again reuses the inversion and gives the same forces."""
+    mesh = disk()
+    first = prestress.build_model("lloyd", mesh, MATERIAL, Prestress.stress(SIGMA)).forces(mesh.vertices)
+    remembered = len(prestress._CACHE)
+    copy = Mesh(mesh.vertices.copy(), mesh.triangles)  # another object with the same numbers
+    again = prestress.build_model("lloyd", copy, MATERIAL, Prestress.stress(SIGMA))
+    assert len(prestress._CACHE) == remembered  # no new inversion
+    assert np.array_equal(again.forces(mesh.vertices), first)
