@@ -1,5 +1,7 @@
 """Tests for prestress.py: pre-tension through the rest shape, in every model, solve_static, scenes and MJCF."""
 
+import contextlib
+
 import mujoco
 import numpy as np
 import pytest
@@ -16,7 +18,7 @@ from msmtn_mj.scene.callback import membranes_from_model
 from msmtn_mj.scene.mjcf import compile_spec, load_string
 from msmtn_mj.scene.spec import add_membrane
 from msmtn_mj.statics import solve_static
-from msmtn_mj.truth import tensioned_disk_deflection
+from msmtn_mj.truth import square_frequency, tensioned_disk_deflection
 
 pytestmark = pytest.mark.usefixtures("no_callback_left")  # tests/conftest.py
 
@@ -320,3 +322,36 @@ def test_the_per_triangle_inversion_is_remembered():
     again = prestress.build_model("lloyd", copy, MATERIAL, Prestress.stress(SIGMA))
     assert len(prestress._CACHE) == remembered  # no new inversion
     assert np.array_equal(again.forces(mesh.vertices), first)
+
+
+#: The fundamental frequency on a 16 x 16 grid with lumped masses: its discretisation error is about 0.15 %.
+_FREQUENCY_RTOL = 0.01
+
+
+@pytest.mark.parametrize("model", ["msmtn", "mujoco-flex"])
+def test_a_pretensioned_square_drum_rings_at_its_closed_form_frequency(model):
+    """Released from its first mode's shape, the centre crosses zero at f = (c / 2L) sqrt(2), c = sqrt(T / rho t)."""
+    mesh = Mesh.grid(1.0, 1.0, 16, 16)
+    sigma = 1e3
+    spec = mujoco.MjSpec()
+    spec.option.gravity = [0.0, 0.0, 0.0]
+    spec.option.timestep = 5e-4
+    add_membrane(spec, mesh, MATERIAL, name="m", model=model, fixed=mesh.boundary_vertices(), prestress=sigma)
+    m = compile_spec(spec)
+    membranes = membranes_from_model(m)
+    d = mujoco.MjData(m)
+    free = mesh.vertices[membranes["m"].record.free]
+    d.qpos[2::3] = 1e-3 * np.cos(np.pi * free[:, 0]) * np.cos(np.pi * free[:, 1])
+    centre = 3 * int(np.argmin(np.linalg.norm(free[:, :2], axis=1))) + 2
+    z = np.zeros(6000)
+    with native.install_native(m, membranes) if model != "mujoco-flex" else contextlib.nullcontext():
+        for i in range(len(z)):
+            mujoco.mj_step(m, d)
+            z[i] = d.qpos[centre]
+    t = (np.arange(len(z)) + 1) * m.opt.timestep
+    k = np.flatnonzero(np.sign(z[1:]) != np.sign(z[:-1]))
+    crossings = t[k] - z[k] * (t[k + 1] - t[k]) / (z[k + 1] - z[k])
+    measured = 0.5 / np.mean(np.diff(crossings))
+    want = square_frequency(side=1.0, tension=sigma * MATERIAL.thickness, areal_density=MATERIAL.areal_density)
+    assert len(crossings) >= 4  # two periods
+    assert measured == pytest.approx(want, rel=_FREQUENCY_RTOL)
