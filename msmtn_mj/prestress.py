@@ -34,6 +34,9 @@ membrane carries exactly that stress:
   :func:`msmtn_mj.scene.spec.apply_flex_prestress` copies the rest edge lengths and element stiffnesses of a
   flex compiled at :func:`rest_mesh` into the scene's model, whose vertices stay at the given positions.
 
+``fem-linear`` carries the pre-stress's in-plane forces but, linear, has no geometric stiffness: pre-tension gives it
+no transverse stiffness (the nonlinear models all gain the tension's ``T grad^2 w``).
+
 **Compression** is refused: a membrane cannot be pre-compressed (it wrinkles), so both principal stresses must
 be ``>= 0`` (one zero is uniaxial tension) and both principal stretches ``>= 1``. A zero pre-stress is none.
 """
