@@ -23,7 +23,20 @@ in log-log, ``n`` the free dofs) of each column.
 
 Material: E = 80000, nu = 0.4, t = 0.001, density 10 on the unit square (total mass 0.01).
 
-Usage: ``python benchmarks/implicit_solvers.py [--quick] [--sizes 2000,8000,...]``.
+With ``--scaling``, instead: the scaling table of the three solvers on squares of 2,000, 8,000, 20,000, 50,000
+and 100,000 triangles at ``h`` = 2 ms, per size (best of the repeats):
+
+- ``envelope``: :func:`~msmtn_mj.native.solve.envelope_factor` and one
+  :func:`~msmtn_mj.native.solve.envelope_solve`, apart; skipped above :data:`ENVELOPE_MAX_TRIANGLES` (at 100,000
+  triangles its factor takes about 10 s and holds about 0.5 GiB, extrapolated with its exponents);
+- ``sparse``: the supernodal nested-dissection ``L D L^T`` (:mod:`msmtn_mj.native.sparse_ldl`): the symbolic
+  analysis (ordering, tree, supernodes, ``pos``; once per membrane), the factor, one solve; ``nnz(L)`` in the
+  nested-dissection and (for comparison, symbolic only) reverse Cuthill–McKee orders;
+- ``pcg``: :func:`~msmtn_mj.native.cg.block_jacobi` (its "factor") and :func:`~msmtn_mj.native.cg.pcg` from
+  zero to 1e-6, its iterations;
+- memory per ``mjData`` of each (values and work vectors), in MiB; then the fitted exponents.
+
+Usage: ``python benchmarks/implicit_solvers.py [--quick] [--sizes 2000,8000,...] [--scaling]``.
 """
 
 # ruff: noqa: T201  (a benchmark script: printing its tables is its job)
@@ -42,6 +55,7 @@ from msmtn_mj.native import cg
 from msmtn_mj.native import kernels as nk
 from msmtn_mj.native import tangent as nt
 from msmtn_mj.native.solve import Envelope, envelope_factor, envelope_solve
+from msmtn_mj.native.sparse_ldl import SparseLDL, sparse_ldl_factor, sparse_ldl_solve
 from msmtn_mj.scene.spec import lumped_masses
 
 MATERIAL = Material(80000.0, 0.4, 0.001, 10.0)
@@ -50,6 +64,9 @@ TIMESTEPS = (0.002, 0.02)
 CG_RTOL = 1e-6
 CG_MAX_ITER = 20_000
 MIB = 2.0**20
+SCALING_SIZES = (2_000, 8_000, 20_000, 50_000, 100_000)
+#: Largest square the scaling table factors by the envelope (its O(n^2) factor gets too slow beyond).
+ENVELOPE_MAX_TRIANGLES = 60_000
 
 
 def cells_for(triangles: int) -> int:
@@ -81,7 +98,7 @@ def problem(cells: int):
         tri=np.ascontiguousarray(mesh.triangles.T, dtype=np.int32), x=x, mass=mass, b=b, rng=rng,
         kv=nk.kv_table(kin), dmat=np.ascontiguousarray(MATERIAL.D, dtype=np.float64).ravel(),
         env=Envelope.from_triangles(mesh.triangles, sidx), csr=cg.BlockCSR.from_triangles(mesh.triangles, sidx),
-        triangles=mesh.n_triangles,
+        triangles=mesh.n_triangles, mesh=mesh, sidx=sidx,
     )  # fmt: skip
 
 
@@ -154,6 +171,120 @@ def measure(p, h: float, repeats: int) -> dict:
     return row
 
 
+def timed(fn) -> float:
+    """Seconds of one call of ``fn``."""
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
+def scaling_row(p, h: float, repeats: int, envelope: bool) -> dict:
+    """One row of the scaling table: factor and solve seconds and bytes of the three solvers at timestep ``h``."""
+    env, csr, b, mesh = p["env"], p["csr"], p["b"], p["mesh"]
+    n = len(b)
+    mdiag = p["mass"] / h**2
+    row = dict(n=n, triangles=p["triangles"], h=h)
+    t0 = time.perf_counter()
+    ldl = SparseLDL.from_triangles(mesh.triangles, p["sidx"], mesh.vertices)
+    row["symbolic"] = time.perf_counter() - t0
+    row["nnz_nd"] = ldl.nnz
+    row["nnz_rcm"] = SparseLDL.from_triangles(mesh.triangles, p["sidx"], mesh.vertices, ordering="rcm").nnz
+    vs = ldl.zeros()
+    assemble(p, ldl, mdiag, vs)
+    fs, xs = ldl.zeros(), np.zeros(n)
+    work, iwork = ldl.work()
+    args = (ldl.sfirst, ldl.superptr, ldl.superrows, ldl.soff, ldl.updptr, ldl.upd, work, iwork)
+
+    def factor_sparse():
+        fs[:] = vs
+        t0 = time.perf_counter()
+        bad, _ = sparse_ldl_factor(fs, *args)
+        assert bad == -1
+        return time.perf_counter() - t0
+
+    row["nd_factor"] = best(factor_sparse, repeats)
+    solve = (fs, ldl.sfirst, ldl.superptr, ldl.superrows, ldl.soff, ldl.perm, b, xs, work)
+    row["nd_solve"] = best(lambda: timed(lambda: sparse_ldl_solve(*solve)), repeats)
+    row["mem_nd"] = (ldl.nbytes + work.nbytes + iwork.nbytes) / MIB
+    row["pat_nd"] = ldl.pattern_nbytes / MIB
+    if envelope:
+        ve = np.zeros(env.size)
+        assemble(p, env, mdiag, ve)
+        fe, xe, ework = np.zeros(env.size), np.zeros(n), np.zeros(n)
+
+        def factor_env():
+            fe[:] = ve
+            t0 = time.perf_counter()
+            bad, _ = envelope_factor(fe, env.first, env.rowptr)
+            assert bad == -1
+            return time.perf_counter() - t0
+
+        row["env_factor"] = best(factor_env, repeats)
+        esolve = (fe, env.first, env.rowptr, env.perm, b, xe, ework)
+        row["env_solve"] = best(lambda: timed(lambda: envelope_solve(*esolve)), repeats)
+        row["mem_env"] = (env.nbytes + 8 * n) / MIB
+        row["err_env"] = np.linalg.norm(xs - xe) / np.linalg.norm(xe)
+        del ve, fe
+    vc = csr.zeros()
+    assemble(p, csr, mdiag, vc)
+    cgwork, inv = csr.work()
+    xc = np.zeros(n)
+    row["pcg_setup"] = best(lambda: timed(lambda: cg.block_jacobi(vc, csr.dblock, inv)), repeats)
+
+    def pcg():
+        xc[:] = 0.0
+        t0 = time.perf_counter()
+        flag, iters, res = cg.pcg(vc, csr.indptr, csr.indices, inv, b, xc, CG_RTOL, 0.0, CG_MAX_ITER, cgwork)
+        seconds = time.perf_counter() - t0
+        assert flag == cg.CG_CONVERGED, (flag, iters, res)
+        row["it_cg"] = iters
+        return seconds
+
+    row["pcg_solve"] = best(pcg, repeats)
+    row["mem_cg"] = (csr.nbytes + csr.work_nbytes) / MIB
+    row["err_cg"] = np.linalg.norm(xc - xs) / np.linalg.norm(xs)
+    return row
+
+
+def scaling(sizes, quick: bool) -> None:
+    """Measure and print the scaling table (``h`` = 2 ms) and its fitted exponents."""
+    h = TIMESTEPS[0]
+    scaling_row(problem(4), h, 1, True)  # compile (or load from the cache)
+    rows = []
+    for triangles in sizes:
+        p = problem(cells_for(triangles))
+        repeats = 1 if quick or p["triangles"] > 50_000 else 3
+        rows.append(scaling_row(p, h, repeats, p["triangles"] <= ENVELOPE_MAX_TRIANGLES))
+        print(f"# done {rows[-1]['triangles']} triangles", flush=True)
+    ms, skip = 1e3, "skipped"
+    cols = ("tri", "dofs", "env factor", "env solve", "MiB env", "nd symbolic", "nd factor", "nd solve", "MiB nd",
+            "pat nd", "nnz(L) nd", "nnz(L) rcm", "pcg setup", "pcg solve", "it", "MiB cg", "err env",
+            "err cg")  # fmt: skip
+    print(f"\nscaling at h = {h * 1e3:g} ms (err: relative difference to the sparse solve)")
+    print("| " + " | ".join(cols) + " |")
+    print("|" + "---|" * len(cols))
+    for r in rows:
+        env = "env_factor" in r
+        print(f"| {r['triangles']} | {r['n']} | "
+              + (f"{r['env_factor'] * ms:.1f} ms | {r['env_solve'] * ms:.2f} ms | {r['mem_env']:.1f} | " if env
+                 else f"{skip} | {skip} | {skip} | ")
+              + f"{r['symbolic']:.2f} s | {r['nd_factor'] * ms:.1f} ms | {r['nd_solve'] * ms:.2f} ms | "
+              f"{r['mem_nd']:.1f} | {r['pat_nd']:.1f} | {r['nnz_nd']} | {r['nnz_rcm']} | "
+              f"{r['pcg_setup'] * ms:.2f} ms | {r['pcg_solve'] * ms:.1f} ms | {r['it_cg']} | {r['mem_cg']:.2f} | "
+              + (f"{r['err_env']:.1e} | " if env else f"{skip} | ")
+              + f"{r['err_cg']:.1e} |")  # fmt: skip
+    if len(rows) > 1:
+        print("\nfitted exponent p of cost ~ n^p (n = free dofs; envelope over the sizes it ran):")
+        keys = ("env_factor", "env_solve", "mem_env", "symbolic", "nd_factor", "nd_solve", "mem_nd", "nnz_nd",
+                "nnz_rcm", "pcg_solve", "mem_cg", "it_cg")  # fmt: skip
+        fits = {}
+        for k in keys:
+            sel = [r for r in rows if k in r]
+            if len(sel) > 1:
+                fits[k] = exponent([r["n"] for r in sel], [max(r[k], 1e-12) for r in sel])
+        print("  " + ", ".join(f"{k} {v:.2f}" for k, v in fits.items()))
+
+
 def exponent(ns, ys) -> float:
     """Least-squares slope of ``log y`` against ``log n``."""
     return float(np.polyfit(np.log(ns), np.log(ys), 1)[0])
@@ -164,13 +295,17 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="sizes 2,000 and 8,000 only, one repeat")
     parser.add_argument("--sizes", default=None, help="comma-separated triangle counts")
+    parser.add_argument("--scaling", action="store_true", help="the scaling table: envelope, sparse ND, PCG")
     args = parser.parse_args()
-    sizes = (2_000, 8_000) if args.quick else SIZES
+    sizes = (2_000, 8_000) if args.quick else SCALING_SIZES if args.scaling else SIZES
     if args.sizes:
         sizes = tuple(int(s) for s in args.sizes.split(","))
     info = machine()
     load = "" if info["load"] is None else ", load average " + " ".join(f"{x:.2f}" for x in info["load"])
     print(f"# {info['cpu']}, {info['cores']} cores{load}; numba {info['numba']}, numpy {info['numpy']}")
+    if args.scaling:
+        scaling(sizes, args.quick)
+        return
     measure(problem(4), 0.002, 1)  # compile (or load from the cache)
     rows = []
     for triangles in sizes:

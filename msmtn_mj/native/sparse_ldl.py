@@ -380,13 +380,18 @@ def sparse_ldl_factor(values, sfirst, superptr, superrows, soff, updptr, upd, wo
             d, a0, a1 = upd[q, 0], upd[q, 1], upd[q, 2]
             wd, rpd, offd = sfirst[d + 1] - sfirst[d], superptr[d], soff[d]
             hd = superptr[d + 1] - rpd
-            for a in range(a0, a1):  # target column j = rows[a] of d
-                c = superrows[rpd + a] - f
-                for k in range(wd):  # work = D_d * (row a of d)
-                    work[k] = values[offd + k * (wd + 1)] * values[offd + a * wd + k]
-                for b in range(a, hd):  # target rows i >= j
-                    r = iwork[superrows[rpd + b]]
-                    values[off + r * w + c] -= _dot(values, offd + b * wd, work, 0, wd)
+            chunk = max(1, len(work) // max(wd, 1))
+            for c0 in range(a0, a1, chunk):  # target columns j = rows[c0 .. c1 - 1] of d, scaled in work
+                c1 = min(a1, c0 + chunk)
+                for a in range(c0, c1):  # work row a - c0 = D_d * (row a of d)
+                    pa, pw = offd + a * wd, (a - c0) * wd
+                    for k in range(wd):
+                        work[pw + k] = values[offd + k * (wd + 1)] * values[pa + k]
+                for b in range(c0, hd):  # target rows i = rows[b] >= j: row b of d read once, in cache
+                    pt = off + iwork[superrows[rpd + b]] * w - f
+                    pb = offd + b * wd
+                    for a in range(c0, min(b + 1, c1)):
+                        values[pt + superrows[rpd + a]] -= _dot(values, pb, work, (a - c0) * wd, wd)
         for r in range(h):  # dense L D L^T of the block, by bordering
             pr = off + r * w
             m = min(r, w)
