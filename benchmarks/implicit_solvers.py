@@ -192,8 +192,8 @@ def scaling_row(p, h: float, repeats: int, envelope: bool) -> dict:
     vs = ldl.zeros()
     assemble(p, ldl, mdiag, vs)
     fs, xs = ldl.zeros(), np.zeros(n)
-    work, iwork = ldl.work()
-    args = (ldl.sfirst, ldl.superptr, ldl.superrows, ldl.soff, ldl.updptr, ldl.upd, work, iwork)
+    work = ldl.work()
+    args = (ldl.sfirst, ldl.superptr, ldl.superrows, ldl.soff, ldl.updptr, ldl.upd, ldl.relrow, work)
 
     def factor_sparse():
         fs[:] = vs
@@ -205,7 +205,7 @@ def scaling_row(p, h: float, repeats: int, envelope: bool) -> dict:
     row["nd_factor"] = best(factor_sparse, repeats)
     solve = (fs, ldl.sfirst, ldl.superptr, ldl.superrows, ldl.soff, ldl.perm, b, xs, work)
     row["nd_solve"] = best(lambda: timed(lambda: sparse_ldl_solve(*solve)), repeats)
-    row["mem_nd"] = (ldl.nbytes + work.nbytes + iwork.nbytes) / MIB
+    row["mem_nd"] = (ldl.nbytes + work.nbytes) / MIB
     row["pat_nd"] = ldl.pattern_nbytes / MIB
     if envelope:
         ve = np.zeros(env.size)

@@ -73,8 +73,7 @@ def _assemble(s: SparseLDL, blocks: np.ndarray, masses: np.ndarray) -> np.ndarra
 
 def _factor(s: SparseLDL, values: np.ndarray):
     """:func:`sparse_ldl_factor` in place with fresh scratch."""
-    work, iwork = s.work()
-    return sparse_ldl_factor(values, s.sfirst, s.superptr, s.superrows, s.soff, s.updptr, s.upd, work, iwork)
+    return sparse_ldl_factor(values, s.sfirst, s.superptr, s.superrows, s.soff, s.updptr, s.upd, s.relrow, s.work())
 
 
 def _solve(s: SparseLDL, values: np.ndarray, b: np.ndarray, x: np.ndarray) -> None:

@@ -25,7 +25,8 @@ same array through ``pos`` (zero where ``L`` has fill) and factored in place, ex
 
 **Factorisation**, left-looking by supernodes (Davis §9.1; Ng & Peyton 1993): supernode ``t`` takes the updates
 :math:`A_{ij} \mathrel{-}= \sum_k L_{ik} D_k L_{jk}` of each earlier supernode ``d`` whose rows meet ``t``'s
-columns, each a dot of two contiguous rows of ``d``'s block, then its dense block is factored by bordering
+columns (``relrow``: where ``d``'s rows lie among ``t``'s), each a dot of a row of ``d``'s block with another
+scaled by ``D`` (a chunk of those scaled once in the work vector), then its dense block is factored by bordering
 (:func:`msmtn_mj.native.solve.envelope_factor`): for each row ``r`` and column ``c < \min(r, w)``, with
 :math:`u_{rc} = L_{rc} D_c`,
 
@@ -229,9 +230,10 @@ class SparseLDL:
         sfirst: ``(ns + 1,) int64`` first column of each supernode.
         superptr: ``(ns + 1,) int64``, superrows: ``(sum h,) int64`` the rows of each supernode.
         soff: ``(ns + 1,) int64`` where each supernode's block starts in ``values``.
-        updptr: ``(ns + 1,) int64``, upd: ``(nu, 3) int64`` the updates of supernode ``t``:
-            ``upd[updptr[t] : updptr[t + 1]]``, rows ``(d, a, b)``: supernode ``d < t`` whose rows ``a .. b - 1``
-            (local) are ``t``'s columns.
+        updptr: ``(ns + 1,) int64``, upd: ``(nu, 4) int64`` the updates of supernode ``t``:
+            ``upd[updptr[t] : updptr[t + 1]]``, rows ``(d, a, b, p)``: supernode ``d < t`` whose rows ``a .. b - 1``
+            (local) are ``t``'s columns; its rows ``a + i`` are rows ``relrow[p + i]`` (local) of ``t``.
+        relrow: ``(nr,) int64`` the relative rows of the updates.
         pos: ``(m, 9, 9) int64`` index into values of element entry ``(3 a + c, 3 b + d)`` when both dofs are
             free and ``perm[dof_a] >= perm[dof_b]``, else -1 (as :attr:`Envelope.pos`).
         diag: ``(N,) int64`` index into values of the diagonal entry of system dof ``i``.
@@ -241,9 +243,9 @@ class SparseLDL:
         pattern_nbytes: bytes of the pattern arrays, shared by every ``mjData`` of a model.
     """
 
-    def __init__(self, perm, parent, sfirst, superptr, superrows, updptr, upd, pos, nnz):
+    def __init__(self, perm, parent, sfirst, superptr, superrows, updptr, upd, relrow, pos, nnz):
         self.perm, self.parent, self.sfirst, self.superptr, self.superrows = perm, parent, sfirst, superptr, superrows
-        self.updptr, self.upd, self.pos = updptr, upd, pos
+        self.updptr, self.upd, self.relrow, self.pos = updptr, upd, relrow, pos
         width, height = np.diff(sfirst), np.diff(superptr)
         self.soff = np.zeros(len(sfirst), dtype=np.int64)
         np.cumsum(width * height, out=self.soff[1:])
@@ -255,7 +257,7 @@ class SparseLDL:
         self.nbytes = 8 * self.size
         self.nnz = int(nnz)
         self.stored_zeros = int((width * height - width * (width + 1) // 2).sum()) - self.nnz
-        arrays = (perm, parent, sfirst, superptr, superrows, self.soff, updptr, upd, pos, self.diag)
+        arrays = (perm, parent, sfirst, superptr, superrows, self.soff, updptr, upd, relrow, pos, self.diag)
         self.pattern_nbytes = sum(x.nbytes for x in arrays)
 
     @property
@@ -329,38 +331,46 @@ class SparseLDL:
         start[1:] = (d[1:] != d[:-1]) | (t[1:] != t[:-1])
         runs = np.flatnonzero(start)
         stop = a[np.append(runs[1:], len(a))[: len(runs)] - 1] + 1  # a run: consecutive rows of d
-        upd = np.stack([d[runs], a[runs], stop], axis=1)
         by_target = np.argsort(t[runs], kind="stable")
-        upd = np.ascontiguousarray(upd[by_target])
+        ud, ua, ub, ut = d[runs][by_target], a[runs][by_target], stop[by_target], t[runs][by_target]
         updptr = np.zeros(len(sfirst), dtype=np.int64)
-        np.cumsum(np.bincount(t[runs], minlength=len(width)), out=updptr[1:])
+        np.cumsum(np.bincount(ut, minlength=len(width)), out=updptr[1:])
+        # relative rows: where rows a .. h - 1 of d lie among the rows of t (a search in the sorted keys)
+        rkey = owner * big + superrows  # sorted: supernodes ascending, rows ascending in each
+        span = np.diff(superptr)[ud] - ua
+        relptr = np.zeros(len(ud) + 1, dtype=np.int64)
+        np.cumsum(span, out=relptr[1:])
+        q = np.repeat(np.arange(len(ud)), span)
+        src = superptr[ud][q] + ua[q] + np.arange(relptr[-1]) - relptr[q]
+        relrow = np.searchsorted(rkey, ut[q] * big + superrows[src]) - superptr[ut][q]
+        upd = np.ascontiguousarray(np.stack([ud, ua, ub, relptr[:-1]], axis=1).astype(np.int64))
         # pos: entry (i, j), i >= j, is row rank(i in rows of super_of[j]), column j - sfirst[super_of[j]]
         soff = np.zeros(len(sfirst), dtype=np.int64)
         np.cumsum(width * np.diff(superptr), out=soff[1:])
-        rkey = owner * big + superrows  # sorted: supernodes ascending, rows ascending in each
         si, sj = super_of[rb[ok]], rb[ok]
         rank = np.searchsorted(rkey, si * big + ra[ok]) - superptr[si]
         pos = np.full(ok.shape, -1, dtype=np.int64)
         pos[ok] = soff[si] + rank * width[si] + sj - sfirst[si]
-        return cls(perm, parent, sfirst, superptr, superrows, updptr, upd, pos, counts.sum() - n)
+        relrow = relrow.astype(np.int64)
+        return cls(perm, parent, sfirst, superptr, superrows, updptr, upd, relrow, pos, counts.sum() - n)
 
     def zeros(self) -> np.ndarray:
         """``(size,) float`` zero values."""
         return np.zeros(self.size)
 
-    def work(self) -> tuple[np.ndarray, np.ndarray]:
-        """Zeroed scratch of :func:`sparse_ldl_factor`: ``(N,) float`` and ``(N,) int64``."""
-        return np.zeros(self.n_dofs), np.zeros(self.n_dofs, dtype=np.int64)
+    def work(self) -> np.ndarray:
+        """Zeroed scratch of :func:`sparse_ldl_factor` and :func:`sparse_ldl_solve`: ``(N,) float``."""
+        return np.zeros(self.n_dofs)
 
 
 @njit(**NJIT_OPTIONS)
-def sparse_ldl_factor(values, sfirst, superptr, superrows, soff, updptr, upd, work, iwork):
+def sparse_ldl_factor(values, sfirst, superptr, superrows, soff, updptr, upd, relrow, work):
     r"""In place: ``values`` (A's lower triangle in ``L``'s blocks, ``(size,)``) becomes its ``L D L^T`` factor.
 
     ``L`` unit lower triangular (its strict entries stored), ``D`` on the diagonal slots; no pivoting, so
     symmetric indefinite matrices factor too unless a pivot vanishes. ``sfirst, superptr, superrows, soff,
-    updptr, upd`` as in :class:`SparseLDL`; ``work (N,) float``, ``iwork (N,) int64`` scratch (their contents on
-    entry do not matter).
+    updptr, upd, relrow`` as in :class:`SparseLDL`; ``work (N,) float`` scratch (its contents on entry do not
+    matter).
 
     Left-looking by supernodes (see the module's docstring): the updates ``upd`` into supernode ``t``, then
     its dense block by bordering.
@@ -374,10 +384,8 @@ def sparse_ldl_factor(values, sfirst, superptr, superrows, soff, updptr, upd, wo
     for t in range(len(sfirst) - 1):
         f, w, rp, off = sfirst[t], sfirst[t + 1] - sfirst[t], superptr[t], soff[t]
         h = superptr[t + 1] - rp
-        for r in range(h):
-            iwork[superrows[rp + r]] = r
         for q in range(updptr[t], updptr[t + 1]):
-            d, a0, a1 = upd[q, 0], upd[q, 1], upd[q, 2]
+            d, a0, a1, p0 = upd[q, 0], upd[q, 1], upd[q, 2], upd[q, 3] - upd[q, 1]
             wd, rpd, offd = sfirst[d + 1] - sfirst[d], superptr[d], soff[d]
             hd = superptr[d + 1] - rpd
             chunk = max(1, len(work) // max(wd, 1))
@@ -388,7 +396,7 @@ def sparse_ldl_factor(values, sfirst, superptr, superrows, soff, updptr, upd, wo
                     for k in range(wd):
                         work[pw + k] = values[offd + k * (wd + 1)] * values[pa + k]
                 for b in range(c0, hd):  # target rows i = rows[b] >= j: row b of d read once, in cache
-                    pt = off + iwork[superrows[rpd + b]] * w - f
+                    pt = off + relrow[p0 + b] * w - f
                     pb = offd + b * wd
                     for a in range(c0, min(b + 1, c1)):
                         values[pt + superrows[rpd + a]] -= _dot(values, pb, work, (a - c0) * wd, wd)
