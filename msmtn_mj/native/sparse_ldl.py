@@ -56,6 +56,8 @@ from msmtn_mj.native.solve import _dot, _vertex_dofs
 LEAF_SIZE = 32
 #: Largest fraction of explicit zeros in a relaxed supernode's block (:func:`_supernodes`).
 RELAX_ZEROS = 0.2
+#: Rows of a diagonal block kept in cache while the rows below it stream past (:func:`sparse_ldl_factor`).
+BORDER_TILE = 32
 #: The orderings :meth:`SparseLDL.from_triangles` knows: nested dissection, reverse Cuthill–McKee (scipy).
 ORDERINGS = ("nd", "rcm")
 
@@ -400,22 +402,29 @@ def sparse_ldl_factor(values, sfirst, superptr, superrows, soff, updptr, upd, re
                     pb = offd + b * wd
                     for a in range(c0, min(b + 1, c1)):
                         values[pt + superrows[rpd + a]] -= _dot(values, pb, work, (a - c0) * wd, wd)
-        for r in range(h):  # dense L D L^T of the block, by bordering
+        for r in range(w):  # dense L D L^T of the diagonal block, by bordering
             pr = off + r * w
-            m = min(r, w)
-            for c in range(m):  # u_rc = L_rc D_c
+            for c in range(r):  # u_rc = L_rc D_c
                 values[pr + c] -= _dot(values, pr, values, off + c * w, c)
-            piv = values[pr + r] if r < w else 0.0
-            for c in range(m):
+            piv = values[pr + r]
+            for c in range(r):
                 u = values[pr + c]
                 lrc = u / values[off + c * (w + 1)]
                 piv -= u * lrc
                 values[pr + c] = lrc
-            if r < w:
-                if not (piv != 0.0 and abs(piv) < math.inf):
-                    return f + r, negatives
-                negatives += 1 if piv < 0.0 else 0
-                values[pr + r] = piv
+            if not (piv != 0.0 and abs(piv) < math.inf):
+                return f + r, negatives
+            negatives += 1 if piv < 0.0 else 0
+            values[pr + r] = piv
+        for c0 in range(0, w, BORDER_TILE):  # the rows below, u_rc the same dots, BORDER_TILE rows c in cache
+            for r in range(w, h):
+                pr = off + r * w
+                for c in range(c0, min(w, c0 + BORDER_TILE)):
+                    values[pr + c] -= _dot(values, pr, values, off + c * w, c)
+        for r in range(w, h):
+            pr = off + r * w
+            for c in range(w):
+                values[pr + c] /= values[off + c * (w + 1)]
     return -1, negatives
 
 
