@@ -73,6 +73,31 @@ def _free_edges(tri: np.ndarray, index: np.ndarray) -> tuple[np.ndarray, np.ndar
     return slot, key // max(n, 1), key % max(n, 1)
 
 
+def _lower_pattern(pa: np.ndarray, pb: np.ndarray, nf: int) -> tuple[np.ndarray, np.ndarray]:
+    """Strict lower pattern of ``A`` by rows (CSR, columns ascending) from the vertex edges in permuted order.
+
+    ``pa, pb (e,)``: the positions of each edge's ends (each edge once); ``nf`` vertices. Dof row ``3 P + c`` has
+    the columns ``3 Q + d`` of its neighbours ``Q < P``, then ``3 P + d``, ``d < c``.
+    """
+    hi, lo = np.maximum(pa, pb), np.minimum(pa, pb)
+    key = np.sort(hi * max(nf, 1) + lo)  # vertex rows, neighbours ascending
+    vrow, vcol = key // max(nf, 1), key % max(nf, 1)
+    deg = np.bincount(vrow, minlength=nf)
+    vptr = np.zeros(nf + 1, dtype=np.int64)
+    np.cumsum(deg, out=vptr[1:])
+    aptr = np.zeros(3 * nf + 1, dtype=np.int64)
+    np.cumsum(3 * np.repeat(deg, 3) + np.tile(np.arange(3), nf), out=aptr[1:])
+    acol = np.zeros(aptr[-1], dtype=np.int64)
+    c, d = np.arange(3)[:, None], np.arange(3)[None, :]
+    at = aptr[3 * vrow[:, None, None] + c] + 3 * (np.arange(len(key)) - vptr[vrow])[:, None, None] + d
+    acol[at.ravel()] = np.broadcast_to(3 * vcol[:, None, None] + d, at.shape).ravel()
+    own = np.arange(nf)[:, None, None]
+    at = aptr[3 * own + c] + 3 * deg[:, None, None] + d  # own dofs d < c
+    keep = np.broadcast_to(d < c, at.shape)
+    acol[at[keep]] = np.broadcast_to(3 * own + d, at.shape)[keep]
+    return aptr, acol
+
+
 def nested_dissection(points: np.ndarray, a: np.ndarray, b: np.ndarray, *, leaf_size: int = LEAF_SIZE) -> np.ndarray:
     """Geometric nested-dissection order of a graph with vertex coordinates.
 
@@ -312,11 +337,7 @@ class SparseLDL:
         row[slot >= 0] = 3 * position[slot[slot >= 0], None] + np.arange(3)
         ra, rb = np.broadcast_arrays(row.reshape(-1, 9, 1), row.reshape(-1, 1, 9))
         ok = (rb >= 0) & (ra >= rb)
-        strict = ok & (ra > rb)
-        key = np.unique(ra[strict] * big + rb[strict])  # A's strict lower pattern by rows, columns ascending
-        aptr = np.zeros(n + 1, dtype=np.int64)
-        np.cumsum(np.bincount(key // big, minlength=n), out=aptr[1:])
-        acol = key % big
+        aptr, acol = _lower_pattern(position[ea], position[eb], nf)
         parent, counts = _etree_counts(aptr, acol, n)
         sfirst = _supernodes(parent, counts)
         width = np.diff(sfirst)
