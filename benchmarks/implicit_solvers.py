@@ -36,7 +36,8 @@ and 100,000 triangles at ``h`` = 2 ms, per size (best of the repeats):
   zero to 1e-6, its iterations;
 - memory per ``mjData`` of each (values and work vectors), in MiB; then the fitted exponents.
 
-Usage: ``python benchmarks/implicit_solvers.py [--quick] [--sizes 2000,8000,...] [--scaling]``.
+Usage: ``python benchmarks/implicit_solvers.py [--quick] [--sizes 2000,8000,...] [--scaling] [--cpu]``
+(``--cpu``: time by the process's CPU time, on a machine shared with other work).
 """
 
 # ruff: noqa: T201  (a benchmark script: printing its tables is its job)
@@ -64,6 +65,8 @@ TIMESTEPS = (0.002, 0.02)
 CG_RTOL = 1e-6
 CG_MAX_ITER = 20_000
 MIB = 2.0**20
+#: The timer (``--cpu``: the process's CPU time, for a shared machine whose other load would be counted).
+clock = time.perf_counter
 SCALING_SIZES = (2_000, 8_000, 20_000, 50_000, 100_000)
 #: Largest square the scaling table factors by the envelope (its O(n^2) factor gets too slow beyond).
 ENVELOPE_MAX_TRIANGLES = 60_000
@@ -104,11 +107,11 @@ def problem(cells: int):
 
 def assemble(p, obj, mdiag, values) -> float:
     """Seconds to assemble ``M / h^2 + K`` into ``values`` of ``obj`` (an Envelope or a BlockCSR)."""
-    t0 = time.perf_counter()
+    t0 = clock()
     values[:] = 0.0
     values[obj.diag] += mdiag
     nt.add_cst_tangent(p["x"], p["tri"], p["kv"], p["dmat"], obj.pos, values, True)
-    return time.perf_counter() - t0
+    return clock() - t0
 
 
 def measure(p, h: float, repeats: int) -> dict:
@@ -124,18 +127,18 @@ def measure(p, h: float, repeats: int) -> dict:
 
     def envelope():
         factor[:] = ve
-        t0 = time.perf_counter()
+        t0 = clock()
         row_, _ = envelope_factor(factor, env.first, env.rowptr)
         envelope_solve(factor, env.first, env.rowptr, env.perm, b, xe, work)
         assert row_ == -1
-        return time.perf_counter() - t0
+        return clock() - t0
 
     row["envelope"] = best(envelope, repeats)
 
     def kept():
-        t0 = time.perf_counter()
+        t0 = clock()
         envelope_solve(factor, env.first, env.rowptr, env.perm, b, xe, work)
-        return time.perf_counter() - t0
+        return clock() - t0
 
     row["env_solve"] = best(kept, repeats)
     near = np.zeros(n)  # the solution of a right-hand side 1% away (rms)
@@ -147,10 +150,10 @@ def measure(p, h: float, repeats: int) -> dict:
     def pcg(x0, rtol=CG_RTOL):
         def run():
             xc[:] = x0
-            t0 = time.perf_counter()
+            t0 = clock()
             cg.block_jacobi(vc, csr.dblock, inv)
             flag, iters, res = cg.pcg(vc, csr.indptr, csr.indices, inv, b, xc, rtol, 0.0, CG_MAX_ITER, cgwork)
-            seconds = time.perf_counter() - t0
+            seconds = clock() - t0
             assert flag == cg.CG_CONVERGED, (flag, iters, res)
             row["_iters"] = iters
             return seconds
@@ -173,9 +176,9 @@ def measure(p, h: float, repeats: int) -> dict:
 
 def timed(fn) -> float:
     """Seconds of one call of ``fn``."""
-    t0 = time.perf_counter()
+    t0 = clock()
     fn()
-    return time.perf_counter() - t0
+    return clock() - t0
 
 
 def scaling_row(p, h: float, repeats: int, envelope: bool) -> dict:
@@ -184,9 +187,9 @@ def scaling_row(p, h: float, repeats: int, envelope: bool) -> dict:
     n = len(b)
     mdiag = p["mass"] / h**2
     row = dict(n=n, triangles=p["triangles"], h=h)
-    t0 = time.perf_counter()
+    t0 = clock()
     ldl = SparseLDL.from_triangles(mesh.triangles, p["sidx"], mesh.vertices)
-    row["symbolic"] = time.perf_counter() - t0
+    row["symbolic"] = clock() - t0
     row["nnz_nd"] = ldl.nnz
     row["nnz_rcm"] = SparseLDL.from_triangles(mesh.triangles, p["sidx"], mesh.vertices, ordering="rcm").nnz
     vs = ldl.zeros()
@@ -197,10 +200,10 @@ def scaling_row(p, h: float, repeats: int, envelope: bool) -> dict:
 
     def factor_sparse():
         fs[:] = vs
-        t0 = time.perf_counter()
+        t0 = clock()
         bad, _ = sparse_ldl_factor(fs, *args)
         assert bad == -1
-        return time.perf_counter() - t0
+        return clock() - t0
 
     row["nd_factor"] = best(factor_sparse, repeats)
     solve = (fs, ldl.sfirst, ldl.superptr, ldl.superrows, ldl.soff, ldl.perm, b, xs, work)
@@ -214,10 +217,10 @@ def scaling_row(p, h: float, repeats: int, envelope: bool) -> dict:
 
         def factor_env():
             fe[:] = ve
-            t0 = time.perf_counter()
+            t0 = clock()
             bad, _ = envelope_factor(fe, env.first, env.rowptr)
             assert bad == -1
-            return time.perf_counter() - t0
+            return clock() - t0
 
         row["env_factor"] = best(factor_env, repeats)
         esolve = (fe, env.first, env.rowptr, env.perm, b, xe, ework)
@@ -233,9 +236,9 @@ def scaling_row(p, h: float, repeats: int, envelope: bool) -> dict:
 
     def pcg():
         xc[:] = 0.0
-        t0 = time.perf_counter()
+        t0 = clock()
         flag, iters, res = cg.pcg(vc, csr.indptr, csr.indices, inv, b, xc, CG_RTOL, 0.0, CG_MAX_ITER, cgwork)
-        seconds = time.perf_counter() - t0
+        seconds = clock() - t0
         assert flag == cg.CG_CONVERGED, (flag, iters, res)
         row["it_cg"] = iters
         return seconds
@@ -253,7 +256,7 @@ def scaling(sizes, quick: bool) -> None:
     rows = []
     for triangles in sizes:
         p = problem(cells_for(triangles))
-        repeats = 1 if quick or p["triangles"] > 50_000 else 3
+        repeats = 1 if quick else 2 if p["triangles"] > 50_000 else 5
         rows.append(scaling_row(p, h, repeats, p["triangles"] <= ENVELOPE_MAX_TRIANGLES))
         print(f"# done {rows[-1]['triangles']} triangles", flush=True)
     ms, skip = 1e3, "skipped"
@@ -296,13 +299,17 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="sizes 2,000 and 8,000 only, one repeat")
     parser.add_argument("--sizes", default=None, help="comma-separated triangle counts")
     parser.add_argument("--scaling", action="store_true", help="the scaling table: envelope, sparse ND, PCG")
+    parser.add_argument("--cpu", action="store_true", help="time by the process's CPU time, not the wall clock")
     args = parser.parse_args()
+    global clock
+    clock = time.process_time if args.cpu else time.perf_counter
     sizes = (2_000, 8_000) if args.quick else SCALING_SIZES if args.scaling else SIZES
     if args.sizes:
         sizes = tuple(int(s) for s in args.sizes.split(","))
     info = machine()
     load = "" if info["load"] is None else ", load average " + " ".join(f"{x:.2f}" for x in info["load"])
-    print(f"# {info['cpu']}, {info['cores']} cores{load}; numba {info['numba']}, numpy {info['numpy']}")
+    print(f"# {info['cpu']}, {info['cores']} cores{load}; numba {info['numba']}, numpy {info['numpy']}; "
+          f"{'CPU' if args.cpu else 'wall'} time")  # fmt: skip
     if args.scaling:
         scaling(sizes, args.quick)
         return
