@@ -5,6 +5,8 @@ numpy solves and eigenvalues, a dense ``L D L^T`` written out below (its nonzero
 envelope solver of native/solve.py.
 """
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -221,6 +223,28 @@ def test_nested_dissection_order_is_a_permutation_with_separators_last(leaf_size
         graph = sp.coo_matrix((np.ones(ok.sum()), (e[ok, 0], e[ok, 1])), shape=(mesh.n_vertices,) * 2)
         n_comp, labels = sp.csgraph.connected_components(graph, directed=False)
         assert len(np.unique(labels[keep])) == 2
+
+
+def test_threads_share_the_pattern():
+    """Factor and solve in two threads at once, each with its own values and work: the sequential answer."""
+    mesh = Mesh.grid(1.0, 1.0, 24, 24)
+    rng = np.random.default_rng(6)
+    index = _index(mesh, True, rng)
+    blocks, masses, _ = _system(mesh, index, rng, 0.3)
+    s = SparseLDL.from_triangles(mesh.triangles, index, mesh.vertices)
+    rhs = rng.standard_normal((4, s.n_dofs))
+
+    def run(b):
+        values = _assemble(s, blocks, masses)
+        out = np.zeros_like(b)
+        return _factor(s, values), _solve(s, values, b, out), out
+
+    sequential = [run(b) for b in rhs]
+    with ThreadPoolExecutor(2) as pool:
+        parallel = list(pool.map(run, rhs))
+    for (fs, _, xs), (fp, _, xp) in zip(sequential, parallel, strict=True):
+        assert fs == fp
+        assert np.array_equal(xs, xp), "a fixed order of operations: bit for bit"
 
 
 def test_zero_and_nan_pivots_are_reported():

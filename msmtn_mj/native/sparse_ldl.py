@@ -8,8 +8,9 @@ nonzeros of ``L`` are stored, which on a planar mesh holds :math:`O(n \log n)` e
 
 **Ordering** (once, numpy): recursive bisection of the free vertices at the median of the longest axis of their
 bounding box; the separator is the vertices of the lower half with a neighbour in the upper half; each half is
-ordered first, the separator last; parts of at most :data:`LEAF_SIZE` vertices keep their input order. A vertex's
-three dofs stay together, so system dof ``i`` becomes row ``perm[i]``.
+ordered first, the separator last; parts of at most :data:`LEAF_SIZE` vertices are sorted by their coordinate
+along the longest axis (ties by the next: lines across the part, one after the other, whatever the input
+numbering). A vertex's three dofs stay together, so system dof ``i`` becomes row ``perm[i]``.
 
 **Symbolic analysis** (once, numba; Davis, *Direct methods for sparse linear systems*, SIAM 2006, ch. 4): the
 elimination tree of the permuted matrix (Liu's algorithm, path compression through an ``ancestor`` array) and the
@@ -105,7 +106,8 @@ def nested_dissection(points: np.ndarray, a: np.ndarray, b: np.ndarray, *, leaf_
         points: ``(n, d) float`` coordinates of the graph's vertices.
         a: ``(e,) int`` first ends of the edges.
         b: ``(e,) int`` second ends (an edge listed once or twice, either way, both do).
-        leaf_size: parts of at most this many vertices keep their input order.
+        leaf_size: parts of at most this many vertices are not split but sorted by coordinate, the longest axis
+            first.
 
     Returns:
         ``(n,) int64`` the vertices in elimination order: ``order[r]`` is eliminated ``r``-th.
@@ -128,11 +130,12 @@ def nested_dissection(points: np.ndarray, a: np.ndarray, b: np.ndarray, *, leaf_
     stack = [(np.arange(n), a, b, 0)]  # (vertices, their internal edges, where their order starts in out)
     while stack:
         verts, ea, eb, start = stack.pop()
-        if len(verts) <= leaf_size:
-            out[start : start + len(verts)] = verts
-            continue
         p = points[verts]
-        axis = int(np.argmax(p.max(axis=0) - p.min(axis=0)))
+        extent = p.max(axis=0) - p.min(axis=0) if len(verts) else np.zeros(points.shape[1])
+        if len(verts) <= leaf_size:  # by the longest axis, ties by the next: lines across the part, in turn
+            out[start : start + len(verts)] = verts[np.lexsort(p[:, np.argsort(extent, kind="stable")].T)]
+            continue
+        axis = int(np.argmax(extent))
         coord = p[:, axis]
         rank = np.argsort(coord, kind="stable")
         upper = coord >= coord[rank[len(verts) // 2]]
