@@ -11,7 +11,10 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
+from msmtn_mj import Material
+from msmtn_mj.damping import StrainKinematics
 from msmtn_mj.mesh import Mesh
+from msmtn_mj.native import kernels as nk
 from msmtn_mj.native.solve import Envelope, add_blocks, envelope_factor, envelope_solve
 from msmtn_mj.native.sparse_ldl import (
     ORDERINGS,
@@ -20,6 +23,7 @@ from msmtn_mj.native.sparse_ldl import (
     sparse_ldl_factor,
     sparse_ldl_solve,
 )
+from msmtn_mj.native.tangent import add_cst_tangent
 
 #: L D L^T against A, relative to |L| |D| |L|^T (the backward error bound of a factor without pivoting, about
 #: the dot length, a few hundred, times the unit round-off, 1.1e-16).
@@ -171,6 +175,38 @@ def test_matches_the_envelope_solver(shift):
     ve[env.diag] += masses
     (rs, ns), (re, ne) = _factor(s, vs), envelope_factor(ve, env.first, env.rowptr)
     assert rs == re == -1 and ns == ne
+    b = rng.standard_normal(s.n_dofs)
+    xs, xe = np.zeros_like(b), np.zeros_like(b)
+    _solve(s, vs, b, xs)
+    envelope_solve(ve, env.first, env.rowptr, env.perm, b, xe, np.zeros_like(b))
+    np.testing.assert_allclose(xs, xe, rtol=0, atol=_SOLVE_RTOL * np.abs(xe).max())
+
+
+@pytest.mark.parametrize(("squeeze", "mass"), [(1.02, 1.0), (0.9, 1e-4)])
+def test_cst_tangent_through_pos_matches_the_envelope(squeeze, mass):
+    """The native CST tangent (compression kept) plus a mass diagonal: the envelope's inertia and solution.
+
+    Stretched and heavy, the matrix is positive definite; squeezed and light, compression makes it indefinite.
+    """
+    mesh = Mesh.disk(0.5, 0.07)
+    rng = np.random.default_rng(7)
+    index = _index(mesh, True, rng)
+    material = Material(80000.0, 0.4, 0.001, 10.0)
+    kin = StrainKinematics(mesh.vertices, mesh.triangles, material.thickness, material.D)
+    kv, dmat = nk.kv_table(kin), np.ascontiguousarray(material.D, dtype=np.float64).ravel()
+    x = mesh.vertices * np.array([squeeze, squeeze, 1.0])
+    x[:, 2] += 1e-3 * rng.standard_normal(mesh.n_vertices)
+    tri = np.ascontiguousarray(mesh.triangles.T, dtype=np.int32)
+    s = SparseLDL.from_triangles(mesh.triangles, index, mesh.vertices)
+    env = Envelope.from_triangles(mesh.triangles, index)
+    masses = np.full(s.n_dofs, mass)
+    vs, ve = s.zeros(), np.zeros(env.size)
+    for obj, values in ((s, vs), (env, ve)):
+        values[obj.diag] += masses
+        add_cst_tangent(x, tri, kv, dmat, obj.pos, values, False)
+    (rs, ns), (re, ne) = _factor(s, vs), envelope_factor(ve, env.first, env.rowptr)
+    assert rs == re == -1 and ns == ne
+    assert (ns > 0) == (squeeze < 1.0), "the squeezed case must be indefinite, the stretched one definite"
     b = rng.standard_normal(s.n_dofs)
     xs, xe = np.zeros_like(b), np.zeros_like(b)
     _solve(s, vs, b, xs)
