@@ -26,11 +26,12 @@ Material: E = 80000, nu = 0.4, t = 0.001, density 10 on the unit square (total m
 With ``--scaling``, instead: the scaling table of the three solvers on squares of 2,000, 8,000, 20,000, 50,000
 and 100,000 triangles at ``h`` = 2 ms, per size (best of the repeats):
 
-- ``envelope``: :func:`~msmtn_mj.native.solve.envelope_factor` and one
+- ``envelope``: the assembly, :func:`~msmtn_mj.native.solve.envelope_factor` and one
   :func:`~msmtn_mj.native.solve.envelope_solve`, apart; skipped above :data:`ENVELOPE_MAX_TRIANGLES` (at 100,000
   triangles its factor takes about 10 s and holds about 0.5 GiB, extrapolated with its exponents);
 - ``sparse``: the supernodal nested-dissection ``L D L^T`` (:mod:`msmtn_mj.native.sparse_ldl`): the symbolic
-  analysis (ordering, tree, supernodes, ``pos``; once per membrane), the factor, one solve; ``nnz(L)`` in the
+  analysis (ordering, tree, supernodes, ``pos``; once per membrane), the assembly (as ``assemble`` above), the
+  factor, one solve; ``nnz(L)`` in the
   nested-dissection and (for comparison, symbolic only) reverse Cuthill–McKee orders;
 - ``pcg``: :func:`~msmtn_mj.native.cg.block_jacobi` (its "factor") and :func:`~msmtn_mj.native.cg.pcg` from
   zero to 1e-6, its iterations;
@@ -193,7 +194,7 @@ def scaling_row(p, h: float, repeats: int, envelope: bool) -> dict:
     row["nnz_nd"] = ldl.nnz
     row["nnz_rcm"] = SparseLDL.from_triangles(mesh.triangles, p["sidx"], mesh.vertices, ordering="rcm").nnz
     vs = ldl.zeros()
-    assemble(p, ldl, mdiag, vs)
+    row["asm_nd"] = best(lambda: assemble(p, ldl, mdiag, vs), repeats)
     fs, xs = ldl.zeros(), np.zeros(n)
     work = ldl.work()
     args = (ldl.sfirst, ldl.superptr, ldl.superrows, ldl.soff, ldl.updptr, ldl.upd, ldl.relrow, work)
@@ -212,7 +213,7 @@ def scaling_row(p, h: float, repeats: int, envelope: bool) -> dict:
     row["pat_nd"] = ldl.pattern_nbytes / MIB
     if envelope:
         ve = np.zeros(env.size)
-        assemble(p, env, mdiag, ve)
+        row["asm_env"] = best(lambda: assemble(p, env, mdiag, ve), repeats)
         fe, xe, ework = np.zeros(env.size), np.zeros(n), np.zeros(n)
 
         def factor_env():
@@ -260,26 +261,27 @@ def scaling(sizes, quick: bool) -> None:
         rows.append(scaling_row(p, h, repeats, p["triangles"] <= ENVELOPE_MAX_TRIANGLES))
         print(f"# done {rows[-1]['triangles']} triangles", flush=True)
     ms, skip = 1e3, "skipped"
-    cols = ("tri", "dofs", "env factor", "env solve", "MiB env", "nd symbolic", "nd factor", "nd solve", "MiB nd",
-            "pat nd", "nnz(L) nd", "nnz(L) rcm", "pcg setup", "pcg solve", "it", "MiB cg", "err env",
-            "err cg")  # fmt: skip
+    cols = ("tri", "dofs", "asm env", "env factor", "env solve", "MiB env", "nd symbolic", "asm nd", "nd factor",
+            "nd solve", "MiB nd", "pat nd", "nnz(L) nd", "nnz(L) rcm", "pcg setup", "pcg solve", "it", "MiB cg",
+            "err env", "err cg")  # fmt: skip
     print(f"\nscaling at h = {h * 1e3:g} ms (err: relative difference to the sparse solve)")
     print("| " + " | ".join(cols) + " |")
     print("|" + "---|" * len(cols))
     for r in rows:
         env = "env_factor" in r
         print(f"| {r['triangles']} | {r['n']} | "
-              + (f"{r['env_factor'] * ms:.1f} ms | {r['env_solve'] * ms:.2f} ms | {r['mem_env']:.1f} | " if env
-                 else f"{skip} | {skip} | {skip} | ")
-              + f"{r['symbolic']:.2f} s | {r['nd_factor'] * ms:.1f} ms | {r['nd_solve'] * ms:.2f} ms | "
+              + (f"{r['asm_env'] * ms:.2f} ms | {r['env_factor'] * ms:.1f} ms | {r['env_solve'] * ms:.2f} ms | "
+                 f"{r['mem_env']:.1f} | " if env else f"{skip} | {skip} | {skip} | {skip} | ")
+              + f"{r['symbolic']:.2f} s | {r['asm_nd'] * ms:.2f} ms | {r['nd_factor'] * ms:.1f} ms | "
+              f"{r['nd_solve'] * ms:.2f} ms | "
               f"{r['mem_nd']:.1f} | {r['pat_nd']:.1f} | {r['nnz_nd']} | {r['nnz_rcm']} | "
               f"{r['pcg_setup'] * ms:.2f} ms | {r['pcg_solve'] * ms:.1f} ms | {r['it_cg']} | {r['mem_cg']:.2f} | "
               + (f"{r['err_env']:.1e} | " if env else f"{skip} | ")
               + f"{r['err_cg']:.1e} |")  # fmt: skip
     if len(rows) > 1:
         print("\nfitted exponent p of cost ~ n^p (n = free dofs; envelope over the sizes it ran):")
-        keys = ("env_factor", "env_solve", "mem_env", "symbolic", "nd_factor", "nd_solve", "mem_nd", "nnz_nd",
-                "nnz_rcm", "pcg_solve", "mem_cg", "it_cg")  # fmt: skip
+        keys = ("asm_env", "env_factor", "env_solve", "mem_env", "symbolic", "asm_nd", "nd_factor", "nd_solve",
+                "mem_nd", "nnz_nd", "nnz_rcm", "pcg_solve", "mem_cg", "it_cg")  # fmt: skip
         fits = {}
         for k in keys:
             sel = [r for r in rows if k in r]
