@@ -178,7 +178,7 @@ def _batch(sc: bc.Scene, snapshot: np.ndarray, dt: float, calls: int) -> tuple[f
             mujoco.mj_step(m, d)
         seconds = (time.perf_counter() - t0) / calls
         after = _implicit_stats(sc)
-    return seconds, {k: (after[k] - before[k]) / calls for k in after}
+    return seconds, {k: (after[k] - before[k]) / calls for k in after if isinstance(after[k], int)}
 
 
 def _implicit_stats(sc: bc.Scene) -> dict[str, int]:

@@ -157,12 +157,12 @@ def binding_from_membrane(model: mujoco.MjModel, membrane, *, native=None, impli
     kin = membrane.kinematics
     if implicit:
         refuse_unsupported(model, membrane)
-        unknown = set(implicit_options) - {"alpha", "rtol", "max_newton"}
+        unknown = set(implicit_options) - {"alpha", "rtol", "max_newton", "solver"}
         if unknown:
-            raise ValueError(f"unknown implicit options {sorted(unknown)}; have alpha, rtol, max_newton")
+            raise ValueError(f"unknown implicit options {sorted(unknown)}; have alpha, rtol, max_newton, solver")
         masses = np.zeros(n)
         masses[plan.free] = plan.mass
-        options = {"alpha": plan.explicit_mass_damping} | implicit_options
+        options = {"alpha": plan.explicit_mass_damping, "vertices": plan.rest} | implicit_options
         step = ni.NativeImplicitStep(native, kin, masses, plan.free, **options)
     elif plan.explicit_mass_damping > 0.0:
         damping = np.zeros(n)

@@ -228,6 +228,23 @@ def _loads(ctx, mem, memf, pressure, mptr, dptr, x, v, block):
 
 
 @njit(**nk.NJIT_OPTIONS)
+def _vec(addr, n):
+    """``(n,) int64`` at ``addr`` (an empty array for ``n = 0``)."""
+    return carray(_ptr_i64(addr), (n,))
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _lin(imp):
+    """The step's linear solver tuple (:mod:`msmtn_mj.native.linear`) from its IMP row."""
+    nsys, ns, envelope = imp[IMP.nsys], imp[IMP.nsuper], imp[IMP.solver] == 0
+    return (imp[IMP.solver], _vec(imp[IMP.perm], nsys), _vec(imp[IMP.first], nsys if envelope else 0),
+            _vec(imp[IMP.rowptr], nsys + 1 if envelope else 0), _vec(imp[IMP.sfirst], ns + 1 if ns else 0),
+            _vec(imp[IMP.superptr], ns + 1 if ns else 0), _vec(imp[IMP.superrows], imp[IMP.nsuperrows]),
+            _vec(imp[IMP.soff], ns + 1 if ns else 0), _vec(imp[IMP.updptr], ns + 1 if ns else 0),
+            carray(_ptr_i64(imp[IMP.upd]), (imp[IMP.nupd], 4)), _vec(imp[IMP.relrow], imp[IMP.nrel]))  # fmt: skip
+
+
+@njit(**nk.NJIT_OPTIONS)
 def _implicit(ctx, ctxf, mem, mptr, dptr, x, v, tri, k, bary, st, block):
     """Add one membrane's backward-Euler effective forces (:func:`msmtn_mj.native.implicit.step`).
 
@@ -282,8 +299,7 @@ def _implicit(ctx, ctxf, mem, mptr, dptr, x, v, tri, k, bary, st, block):
         ni.step(
             x, v, tri, k, bary, st, mem[MEM.kind], ctx[CTX.steps], ctxf[CTXF.tol], ctx[CTX.maxiter],
             carray(_ptr_f64(imp[IMP.kv]), (nk.KV_ROWS, m)), carray(_ptr_f64(imp[IMP.dmat]), (9,)),
-            carray(_ptr_f64(imp[IMP.mass]), (nsys,)), sidx, carray(_ptr_i64(imp[IMP.first]), (nsys,)),
-            carray(_ptr_i64(imp[IMP.rowptr]), (nsys + 1,)), carray(_ptr_i64(imp[IMP.perm]), (nsys,)),
+            carray(_ptr_f64(imp[IMP.mass]), (nsys,)), sidx, _lin(imp),
             carray(_ptr_i64(imp[IMP.pos]), (m, 9, 9)), carray(_ptr_i64(imp[IMP.diag]), (nsys,)), values, vecs, pts,
             carray(_ptr_f64(block), (nk.BUF_ROWS * nk.CHUNK,)), hist, opts, crow, ncrow,
         )  # fmt: skip
@@ -663,19 +679,25 @@ class NativeForces:
         sysmap = np.full(self.model.nv, -1, dtype=np.int32)  # MuJoCo dof -> system index
         free = st.sidx >= 0
         sysmap[(b.dofadr[free, None] + np.arange(3)).ravel()] = (st.sidx[free, None] + np.arange(3)).ravel()
+        kind, perm, first, rowptr, sfirst, superptr, superrows, soff, updptr, upd, relrow = st.lin
         row = pack(
-            IMP, mass=st.mass.ctypes.data, sidx=st.sidx.ctypes.data, first=env.first.ctypes.data,
-            rowptr=env.rowptr.ctypes.data, perm=env.perm.ctypes.data, pos=env.pos.ctypes.data,
+            IMP, mass=st.mass.ctypes.data, sidx=st.sidx.ctypes.data, pos=env.pos.ctypes.data,
             diag=env.diag.ctypes.data, opts=st.opts.ctypes.data, kv=st.kv.ctypes.data, dmat=st.dmat.ctypes.data,
             nsys=len(st.mass), envelope=env.size, sysmap=sysmap.ctypes.data, rowcap=ni.row_capacity(b.triangles),
+            solver=kind, perm=perm.ctypes.data, first=first.ctypes.data, rowptr=rowptr.ctypes.data,
+            sfirst=sfirst.ctypes.data, superptr=superptr.ctypes.data, superrows=superrows.ctypes.data,
+            soff=soff.ctypes.data, updptr=updptr.ctypes.data, upd=upd.ctypes.data, relrow=relrow.ctypes.data,
+            nsuper=max(len(sfirst) - 1, 0), nsuperrows=len(superrows), nupd=len(upd), nrel=len(relrow),
         )  # fmt: skip
         self._imps.append((row, sysmap))
         return row
 
-    def implicit_stats(self) -> dict[str, int]:
-        """The implicit steps' counters (:data:`msmtn_mj.native.implicit.STAT_NAMES`), summed.
+    def implicit_stats(self) -> dict:
+        """The implicit steps' counters (:data:`msmtn_mj.native.implicit.STAT_NAMES`), summed; and per membrane.
 
-        Over every ``mjData`` slot and implicit membrane, while installed (the slots are freed on exit).
+        Over every ``mjData`` slot and implicit membrane, while installed (the slots are freed on exit). Also
+        ``"solver"``: ``{membrane: its linear solver}`` (:mod:`msmtn_mj.native.linear`) and ``"memory_mb"``:
+        ``{membrane: its step's state per mjData, MiB}``.
         """
         total = dict.fromkeys(ni.STAT_NAMES, 0)
         for block in self._slotmem:
@@ -684,6 +706,9 @@ class NativeForces:
                     hist = np.frombuffer(ctypes.string_at(int(block) + 8 * int(row[MEM.ioff]), 8 * HIST.size))
                     for name, value in ni.stats_of(hist).items():
                         total[name] += value
+        steps = {b.name: b.implicit for b in self.bindings if b.implicit is not None}
+        total["solver"] = {name: step.solver for name, step in steps.items()}
+        total["memory_mb"] = {name: step.memory_bytes() / 2**20 for name, step in steps.items()}
         return total
 
     def _refuse_unwired(self) -> None:

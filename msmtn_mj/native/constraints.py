@@ -31,6 +31,7 @@ from numba import carray, njit
 from msmtn_mj.native.intrinsics import _ptr_f64, _ptr_i32, _word
 from msmtn_mj.native.kernels import NJIT_OPTIONS
 from msmtn_mj.native.layout import CROW, CTX
+from msmtn_mj.native.linear import entry as linear_entry
 
 #: Largest number of membrane dofs one row may move (a triangle contact moves nine).
 MAX_ROW_DOFS = 9
@@ -220,11 +221,11 @@ def rows_signature(crow, ncrow):
 
 
 @njit(**NJIT_OPTIONS)
-def add_row_blocks(values, first, rowptr, perm, crow, ncrow, yf, xf, vel, h):
-    """Add ``pen J^T J`` of each row active at ``yf`` to the envelope ``values`` (entries it stores).
+def add_row_blocks(values, lin, crow, ncrow, yf, xf, vel, h):
+    """Add ``pen J^T J`` of each row active at ``yf`` to the Newton matrix ``values`` (entries its solver stores).
 
-    An entry outside the envelope (two dofs of one row that share no triangle) is left out: the matrix of the
-    Newton step only, not the potential.
+    ``lin``: the solver (:mod:`msmtn_mj.native.linear`). An entry outside the stored pattern (two dofs of one row
+    that share no triangle) is left out: the matrix of the Newton step only, not the potential.
     """
     for r in range(ncrow):
         row = crow[r]
@@ -238,8 +239,6 @@ def add_row_blocks(values, first, rowptr, perm, crow, ncrow, yf, xf, vel, h):
                 sk = int(row[CROW.dof + k])
                 if sk < 0:
                     continue
-                a, b = perm[sj], perm[sk]
-                hi, lo = max(a, b), min(a, b)
-                if lo >= first[hi]:
-                    t = row[CROW.pen] * row[CROW.jac + j] * row[CROW.jac + k]
-                    values[rowptr[hi] + lo - first[hi]] += t
+                p = linear_entry(lin, sj, sk)
+                if p >= 0:
+                    values[p] += row[CROW.pen] * row[CROW.jac + j] * row[CROW.jac + k]

@@ -78,9 +78,9 @@ from msmtn_mj.dynamics.implicit import energy_floor
 from msmtn_mj.elastic.forces import SLAVE_ACCEPT_TOL
 from msmtn_mj.native import constraints as nc
 from msmtn_mj.native import kernels as nk
+from msmtn_mj.native import linear as nl
 from msmtn_mj.native import tangent as nt
 from msmtn_mj.native.layout import CROW, HIST, OPT, VEC, pack
-from msmtn_mj.native.solve import Envelope, envelope_factor, envelope_solve
 
 # The fields of a step's history ``hist``, options ``opts`` and vector rows ``vecs``: the records
 # :data:`~msmtn_mj.native.layout.HIST`, :data:`~msmtn_mj.native.layout.OPT`, :data:`~msmtn_mj.native.layout.VEC`.
@@ -133,15 +133,15 @@ def _potential(yf, ypts, xf, xhat, mass, h, alpha, tri, k, bary, st, kind, steps
 
 
 @njit(**nk.NJIT_OPTIONS)
-def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sidx, first, rowptr, perm, pos, diag,
-         values, vecs, pts, buf, hist, opts, crow, ncrow):  # fmt: skip
+def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sidx, lin, pos, diag, values, vecs, pts,
+         buf, hist, opts, crow, ncrow):  # fmt: skip
     """One backward-Euler step of a membrane: ``vecs[VEC.feff]`` becomes the effective forces (module docstring).
 
     ``x, v (n, 3)``: positions and velocities. ``tri, k, bary, st, kind, steps, tol, max_iter``: the spring
     model, as for :func:`~msmtn_mj.native.kernels.accumulate`. ``kv, dmat``: rest shape gradients and ``A t``,
     plane-stress matrix (for the CST matrix). ``mass (N,)``: lumped mass of each free dof; ``sidx (n,) int32``:
-    system index of each vertex's dofs. ``first, rowptr, perm, pos, diag``: the envelope pattern
-    (:class:`msmtn_mj.native.solve.Envelope`); ``values (size,)``: the kept factor (rebuilt as needed).
+    system index of each vertex's dofs. ``lin``: the linear solver (:mod:`msmtn_mj.native.linear`), ``pos, diag``
+    its assembly maps; ``values (size,)``: the kept factor (rebuilt as needed).
     ``vecs (VEC.size, N)``: history and scratch (``vecs[VEC.fcon]``, the previous step's constraint forces, is
     input); ``pts (2, n, 3)``: scratch positions; ``buf``: kernel scratch (``kernels.BUF_ROWS * CHUNK``).
     ``hist (HIST.size,)``: history scalars and counters; ``opts (OPT.size,)``: options. ``crow (R, CROW.size)``:
@@ -167,7 +167,7 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
     signature = nc.rows_signature(crow, ncrow)
     if signature != hist[HIST.contacts]:  # another set of rows: the kept factor lacks theirs
         hist[HIST.dt], hist[HIST.contacts] = 0.0, signature
-    cons = (crow, ncrow, xf, vel, perm)
+    cons = (crow, ncrow, xf, vel, lin)
     scale = 0.0
     for i in range(nsys):  # prediction, with the other forces of the previous step (lagged); constraints apart
         fpred = mass[i] * (vel[i] - vecs[VEC.prev, i]) / h - vecs[VEC.feff, i] if have else 0.0
@@ -191,7 +191,7 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
     scale = math.sqrt(scale) / (h * h)
     if phi == math.inf:  # neither start can be evaluated: the line search accepts only states that can
         hist[HIST.infeasible_starts] += 1
-    model = (kind, tri, k, st, kv, dmat, pos, diag, mdiag, values, first, rowptr, hist, h)
+    model = (kind, tri, k, st, kv, dmat, pos, diag, mdiag, values, lin, hist, h, work)
     fresh = False  # whether the factor was built at the current iterate
     iterations = 0
     for _ in range(int(opts[OPT.max_newton])):
@@ -205,7 +205,7 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
         accepted = False
         for _attempt in range(3):  # the kept factor; if its step fails, a fresh one; if uphill, the CST one
             factored, indefinite = hist[HIST.dt] == h, hist[HIST.indefinite] != 0
-            slope = _direction(values, first, rowptr, perm, g, dy, work, mdiag, factored, indefinite)
+            slope = _direction(values, lin, g, dy, work, mdiag, factored, indefinite)
             if slope == math.inf:
                 fresh = _refactor(y, yf, model, cons, True)
                 continue
@@ -271,7 +271,7 @@ def _gradient(yf, xf, xhat, f, mass, h, alpha, g, cons):
 
 
 @njit(**nk.NJIT_OPTIONS)
-def _direction(values, first, rowptr, perm, g, dy, work, mdiag, factored, indefinite):
+def _direction(values, lin, g, dy, work, mdiag, factored, indefinite):
     """``dy`` := the Newton step ``-A^{-1} g``, or ``-g / mdiag`` without a factor; returns the slope ``dy . g``.
 
     An uphill Newton step returns ``inf`` if the factor is indefinite (the caller then takes the CST
@@ -279,7 +279,7 @@ def _direction(values, first, rowptr, perm, g, dy, work, mdiag, factored, indefi
     """
     slope = 0.0
     if factored:
-        envelope_solve(values, first, rowptr, perm, g, dy, work)
+        nl.solve(values, lin, g, dy, work)
         for i in range(g.shape[0]):
             dy[i] = -dy[i]
             slope += dy[i] * g[i]
@@ -297,27 +297,27 @@ def _direction(values, first, rowptr, perm, g, dy, work, mdiag, factored, indefi
 def _refactor(y, yf, model, cons, cst):
     """Assemble and factor (``L D L^T``) the Newton matrix at ``y`` (``yf``); ``hist[HIST.dt]`` becomes ``h``.
 
-    ``model``: ``(kind, tri, k, st, kv, dmat, pos, diag, mdiag, values, first, rowptr, hist, h)``; ``cons``:
-    ``(crow, ncrow, xf, vel, perm)``, the constraint rows (their penalty where active at ``yf``). The spring
+    ``model``: ``(kind, tri, k, st, kv, dmat, pos, diag, mdiag, values, lin, hist, h, work)``; ``cons``:
+    ``(crow, ncrow, xf, vel, lin)``, the constraint rows (their penalty where active at ``yf``). The spring
     model's exact tangent (``st`` must hold the slaves at ``y``), unless ``cst``, for ``msmtn-linear`` and
     ``msmtn`` with a tension field (no exact tangent here) or when its factorisation fails: then the CST tangent
     without compression, positive definite. ``hist[HIST.indefinite]`` records whether the factor has negative
     pivots; ``hist[HIST.dt]`` is 0 if even that factorisation failed.
     """
-    kind, tri, k, st, kv, dmat, pos, diag, mdiag, values, first, rowptr, hist, h = model
-    crow, ncrow, xf, vel, perm = cons
+    kind, tri, k, st, kv, dmat, pos, diag, mdiag, values, lin, hist, h, work = model
+    crow, ncrow, xf, vel, _ = cons
     hist[HIST.factorisations] += 1
     if not cst and kind != nk.KIND_LINEAR and kind != nk.KIND_GREEN_TF:
         nt.assemble(y, tri, k, st, kind, kv, dmat, pos, diag, mdiag, values, False)
-        nc.add_row_blocks(values, first, rowptr, perm, crow, ncrow, yf, xf, vel, h)
-        row, negatives = envelope_factor(values, first, rowptr)
+        nc.add_row_blocks(values, lin, crow, ncrow, yf, xf, vel, h)
+        row, negatives = nl.factor(values, lin, work)
         if row < 0:
             hist[HIST.dt], hist[HIST.indefinite] = h, 1.0 if negatives > 0 else 0.0
             return True
     hist[HIST.cst_factorisations] += 1
     nt.assemble(y, tri, k, st, kind, kv, dmat, pos, diag, mdiag, values, True)
-    nc.add_row_blocks(values, first, rowptr, perm, crow, ncrow, yf, xf, vel, h)
-    row, negatives = envelope_factor(values, first, rowptr)
+    nc.add_row_blocks(values, lin, crow, ncrow, yf, xf, vel, h)
+    row, negatives = nl.factor(values, lin, work)
     if row >= 0:
         hist[HIST.failed_factorisations] += 1
         hist[HIST.dt] = 0.0
@@ -354,10 +354,12 @@ class NativeImplicitStep:
         rtol: gradient tolerance of the Newton iterations (module docstring).
         max_newton: Newton iterations per step.
         steps, tol, max_iter: slave options of :func:`~msmtn_mj.native.kernels.accumulate`.
+        solver: ``"auto"``, ``"envelope"`` or ``"sparse-ldl"`` (:mod:`msmtn_mj.native.linear`).
+        vertices: ``(n, 3)`` rest positions, for the sparse solver's geometric ordering.
     """
 
     def __init__(self, native, kinematics, masses, free, *, alpha=0.0, rtol=RTOL, max_newton=MAX_NEWTON, steps=0,
-                 tol=1e-13, max_iter=50):  # fmt: skip
+                 tol=1e-13, max_iter=50, solver="auto", vertices=None):  # fmt: skip
         n = native.n_vertices
         free = np.unique(np.asarray(free, dtype=np.int64))
         masses = np.asarray(masses, dtype=np.float64)
@@ -372,7 +374,13 @@ class NativeImplicitStep:
         self.sidx = np.full(n, -1, dtype=np.int32)
         self.sidx[free] = 3 * np.arange(len(free))
         self.mass = np.repeat(masses[free], 3)
-        self.envelope = Envelope.from_triangles(native.triangles.T, self.sidx)
+        #: the linear solver's name (:data:`msmtn_mj.native.linear.SOLVERS`), chosen by size for ``"auto"``
+        self.solver = nl.choose(solver, len(self.mass))
+        if vertices is None:
+            vertices = np.zeros((n, 3))
+            vertices[:, :2] = np.arange(n)[:, None]  # no geometry given: the numbering stands in for it
+        self.pattern, self.lin = nl.pattern(self.solver, native.triangles.T, self.sidx, vertices)
+        self.envelope = self.pattern  # its pos, diag, size and nbytes (an Envelope for the envelope solver)
         self.kv = nk.kv_table(kinematics)
         self.dmat = np.ascontiguousarray(kinematics.D, dtype=np.float64).ravel()
         self._work = None  # factor, vectors, positions, kernel scratch: allocated on the first step (the
@@ -382,6 +390,12 @@ class NativeImplicitStep:
                          alpha=alpha, energy_floor=energy_floor(kinematics.D, kinematics.at))  # fmt: skip
         self.slave = (int(steps), float(tol), int(max_iter))
         self.iterations = 0
+
+    def memory_bytes(self) -> int:
+        """Bytes of one ``mjData``'s state of this step in the native callback (factor, vectors, rows, scratch)."""
+        n, nsys = self.native.n_vertices, len(self.mass)
+        floats = HIST.size + OPT.size + VEC.size * nsys + 6 * n + self.pattern.size
+        return 8 * (floats + row_capacity(self.native.triangles) * CROW.size)
 
     def reset(self) -> None:
         """Forget the history (other-force estimate, warm start, factor); the counters stay."""
@@ -430,8 +444,8 @@ class NativeImplicitStep:
         vecs[VEC.fcon] = fcon[self.free].ravel()
         self.iterations = step(
             x, v, nat.triangles, nat.constants, nat.bary, nat.st, nat.kind, steps, tol, max_iter, self.kv,
-            self.dmat, self.mass, self.sidx, env.first, env.rowptr, env.perm, env.pos, env.diag, values, vecs, pts,
-            buf, self.hist, self.opts, rows, len(rows),
+            self.dmat, self.mass, self.sidx, self.lin, env.pos, env.diag, values, vecs, pts, buf, self.hist, self.opts,
+            rows, len(rows),
         )  # fmt: skip
         out = np.zeros((nat.n_vertices, 3))
         out[self.free] = vecs[VEC.feff].reshape(-1, 3)

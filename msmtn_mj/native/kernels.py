@@ -129,8 +129,9 @@ def unblock_st(st: np.ndarray, m: int) -> np.ndarray:
 #: in the package. numba keys a cached function to its own file only, though its machine code includes what it
 #: uses from the modules before it: :func:`drop_stale_caches`.
 CACHED_MODULES = (
-    "elastic/tension_field", "elastic/forces", "native/kernels", "native/solve", "native/cg", "native/tangent",
-    "native/implicit", "native/layout", "native/intrinsics", "native/guard", "native/callback",
+    "elastic/tension_field", "elastic/forces", "native/kernels", "native/solve", "native/sparse_ldl", "native/linear",
+    "native/cg", "native/tangent", "native/layout", "native/intrinsics", "native/constraints", "native/implicit",
+    "native/guard", "native/callback",
 )  # fmt: skip
 
 

@@ -76,11 +76,14 @@ MEM = record("Membrane", (
     "voff", "impl", "ioff", "guard", "save", "dead",
 ))  # fmt: skip
 #: An implicit membrane's row (int64 words): addresses of its arrays (``native.implicit.step``), system size,
-#: envelope size, the membrane system index of each MuJoCo dof (``(nv,) int32``, -1: not the membrane's) and the
-#: constraint rows a slot holds; its slot state is hist, opts, vecs, pts, values, rows (in that order).
+#: the size of its factor's values (envelope or sparse), the membrane system index of each MuJoCo dof
+#: (``(nv,) int32``, -1: not the membrane's) and the constraint rows a slot holds; its linear solver
+#: (``native.linear``: 0 envelope, 1 sparse), its arrays and their lengths; its slot state is hist, opts, vecs,
+#: pts, values, rows (in that order).
 IMP = record("Implicit", (
-    "mass", "sidx", "first", "rowptr", "perm", "pos", "diag", "opts", "kv", "dmat", "nsys", "envelope", "sysmap",
-    "rowcap",
+    "mass", "sidx", "pos", "diag", "opts", "kv", "dmat", "nsys", "envelope", "sysmap", "rowcap", "solver", "perm",
+    "first", "rowptr", "sfirst", "superptr", "superrows", "soff", "updptr", "upd", "relrow", "nsuper", "nsuperrows",
+    "nupd", "nrel",
 ))  # fmt: skip
 #: Floats per membrane: beta, D (row-major), parent origin in the membrane frame, membrane axes in the parent
 #: frame; the guard's rest centroid and the bound on a coordinate's distance from it.
