@@ -93,3 +93,23 @@ def test_auto_picks_the_sparse_factor_on_a_large_square():
         assert step.solver == "sparse-ldl" and installed.implicit_stats()["solver"] == {"sq": "sparse-ldl"}
     envelope, _ = nl.pattern("envelope", mesh.triangles, step.sidx, mesh.vertices)
     assert step.pattern.nbytes < envelope.nbytes
+
+
+def test_rollout_with_the_sparse_factor_and_contact_rows_equals_sequential_stepping():
+    """Two threads through ``mujoco.rollout``, the sphere pressing the drum: each MjData its own factor and rows."""
+    from helpers import jittered_states, sequential_states
+    from mujoco import rollout
+
+    m, mems = load_string(_pressed_drum(0.002))
+    d = mujoco.MjData(m)
+    nbatch, nstep = 3, 60
+    initial = jittered_states(m, d, nbatch, np.random.default_rng(7), scale=1e-4)
+    d.ctrl[:] = -0.03  # the servo's full press from the start (mj_setState keeps ctrl): contact within the run
+    control = np.full((nbatch, nstep, m.nu), -0.03)
+    with install_native(m, mems, implicit=True, implicit_options={"solver": "sparse-ldl"}) as installed:
+        sequential = sequential_states(m, d, initial, nstep)  # d.ctrl stays at the press: rollout's control
+        held = installed.implicit_stats()["constrained"]
+        threads = [mujoco.MjData(m) for _ in range(2)]
+        state, _ = rollout.rollout(m, threads, initial, control, nstep=nstep)
+    assert held > 0
+    assert np.abs(state - sequential).max() <= 1e-12 * max(1.0, np.abs(sequential).max())
