@@ -329,9 +329,10 @@ def _refactor(y, yf, model, cons, cst):
 #: Counters of a step's history (fields of :data:`~msmtn_mj.native.layout.HIST`): steps, Newton iterations,
 #: factorisations (those that fell back to the CST tangent, those that failed), line searches that found no
 #: decrease, slaves left unconverged (in any evaluation, rejected trials included), steps that started in a state
-#: the model cannot evaluate, steps that ended below the energy floor, constrained vertex-steps ("Contact").
+#: the model cannot evaluate, steps that ended below the energy floor, constraint rows held and left out
+#: ("Constraints").
 STAT_NAMES = ("steps", "iterations", "factorisations", "cst_factorisations", "failed_factorisations", "stalls",
-              "unconverged_slaves", "infeasible_starts", "negative_energy", "constrained")  # fmt: skip
+              "unconverged_slaves", "infeasible_starts", "negative_energy", "constrained", "dropped_rows")  # fmt: skip
 
 
 def stats_of(hist: np.ndarray) -> dict[str, int]:
@@ -452,9 +453,14 @@ class NativeImplicitStep:
         return out
 
 
+#: Constraint rows a slot holds beyond one per triangle (a pyramidal contact takes four); more are left out of
+#: the step and counted (``dropped_rows``; their forces leave the estimate of the other forces too).
+EXTRA_ROWS = 256
+
+
 def row_capacity(triangles: np.ndarray) -> int:
-    """Constraint rows a slot holds for a membrane of ``triangles (3, m)``: four per triangle, and 64."""
-    return 4 * int(np.asarray(triangles).shape[-1]) + 64
+    """Constraint rows a slot holds for a membrane of ``triangles (3, m)``: one per triangle and :data:`EXTRA_ROWS`."""
+    return int(np.asarray(triangles).shape[-1]) + EXTRA_ROWS
 
 
 def max_move(native) -> float:
