@@ -25,12 +25,13 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
 
 from msmtn_mj.app import bench_cases as bc
+from msmtn_mj.app.bench_memory import solver_fields
 from msmtn_mj.app.bench_settings import Settings, machine
 from msmtn_mj.dynamics.stability import stable_timestep
 
@@ -126,13 +127,17 @@ def probe(sc: bc.Scene, dt: float, steps: int) -> bool:
 
 @dataclass
 class Settled:
-    """A steady-state run: final displacements, steps, whether it converged, the timing state, wall per step."""
+    """A steady-state run: final displacements, steps, whether it converged, the timing state, wall per step.
+
+    ``stats``: the implicit step's counters summed over the run (empty for the other variants).
+    """
 
     u: np.ndarray
     steps: int
     converged: bool
     snapshot: np.ndarray
     wall_per_step: float
+    stats: dict = field(default_factory=dict)
 
 
 def settle(sc: bc.Scene, dt: float, settings: Settings) -> Settled:
@@ -159,7 +164,8 @@ def settle(sc: bc.Scene, dt: float, settings: Settings) -> Settled:
                 break
             calm = calm + 1 if np.linalg.norm(u - prev) <= settings.settle_rtol * np.linalg.norm(u) else 0
             converged, prev = calm >= 2, u
-    return Settled(sc.displacements(), steps, converged, snapshot, (time.perf_counter() - t0) / max(steps, 1))
+        wall, stats = time.perf_counter() - t0, _implicit_stats(sc)
+    return Settled(sc.displacements(), steps, converged, snapshot, wall / max(steps, 1), stats)
 
 
 def _batch(sc: bc.Scene, snapshot: np.ndarray, dt: float, calls: int) -> tuple[float, float]:
@@ -228,8 +234,19 @@ def case_records(case: bc.Case, variants=bc.VARIANTS, settings: Settings = Setti
             f"{case.name}: {v.label}: stable_dt {lo:.4g} s (2/omega estimate {est:.4g}), "
             f"{time.perf_counter() - t1:.1f} s"
         )
+    return time_records(runs, settings)
+
+
+def time_records(runs: list, settings: Settings) -> list[dict]:
+    """Time every settled run of ``runs`` (interleaved repeats) and complete its record; return the records.
+
+    Args:
+        runs: ``(scene, record, settled)`` per record; ``settled`` ``None`` (not run) or a run that diverged is
+            not timed. A record's cost is per its ``stable_dt`` when ``dt_choice`` is ``"stable"``, else per ``dt``.
+        settings: repeats and batch length.
+    """
     timed = [(sc, rec, s, max(MIN_BATCH_STEPS, round(settings.min_seconds / max(s.wall_per_step, 1e-9))))
-             for sc, rec, s in runs if s is not None]  # fmt: skip
+             for sc, rec, s in runs if s is not None and np.all(np.isfinite(s.u))]  # fmt: skip
     times, iterations = [[] for _ in timed], [[] for _ in timed]
     for _ in range(settings.repeats):  # interleaved: every round times every variant
         for k, (sc, rec, s, calls) in enumerate(timed):
@@ -242,12 +259,11 @@ def case_records(case: bc.Case, variants=bc.VARIANTS, settings: Settings = Setti
         rec |= {"us_per_step": us, "us_per_step_min": min(ts), "us_per_step_max": max(ts), "repeats": len(ts),
                 "steps_per_batch": calls, "cost_per_simulated_s": us * 1e-6 / per_s,
                 "settle_cost_per_simulated_s": s.wall_per_step / per_s}  # fmt: skip
-        if sc.variant.implicit:
-            rec["newton_iterations_per_step"] = float(np.mean([i["iterations"] for i in its]))
-            rec["factorisations_per_step"] = float(np.mean([i["factorisations"] for i in its]))
-            rec["factor_mb"] = sc.binding.implicit.envelope.nbytes / 2**20  # the envelope factor, per mjData
+        rec |= solver_fields(sc, its, s.stats, s.steps, s.snapshot, rec["dt"])
     out = []
     for sc, rec, s in runs:
+        if s is not None and not np.all(np.isfinite(s.u)):
+            rec.setdefault("note", "diverged at this timestep")
         for key in ("us_per_step", "rel_error", "cost_per_simulated_s"):
             rec.setdefault(key, None)
         out.append(rec)
@@ -267,7 +283,8 @@ def trade_records(cases=None, variants=bc.VARIANTS, settings: Settings = Setting
 #: Columns of the printed tables.
 TRADE_COLUMNS = ["case", "model", "integrator", "dt_choice", "dt", "stable_dt", "rel_error", "centre_error",
                  "us_per_step", "us_per_step_min", "us_per_step_max", "cost_per_simulated_s",
-                 "settle_cost_per_simulated_s", "note"]  # fmt: skip
+                 "settle_cost_per_simulated_s", "solver", "memory_mb", "newton_iterations_per_step",
+                 "cg_iterations_per_step", "factorisations_per_step", "note"]  # fmt: skip
 SCALE_COLUMNS = ["triangles", "us_per_step", "us_per_step_bare", "ns_per_triangle", "ns_per_triangle_membrane",
                  "kernel_ns_per_triangle", "model_mb", "data_mb", "arena_peak_mb", "native_mb", "python_peak_mb",
                  "build_s", "rollout_steps_per_s_1", "rollout_steps_per_s_2", "rollout_ratio_2_vs_1",
@@ -350,4 +367,9 @@ def run(*, quick: bool = False, scale_only: bool = False, log=None) -> list[dict
     records = [] if scale_only else trade_records(settings=settings, log=log, quick=quick)
     sizes, rollouts = (bs.QUICK_SCALE, bs.QUICK_ROLLOUT) if quick else (bs.FULL_SCALE, bs.FULL_ROLLOUT)
     records += bs.scale_records(sizes, rollouts, settings, log)
+    return strict(records)
+
+
+def strict(records: list[dict]) -> list[dict]:
+    """The records with non-finite floats (a diverged run) as ``None``: strict JSON."""
     return [{k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in r.items()} for r in records]

@@ -158,17 +158,49 @@ def _run(args) -> int:
     return 0
 
 
+def _bench_selection(args) -> tuple:
+    """The checked arguments of :func:`~msmtn_mj.app.bench_select.selected_records` (``ValueError`` if bad).
+
+    ``bench --case/--triangles/--variants/--timestep``; what is not given takes its default.
+    """
+    from msmtn_mj.app import bench_select as bsel
+    from msmtn_mj.app.bench_settings import Settings
+
+    if args.scale:
+        raise ValueError("--scale does not combine with --case, --triangles, --variants or --timestep")
+    case = args.case or "square"
+    sizes = bsel.parse_sizes(args.triangles or "2048")
+    variants = bsel.parse_variants(args.variants or "msmtn-implicit,mujoco-flex:discrete")
+    timesteps = bsel.parse_timesteps(args.timestep or "0.002")
+    for t in sizes:  # every case checked before the first run
+        bsel.selected_case(case, t)
+    return case, sizes, variants, timesteps, Settings.quick() if args.quick else Settings()
+
+
 def _bench(args) -> int:
     import time
     from pathlib import Path
 
     from msmtn_mj.app.bench import format_report, plot, run
+    from msmtn_mj.app.bench_select import selected_records
 
     t0 = time.perf_counter()
-    records = run(quick=args.quick, scale_only=args.scale, log=lambda msg: sys.stderr.write(f"bench: {msg}\n"))
+
+    def log(msg: str) -> None:
+        sys.stderr.write(f"bench: {msg}\n")
+
+    selective = any(x is not None for x in (args.case, args.triangles, args.variants, args.timestep))
+    if selective:
+        try:
+            selection = _bench_selection(args)
+        except ValueError as exc:
+            return _fail("bench", exc)
+        records = selected_records(*selection, log=log)
+    else:
+        records = run(quick=args.quick, scale_only=args.scale, log=log)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    stem = "bench_scale" if args.scale else "bench_quick" if args.quick else "bench"
+    stem = "bench_select" if selective else "bench_scale" if args.scale else "bench_quick" if args.quick else "bench"
     text = format_report(records) + f"\n\nTotal {time.perf_counter() - t0:.0f} s.\n"
     (out / f"{stem}.json").write_text(json.dumps(records, indent=1) + "\n")
     (out / f"{stem}.txt").write_text(text)
@@ -241,6 +273,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the records as one JSON list")
     p.add_argument("--out", default="bench_out", help="folder for the JSON records and the table (default bench_out)")
     p.add_argument("--plot", metavar="PATH", default=None, help="PNG: error vs cost per simulated s (matplotlib)")
+    p.add_argument("--case", default=None, help="selective run: square or disk (default square)")
+    p.add_argument("--triangles", default=None, help="selective run: triangle counts, comma list (default 2048)")
+    p.add_argument(
+        "--variants",
+        default=None,
+        help="selective run: model[:integrator], comma list (default msmtn-implicit,mujoco-flex:discrete)",
+    )
+    p.add_argument("--timestep", default=None, help="selective run: timesteps in s, comma list (default 0.002)")
     p.set_defaults(func=_bench)
     return parser
 

@@ -392,6 +392,15 @@ class NativeImplicitStep:
         """The counters of :data:`STAT_NAMES` (:func:`stats_of`)."""
         return stats_of(self.hist)
 
+    def memory_bytes(self) -> int:
+        """Bytes the native callback's slot holds for this step per ``mjData`` (``callback._context`` sizing).
+
+        History, options, the ``(VEC.size, N)`` vectors, ``6 n`` scratch, the envelope factor's values and the
+        constraint rows (:func:`row_capacity`); the envelope's structure is shared by every ``mjData``.
+        """
+        n, rows = self.native.n_vertices, row_capacity(self.native.triangles)
+        return 8 * (HIST.size + OPT.size + VEC.size * len(self.mass) + 6 * n + self.envelope.size + rows * CROW.size)
+
     def effective_forces(self, x: np.ndarray, v: np.ndarray, h: float, rows: np.ndarray | None = None,
                          constraint: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
         """``(n, 3)`` forces to apply in one explicit Euler step of size ``h`` from ``(x, v)`` (0 at fixed ones).

@@ -1,0 +1,153 @@
+"""A selection of ``msmtn-mj bench``'s rows, to rerun one: a case, sizes, variants and timesteps.
+
+``msmtn-mj bench --case square --triangles 20000 --variants msmtn-implicit,mujoco-flex:discrete --timestep 0.002``
+runs each selected variant at each selected timestep on the case at each size, exactly as the full bench runs
+its rows (:func:`msmtn_mj.app.bench.settle`, then :func:`msmtn_mj.app.bench.time_records`): the damped steady
+state from flat against the StVK FEM, µs per step in the drop window (``us_per_step``,
+``cost_per_simulated_s``) and over the whole run (``settle_cost_per_simulated_s``), with the solver, memory and
+iteration fields of :mod:`msmtn_mj.app.bench_memory`. No stable timestep is bracketed (``stable_dt`` is
+``None``, ``dt_choice`` is ``"selected"``), so the cost is per the selected timestep.
+
+Sizes: the square of ``T`` triangles is the grid of ``c = round(sqrt(T / 2))`` cells a side, ``2 c^2``
+triangles (:func:`~msmtn_mj.app.bench_cases.cells_for`: 20,000 is exact, 2,000 gives 32 cells and 2,048); the
+disk's edge length is ``r sqrt(6 / T)`` (``T`` to within the mesher's rings). ``triangles`` in a record is the
+mesh's count, ``triangles_requested`` the selection's.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+from msmtn_mj.app import bench
+from msmtn_mj.app import bench_cases as bc
+from msmtn_mj.app.bench_scale import MAX_BODIES
+from msmtn_mj.app.bench_settings import Settings, machine
+
+#: The cases a selection can name.
+CASES = ("square", "disk")
+#: Fewest triangles of a selection: the 2 x 2 grid, one free vertex.
+MIN_TRIANGLES = 8
+
+
+def variant_name(v: bc.Variant) -> str:
+    """``model`` for Euler, else ``model:integrator`` (e.g. ``mujoco-flex:discrete``)."""
+    return v.model if v.integrator == "euler" else f"{v.model}:{v.integrator}"
+
+
+#: Names of the selectable variants, in the bench's order.
+VARIANT_NAMES = tuple(variant_name(v) for v in bc.VARIANTS)
+
+
+def _items(name: str, text: str) -> list[str]:
+    items = [s.strip() for s in str(text).split(",")]
+    if not items or not all(items):
+        raise ValueError(f"{name} must be a comma-separated list without empty items, got {text!r}")
+    return items
+
+
+def parse_variants(text: str) -> list[bc.Variant]:
+    """The variants of a comma list of :data:`VARIANT_NAMES` (``ValueError`` naming an unknown one)."""
+    out = []
+    for item in _items("--variants", text):
+        if item not in VARIANT_NAMES:
+            raise ValueError(f"--variants: unknown variant {item!r}; choose from {', '.join(VARIANT_NAMES)}")
+        v = bc.VARIANTS[VARIANT_NAMES.index(item)]
+        if v not in out:
+            out.append(v)
+    return out
+
+
+def parse_sizes(text: str) -> list[int]:
+    """Triangle counts of a comma list, each an integer of at least :data:`MIN_TRIANGLES`."""
+    out = []
+    for item in _items("--triangles", text):
+        try:
+            value = int(item)
+        except ValueError:
+            raise ValueError(f"--triangles must be integers, got {item!r}") from None
+        if value < MIN_TRIANGLES:
+            raise ValueError(f"--triangles: {value} is too few; at least {MIN_TRIANGLES} (a 2 x 2 grid)")
+        out.append(value)
+    return out
+
+
+def parse_timesteps(text: str) -> list[float]:
+    """Timesteps (s) of a comma list, each positive and finite."""
+    out = []
+    for item in _items("--timestep", text):
+        try:
+            value = float(item)
+        except ValueError:
+            raise ValueError(f"--timestep must be numbers (s), got {item!r}") from None
+        if not (math.isfinite(value) and value > 0.0):
+            raise ValueError(f"--timestep must be positive and finite, got {item!r}")
+        out.append(value)
+    return out
+
+
+def selected_case(name: str, triangles: int) -> bc.Case:
+    """The case ``name`` of :data:`CASES` at about ``triangles`` triangles (module docstring).
+
+    Raises:
+        ValueError: an unknown case, too few triangles for a free vertex, or more vertex bodies than MuJoCo holds.
+    """
+    if name not in CASES:
+        raise ValueError(f"--case: unknown case {name!r}; choose from {', '.join(CASES)}")
+    if int(triangles) < MIN_TRIANGLES:
+        raise ValueError(f"--triangles: {triangles} is too few; at least {MIN_TRIANGLES} (a 2 x 2 grid)")
+    if name == "square":
+        n = bc.cells_for(triangles)
+        if (n + 1) ** 2 + 1 >= MAX_BODIES:
+            raise ValueError(f"--triangles: {triangles} gives {(n + 1) ** 2} vertex bodies; MuJoCo holds fewer "
+                             f"than {MAX_BODIES} bodies")  # fmt: skip
+        case = bc.square_case(triangles)
+    else:
+        case = bc.disk_case(bc.DISK_RADIUS * math.sqrt(6.0 / triangles))
+    if case.mesh.n_vertices + 1 >= MAX_BODIES:
+        raise ValueError(f"--triangles: {triangles} gives {case.mesh.n_vertices} vertex bodies; MuJoCo holds "
+                         f"fewer than {MAX_BODIES} bodies")  # fmt: skip
+    if case.mesh.n_vertices <= len(case.fixed):
+        raise ValueError(f"--triangles: {triangles} is too few for the {name}: its mesh has no free vertex")
+    return case
+
+
+def selected_records(case: str, sizes, variants, timesteps, settings: Settings = Settings(), log=None) -> list[dict]:
+    """The records of a selection: every variant at every timestep on the case at every size.
+
+    Every case is built (and checked) before any run. The variants and timesteps of one size are timed together
+    (interleaved repeats, :func:`msmtn_mj.app.bench.time_records`). Non-finite numbers become ``None``.
+
+    Args:
+        case: a name of :data:`CASES`.
+        sizes: triangle counts (:func:`parse_sizes`).
+        variants: :class:`~msmtn_mj.app.bench_cases.Variant` list (:func:`parse_variants`).
+        timesteps: timesteps, s (:func:`parse_timesteps`).
+        settings: the effort of each run.
+        log: ``str -> None`` progress messages.
+    """
+    log = log or (lambda msg: None)
+    if not variants or not timesteps or not sizes:
+        raise ValueError("a selection needs at least one size, variant and timestep")
+    cases = [(t, selected_case(case, t)) for t in sizes]
+    info, out = machine(), []
+    for requested, c in cases:
+        t0 = time.perf_counter()
+        ref = bc.fem_reference(c)
+        log(f"{c.name}: FEM reference {time.perf_counter() - t0:.1f} s")
+        runs = []
+        for sc in bc.build_scenes(c, variants):
+            v = sc.variant
+            base = {"model": v.model, "integrator": v.integrator, "variant": variant_name(v), "case": c.name,
+                    "triangles": c.triangles, "triangles_requested": requested, "vertices": c.mesh.n_vertices,
+                    "callback": v.callback, "stable_dt": None, "stable_dt_capped": False,
+                    "dt_choice": "selected"}  # fmt: skip
+            for dt in timesteps:
+                t1 = time.perf_counter()
+                s = bench.settle(sc, dt, settings)
+                rel, centre = bench._errors(s.u, ref, c.centre)
+                runs.append((sc, base | {"dt": dt, "rel_error": rel, "centre_error": centre, "settle_steps": s.steps,
+                                         "settled": s.converged}, s))  # fmt: skip
+                log(f"{c.name}: {v.label} at {dt:g} s: {s.steps} steps to rest, {time.perf_counter() - t1:.1f} s")
+        out += [r | {"section": "trade", "machine": info} for r in bench.time_records(runs, settings)]
+    return bench.strict(out)
