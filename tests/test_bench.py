@@ -1,17 +1,23 @@
-"""Tests for bench.py, bench_cases.py and bench_scale.py (a tiny run of the machinery, not the benchmark)."""
+"""Tests for bench.py and its helpers bench_cases, bench_scale, bench_select, bench_memory (tiny runs, no timing)."""
 
+import json
 import math
+import subprocess
 import sys
 
 import mujoco
 import numpy as np
+import pytest
 
 from msmtn_mj.app import bench
 from msmtn_mj.app import bench_cases as bc
+from msmtn_mj.app import bench_select as bsel
 from msmtn_mj.app.bench_scale import scale_records
-from msmtn_mj.app.cli import build_parser
+from msmtn_mj.app.cli import build_parser, main
 from msmtn_mj.elastic.forces import SpringModel
 from msmtn_mj.mesh import Mesh
+from msmtn_mj.native import install_native
+from msmtn_mj.native.layout import CTX
 from msmtn_mj.scene.spec import lumped_masses
 from msmtn_mj.statics import solve_static
 
@@ -119,3 +125,103 @@ def test_plot_without_matplotlib_says_so(monkeypatch, tmp_path):
     monkeypatch.setitem(sys.modules, "matplotlib", None)
     message = bench.plot([], tmp_path / "p.png")
     assert "matplotlib" in message and not (tmp_path / "p.png").exists()
+
+
+#: Keys every record of a selective run carries (today's trade keys, the selection's and the solver's).
+_SELECT_KEYS = _KEYS - {"stable_dt"} | {
+    "variant", "triangles_requested", "vertices", "settle_cost_per_simulated_s", "settled", "settle_steps", "solver",
+    "memory_mb", "newton_iterations_per_step", "cg_iterations_per_step", "factorisations_per_step", "centre_error",
+}  # fmt: skip
+
+
+def _slot_doubles(sc: bc.Scene) -> int:
+    """Doubles of the native callback's per-``mjData`` slot for ``sc`` (the installed context's block size)."""
+    sc.model.opt.timestep = 1e-5  # the explicit one below its stable limit: no warning
+    with install_native(sc.model, [sc.binding]) as forces:
+        return int(forces._ctx[CTX.block])
+
+
+def _implicit_slot_bytes(triangles: int) -> int:
+    """Bytes an implicit membrane adds to the callback's slot: implicit less explicit msmtn on the same mesh."""
+    case = bc.square_case(triangles)
+    implicit, explicit = bc.build_scenes(case, [bc.Variant("msmtn-implicit"), bc.Variant("msmtn")])
+    return 8 * (_slot_doubles(implicit) - _slot_doubles(explicit))
+
+
+def test_memory_bytes_is_the_callback_slot_of_the_implicit_step():
+    """NativeImplicitStep.memory_bytes equals what the installed callback's slot grows by for the implicit step."""
+    case = bc.square_case(50)
+    (sc,) = bc.build_scenes(case, [bc.Variant("msmtn-implicit")])
+    assert sc.binding.implicit.memory_bytes() == _implicit_slot_bytes(50) > sc.binding.implicit.envelope.nbytes
+
+
+def test_selective_cli_run_from_another_folder(tmp_path):
+    """``msmtn-mj bench --case ... --json`` from another folder: the selected rows only, every field, as asked."""
+    requested, dts = 60, (0.002, 0.004)
+    cmd = [sys.executable, "-m", "msmtn_mj.app.cli", "bench", "--case", "square", "--triangles", str(requested),
+           "--variants", "msmtn-implicit,mujoco-flex:discrete", "--timestep", ",".join(map(str, dts)), "--json",
+           "--quick", "--out", str(tmp_path / "out")]  # fmt: skip
+    done = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600, check=False)
+    assert done.returncode == 0, done.stderr
+    records = json.loads(done.stdout)
+    assert (tmp_path / "out" / "bench_select.json").exists()
+    cells = round(math.sqrt(requested / 2))  # the grid of about 60 triangles: 5 x 5 cells, 2 triangles each
+    expected = {(m, i, dt) for m, i in (("msmtn-implicit", "euler"), ("mujoco-flex", "discrete")) for dt in dts}
+    assert {(r["model"], r["integrator"], r["dt"]) for r in records} == expected and len(records) == len(expected)
+    implicit_bytes = _implicit_slot_bytes(requested)
+    for r in records:
+        assert _SELECT_KEYS <= set(r), _SELECT_KEYS - set(r)
+        assert r["triangles"] == 2 * cells**2 and r["triangles_requested"] == requested
+        assert r["dt_choice"] == "selected" and r["case"] == f"square-{2 * cells**2}" and r["settled"]
+        assert r["us_per_step"] > 0 and math.isclose(r["cost_per_simulated_s"], r["us_per_step"] * 1e-6 / r["dt"])
+        assert r["settle_cost_per_simulated_s"] > 0 and r["memory_mb"] > 0
+        assert r["rel_error"] < _IMPLICIT_RTOL  # both are the StVK CST: they settle on the FEM statics
+        if r["model"] == "msmtn-implicit":
+            assert r["solver"] == "envelope" and r["cg_iterations_per_step"] == 0
+            assert r["memory_mb"] == implicit_bytes / 2**20
+            assert r["newton_iterations_per_step"] > 0 and r["settle_newton_iterations_per_step"] > 0
+        else:
+            assert r["solver"] == "mujoco" and r["newton_iterations_per_step"] is None and "memory_note" in r
+
+
+@pytest.mark.filterwarnings("ignore::msmtn_mj.dynamics.stability.UnstableTimestepWarning")
+def test_selection_past_the_stable_limit_is_recorded_not_timed():
+    """An explicit variant selected beyond its limit diverges: its record says so and carries no timing."""
+    records = bsel.selected_records("square", [32], bsel.parse_variants("msmtn,mujoco-flex"), [0.02], _TINY)
+    assert [r["model"] for r in records] == ["msmtn", "mujoco-flex"]
+    for r in records:
+        assert "diverged" in r["note"] and r["us_per_step"] is None and r["rel_error"] is None
+    assert mujoco.get_mjcb_passive() is None
+
+
+def test_selection_parsers_take_comma_lists():
+    """Several sizes, timesteps and variants, in the order given (a repeated variant once)."""
+    assert bsel.parse_sizes("2048, 20000") == [2048, 20000]
+    assert bsel.parse_timesteps("0.002,0.02") == [0.002, 0.02]
+    variants = bsel.parse_variants("mujoco-flex:discrete,msmtn-implicit,mujoco-flex:discrete")
+    assert variants == [bc.Variant("mujoco-flex", "discrete"), bc.Variant("msmtn-implicit")]
+    assert bsel.selected_case("disk", 600).triangles == bc.disk_case(0.05).triangles
+
+
+@pytest.mark.parametrize(
+    ("argv", "named"),
+    [
+        (["--case", "circle"], "--case"),
+        (["--variants", "msmtn-implicit,mujoco-flex:rk4"], "--variants"),
+        (["--variants", "msmtn-implicit,,msmtn"], "--variants"),
+        (["--timestep", "0"], "--timestep"),
+        (["--timestep", "-0.002"], "--timestep"),
+        (["--timestep", "nan"], "--timestep"),
+        (["--timestep", "2ms"], "--timestep"),
+        (["--triangles", "4"], "--triangles"),
+        (["--triangles", "2048,x"], "--triangles"),
+        (["--triangles", "200000"], "--triangles"),
+        (["--triangles", "200", "--scale"], "--scale"),
+    ],
+)
+def test_bad_selection_is_a_one_line_error(argv, named, capsys, tmp_path):
+    """A bad selection ends with status 2 and one line naming the argument, before anything runs."""
+    assert main(["bench", *argv, "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("msmtn-mj bench: error:") and named in err and "\n" not in err
+    assert not (tmp_path / "bench_select.json").exists()

@@ -23,6 +23,7 @@ from msmtn_mj.app import bench
 from msmtn_mj.app import bench_cases as bc
 from msmtn_mj.app.bench_scale import MAX_BODIES
 from msmtn_mj.app.bench_settings import Settings, machine
+from msmtn_mj.dynamics.divergence import DivergenceError
 
 #: The cases a selection can name.
 CASES = ("square", "disk")
@@ -144,10 +145,16 @@ def selected_records(case: str, sizes, variants, timesteps, settings: Settings =
                     "dt_choice": "selected"}  # fmt: skip
             for dt in timesteps:
                 t1 = time.perf_counter()
-                s = bench.settle(sc, dt, settings)
+                rec = base | {"dt": dt}
+                try:
+                    s = bench.settle(sc, dt, settings)
+                except DivergenceError as exc:  # the native guard stopped a run past its stable limit
+                    runs.append((sc, rec | {"settled": False, "note": f"diverged at this timestep: {exc}"}, None))
+                    log(f"{c.name}: {v.label} at {dt:g} s: diverged")
+                    continue
                 rel, centre = bench._errors(s.u, ref, c.centre)
-                runs.append((sc, base | {"dt": dt, "rel_error": rel, "centre_error": centre, "settle_steps": s.steps,
-                                         "settled": s.converged}, s))  # fmt: skip
+                rec |= {"rel_error": rel, "centre_error": centre, "settle_steps": s.steps, "settled": s.converged}
+                runs.append((sc, rec, s))
                 log(f"{c.name}: {v.label} at {dt:g} s: {s.steps} steps to rest, {time.perf_counter() - t1:.1f} s")
         out += [r | {"section": "trade", "machine": info} for r in bench.time_records(runs, settings)]
     return bench.strict(out)
