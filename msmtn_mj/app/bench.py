@@ -305,7 +305,7 @@ def format_report(records: list[dict]) -> str:
         parts.append("Speed-accuracy trade: rel_error = |u - u_FEM| / |u_FEM| of the damped steady state (StVK FEM "
                      "static solution on the same mesh); us per mj_step, median (min, max) of interleaved repeats; "
                      "cost = wall seconds per simulated second at dt_choice's timestep (stable: the stable limit; "
-                     f"default: MuJoCo's 2 ms); stable_dt capped at {DT_CAP} s.\n\n"
+                     f"default: MuJoCo's 2 ms; selected: the selection's); stable_dt capped at {DT_CAP} s.\n\n"
                      + format_table(trade, TRADE_COLUMNS))  # fmt: skip
     scale = [r for r in records if r["section"] == "scale"]
     if scale:

@@ -4,9 +4,10 @@
   (:meth:`msmtn_mj.native.implicit.NativeImplicitStep.memory_bytes`: history, options, vectors, scratch, the
   factor's values, the constraint rows); ``solver`` the step's ``solver`` (``"envelope"`` where it names none);
   Newton, CG and factorisation counts per step from :meth:`~msmtn_mj.native.NativeForces.implicit_stats`.
-- ``mujoco-flex`` under ``discrete``: ``memory_mb`` is the peak arena use (``mjData.maxuse_arena``) of
-  :data:`MEMORY_STEPS` steps from the timing state, less that of the same steps under Euler on the same model:
-  what MuJoCo's implicit flex solve allocates per ``mjData`` (MuJoCo reports no iteration counts).
+- ``mujoco-flex`` under ``discrete``: ``memory_mb`` is what :data:`MEMORY_STEPS` steps from the timing state
+  leave allocated in the arena (``mjData.parena``: ``discrete`` keeps its solve's arrays there) plus their stack
+  peak (``maxuse_stack``), less the same under Euler on the same model: what MuJoCo's implicit flex solve
+  allocates per ``mjData`` (``None`` with a note where that is not positive; MuJoCo reports no iteration counts).
 - The explicit variants have no implicit solve: ``memory_mb`` is ``None`` with a ``memory_note``.
 """
 
@@ -38,6 +39,9 @@ def _quiet_steps(model: mujoco.MjModel, data: mujoco.MjData, steps: int) -> None
 def flex_arena_mb(sc: bc.Scene, snapshot: np.ndarray, dt: float) -> float:
     """MiB of arena ``discrete`` takes beyond Euler per ``mjData`` on ``sc``'s flex (module docstring).
 
+    What a step leaves allocated in the arena (``mjData.parena``: ``discrete`` keeps its solve's arrays there)
+    plus its stack peak (``maxuse_stack``), each less Euler's on the same model and state.
+
     Args:
         sc: a ``mujoco-flex`` scene.
         snapshot: ``(mj_stateSize,) float`` full physics state to step from.
@@ -45,18 +49,19 @@ def flex_arena_mb(sc: bc.Scene, snapshot: np.ndarray, dt: float) -> float:
     """
     m = sc.model
     integrator, timestep = m.opt.integrator, m.opt.timestep
-    peak = {}
+    use = {}
     try:
         m.opt.timestep = dt
         for name in ("DISCRETE", "EULER"):
             m.opt.integrator = int(getattr(mujoco.mjtIntegrator, f"mjINT_{name}"))
-            d = mujoco.MjData(m)  # fresh: maxuse_arena counts this measurement only
+            d = mujoco.MjData(m)  # fresh: maxuse_stack counts this measurement only
             mujoco.mj_setState(m, d, snapshot, mujoco.mjtState.mjSTATE_FULLPHYSICS)
             _quiet_steps(m, d, MEMORY_STEPS)
-            peak[name] = int(d.maxuse_arena)
+            use[name] = (int(d.parena), int(d.maxuse_stack))
     finally:
         m.opt.integrator, m.opt.timestep = integrator, timestep
-    return (peak["DISCRETE"] - peak["EULER"]) / _MB
+    (arena, stack), (arena0, stack0) = use["DISCRETE"], use["EULER"]
+    return (arena - arena0 + max(0, stack - stack0)) / _MB
 
 
 def solver_fields(sc: bc.Scene, per_step: list[dict], whole_run: dict, steps: int,
@@ -88,8 +93,10 @@ def solver_fields(sc: bc.Scene, per_step: list[dict], whole_run: dict, steps: in
                 "settle_cg_iterations_per_step": run("cg_iterations"),
                 "settle_factorisations_per_step": run("factorisations")}  # fmt: skip
     if v.model == "mujoco-flex" and v.integrator == "discrete":
-        return {"solver": "mujoco", "memory_mb": flex_arena_mb(sc, snapshot, dt),
-                "memory_note": "maxuse_arena of discrete less Euler's (MuJoCo reports no iteration counts)",
+        mb = flex_arena_mb(sc, snapshot, dt)
+        note = "arena and stack of discrete beyond Euler's; MuJoCo reports no iteration counts"
+        return {"solver": "mujoco", "memory_mb": mb if mb > 0 else None,
+                "memory_note": note if mb > 0 else f"not measurable: discrete used no more arena than Euler; {note}",
                 "newton_iterations_per_step": None, "cg_iterations_per_step": None,
                 "factorisations_per_step": None}  # fmt: skip
     return {"solver": None, "memory_mb": None, "memory_note": "explicit step: no implicit solve"}
