@@ -392,12 +392,6 @@ class NativeImplicitStep:
         self.slave = (int(steps), float(tol), int(max_iter))
         self.iterations = 0
 
-    def memory_bytes(self) -> int:
-        """Bytes of one ``mjData``'s state of this step in the native callback (factor, vectors, rows, scratch)."""
-        n, nsys = self.native.n_vertices, len(self.mass)
-        floats = HIST.size + OPT.size + VEC.size * nsys + 6 * n + self.pattern.size
-        return 8 * (floats + row_capacity(self.native.triangles) * CROW.size)
-
     def reset(self) -> None:
         """Forget the history (other-force estimate, warm start, factor); the counters stay."""
         self.hist[[HIST.have, HIST.dt, HIST.time, HIST.out]] = 0.0
@@ -410,11 +404,12 @@ class NativeImplicitStep:
     def memory_bytes(self) -> int:
         """Bytes the native callback's slot holds for this step per ``mjData`` (``callback._context`` sizing).
 
-        History, options, the ``(VEC.size, N)`` vectors, ``6 n`` scratch, the envelope factor's values and the
-        constraint rows (:func:`row_capacity`); the envelope's structure is shared by every ``mjData``.
+        History, options, the ``(VEC.size, N)`` vectors, ``6 n`` scratch, the factor's values (envelope or sparse:
+        :attr:`solver`) and the constraint rows (:func:`row_capacity`); the factor's pattern is shared by every
+        ``mjData``.
         """
         n, rows = self.native.n_vertices, row_capacity(self.native.triangles)
-        return 8 * (HIST.size + OPT.size + VEC.size * len(self.mass) + 6 * n + self.envelope.size + rows * CROW.size)
+        return 8 * (HIST.size + OPT.size + VEC.size * len(self.mass) + 6 * n + self.pattern.size + rows * CROW.size)
 
     def effective_forces(self, x: np.ndarray, v: np.ndarray, h: float, rows: np.ndarray | None = None,
                          constraint: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
