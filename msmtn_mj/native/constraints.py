@@ -12,9 +12,12 @@ rows' penalty in the step's potential (:func:`penalty`), its gradient and its Ne
 **When.** Inside the passive callback of a step, MuJoCo has already built that step's rows (collision and
 ``mj_makeConstraint`` run in the position stage): ``efc_J``, ``efc_R``, ``efc_pos`` and ``efc_KBIP`` are the
 step's own. ``efc_vel``, ``efc_aref`` and ``efc_force`` are computed later in the step and still hold the
-previous one's, so ``a_ref = -B (J v) - K I r`` is computed here from the step's ``J``, velocities and ``r``
-(``efc_KBIP`` holds ``K, B, I``). The row's other dofs (a finger's, say) are taken to accelerate as in the last
-step (``qacc``, not yet overwritten): the membrane's side of the row must then reach ``a_ref - J_other a_other``.
+previous one's, so ``a_ref = -B (J v) - K I (r - margin)`` is computed here from the step's ``J``, velocities, ``r``
+and ``efc_margin`` (``efc_KBIP`` holds ``K, B, I``; MuJoCo's ``mj_referenceConstraint``). The native
+:func:`read_rows` does not read ``efc_margin`` yet (the callback's context has no field for it): for a contact with
+a margin its ``a_ref`` is wrong (``tests/test_native_constraints.py``). The row's other dofs (a finger's, say)
+are taken to accelerate as in the last step (``qacc``, not yet overwritten): the membrane's side of the row must
+then reach ``a_ref - J_other a_other``.
 
 **Which rows.** Every row with a nonzero Jacobian entry on a membrane dof, at most :data:`MAX_ROW_DOFS` of them
 (a triangle's three vertices); rows that move more, and friction-loss rows (a box, not a penalty), are left out
@@ -83,7 +86,8 @@ def constraint_rows(model: mujoco.MjModel, data: mujoco.MjData, system: np.ndarr
         k, b, imp = data.efc_KBIP[i, :3]
         row[CROW.comp] = data.efc_R[i]
         other = np.where(system >= 0, 0.0, jac[i])  # the row's other side: its acceleration of the last step
-        row[CROW.aref] = -b * float(jac[i] @ data.qvel) - k * imp * data.efc_pos[i] - float(other @ data.qacc)
+        violation = data.efc_pos[i] - data.efc_margin[i]  # a contact's reference pushes to its margin
+        row[CROW.aref] = -b * float(jac[i] @ data.qvel) - k * imp * violation - float(other @ data.qacc)
         normal = kind == _T.mjCNSTR_CONTACT_ELLIPTIC and data.contact.efc_address[data.efc_id[i]] == i
         row[CROW.sided] = 1.0 if kind in ONE_SIDED or normal else 0.0
         rows.append(row)

@@ -1,0 +1,411 @@
+"""Tests for the constraint rows of the implicit step (``msmtn_mj.native.constraints``) beyond the pressed drum.
+
+``tests/test_implicit_contact.py`` ties the native rows to the Python ones on the 9 x 9 drum, whose 160-odd dofs
+make MuJoCo use a sparse Jacobian. Here a small drum (fewer than 60 dofs: MuJoCo's ``jacobian="auto"`` is dense)
+is read both ways (:func:`~msmtn_mj.native.constraints.read_rows` from memory against
+:func:`~msmtn_mj.native.constraints.constraint_rows`) with frictionless, pyramidal and elliptic contacts and an
+equality constraint on a vertex, and the rows' reference acceleration is checked against MuJoCo's own
+``efc_aref``; then the native step with the rows runs through the things a host does to an ``mjData`` (several
+of them, ``mj_forward`` between steps, a reset), an equality constraint and a tilted drum, against independent
+references (the explicit run, the same run without the extra call).
+"""
+
+import mujoco
+import numpy as np
+import pytest
+
+from msmtn_mj.native import install_native
+from msmtn_mj.native.abi import constraint_offsets
+from msmtn_mj.native.binding import binding_from_membrane
+from msmtn_mj.native.constraints import constraint_rows, read_rows
+from msmtn_mj.native.layout import CROW, CTX
+from msmtn_mj.scene.mjcf import load_string
+
+#: The drum's material: rubber, as in ``tests/test_implicit_contact.py``.
+DRUM_TEXT = ('<custom><text name="msmtn:drum" data="model=msmtn young=1000000 poisson=0.45 thickness=0.0005 '
+             'density=1000 fixed=boundary damping_mass=100"/></custom>')  # fmt: skip
+#: Tip radius of the pressing sphere, m.
+TIP = 0.012
+
+
+def _drum(count: int = 5, dt: float = 0.002, cone: str = "pyramidal", condim: int = 1, jacobian: str = "auto",
+          margin: float = 0.0, tip: str = "pusher", connect: bool = False, tilt: float = 0.0) -> str:  # fmt: skip
+    """A 0.12 m square drum on ``count x count`` vertices and a sphere on a vertical slide above its centre.
+
+    ``tip``: ``"pusher"`` (a servoed sphere that touches the drum), ``"static"`` (the sphere fixed in the world,
+    0.5 mm into the drum) or ``"ghost"`` (a servoed body at the centre vertex that collides with nothing).
+    ``connect``: an equality ``connect`` of the centre vertex body to the pusher. ``tilt``: degrees about x of
+    the whole scene (drum and pusher's slide) in the world.
+    """
+    centre = count * count // 2
+    spacing = 0.12 / (count - 1)
+    geom = f'type="sphere" size="{TIP}" condim="{condim}" margin="{margin}"'
+    if tip == "static":
+        body = f'<geom name="tip" {geom} pos="0.004 0.003 {0.1 + TIP - 0.0005}"/>'
+    else:
+        z = 0.1 if tip == "ghost" else 0.1 + TIP + 0.002
+        hide = ' contype="0" conaffinity="0"' if tip == "ghost" else ""
+        body = f"""<body name="pusher" gravcomp="1" pos="0.004 0.003 {z}">
+        <joint name="lift" type="slide" axis="0 0 1" damping="2"/>
+        <geom name="tip" {geom} mass="0.05"{hide}/>
+      </body>"""
+    equality = (f'<equality><connect body1="drum_{centre}" body2="pusher" anchor="0.004 0.003 0"/></equality>'
+                if connect else "")  # fmt: skip
+    actuator = '<actuator><position name="press" joint="lift" kp="2000"/></actuator>' if tip != "static" else ""
+    return f"""<mujoco model="small_drum">
+  <option timestep="{dt}" integrator="Euler" cone="{cone}" jacobian="{jacobian}" gravity="0 0 -9.81"/>
+  <worldbody>
+    <body name="tilt" euler="{tilt} 0 0">
+      <body name="drum_frame" pos="0 0 0.1">
+        <flexcomp name="drum" type="grid" dim="2" count="{count} {count} 1" spacing="{spacing} {spacing} 1"
+                  radius="0.002">
+          <contact selfcollide="none" condim="{condim}"/>
+          <edge damping="1e-6"/>
+        </flexcomp>
+      </body>
+      {body}
+    </body>
+  </worldbody>
+  {equality}{actuator}
+  {DRUM_TEXT}
+</mujoco>"""
+
+
+def _system(model, membrane) -> np.ndarray:
+    """``(nv,) int32`` the system index of each MuJoCo dof: the free vertices' dofs in order (-1: others)."""
+    system = np.full(model.nv, -1, dtype=np.int32)
+    system[membrane.plan.dof.ravel()] = np.arange(membrane.plan.dof.size)
+    return system
+
+
+def _native_rows(model, data, system, capacity: int = 256):
+    """:func:`read_rows` on ``data`` now, with a context built here from the declared offsets: ``(rows, left out)``.
+
+    The buffer is one row longer than ``capacity``, the extra row filled with a sentinel that must survive.
+    """
+    off = constraint_offsets()
+    ctx = np.zeros(CTX.size, dtype=np.int64)
+    ctx[CTX.nv] = model.nv
+    fields = {CTX.nefc: "nefc", CTX.efctype: "efc_type", CTX.efcid: "efc_id", CTX.rownnz: "efc_J_rownnz",
+              CTX.rowadr: "efc_J_rowadr", CTX.colind: "efc_J_colind", CTX.efcj: "efc_J", CTX.efcpos: "efc_pos",
+              CTX.efcr: "efc_R", CTX.kbip: "efc_KBIP"}  # fmt: skip
+    for at, field in fields.items():
+        ctx[at] = off[field]
+    ctx[CTX.nefc64] = int(off["nefc_bytes"] == 8)
+    ctx[CTX.sparse] = int(mujoco.mj_isSparse(model))
+    buffer = np.full((capacity + 1, CROW.size), 7.25)
+    crow = buffer[:capacity]
+    count, left_out = read_rows(ctx, data._address, data.qvel, data.qacc, system, crow)
+    assert np.all(buffer[capacity] == 7.25), "read_rows wrote past its buffer"
+    return crow[:count].copy(), left_out
+
+
+def _press(t: float) -> float:
+    """The servo target: 10 mm down over 0.1 s."""
+    return -0.01 * min(t / 0.1, 1.0)
+
+
+def _pressed_state(**scene):
+    """The small drum pressed for 0.15 s at 2 ms with the native implicit step, then ``mj_forward`` (rows now)."""
+    m, mems = load_string(_drum(**scene))
+    d = mujoco.MjData(m)
+    with install_native(m, mems, implicit=True):
+        while d.time < 0.15:
+            d.ctrl[0] = _press(d.time)
+            mujoco.mj_step(m, d)
+    mujoco.mj_forward(m, d)  # no callback: the rows of the state, and qacc of it
+    return m, d, mems["drum"]
+
+
+CASES = {
+    "frictionless": dict(condim=1),
+    "pyramidal": dict(condim=3),
+    "elliptic": dict(condim=3, cone="elliptic"),
+    "connect": dict(tip="ghost", connect=True),
+}
+
+
+@pytest.mark.parametrize("jacobian", ["dense", "sparse"])
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_native_rows_are_the_python_rows_dense_and_sparse(case, jacobian):
+    """:func:`read_rows` from memory equals :func:`constraint_rows`, row by row, on either Jacobian layout.
+
+    With ``jacobian="auto"`` this scene (28 dofs) is dense, as every scene below 60 dofs is; the pressed drum of
+    the other tests is sparse. Independent of both: each contact's rows are MuJoCo's (``efc_address``, ``dim``),
+    one-sided for every pyramidal row and for an elliptic contact's first row only.
+    """
+    m, d, mem = _pressed_state(jacobian=jacobian, **CASES[case])
+    assert mujoco.mj_isSparse(m) == (jacobian == "sparse")
+    system = _system(m, mem)
+    rows, left_py = constraint_rows(m, d, system)
+    native, left_native = _native_rows(m, d, system)
+    assert len(rows) > 0 and left_py == left_native == 0
+    np.testing.assert_allclose(native, rows, rtol=1e-12, atol=1e-12 * np.abs(rows).max())
+    sided = rows[:, CROW.sided]
+    if case == "connect":
+        assert len(rows) == 3 and np.all(sided == 0.0)  # three rows on the vertex's three slides, two-sided
+        assert np.all((rows[:, CROW.dof : CROW.dof + 9] >= 0).sum(axis=1) == 1)
+        return
+    assert d.ncon > 0
+    per_contact = d.contact.dim[: d.ncon] if case != "pyramidal" else 2 * (d.contact.dim[: d.ncon] - 1)
+    assert len(rows) == per_contact.sum()
+    assert len(rows) == d.nefc  # every row here is a contact of the tip with the drum
+    if case == "elliptic":
+        normals = np.zeros(d.nefc, dtype=bool)
+        normals[d.contact.efc_address[: d.ncon]] = True
+        assert np.array_equal(sided != 0.0, normals)
+    else:
+        assert np.all(sided == 1.0)
+
+
+def test_a_small_buffer_leaves_rows_out_and_counts_them():
+    """A buffer of two rows on a state with more: two read, the others counted as left out, nothing written past."""
+    m, d, mem = _pressed_state(condim=3)
+    system = _system(m, mem)
+    rows, _ = constraint_rows(m, d, system)
+    assert len(rows) > 2
+    native, left_out = _native_rows(m, d, system, capacity=2)
+    assert len(native) == 2 and left_out == len(rows) - 2
+    np.testing.assert_allclose(native, rows[:2], rtol=1e-12, atol=1e-12 * np.abs(rows).max())
+
+
+def _tendon_drum() -> str:
+    """The small drum (6 x 6: 16 free vertices) with a fixed tendon over ten vertices' z slides, its limit violated."""
+    m, _ = load_string(_drum(count=6, tip="ghost"))
+    joints = [m.joint(j).name for j in range(m.njnt) if m.joint(j).name.endswith("/z")][:10]
+    tendon = "".join(f'<joint joint="{j}" coef="1"/>' for j in joints)
+    return _drum(count=6, tip="ghost").replace(
+        "<actuator>", f'<tendon><fixed name="t" limited="true" range="0.01 0.02">{tendon}</fixed></tendon><actuator>'
+    )
+
+
+def test_a_row_moving_more_than_nine_membrane_dofs_is_left_out_and_counted_both_ways():
+    """A tendon limit over ten vertices (ten membrane dofs in one row): left out by both readers, counted once."""
+    m, mems = load_string(_tendon_drum())
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    limits = np.flatnonzero(d.efc_type[: d.nefc] == mujoco.mjtConstraint.mjCNSTR_LIMIT_TENDON)
+    assert len(limits) == 1 and not mujoco.mj_isSparse(m)
+    system = _system(m, mems["drum"])
+    rows, left_py = constraint_rows(m, d, system)
+    native, left_native = _native_rows(m, d, system)
+    assert left_py == left_native == 1 and len(rows) == len(native) == 0
+
+
+def _static_rows(margin: float):
+    """The sphere fixed in the world 0.5 mm into the drum, with a geom ``margin``: ``(model, data, membrane)``."""
+    m, mems = load_string(_drum(tip="static", margin=margin))
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)  # efc_aref of these rows (no callback installed, nothing else moves)
+    assert d.ncon > 0
+    return m, d, mems["drum"]
+
+
+@pytest.mark.parametrize("margin", [0.0, 0.003])
+def test_python_rows_reference_acceleration_is_mujocos(margin):
+    """``a_ref`` of every row against MuJoCo's ``efc_aref`` of the same state (``-B J v - K I (r - margin)``).
+
+    The other side of every row is the world (no acceleration), so the row's ``a_ref`` is MuJoCo's. With a
+    contact margin MuJoCo's reference pushes to the margin, not to touching.
+    """
+    m, d, mem = _static_rows(margin)
+    rows, _ = constraint_rows(m, d, _system(m, mem))
+    assert len(rows) == d.nefc
+    np.testing.assert_allclose(rows[:, CROW.aref], d.efc_aref[: d.nefc], rtol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "margin",
+    [0.0, pytest.param(0.003, marks=pytest.mark.xfail(strict=True, reason="native read_rows has no efc_margin"))],
+)
+def test_native_rows_reference_acceleration_is_mujocos(margin):
+    """As above for :func:`read_rows`: it needs ``efc_margin``, which the context (``CTX``) does not carry yet."""
+    m, d, mem = _static_rows(margin)
+    native, _ = _native_rows(m, d, _system(m, mem))
+    assert len(native) == d.nefc
+    np.testing.assert_allclose(native[:, CROW.aref], d.efc_aref[: d.nefc], rtol=1e-12)
+
+
+def _press_to_rest(dt: float, implicit: bool, margin: float = 0.0, tilt: float = 0.0):
+    """The 9 x 9 drum pressed 30 mm by the servo over 0.3 s, to 0.6 s: ``(contact force along the slide, depth)``."""
+    m, mems = load_string(_drum(count=9, dt=dt, margin=margin, tilt=tilt))
+    d, mem = mujoco.MjData(m), mems["drum"]
+    with install_native(m, mems, implicit=implicit):
+        while d.time < 0.6:
+            d.ctrl[0] = -0.03 * min(d.time / 0.3, 1.0)
+            mujoco.mj_step(m, d)
+    assert d.ncon > 0 and d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number == 0
+    force = float(d.qfrc_constraint[mem.plan.dof][:, 2].sum())  # the drum frame's z is the slide's axis
+    return force, float(mem.displacements(d)[:, 2].min())
+
+
+@pytest.mark.parametrize(
+    "margin, tilt",
+    [
+        (0.0, 0.0),
+        (0.0, 30.0),
+        pytest.param(0.003, 0.0, marks=pytest.mark.xfail(strict=True, reason="a_ref without efc_margin (native)")),
+    ],
+    ids=["touching", "tilted", "margin"],
+)
+def test_the_implicit_press_at_rest_is_the_explicit_one(margin, tilt):
+    """At rest, implicit at 2 ms (about 10x the explicit limit) against explicit at 0.1 ms: contact force, depth.
+
+    Lagged (before the rows were held) both agreed to four digits with and without a margin; the rows' own
+    reference acceleration must keep that. Tilted 30 degrees: the rows' dofs are the vertices' slides in the
+    membrane frame, whatever the frame's pose in the world.
+    """
+    ref_force, ref_depth = _press_to_rest(1e-4, False, margin, tilt)
+    force, depth = _press_to_rest(2e-3, True, margin, tilt)
+    assert force == pytest.approx(ref_force, rel=0.01)
+    assert depth == pytest.approx(ref_depth, rel=0.01)
+
+
+def _trajectory(model, data, mems, steps: int, forward: bool = False) -> np.ndarray:
+    """``(steps, nq)`` positions of a press run through the installed callback; with ``mj_forward`` before each."""
+    out = []
+    for _ in range(steps):
+        data.ctrl[0] = _press(data.time)
+        if forward:
+            mujoco.mj_forward(model, data)
+        mujoco.mj_step(model, data)
+        out.append(data.qpos.copy())
+    return np.array(out)
+
+
+def test_the_dense_native_step_follows_a_python_callback_of_the_same_rows():
+    """Native callback against a Python one (``constraint_rows`` + the same native step) on the dense drum."""
+    steps = 75  # contact from about 0.02 s
+    m, mems = load_string(_drum(condim=3))
+    assert not mujoco.mj_isSparse(m)
+    d, mem = mujoco.MjData(m), mems["drum"]
+    step = binding_from_membrane(m, mem, implicit=True).implicit
+    plan, system = mem.plan, _system(m, mem)
+
+    def python_callback(model, data):
+        x = mem.mesh.vertices + mem.displacements(data)
+        v = np.zeros_like(x)
+        v[plan.free] = data.qvel[plan.dof]
+        fcon = np.zeros_like(x)
+        fcon[plan.free] = data.qfrc_constraint[plan.dof]
+        rows, _ = constraint_rows(model, data, system)
+        data.qfrc_passive[plan.dof] += step.effective_forces(x, v, model.opt.timestep, rows, fcon)[plan.free]
+
+    mujoco.set_mjcb_passive(python_callback)
+    try:
+        ref = _trajectory(m, d, mems, steps)
+    finally:
+        mujoco.set_mjcb_passive(None)
+    assert step.stats["constrained"] > 0
+    m2, mems2 = load_string(_drum(condim=3))
+    d2 = mujoco.MjData(m2)
+    with install_native(m2, mems2, implicit=True) as installed:
+        got = _trajectory(m2, d2, mems2, steps)
+        assert installed.implicit_stats()["constrained"] == step.stats["constrained"]
+    assert np.abs(got - ref).max() <= 1e-9
+
+
+def test_forward_before_step_and_reset_leave_the_trajectory_alone():
+    """``mj_forward`` before every ``mj_step`` (the ``same`` path) and a reset then a rerun: the same positions."""
+    steps = 75
+    m, mems = load_string(_drum(condim=3))
+    d = mujoco.MjData(m)
+    with install_native(m, mems, implicit=True) as installed:
+        plain = _trajectory(m, d, mems, steps)
+        held = installed.implicit_stats()["constrained"]
+        assert held > 0
+        mujoco.mj_resetData(m, d)
+        again = _trajectory(m, d, mems, steps)
+        mujoco.mj_resetData(m, d)
+        forward = _trajectory(m, d, mems, steps, forward=True)
+        assert installed.implicit_stats()["constrained"] == 3 * held  # the repeated call holds nothing twice
+    assert np.abs(again - plain).max() <= 1e-12
+    assert np.abs(forward - plain).max() <= 1e-9
+
+
+def test_two_mjdata_keep_their_own_rows():
+    """One ``mjData`` pressed, one not, stepped in turn under one context: each as when stepped alone."""
+    steps = 75
+    m, mems = load_string(_drum(condim=3))
+    with install_native(m, mems, implicit=True):
+        alone = _trajectory(m, mujoco.MjData(m), mems, steps)
+        pressed, idle, both, other = mujoco.MjData(m), mujoco.MjData(m), [], []
+        for _ in range(steps):
+            pressed.ctrl[0] = _press(pressed.time)
+            idle.ctrl[0] = 0.0
+            mujoco.mj_step(m, pressed)
+            mujoco.mj_step(m, idle)
+            both.append(pressed.qpos.copy())
+            other.append(idle.qpos.copy())
+    assert pressed.ncon > 0 and idle.ncon == 0
+    assert np.abs(np.array(both) - alone).max() <= 1e-12
+    free = mujoco.MjData(m)
+    with install_native(m, mems, implicit=True):
+        for _ in range(steps):
+            mujoco.mj_step(m, free)
+    assert np.abs(other[-1] - free.qpos).max() <= 1e-12
+
+
+def test_a_vertex_connected_to_a_moving_body_follows_the_explicit_run():
+    """An equality ``connect`` of the centre vertex to a servoed body (10 mm, 5 Hz): implicit 2 ms, explicit 0.1 ms.
+
+    The connect's rows are held two-sided in the step; the vertex's path stays within 15 % of its amplitude of
+    the explicit one (measured 11 %: the step's O(h) phase error, as with the rows lagged).
+    """
+
+    def run(dt, implicit):
+        m, mems = load_string(_drum(dt=dt, tip="ghost", connect=True))
+        d, out = mujoco.MjData(m), []
+        with install_native(m, mems, implicit=implicit) as installed:
+            while d.time < 0.4 - 1e-9:
+                d.ctrl[0] = 0.01 * np.sin(2 * np.pi * d.time / 0.2)
+                mujoco.mj_step(m, d)
+                out.append((d.time, mems["drum"].displacements(d)[12, 2]))
+            stats = installed.implicit_stats() if implicit else None
+        assert d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number == 0
+        return np.array(out), stats
+
+    ref, _ = run(1e-4, False)
+    got, stats = run(2e-3, True)
+    assert stats["constrained"] > 0 and stats["negative_energy"] == 0
+    amplitude = np.abs(ref[:, 1]).max()
+    assert amplitude > 0.005  # the vertex is carried
+    assert np.abs(np.interp(got[:, 0], ref[:, 0], ref[:, 1]) - got[:, 1]).max() < 0.15 * amplitude
+
+
+def _plate_to_rest(dt: float, implicit: bool, cone: str, condim: int):
+    """A 9 cm square plate servoed 10 mm into the 9 x 9 drum (about 100 contacts), to 0.3 s: ``(force, depth)``."""
+    src = _drum(count=9, dt=dt, cone=cone, condim=condim)
+    m, mems = load_string(src.replace(f'type="sphere" size="{TIP}"', 'type="box" size="0.045 0.045 0.012"'))
+    d, mem = mujoco.MjData(m), mems["drum"]
+    with install_native(m, mems, implicit=implicit):
+        while d.time < 0.3:
+            d.ctrl[0] = _press(d.time)
+            mujoco.mj_step(m, d)
+    assert d.ncon > 50
+    return float(d.qfrc_constraint[mem.plan.dof][:, 2].sum()), float(mem.displacements(d)[:, 2].min())
+
+
+@pytest.mark.parametrize(
+    "cone, condim",
+    [
+        ("pyramidal", 3),
+        pytest.param(
+            "pyramidal", 6, marks=pytest.mark.xfail(strict=True, reason="1,010 rows: more than the slot's 4 m + 64")
+        ),
+        pytest.param(
+            "elliptic", 3, marks=pytest.mark.xfail(strict=True, reason="friction rows held two-sided: runs away")
+        ),
+    ],
+)
+def test_a_plate_pressed_into_the_drum_rests_where_the_explicit_run_does(cone, condim):
+    """A plate on about 100 triangles at 2 ms against explicit at 0.1 ms: contact force and depth within 2 %.
+
+    Measured at 2 ms: pyramidal condim 3 (404 rows) to four digits; condim 6 (1,010 rows, more than the 576 a slot
+    holds) 23 % off in force, the Python reference (no buffer) to four digits; elliptic runs away at the first
+    contact (0.03 s), and holding only the elliptic normals it runs (3 % off in force).
+    """
+    ref_force, ref_depth = _plate_to_rest(1e-4, False, cone, condim)
+    force, depth = _plate_to_rest(2e-3, True, cone, condim)
+    assert force == pytest.approx(ref_force, rel=0.02)
+    assert depth == pytest.approx(ref_depth, rel=0.02)
