@@ -409,3 +409,18 @@ def test_a_plate_pressed_into_the_drum_rests_where_the_explicit_run_does(cone, c
     force, depth = _plate_to_rest(2e-3, True, cone, condim)
     assert force == pytest.approx(ref_force, rel=0.02)
     assert depth == pytest.approx(ref_depth, rel=0.02)
+
+
+@pytest.mark.xfail(strict=True, reason="dropped_rows is kept in the step's history but not in STAT_NAMES")
+def test_rows_left_out_show_in_the_implicit_stats():
+    """The plate on condim 6 makes more rows than a slot holds: the user sees how many were left out."""
+    src = _drum(count=9, condim=6).replace(f'type="sphere" size="{TIP}"', 'type="box" size="0.045 0.045 0.012"')
+    m, mems = load_string(src)
+    d = mujoco.MjData(m)
+    with install_native(m, mems, implicit=True) as installed:
+        while d.time < 0.1:
+            d.ctrl[0] = _press(d.time)
+            mujoco.mj_step(m, d)
+        rows, _ = constraint_rows(m, d, _system(m, mems["drum"]))
+        assert len(rows) > 4 * mems["drum"].mesh.triangles.shape[0] + 64  # more than a slot holds
+        assert installed.implicit_stats().get("dropped_rows", 0) > 0
