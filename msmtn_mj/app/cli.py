@@ -164,6 +164,13 @@ def _bench(args) -> int:
 
     from msmtn_mj.app.bench import format_report, plot, run
 
+    if args.truth:
+        from msmtn_mj.app.bench_truth import main
+
+        try:
+            return main(args)
+        except ValueError as exc:  # bad --cases, --models or --levels, refused before the run
+            return _fail("bench", exc)
     t0 = time.perf_counter()
     records = run(quick=args.quick, scale_only=args.scale, log=lambda msg: sys.stderr.write(f"bench: {msg}\n"))
     out = Path(args.out)
@@ -241,6 +248,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the records as one JSON list")
     p.add_argument("--out", default="bench_out", help="folder for the JSON records and the table (default bench_out)")
     p.add_argument("--plot", metavar="PATH", default=None, help="PNG: error vs cost per simulated s (matplotlib)")
+    p.add_argument("--truth", action="store_true", help="the trade against closed forms / Richardson (bench_truth)")
+    p.add_argument("--cases", default=None, help="--truth: comma-separated case names (default all)")
+    p.add_argument("--models", default=None, help="--truth: comma-separated model names (default all)")
+    p.add_argument("--levels", type=int, default=None, help="--truth: only the first N meshes of each case")
     p.set_defaults(func=_bench)
     return parser
 

@@ -1,0 +1,595 @@
+r"""The speed–accuracy trade against the truth (``msmtn-mj bench --truth``), as a user makes it.
+
+``msmtn-mj bench`` measures each model against the StVK FEM *on the same mesh*; here every configuration is
+measured against a reference that is not a same-mesh discretisation (:mod:`msmtn_mj.truth`), so mesh
+resolution, model and integrator trade against the physical answer.
+
+A :class:`TruthCase` is a family of meshes of one problem (:meth:`TruthCase.levels`, coarsest first), the
+quantity read from a displacement field (:attr:`TruthCase.measure`) and its reference (:attr:`TruthCase.truth`).
+:data:`CASES` holds the static cases:
+
+* ``hencky-disk``: the clamped disk of :mod:`~msmtn_mj.app.bench_cases` (radius 0.5, the paper's material) under
+  the uniform vertical load 0.2 Pa, centre deflection against Hencky's series
+  (:func:`msmtn_mj.truth.hencky_deflection`);
+* ``point-square``: the paper's clamped unit square under ``F = 0.1`` at its centre, centre deflection. The point
+  load is singular (no closed form, the FEM converges at order below 1): the truth is the Richardson
+  extrapolation (:func:`msmtn_mj.truth.richardson`) of the StVK FEM on meshes of :data:`SQUARE_TRUTH_CELLS`,
+  its observed order and error estimate in ``truth_source``.
+
+A new case is one function returning a :class:`TruthCase` (meshes, loads as gravity and nodal dead loads, the
+quantity, the truth) appended to :data:`CASES`; a dynamic one (e.g. a frequency) passes its own
+:attr:`TruthCase.run` measuring the quantity from a MuJoCo run instead of the damped steady state.
+Not yet here (they need the pre-stress input of issue 12): the pre-tensioned drum under a patch load
+(:func:`msmtn_mj.truth.tensioned_disk_deflection`) and the drum's fundamental frequency.
+
+For every case, level and :data:`VARIANTS` entry (:func:`case_records`), from flat under the load:
+
+* the explicit variants run MuJoCo's Euler at :data:`SAFETY` times ``stable_dt``, the estimate of
+  :func:`msmtn_mj.dynamics.stability.stable_timestep` for that model at the loaded state (the FEM static solution
+  on the same mesh), with the case's mass-proportional damping as joint damping; the implicit ones (native
+  backward Euler ``msmtn-implicit``, MuJoCo's ``discrete`` flex) at each of :data:`IMPLICIT_DTS`;
+* ``value``: the quantity at the damped steady state of that run (``value_from = "mujoco"``); a run that does
+  not settle within its wall budget takes the value of :func:`~msmtn_mj.statics.solve_static` of the same model
+  (``value_from = "solve_static"``: it is the same equilibrium) and says so;
+* ``us_per_step``: µs per ``mj_step``, the fastest of timed batches from a state :data:`WARM_TIME` s into the drop
+  (the least disturbed on a shared machine; ``us_per_step_median`` too);
+  ``cost_per_simulated_s = us_per_step * 1e-6 / timestep``: wall seconds per simulated second;
+* ``rel_error_vs_truth = |value - truth| / |truth|``, ``rel_error_vs_same_mesh_fem`` the same against the StVK FEM
+  static solution on the same mesh (``fem``: that solution itself, with no MuJoCo cost: in MuJoCo it is
+  ``mujoco-flex``).
+
+:func:`pareto_front` keeps, per case, the cheapest configuration at each error level.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from dataclasses import dataclass, field
+from typing import Callable
+
+import mujoco
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from msmtn_mj import truth as tr
+from msmtn_mj.app import bench_cases as bc
+from msmtn_mj.app.bench_settings import machine
+from msmtn_mj.dynamics.stability import stable_timestep
+from msmtn_mj.elastic.fem import StVKFem
+from msmtn_mj.mesh import Mesh
+from msmtn_mj.scene.spec import lumped_masses
+from msmtn_mj.statics import solve_static
+
+#: Explicit runs use this fraction of the stable-timestep estimate (the drop strains beyond the loaded state).
+SAFETY = 0.9
+#: Timesteps of the unconditionally stable variants, s (MuJoCo's default first).
+IMPLICIT_DTS = (2e-3,)
+#: The timing batches start from the state this far into the drop, s.
+WARM_TIME = 0.02
+#: Steady state: the quantity changes by less than ``settle_rtol`` of itself over two consecutive chunks.
+CHUNK_TIME = 0.02
+#: Halvings of an explicit timestep whose run diverged before the variant is given up.
+MAX_HALVINGS = 2
+#: Squares of the point-load truth sequence (cells per side, ratio 2): Richardson on the StVK FEM.
+SQUARE_TRUTH_CELLS, QUICK_SQUARE_TRUTH_CELLS = (10, 20, 40, 80, 160), (10, 20, 40, 80)
+#: Point load of the paper's square (section 4.2), N.
+SQUARE_FORCE = 0.1
+#: Variants: the spring models (native, Euler), native backward Euler MSMTN, MuJoCo's flex (Euler, discrete).
+VARIANTS = (bc.Variant("msmtn"), bc.Variant("msmtn-linear"), bc.Variant("vangelder"), bc.Variant("lloyd"),
+            bc.Variant("msmtn-implicit"), bc.Variant("mujoco-flex"), bc.Variant("mujoco-flex", "discrete"))  # fmt: skip
+#: Note of the ``fem`` records.
+FEM_NOTE = "StVK FEM static solve: in MuJoCo this model is mujoco-flex"
+#: Record fields every record carries (the issue's list, then this module's own).
+FIELDS = ("case", "model", "integrator", "timestep", "triangles", "value", "truth", "truth_source",
+          "rel_error_vs_truth", "rel_error_vs_same_mesh_fem", "us_per_step", "cost_per_simulated_s", "stable_dt",
+          "value_from", "settled", "dt_choice", "quantity", "vertices", "damping", "note")  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Effort of a run: timing batches, settle tolerance and budgets.
+
+    Attributes:
+        repeats: timing batches per configuration (median reported).
+        min_seconds: wall time of one timing batch.
+        settle_rtol: steady-state tolerance on the quantity (module docstring).
+        max_time: longest settling run, simulated s.
+        wall_budget: longest settling run, wall s (then the value comes from ``solve_static``).
+    """
+
+    repeats: int = 5
+    min_seconds: float = 0.1
+    settle_rtol: float = 1e-7
+    max_time: float = 3.0
+    wall_budget: float = 120.0
+
+    @classmethod
+    def quick(cls) -> "Settings":
+        """The ``--quick`` effort."""
+        return cls(repeats=3, min_seconds=0.03, wall_budget=20.0)
+
+
+@dataclass(frozen=True)
+class Truth:
+    """A reference value and where it comes from.
+
+    Attributes:
+        value: the reference.
+        source: one line: the closed form, or the extrapolated sequence with its order and error.
+        order: observed order of a Richardson sequence (``None`` for a closed form).
+        error: its error estimate (absolute; ``None`` for a closed form).
+    """
+
+    value: float
+    source: str
+    order: float | None = None
+    error: float | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class Level:
+    """One mesh of a case: the bench case (mesh, held vertices, gravity load) plus nodal dead loads.
+
+    Attributes:
+        case: :class:`~msmtn_mj.app.bench_cases.Case` (its ``gravity`` is the mass-proportional load).
+        point_loads: ``(n, 3) float`` further dead loads (MuJoCo: ``qfrc_applied`` on the slide joints).
+    """
+
+    case: bc.Case
+    point_loads: np.ndarray
+
+    def loads(self) -> np.ndarray:
+        """``(n, 3) float`` all nodal loads: gravity on the lumped masses plus :attr:`point_loads`."""
+        return self.case.loads() + self.point_loads
+
+
+@dataclass(frozen=True, eq=False)
+class TruthCase:
+    """A problem on refining meshes with a reference answer (module docstring).
+
+    Attributes:
+        name: the case's name in the records.
+        quantity: what ``value`` is, in words.
+        meshes: ``quick -> list[Level]``, coarsest first.
+        measure: ``(level, u) -> float``, ``u: (n, 3) float`` displacements.
+        truth: ``quick -> Truth``.
+        run: ``None`` (the damped steady state, :func:`settle`), or a dynamic case's own
+            ``(scene, level, dt, settings) -> Run``.
+        damping: mass-proportional damping, 1/s (``None``: twice the lowest frequency of the loaded FEM).
+    """
+
+    name: str
+    quantity: str
+    meshes: Callable[[bool], list]
+    measure: Callable[[Level, np.ndarray], float]
+    truth: Callable[[bool], Truth]
+    run: Callable | None = None
+    damping: float | None = None
+
+    def levels(self, quick: bool = False) -> list[Level]:
+        """The meshes of a run (``quick``: fewer, coarser)."""
+        return self.meshes(quick)
+
+
+def centre_deflection(level: Level, u: np.ndarray) -> float:
+    """Downward deflection ``-u_z`` of the case's centre vertex (the load points along ``-z``)."""
+    return float(-u[level.case.centre, 2])
+
+
+# ---------------------------------------------------------------------------------------------- cases
+
+
+#: Rings of the Hencky disk (``Mesh.disk(0.5, 0.5 / K)``: 6 K^2 triangles, 54 to 19,494).
+DISK_RINGS, QUICK_DISK_RINGS = (3, 5, 10, 20, 40, 57), (3, 5, 10, 20)
+
+
+def _disk_level(rings: int) -> Level:
+    mesh = Mesh.disk(bc.DISK_RADIUS, bc.DISK_RADIUS / rings)
+    case = bc.Case(f"disk-{mesh.n_triangles}", mesh, mesh.boundary_vertices(),
+                   bc.DISK_PRESSURE / bc.MATERIAL.areal_density, 0)  # fmt: skip
+    return Level(case, np.zeros((mesh.n_vertices, 3)))
+
+
+def _hencky_truth(quick: bool) -> Truth:
+    m = bc.MATERIAL
+    kw = dict(radius=bc.DISK_RADIUS, thickness=m.thickness, young=m.young, poisson=m.poisson)
+    w = tr.hencky_deflection(0.0, **kw, load=bc.DISK_PRESSURE)
+    ratio = bc.DISK_PRESSURE * bc.DISK_RADIUS / (m.young * m.thickness)
+    return Truth(w, f"closed form: Hencky's series (Foppl membrane), q a / E t = {ratio:.3g}, nu = {m.poisson:g}; "
+                    "Foppl's moderate rotations vs full Green strain: O(strain) ~ 3e-5 here")  # fmt: skip
+
+
+def hencky_disk() -> TruthCase:
+    """The clamped disk under a uniform vertical load against Hencky's closed form."""
+    return TruthCase("hencky-disk", "centre deflection", lambda quick: [_disk_level(k) for k in
+                     (QUICK_DISK_RINGS if quick else DISK_RINGS)], centre_deflection, _hencky_truth)  # fmt: skip
+
+
+#: Cells per side of the point-loaded square (even: a vertex at the centre; 72 to 20,000 triangles).
+SQUARE_CELLS, QUICK_SQUARE_CELLS = (6, 12, 24, 48, 100), (6, 12, 24, 48)
+
+
+def square_level(cells: int) -> Level:
+    """The paper's unit square of ``cells`` x ``cells`` cells, edges held, :data:`SQUARE_FORCE` down at the centre."""
+    mesh = Mesh.grid(1.0, 1.0, cells, cells)
+    centre = mesh.vertex_nearest((0.0, 0.0))
+    loads = np.zeros((mesh.n_vertices, 3))
+    loads[centre, 2] = -SQUARE_FORCE
+    return Level(bc.Case(f"square-{mesh.n_triangles}", mesh, mesh.boundary_vertices(), 0.0, centre), loads)
+
+
+def fem_value(level: Level, measure=centre_deflection) -> float:
+    """The quantity of the StVK FEM static solution on ``level``'s mesh."""
+    return measure(level, static_solution(level, "fem"))
+
+
+def square_truth(cells=SQUARE_TRUTH_CELLS) -> Truth:
+    """Richardson extrapolation of the FEM centre deflection of the point-loaded square on ``cells`` (ratio 2)."""
+    cells = tuple(cells)
+    values = [fem_value(square_level(n)) for n in cells]
+    r = tr.richardson(values, ratio=cells[1] / cells[0])
+    src = (f"Richardson extrapolation of the StVK FEM on {', '.join(map(str, cells))} cells: "
+           f"observed order {r['order']:.3f}, extrapolation error {r['error']:.2e} "
+           f"({r['error'] / abs(r['value']):.1e} relative)")  # fmt: skip
+    return Truth(r["value"], src, r["order"], r["error"])
+
+
+def point_square() -> TruthCase:
+    """The point-loaded square against the Richardson-extrapolated FEM sequence."""
+    return TruthCase("point-square", "centre deflection", lambda quick: [square_level(n) for n in
+                     (QUICK_SQUARE_CELLS if quick else SQUARE_CELLS)], centre_deflection,
+                     lambda quick: square_truth(QUICK_SQUARE_TRUTH_CELLS if quick else SQUARE_TRUTH_CELLS))  # fmt: skip
+
+
+#: The cases of a run, by name.
+CASES: dict[str, Callable[[], TruthCase]] = {"hencky-disk": hencky_disk, "point-square": point_square}
+
+
+# ---------------------------------------------------------------------------------------------- solves
+
+_STATIC: dict = {}  # (id(level), model) -> displacements; levels are rebuilt per run
+
+
+def static_solution(level: Level, model: str) -> np.ndarray:
+    """``(n, 3) float`` static displacements of ``model`` on ``level`` (cached per level object)."""
+    key = (id(level), model)
+    if key not in _STATIC:
+        c = level.case
+        _STATIC[key] = (level, solve_static(c.mesh, bc.MATERIAL, fixed=c.fixed, loads=level.loads(), model=model))
+    return _STATIC[key][1]
+
+
+def lowest_omega(level: Level) -> float:
+    """Lowest natural frequency (rad/s) of the StVK FEM tangent at its static solution, lumped masses."""
+    c = level.case
+    x = c.mesh.vertices + static_solution(level, "fem")
+    free = np.setdiff1d(np.arange(c.mesh.n_vertices), c.fixed)
+    dofs = (3 * free[:, None] + np.arange(3)).ravel()
+    scale = sp.diags(1.0 / np.sqrt(np.repeat(lumped_masses(c.mesh, bc.MATERIAL), 3)[dofs]))
+    k = StVKFem(c.mesh, bc.MATERIAL).tangent(x).tocsr()[dofs][:, dofs]
+    w2 = spla.eigsh((scale @ k @ scale).tocsc(), k=1, sigma=0.0, which="LM", return_eigenvectors=False)
+    return math.sqrt(max(float(w2[0]), 0.0))
+
+
+# ---------------------------------------------------------------------------------------------- MuJoCo runs
+
+
+@dataclass
+class Run:
+    """A MuJoCo run of one configuration: the measured value, whether it settled, the timing snapshot."""
+
+    value: float
+    settled: bool
+    steps: int
+    wall_s: float
+    snapshot: np.ndarray = field(repr=False)
+
+
+class _Quiet:
+    def __enter__(self):
+        self.previous = mujoco.get_mju_user_warning()
+        mujoco.set_mju_user_warning(lambda msg: None)
+
+    def __exit__(self, *exc):
+        mujoco.set_mju_user_warning(self.previous)
+
+
+def _reset(sc: bc.Scene, level: Level, dt: float) -> None:
+    """Flat rest state, timestep ``dt``, gravity and the dead loads applied (membrane frame = world)."""
+    m, d = sc.model, sc.data
+    m.opt.timestep = dt
+    m.opt.gravity[:] = (0.0, 0.0, -level.case.gravity)
+    mujoco.mj_resetData(m, d)
+    d.qfrc_applied[sc.dof.ravel()] = level.point_loads[sc.free].ravel()
+
+
+def settle(sc: bc.Scene, level: Level, dt: float, settings: Settings, measure=centre_deflection) -> Run:
+    """Run ``sc`` from flat under the load at ``dt`` until the quantity is steady (module docstring)."""
+    m, d = sc.model, sc.data
+    _reset(sc, level, dt)
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    snapshot = np.zeros(mujoco.mj_stateSize(m, spec))
+    mujoco.mj_getState(m, d, snapshot, spec)
+    chunk, warm = max(10, math.ceil(CHUNK_TIME / dt)), max(1, round(WARM_TIME / dt))
+    prev, steps, calm, settled = math.inf, 0, 0, False
+    with sc.forces(), _Quiet(), np.errstate(all="ignore"):
+        t0 = time.perf_counter()
+        while steps * dt < settings.max_time and time.perf_counter() - t0 < settings.wall_budget:
+            for _ in range(chunk):
+                mujoco.mj_step(m, d)
+                steps += 1
+                if steps == warm:
+                    mujoco.mj_getState(m, d, snapshot, spec)
+            value = measure(level, sc.displacements())
+            if not math.isfinite(value):
+                break
+            calm = calm + 1 if abs(value - prev) <= settings.settle_rtol * abs(value) else 0
+            prev = value
+            if calm >= 2:
+                settled = True
+                break
+    value = measure(level, sc.displacements())
+    return Run(value, settled, steps, time.perf_counter() - t0, snapshot)
+
+
+def time_steps(sc: bc.Scene, snapshot: np.ndarray, dt: float, settings: Settings) -> tuple[float, float]:
+    """``(min, median)`` µs per ``mj_step`` of ``settings.repeats`` batches from ``snapshot`` (one untimed step first).
+
+    The minimum is the cost reported: on a shared machine it is the batch least disturbed by other work.
+    """
+    m, d = sc.model, sc.data
+    m.opt.timestep = dt
+    runs, calls = [], None
+    with sc.forces(), _Quiet(), np.errstate(all="ignore"):
+        for _ in range(settings.repeats):
+            mujoco.mj_setState(m, d, snapshot, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+            mujoco.mj_step(m, d)
+            if calls is None:
+                t0 = time.perf_counter()
+                mujoco.mj_step(m, d)
+                calls = max(10, round(settings.min_seconds / max(time.perf_counter() - t0, 1e-7)))
+            t0 = time.perf_counter()
+            for _ in range(calls):
+                mujoco.mj_step(m, d)
+            runs.append(1e6 * (time.perf_counter() - t0) / calls)
+    return float(np.min(runs)), float(np.median(runs))
+
+
+def _static_model(v: bc.Variant) -> str:
+    """The elastic model whose static solution a variant's steady state is."""
+    return {"msmtn-implicit": "msmtn", "mujoco-flex": "fem"}.get(v.model, v.model)
+
+
+def _label(v: bc.Variant) -> tuple[str, str]:
+    """``(model, integrator)`` of a record."""
+    return ("msmtn", "native-implicit") if v.implicit else (v.model, v.integrator)
+
+
+def _rel(value, ref) -> float | None:
+    if value is None or ref is None or not math.isfinite(value):
+        return None
+    return abs(value - ref) / abs(ref)
+
+
+def level_records(tc: TruthCase, level: Level, reference: Truth, damping: float, settings: Settings,
+                  variants=VARIANTS, log=None) -> list[dict]:  # fmt: skip
+    """Records of every variant on one mesh of a case (module docstring), plus the static ``fem`` record."""
+    log = log or (lambda msg: None)
+    c = level.case
+    u_fem = static_solution(level, "fem")
+    fem = tc.measure(level, u_fem)
+    base = {"case": tc.name, "quantity": tc.quantity, "triangles": c.triangles, "vertices": c.mesh.n_vertices,
+            "truth": reference.value, "truth_source": reference.source, "damping": damping}  # fmt: skip
+    out = [base | {"model": "fem", "integrator": "static", "timestep": None, "dt_choice": None, "value": fem,
+                   "value_from": "solve_static", "settled": None, "us_per_step": None, "cost_per_simulated_s": None,
+                   "stable_dt": None, "note": FEM_NOTE}]  # fmt: skip
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the native callback's timestep warnings: the limit is ours to probe
+        for sc in bc.build_scenes(c, variants, damping=damping):
+            out += _variant_records(tc, level, sc, base, u_fem, damping, settings, log)
+    for rec in out:
+        rec["rel_error_vs_truth"] = _rel(rec["value"], reference.value)
+        rec["rel_error_vs_same_mesh_fem"] = _rel(rec["value"], fem)
+    return out
+
+
+def _variant_records(tc, level, sc, base, u_fem, damping, settings, log) -> list[dict]:
+    """The records of one variant on one mesh: its stable timestep (explicit) or :data:`IMPLICIT_DTS`."""
+    c, v, out = level.case, sc.variant, []
+    run = tc.run or (lambda sc, lv, dt, st: settle(sc, lv, dt, st, tc.measure))
+    model, integrator = _label(v)
+    if v.unconditional:
+        choices, stable = [("implicit", dt) for dt in IMPLICIT_DTS], None
+    else:
+        est = min(
+            stable_timestep(
+                c.mesh, bc.MATERIAL, model=v.model, integrator="euler", fixed=c.fixed, x=x, damping=damping
+            ).dt_limit
+            for x in (None, c.mesh.vertices + u_fem)
+        )
+        choices, stable = [("stable", SAFETY * est)], est
+    for choice, dt in choices:
+        t0, note = time.perf_counter(), None
+        for _ in range(MAX_HALVINGS + 1):
+            r = run(sc, level, dt, settings)
+            if math.isfinite(r.value) or choice != "stable":
+                break
+            dt, note = 0.5 * dt, "diverged at the first timestep: halved"
+        rec = base | {"model": model, "integrator": integrator, "timestep": dt, "dt_choice": choice,
+                      "stable_dt": stable, "settled": r.settled, "settle_steps": r.steps,
+                      "settle_wall_s": r.wall_s, "note": note}  # fmt: skip
+        if not math.isfinite(r.value):
+            rec |= {"value": None, "value_from": None, "us_per_step": None, "cost_per_simulated_s": None,
+                    "note": "diverged"}  # fmt: skip
+        else:
+            value, source = r.value, "mujoco"
+            if not r.settled and tc.run is None:
+                value, source = tc.measure(level, static_solution(level, _static_model(v))), "solve_static"
+                rec["note"] = f"not settled in {r.wall_s:.0f} s wall: value from solve_static, cost from the run"
+            us, median = time_steps(sc, r.snapshot, dt, settings)
+            rec |= {"value": value, "value_from": source, "us_per_step": us, "us_per_step_median": median,
+                    "cost_per_simulated_s": us * 1e-6 / dt}  # fmt: skip
+        out.append(rec)
+        log(f"{tc.name} {c.triangles}: {model}/{integrator} dt {dt:.3g} s: value {rec['value']}, "
+            f"{rec['us_per_step'] or 0:.1f} us/step, {time.perf_counter() - t0:.1f} s")  # fmt: skip
+    return out
+
+
+def case_records(tc: TruthCase, *, quick: bool = False, settings: Settings | None = None, levels=None,
+                 variants=VARIANTS, log=None) -> list[dict]:  # fmt: skip
+    """Records of one case over its meshes (``levels``: use only the first ``levels`` of them)."""
+    settings = settings or (Settings.quick() if quick else Settings())
+    log = log or (lambda msg: None)
+    t0 = time.perf_counter()
+    reference = tc.truth(quick)
+    log(f"{tc.name}: truth {reference.value:.6g} ({reference.source}), {time.perf_counter() - t0:.1f} s")
+    meshes = tc.levels(quick)[: levels or None]
+    damping = tc.damping
+    if damping is None:  # about critical for the slowest mode: settles fastest
+        probe = next((lv for lv in meshes if lv.case.triangles >= 200), meshes[-1])
+        damping = 2.0 * lowest_omega(probe)
+    out = []
+    for level in meshes:
+        out += level_records(tc, level, reference, damping, settings, variants, log)
+    _STATIC.clear()
+    return out
+
+
+def _finite(record: dict, key: str) -> bool:
+    value = record.get(key)
+    return isinstance(value, (int, float)) and math.isfinite(value)
+
+
+def pareto_front(records: list[dict], *, cost: str = "cost_per_simulated_s",
+                 error: str = "rel_error_vs_truth") -> list[dict]:  # fmt: skip
+    """The cheapest configuration at each error level: sorted by cost, each below every cheaper one's error.
+
+    Records without a finite cost or error are left out; ties in cost keep the lower error first.
+    """
+    ok = [r for r in records if _finite(r, cost) and _finite(r, error)]
+    front, best = [], math.inf
+    for r in sorted(ok, key=lambda r: (r[cost], r[error])):
+        if r[error] < best:
+            front.append(r)
+            best = r[error]
+    return front
+
+
+def run(
+    *, quick: bool = False, cases=None, levels=None, models=None, settings: Settings | None = None, log=None
+) -> list[dict]:
+    """All records of ``msmtn-mj bench --truth``: ``cases`` (names, default all of :data:`CASES`).
+
+    ``models``: keep only variants whose record model is listed (``fem`` is always recorded). Non-finite numbers
+    become ``None``, so the records are strict JSON; each record names the machine.
+    """
+    names = list(CASES) if cases is None else list(cases)
+    unknown = [n for n in names if n not in CASES]
+    if unknown:
+        raise ValueError(f"cases must be among {sorted(CASES)}, got {unknown}")
+    known = {"fem"} | {_label(v)[0] for v in VARIANTS} | {v.model for v in VARIANTS}
+    if models is not None and not set(models) <= known:
+        raise ValueError(f"models must be among {sorted(known)}, got {sorted(set(models) - known)}")
+    variants = VARIANTS if models is None else tuple(v for v in VARIANTS if _label(v)[0] in models
+                                                     or v.model in models)  # fmt: skip
+    info, out = machine(), []
+    for name in names:
+        out += [r | {"machine": info} for r in case_records(CASES[name](), quick=quick, settings=settings,
+                                                               levels=levels, variants=variants, log=log)]  # fmt: skip
+    return [{k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in r.items()} for r in out]
+
+
+#: Columns of the printed tables.
+COLUMNS = ["model", "integrator", "triangles", "timestep", "value", "rel_error_vs_truth",
+           "rel_error_vs_same_mesh_fem", "us_per_step", "cost_per_simulated_s", "value_from"]  # fmt: skip
+
+
+def format_report(records: list[dict]) -> str:
+    """Per case: the truth and its source, the Pareto front, then every record."""
+    from msmtn_mj.app.tables import format_table
+
+    parts = []
+    if records:
+        m = records[0]["machine"]
+        parts.append(f"Machine: {m['cpu']}, {m['cores']} cores, load {m['load']}; mujoco {m['mujoco']}")
+    for name in dict.fromkeys(r["case"] for r in records):
+        rs = [r for r in records if r["case"] == name]
+        parts.append(f"{name}: {rs[0]['quantity']}, truth {rs[0]['truth']:.6g} ({rs[0]['truth_source']}); "
+                     f"damping {rs[0]['damping']:.3g} 1/s\n\nPareto front (cost = wall s per simulated s):\n\n"
+                     + format_table(pareto_front(rs), COLUMNS) + "\n\nAll records:\n\n"
+                     + format_table(rs, COLUMNS + ["note"]))  # fmt: skip
+    return "\n\n".join(parts)
+
+
+def plot(records: list[dict], path) -> str:
+    """Error against truth vs cost per simulated second, per case; lines join resolutions; the front in black.
+
+    Returns:
+        a one-line message: where the plot went, or why there is none (matplotlib missing).
+    """
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return "no plot: matplotlib is not installed (pip install 'msmtn_mj[plot]' or pip install matplotlib)"
+    names = list(dict.fromkeys(r["case"] for r in records))
+    fig, axes = plt.subplots(1, max(1, len(names)), figsize=(6.5 * max(1, len(names)), 5), squeeze=False)
+    markers = "osD^v<>ph*"
+    for ax, name in zip(axes[0], names):
+        rs = [r for r in records if r["case"] == name]
+        keys = list(dict.fromkeys((r["model"], r["integrator"], r["timestep"] if r["dt_choice"] == "implicit"
+                                   else None) for r in rs))  # fmt: skip
+        for k, key in enumerate(keys):
+            pts = [r for r in rs if (r["model"], r["integrator"], r["timestep"] if r["dt_choice"] == "implicit"
+                                     else None) == key and _finite(r, "cost_per_simulated_s")
+                   and _finite(r, "rel_error_vs_truth")]  # fmt: skip
+            pts.sort(key=lambda r: r["triangles"])
+            label = f"{key[0]} ({key[1]}{f', {1e3 * key[2]:g} ms' if key[2] else ''})"
+            ax.plot([r["cost_per_simulated_s"] for r in pts], [max(r["rel_error_vs_truth"], 1e-12) for r in pts],
+                    marker=markers[k % len(markers)], lw=0.8, ms=5, label=label)  # fmt: skip
+        front = pareto_front(rs)
+        ax.plot([r["cost_per_simulated_s"] for r in front], [max(r["rel_error_vs_truth"], 1e-12) for r in front],
+                "k-", lw=2.5, alpha=0.35, label="Pareto front")  # fmt: skip
+        ax.set(xscale="log", yscale="log", xlabel="wall seconds per simulated second",
+               ylabel="relative error against the truth", title=f"{name}: {rs[0]['quantity']}")  # fmt: skip
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return f"plot written to {path}"
+
+
+def main(args) -> int:
+    """``msmtn-mj bench --truth``: run, write ``bench_truth[_quick].json``/``.txt`` into ``args.out``, print.
+
+    Args:
+        args: the ``bench`` subcommand's namespace (``quick``, ``json``, ``out``, ``plot``, ``cases``,
+            ``models``, ``levels``).
+    """
+    import json
+    import sys
+    from pathlib import Path
+
+    split = lambda text: None if text is None else [s.strip() for s in text.split(",") if s.strip()]  # noqa: E731
+    if args.levels is not None and args.levels < 1:
+        raise ValueError(f"levels must be a positive integer, got {args.levels}")
+    t0 = time.perf_counter()
+    records = run(quick=args.quick, cases=split(args.cases), levels=args.levels, models=split(args.models),
+                  log=lambda msg: sys.stderr.write(f"bench --truth: {msg}\n"))  # fmt: skip
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    stem = "bench_truth_quick" if args.quick else "bench_truth"
+    text = format_report(records) + f"\n\nTotal {time.perf_counter() - t0:.0f} s.\n"
+    (out / f"{stem}.json").write_text(json.dumps(records, indent=1) + "\n")
+    (out / f"{stem}.txt").write_text(text)
+    sys.stdout.write(json.dumps(records, indent=1) + "\n" if args.json else text)
+    sys.stderr.write(f"bench --truth: records written to {out / (stem + '.json')}\n")
+    if args.plot:
+        sys.stderr.write(f"bench --truth: {plot(records, args.plot)}\n")
+    return 0
