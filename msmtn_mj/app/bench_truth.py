@@ -31,7 +31,7 @@ For every case, level and :data:`VARIANTS` entry (:func:`case_records`), from fl
 * ``value``: the quantity at the damped steady state of that run (``value_from = "mujoco"``); a run that does
   not settle within its wall budget takes the value of :func:`~msmtn_mj.statics.solve_static` of the same model
   (``value_from = "solve_static"``: it is the same equilibrium) and says so;
-* ``us_per_step``: µs per ``mj_step``, the fastest of timed batches from a state :data:`WARM_TIME` s into the drop
+* ``us_per_step``: µs per ``mj_step``, the fastest of timed batches from the state at the end of the load ramp
   (the least disturbed on a shared machine; ``us_per_step_median`` too);
   ``cost_per_simulated_s = us_per_step * 1e-6 / timestep``: wall seconds per simulated second;
 * ``rel_error_vs_truth = |value - truth| / |truth|``, ``rel_error_vs_same_mesh_fem`` the same against the StVK FEM
@@ -67,8 +67,10 @@ from msmtn_mj.statics import solve_static
 SAFETY = 0.9
 #: Timesteps of the unconditionally stable variants, s (MuJoCo's default first).
 IMPLICIT_DTS = (2e-3,)
-#: The timing batches start from the state this far into the drop, s.
-WARM_TIME = 0.02
+#: The load rises linearly from zero over this time, s: a point load on a flat membrane, which has no transverse
+#: stiffness, would otherwise punch its vertex through (on 48 x 48 cells ``msmtn-linear`` then failed at 70x
+#: stretch within 1.4 ms); a user ramps such a load too.
+RAMP_TIME = 0.05
 #: Steady state: the quantity changes by less than ``settle_rtol`` of itself over two consecutive chunks.
 CHUNK_TIME = 0.02
 #: Halvings of an explicit timestep whose run diverged before the variant is given up.
@@ -93,14 +95,14 @@ class Settings:
     """Effort of a run: timing batches, settle tolerance and budgets.
 
     Attributes:
-        repeats: timing batches per configuration (median reported).
+        repeats: timing rounds (each times one batch of every configuration of a mesh).
         min_seconds: wall time of one timing batch.
         settle_rtol: steady-state tolerance on the quantity (module docstring).
         max_time: longest settling run, simulated s.
         wall_budget: longest settling run, wall s (then the value comes from ``solve_static``).
     """
 
-    repeats: int = 5
+    repeats: int = 7
     min_seconds: float = 0.1
     settle_rtol: float = 1e-7
     max_time: float = 3.0
@@ -109,7 +111,7 @@ class Settings:
     @classmethod
     def quick(cls) -> "Settings":
         """The ``--quick`` effort."""
-        return cls(repeats=3, min_seconds=0.03, wall_budget=20.0)
+        return cls(repeats=5, min_seconds=0.03, wall_budget=20.0)
 
 
 @dataclass(frozen=True)
@@ -297,31 +299,33 @@ class _Quiet:
         mujoco.set_mju_user_warning(self.previous)
 
 
-def _reset(sc: bc.Scene, level: Level, dt: float) -> None:
-    """Flat rest state, timestep ``dt``, gravity and the dead loads applied (membrane frame = world)."""
-    m, d = sc.model, sc.data
-    m.opt.timestep = dt
-    m.opt.gravity[:] = (0.0, 0.0, -level.case.gravity)
-    mujoco.mj_resetData(m, d)
-    d.qfrc_applied[sc.dof.ravel()] = level.point_loads[sc.free].ravel()
+def _apply_load(sc: bc.Scene, level: Level, fraction: float) -> None:
+    """``fraction`` of the load: gravity and the dead loads on the slide joints (membrane frame = world)."""
+    sc.model.opt.gravity[:] = (0.0, 0.0, -fraction * level.case.gravity)
+    sc.data.qfrc_applied[sc.dof.ravel()] = fraction * level.point_loads[sc.free].ravel()
 
 
 def settle(sc: bc.Scene, level: Level, dt: float, settings: Settings, measure=centre_deflection) -> Run:
     """Run ``sc`` from flat under the load at ``dt`` until the quantity is steady (module docstring)."""
     m, d = sc.model, sc.data
-    _reset(sc, level, dt)
+    m.opt.timestep = dt
+    mujoco.mj_resetData(m, d)
+    _apply_load(sc, level, 0.0)
+    ramp = max(1, round(RAMP_TIME / dt))  # the timing snapshot: the end of the ramp, full load, in motion
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
     snapshot = np.zeros(mujoco.mj_stateSize(m, spec))
     mujoco.mj_getState(m, d, snapshot, spec)
-    chunk, warm = max(10, math.ceil(CHUNK_TIME / dt)), max(1, round(WARM_TIME / dt))
+    chunk = max(10, math.ceil(CHUNK_TIME / dt))
     prev, steps, calm, settled = math.inf, 0, 0, False
     with sc.forces(), _Quiet(), np.errstate(all="ignore"):
         t0 = time.perf_counter()
         while steps * dt < settings.max_time and time.perf_counter() - t0 < settings.wall_budget:
             for _ in range(chunk):
+                if steps < ramp:
+                    _apply_load(sc, level, (steps + 1) / ramp)
                 mujoco.mj_step(m, d)
                 steps += 1
-                if steps == warm:
+                if steps == ramp:
                     mujoco.mj_getState(m, d, snapshot, spec)
             value = measure(level, sc.displacements())
             if not math.isfinite(value):
@@ -335,27 +339,49 @@ def settle(sc: bc.Scene, level: Level, dt: float, settings: Settings, measure=ce
     return Run(value, settled, steps, time.perf_counter() - t0, snapshot)
 
 
-def time_steps(sc: bc.Scene, snapshot: np.ndarray, dt: float, settings: Settings) -> tuple[float, float]:
-    """``(min, median)`` µs per ``mj_step`` of ``settings.repeats`` batches from ``snapshot`` (one untimed step first).
+def time_batch(sc: bc.Scene, snapshot: np.ndarray, dt: float, calls: int | None, seconds: float) -> tuple[float, int]:
+    """µs per ``mj_step`` of one batch of ``calls`` steps from ``snapshot`` (after one untimed step), and ``calls``.
 
-    The minimum is the cost reported: on a shared machine it is the batch least disturbed by other work.
+    ``calls=None`` sizes the batch to about ``seconds`` of wall time from one timed step.
     """
     m, d = sc.model, sc.data
     m.opt.timestep = dt
-    runs, calls = [], None
     with sc.forces(), _Quiet(), np.errstate(all="ignore"):
-        for _ in range(settings.repeats):
-            mujoco.mj_setState(m, d, snapshot, mujoco.mjtState.mjSTATE_FULLPHYSICS)
-            mujoco.mj_step(m, d)
-            if calls is None:
-                t0 = time.perf_counter()
-                mujoco.mj_step(m, d)
-                calls = max(10, round(settings.min_seconds / max(time.perf_counter() - t0, 1e-7)))
+        mujoco.mj_setState(m, d, snapshot, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        mujoco.mj_step(m, d)
+        if calls is None:
             t0 = time.perf_counter()
-            for _ in range(calls):
-                mujoco.mj_step(m, d)
-            runs.append(1e6 * (time.perf_counter() - t0) / calls)
-    return float(np.min(runs)), float(np.median(runs))
+            mujoco.mj_step(m, d)
+            calls = max(10, round(seconds / max(time.perf_counter() - t0, 1e-7)))
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            mujoco.mj_step(m, d)
+        return 1e6 * (time.perf_counter() - t0) / calls, calls
+
+
+def time_interleaved(pending: list, settings: Settings) -> None:
+    """Time every ``(record, scene, snapshot)`` in rounds (each round one batch of each); fill the cost fields.
+
+    ``us_per_step`` is the fastest batch (on a shared machine, the one least disturbed by other work),
+    ``us_per_step_median`` the median; interleaving spreads a burst of load over all configurations alike.
+    """
+    runs, calls = [[] for _ in pending], [None] * len(pending)
+    for _ in range(settings.repeats):
+        for k, (rec, sc, snapshot) in enumerate(pending):
+            if calls[k] == 0:
+                continue
+            try:
+                us, calls[k] = time_batch(sc, snapshot, rec["timestep"], calls[k], settings.min_seconds)
+            except RuntimeError as exc:  # the native guard: the timed run left what the model can carry
+                calls[k], rec["note"] = 0, "diverged while timed: " + " ".join(str(exc).split())[:160]
+                continue
+            runs[k].append(us)
+    for (rec, _, _), us in zip(pending, runs):
+        if not us:
+            rec |= {"us_per_step": None, "cost_per_simulated_s": None}
+            continue
+        rec |= {"us_per_step": min(us), "us_per_step_median": float(np.median(us)), "timing_batches": len(us),
+                "cost_per_simulated_s": min(us) * 1e-6 / rec["timestep"]}  # fmt: skip
 
 
 def _static_model(v: bc.Variant) -> str:
@@ -388,16 +414,21 @@ def level_records(tc: TruthCase, level: Level, reference: Truth, damping: float,
                    "stable_dt": None, "note": FEM_NOTE}]  # fmt: skip
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the native callback's timestep warnings: the limit is ours to probe
+        pending = []  # (record, scene, snapshot) to time
         for sc in bc.build_scenes(c, variants, damping=damping):
-            out += _variant_records(tc, level, sc, base, u_fem, damping, settings, log)
+            out += _variant_records(tc, level, sc, base, u_fem, damping, settings, log, pending)
+        time_interleaved(pending, settings)
     for rec in out:
         rec["rel_error_vs_truth"] = _rel(rec["value"], reference.value)
         rec["rel_error_vs_same_mesh_fem"] = _rel(rec["value"], fem)
     return out
 
 
-def _variant_records(tc, level, sc, base, u_fem, damping, settings, log) -> list[dict]:
-    """The records of one variant on one mesh: its stable timestep (explicit) or :data:`IMPLICIT_DTS`."""
+def _variant_records(tc, level, sc, base, u_fem, damping, settings, log, pending) -> list[dict]:
+    """The records of one variant on one mesh: its stable timestep (explicit) or :data:`IMPLICIT_DTS`.
+
+    Runs that give a value go into ``pending`` for :func:`time_interleaved`.
+    """
     c, v, out = level.case, sc.variant, []
     run = tc.run or (lambda sc, lv, dt, st: settle(sc, lv, dt, st, tc.measure))
     model, integrator = _label(v)
@@ -414,7 +445,11 @@ def _variant_records(tc, level, sc, base, u_fem, damping, settings, log) -> list
     for choice, dt in choices:
         t0, note = time.perf_counter(), None
         for _ in range(MAX_HALVINGS + 1):
-            r = run(sc, level, dt, settings)
+            try:
+                r = run(sc, level, dt, settings)
+            except RuntimeError as exc:  # the native guard's DivergenceError: a state the model cannot carry
+                r, note = Run(math.nan, False, 0, time.perf_counter() - t0, None), " ".join(str(exc).split())[:160]
+                break
             if math.isfinite(r.value) or choice != "stable":
                 break
             dt, note = 0.5 * dt, "diverged at the first timestep: halved"
@@ -423,18 +458,17 @@ def _variant_records(tc, level, sc, base, u_fem, damping, settings, log) -> list
                       "settle_wall_s": r.wall_s, "note": note}  # fmt: skip
         if not math.isfinite(r.value):
             rec |= {"value": None, "value_from": None, "us_per_step": None, "cost_per_simulated_s": None,
-                    "note": "diverged"}  # fmt: skip
+                    "note": f"diverged: {note}" if note else "diverged"}  # fmt: skip
         else:
             value, source = r.value, "mujoco"
             if not r.settled and tc.run is None:
                 value, source = tc.measure(level, static_solution(level, _static_model(v))), "solve_static"
                 rec["note"] = f"not settled in {r.wall_s:.0f} s wall: value from solve_static, cost from the run"
-            us, median = time_steps(sc, r.snapshot, dt, settings)
-            rec |= {"value": value, "value_from": source, "us_per_step": us, "us_per_step_median": median,
-                    "cost_per_simulated_s": us * 1e-6 / dt}  # fmt: skip
+            rec |= {"value": value, "value_from": source}
+            pending.append((rec, sc, r.snapshot))
         out.append(rec)
         log(f"{tc.name} {c.triangles}: {model}/{integrator} dt {dt:.3g} s: value {rec['value']}, "
-            f"{rec['us_per_step'] or 0:.1f} us/step, {time.perf_counter() - t0:.1f} s")  # fmt: skip
+            f"{r.steps} steps in {time.perf_counter() - t0:.1f} s")  # fmt: skip
     return out
 
 
