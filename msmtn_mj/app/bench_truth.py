@@ -363,7 +363,10 @@ def time_interleaved(pending: list, settings: Settings) -> None:
     """Time every ``(record, scene, snapshot)`` in rounds (each round one batch of each); fill the cost fields.
 
     ``us_per_step`` is the fastest batch (on a shared machine, the one least disturbed by other work),
-    ``us_per_step_median`` the median; interleaving spreads a burst of load over all configurations alike.
+    ``us_per_step_median`` the median; interleaving spreads a burst of load over all configurations alike. A
+    configuration whose timed run diverges (seen for the native implicit step at 15 times the explicit limit,
+    restarted from the moving snapshot with a fresh callback and no step history, where the run it came from
+    did not) takes the settling run's wall time per step, and says so.
     """
     runs, calls = [[] for _ in pending], [None] * len(pending)
     for _ in range(settings.repeats):
@@ -377,8 +380,10 @@ def time_interleaved(pending: list, settings: Settings) -> None:
                 continue
             runs[k].append(us)
     for (rec, _, _), us in zip(pending, runs):
-        if not us:
-            rec |= {"us_per_step": None, "cost_per_simulated_s": None}
+        if not us:  # the settling run's own wall time per step instead (one run, not interleaved)
+            us = 1e6 * rec["settle_wall_s"] / max(rec["settle_steps"], 1)
+            rec |= {"us_per_step": us, "cost_per_simulated_s": us * 1e-6 / rec["timestep"], "timing_batches": 0}
+            rec["note"] += "; cost from the settling run's wall time per step"
             continue
         rec |= {"us_per_step": min(us), "us_per_step_median": float(np.median(us)), "timing_batches": len(us),
                 "cost_per_simulated_s": min(us) * 1e-6 / rec["timestep"]}  # fmt: skip
@@ -582,6 +587,8 @@ def plot(records: list[dict], path) -> str:
             pts = [r for r in rs if (r["model"], r["integrator"], r["timestep"] if r["dt_choice"] == "implicit"
                                      else None) == key and _finite(r, "cost_per_simulated_s")
                    and _finite(r, "rel_error_vs_truth")]  # fmt: skip
+            if not pts:  # the static fem: no MuJoCo cost
+                continue
             pts.sort(key=lambda r: r["triangles"])
             label = f"{key[0]} ({key[1]}{f', {1e3 * key[2]:g} ms' if key[2] else ''})"
             ax.plot([r["cost_per_simulated_s"] for r in pts], [max(r["rel_error_vs_truth"], 1e-12) for r in pts],
