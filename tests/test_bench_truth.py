@@ -1,4 +1,4 @@
-"""Tests for bench_truth.py: the records, the Pareto front, the truths' convergence, the CLI (tiny runs)."""
+"""Tests for bench_truth.py and bench_truth_cases.py: records, Pareto front, the truths, the CLI (tiny runs)."""
 
 import json
 import math
@@ -11,6 +11,7 @@ import pytest
 from msmtn_mj import truth
 from msmtn_mj.app import bench_cases as bc
 from msmtn_mj.app import bench_truth as bt
+from msmtn_mj.app import bench_truth_cases as btc
 from msmtn_mj.mesh import Mesh
 from msmtn_mj.statics import solve_static
 
@@ -52,7 +53,7 @@ def test_pareto_front_of_a_hand_made_list():
 @pytest.fixture(scope="module")
 def disk_records():
     """Records of the coarsest Hencky disk (54 triangles) for three variants."""
-    return bt.case_records(bt.hencky_disk(), quick=True, settings=_TINY, levels=1, variants=_VARIANTS)
+    return bt.case_records(btc.hencky_disk(), quick=True, settings=_TINY, levels=1, variants=_VARIANTS)
 
 
 def test_records_have_every_field(disk_records):
@@ -81,8 +82,8 @@ def test_relative_errors_recomputed_from_value_and_truth(disk_records):
 
 def test_settled_point_load_equals_the_static_solution():
     """The point load reaches MuJoCo (qfrc_applied): msmtn settles on solve_static's msmtn equilibrium."""
-    level = bt.square_level(6)
-    rec = [r for r in bt.level_records(bt.point_square(), level, bt.Truth(1.0, "unit"), 60.0, _TINY,
+    level = btc.square_level(6)
+    rec = [r for r in bt.level_records(btc.point_square(), level, btc.Truth(1.0, "unit"), 60.0, _TINY,
                                        variants=(bc.Variant("msmtn"),)) if r["model"] == "msmtn"][0]  # fmt: skip
     mesh = Mesh.grid(1.0, 1.0, 6, 6)
     f = np.zeros((mesh.n_vertices, 3))
@@ -94,9 +95,9 @@ def test_settled_point_load_equals_the_static_solution():
 
 def test_fem_converges_to_hencky_on_the_bench_disk():
     """The FEM centre deflection on the bench's disks approaches Hencky's closed form under refinement."""
-    tc = bt.hencky_disk()
+    tc = btc.hencky_disk()
     exact = tc.truth(True).value
-    errors = [abs(bt.fem_value(level) / exact - 1.0) for level in tc.levels(quick=True)]
+    errors = [abs(btc.fem_value(level) / exact - 1.0) for level in tc.levels(quick=True)]
     assert np.all(np.diff(errors) < 0), errors
     assert errors[-1] < _FINEST_RTOL, errors
 
@@ -104,8 +105,8 @@ def test_fem_converges_to_hencky_on_the_bench_disk():
 def test_point_square_richardson_order_is_that_of_a_singular_load():
     """Richardson on 4 to 32 cells: observed order in the singular band, the value beyond the finest mesh."""
     cells = (4, 8, 16, 32)
-    ref = bt.square_truth(cells)
-    finest = bt.fem_value(bt.square_level(cells[-1]))
+    ref = btc.square_truth(cells)
+    finest = btc.fem_value(btc.square_level(cells[-1]))
     assert _SINGULAR_ORDER[0] < ref.order < _SINGULAR_ORDER[1], ref
     assert ref.value > finest  # the deflection grows under refinement: the extrapolation continues it
     assert 0.0 < ref.error < 0.1 * ref.value
