@@ -123,6 +123,13 @@ def test_plot_writes_a_png(tmp_path):
     assert path.stat().st_size > 1000
 
 
+def test_plot_without_matplotlib_says_so(monkeypatch, tmp_path):
+    """Without matplotlib the plot is skipped with a message naming it."""
+    monkeypatch.setitem(sys.modules, "matplotlib", None)
+    message = bt.plot([], tmp_path / "p.png")
+    assert "matplotlib" in message and not (tmp_path / "p.png").exists()
+
+
 def _cli(*args, cwd):
     return subprocess.run([sys.executable, "-m", "msmtn_mj", "bench", "--truth", *args], capture_output=True,
                           text=True, cwd=cwd, timeout=600)  # fmt: skip
