@@ -80,6 +80,20 @@ def test_relative_errors_recomputed_from_value_and_truth(disk_records):
             assert rec["cost_per_simulated_s"] == pytest.approx(rec["us_per_step"] * 1e-6 / rec["timestep"])
 
 
+def test_timing_that_diverges_falls_back_on_the_settling_run(monkeypatch):
+    """A configuration whose timed batch raises takes the settling run's wall time per step, and says so."""
+
+    def fail(*args):
+        raise RuntimeError("membrane 'm' diverged")
+
+    monkeypatch.setattr(bt, "time_batch", fail)
+    rec = {"timestep": 2e-3, "settle_wall_s": 3.0, "settle_steps": 1500, "note": None}
+    bt.time_interleaved([(rec, None, None)], _TINY)
+    assert rec["us_per_step"] == pytest.approx(1e6 * 3.0 / 1500, rel=_REL_RTOL)
+    assert rec["cost_per_simulated_s"] == pytest.approx(3.0 / 1500 / 2e-3, rel=_REL_RTOL)
+    assert "diverged while timed" in rec["note"] and "settling run" in rec["note"]
+
+
 def test_settled_point_load_equals_the_static_solution():
     """The point load reaches MuJoCo (qfrc_applied): msmtn settles on solve_static's msmtn equilibrium."""
     level = btc.square_level(6)

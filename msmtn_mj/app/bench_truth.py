@@ -185,7 +185,7 @@ def time_interleaved(pending: list, settings: Settings) -> None:
 
     ``us_per_step`` is the fastest batch (on a shared machine, the one least disturbed by other work),
     ``us_per_step_median`` the median; interleaving spreads a burst of load over all configurations alike. A
-    configuration whose timed run diverges (seen for the native implicit step at 15 times the explicit limit,
+    configuration whose timed run diverges (seen for the native implicit step at 13 to 28 times the explicit limit,
     restarted from the moving snapshot with a fresh callback and no step history, where the run it came from
     did not) takes the settling run's wall time per step, and says so.
     """
@@ -204,7 +204,7 @@ def time_interleaved(pending: list, settings: Settings) -> None:
         if not us:  # the settling run's own wall time per step instead (one run, not interleaved)
             us = 1e6 * rec["settle_wall_s"] / max(rec["settle_steps"], 1)
             rec |= {"us_per_step": us, "cost_per_simulated_s": us * 1e-6 / rec["timestep"], "timing_batches": 0}
-            rec["note"] += "; cost from the settling run's wall time per step"
+            rec["note"] = f"{rec['note'] or 'not timed'}; cost from the settling run's wall time per step"
             continue
         rec |= {"us_per_step": min(us), "us_per_step_median": float(np.median(us)), "timing_batches": len(us),
                 "cost_per_simulated_s": min(us) * 1e-6 / rec["timestep"]}  # fmt: skip
