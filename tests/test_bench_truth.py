@@ -1,4 +1,4 @@
-"""Tests for bench_truth.py and bench_truth_cases.py: records, Pareto front, the truths, the CLI (tiny runs)."""
+"""Tests for bench_truth.py, bench_truth_cases.py, bench_truth_report.py: records, front, truths, CLI (tiny runs)."""
 
 import json
 import math
@@ -12,6 +12,7 @@ from msmtn_mj import truth
 from msmtn_mj.app import bench_cases as bc
 from msmtn_mj.app import bench_truth as bt
 from msmtn_mj.app import bench_truth_cases as btc
+from msmtn_mj.app import bench_truth_report as btr
 from msmtn_mj.mesh import Mesh
 from msmtn_mj.statics import solve_static
 
@@ -46,7 +47,7 @@ def _hand_records():
 
 def test_pareto_front_of_a_hand_made_list():
     """The front is the records cheaper than every record with a lower error, cheapest first."""
-    front = bt.pareto_front(_hand_records())
+    front = btr.pareto_front(_hand_records())
     assert [r["id"] for r in front] == ["d", "a", "e"]
 
 
@@ -133,14 +134,14 @@ def test_plot_writes_a_png(tmp_path):
     recs = [r | {"case": "c", "quantity": "q", "model": "m", "integrator": "euler", "timestep": 1e-3,
                  "dt_choice": "stable", "triangles": 10 * (i + 1)} for i, r in enumerate(_hand_records())]  # fmt: skip
     path = tmp_path / "p.png"
-    assert "written" in bt.plot(recs, path)
+    assert "written" in btr.plot(recs, path)
     assert path.stat().st_size > 1000
 
 
 def test_plot_without_matplotlib_says_so(monkeypatch, tmp_path):
     """Without matplotlib the plot is skipped with a message naming it."""
     monkeypatch.setitem(sys.modules, "matplotlib", None)
-    message = bt.plot([], tmp_path / "p.png")
+    message = btr.plot([], tmp_path / "p.png")
     assert "matplotlib" in message and not (tmp_path / "p.png").exists()
 
 

@@ -1,0 +1,90 @@
+"""The report of ``msmtn-mj bench --truth`` (:mod:`msmtn_mj.app.bench_truth`): Pareto front, tables, plot."""
+
+from __future__ import annotations
+
+import math
+
+
+def _finite(record: dict, key: str) -> bool:
+    value = record.get(key)
+    return isinstance(value, (int, float)) and math.isfinite(value)
+
+
+def pareto_front(records: list[dict], *, cost: str = "cost_per_simulated_s",
+                 error: str = "rel_error_vs_truth") -> list[dict]:  # fmt: skip
+    """The cheapest configuration at each error level: sorted by cost, each below every cheaper one's error.
+
+    Records without a finite cost or error are left out; ties in cost keep the lower error first.
+    """
+    ok = [r for r in records if _finite(r, cost) and _finite(r, error)]
+    front, best = [], math.inf
+    for r in sorted(ok, key=lambda r: (r[cost], r[error])):
+        if r[error] < best:
+            front.append(r)
+            best = r[error]
+    return front
+
+
+#: Columns of the printed tables.
+COLUMNS = ["model", "integrator", "triangles", "timestep", "value", "rel_error_vs_truth",
+           "rel_error_vs_same_mesh_fem", "us_per_step", "cost_per_simulated_s", "value_from"]  # fmt: skip
+
+
+def format_report(records: list[dict]) -> str:
+    """Per case: the truth and its source, the Pareto front, then every record."""
+    from msmtn_mj.app.tables import format_table
+
+    parts = []
+    if records:
+        m = records[0]["machine"]
+        parts.append(f"Machine: {m['cpu']}, {m['cores']} cores, load {m['load']}; mujoco {m['mujoco']}")
+    for name in dict.fromkeys(r["case"] for r in records):
+        rs = [r for r in records if r["case"] == name]
+        parts.append(f"{name}: {rs[0]['quantity']}, truth {rs[0]['truth']:.6g} ({rs[0]['truth_source']}); "
+                     f"damping {rs[0]['damping']:.3g} 1/s\n\nPareto front (cost = wall s per simulated s):\n\n"
+                     + format_table(pareto_front(rs), COLUMNS) + "\n\nAll records:\n\n"
+                     + format_table(rs, COLUMNS + ["note"]))  # fmt: skip
+    return "\n\n".join(parts)
+
+
+def plot(records: list[dict], path) -> str:
+    """Error against truth vs cost per simulated second, per case; lines join resolutions; the front in black.
+
+    Returns:
+        a one-line message: where the plot went, or why there is none (matplotlib missing).
+    """
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return "no plot: matplotlib is not installed (pip install 'msmtn_mj[plot]' or pip install matplotlib)"
+    names = list(dict.fromkeys(r["case"] for r in records))
+    fig, axes = plt.subplots(1, max(1, len(names)), figsize=(6.5 * max(1, len(names)), 5), squeeze=False)
+    markers = "osD^v<>ph*"
+    for ax, name in zip(axes[0], names):
+        rs = [r for r in records if r["case"] == name]
+        keys = list(dict.fromkeys((r["model"], r["integrator"], r["timestep"] if r["dt_choice"] == "implicit"
+                                   else None) for r in rs))  # fmt: skip
+        for k, key in enumerate(keys):
+            pts = [r for r in rs if (r["model"], r["integrator"], r["timestep"] if r["dt_choice"] == "implicit"
+                                     else None) == key and _finite(r, "cost_per_simulated_s")
+                   and _finite(r, "rel_error_vs_truth")]  # fmt: skip
+            if not pts:  # the static fem: no MuJoCo cost
+                continue
+            pts.sort(key=lambda r: r["triangles"])
+            label = f"{key[0]} ({key[1]}{f', {1e3 * key[2]:g} ms' if key[2] else ''})"
+            ax.plot([r["cost_per_simulated_s"] for r in pts], [max(r["rel_error_vs_truth"], 1e-12) for r in pts],
+                    marker=markers[k % len(markers)], lw=0.8, ms=5, label=label)  # fmt: skip
+        front = pareto_front(rs)
+        ax.plot([r["cost_per_simulated_s"] for r in front], [max(r["rel_error_vs_truth"], 1e-12) for r in front],
+                "k-", lw=2.5, alpha=0.35, label="Pareto front")  # fmt: skip
+        ax.set(xscale="log", yscale="log", xlabel="wall seconds per simulated second",
+               ylabel="relative error against the truth", title=f"{name}: {rs[0]['quantity']}")  # fmt: skip
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return f"plot written to {path}"
