@@ -184,6 +184,13 @@ def _bench(args) -> int:
     from msmtn_mj.app.bench import format_report, plot, run
     from msmtn_mj.app.bench_select import selected_records
 
+    if args.truth:
+        from msmtn_mj.app.bench_truth import main
+
+        try:
+            return main(args)
+        except ValueError as exc:  # bad --cases, --models or --levels, refused before the run
+            return _fail("bench", exc)
     t0 = time.perf_counter()
 
     def log(msg: str) -> None:
@@ -281,6 +288,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="selective run: model[:integrator], comma list (default msmtn-implicit,mujoco-flex:discrete)",
     )
     p.add_argument("--timestep", default=None, help="selective run: timesteps in s, comma list (default 0.002)")
+    p.add_argument("--truth", action="store_true", help="the trade against closed forms / Richardson (bench_truth)")
+    p.add_argument("--cases", default=None, help="--truth: comma-separated case names (default all)")
+    p.add_argument("--models", default=None, help="--truth: comma-separated model names (default all)")
+    p.add_argument("--levels", type=int, default=None, help="--truth: only the first N meshes of each case")
     p.set_defaults(func=_bench)
     return parser
 
