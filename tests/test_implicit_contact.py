@@ -280,10 +280,8 @@ def test_the_native_callback_reads_the_rows_the_python_reference_builds():
         x = mesh.vertices + mem.displacements(data)
         v = np.zeros_like(x)
         v[plan.free] = data.qvel[plan.dof]
-        fcon = np.zeros_like(x)
-        fcon[plan.free] = data.qfrc_constraint[plan.dof]
         rows, _ = constraint_rows(model, data, system)
-        data.qfrc_passive[plan.dof] += step.effective_forces(x, v, model.opt.timestep, rows, fcon)[plan.free]
+        data.qfrc_passive[plan.dof] += step.effective_forces(x, v, model.opt.timestep, rows)[plan.free]
 
     states = []
     mujoco.set_mjcb_passive(python_callback)
@@ -317,10 +315,8 @@ def _landing_error(with_rows: bool) -> float:
             record["worst"] = max(record["worst"], float(np.abs(x[plan.free] - record["y"]).max()))
         v = np.zeros_like(x)
         v[plan.free] = data.qvel[plan.dof]
-        fcon = np.zeros_like(x)
-        fcon[plan.free] = data.qfrc_constraint[plan.dof]
         rows = constraint_rows(model, data, system)[0] if with_rows else None
-        f = step.effective_forces(x, v, model.opt.timestep, rows, fcon if with_rows else None)
+        f = step.effective_forces(x, v, model.opt.timestep, rows)
         vecs = step._work[1]
         record["y"] = (vecs[VEC.xhat] + vecs[VEC.dprev]).reshape(-1, 3).copy()
         data.qfrc_passive[plan.dof] += f[plan.free]

@@ -88,7 +88,7 @@ def _native_rows(model, data, system, capacity: int = 256):
     ctx[CTX.nv] = model.nv
     fields = {CTX.nefc: "nefc", CTX.efctype: "efc_type", CTX.efcid: "efc_id", CTX.rownnz: "efc_J_rownnz",
               CTX.rowadr: "efc_J_rowadr", CTX.colind: "efc_J_colind", CTX.efcj: "efc_J", CTX.efcpos: "efc_pos",
-              CTX.efcr: "efc_R", CTX.kbip: "efc_KBIP"}  # fmt: skip
+              CTX.efcr: "efc_R", CTX.kbip: "efc_KBIP", CTX.efcmargin: "efc_margin"}  # fmt: skip
     for at, field in fields.items():
         ctx[at] = off[field]
     ctx[CTX.nefc64] = int(off["nefc_bytes"] == 8)
@@ -132,14 +132,15 @@ def test_native_rows_are_the_python_rows_dense_and_sparse(case, jacobian):
 
     With ``jacobian="auto"`` this scene (28 dofs) is dense, as every scene below 60 dofs is; the pressed drum of
     the other tests is sparse. Independent of both: each contact's rows are MuJoCo's (``efc_address``, ``dim``),
-    one-sided for every pyramidal row and for an elliptic contact's first row only.
+    one-sided; an elliptic contact's friction rows left out (its first row, the normal, held).
     """
     m, d, mem = _pressed_state(jacobian=jacobian, **CASES[case])
     assert mujoco.mj_isSparse(m) == (jacobian == "sparse")
     system = _system(m, mem)
     rows, left_py = constraint_rows(m, d, system)
     native, left_native = _native_rows(m, d, system)
-    assert len(rows) > 0 and left_py == left_native == 0
+    friction = d.nefc - d.ncon if case == "elliptic" else 0  # an elliptic contact's friction rows: left out
+    assert len(rows) > 0 and left_py == left_native == friction
     np.testing.assert_allclose(native, rows, rtol=1e-12, atol=1e-12 * np.abs(rows).max())
     sided = rows[:, CROW.sided]
     if case == "connect":
@@ -148,14 +149,9 @@ def test_native_rows_are_the_python_rows_dense_and_sparse(case, jacobian):
         return
     assert d.ncon > 0
     per_contact = d.contact.dim[: d.ncon] if case != "pyramidal" else 2 * (d.contact.dim[: d.ncon] - 1)
-    assert len(rows) == per_contact.sum()
-    assert len(rows) == d.nefc  # every row here is a contact of the tip with the drum
-    if case == "elliptic":
-        normals = np.zeros(d.nefc, dtype=bool)
-        normals[d.contact.efc_address[: d.ncon]] = True
-        assert np.array_equal(sided != 0.0, normals)
-    else:
-        assert np.all(sided == 1.0)
+    assert len(rows) + friction == per_contact.sum()
+    assert len(rows) + friction == d.nefc  # every row here is a contact of the tip with the drum
+    assert np.all(sided == 1.0)  # contacts: one-sided (an elliptic contact's normal only)
 
 
 def test_a_small_buffer_leaves_rows_out_and_counts_them():
@@ -216,10 +212,10 @@ def test_python_rows_reference_acceleration_is_mujocos(margin):
 
 @pytest.mark.parametrize(
     "margin",
-    [0.0, pytest.param(0.003, marks=pytest.mark.xfail(strict=True, reason="native read_rows has no efc_margin"))],
+    [0.0, 0.003],
 )
 def test_native_rows_reference_acceleration_is_mujocos(margin):
-    """As above for :func:`read_rows`: it needs ``efc_margin``, which the context (``CTX``) does not carry yet."""
+    """As above for :func:`read_rows`, which reads ``efc_margin`` too."""
     m, d, mem = _static_rows(margin)
     native, _ = _native_rows(m, d, _system(m, mem))
     assert len(native) == d.nefc
@@ -244,7 +240,7 @@ def _press_to_rest(dt: float, implicit: bool, margin: float = 0.0, tilt: float =
     [
         (0.0, 0.0),
         (0.0, 30.0),
-        pytest.param(0.003, 0.0, marks=pytest.mark.xfail(strict=True, reason="a_ref without efc_margin (native)")),
+        (0.003, 0.0),
     ],
     ids=["touching", "tilted", "margin"],
 )
@@ -286,10 +282,8 @@ def test_the_dense_native_step_follows_a_python_callback_of_the_same_rows():
         x = mem.mesh.vertices + mem.displacements(data)
         v = np.zeros_like(x)
         v[plan.free] = data.qvel[plan.dof]
-        fcon = np.zeros_like(x)
-        fcon[plan.free] = data.qfrc_constraint[plan.dof]
         rows, _ = constraint_rows(model, data, system)
-        data.qfrc_passive[plan.dof] += step.effective_forces(x, v, model.opt.timestep, rows, fcon)[plan.free]
+        data.qfrc_passive[plan.dof] += step.effective_forces(x, v, model.opt.timestep, rows)[plan.free]
 
     mujoco.set_mjcb_passive(python_callback)
     try:
@@ -378,7 +372,8 @@ def _plate_to_rest(dt: float, implicit: bool, cone: str, condim: int):
     src = _drum(count=9, dt=dt, cone=cone, condim=condim)
     m, mems = load_string(src.replace(f'type="sphere" size="{TIP}"', 'type="box" size="0.045 0.045 0.012"'))
     d, mem = mujoco.MjData(m), mems["drum"]
-    with install_native(m, mems, implicit=implicit):
+    options = {"max_rows": 2048} if implicit else None  # condim 6: about 1,000 rows, more than the default
+    with install_native(m, mems, implicit=implicit, implicit_options=options):
         while d.time < 0.3:
             d.ctrl[0] = _press(d.time)
             mujoco.mj_step(m, d)
@@ -390,20 +385,17 @@ def _plate_to_rest(dt: float, implicit: bool, cone: str, condim: int):
     "cone, condim",
     [
         ("pyramidal", 3),
-        pytest.param(
-            "pyramidal", 6, marks=pytest.mark.xfail(strict=True, reason="1,010 rows: more than the slot's 4 m + 64")
-        ),
-        pytest.param(
-            "elliptic", 3, marks=pytest.mark.xfail(strict=True, reason="friction rows held two-sided: runs away")
-        ),
+        ("pyramidal", 6),
+        pytest.param("elliptic", 3, marks=pytest.mark.xfail(strict=True, reason="elliptic friction lagged: runs away")),
     ],
 )
 def test_a_plate_pressed_into_the_drum_rests_where_the_explicit_run_does(cone, condim):
     """A plate on about 100 triangles at 2 ms against explicit at 0.1 ms: contact force and depth within 2 %.
 
-    Measured at 2 ms: pyramidal condim 3 (404 rows) to four digits; condim 6 (1,010 rows, more than the 576 a slot
-    holds) 23 % off in force, the Python reference (no buffer) to four digits; elliptic runs away at the first
-    contact (0.03 s), and holding only the elliptic normals it runs (3 % off in force).
+    Measured at 2 ms: pyramidal condim 3 (404 rows) to four digits; condim 6 (1,010 rows) with ``max_rows`` above
+    that, as the Python reference (no buffer), to four digits. Elliptic: its friction rows held two-sided (as
+    sticking) ran away at the first contact (0.03 s); left out, and so lagged in the step's estimate of the other
+    forces, at 0.19 s (open: an elliptic cone in the step).
     """
     ref_force, ref_depth = _plate_to_rest(1e-4, False, cone, condim)
     force, depth = _plate_to_rest(2e-3, True, cone, condim)
@@ -411,7 +403,6 @@ def test_a_plate_pressed_into_the_drum_rests_where_the_explicit_run_does(cone, c
     assert depth == pytest.approx(ref_depth, rel=0.02)
 
 
-@pytest.mark.xfail(strict=True, reason="dropped_rows is kept in the step's history but not in STAT_NAMES")
 def test_rows_left_out_show_in_the_implicit_stats():
     """The plate on condim 6 makes more rows than a slot holds: the user sees how many were left out."""
     src = _drum(count=9, condim=6).replace(f'type="sphere" size="{TIP}"', 'type="box" size="0.045 0.045 0.012"')
@@ -422,5 +413,5 @@ def test_rows_left_out_show_in_the_implicit_stats():
             d.ctrl[0] = _press(d.time)
             mujoco.mj_step(m, d)
         rows, _ = constraint_rows(m, d, _system(m, mems["drum"]))
-        assert len(rows) > 4 * mems["drum"].mesh.triangles.shape[0] + 64  # more than a slot holds
+        assert len(rows) > installed.bindings[0].implicit.max_rows  # more than a slot holds
         assert installed.implicit_stats().get("dropped_rows", 0) > 0

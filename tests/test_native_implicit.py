@@ -149,8 +149,8 @@ def test_bad_input_is_refused():
         step.effective_forces(mesh.vertices, zeros, 1e-3, rows=np.zeros((2, 5)))
     with pytest.raises(ValueError, match="rows must be finite"):
         step.effective_forces(mesh.vertices, zeros, 1e-3, rows=np.full((1, CROW.size), np.nan))
-    with pytest.raises(ValueError, match="constraint must be finite"):
-        step.effective_forces(mesh.vertices, zeros, 1e-3, constraint=np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="max_rows"):
+        ni.NativeImplicitStep(nat, kin, masses, free, max_rows=-1)
 
 
 # ---------------------------------------------------------------- in MuJoCo, through the native callback

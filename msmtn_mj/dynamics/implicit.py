@@ -26,18 +26,19 @@ measured from the velocity change they caused (a lagged, exact-at-steady-state e
 force subtracts them again.
 
 **Constraints.** MuJoCo's constraint solver runs after the callback and sees the lumped vertex masses only. A
-constraint force lagged into the prediction (the previous step's ``qfrc_constraint``, as the estimate of the other
-forces has it) couples the membrane's stiffness to the contact explicitly: a small, stiff fingertip pressing a
-drum ran away at its first contact even at 2.6x the explicit limit, and on ``msmtn-classic`` (negative springs)
-a hand gripping a drum at 2 ms pushed the step to where its energy has no minimum. So, given MuJoCo's constraint
-rows of the step (``rows``: :func:`msmtn_mj.native.constraints.constraint_rows`), the step holds them itself:
-MuJoCo's soft constraint :math:`R f = a_{ref} - J a` is, on the step's positions :math:`y = x + h v + h^2 a`, the
-force of the penalty :math:`\sum_r g_r^2 / (2 h^2 R_r)`, :math:`g_r = J_r (y - x - h v) - h^2 a_{ref,r}` (one-sided
-rows only where :math:`g_r < 0`), added to :math:`\Phi`, and the previous step's constraint forces leave the
-estimate. The step returns the membrane's own force at :math:`y`; MuJoCo's solve, given it, then puts the
-membrane at :math:`y` up to what the step cannot know (the other side's change of acceleration: 64 µm against
-0.5 mm with the contact lagged, ``tests/test_implicit_contact.py``), and the contact force MuJoCo reports is the
-penalty's. :mod:`msmtn_mj.native.implicit` does the same natively, reading the rows from ``mjData``.
+constraint force lagged into the prediction (as the estimate of the other forces has it) couples the membrane's
+stiffness to the contact explicitly: a small, stiff fingertip pressing a drum ran away at its first contact even at
+2.6x the explicit limit, and on ``msmtn-classic`` (negative springs) a hand gripping a drum at 2 ms pushed the step
+to where its energy has no minimum. So, given MuJoCo's constraint rows of the step (``rows``:
+:func:`msmtn_mj.native.constraints.constraint_rows`), the step holds them itself: MuJoCo's soft constraint
+:math:`R f = a_{ref} - J a` is, on the step's positions :math:`y = x + h v + h^2 a`, the force of the penalty
+:math:`\sum_r g_r^2 / (2 h^2 R_r)`, :math:`g_r = J_r (y - x - h v) - h^2 a_{ref,r}` (one-sided rows only where
+:math:`g_r < 0`), added to :math:`\Phi`, and the previous step's held rows' force (the penalty's) leaves the
+estimate; rows left out stay in it, lagged. The step returns the membrane's own force at :math:`y`; MuJoCo's
+solve, given it, then puts the membrane at :math:`y` up to what the step cannot know (the other side's change of
+acceleration: 64 µm against 0.5 mm with the contact lagged, ``tests/test_implicit_contact.py``), and the contact
+force MuJoCo reports is the penalty's. :mod:`msmtn_mj.native.implicit` does the same natively, reading the rows
+from ``mjData``.
 
 **Runaways.** Where the incremental potential has no minimum close by (``msmtn-classic`` far from rest, very
 large steps), the Newton iterations run into the region where MSMTN's energy is negative and unbounded below
@@ -142,8 +143,9 @@ class ImplicitStep:
         self.energy_floor = energy_floor(material.D, at) if material is not None else 0.0
         #: steps that ended below :attr:`energy_floor` (module docstring, "Runaways")
         self.negative_energy_steps = 0
-        #: constraint rows held in steps (module docstring, "Constraints")
-        self.held_rows = 0
+        #: constraint rows held in steps, and left out of them (module docstring, "Constraints")
+        self.held_rows, self.dropped_rows = 0, 0
+        self._held = np.zeros(len(self.dofs))  # the force of the rows the previous step held
         self._f_pred = np.zeros(len(self.dofs))
         self._last = None  # (v, f_eff) of the previous step, to measure the other forces
         self._last_time, self._last_out, self._last_state = None, None, None
@@ -168,17 +170,18 @@ class ImplicitStep:
         out.__dict__.update(self.__dict__)
         out._f_pred = np.zeros(len(self.dofs))
         out._last, out._last_time, out._last_out = None, None, None
-        out.negative_energy_steps, out.held_rows = 0, 0
+        out.negative_energy_steps, out.held_rows, out.dropped_rows = 0, 0, 0
+        out._held = np.zeros(len(self.dofs))
         return out
 
     def reset(self) -> None:
         """Forget the other-force estimate (after a jump of the state, e.g. ``mj_resetData``)."""
         self._f_pred[:] = 0.0
+        self._held = np.zeros(len(self.dofs))
         self._last, self._last_time, self._last_out = None, None, None
 
     def effective_forces(self, x: np.ndarray, v: np.ndarray, h: float, external: np.ndarray | None = None,
-                         time: float | None = None, rows: np.ndarray | None = None,
-                         constraint: np.ndarray | None = None):  # fmt: skip
+                         time: float | None = None, rows: np.ndarray | None = None, dropped: int = 0):  # fmt: skip
         """``(n, 3)`` forces to apply in one explicit Euler step of size ``h`` from state ``(x, v)``.
 
         Args:
@@ -193,8 +196,7 @@ class ImplicitStep:
                 state at the same time (a reset, new positions), starts a new one.
             rows: ``(R, CROW.size)`` MuJoCo's constraint rows on the membrane this step, their ``dof`` fields
                 indices into ``x.ravel()`` (module docstring, "Constraints"); ``None``: none.
-            constraint: ``(n, 3)`` the constraint forces of the previous step (``qfrc_constraint``), taken out of
-                the estimate of the other forces where ``rows`` hold; ``None``: none.
+            dropped: rows on the membrane left out of ``rows`` (counted in :attr:`dropped_rows`).
         """
         x = np.asarray(x, dtype=np.float64)
         v = np.asarray(v, dtype=np.float64)
@@ -213,9 +215,8 @@ class ImplicitStep:
             v_prev, f_eff_prev = self._last
             self._f_pred = self.m * (v_free - v_prev) / h - f_eff_prev
         held = _Held.of(rows, self.dofs, x_free, v_free, h) if self._last is not None else None
-        f_other = self._f_pred
-        if held is not None and constraint is not None:  # the rows hold these now
-            f_other = self._f_pred - np.asarray(constraint, dtype=np.float64).ravel()[self.dofs]
+        self.dropped_rows += int(dropped)
+        f_other = self._f_pred - self._held  # the rows held last step: held again (module docstring)
         xhat = x_free + h * v_free + h**2 * f_other / self.m
         y = x.copy().ravel()
         y[self.dofs] = xhat
@@ -255,8 +256,10 @@ class ImplicitStep:
             y, phi = trial, phi_try
             self.iterations += 1
         f_eff = self.m * (y.ravel()[self.dofs] - xhat) / h**2  # the membrane's own: MuJoCo applies the rows'
+        self._held = np.zeros(len(self.dofs))
         if held is not None:
-            f_eff = f_eff + held.gradient(y.ravel()[self.dofs])
+            self._held = -held.gradient(y.ravel()[self.dofs])  # the force MuJoCo's held rows apply this step
+            f_eff = f_eff - self._held
             self.held_rows += held.count
         try:
             if self.model.energy(y) < self.energy_floor:

@@ -232,10 +232,10 @@ def mjdata_offsets() -> dict[str, int]:
 
 
 #: The arrays an implicit step reads for MuJoCo's constraints (``native.constraints``): the previous step's
-#: constraint forces and accelerations, and the constraint rows, pointers into ``mjData``'s arena set anew every
+#: accelerations, and the constraint rows, pointers into ``mjData``'s arena set anew every
 #: step. ``nefc``, the rows' count, is an integer field.
-CONSTRAINT_FIELDS = ("qfrc_constraint", "qacc", "efc_type", "efc_id", "efc_J_rownnz", "efc_J_rowadr", "efc_J_colind",
-                     "efc_J", "efc_pos", "efc_R", "efc_KBIP")  # fmt: skip
+CONSTRAINT_FIELDS = ("qacc", "efc_type", "efc_id", "efc_J_rownnz", "efc_J_rowadr", "efc_J_colind", "efc_J", "efc_pos",
+                     "efc_margin", "efc_R", "efc_KBIP")  # fmt: skip
 #: The ones a dense Jacobian leaves empty.
 _SPARSE_ONLY = ("efc_J_rownnz", "efc_J_rowadr", "efc_J_colind")
 

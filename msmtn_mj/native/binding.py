@@ -157,9 +157,10 @@ def binding_from_membrane(model: mujoco.MjModel, membrane, *, native=None, impli
     kin = membrane.kinematics
     if implicit:
         refuse_unsupported(model, membrane)
-        unknown = set(implicit_options) - {"alpha", "rtol", "max_newton", "solver"}
+        known = ("alpha", "rtol", "max_newton", "solver", "max_rows")
+        unknown = set(implicit_options) - set(known)
         if unknown:
-            raise ValueError(f"unknown implicit options {sorted(unknown)}; have alpha, rtol, max_newton, solver")
+            raise ValueError(f"unknown implicit options {sorted(unknown)}; have {', '.join(known)}")
         masses = np.zeros(n)
         masses[plan.free] = plan.mass
         options = {"alpha": plan.explicit_mass_damping, "vertices": plan.rest} | implicit_options

@@ -284,12 +284,6 @@ def _implicit(ctx, ctxf, mem, mptr, dptr, x, v, tri, k, bary, st, block):
         for j in range(OPT.size):
             opts[j] = template[j]
         opts[OPT.dt] = h
-        qcon = carray(_ptr_f64(_word(dptr + ctx[CTX.qcon])), (ctx[CTX.nv],))  # the previous step's, not yet solved
-        for i in range(n):
-            q, s = target[i], sidx[i]
-            if s >= 0:
-                for c in range(3):
-                    vecs[VEC.fcon, s + c] = qcon[q + c] if q >= 0 else 0.0
         cap = imp[IMP.rowcap]
         crow = carray(_ptr_f64(vecs_at + 8 * (VEC.size * nsys + 6 * n + size)), (cap, CROW.size))
         sysmap = carray(_ptr_i32(imp[IMP.sysmap]), (ctx[CTX.nv],))
@@ -659,7 +653,7 @@ class NativeForces:
 
         All 0 without an implicit membrane (nothing reads them then).
         """
-        names = {"qcon": "qfrc_constraint", "qacc": "qacc", "nefc": "nefc", "efctype": "efc_type",
+        names = {"qacc": "qacc", "efcmargin": "efc_margin", "nefc": "nefc", "efctype": "efc_type",
                  "efcid": "efc_id", "rownnz": "efc_J_rownnz", "rowadr": "efc_J_rowadr", "colind": "efc_J_colind",
                  "efcj": "efc_J", "efcpos": "efc_pos", "efcr": "efc_R", "kbip": "efc_KBIP"}  # fmt: skip
         if not any(b.implicit is not None for b in self.bindings):
@@ -683,7 +677,7 @@ class NativeForces:
         row = pack(
             IMP, mass=st.mass.ctypes.data, sidx=st.sidx.ctypes.data, pos=env.pos.ctypes.data,
             diag=env.diag.ctypes.data, opts=st.opts.ctypes.data, kv=st.kv.ctypes.data, dmat=st.dmat.ctypes.data,
-            nsys=len(st.mass), envelope=env.size, sysmap=sysmap.ctypes.data, rowcap=ni.row_capacity(b.triangles),
+            nsys=len(st.mass), envelope=env.size, sysmap=sysmap.ctypes.data, rowcap=st.max_rows,
             solver=kind, perm=perm.ctypes.data, first=first.ctypes.data, rowptr=rowptr.ctypes.data,
             sfirst=sfirst.ctypes.data, superptr=superptr.ctypes.data, superrows=superrows.ctypes.data,
             soff=soff.ctypes.data, updptr=updptr.ctypes.data, upd=upd.ctypes.data, relrow=relrow.ctypes.data,
@@ -1000,7 +994,7 @@ def install_native(model: mujoco.MjModel, membranes, *, implicit: bool = False, 
         implicit: backward Euler of the spring models' elastic forces and mass damping
             (:mod:`msmtn_mj.native.implicit`), so stiff membranes run at large timesteps; Euler or implicitfast
             only. Other forces (pressure, gravity, contact) stay explicit; Kelvin–Voigt damping is refused.
-        implicit_options: ``{"alpha": ..., "rtol": ..., "max_newton": ...}`` of
+        implicit_options: ``{"alpha": ..., "rtol": ..., "max_newton": ..., "solver": ..., "max_rows": ...}`` of
             :class:`~msmtn_mj.native.implicit.NativeImplicitStep` (``alpha`` defaults to the membrane's mass damping).
         **options: ``steps``, ``tol``, ``max_iter``, ``max_data``, ``checks``, ``check_timestep`` of
             :class:`NativeForces` (its guard, the autoreset it disables and the timestep warning).

@@ -10,19 +10,19 @@ rows' penalty in the step's potential (:func:`penalty`), its gradient and its Ne
 (:func:`add_row_blocks`).
 
 **When.** Inside the passive callback of a step, MuJoCo has already built that step's rows (collision and
-``mj_makeConstraint`` run in the position stage): ``efc_J``, ``efc_R``, ``efc_pos`` and ``efc_KBIP`` are the
-step's own. ``efc_vel``, ``efc_aref`` and ``efc_force`` are computed later in the step and still hold the
-previous one's, so ``a_ref = -B (J v) - K I (r - margin)`` is computed here from the step's ``J``, velocities, ``r``
-and ``efc_margin`` (``efc_KBIP`` holds ``K, B, I``; MuJoCo's ``mj_referenceConstraint``). The native
-:func:`read_rows` does not read ``efc_margin`` yet (the callback's context has no field for it): for a contact with
-a margin its ``a_ref`` is wrong (``tests/test_native_constraints.py``). The row's other dofs (a finger's, say)
-are taken to accelerate as in the last step (``qacc``, not yet overwritten): the membrane's side of the row must
-then reach ``a_ref - J_other a_other``.
+``mj_makeConstraint`` run in the position stage): ``efc_J``, ``efc_R``, ``efc_pos`` and ``efc_KBIP`` are the step's
+own. ``efc_vel``, ``efc_aref`` and ``efc_force`` are computed later in the step and still hold the previous one's,
+so ``a_ref = -B (J v) - K I (r - margin)`` is computed here from the step's ``J``, velocities, ``r`` and
+``efc_margin`` (``efc_KBIP`` holds ``K, B, I``; MuJoCo's ``mj_referenceConstraint``). The row's other dofs (a
+finger's, say) are taken to accelerate as in the last step (``qacc``, not yet overwritten): the membrane's side of
+the row must then reach ``a_ref - J_other a_other``.
 
 **Which rows.** Every row with a nonzero Jacobian entry on a membrane dof, at most :data:`MAX_ROW_DOFS` of them
-(a triangle's three vertices); rows that move more, and friction-loss rows (a box, not a penalty), are left out
-and counted. One-sided: frictionless and pyramidal contacts, an elliptic contact's normal, joint and tendon
-limits. Two-sided: equality constraints, an elliptic contact's friction rows (held, as sticking).
+(a triangle's three vertices). One-sided: frictionless and pyramidal contacts (a pyramid's edges are its friction
+too), an elliptic contact's normal, joint and tendon limits; two-sided: equality constraints. Left out, and
+counted: rows that move more dofs, friction-loss rows (a box, not a penalty) and an elliptic contact's friction
+rows (its cone is not a penalty either: held as sticking, a plate pressed into the drum ran away). A row left out
+stays in the step's lagged estimate of the other forces (:mod:`msmtn_mj.native.implicit`, "Constraints").
 """
 
 from __future__ import annotations
@@ -77,7 +77,9 @@ def constraint_rows(model: mujoco.MjModel, data: mujoco.MjData, system: np.ndarr
         if cols.size == 0:
             continue
         kind = int(data.efc_type[i])
-        if kind in LEFT_OUT or cols.size > MAX_ROW_DOFS:
+        normal = kind == _T.mjCNSTR_CONTACT_ELLIPTIC and data.contact.efc_address[data.efc_id[i]] == i
+        friction = kind == _T.mjCNSTR_CONTACT_ELLIPTIC and not normal
+        if kind in LEFT_OUT or friction or cols.size > MAX_ROW_DOFS:
             left_out += 1
             continue
         row = np.zeros(CROW.size)
@@ -89,7 +91,6 @@ def constraint_rows(model: mujoco.MjModel, data: mujoco.MjData, system: np.ndarr
         other = np.where(system >= 0, 0.0, jac[i])  # the row's other side: its acceleration of the last step
         violation = data.efc_pos[i] - data.efc_margin[i]  # a contact's reference pushes to its margin
         row[CROW.aref] = -b * float(jac[i] @ data.qvel) - k * imp * violation - float(other @ data.qacc)
-        normal = kind == _T.mjCNSTR_CONTACT_ELLIPTIC and data.contact.efc_address[data.efc_id[i]] == i
         row[CROW.sided] = 1.0 if kind in ONE_SIDED or normal else 0.0
         rows.append(row)
     return np.array(rows).reshape(-1, CROW.size), left_out
@@ -117,6 +118,7 @@ def read_rows(ctx, dptr, qvel, qacc, sysmap, crow):
     kinds = carray(_ptr_i32(_word(dptr + ctx[CTX.efctype])), (nefc,))
     ids = carray(_ptr_i32(_word(dptr + ctx[CTX.efcid])), (nefc,))
     pos = carray(_ptr_f64(_word(dptr + ctx[CTX.efcpos])), (nefc,))
+    margin = carray(_ptr_f64(_word(dptr + ctx[CTX.efcmargin])), (nefc,))
     comp = carray(_ptr_f64(_word(dptr + ctx[CTX.efcr])), (nefc,))
     kbip = carray(_ptr_f64(_word(dptr + ctx[CTX.kbip])), (nefc, 4))
     sparse = ctx[CTX.sparse] != 0
@@ -143,15 +145,16 @@ def read_rows(ctx, dptr, qvel, qacc, sysmap, crow):
         kind = kinds[i]
         if taken == 0:
             continue
-        if taken > 9 or count >= crow.shape[0] or kind == _FRICTION_DOF or kind == _FRICTION_TENDON:
+        normal = kind == _ELLIPTIC and (i == 0 or kinds[i - 1] != _ELLIPTIC or ids[i - 1] != ids[i])
+        lagged = kind == _FRICTION_DOF or kind == _FRICTION_TENDON or (kind == _ELLIPTIC and not normal)
+        if taken > 9 or count >= crow.shape[0] or lagged:
             left_out += 1
             continue
         for j in range(taken, 9):
             row[CROW.dof + j], row[CROW.jac + j] = -1.0, 0.0
         row[CROW.comp] = comp[i]
-        row[CROW.aref] = -kbip[i, 1] * jv - kbip[i, 0] * kbip[i, 2] * pos[i] - other
-        normal = kind == _ELLIPTIC and (i == 0 or kinds[i - 1] != _ELLIPTIC or ids[i - 1] != ids[i])
-        row[CROW.sided] = 0.0 if kind == _EQUALITY or (kind == _ELLIPTIC and not normal) else 1.0
+        row[CROW.aref] = -kbip[i, 1] * jv - kbip[i, 0] * kbip[i, 2] * (pos[i] - margin[i]) - other
+        row[CROW.sided] = 0.0 if kind == _EQUALITY else 1.0
         row[CROW.pen] = 0.0
         count += 1
     return count, left_out

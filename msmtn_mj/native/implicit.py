@@ -44,10 +44,11 @@ the step's positions, :math:`y = x + h v + h^2 a`, its force is that of the pena
 .. math:: P(y) = \sum_r \frac{1}{2 h^2 R_r}\, g_r(y)^2, \qquad g_r = J_r (y - x - h v) - h^2 a_{ref,r},
 
 (one-sided rows, contacts and limits, only where :math:`g_r < 0`: MuJoCo's own primal cost), which the step adds
-to :math:`\Phi`; the previous step's constraint forces (``qfrc_constraint``) leave the estimate of the other
-forces. The membrane's force at :math:`y` (:math:`\Phi`'s stationarity without :math:`P`'s share) is what
-the step returns, and MuJoCo's solve, given it, lands the membrane at :math:`y` up to what a step changes in
-the rows (new contacts, the other side's acceleration): measured on the pressed drum, 1 µm. The step reads
+to :math:`\Phi`. The membrane's force at :math:`y` (:math:`\Phi`'s stationarity without :math:`P`'s share) is what
+the step returns, and MuJoCo's solve, given it, lands the membrane at :math:`y` up to what the step cannot know
+(the other side's change of acceleration: 64 µm on a sphere pressing the drum, against 0.5 mm with the contact
+lagged). The held rows' force of the previous step (the penalty's at its :math:`y`) leaves the estimate of the
+other forces; the rest of the constraints (rows left out) stays in it, lagged, as before. The step reads
 the rows MuJoCo has already built for this step (``efc_J``, ``efc_R``, ``efc_pos``, ``efc_KBIP``: the position
 stage runs before the passive callback) and computes :math:`a_{ref} = -B J v - K I r` itself, since
 ``efc_aref`` is still the previous step's.
@@ -142,8 +143,8 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
     plane-stress matrix (for the CST matrix). ``mass (N,)``: lumped mass of each free dof; ``sidx (n,) int32``:
     system index of each vertex's dofs. ``lin``: the linear solver (:mod:`msmtn_mj.native.linear`), ``pos, diag``
     its assembly maps; ``values (size,)``: the kept factor (rebuilt as needed).
-    ``vecs (VEC.size, N)``: history and scratch (``vecs[VEC.fcon]``, the previous step's constraint forces, is
-    input); ``pts (2, n, 3)``: scratch positions; ``buf``: kernel scratch (``kernels.BUF_ROWS * CHUNK``).
+    ``vecs (VEC.size, N)``: history and scratch; ``pts (2, n, 3)``: scratch positions; ``buf``: kernel scratch
+    (``kernels.BUF_ROWS * CHUNK``).
     ``hist (HIST.size,)``: history scalars and counters; ``opts (OPT.size,)``: options. ``crow (R, CROW.size)``:
     MuJoCo's constraint rows on the membrane now, ``ncrow`` of them (module docstring, "Constraints").
 
@@ -171,7 +172,7 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
     scale = 0.0
     for i in range(nsys):  # prediction, with the other forces of the previous step (lagged); constraints apart
         fpred = mass[i] * (vel[i] - vecs[VEC.prev, i]) / h - vecs[VEC.feff, i] if have else 0.0
-        fpred -= vecs[VEC.fcon, i] if held > 0 else 0.0
+        fpred -= vecs[VEC.fheld, i] if have else 0.0  # the held rows' force: the step holds them again
         xhat[i] = xf[i] + h * vel[i] + h * h * fpred / mass[i]
         yf[i] = xhat[i] + (dprev[i] if have else 0.0)
         mdiag[i] = mass[i] * (1.0 / (h * h) + alpha / h)
@@ -246,7 +247,11 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
         vecs[VEC.dprev, i] = yf[i] - xhat[i]
         vecs[VEC.feff, i] = mass[i] * (yf[i] - xhat[i]) / (h * h)
         vecs[VEC.prev, i] = vel[i]
-    nc.penalty(crow, ncrow, yf, xf, vel, h, vecs[VEC.feff], True)
+    vecs[VEC.fheld, :] = 0.0
+    nc.penalty(crow, ncrow, yf, xf, vel, h, vecs[VEC.fheld], True)
+    for i in range(nsys):  # the penalty's force on the membrane: what MuJoCo's held rows apply this step
+        vecs[VEC.feff, i] += vecs[VEC.fheld, i]
+        vecs[VEC.fheld, i] = -vecs[VEC.fheld, i]
     hist[HIST.have] = 1.0
     hist[HIST.steps] += 1
     if energy < opts[OPT.energy_floor]:
@@ -357,10 +362,12 @@ class NativeImplicitStep:
         steps, tol, max_iter: slave options of :func:`~msmtn_mj.native.kernels.accumulate`.
         solver: ``"auto"``, ``"envelope"`` or ``"sparse-ldl"`` (:mod:`msmtn_mj.native.linear`).
         vertices: ``(n, 3)`` rest positions, for the sparse solver's geometric ordering.
+        max_rows: constraint rows a step holds at most (``None``: :func:`row_capacity`); more are left out and
+            counted (``dropped_rows``).
     """
 
     def __init__(self, native, kinematics, masses, free, *, alpha=0.0, rtol=RTOL, max_newton=MAX_NEWTON, steps=0,
-                 tol=1e-13, max_iter=50, solver="auto", vertices=None):  # fmt: skip
+                 tol=1e-13, max_iter=50, solver="auto", vertices=None, max_rows=None):  # fmt: skip
         n = native.n_vertices
         free = np.unique(np.asarray(free, dtype=np.int64))
         masses = np.asarray(masses, dtype=np.float64)
@@ -381,6 +388,9 @@ class NativeImplicitStep:
             vertices = np.zeros((n, 3))
             vertices[:, :2] = np.arange(n)[:, None]  # no geometry given: the numbering stands in for it
         self.pattern, self.lin = nl.pattern(self.solver, native.triangles.T, self.sidx, vertices)
+        self.max_rows = row_capacity(native.triangles) if max_rows is None else int(max_rows)
+        if self.max_rows < 0:
+            raise ValueError(f"max_rows must be >= 0, got {max_rows!r}")
         self.envelope = self.pattern  # its pos, diag, size and nbytes (an Envelope for the envelope solver)
         self.kv = nk.kv_table(kinematics)
         self.dmat = np.ascontiguousarray(kinematics.D, dtype=np.float64).ravel()
@@ -408,11 +418,10 @@ class NativeImplicitStep:
         :attr:`solver`) and the constraint rows (:func:`row_capacity`); the factor's pattern is shared by every
         ``mjData``.
         """
-        n, rows = self.native.n_vertices, row_capacity(self.native.triangles)
+        n, rows = self.native.n_vertices, self.max_rows
         return 8 * (HIST.size + OPT.size + VEC.size * len(self.mass) + 6 * n + self.pattern.size + rows * CROW.size)
 
-    def effective_forces(self, x: np.ndarray, v: np.ndarray, h: float, rows: np.ndarray | None = None,
-                         constraint: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+    def effective_forces(self, x: np.ndarray, v: np.ndarray, h: float, rows: np.ndarray | None = None) -> np.ndarray:
         """``(n, 3)`` forces to apply in one explicit Euler step of size ``h`` from ``(x, v)`` (0 at fixed ones).
 
         Args:
@@ -422,8 +431,6 @@ class NativeImplicitStep:
             rows: ``(R, CROW.size)`` MuJoCo's constraint rows on the membrane this step (module docstring,
                 "Constraints"; :func:`msmtn_mj.native.constraints.constraint_rows` builds them); their ``pen``
                 is the step's. ``None``: none.
-            constraint: ``(n, 3)`` the constraint forces the host applied to the vertices in the previous step
-                (MuJoCo's ``qfrc_constraint``); ``None``: none.
         """
         nat, env = self.native, self.envelope
         x = np.ascontiguousarray(x, dtype=np.float64)
@@ -437,16 +444,12 @@ class NativeImplicitStep:
         rows = np.zeros((0, CROW.size)) if rows is None else np.ascontiguousarray(rows, dtype=np.float64)
         if rows.ndim != 2 or rows.shape[1] != CROW.size or not np.all(np.isfinite(rows)):
             raise ValueError(f"rows must be finite (R, {CROW.size}), got shape {rows.shape}")
-        fcon = np.zeros(x.shape) if constraint is None else np.asarray(constraint, dtype=np.float64)
-        if fcon.shape != x.shape or not np.all(np.isfinite(fcon)):
-            raise ValueError(f"constraint must be finite and ({nat.n_vertices}, 3), got shape {fcon.shape}")
         self.opts[OPT.dt] = h
         steps, tol, max_iter = self.slave
         if self._work is None:
             self._work = (np.zeros(env.size), np.zeros((VEC.size, len(self.mass))), np.zeros((2, nat.n_vertices, 3)),
                           np.zeros(nk.BUF_ROWS * nk.CHUNK))  # fmt: skip
         values, vecs, pts, buf = self._work
-        vecs[VEC.fcon] = fcon[self.free].ravel()
         self.iterations = step(
             x, v, nat.triangles, nat.constants, nat.bary, nat.st, nat.kind, steps, tol, max_iter, self.kv,
             self.dmat, self.mass, self.sidx, self.lin, env.pos, env.diag, values, vecs, pts, buf, self.hist, self.opts,

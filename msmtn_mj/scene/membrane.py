@@ -353,9 +353,9 @@ class Membrane:
                 if stepper is None:  # the implicit history belongs to one MjData
                     stepper = self._implicit_steps[d._address] = self.implicit.fresh()
                 negative = stepper.negative_energy_steps
-                rows, fcon = self._constraint_rows(m, d)
+                rows, dropped = self._constraint_rows(m, d)
                 f_implicit = stepper.effective_forces(x, self.velocities(d), m.opt.timestep, time=d.time, rows=rows,
-                                                      constraint=fcon)  # fmt: skip
+                                                      dropped=dropped)  # fmt: skip
                 if self.guard is not None and stepper.negative_energy_steps > negative:
                     raise RuntimeError(
                         "the implicit step ran away: its elastic energy fell below zero (MSMTN's energy has no "
@@ -376,8 +376,8 @@ class Membrane:
             mujoco.mj_applyFT(m, d, force, torque, np.array(point), self.plan.parent, qfrc)
         self._check_forces(m, d, qfrc)
 
-    def _constraint_rows(self, m: mujoco.MjModel, d: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
-        """MuJoCo's constraint rows on this membrane this step, and the previous step's constraint forces.
+    def _constraint_rows(self, m: mujoco.MjModel, d: mujoco.MjData) -> tuple[np.ndarray, int]:
+        """MuJoCo's constraint rows on this membrane this step, and how many were left out.
 
         For the implicit step (:mod:`msmtn_mj.dynamics.implicit`, "Constraints"); the rows' dofs index the
         vertices' ``x.ravel()`` in the membrane frame, whose axes the slide joints follow.
@@ -386,9 +386,7 @@ class Membrane:
 
         flat = np.full(m.nv, -1)
         flat[self.plan.dof.ravel()] = (3 * self.plan.free[:, None] + np.arange(3)).ravel()
-        fcon = np.zeros_like(self.plan.rest)
-        fcon[self.plan.free] = d.qfrc_constraint[self.plan.dof]
-        return constraint_rows(m, d, flat)[0], fcon
+        return constraint_rows(m, d, flat)
 
     def _check_forces(self, m: mujoco.MjModel, d: mujoco.MjData, qfrc: np.ndarray) -> None:
         """With a guard, check the passive forces on the vertices before MuJoCo sees them.
