@@ -225,3 +225,15 @@ def test_bad_selection_is_a_one_line_error(argv, named, capsys, tmp_path):
     err = capsys.readouterr().err.strip()
     assert err.startswith("msmtn-mj bench: error:") and named in err and "\n" not in err
     assert not (tmp_path / "bench_select.json").exists()
+
+
+def test_the_implicit_step_is_selectable_with_each_linear_solver():
+    """``msmtn-implicit:envelope`` and ``msmtn-implicit:sparse-ldl`` parse to the implicit step with that solver."""
+    from msmtn_mj.app import bench_select as bsel
+    from msmtn_mj.native.linear import SOLVERS
+
+    got = bsel.parse_variants(",".join(f"msmtn-implicit:{s}" for s in SOLVERS) + ",msmtn-implicit")
+    assert [(v.model, v.solver) for v in got] == [("msmtn-implicit", s) for s in SOLVERS] + [("msmtn-implicit", "auto")]
+    assert all(v.implicit for v in got)
+    with pytest.raises(ValueError, match="unknown variant"):
+        bsel.parse_variants("msmtn-implicit:cholmod")

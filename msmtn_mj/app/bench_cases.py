@@ -117,10 +117,12 @@ class Variant:
     Attributes:
         model: a spring model name (native callback), ``"msmtn-implicit"`` or ``"mujoco-flex"``.
         integrator: ``"euler"`` or ``"discrete"`` (MuJoCo's ``mjINT_DISCRETE``).
+        solver: the implicit step's linear solver (:mod:`msmtn_mj.native.linear`; ``"auto"`` by size).
     """
 
     model: str
     integrator: str = "euler"
+    solver: str = "auto"
 
     @property
     def callback(self) -> str:
@@ -139,8 +141,8 @@ class Variant:
 
     @property
     def label(self) -> str:
-        """``model/integrator``."""
-        return f"{self.model}/{self.integrator}"
+        """``model/integrator`` (``/solver`` when one is named)."""
+        return f"{self.model}/{self.integrator}" + ("" if self.solver == "auto" else f"/{self.solver}")
 
 
 VARIANTS = (
@@ -238,7 +240,7 @@ def build_scenes(case: Case, variants=VARIANTS, *, damping: float = DAMPING) -> 
         sc = Scene(case, v, m, mujoco.MjData(m), plan.free, m.jnt_qposadr[plan.joint], plan.dof, dof_mass)
         if v.callback == "native":
             native = NativeModel.from_spring_model(SpringModel(case.mesh, MATERIAL, "msmtn" if v.implicit else v.model))
-            options = {"implicit": True, "alpha": damping} if v.implicit else {}
+            options = {"implicit": True, "alpha": damping, "solver": v.solver} if v.implicit else {}
             sc.binding = binding_from_membrane(m, mem, native=native, **options)
         out.append(sc)
     return out

@@ -24,6 +24,7 @@ from msmtn_mj.app import bench_cases as bc
 from msmtn_mj.app.bench_scale import MAX_BODIES
 from msmtn_mj.app.bench_settings import Settings, machine
 from msmtn_mj.dynamics.divergence import DivergenceError
+from msmtn_mj.native.linear import SOLVERS
 
 #: The cases a selection can name.
 CASES = ("square", "disk")
@@ -32,12 +33,16 @@ MIN_TRIANGLES = 8
 
 
 def variant_name(v: bc.Variant) -> str:
-    """``model`` for Euler, else ``model:integrator`` (e.g. ``mujoco-flex:discrete``)."""
+    """``model`` for Euler, else ``model:integrator``, or ``model:solver`` (``msmtn-implicit:sparse-ldl``)."""
+    if v.implicit and v.solver != "auto":
+        return f"{v.model}:{v.solver}"
     return v.model if v.integrator == "euler" else f"{v.model}:{v.integrator}"
 
 
-#: Names of the selectable variants, in the bench's order.
-VARIANT_NAMES = tuple(variant_name(v) for v in bc.VARIANTS)
+#: The selectable variants: the bench's, then the implicit step with each linear solver named.
+SELECTABLE = bc.VARIANTS + tuple(bc.Variant("msmtn-implicit", solver=s) for s in SOLVERS)
+#: Names of the selectable variants, in that order.
+VARIANT_NAMES = tuple(variant_name(v) for v in SELECTABLE)
 
 
 def _items(name: str, text: str) -> list[str]:
@@ -53,7 +58,7 @@ def parse_variants(text: str) -> list[bc.Variant]:
     for item in _items("--variants", text):
         if item not in VARIANT_NAMES:
             raise ValueError(f"--variants: unknown variant {item!r}; choose from {', '.join(VARIANT_NAMES)}")
-        v = bc.VARIANTS[VARIANT_NAMES.index(item)]
+        v = SELECTABLE[VARIANT_NAMES.index(item)]
         if v not in out:
             out.append(v)
     return out
