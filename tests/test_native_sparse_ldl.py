@@ -10,6 +10,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from test_native_solve import _index, _shuffled_grid
 
 from msmtn_mj import Material
 from msmtn_mj.damping import StrainKinematics
@@ -32,27 +33,12 @@ _FACTOR_RTOL = 1e-12
 _SOLVE_RTOL = 1e-9
 
 
-def _shuffled_grid(n: int, seed: int) -> Mesh:
-    """``Mesh.grid(1, 1, n, n)`` with its vertices renumbered at random."""
-    grid = Mesh.grid(1.0, 1.0, n, n)
-    new_to_old = np.random.default_rng(seed).permutation(grid.n_vertices)
-    return Mesh(grid.vertices[new_to_old], np.argsort(new_to_old)[grid.triangles])
-
-
 _MESHES = {
     "grid": lambda: Mesh.grid(1.0, 1.0, 9, 7),
     "disk": lambda: Mesh.disk(0.5, 0.08),
     "shuffled-grid": lambda: _shuffled_grid(8, 3),
 }
 _CASES = [(name, fix) for name in _MESHES for fix in (False, True)]
-
-
-def _index(mesh: Mesh, fix: bool, rng) -> np.ndarray:
-    """``(n,)`` dof index: boundary fixed (-1) if ``fix``, the free vertices' triples in random order."""
-    index = np.full(mesh.n_vertices, -1)
-    free = np.setdiff1d(np.arange(mesh.n_vertices), mesh.boundary_vertices() if fix else [])
-    index[rng.permutation(free)] = 3 * np.arange(len(free))
-    return index
 
 
 def _system(mesh: Mesh, index: np.ndarray, rng, shift: float = 0.0):

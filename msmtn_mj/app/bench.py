@@ -315,19 +315,31 @@ def format_report(records: list[dict]) -> str:
     return "\n\n".join(parts)
 
 
-def plot(records: list[dict], path) -> str:
-    """Draw rel_error against cost per simulated second (log-log, one marker per model) into ``path`` (PNG).
+#: What a plot says where matplotlib (the optional ``plot`` extra) is missing.
+NO_MATPLOTLIB = "no plot: matplotlib is not installed (pip install 'msmtn_mj[plot]' or pip install matplotlib)"
 
-    Returns:
-        a one-line message: where the plot went, or why there is none (matplotlib missing).
-    """
+
+def pyplot():
+    """``matplotlib.pyplot`` on the non-interactive Agg backend, or ``None`` where matplotlib is not installed."""
     try:
         import matplotlib
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:
-        return "no plot: matplotlib is not installed (pip install 'msmtn_mj[plot]' or pip install matplotlib)"
+        return None
+    return plt
+
+
+def plot(records: list[dict], path) -> str:
+    """Draw rel_error against cost per simulated second (log-log, one marker per model) into ``path`` (PNG).
+
+    Returns:
+        a one-line message: where the plot went, or why there is none (matplotlib missing).
+    """
+    plt = pyplot()
+    if plt is None:
+        return NO_MATPLOTLIB
     trade = [r for r in records if r["section"] == "trade" and r.get("rel_error") and r.get("cost_per_simulated_s")]
     fig, ax = plt.subplots(figsize=(7, 5))
     markers = "osD^v<>ph*"

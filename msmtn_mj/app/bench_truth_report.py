@@ -53,13 +53,11 @@ def plot(records: list[dict], path) -> str:
     Returns:
         a one-line message: where the plot went, or why there is none (matplotlib missing).
     """
-    try:
-        import matplotlib
+    from msmtn_mj.app.bench import NO_MATPLOTLIB, pyplot
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        return "no plot: matplotlib is not installed (pip install 'msmtn_mj[plot]' or pip install matplotlib)"
+    plt = pyplot()
+    if plt is None:
+        return NO_MATPLOTLIB
     names = list(dict.fromkeys(r["case"] for r in records))
     fig, axes = plt.subplots(1, max(1, len(names)), figsize=(6.5 * max(1, len(names)), 5), squeeze=False)
     markers = "osD^v<>ph*"
