@@ -62,7 +62,8 @@ def implicit_square(model="msmtn", material=None, cells=6, **options):
     masses = lumped_masses(mesh, material)
     kin = StrainKinematics(mesh.vertices, mesh.triangles, material.thickness, material.D)
     nat = NativeModel.from_spring_model(SpringModel(mesh, material, model))
-    return mesh, fixed, free, masses, kin, nat, NativeImplicitStep(nat, kin, masses, free, **options)
+    step = NativeImplicitStep(nat, kin, masses, free, vertices=mesh.vertices, **options)
+    return mesh, fixed, free, masses, kin, nat, step
 
 
 #: The state that rollout tests compare (``mj_getState``/``mj_setState``).

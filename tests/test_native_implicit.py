@@ -151,6 +151,8 @@ def test_bad_input_is_refused():
         step.effective_forces(mesh.vertices, zeros, 1e-3, rows=np.full((1, CROW.size), np.nan))
     with pytest.raises(ValueError, match="max_rows"):
         ni.NativeImplicitStep(nat, kin, masses, free, max_rows=-1)
+    with pytest.raises(ValueError, match="vertices"):
+        ni.NativeImplicitStep(nat, kin, masses, free, solver="sparse-ldl")
 
 
 # ---------------------------------------------------------------- in MuJoCo, through the native callback

@@ -331,6 +331,14 @@ def pyplot():
     return plt
 
 
+def saved(plt, fig, path) -> str:
+    """Lay out ``fig``, write it to ``path`` (PNG, 120 dpi), close it; the one-line message of a plot."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return f"plot written to {path}"
+
+
 def plot(records: list[dict], path) -> str:
     """Draw rel_error against cost per simulated second (log-log, one marker per model) into ``path`` (PNG).
 
@@ -359,10 +367,7 @@ def plot(records: list[dict], path) -> str:
     ax.set_title("MuJoCo's flex is StVK, the reference itself: its error is the run's convergence", fontsize=8)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return f"plot written to {path}"
+    return saved(plt, fig, path)
 
 
 def run(*, quick: bool = False, scale_only: bool = False, log=None) -> list[dict]:

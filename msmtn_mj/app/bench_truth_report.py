@@ -53,7 +53,7 @@ def plot(records: list[dict], path) -> str:
     Returns:
         a one-line message: where the plot went, or why there is none (matplotlib missing).
     """
-    from msmtn_mj.app.bench import NO_MATPLOTLIB, pyplot
+    from msmtn_mj.app.bench import NO_MATPLOTLIB, pyplot, saved
 
     plt = pyplot()
     if plt is None:
@@ -82,7 +82,4 @@ def plot(records: list[dict], path) -> str:
                ylabel="relative error against the truth", title=f"{name}: {rs[0]['quantity']}")  # fmt: skip
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return f"plot written to {path}"
+    return saved(plt, fig, path)

@@ -384,9 +384,9 @@ class NativeImplicitStep:
         self.mass = np.repeat(masses[free], 3)
         #: the linear solver's name (:data:`msmtn_mj.native.linear.SOLVERS`), chosen by size for ``"auto"``
         self.solver = nl.choose(solver, len(self.mass))
-        if vertices is None:
-            vertices = np.zeros((n, 3))
-            vertices[:, :2] = np.arange(n)[:, None]  # no geometry given: the numbering stands in for it
+        if vertices is None and self.solver != "envelope":
+            raise ValueError(f"vertices (rest positions) are needed by the {self.solver!r} solver's geometric ordering")
+        vertices = np.zeros((n, 3)) if vertices is None else vertices  # the envelope's RCM order needs none
         self.pattern, self.lin = nl.pattern(self.solver, native.triangles.T, self.sidx, vertices)
         self.max_rows = row_capacity(native.triangles) if max_rows is None else int(max_rows)
         if self.max_rows < 0:

@@ -186,6 +186,7 @@ class Membrane:
         self.guard = None  # a DivergenceGuard while installed with guard=True
         self.implicit = None  # an ImplicitStep while installed with implicit=True (a template)
         self._implicit_steps = {}  # MjData address -> its own ImplicitStep
+        self._row_dofs = None  # MuJoCo dof -> index into x.ravel(), for the implicit step's constraint rows
         self._calls = 0
         self._dt_limit = None  # the stable-timestep estimate, where known
 
@@ -384,9 +385,10 @@ class Membrane:
         """
         from msmtn_mj.native.constraints import constraint_rows
 
-        flat = np.full(m.nv, -1)
-        flat[self.plan.dof.ravel()] = (3 * self.plan.free[:, None] + np.arange(3)).ravel()
-        return constraint_rows(m, d, flat)
+        if self._row_dofs is None or len(self._row_dofs) != m.nv:  # once per model
+            self._row_dofs = np.full(m.nv, -1)
+            self._row_dofs[self.plan.dof.ravel()] = (3 * self.plan.free[:, None] + np.arange(3)).ravel()
+        return constraint_rows(m, d, self._row_dofs)
 
     def _check_forces(self, m: mujoco.MjModel, d: mujoco.MjData, qfrc: np.ndarray) -> None:
         """With a guard, check the passive forces on the vertices before MuJoCo sees them.
