@@ -8,6 +8,7 @@ from msmtn_mj.mujoco_version import check_mujoco_version
 
 check_mujoco_version()  # before anything reads MuJoCo's structs: a clear ImportError outside the tested versions
 
+from msmtn_mj.advice import advise, advise_membrane
 from msmtn_mj.app.runner import run_scene
 from msmtn_mj.damping import Damping
 from msmtn_mj.dynamics.divergence import DivergenceError, DivergenceGuard
@@ -50,6 +51,8 @@ __all__ = [
     "StVKFem",
     "UnstableTimestepWarning",
     "add_membrane",
+    "advise",
+    "advise_membrane",
     "check_timestep",
     "compile_spec",
     "cst_stiffness",

@@ -144,17 +144,55 @@ def _run(args) -> int:
     from msmtn_mj.app.runner import RunError, format_summary, run_scene
     from msmtn_mj.dynamics.divergence import DivergenceError
 
+    kwargs, changes = {}, []
     try:
+        if args.advise is not None:
+            kwargs, changes = _advised(args)
+        kwargs = {"model": args.model, "implicit": args.implicit, **kwargs}
         summary = run_scene(
-            args.scene, steps=args.steps, viewer=args.viewer, video=args.video, model=args.model,
-            progress=not args.quiet, callback=args.callback, implicit=args.implicit,
+            args.scene, steps=args.steps, viewer=args.viewer, video=args.video,
+            progress=not args.quiet, callback=args.callback, **kwargs,
         )  # fmt: skip
     except (RunError, DivergenceError, OSError, ValueError, TypeError, KeyError) as exc:
         return _fail("run", exc if not isinstance(exc, KeyError) else f"{type(exc).__name__}: {exc}")
+    if args.advise is not None:
+        summary["advice_applied"] = changes
+        sys.stderr.write("run --advise: " + ("; ".join(changes) or "nothing to change") + "\n")
     if args.json:
         sys.stdout.write(json.dumps(summary, indent=1) + "\n")
     else:
         sys.stdout.write(format_summary(summary) + "\n")
+    return 0
+
+
+def _advised(args) -> tuple[dict, list[str]]:
+    """``run --advise TOL``: the run's keyword arguments from the advice, and what they change."""
+    from msmtn_mj.advice import advise
+    from msmtn_mj.app.advise import applied, describe_changes
+    from msmtn_mj.scene.mjcf import load
+
+    if args.model is not None or args.implicit:
+        raise ValueError("--advise chooses the model and the integrator: leave out --model and --implicit")
+    advices = advise(args.scene, args.advise)
+    kwargs, notes = applied(advices)
+    m, membranes = load(args.scene)
+    before = {"models": sorted({mem.record.model for mem in membranes.values()}), "implicit": False,
+              "timestep": float(m.opt.timestep)}  # fmt: skip
+    return kwargs, describe_changes(kwargs, before) + notes
+
+
+def _advise(args) -> int:
+    from msmtn_mj.app.advise import advise_records, format_records
+    from msmtn_mj.dynamics.divergence import DivergenceError
+
+    try:
+        records = advise_records(args.scene, args.tolerance, dynamic=args.dynamic, with_check=args.check)
+    except (DivergenceError, OSError, ValueError, TypeError, RuntimeError) as exc:
+        return _fail("advise", exc)
+    if args.json:
+        sys.stdout.write(json.dumps(records, indent=1, default=float) + "\n")
+    else:
+        sys.stdout.write(format_records(records) + "\n")
     return 0
 
 
@@ -273,7 +311,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--advise", type=float, metavar="TOL", default=None,
+                   help="apply the advice for this tolerance: model, integrator, timestep, contact off")  # fmt: skip
     p.set_defaults(func=_run)
+
+    p = sub.add_parser("advise", help="the cheapest model, integrator, timestep and mesh within a tolerance")
+    p.add_argument("scene", help="the scene file")
+    p.add_argument("--tolerance", type=float, required=True, help="relative error of the peak deflection, e.g. 0.01")
+    p.add_argument("--dynamic", action="store_true", help="also hold the lowest mode's frequency error within it")
+    p.add_argument("--check", action="store_true", help="then measure the advised configuration's error and cost")
+    p.add_argument("--json", action="store_true", help="print the records as JSON")
+    p.set_defaults(func=_advise)
     p = sub.add_parser("bench", help="speed-accuracy trade of every model in MuJoCo, and how MSMTN scales")
     p.add_argument("--quick", action="store_true", help="200 and 2,048 triangles, a small disk (minutes)")
     p.add_argument("--scale", action="store_true", help="scale section only (to 200,000 triangles; --quick: 20,000)")

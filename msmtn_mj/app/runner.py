@@ -78,6 +78,8 @@ def run_scene(
     callback: str = "auto",
     implicit: bool = False,
     stream=None,
+    timestep: float | None = None,
+    contact_off=(),
 ) -> dict:
     """Load ``path`` with :func:`msmtn_mj.scene.mjcf.load`, apply its directives, run it, return a summary.
 
@@ -91,6 +93,8 @@ def run_scene(
         callback: ``"auto"``, ``"python"`` or ``"native"`` (:class:`Simulation`).
         implicit: backward Euler of the membranes inside the callback (:class:`Simulation`).
         stream: where the progress bar goes (default ``sys.stderr``).
+        timestep: override the scene's timestep, s (under Euler, as ``run --advise`` sets it).
+        contact_off: membrane names whose flex contact is switched off.
 
     Returns:
         the summary: ``scene, steps, timestep, sim_time, wall_time, realtime_factor, callback, implicit, warnings,
@@ -106,6 +110,15 @@ def run_scene(
         raise RunError("the viewer needs a display (DISPLAY / WAYLAND_DISPLAY is not set); use --video out.png")
     sim = Simulation(path, model=model, callback=callback, implicit=implicit)
     m, d = sim.model, sim.data
+    if timestep is not None:
+        if not (math.isfinite(timestep) and timestep > 0):
+            raise RunError(f"timestep must be a finite number > 0, got {timestep!r}")
+        m.opt.timestep = timestep
+        m.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    if contact_off:
+        from msmtn_mj.advice.cost import switch_off_contact
+
+        switch_off_contact(sim, contact_off)
     limits = {} if implicit else _timestep_limits(sim)  # implicit: the explicit limit does not bind
     steps = int(steps if steps is not None else sim.directives.steps or DEFAULT_STEPS)
     if steps < 0:

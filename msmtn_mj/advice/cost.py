@@ -1,0 +1,109 @@
+r"""What a configuration of a scene costs: wall seconds per simulated second, measured, then scaled.
+
+:func:`time_config` runs the scene with one membrane model (all membranes), explicit Euler or the native
+backward Euler, at one timestep, from its initial state with its run directives, for :data:`TIME_STEPS` steps
+after :data:`WARM_STEPS` untimed ones (the first call compiles), and returns µs per step of the fastest
+batch of :data:`BATCH_STEPS`, or why it could not
+run (a divergence). :func:`scaled_cost` carries a measured cost to ``k`` midpoint subdivisions (``4^k``
+times the triangles): per step ``4^(k q)`` (``q`` the calibrated exponent), and an explicit timestep
+``2^-k`` times as large (the stable timestep scales with the edge length).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import mujoco
+
+from msmtn_mj.dynamics.divergence import DivergenceError
+from msmtn_mj.scene.simulation import Simulation
+
+#: Untimed steps before timing.
+WARM_STEPS = 20
+#: Timed steps (fewer when they take longer than :data:`TIME_BUDGET`).
+TIME_STEPS = 200
+#: Steps of one timed batch; the cost is the fastest batch's (the least disturbed on a shared machine).
+BATCH_STEPS = 20
+#: Longest timing, wall s.
+TIME_BUDGET = 5.0
+
+
+@dataclass(frozen=True)
+class Timing:
+    """A measured configuration.
+
+    Attributes:
+        us_per_step: wall µs per step (``None`` if it diverged).
+        timestep: s.
+        steps: timed steps.
+        failure: why it did not run, else ``None``.
+    """
+
+    us_per_step: float | None
+    timestep: float
+    steps: int
+    failure: str | None = None
+
+    @property
+    def cost_per_simulated_s(self) -> float | None:
+        """Wall s per simulated s."""
+        return None if self.us_per_step is None else 1e-6 * self.us_per_step / self.timestep
+
+
+def time_config(path, model: str, implicit: bool, timestep: float, *, steps: int = TIME_STEPS,
+                contact_off=(), budget: float = TIME_BUDGET) -> Timing:  # fmt: skip
+    """µs per step of scene ``path`` with every membrane ``model``, Euler or implicit, at ``timestep``.
+
+    Args:
+        path: the scene.
+        model: elastic model of every membrane.
+        implicit: the native backward Euler step.
+        timestep: s.
+        steps: timed steps.
+        contact_off: membrane names whose flex contact is switched off.
+        budget: stop timing after this many wall s.
+    """
+    try:
+        sim = Simulation(path, model=model, implicit=implicit)
+    except (ValueError, RuntimeError) as exc:
+        return Timing(None, timestep, 0, f"{type(exc).__name__}: {str(exc).splitlines()[0]}")
+    m = sim.model
+    m.opt.timestep = timestep
+    m.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    switch_off_contact(sim, contact_off)
+    done, best = 0, float("inf")
+    try:
+        with sim:
+            sim.step(WARM_STEPS)
+            start = time.perf_counter()
+            while done < steps and time.perf_counter() - start < budget:
+                t0 = time.perf_counter()
+                sim.step(BATCH_STEPS)
+                best = min(best, (time.perf_counter() - t0) / BATCH_STEPS)
+                done += BATCH_STEPS
+    except DivergenceError as exc:
+        return Timing(None, timestep, done, f"diverged: {str(exc).splitlines()[0]}")
+    return Timing(1e6 * best, timestep, done)
+
+
+def switch_off_contact(sim, names) -> list[str]:
+    """Make the flexes of membranes ``names`` collide with nothing; returns the names switched."""
+    out = []
+    for name in names:
+        fid = sim._flex.pop(name, None)
+        if fid is None:
+            continue
+        sim.model.flex_contype[fid] = 0
+        sim.model.flex_conaffinity[fid] = 0
+        out.append(name)
+    return out
+
+
+def scaled_cost(timing: Timing, refinements: int, exponent: float, implicit: bool) -> tuple[float, float]:
+    """``(timestep, cost per simulated s)`` after ``refinements`` subdivisions (module docstring)."""
+    if timing.us_per_step is None:
+        raise ValueError("scaled_cost needs a timing that ran")
+    dt = timing.timestep if implicit else timing.timestep * 2.0**-refinements
+    us = timing.us_per_step * 4.0 ** (refinements * exponent)
+    return dt, 1e-6 * us / dt

@@ -1,0 +1,261 @@
+"""msmtn_mj.advice: the error model against closed forms, the pieces against formulas, the advice on scenes."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from msmtn_mj import Material, Mesh
+from msmtn_mj.advice import advise, advise_membrane
+from msmtn_mj.advice import calibration as cal
+from msmtn_mj.advice import error as err
+from msmtn_mj.app.advise import applied, check
+from msmtn_mj.scene.remesh import subdivide, subdivided
+from msmtn_mj.statics import solve_static
+
+ROOT = Path(__file__).resolve().parents[1]
+SQUARE = ROOT / "models" / "square_membrane" / "scene.xml"
+MATERIAL = Material(young=80000.0, poisson=0.4, thickness=0.001, density=10.0)
+
+
+# ---------------------------------------------------------------------------------------------- subdivision
+
+
+def test_subdivide_counts_areas_and_held_vertices():
+    """Four children per triangle, one vertex per edge, the area kept, the boundary held."""
+    mesh = Mesh.disk(0.5, 0.2)
+    fine, fixed = subdivide(mesh, mesh.boundary_vertices())
+    assert fine.n_triangles == 4 * mesh.n_triangles
+    assert fine.n_vertices == mesh.n_vertices + len(mesh.edges())
+    assert math.isclose(np.abs(fine.areas()).sum(), np.abs(mesh.areas()).sum(), rel_tol=1e-12)
+    # held: the old boundary vertices and the midpoints of the boundary edges, nothing inside
+    np.testing.assert_array_equal(fixed, fine.boundary_vertices())
+
+
+def test_subdivided_grid_is_the_grid_of_twice_the_cells():
+    """On MuJoCo's grid, subdivision is the grid of twice the cells (same triangles)."""
+    coarse, fine = Mesh.grid(1.0, 0.6, 3, 2), Mesh.grid(1.0, 0.6, 6, 4)
+    mine, _ = subdivided(coarse, coarse.boundary_vertices(), 1)
+    key = lambda m: {tuple(sorted(map(tuple, np.round(m.vertices[t], 12)))) for t in m.triangles}  # noqa: E731
+    assert key(mine) == key(fine)
+
+
+def test_subdivided_rejects_negative_levels():
+    """A negative number of subdivisions is named."""
+    with pytest.raises(ValueError, match="levels"):
+        subdivided(Mesh.grid(1.0, 1.0, 2, 2), (), -1)
+
+
+# ---------------------------------------------------------------------------------------------- loads
+
+
+def test_consistent_loads_integrate_a_linear_field_exactly():
+    """Total force and first moment of a linear field against their integrals."""
+    mesh = Mesh.grid(1.0, 1.0, 5, 5)  # [-1/2, 1/2]^2
+    x = mesh.vertices[:, 0]
+    q = np.zeros((mesh.n_vertices, 3))
+    q[:, 2] = x + 2.0
+    f = err.consistent_loads(mesh, q)
+    assert math.isclose(f[:, 2].sum(), 2.0, rel_tol=1e-12)  # int (x + 2) dA
+    assert math.isclose(f[:, 2] @ x, 1.0 / 12.0, rel_tol=1e-12)  # int (x + 2) x dA = int x^2 = 1/12
+
+
+def test_refined_load_keeps_the_total_force():
+    """The load carried to the subdivided mesh has the same resultant."""
+    mesh = Mesh.disk(0.5, 0.2)
+    rng = np.random.default_rng(3)
+    load = err.Load(rng.normal(size=(mesh.n_vertices, 3)), {0: np.array([0.0, 0.0, -1.0])})
+    fine, _, fine_load = err.refine_load(mesh, mesh.boundary_vertices(), load)
+    np.testing.assert_allclose(err.nodal_loads(fine, fine_load).sum(0), err.nodal_loads(mesh, load).sum(0),
+                               rtol=1e-12, atol=1e-12)  # fmt: skip
+
+
+# ---------------------------------------------------------------------------------------------- integrator
+
+
+@pytest.mark.parametrize("implicit", [True, False])
+@pytest.mark.parametrize("x", [0.05, 0.5, 1.5])
+def test_frequency_error_is_the_recurrence_phase(implicit, x):
+    """The formula against the phase of the integrator's own step matrix on an undamped oscillator."""
+    h, w = 1e-3, x / 1e-3
+    if implicit:  # backward Euler: (x, v)_{n+1} = A^-1 (x, v)_n
+        step = np.linalg.inv(np.array([[1.0, -h], [h * w**2, 1.0]]))
+    else:  # MuJoCo's semi-implicit Euler: v += h a(x); x += h v
+        step = np.array([[1.0 - h**2 * w**2, h], [-h * w**2, 1.0]])
+    lam = np.linalg.eigvals(step)
+    phase = abs(np.angle(lam[0])) / h
+    assert math.isclose(1.0 + err.frequency_error(w, h, implicit), phase / w, rel_tol=1e-10)
+
+
+# ---------------------------------------------------------------------------------------------- the mesh error
+
+
+def _square_poisson_centre(side: float, tension: float, pressure: float, terms: int = 200) -> float:
+    """Centre deflection of ``T lap w = -p`` on a square held at its edges: the double sine series."""
+    total = 0.0
+    for m in range(1, terms, 2):
+        for n in range(1, terms, 2):
+            sign = (-1) ** ((m - 1) // 2 + (n - 1) // 2)
+            total += sign / (m * n * (m * m + n * n))
+    return 16.0 * pressure * side**2 / (math.pi**4 * tension) * total
+
+
+def test_mesh_error_estimate_matches_the_closed_form_error():
+    """Richardson's estimate with the smooth family's order against the true error of a tensioned square."""
+    sigma, p = 100.0, 1e-5  # Pa; deflection ~1e-5 of the side: the stiffening by it is ~1e-5 (at 1e-3 Pa, 0.15 %)
+    tension = sigma * MATERIAL.thickness
+    exact = _square_poisson_centre(1.0, tension, p)
+    mesh = Mesh.grid(1.0, 1.0, 8, 8)
+    fixed = mesh.boundary_vertices()
+    load = err.Load(np.zeros((mesh.n_vertices, 3)), pressure=0.0)
+    load.pressure_field[:, 2] = -p
+    est = err.mesh_error(mesh, MATERIAL, fixed, load, order=cal.stored().order_of("smooth"), prestress=sigma)
+    true0 = (est.coarse - exact) / exact
+    fine, ffix, fload = err.refine_load(*err.refine_load(mesh, fixed, load)[:3])
+    u = solve_static(fine, MATERIAL, fixed=ffix, loads=err.nodal_loads(fine, fload), model="fem", prestress=sigma)
+    true2 = (np.linalg.norm(u, axis=1).max() - exact) / exact
+    assert 0.5 < est.error / true0 < 2.0
+    assert 0.5 < est.at(2) / true2 < 2.0
+
+
+def test_mesh_error_rejects_a_bad_order():
+    """A non-positive order is named."""
+    mesh = Mesh.grid(1.0, 1.0, 2, 2)
+    with pytest.raises(ValueError, match="order"):
+        err.mesh_error(mesh, MATERIAL, mesh.boundary_vertices(), err.Load(np.zeros((9, 3))), order=0.0)
+
+
+# ---------------------------------------------------------------------------------------------- calibration
+
+
+def test_fit_recovers_known_orders_and_exponents():
+    """Synthetic records with known power laws give their exponents back."""
+    recs = []
+    for n in (100, 400, 1600, 6400):
+        recs.append({"case": "hencky-disk", "model": "fem", "triangles": n, "rel_error_vs_truth": 3.0 * n**-1.0})
+        recs.append({"case": "point-square", "model": "fem", "triangles": n, "rel_error_vs_truth": 0.5 * n**-0.35})
+        for integ, q in (("euler", 1.0), ("native-implicit", 1.5)):
+            recs.append({"case": "hencky-disk", "model": "msmtn", "integrator": integ, "triangles": n,
+                         "us_per_step": 2e-3 * n**q})  # fmt: skip
+    fitted = cal.fit(recs, "synthetic")
+    assert math.isclose(fitted.order["smooth"], 2.0, rel_tol=1e-9)
+    assert math.isclose(fitted.order["point"], 0.7, rel_tol=1e-9)
+    assert math.isclose(fitted.cost_exponent["euler"], 1.0, rel_tol=1e-9)
+    assert math.isclose(fitted.cost_exponent["implicit"], 1.5, rel_tol=1e-9)
+    assert fitted.order_of("patch") == fitted.order["point"]  # an uncalibrated family takes the roughest order
+
+
+def test_fit_needs_fem_records():
+    """Records without FEM rows cannot calibrate an order."""
+    with pytest.raises(ValueError, match="FEM records"):
+        cal.fit([{"case": "hencky-disk", "model": "msmtn", "triangles": 10}], "x")
+
+
+def test_stored_orders_are_physical():
+    """A smooth load converges at about h^2 (linear elements), a point load below h^1 (singular)."""
+    c = cal.stored()
+    assert 1.5 < c.order["smooth"] < 2.6
+    assert 0.3 < c.order["point"] < 1.0
+    assert c.source
+
+
+# ---------------------------------------------------------------------------------------------- the advice
+
+
+@pytest.fixture(scope="module")
+def square_advice():
+    """The advice for the bundled point-loaded square at 20 %."""
+    return advise(SQUARE, 0.2, probe_steps=600)
+
+
+def test_advice_on_the_point_loaded_square(square_advice):
+    """The record has the issue's fields; the edge-only models are off by their measured error."""
+    (a,) = square_advice
+    r = a.record()
+    for key in ("membrane", "model", "integrator", "timestep", "triangles_needed", "predicted_error",
+                "predicted_cost_per_simulated_s", "reason", "unneeded"):  # fmt: skip
+        assert key in r
+    assert r["family"] == "point"
+    assert r["predicted_error"] <= 0.2
+    assert r["model"] in ("msmtn", "mujoco-flex", "msmtn-linear")  # the edge-only models are ~5 % off here
+    lloyd = next(c for c in r["configs"] if c["model"] == "lloyd")
+    assert abs(lloyd["model_error"]) > 0.01
+
+
+def test_check_measures_the_predicted_error_within_a_factor_two(square_advice):
+    """The truth is an independent Richardson sequence (its own observed order)."""
+    out = check(SQUARE, square_advice[0], max_truth_triangles=3200, cost=False)  # 200, 800, 3,200 triangles
+    assert "measured_error" in out, out
+    assert 0.5 < out["error_ratio"] < 2.0, out
+
+
+def test_applied_sets_model_integrator_and_timestep(square_advice):
+    """``run --advise`` takes the chosen model, integrator and timestep."""
+    kwargs, _ = applied(square_advice)
+    c = square_advice[0].chosen
+    assert kwargs["model"] == c.model and kwargs["implicit"] == c.implicit
+    assert math.isclose(kwargs["timestep"], c.timestep)
+
+
+def test_advise_membrane_in_python():
+    """A mesh, a material and a pressure: the smooth family, within the tolerance; a bad family named."""
+    mesh = Mesh.grid(1.0, 1.0, 6, 6)
+    a = advise_membrane(mesh, MATERIAL, 0.05, fixed=mesh.boundary_vertices(), pressure=0.2, prestress=50.0,
+                        models=("msmtn", "lloyd"))  # fmt: skip
+    assert a.load.family == "smooth" and a.chosen is not None
+    assert a.chosen.predicted_error <= 0.05
+    with pytest.raises(ValueError, match="family"):
+        advise_membrane(mesh, MATERIAL, 0.05, fixed=mesh.boundary_vertices(), family="bumpy")
+
+
+@pytest.mark.parametrize("tol", [0.0, 1.0, -0.1, float("nan"), "x"])
+def test_bad_tolerance_is_named(tol):
+    """A tolerance outside (0, 1) is refused by name."""
+    with pytest.raises(ValueError, match="tolerance"):
+        advise(SQUARE, tol)
+
+
+def test_unknown_model_is_named():
+    """An unknown model is refused by name."""
+    with pytest.raises(ValueError, match="models"):
+        advise(SQUARE, 0.1, models=("msmtn", "bogus"))
+
+
+def _cli(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "msmtn_mj", *args], capture_output=True, text=True, cwd=cwd)
+
+
+def test_cli_bad_tolerance_is_one_line(tmp_path):
+    """From another folder: exit 2 and one line naming the tolerance."""
+    res = _cli("advise", str(SQUARE), "--tolerance", "2", cwd=tmp_path)
+    assert res.returncode == 2
+    assert res.stderr.count("\n") == 1 and "tolerance" in res.stderr
+
+
+def test_contact_nothing_touches_is_reported(tmp_path):
+    """The trampoline without its ball: contact on, nothing to touch."""
+    xml = (ROOT / "models" / "trampoline" / "scene.xml").read_text()
+    start, end = xml.index('<body name="ball"'), xml.index("</body>", xml.index('<body name="ball"'))
+    scene = tmp_path / "bare.xml"
+    scene.write_text(xml[:start] + xml[end + len("</body>") :].replace("steps=5000", "steps=400"))
+    (a,) = advise(scene, 0.3, models=("msmtn",))
+    assert any(u.startswith("contact:") for u in a.unneeded), a.unneeded
+    assert a.load.family == "smooth"
+    kwargs, _ = applied([a])
+    assert kwargs["contact_off"] == (a.membrane,)
+
+
+def test_run_advise_from_another_folder(tmp_path):
+    """``run --advise`` runs and says what it changed."""
+    res = _cli("run", str(SQUARE), "--advise", "0.2", "--steps", "50", "--quiet", "--json", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    summary = json.loads(res.stdout)
+    assert isinstance(summary["advice_applied"], list)
+    assert "run --advise" in res.stderr
+    assert summary["steps"] == 50
