@@ -151,6 +151,28 @@ def test_fit_recovers_known_orders_and_exponents():
     assert fitted.order_of("patch") == fitted.order["point"]  # an uncalibrated family takes the roughest order
 
 
+def test_calibrate_writes_what_fit_finds(tmp_path):
+    """The command's refit goes through fit and round-trips through the stored format."""
+    from msmtn_mj.app.advise import calibrate
+
+    recs = [
+        {"case": "point-square", "model": "fem", "triangles": n, "rel_error_vs_truth": n**-0.25}
+        for n in (72, 288, 1152)
+    ]
+    recs += [{"case": "point-square", "model": "msmtn", "integrator": "euler", "triangles": n, "us_per_step": n * 1e-2}
+             for n in (600, 2400)]  # fmt: skip
+    src = tmp_path / "records.json"
+    src.write_text(json.dumps(recs))
+    calibrate(src, out=tmp_path / "trade.json")
+    back = cal.stored(tmp_path / "trade.json")
+    assert math.isclose(back.order["point"], 0.5, rel_tol=1e-9)
+    assert math.isclose(back.cost_exponent["euler"], 1.0, rel_tol=1e-9)
+    assert "records.json" in back.source
+    src.write_text("{}")
+    with pytest.raises(ValueError, match="JSON list"):
+        calibrate(src, out=tmp_path / "x.json")
+
+
 def test_fit_needs_fem_records():
     """Records without FEM rows cannot calibrate an order."""
     with pytest.raises(ValueError, match="FEM records"):

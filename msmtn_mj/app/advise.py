@@ -140,6 +140,32 @@ def describe_changes(kwargs: dict, before: dict) -> list[str]:
     return out
 
 
+def calibrate(records_path, out=None) -> str:
+    """Refit the calibration (:func:`msmtn_mj.advice.calibration.fit`) from a ``bench --truth`` JSON file.
+
+    Args:
+        records_path: the records (``msmtn-mj bench --truth --json``'s list).
+        out: where to write it (default: the stored one, :data:`msmtn_mj.advice.calibration.STORED`).
+    """
+    import json
+    from pathlib import Path
+
+    from msmtn_mj.advice import calibration
+
+    path = Path(records_path)
+    records = json.loads(path.read_text())
+    if not isinstance(records, list):
+        raise ValueError(f"{path}: expected the JSON list of bench --truth --json, got {type(records).__name__}")
+    machine = next((r.get("machine") for r in records if isinstance(r, dict) and r.get("machine")), None)
+    cases = sorted({r.get("case") for r in records if isinstance(r, dict) and r.get("case")})
+    where = f"; {machine}" if machine else ""
+    source = f"msmtn-mj bench --truth records {path.name} (cases {', '.join(cases)}{where})"
+    fitted = calibration.fit(records, source)
+    target = calibration.STORED if out is None else out
+    fitted.save(target)
+    return f"calibration written to {target}: order {fitted.order}, cost exponent {fitted.cost_exponent}"
+
+
 def advise_records(path, tolerance, *, dynamic=False, with_check=False) -> list[dict]:
     """The records ``msmtn-mj advise`` prints (with ``check`` merged under ``"check"``)."""
     out = []

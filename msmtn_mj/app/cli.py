@@ -182,9 +182,17 @@ def _advised(args) -> tuple[dict, list[str]]:
 
 
 def _advise(args) -> int:
-    from msmtn_mj.app.advise import advise_records, format_records
+    from msmtn_mj.app.advise import advise_records, calibrate, format_records
     from msmtn_mj.dynamics.divergence import DivergenceError
 
+    if args.calibrate is not None:
+        try:
+            sys.stdout.write(calibrate(args.calibrate) + "\n")
+        except (OSError, ValueError, KeyError) as exc:
+            return _fail("advise", exc)
+        return 0
+    if args.scene is None or args.tolerance is None:
+        return _fail("advise", "give a scene and --tolerance TOL (or --calibrate RECORDS.json)")
     try:
         records = advise_records(args.scene, args.tolerance, dynamic=args.dynamic, with_check=args.check)
     except (DivergenceError, OSError, ValueError, TypeError, RuntimeError) as exc:
@@ -316,8 +324,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_run)
 
     p = sub.add_parser("advise", help="the cheapest model, integrator, timestep and mesh within a tolerance")
-    p.add_argument("scene", help="the scene file")
-    p.add_argument("--tolerance", type=float, required=True, help="relative error of the peak deflection, e.g. 0.01")
+    p.add_argument("scene", nargs="?", default=None, help="the scene file")
+    p.add_argument("--tolerance", type=float, default=None, help="relative error of the peak deflection, e.g. 0.01")
+    p.add_argument("--calibrate", metavar="RECORDS", default=None,
+                   help="refit the stored calibration from bench --truth --json records, then stop")  # fmt: skip
     p.add_argument("--dynamic", action="store_true", help="also hold the lowest mode's frequency error within it")
     p.add_argument("--check", action="store_true", help="then measure the advised configuration's error and cost")
     p.add_argument("--json", action="store_true", help="print the records as JSON")
