@@ -1,16 +1,19 @@
 r"""What a configuration of a scene costs: wall seconds per simulated second, measured, then scaled.
 
 :func:`time_config` runs the scene with one membrane model (all membranes), explicit Euler or the native
-backward Euler, at one timestep, from its initial state with its run directives, for :data:`TIME_STEPS` steps
-after :data:`WARM_STEPS` untimed ones (the first call compiles), and returns µs per step of the fastest
-batch of :data:`BATCH_STEPS`, or why it could not
-run (a divergence). :func:`scaled_cost` carries a measured cost to ``k`` midpoint subdivisions (``4^k``
-times the triangles): per step ``4^(k q)`` (``q`` the calibrated exponent), and an explicit timestep
-``2^-k`` times as large (the stable timestep scales with the edge length).
+backward Euler, at one timestep, from its initial state with its run directives, over the scene's simulated
+duration (its ``steps=`` at its own timestep) or as much of it as :data:`TIME_BUDGET` wall seconds allow, after
+:data:`WARM_STEPS` untimed ones (the first call compiles), and returns the mean µs per step over it (every
+phase of the run: free flight, contact, rest), or why it could not run (a divergence).
+
+:func:`scaled_cost` carries a measured cost to ``k`` midpoint subdivisions (``4^k`` times the triangles): per
+step ``4^(k q)`` (``q`` the calibrated exponent), and an explicit timestep ``2^-k`` times as large (the stable
+timestep scales with the edge length).
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -21,10 +24,10 @@ from msmtn_mj.scene.simulation import Simulation
 
 #: Untimed steps before timing.
 WARM_STEPS = 20
-#: Timed steps (fewer when they take longer than :data:`TIME_BUDGET`).
-TIME_STEPS = 200
-#: Steps of one timed batch; the cost is the fastest batch's (the least disturbed on a shared machine).
+#: Steps between budget checks.
 BATCH_STEPS = 20
+#: Simulated duration of a scene without ``steps=``, s.
+DEFAULT_DURATION = 1.0
 #: Longest timing, wall s.
 TIME_BUDGET = 5.0
 
@@ -51,7 +54,7 @@ class Timing:
         return None if self.us_per_step is None else 1e-6 * self.us_per_step / self.timestep
 
 
-def time_config(path, model: str, implicit: bool, timestep: float, *, steps: int = TIME_STEPS,
+def time_config(path, model: str, implicit: bool, timestep: float, *, duration: float | None = None,
                 contact_off=(), budget: float = TIME_BUDGET) -> Timing:  # fmt: skip
     """µs per step of scene ``path`` with every membrane ``model``, Euler or implicit, at ``timestep``.
 
@@ -60,7 +63,7 @@ def time_config(path, model: str, implicit: bool, timestep: float, *, steps: int
         model: elastic model of every membrane.
         implicit: the native backward Euler step.
         timestep: s.
-        steps: timed steps.
+        duration: simulated s to time (default: the scene's ``steps=`` times its timestep).
         contact_off: membrane names whose flex contact is switched off.
         budget: stop timing after this many wall s.
     """
@@ -69,22 +72,24 @@ def time_config(path, model: str, implicit: bool, timestep: float, *, steps: int
     except (ValueError, RuntimeError) as exc:
         return Timing(None, timestep, 0, f"{type(exc).__name__}: {str(exc).splitlines()[0]}")
     m = sim.model
+    if duration is None:
+        duration = sim.directives.steps * float(m.opt.timestep) if sim.directives.steps else DEFAULT_DURATION
+    steps = max(BATCH_STEPS, math.ceil(duration / timestep))
     m.opt.timestep = timestep
     m.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
     switch_off_contact(sim, contact_off)
-    done, best = 0, float("inf")
+    done = 0
     try:
         with sim:
             sim.step(WARM_STEPS)
             start = time.perf_counter()
             while done < steps and time.perf_counter() - start < budget:
-                t0 = time.perf_counter()
                 sim.step(BATCH_STEPS)
-                best = min(best, (time.perf_counter() - t0) / BATCH_STEPS)
                 done += BATCH_STEPS
+            wall = time.perf_counter() - start
     except DivergenceError as exc:
         return Timing(None, timestep, done, f"diverged: {str(exc).splitlines()[0]}")
-    return Timing(1e6 * best, timestep, done)
+    return Timing(1e6 * wall / done, timestep, done)
 
 
 def switch_off_contact(sim, names) -> list[str]:

@@ -30,6 +30,8 @@ from msmtn_mj.scene.remesh import RemeshError, refined_scene
 
 #: Largest mesh of the check's truth sequence, triangles.
 MAX_TRUTH_TRIANGLES = 60_000
+#: Longest timing of the advised configuration, wall s (the whole run where it fits).
+CHECK_BUDGET = 60.0
 #: Columns of the advice table.
 COLUMNS = ("membrane", "model", "integrator", "timestep", "triangles", "triangles_needed", "predicted_error",
            "predicted_cost_per_simulated_s", "reason", "unneeded")  # fmt: skip
@@ -90,7 +92,7 @@ def _measured_cost(path, advice: Advice, rec) -> dict:
             return {"cost_note": f"not measured: {exc}"}
     dt = c.timestep if c.implicit else c.timestep * 2.0**-k
     try:
-        timing = _cost.time_config(str(scene), c.model, c.implicit, dt)
+        timing = _cost.time_config(str(scene), c.model, c.implicit, dt, budget=CHECK_BUDGET)
     finally:
         if folder is not None:
             shutil.rmtree(folder, ignore_errors=True)

@@ -173,7 +173,7 @@ def _advised(args) -> tuple[dict, list[str]]:
 
     if args.model is not None or args.implicit:
         raise ValueError("--advise chooses the model and the integrator: leave out --model and --implicit")
-    advices = advise(args.scene, args.advise)
+    advices = advise(args.scene, args.advise, probe_steps=args.steps)  # advice for the run about to be made
     kwargs, notes = applied(advices)
     m, membranes = load(args.scene)
     before = {"models": sorted({mem.record.model for mem in membranes.values()}), "implicit": False,
