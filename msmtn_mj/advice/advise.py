@@ -40,7 +40,7 @@ from msmtn_mj.advice import error as _error
 from msmtn_mj.advice.probe import Probe, probe, representative_load
 from msmtn_mj.advice.unneeded import unneeded
 from msmtn_mj.dynamics.divergence import DivergenceError
-from msmtn_mj.dynamics.stability import UnstableTimestepWarning, stable_timestep_for_model
+from msmtn_mj.dynamics.stability import UnstableTimestepWarning
 from msmtn_mj.scene.simulation import Simulation
 
 #: Models a configuration may take (every membrane of the scene; ``mujoco-flex`` is MuJoCo's StVK flex).
@@ -194,47 +194,23 @@ def _check_tolerance(tolerance) -> float:
 # ---------------------------------------------------------------------------------------------- configurations
 
 
-def _explicit_timestep(path, model: str, state) -> tuple[float, str]:
-    """:data:`SAFETY` times the Euler limit of every membrane of ``model``, at rest and at ``state``."""
-    sim = Simulation(path, model=model)
-    m = sim.model
-    m.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
-    limits = [est.dt_limit for est in stable_timestep_for_model(m, sim.membranes).values()]
-    if state is not None and len(state) == mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS):
-        mujoco.mj_setState(m, sim.data, state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
-        mujoco.mj_forward(m, sim.data)
-        limits += [est.dt_limit for est in stable_timestep_for_model(m, sim.membranes, data=sim.data).values()]
-    finite = [x for x in limits if math.isfinite(x)]
-    return (SAFETY * min(finite), "") if finite else (float(m.opt.timestep), "no stable-timestep estimate")
-
-
-def _configs(path, scene_dt: float, state, models) -> list[Config]:
-    out = []
-    for model in models:
-        try:
-            dt, note = _explicit_timestep(path, model, state)
-        except (ValueError, NotImplementedError) as exc:
-            out.append(Config(model, "euler", math.nan, note=f"{type(exc).__name__}: {str(exc).splitlines()[0]}"))
-            continue
-        out.append(Config(model, "euler", dt, note=note))
+def _configs(scene_dt: float, models) -> list[Config]:
+    """The explicit configurations (their timestep set when timed) and the implicit one."""
+    out = [Config(model, "euler", math.nan) for model in models]
     out.append(Config("msmtn", "implicit", max(scene_dt, IMPLICIT_TIMESTEP)))
     return out
 
 
-def _time(path, cfg: Config) -> None:
-    if not math.isfinite(cfg.timestep):
-        return
+def _time(path, cfg: Config, state=None) -> None:
+    """Time ``cfg`` on scene ``path``; an explicit one at :data:`SAFETY` times its limit (halved if it diverges)."""
     with warnings.catch_warnings():  # a timestep beyond the limit is measured: its divergence is the answer
         warnings.simplefilter("ignore", UnstableTimestepWarning)
-        _time_quietly(path, cfg)
-
-
-def _time_quietly(path, cfg: Config) -> None:
-    timing = _cost.time_config(path, cfg.model, cfg.implicit, cfg.timestep)
-    if timing.failure and timing.failure.startswith("diverged") and not cfg.implicit:
-        cfg.timestep *= 0.5  # the estimate was at rest and at the probe's peak: contact may stiffen it further
-        timing = _cost.time_config(path, cfg.model, cfg.implicit, cfg.timestep)
-    cfg.timing = timing
+        dt = None if cfg.integrator == "euler" and not math.isfinite(cfg.timestep) else cfg.timestep
+        timing = _cost.time_config(path, cfg.model, cfg.implicit, dt, state=state, safety=SAFETY)
+        if timing.failure and timing.failure.startswith("diverged") and not cfg.implicit and dt is None:
+            # the estimate was at rest and at the probe's peak: contact may stiffen it further
+            timing = _cost.time_config(path, cfg.model, cfg.implicit, 0.5 * timing.timestep)
+    cfg.timing, cfg.timestep = timing, timing.timestep
     if timing.failure:
         cfg.note = timing.failure
 
@@ -310,14 +286,14 @@ def _advice_for(source, name: str, rec, load: _error.Load, current: Config, sett
     load = _error.converging_load(rec.mesh, rec.material, rec.fixed, load, rec.prestress)
     args = (rec.mesh, rec.material, rec.fixed, load)
     mesh_err = _error.mesh_error(*args, cal.order_of(load.family), prestress=rec.prestress)
-    configs = _configs(source, current.timestep, None if rp is None else rp.peak_state, models)
+    configs = _configs(current.timestep, models)
     wanted = sorted({c.model for c in configs} | ({rec.model} - {"custom"}))
     errs = _error.model_errors(*args, wanted, mesh_err.coarse, prestress=rec.prestress)
     omega = _error.lowest_frequency(*args, rec.masses, prestress=rec.prestress)
     for cfg in [*configs, current]:
         cfg.model_error = errs.get(cfg.model, 0.0)
     for cfg in configs:
-        _time(source, cfg)
+        _time(source, cfg, None if rp is None else rp.peak_state)
     if current.timing is None:
         _time(source, current)
     n = rec.mesh.n_vertices
@@ -436,6 +412,5 @@ def advise_membrane(mesh, material, tolerance, *, fixed, loads=None, pressure: f
         path.write_text(spec.to_xml())
         sim = Simulation(str(path))
         rec = sim.membranes["membrane"].record
-        dt = _explicit_timestep(str(path), rec.model, None)[0] if timestep is None else float(timestep)
-        current = Config(rec.model, "euler", dt)
+        current = Config(rec.model, "euler", math.nan if timestep is None else float(timestep))
         return _advice_for(str(path), "membrane", rec, load, current, settings)

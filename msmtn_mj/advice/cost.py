@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import mujoco
 
 from msmtn_mj.dynamics.divergence import DivergenceError
+from msmtn_mj.dynamics.stability import stable_timestep_for_model
 from msmtn_mj.scene.simulation import Simulation
 
 #: Untimed steps before timing.
@@ -54,29 +55,36 @@ class Timing:
         return None if self.us_per_step is None else 1e-6 * self.us_per_step / self.timestep
 
 
-def time_config(path, model: str, implicit: bool, timestep: float, *, duration: float | None = None,
-                contact_off=(), budget: float = TIME_BUDGET) -> Timing:  # fmt: skip
+def time_config(path, model: str, implicit: bool, timestep: float | None, *, duration: float | None = None,
+                contact_off=(), budget: float = TIME_BUDGET, state=None, safety: float = 0.9) -> Timing:  # fmt: skip
     """µs per step of scene ``path`` with every membrane ``model``, Euler or implicit, at ``timestep``.
 
     Args:
         path: the scene.
         model: elastic model of every membrane.
         implicit: the native backward Euler step.
-        timestep: s.
+        timestep: s; ``None``: ``safety`` times the Euler limit of the membranes (:func:`explicit_timestep`).
         duration: simulated s to time (default: the scene's ``steps=`` times its timestep).
         contact_off: membrane names whose flex contact is switched off.
         budget: stop timing after this many wall s.
+        state: an ``mjSTATE_FULLPHYSICS`` state whose limit also bounds ``timestep=None`` (e.g. a peak).
+        safety: the fraction of the limit.
     """
     try:
         sim = Simulation(path, model=model, implicit=implicit)
     except (ValueError, RuntimeError) as exc:
         return Timing(None, timestep, 0, f"{type(exc).__name__}: {str(exc).splitlines()[0]}")
     m = sim.model
+    m.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    if timestep is None:
+        try:
+            timestep = safety * explicit_timestep(sim, state)
+        except (ValueError, NotImplementedError) as exc:
+            return Timing(None, math.nan, 0, f"no stable-timestep estimate: {str(exc).splitlines()[0]}")
     if duration is None:
         duration = sim.directives.steps * float(m.opt.timestep) if sim.directives.steps else DEFAULT_DURATION
     steps = max(BATCH_STEPS, math.ceil(duration / timestep))
     m.opt.timestep = timestep
-    m.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
     switch_off_contact(sim, contact_off)
     done = 0
     try:
@@ -90,6 +98,26 @@ def time_config(path, model: str, implicit: bool, timestep: float, *, duration: 
     except DivergenceError as exc:
         return Timing(None, timestep, done, f"diverged: {str(exc).splitlines()[0]}")
     return Timing(1e6 * wall / done, timestep, done)
+
+
+def explicit_timestep(sim, state=None) -> float:
+    """The Euler limit of every membrane of ``sim``, the least at rest and at ``state`` (s).
+
+    Raises:
+        ValueError: no finite estimate (no free vertex, or a model without a tangent).
+    """
+    m = sim.model
+    limits = [est.dt_limit for est in stable_timestep_for_model(m, sim.membranes).values()]
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    if state is not None and len(state) == mujoco.mj_stateSize(m, spec):
+        data = mujoco.MjData(m)
+        mujoco.mj_setState(m, data, state, spec)
+        mujoco.mj_forward(m, data)
+        limits += [est.dt_limit for est in stable_timestep_for_model(m, sim.membranes, data=data).values()]
+    finite = [x for x in limits if math.isfinite(x)]
+    if not finite:
+        raise ValueError("no finite stable-timestep estimate for these membranes")
+    return min(finite)
 
 
 def switch_off_contact(sim, names) -> list[str]:

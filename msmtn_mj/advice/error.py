@@ -34,8 +34,8 @@ from msmtn_mj.mesh import Mesh
 from msmtn_mj.scene.remesh import subdivide
 from msmtn_mj.statics import ConvergenceError, solve_static
 
-#: Load increments of the static solves (large deflections under a contact load need more than the default).
-STATIC_STEPS = 10
+#: Load increments of a static solve whose default ones do not converge (large deflections under a contact load).
+STATIC_STEPS = 20
 #: Halvings of a representative load whose static solve does not converge (:func:`converging_load`).
 MAX_HALVINGS = 4
 #: The load families, roughest first: the roughest load present sets the mesh-error order.
@@ -105,9 +105,20 @@ def nodal_loads(mesh: Mesh, load: Load) -> np.ndarray:
 
 def peak_deflection(mesh: Mesh, material, fixed, load: Load, model: str = "fem", prestress=None) -> float:
     """The largest vertex displacement of ``model``'s static solution under ``load``."""
-    u = solve_static(mesh, material, fixed=fixed, loads=nodal_loads(mesh, load), pressure=load.pressure,
-                     model=model, prestress=prestress, steps=STATIC_STEPS)  # fmt: skip
-    return float(np.linalg.norm(u, axis=1).max())
+    return float(np.linalg.norm(static_displacements(mesh, material, fixed, load, model, prestress), axis=1).max())
+
+
+def static_displacements(mesh: Mesh, material, fixed, load: Load, model: str = "fem", prestress=None) -> np.ndarray:
+    """``(n, 3) float`` the static solution under ``load``.
+
+    With :func:`~msmtn_mj.statics.solve_static`'s default increments, then :data:`STATIC_STEPS` where those do not
+    converge.
+    """
+    kw = dict(fixed=fixed, loads=nodal_loads(mesh, load), pressure=load.pressure, model=model, prestress=prestress)
+    try:
+        return solve_static(mesh, material, **kw)
+    except ConvergenceError:
+        return solve_static(mesh, material, **kw, steps=STATIC_STEPS)
 
 
 @dataclass(frozen=True)
@@ -194,8 +205,7 @@ def model_errors(mesh: Mesh, material, fixed, load: Load, models, reference: flo
 
 def lowest_frequency(mesh: Mesh, material, fixed, load: Load, masses: np.ndarray, prestress=None) -> float:
     """Lowest natural frequency (rad/s) of the FEM at its static solution under ``load``, ``(n,)`` lumped ``masses``."""
-    u = solve_static(mesh, material, fixed=fixed, loads=nodal_loads(mesh, load), pressure=load.pressure,
-                     model="fem", prestress=prestress, steps=STATIC_STEPS)  # fmt: skip
+    u = static_displacements(mesh, material, fixed, load, "fem", prestress)
     fem = _prestress.build_model("fem", mesh, material, _prestress.Prestress.coerce(prestress))
     free = np.setdiff1d(np.arange(mesh.n_vertices), fixed)
     dofs = (3 * free[:, None] + np.arange(3)).ravel()
