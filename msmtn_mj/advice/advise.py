@@ -197,7 +197,8 @@ def _check_tolerance(tolerance) -> float:
 def _configs(scene_dt: float, models) -> list[Config]:
     """The explicit configurations (their timestep set when timed) and the implicit one."""
     out = [Config(model, "euler", math.nan) for model in models]
-    out.append(Config("msmtn", "implicit", max(scene_dt, IMPLICIT_TIMESTEP)))
+    dt = max(scene_dt, IMPLICIT_TIMESTEP) if math.isfinite(scene_dt) else IMPLICIT_TIMESTEP
+    out.append(Config("msmtn", "implicit", dt))
     return out
 
 
