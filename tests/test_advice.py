@@ -107,21 +107,33 @@ def _square_poisson_centre(side: float, tension: float, pressure: float, terms: 
 
 
 def test_mesh_error_estimate_matches_the_closed_form_error():
-    """Richardson's estimate with the smooth family's order against the true error of a tensioned square."""
+    """Richardson's estimate against the true error of a tensioned square under pressure (double sine series).
+
+    Three levels (8, 16, 32 cells) give the scene's own order; the error beyond them (64 cells) is extrapolated;
+    with two levels only, the smooth family's calibrated order does it.
+    """
     sigma, p = 100.0, 1e-5  # Pa; deflection ~1e-5 of the side: the stiffening by it is ~1e-5 (at 1e-3 Pa, 0.15 %)
     tension = sigma * MATERIAL.thickness
     exact = _square_poisson_centre(1.0, tension, p)
     mesh = Mesh.grid(1.0, 1.0, 8, 8)
     fixed = mesh.boundary_vertices()
-    load = err.Load(np.zeros((mesh.n_vertices, 3)), pressure=0.0)
+    load = err.Load(np.zeros((mesh.n_vertices, 3)))
     load.pressure_field[:, 2] = -p
-    est = err.mesh_error(mesh, MATERIAL, fixed, load, order=cal.stored().order_of("smooth"), prestress=sigma)
-    true0 = (est.coarse - exact) / exact
-    fine, ffix, fload = err.refine_load(*err.refine_load(mesh, fixed, load)[:3])
-    u = solve_static(fine, MATERIAL, fixed=ffix, loads=err.nodal_loads(fine, fload), model="fem", prestress=sigma)
-    true2 = (np.linalg.norm(u, axis=1).max() - exact) / exact
-    assert 0.5 < est.error / true0 < 2.0
-    assert 0.5 < est.at(2) / true2 < 2.0
+    smooth = cal.stored().order_of("smooth")
+    est = err.mesh_error(mesh, MATERIAL, fixed, load, order=smooth, prestress=sigma)
+    two = err.mesh_error(mesh, MATERIAL, fixed, load, order=smooth, prestress=sigma, three_levels=0)
+    assert len(est.levels) == 3 and len(two.levels) == 2
+    assert 1.8 < est.observed < 2.2
+    fine = Mesh.grid(1.0, 1.0, 64, 64)
+    q = np.zeros((fine.n_vertices, 3))
+    q[:, 2] = -p
+    u = solve_static(fine, MATERIAL, fixed=fine.boundary_vertices(), loads=err.consistent_loads(fine, q), model="fem",
+                     prestress=sigma)  # fmt: skip
+    true = {0: (est.coarse - exact) / exact, 3: (np.linalg.norm(u, axis=1).max() - exact) / exact}
+    assert 0.8 < est.error / true[0] < 1.25
+    assert 0.5 < est.at(3) / true[3] < 2.0
+    assert 0.5 < two.error / true[0] < 2.0
+    assert 0.5 < two.at(3) / true[3] < 2.0
 
 
 def test_mesh_error_rejects_a_bad_order():

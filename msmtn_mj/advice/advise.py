@@ -155,6 +155,8 @@ class Advice:
             "load": "; ".join(self.load.parts),
             "mesh_error": self.mesh.error,
             "mesh_order": self.mesh.order,
+            "mesh_observed_order": self.mesh.observed,
+            "mesh_levels": list(self.mesh.levels),
             "model_error": None if c is None else c.model_error,
             "frequency_error": None if c is None else c.frequency_error,
             "current": {
@@ -265,8 +267,9 @@ def _reason(chosen: Config | None, current: Config, mesh_err: _error.MeshError, 
         parts.append(f"the scene's model ({current.model}) is {abs(current.model_error):.2g} off the FEM: "
                      "no mesh brings it within the tolerance")  # fmt: skip
     if k:
+        how = "observed" if mesh_err.observed is not None else f"calibrated for a {load.family} load"
         parts.append(f"mesh error dominates ({abs(mesh_err.error):.2g} on {triangles} triangles, order "
-                     f"{mesh_err.order:.2g} for a {load.family} load): refine {k}x ({triangles * 4**k} triangles) "
+                     f"{mesh_err.order:.2g}, {how}): refine {k}x ({triangles * 4**k} triangles) "
                      "before changing model")  # fmt: skip
     elif needed is not None and needed < triangles:
         parts.append(f"the mesh is finer than the tolerance needs ({abs(mesh_err.error):.2g} mesh error; about "

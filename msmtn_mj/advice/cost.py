@@ -4,7 +4,9 @@ r"""What a configuration of a scene costs: wall seconds per simulated second, me
 backward Euler, at one timestep, from its initial state with its run directives, over the scene's simulated
 duration (its ``steps=`` at its own timestep) or as much of it as :data:`TIME_BUDGET` wall seconds allow, after
 :data:`WARM_STEPS` untimed ones (the first call compiles), and returns the mean µs per step over it (every
-phase of the run: free flight, contact, rest), or why it could not run (a divergence).
+phase of the run: free flight, contact, rest), or why it could not run (a divergence). Time is this process's
+CPU time (MuJoCo steps on one thread, so on a quiet machine it is the wall time; on a shared one it is not
+inflated by the other jobs).
 
 :func:`scaled_cost` carries a measured cost to ``k`` midpoint subdivisions (``4^k`` times the triangles): per
 step ``4^(k q)`` (``q`` the calibrated exponent), and an explicit timestep ``2^-k`` times as large (the stable
@@ -90,11 +92,11 @@ def time_config(path, model: str, implicit: bool, timestep: float | None, *, dur
     try:
         with sim:
             sim.step(WARM_STEPS)
-            start = time.perf_counter()
-            while done < steps and time.perf_counter() - start < budget:
+            start = time.process_time()
+            while done < steps and time.process_time() - start < budget:
                 sim.step(BATCH_STEPS)
                 done += BATCH_STEPS
-            wall = time.perf_counter() - start
+            wall = time.process_time() - start
     except DivergenceError as exc:
         return Timing(None, timestep, done, f"diverged: {str(exc).splitlines()[0]}")
     return Timing(1e6 * wall / done, timestep, done)

@@ -7,11 +7,13 @@ the contact forces a probe run measured at their peak (:mod:`msmtn_mj.advice.pro
 nodal forces over the nodal areas), so a refined mesh carries the same load; vertex forces stay on their
 vertex (a point load).
 
-* **Mesh error** (:func:`mesh_error`): the StVK FEM on the scene's mesh and on its midpoint subdivision
-  (:func:`msmtn_mj.scene.remesh.subdivide`, ``h -> h / 2``), and the order ``p`` of the load's family
-  (:mod:`msmtn_mj.advice.calibration`, fitted from ``msmtn-mj bench --truth``):
-  ``w_h - w* = (w_h - w_{h/2}) / (1 - 2^-p)`` (Richardson's estimate); after ``k`` subdivisions it is
-  ``2^(-p k)`` times that.
+* **Mesh error** (:func:`mesh_error`): the StVK FEM on the scene's mesh and on its midpoint subdivisions
+  (:func:`msmtn_mj.scene.remesh.subdivide`, ``h -> h / 2``), two where the second stays within
+  :data:`THREE_LEVEL_TRIANGLES`. Three values that converge monotonically give the scene's own order ``p`` and
+  Richardson's ``w* = w_2 + (w_2 - w_1) / (2^p - 1)``; otherwise (two values, or not monotone) ``p`` is the
+  load family's calibrated order (:mod:`msmtn_mj.advice.calibration`, fitted from ``msmtn-mj bench --truth``)
+  on the finest two. The error on a solved level is ``(w_k - w*) / w*``; beyond, ``2^-p`` per subdivision, with
+  the lower of the observed and the calibrated order.
 * **Model error** (:func:`model_errors`): each model's static answer on the scene's mesh against the FEM's on
   the same mesh (``mujoco-flex`` is the StVK CST itself: zero).
 * **Integrator error** (:func:`frequency_error`): the relative error of the lowest mode's frequency, from the
@@ -36,6 +38,8 @@ from msmtn_mj.statics import ConvergenceError, solve_static
 
 #: Load increments of a static solve whose default ones do not converge (large deflections under a contact load).
 STATIC_STEPS = 20
+#: The mesh error takes a second subdivision when it has at most this many triangles.
+THREE_LEVEL_TRIANGLES = 20_000
 #: Halvings of a representative load whose static solve does not converge (:func:`converging_load`).
 MAX_HALVINGS = 4
 #: The load families, roughest first: the roughest load present sets the mesh-error order.
@@ -123,32 +127,39 @@ def static_displacements(mesh: Mesh, material, fixed, load: Load, model: str = "
 
 @dataclass(frozen=True)
 class MeshError:
-    """The FEM's mesh error at the scene's mesh (module docstring).
+    """The FEM's mesh error on the scene's mesh and its subdivisions (module docstring).
 
     Attributes:
-        error: relative error of the peak deflection on the scene's mesh (signed: ``(w_h - w*) / w*``).
-        order: the order used (the family's).
-        coarse: the FEM's value on the scene's mesh.
-        fine: on its subdivision.
+        levels: the FEM's peak deflection on the scene's mesh and on its subdivisions, coarsest first.
         extrapolated: Richardson's ``w*``.
+        order: the order beyond the levels solved: the family's calibrated one, or the observed one where
+            that is lower.
+        observed: the scene's own observed order (three levels converging monotonically), else ``None``.
     """
 
-    error: float
-    order: float
-    coarse: float
-    fine: float
+    levels: tuple
     extrapolated: float
+    order: float
+    observed: float | None = None
+
+    @property
+    def coarse(self) -> float:
+        """The FEM's value on the scene's mesh."""
+        return self.levels[0]
+
+    @property
+    def error(self) -> float:
+        """Relative error on the scene's mesh (signed: ``(w_h - w*) / w*``)."""
+        return self.at(0)
 
     def at(self, refinements: int) -> float:
-        """The relative mesh error after ``refinements`` subdivisions (``2^-p`` each)."""
-        return self.error * 2.0 ** (-self.order * refinements)
-
-    def refinements_for(self, budget: float, limit: int = 8) -> int | None:
-        """Fewest subdivisions whose ``|error|`` is at most ``budget`` (``None``: more than ``limit``)."""
-        for k in range(limit + 1):
-            if abs(self.at(k)) <= budget:
-                return k
-        return None
+        """The relative mesh error after ``refinements`` subdivisions: solved, then ``2^-order`` each."""
+        star = self.extrapolated
+        if star == 0:
+            return 0.0
+        last = len(self.levels) - 1
+        k = min(refinements, last)
+        return (self.levels[k] - star) / star * 2.0 ** (-self.order * max(refinements - last, 0))
 
 
 def converging_load(mesh: Mesh, material, fixed, load: Load, prestress=None, halvings: int = MAX_HALVINGS) -> Load:
@@ -172,16 +183,30 @@ def converging_load(mesh: Mesh, material, fixed, load: Load, prestress=None, hal
     return load
 
 
-def mesh_error(mesh: Mesh, material, fixed, load: Load, order: float, prestress=None) -> MeshError:
-    """:class:`MeshError` from the FEM on ``mesh`` and on its subdivision (module docstring)."""
+def mesh_error(mesh: Mesh, material, fixed, load: Load, order: float, prestress=None,
+               three_levels: int = THREE_LEVEL_TRIANGLES) -> MeshError:  # fmt: skip
+    """:class:`MeshError` from the FEM on ``mesh`` and its subdivisions (module docstring).
+
+    Two subdivisions where the second has at most ``three_levels`` triangles, else one. Three values that
+    converge monotonically give the scene's own order and Richardson's ``w*`` from it; otherwise ``w*`` comes
+    from the finest two with the calibrated ``order``.
+    """
     if not order > 0:
         raise ValueError(f"order must be > 0, got {order!r}")
-    coarse = peak_deflection(mesh, material, fixed, load, "fem", prestress)
-    fine_mesh, fine_fixed, fine_load = refine_load(mesh, fixed, load)
-    fine = peak_deflection(fine_mesh, material, fine_fixed, fine_load, "fem", prestress)
-    star = fine + (fine - coarse) / (2.0**order - 1.0)
-    err = (coarse - star) / star if star != 0 else 0.0
-    return MeshError(float(err), float(order), coarse, fine, float(star))
+    values = [peak_deflection(mesh, material, fixed, load, "fem", prestress)]
+    m, f, q = mesh, fixed, load
+    while len(values) < 3 and (len(values) < 2 or 4 * m.n_triangles <= three_levels):
+        m, f, q = refine_load(m, f, q)
+        values.append(peak_deflection(m, material, f, q, "fem", prestress))
+    observed = None
+    if len(values) == 3:
+        d1, d2 = values[0] - values[1], values[1] - values[2]
+        if d1 * d2 > 0 and abs(d2) < abs(d1):
+            observed = math.log2(d1 / d2)
+    p = order if observed is None else observed
+    star = values[-1] + (values[-1] - values[-2]) / (2.0**p - 1.0)
+    beyond = order if observed is None else min(order, observed)
+    return MeshError(tuple(float(v) for v in values), float(star), float(beyond), observed)
 
 
 def model_errors(mesh: Mesh, material, fixed, load: Load, models, reference: float, prestress=None) -> dict:

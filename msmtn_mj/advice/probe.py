@@ -1,7 +1,7 @@
 r"""A probe run of a scene as it is given: what its membranes go through, and what a step costs.
 
 :func:`probe` runs the scene with its run directives (:class:`~msmtn_mj.scene.simulation.Simulation`, as
-``msmtn-mj run`` does) for its ``steps=`` (or :data:`DEFAULT_STEPS`), at most :data:`WALL_BUDGET` wall
+``msmtn-mj run`` does) for its ``steps=`` (or :data:`DEFAULT_STEPS`), at most :data:`WALL_BUDGET` CPU
 seconds, and records for each membrane (:class:`MembraneProbe`): the peak deflection and the state there,
 each vertex's largest displacement, the peak principal Green strain, and the contact forces on its vertices at
 the instant of the largest total contact force. A run that diverges stops the probe; the error is kept
@@ -26,7 +26,7 @@ from msmtn_mj.scene.simulation import Simulation
 
 #: Steps of a probe when the scene does not say.
 DEFAULT_STEPS = 1000
-#: Longest probe, wall s.
+#: Longest probe, CPU s.
 WALL_BUDGET = 30.0
 
 
@@ -55,14 +55,14 @@ class MembraneProbe:
 
 @dataclass
 class Probe:
-    """A probe run: per-membrane records, steps, simulated and wall time, divergence.
+    """A probe run: per-membrane records, steps, simulated and CPU time, divergence.
 
     Attributes:
         membranes: ``{name: MembraneProbe}``.
         steps: steps run.
         planned: steps the scene asks for.
         sim_time: simulated s.
-        us_per_step: wall µs per step.
+        us_per_step: CPU µs per step.
         timestep: the scene's timestep, s.
         implicit: whether the probe ran the implicit step.
         diverged: the divergence's message, ``None`` if it ran.
@@ -100,7 +100,7 @@ def probe(path, *, steps: int | None = None, implicit: bool = False, wall_budget
         path: the scene.
         steps: steps to run (default the scene's ``steps=``, else :data:`DEFAULT_STEPS`).
         implicit: run the implicit step (as ``msmtn-mj run --implicit``).
-        wall_budget: stop after this many wall seconds.
+        wall_budget: stop after this many CPU seconds of this process.
         every: sample the membranes every this many steps.
     """
     sim = Simulation(path, implicit=implicit)
@@ -110,9 +110,9 @@ def probe(path, *, steps: int | None = None, implicit: bool = False, wall_budget
     recs = {name: MembraneProbe(0.0, np.zeros(mem.mesh.n_vertices)) for name, mem in sim.membranes.items()}
     done, diverged = 0, None
     with sim:
-        start = time.perf_counter()
+        start = time.process_time()
         try:
-            while done < planned and time.perf_counter() - start < wall_budget:
+            while done < planned and time.process_time() - start < wall_budget:
                 chunk = min(every, planned - done)
                 sim.step(chunk)
                 done += chunk
@@ -121,7 +121,7 @@ def probe(path, *, steps: int | None = None, implicit: bool = False, wall_budget
                     _sample(sim, name, rec, spec)
         except DivergenceError as exc:
             diverged = str(exc).splitlines()[0]
-        wall = time.perf_counter() - start
+        wall = time.process_time() - start
     return Probe(recs, done, planned, float(d.time), 1e6 * wall / max(done, 1), float(m.opt.timestep), implicit,
                  diverged)  # fmt: skip
 
