@@ -367,3 +367,30 @@ def test_envelope_pattern_of_the_step_covers_its_triangles():
         block = pos[e][np.ix_(free_local, free_local)]
         stored = (block >= 0) | (block.T >= 0)
         assert stored.all()
+
+
+def test_a_prestressed_drum_at_rest_costs_no_newton_iterations():
+    """A pre-tensioned drum at its given state is in equilibrium: the step sees it converged.
+
+    There |f| ~ 0 while the gradient is the round-off of large balanced forces; the gradient test alone chased
+    it with 14 iterations and factorisations a step.
+    """
+    mesh = Mesh.disk(0.5, 0.1)
+    spec = mujoco.MjSpec()
+    spec.option.timestep, spec.option.gravity = 0.002, [0.0, 0.0, 0.0]
+    add_membrane(spec, mesh, Material(80000.0, 0.4, 0.001, 10.0), name="d", fixed=mesh.boundary_vertices(),
+                 prestress=800.0)  # fmt: skip
+    m = spec.compile()
+    d = mujoco.MjData(m)
+    mems = membranes_from_model(m)
+    with install_native(m, mems, implicit=True) as ctx:
+        for _ in range(40):
+            mujoco.mj_step(m, d)
+        stats = ctx.implicit_stats()
+    assert stats["iterations"] <= 2 and stats["factorisations"] <= 2 and stats["stalls"] == 0, stats
+    assert np.abs(d.qvel).max() < 1e-12
+    step = ImplicitStep(mems["d"].elastic, mems["d"].record.masses, free=mems["d"].record.free)  # the reference
+    x = np.array(mesh.vertices)
+    f = step.effective_forces(x, np.zeros_like(x), 0.002, external=np.zeros_like(x))
+    assert step.iterations <= 1
+    np.testing.assert_allclose(f, 0.0, atol=1e-9)

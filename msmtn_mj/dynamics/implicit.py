@@ -63,6 +63,9 @@ NEWTON_MAX_ITER = 20
 TRUST_EDGES = 1.0
 #: Halvings of the line search on the incremental potential.
 _LINE_SEARCH_HALVINGS = 20
+#: A Newton step whose decrement ``-grad . step`` is below this fraction of the potential is round-off: the
+#: iterations stop (as :data:`msmtn_mj.native.implicit.ROUNDOFF`).
+_ROUNDOFF = 1e-13
 #: A step that ends with an elastic energy below this fraction of the membrane's energy scale
 #: (:func:`energy_floor`) has run away (module docstring, "Runaways"): far above round-off, and a physical
 #: elastic energy is never negative.
@@ -242,6 +245,8 @@ class ImplicitStep:
             step = spla.spsolve(sp.csc_matrix(hess), -grad)
             if not np.all(np.isfinite(step)) or step @ grad >= 0.0:  # indefinite: a mass-scaled descent instead
                 step = -grad / mdiag
+            if -float(step @ grad) <= _ROUNDOFF * abs(phi):  # converged as far as phi can tell (pre-stress at rest)
+                break
             alpha = min(1.0, self.max_move / max(float(np.abs(step).max()), 1e-300))  # trust region
             for _ in range(_LINE_SEARCH_HALVINGS):
                 trial = y.ravel().copy()

@@ -26,8 +26,11 @@ while it earns its keep: a step taken with a kept factor must reduce the gradien
 changes. Each iteration takes the step :math:`-A^{-1}\nabla\Phi` (mass-scaled steepest descent without a
 factor), capped at ``max_move`` per coordinate, and halves it until :math:`\Phi` decreases (Armijo), so every
 iteration decreases :math:`\Phi`; iterations stop when :math:`|\nabla\Phi| \le` ``rtol``
-:math:`(|M(\hat x - x)|/h^2 + |f|)`, as in :mod:`msmtn_mj.dynamics.implicit`. Trial states whose slaves cannot be
-placed (collapsed or inverted triangles) have :math:`\Phi = \infty`.
+:math:`(|M(\hat x - x)|/h^2 + |f|)`, as in :mod:`msmtn_mj.dynamics.implicit`, or when the Newton decrement
+:math:`-\nabla\Phi \cdot \Delta y` is below :data:`ROUNDOFF` :math:`|\Phi|` (the state is converged as far as
+:math:`\Phi` can tell: a pre-stressed membrane at rest has :math:`|f| \approx 0`, and its gradient is the
+round-off of large balanced forces, which the first test alone would chase to ``max_newton``). Trial states
+whose slaves cannot be placed (collapsed or inverted triangles) have :math:`\Phi = \infty`.
 
 **Warm start.** A step starts from the lower of :math:`\Phi(\hat x + d_{prev})`, with :math:`d = y - \hat x`
 the previous step's correction (at a steady state that *is* the answer: the step costs two force
@@ -203,13 +206,16 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
         if not fresh and hist[HIST.dt] != h:
             _potential(yf, y, xf, xhat, *args, work, buf, hist)  # the slaves at y
             fresh = _refactor(y, yf, model, cons, False)
-        accepted = False
+        accepted = settled = False
         for _attempt in range(3):  # the kept factor; if its step fails, a fresh one; if uphill, the CST one
             factored, indefinite = hist[HIST.dt] == h, hist[HIST.indefinite] != 0
             slope = _direction(values, lin, g, dy, work, mdiag, factored, indefinite)
             if slope == math.inf:
                 fresh = _refactor(y, yf, model, cons, True)
                 continue
+            if -slope <= ROUNDOFF * abs(phi):  # the step would change Phi below its round-off: converged as far
+                settled = True  # as Phi can tell (a pre-stressed membrane at rest: |f| ~ 0, its gradient round-off)
+                break
             big = 0.0
             for i in range(nsys):
                 big = max(big, abs(dy[i]))
@@ -234,6 +240,8 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
                 break
             _potential(yf, y, xf, xhat, *args, work, buf, hist)
             fresh = _refactor(y, yf, model, cons, False)
+        if settled:
+            break
         if not accepted:
             hist[HIST.stalls] += 1
             break
