@@ -329,3 +329,18 @@ def test_implicit_run_settles_where_the_explicit_one_does():
     python = run_scene(SQUARE, steps=100, progress=False, callback="python", implicit=True)
     a, b = native["membranes"]["square"]["deflection"], python["membranes"]["square"]["deflection"]
     assert python["callback"] == "python" and abs(a - b) < 1e-6 * a
+
+
+def test_timestep_override_keeps_the_scenes_duration_and_contact_off_removes_contact():
+    """``timestep=`` (as ``run --advise`` sets it) runs the scene's simulated time; ``contact_off``: no contact."""
+    trampoline = ROOT / "models" / "trampoline" / "scene.xml"
+    fast = run_scene(GRIPPER, progress=False, timestep=0.002, implicit=True)
+    assert fast["timestep"] == 0.002 and fast["steps"] == 400  # 4000 steps of 0.2 ms: 0.8 s
+    assert fast["sim_time"] == pytest.approx(0.8)
+    assert fast["membranes"]["drum"]["contact_force"] > 1.0  # the finger pressed it
+    off = run_scene(trampoline, steps=1500, progress=False, contact_off=("bed",))
+    assert "contact_force" not in off["membranes"]["bed"]
+    on = run_scene(trampoline, steps=1500, progress=False)
+    assert on["membranes"]["bed"]["contacts"] > 0  # the ball lands on the bed by 0.6 s
+    with pytest.raises(RunError, match="timestep"):
+        run_scene(GRIPPER, progress=False, timestep=-1.0)

@@ -93,7 +93,8 @@ def run_scene(
         callback: ``"auto"``, ``"python"`` or ``"native"`` (:class:`Simulation`).
         implicit: backward Euler of the membranes inside the callback (:class:`Simulation`).
         stream: where the progress bar goes (default ``sys.stderr``).
-        timestep: override the scene's timestep, s (under Euler, as ``run --advise`` sets it).
+        timestep: override the scene's timestep, s (under Euler, as ``run --advise`` sets it); without ``steps``
+            the run keeps the scene's simulated duration (its ``steps=`` at its own timestep).
         contact_off: membrane names whose flex contact is switched off.
 
     Returns:
@@ -113,6 +114,8 @@ def run_scene(
     if timestep is not None:
         if not (math.isfinite(timestep) and timestep > 0):
             raise RunError(f"timestep must be a finite number > 0, got {timestep!r}")
+        if steps is None and sim.directives.steps:  # the scene's simulated duration, not its step count
+            steps = max(1, round(sim.directives.steps * float(m.opt.timestep) / timestep))
         m.opt.timestep = timestep
         m.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
     if contact_off:
