@@ -64,6 +64,8 @@ class Config:
         integrator: ``"euler"`` or ``"implicit"`` (the native backward Euler).
         timestep: s, on the scene's mesh (explicit: halved per subdivision).
         timing: the measured :class:`~msmtn_mj.advice.cost.Timing` on the scene's mesh.
+        refined_timing: the same on its subdivision, where the advice needs a finer mesh and the scene can be
+            refined (:func:`~msmtn_mj.advice.cost.two_level_cost`), else ``None``.
         model_error: relative, against the FEM on the same mesh (signed).
         refinements: subdivisions to reach the tolerance (``None``: it cannot).
         predicted_error: ``|mesh| + |model| (+ |frequency|)`` there.
@@ -76,6 +78,7 @@ class Config:
     integrator: str
     timestep: float
     timing: _cost.Timing | None = None
+    refined_timing: _cost.Timing | None = None
     model_error: float = 0.0
     refinements: int | None = None
     predicted_error: float = math.inf
@@ -231,7 +234,10 @@ def _predict(cfg: Config, mesh_err: _error.MeshError, tol: float, cal, omega: fl
         if vertices * 4**k >= MAX_BODIES:
             cfg.note = cfg.note or f"beyond {MAX_BODIES} vertex bodies after {k} subdivisions"
             break
-        dt, cost = _cost.scaled_cost(cfg.timing, k, exponent, cfg.implicit)
+        if cfg.refined_timing is not None and cfg.refined_timing.us_per_step is not None:
+            dt, cost = _cost.two_level_cost(cfg.timing, cfg.refined_timing, k, exponent, cfg.implicit)
+        else:
+            dt, cost = _cost.scaled_cost(cfg.timing, k, exponent, cfg.implicit)
         freq = _error.frequency_error(omega, dt, cfg.implicit) if omega > 0 else 0.0
         err = abs(mesh_err.at(k)) + abs(cfg.model_error) + (abs(freq) if dynamic else 0.0)
         if k == 0 or err <= tol:
@@ -241,6 +247,25 @@ def _predict(cfg: Config, mesh_err: _error.MeshError, tol: float, cal, omega: fl
             return
     if abs(cfg.model_error) >= tol:
         cfg.note = cfg.note or f"model error {abs(cfg.model_error):.2g} is above the tolerance on any mesh"
+
+
+def _time_refined(source, name: str, rec, configs: list, rp) -> None:
+    """Time ``configs`` on the scene with membrane ``name`` subdivided once (where it can be refined)."""
+    import shutil
+
+    from msmtn_mj.scene.remesh import RemeshError, refined_scene
+
+    try:
+        path = refined_scene(source, name, 1, record=rec)
+    except (RemeshError, OSError, ValueError):
+        return  # not a flexcomp scene: the one-mesh law (scaled_cost)
+    try:
+        for cfg in configs:
+            probe_cfg = Config(cfg.model, cfg.integrator, cfg.timestep if cfg.implicit else math.nan)
+            _time(str(path), probe_cfg)
+            cfg.refined_timing = probe_cfg.timing
+    finally:
+        shutil.rmtree(path.parent.parent, ignore_errors=True)
 
 
 def _needed(mesh_err: _error.MeshError, budget: float, triangles: int) -> int | None:
@@ -303,6 +328,10 @@ def _advice_for(source, name: str, rec, load: _error.Load, current: Config, sett
     n = rec.mesh.n_vertices
     for cfg in configs:
         _predict(cfg, mesh_err, tol, cal, omega, dynamic, n)
+    if any(c.refinements for c in configs):
+        _time_refined(source, name, rec, [c for c in configs if c.refinements], rp)
+        for cfg in configs:
+            _predict(cfg, mesh_err, tol, cal, omega, dynamic, n)
     _predict(current, mesh_err, tol, cal, omega, dynamic, n, most=0)
     feasible = [c for c in configs if c.refinements is not None]
     chosen = min(feasible, key=lambda c: c.predicted_cost) if feasible else None

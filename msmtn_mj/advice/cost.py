@@ -8,9 +8,11 @@ phase of the run: free flight, contact, rest), or why it could not run (a diverg
 CPU time (MuJoCo steps on one thread, so on a quiet machine it is the wall time; on a shared one it is not
 inflated by the other jobs).
 
-:func:`scaled_cost` carries a measured cost to ``k`` midpoint subdivisions (``4^k`` times the triangles): per
-step ``4^(k q)`` (``q`` the calibrated exponent), and an explicit timestep ``2^-k`` times as large (the stable
-timestep scales with the edge length).
+:func:`two_level_cost` carries costs measured on the scene's mesh and on its subdivision to ``k`` midpoint
+subdivisions (``4^k`` times the triangles): a fixed part plus the membrane's, growing as ``4^(k q)`` with ``q``
+the calibrated exponent; an explicit timestep halves with each (the stable timestep scales with the edge
+length). :func:`scaled_cost` is the same from one measurement (no fixed part), where the scene cannot be
+refined.
 """
 
 from __future__ import annotations
@@ -133,6 +135,27 @@ def switch_off_contact(sim, names) -> list[str]:
         sim.model.flex_conaffinity[fid] = 0
         out.append(name)
     return out
+
+
+def two_level_cost(coarse: Timing, fine: Timing, refinements: int, exponent: float,
+                   implicit: bool) -> tuple[float, float]:  # fmt: skip
+    """``(timestep, cost per simulated s)`` after ``refinements`` subdivisions, from two measured meshes.
+
+    ``coarse`` on the scene's mesh, ``fine`` on its subdivision. A step costs a fixed part (MuJoCo's own, the
+    rest of the scene) plus the membrane's, which grows as ``4^(k q)`` (``q = exponent``):
+    ``us(k) = F + B 4^(k q)``, through both measurements (``B >= 0``, ``F >= 0``); an explicit timestep is the
+    subdivision's, halved for each further one.
+    """
+    if refinements == 0:
+        return coarse.timestep, coarse.cost_per_simulated_s
+    if coarse.us_per_step is None or fine.us_per_step is None:
+        raise ValueError("two_level_cost needs two timings that ran")
+    grow = 4.0**exponent
+    b = max(fine.us_per_step - coarse.us_per_step, 0.0) / (grow - 1.0)
+    f = max(fine.us_per_step - b * grow, 0.0)
+    us = f + b * grow**refinements
+    dt = coarse.timestep if implicit else fine.timestep * 2.0 ** -(refinements - 1)
+    return dt, 1e-6 * us / dt
 
 
 def scaled_cost(timing: Timing, refinements: int, exponent: float, implicit: bool) -> tuple[float, float]:
