@@ -93,6 +93,27 @@ def test_frequency_error_is_the_recurrence_phase(implicit, x):
     assert math.isclose(1.0 + err.frequency_error(w, h, implicit), phase / w, rel_tol=1e-10)
 
 
+# ---------------------------------------------------------------------------------------------- cost
+
+
+@pytest.mark.parametrize("implicit", [True, False])
+def test_two_level_cost_recovers_a_fixed_part_plus_a_power_law(implicit):
+    """Costs F + B 4^(k q) measured at k = 0, 1 give the law back at k = 3; explicit timesteps halve."""
+    from msmtn_mj.advice.cost import Timing, scaled_cost, two_level_cost
+
+    fixed, b, q = 40.0, 10.0, 1.3
+    us = lambda k: fixed + b * 4.0 ** (k * q)  # noqa: E731
+    dt0 = 1e-3
+    t0 = Timing(us(0), dt0, 100)
+    t1 = Timing(us(1), dt0 if implicit else dt0 / 2, 100)
+    dt, cost = two_level_cost(t0, t1, 3, q, implicit)
+    want_dt = dt0 if implicit else dt0 / 8
+    assert math.isclose(dt, want_dt, rel_tol=1e-12)
+    assert math.isclose(cost, 1e-6 * us(3) / want_dt, rel_tol=1e-12)
+    _, one = scaled_cost(t0, 3, q, implicit)  # no fixed part: the whole step grows
+    assert one > cost
+
+
 # ---------------------------------------------------------------------------------------------- the mesh error
 
 
