@@ -12,12 +12,30 @@ Sizes: the square of ``T`` triangles is the grid of ``c = round(sqrt(T / 2))`` c
 triangles (:func:`~msmtn_mj.app.bench_cases.cells_for`: 20,000 is exact, 2,000 gives 32 cells and 2,048); the
 disk's edge length is ``r sqrt(6 / T)`` (``T`` to within the mesher's rings). ``triangles`` in a record is the
 mesh's count, ``triangles_requested`` the selection's.
+
+Big rows (``msmtn-mj bench ... --no-contact --max-time T``):
+
+- ``contact=False`` (``--no-contact``) sets MuJoCo's ``mjDSBL_CONTACT`` on every variant's model: no collision
+  stage at all. Nothing in the bench's cases collides anyway (no floor; the membrane's flex has ``contype`` and
+  ``conaffinity`` 0, the vertex bodies have no geoms), but MuJoCo's collision stage still takes arena memory
+  about quadratic in the body count (:mod:`msmtn_mj.app.bench_scale`), which a square of 100,000 triangles
+  (50,625 vertex bodies) does not fit. Records carry ``contact_disabled`` and ``ncon`` (the contacts at the end
+  of the whole run: 0 either way in these cases).
+- ``max_time`` (``--max-time T``, simulated s) ends the whole run at ``T`` if it has not come to rest before
+  (:attr:`~msmtn_mj.app.bench_settings.Settings.max_time`, 3 s by default), the same ``T`` for every variant and
+  timestep of the selection; the record carries ``max_time`` and ``settle_time`` (simulated s run, in whole
+  chunks of at least 10 steps, so at 20 ms it can pass ``T`` by up to a chunk). A run stopped there has
+  ``settled`` false, its ``rel_error`` is the state's at ``T``, and ``settle_cost_per_simulated_s`` is the cost of
+  the run's first ``settle_time`` s: the drop and its first swings, the dearest part for an implicit step.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
+
+import mujoco
 
 from msmtn_mj.app import bench
 from msmtn_mj.app import bench_cases as bc
@@ -30,6 +48,10 @@ from msmtn_mj.native.linear import SOLVERS
 CASES = ("square", "disk")
 #: Fewest triangles of a selection: the 2 x 2 grid, one free vertex.
 MIN_TRIANGLES = 8
+#: Bytes of arena MuJoCo's collision stage asks per ordered pair of bodies, even where nothing collides
+#: (``2 nbody (nbody - 1)``: 4,946,046,340 bytes at 49,730 bodies, mujoco 4.1.0): a case whose pairs alone pass
+#: the scenes' arena (:data:`~msmtn_mj.app.bench_cases.ARENA_BYTES`) needs ``contact=False``.
+COLLISION_BYTES_PER_PAIR = 2
 
 
 def variant_name(v: bc.Variant) -> str:
@@ -92,11 +114,28 @@ def parse_timesteps(text: str) -> list[float]:
     return out
 
 
-def selected_case(name: str, triangles: int) -> bc.Case:
+def parse_max_time(text: str) -> float:
+    """The whole run's longest simulated time (s): one positive, finite number."""
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        raise ValueError(f"--max-time must be a number of simulated seconds, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0.0):
+        raise ValueError(f"--max-time must be positive and finite (simulated s), got {text!r}")
+    return value
+
+
+def disable_contact(model: mujoco.MjModel) -> None:
+    """Switch MuJoCo's collision stage off on ``model`` (``mjDSBL_CONTACT``): no contacts, no collision arena."""
+    model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+
+
+def selected_case(name: str, triangles: int, *, contact: bool = True) -> bc.Case:
     """The case ``name`` of :data:`CASES` at about ``triangles`` triangles (module docstring).
 
     Raises:
-        ValueError: an unknown case, too few triangles for a free vertex, or more vertex bodies than MuJoCo holds.
+        ValueError: an unknown case, too few triangles for a free vertex, more vertex bodies than MuJoCo holds, or
+            (``contact`` on) more than MuJoCo's collision stage fits in the arena (:data:`COLLISION_BYTES_PER_PAIR`).
     """
     if name not in CASES:
         raise ValueError(f"--case: unknown case {name!r}; choose from {', '.join(CASES)}")
@@ -115,10 +154,17 @@ def selected_case(name: str, triangles: int) -> bc.Case:
                          f"fewer than {MAX_BODIES} bodies")  # fmt: skip
     if case.mesh.n_vertices <= len(case.fixed):
         raise ValueError(f"--triangles: {triangles} is too few for the {name}: its mesh has no free vertex")
+    nbody = case.mesh.n_vertices - len(case.fixed) + 1
+    pairs = COLLISION_BYTES_PER_PAIR * nbody * (nbody - 1)
+    if contact and pairs > bc.ARENA_BYTES:
+        raise ValueError(f"--triangles: {triangles} gives {nbody} bodies, whose pairs take {pairs / 2**20:.0f} MiB of "
+                         f"MuJoCo's collision arena (the scenes have {bc.ARENA_BYTES / 2**20:.0f} MiB): "
+                         "pass --no-contact")  # fmt: skip
     return case
 
 
-def selected_records(case: str, sizes, variants, timesteps, settings: Settings = Settings(), log=None) -> list[dict]:
+def selected_records(case: str, sizes, variants, timesteps, settings: Settings = Settings(), log=None, *,
+                     contact: bool = True, max_time: float | None = None) -> list[dict]:  # fmt: skip
     """The records of a selection: every variant at every timestep on the case at every size.
 
     Every case is built (and checked) before any run. The variants and timesteps of one size are timed together
@@ -131,26 +177,36 @@ def selected_records(case: str, sizes, variants, timesteps, settings: Settings =
         timesteps: timesteps, s (:func:`parse_timesteps`).
         settings: the effort of each run.
         log: ``str -> None`` progress messages.
+        contact: ``False``: MuJoCo's collision stage off on every model (:func:`disable_contact`).
+        max_time: the whole run's longest simulated time, s (:func:`parse_max_time`); ``None``: ``settings``'.
     """
     log = log or (lambda msg: None)
     if not variants or not timesteps or not sizes:
         raise ValueError("a selection needs at least one size, variant and timestep")
-    cases = [(t, selected_case(case, t)) for t in sizes]
+    if max_time is not None:
+        settings = dataclasses.replace(settings, max_time=parse_max_time(max_time))
+    cases = [(t, selected_case(case, t, contact=contact)) for t in sizes]
     info, out = machine(), []
     for requested, c in cases:
         t0 = time.perf_counter()
         ref = bc.fem_reference(c)
         log(f"{c.name}: FEM reference {time.perf_counter() - t0:.1f} s")
         runs = []
-        for sc in bc.build_scenes(c, variants):
+        t0 = time.perf_counter()
+        scenes = bc.build_scenes(c, variants)
+        log(f"{c.name}: {len(scenes)} scenes built, {time.perf_counter() - t0:.1f} s")
+        for sc in scenes:
+            if not contact:
+                disable_contact(sc.model)
             v = sc.variant
             base = {"model": v.model, "integrator": v.integrator, "variant": variant_name(v), "case": c.name,
                     "triangles": c.triangles, "triangles_requested": requested, "vertices": c.mesh.n_vertices,
                     "callback": v.callback, "stable_dt": None, "stable_dt_capped": False,
-                    "dt_choice": "selected"}  # fmt: skip
+                    "dt_choice": "selected", "contact_disabled": not contact,
+                    "max_time": settings.max_time}  # fmt: skip
             for dt in timesteps:
                 t1 = time.perf_counter()
-                rec = base | {"dt": dt}
+                rec = base | {"dt": dt, "settle_time": None, "ncon": None}
                 try:
                     s = bench.settle(sc, dt, settings)
                 except DivergenceError as exc:  # the native guard stopped a run past its stable limit
@@ -158,7 +214,8 @@ def selected_records(case: str, sizes, variants, timesteps, settings: Settings =
                     log(f"{c.name}: {v.label} at {dt:g} s: diverged")
                     continue
                 rel, centre = bench._errors(s.u, ref, c.centre)
-                rec |= {"rel_error": rel, "centre_error": centre, "settle_steps": s.steps, "settled": s.converged}
+                rec |= {"rel_error": rel, "centre_error": centre, "settle_steps": s.steps, "settled": s.converged,
+                        "settle_time": s.steps * dt, "ncon": int(sc.data.ncon)}  # fmt: skip
                 runs.append((sc, rec, s))
                 log(f"{c.name}: {v.label} at {dt:g} s: {s.steps} steps to rest, {time.perf_counter() - t1:.1f} s")
         out += [r | {"section": "trade", "machine": info} for r in bench.time_records(runs, settings)]

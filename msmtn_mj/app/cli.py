@@ -158,23 +158,27 @@ def _run(args) -> int:
     return 0
 
 
-def _bench_selection(args) -> tuple:
+def _bench_selection(args) -> dict:
     """The checked arguments of :func:`~msmtn_mj.app.bench_select.selected_records` (``ValueError`` if bad).
 
-    ``bench --case/--triangles/--variants/--timestep``; what is not given takes its default.
+    ``bench --case/--triangles/--variants/--timestep/--no-contact/--max-time``; what is not given takes its default.
     """
     from msmtn_mj.app import bench_select as bsel
     from msmtn_mj.app.bench_settings import Settings
 
     if args.scale:
-        raise ValueError("--scale does not combine with --case, --triangles, --variants or --timestep")
+        raise ValueError("--scale does not combine with --case, --triangles, --variants, --timestep, --no-contact "
+                         "or --max-time")  # fmt: skip
+    max_time = None if args.max_time is None else bsel.parse_max_time(args.max_time)
     case = args.case or "square"
     sizes = bsel.parse_sizes(args.triangles or "2048")
     variants = bsel.parse_variants(args.variants or "msmtn-implicit,mujoco-flex:discrete")
     timesteps = bsel.parse_timesteps(args.timestep or "0.002")
     for t in sizes:  # every case checked before the first run
-        bsel.selected_case(case, t)
-    return case, sizes, variants, timesteps, Settings.quick() if args.quick else Settings()
+        bsel.selected_case(case, t, contact=not args.no_contact)
+    settings = Settings.quick() if args.quick else Settings()
+    return {"case": case, "sizes": sizes, "variants": variants, "timesteps": timesteps, "settings": settings,
+            "contact": not args.no_contact, "max_time": max_time}  # fmt: skip
 
 
 def _bench(args) -> int:
@@ -196,13 +200,15 @@ def _bench(args) -> int:
     def log(msg: str) -> None:
         sys.stderr.write(f"bench: {msg}\n")
 
-    selective = any(x is not None for x in (args.case, args.triangles, args.variants, args.timestep))
+    selective = args.no_contact or any(
+        x is not None for x in (args.case, args.triangles, args.variants, args.timestep, args.max_time)
+    )
     if selective:
         try:
             selection = _bench_selection(args)
         except ValueError as exc:
             return _fail("bench", exc)
-        records = selected_records(*selection, log=log)
+        records = selected_records(**selection, log=log)
     else:
         records = run(quick=args.quick, scale_only=args.scale, log=log)
     out = Path(args.out)
@@ -288,6 +294,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="selective run: model[:integrator], comma list (default msmtn-implicit,mujoco-flex:discrete)",
     )
     p.add_argument("--timestep", default=None, help="selective run: timesteps in s, comma list (default 0.002)")
+    p.add_argument("--no-contact", action="store_true", help="selective run: MuJoCo's collision stage off (big rows)")
+    p.add_argument("--max-time", default=None, help="selective run: end each whole run at this simulated time, s "
+                   "(default 3, or at rest before)")  # fmt: skip
     p.add_argument("--truth", action="store_true", help="the trade against closed forms / Richardson (bench_truth)")
     p.add_argument("--cases", default=None, help="--truth: comma-separated case names (default all)")
     p.add_argument("--models", default=None, help="--truth: comma-separated model names (default all)")
