@@ -217,6 +217,7 @@ def selected_records(case: str, sizes, variants, timesteps, settings: Settings =
                 rec |= {"rel_error": rel, "centre_error": centre, "settle_steps": s.steps, "settled": s.converged,
                         "settle_time": s.steps * dt, "ncon": int(sc.data.ncon)}  # fmt: skip
                 runs.append((sc, rec, s))
-                log(f"{c.name}: {v.label} at {dt:g} s: {s.steps} steps to rest, {time.perf_counter() - t1:.1f} s")
+                end = "to rest" if s.converged else f"(not at rest at {s.steps * dt:g} s)"
+                log(f"{c.name}: {v.label} at {dt:g} s: {s.steps} steps {end}, {time.perf_counter() - t1:.1f} s")
         out += [r | {"section": "trade", "machine": info} for r in bench.time_records(runs, settings)]
     return bench.strict(out)
