@@ -17,7 +17,8 @@ from msmtn_mj.mesh import Mesh
 from msmtn_mj.statics import solve_static
 
 #: Tiny effort: two timing batches, a loose steady state (the values compared below are far coarser).
-_TINY = bt.Settings(repeats=2, min_seconds=0.005, settle_rtol=1e-8, max_time=3.0, wall_budget=60.0)
+_TINY = bt.Settings(repeats=2, min_seconds=0.005, settle_rtol=1e-8, max_time=3.0, wall_budget=60.0,
+                    implicit_dts=(2e-3,))  # fmt: skip
 #: Variants of the record tests: one explicit native model, the native implicit step, MuJoCo's flex.
 _VARIANTS = (bc.Variant("msmtn"), bc.Variant("msmtn-implicit"), bc.Variant("mujoco-flex"))
 #: Round-off of recomputing a relative error from the recorded value and truth.
@@ -60,8 +61,12 @@ def disk_records():
 def test_records_have_every_field(disk_records):
     """Every record carries the issue's fields; the static fem record plus one per variant."""
     assert len(disk_records) == 1 + len(_VARIANTS)
+    edges = Mesh.disk(0.5, 0.5 / 3).edges()
+    h = np.mean(np.linalg.norm(np.diff(Mesh.disk(0.5, 0.5 / 3).vertices[edges], axis=1)[:, 0], axis=1))
     for rec in disk_records:
         assert set(bt.FIELDS) <= set(rec), set(bt.FIELDS) - set(rec)
+        assert rec["family"] == "smooth" and rec["h_over_patch"] is None and rec["prestress"] is None
+        assert rec["h_over_length"] == pytest.approx(h / 0.5, rel=_REL_RTOL)
     assert {(r["model"], r["integrator"]) for r in disk_records} == {
         ("fem", "static"), ("msmtn", "euler"), ("msmtn", "native-implicit"), ("mujoco-flex", "euler")}  # fmt: skip
 

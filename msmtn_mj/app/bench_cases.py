@@ -29,7 +29,9 @@ from msmtn_mj.elastic.forces import SpringModel
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
 from msmtn_mj.native import NativeModel, binding_from_membrane, install_native
+from msmtn_mj.prestress import Prestress, build_model
 from msmtn_mj.scene.callback import membranes_from_model
+from msmtn_mj.scene.mjcf import compile_spec
 from msmtn_mj.scene.spec import add_membrane, lumped_masses
 from msmtn_mj.statics import solve_static
 
@@ -61,6 +63,8 @@ class Case:
         fixed: ``(k,) int`` held vertices (the boundary).
         gravity: m/s^2 along ``-z``: the nodal load of vertex ``i`` is ``-gravity m_i``.
         centre: the vertex nearest the centre (its deflection is reported too).
+        prestress: in-plane pre-tension of ``mesh`` (the tensioned state; :mod:`msmtn_mj.prestress`), for every
+            model alike; ``None``: none.
     """
 
     name: str
@@ -68,6 +72,7 @@ class Case:
     fixed: np.ndarray
     gravity: float
     centre: int
+    prestress: object = None
 
     @property
     def triangles(self) -> int:
@@ -107,7 +112,8 @@ def cases(quick: bool) -> list[Case]:
 
 def fem_reference(case: Case) -> np.ndarray:
     """``(n, 3) float`` displacements of the converged StVK FEM static solution (``solve_static(model="fem")``)."""
-    return solve_static(case.mesh, MATERIAL, fixed=case.fixed, loads=case.loads(), model="fem")
+    return solve_static(case.mesh, MATERIAL, fixed=case.fixed, loads=case.loads(), model="fem",
+                        prestress=case.prestress)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -215,11 +221,12 @@ class Scene:
 def _compile(case: Case, model: str) -> mujoco.MjModel:
     spec = mujoco.MjSpec()
     spec.memory = ARENA_BYTES
-    add_membrane(spec, case.mesh, MATERIAL, name="m", model=model, fixed=case.fixed)
+    add_membrane(spec, case.mesh, MATERIAL, name="m", model=model, fixed=case.fixed, prestress=case.prestress)
     with warnings.catch_warnings():
         # MuJoCo's spurious "flex 'm' is not rigid and has no ... passive forces" at zero flex damping.
         warnings.filterwarnings("ignore", message="flex 'm' is not rigid")
-        return spec.compile()
+        # compile_spec gives a pre-tensioned "mujoco-flex" its rest shape
+        return spec.compile() if case.prestress is None else compile_spec(spec)
 
 
 def build_scenes(case: Case, variants=VARIANTS, *, damping: float = DAMPING) -> list[Scene]:
@@ -239,7 +246,10 @@ def build_scenes(case: Case, variants=VARIANTS, *, damping: float = DAMPING) -> 
         m.dof_damping[plan.dof] = 0.0 if v.model == "msmtn-implicit" else damping * dof_mass
         sc = Scene(case, v, m, mujoco.MjData(m), plan.free, m.jnt_qposadr[plan.joint], plan.dof, dof_mass)
         if v.callback == "native":
-            native = NativeModel.from_spring_model(SpringModel(case.mesh, MATERIAL, "msmtn" if v.implicit else v.model))
+            name = "msmtn" if v.implicit else v.model
+            elastic = (SpringModel(case.mesh, MATERIAL, name) if case.prestress is None
+                       else build_model(name, case.mesh, MATERIAL, Prestress.coerce(case.prestress)))  # fmt: skip
+            native = NativeModel.from_spring_model(elastic)
             options = {"implicit": True, "alpha": damping, "solver": v.solver} if v.implicit else {}
             sc.binding = binding_from_membrane(m, mem, native=native, **options)
         out.append(sc)

@@ -11,17 +11,22 @@ For every case, level and :data:`VARIANTS` entry (:func:`case_records`), from fl
 
 * the explicit variants run MuJoCo's Euler at :data:`SAFETY` times ``stable_dt``, the estimate of
   :func:`msmtn_mj.dynamics.stability.stable_timestep` for that model at the loaded state (the FEM static solution
-  on the same mesh), with the case's mass-proportional damping as joint damping; the implicit ones (native
-  backward Euler ``msmtn-implicit``, MuJoCo's ``discrete`` flex) at each of :data:`IMPLICIT_DTS`;
+  on the same mesh; a pre-tensioned case's model carries its pre-stress), with the case's mass-proportional
+  damping as joint damping; the implicit ones (native backward Euler ``msmtn-implicit``, MuJoCo's ``discrete``
+  flex) at each of :data:`IMPLICIT_DTS` (``--quick``: :data:`QUICK_IMPLICIT_DTS`);
 * ``value``: the quantity at the damped steady state of that run (``value_from = "mujoco"``); a run that does
   not settle within its wall budget takes the value of :func:`~msmtn_mj.statics.solve_static` of the same model
-  (``value_from = "solve_static"``: it is the same equilibrium) and says so;
+  (``value_from = "solve_static"``: it is the same equilibrium) and says so; a dynamic case (``drum-frequency``)
+  measures its quantity from its own run (:attr:`~msmtn_mj.app.bench_truth_cases.TruthCase.run`);
 * ``us_per_step``: µs per ``mj_step``, the fastest of timed batches from the state at the end of the load ramp
   (the least disturbed on a shared machine; ``us_per_step_median`` too);
   ``cost_per_simulated_s = us_per_step * 1e-6 / timestep``: wall seconds per simulated second;
 * ``rel_error_vs_truth = |value - truth| / |truth|``, ``rel_error_vs_same_mesh_fem`` the same against the StVK FEM
   static solution on the same mesh (``fem``: that solution itself, with no MuJoCo cost: in MuJoCo it is
-  ``mujoco-flex``).
+  ``mujoco-flex``; for the frequency, the lowest eigenfrequency of the same-mesh FEM);
+* ``family`` (``smooth``, ``point``, ``patch``, ``dynamic``), ``h_over_length`` (mean edge length / the case's
+  length scale: disk radius, square side) and, for a patch load, ``h_over_patch`` (mean edge / patch radius):
+  what an error model per family is fitted on; ``prestress`` the case's pre-tension (Pa) or ``None``.
 
 :func:`msmtn_mj.app.bench_truth_report.pareto_front` keeps, per case, the cheapest configuration at each error
 level; the tables and the plot are drawn there too.
@@ -50,11 +55,12 @@ from msmtn_mj.app.bench_truth_cases import (
     static_solution,
 )
 from msmtn_mj.dynamics.stability import stable_timestep
+from msmtn_mj.prestress import Prestress, build_model
 
 #: Explicit runs use this fraction of the stable-timestep estimate (the drop strains beyond the loaded state).
 SAFETY = 0.9
-#: Timesteps of the unconditionally stable variants, s (MuJoCo's default first).
-IMPLICIT_DTS = (2e-3,)
+#: Timesteps of the unconditionally stable variants, s (MuJoCo's default first), and those of ``--quick``.
+IMPLICIT_DTS, QUICK_IMPLICIT_DTS = (2e-3, 1e-2, 2e-2), (2e-3, 2e-2)
 #: The load rises linearly from zero over this time, s: a point load on a flat membrane, which has no transverse
 #: stiffness, would otherwise punch its vertex through (on 48 x 48 cells ``msmtn-linear`` then failed at 70x
 #: stretch within 1.4 ms); a user ramps such a load too.
@@ -71,7 +77,8 @@ FEM_NOTE = "StVK FEM static solve: in MuJoCo this model is mujoco-flex"
 #: Record fields every record carries (the issue's list, then this module's own).
 FIELDS = ("case", "model", "integrator", "timestep", "triangles", "value", "truth", "truth_source",
           "rel_error_vs_truth", "rel_error_vs_same_mesh_fem", "us_per_step", "cost_per_simulated_s", "stable_dt",
-          "value_from", "settled", "dt_choice", "quantity", "vertices", "damping", "note")  # fmt: skip
+          "value_from", "settled", "dt_choice", "quantity", "vertices", "damping", "note", "family", "h_over_length",
+          "h_over_patch", "prestress")  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -84,6 +91,7 @@ class Settings:
         settle_rtol: steady-state tolerance on the quantity (module docstring).
         max_time: longest settling run, simulated s.
         wall_budget: longest settling run, wall s (then the value comes from ``solve_static``).
+        implicit_dts: timesteps of the unconditionally stable variants, s.
     """
 
     repeats: int = 7
@@ -91,11 +99,12 @@ class Settings:
     settle_rtol: float = 1e-7
     max_time: float = 3.0
     wall_budget: float = 120.0
+    implicit_dts: tuple = IMPLICIT_DTS
 
     @classmethod
     def quick(cls) -> "Settings":
         """The ``--quick`` effort."""
-        return cls(repeats=5, min_seconds=0.03, wall_budget=20.0)
+        return cls(repeats=5, min_seconds=0.03, wall_budget=20.0, implicit_dts=QUICK_IMPLICIT_DTS)
 
 
 # ---------------------------------------------------------------------------------------------- MuJoCo runs
@@ -112,7 +121,9 @@ class Run:
     snapshot: np.ndarray = field(repr=False)
 
 
-class _Quiet:
+class Quiet:
+    """Context in which MuJoCo's warnings (a diverging run) are dropped instead of printed."""
+
     def __enter__(self):
         self.previous = mujoco.get_mju_user_warning()
         mujoco.set_mju_user_warning(lambda msg: None)
@@ -139,7 +150,7 @@ def settle(sc: bc.Scene, level: Level, dt: float, settings: Settings, measure=ce
     mujoco.mj_getState(m, d, snapshot, spec)
     chunk = max(10, math.ceil(CHUNK_TIME / dt))
     prev, steps, calm, settled = math.inf, 0, 0, False
-    with sc.forces(), _Quiet(), np.errstate(all="ignore"):
+    with sc.forces(), Quiet(), np.errstate(all="ignore"):
         t0 = time.perf_counter()
         while steps * dt < settings.max_time and time.perf_counter() - t0 < settings.wall_budget:
             for _ in range(chunk):
@@ -168,7 +179,7 @@ def time_batch(sc: bc.Scene, snapshot: np.ndarray, dt: float, calls: int | None,
     """
     m, d = sc.model, sc.data
     m.opt.timestep = dt
-    with sc.forces(), _Quiet(), np.errstate(all="ignore"):
+    with sc.forces(), Quiet(), np.errstate(all="ignore"):
         mujoco.mj_setState(m, d, snapshot, mujoco.mjtState.mjSTATE_FULLPHYSICS)
         mujoco.mj_step(m, d)
         if calls is None:
@@ -233,12 +244,15 @@ def level_records(tc: TruthCase, level: Level, reference: Truth, damping: float,
     log = log or (lambda msg: None)
     c = level.case
     u_fem = static_solution(level, "fem")
-    fem = tc.measure(level, u_fem)
+    fem = tc.measure(level, u_fem) if tc.same_mesh is None else tc.same_mesh(level)
+    h = level.mean_edge
     base = {"case": tc.name, "quantity": tc.quantity, "triangles": c.triangles, "vertices": c.mesh.n_vertices,
-            "truth": reference.value, "truth_source": reference.source, "damping": damping}  # fmt: skip
+            "truth": reference.value, "truth_source": reference.source, "damping": damping, "family": tc.family,
+            "h_over_length": h / tc.length, "h_over_patch": None if tc.patch_radius is None else h / tc.patch_radius,
+            "prestress": tc.prestress}  # fmt: skip
     out = [base | {"model": "fem", "integrator": "static", "timestep": None, "dt_choice": None, "value": fem,
                    "value_from": "solve_static", "settled": None, "us_per_step": None, "cost_per_simulated_s": None,
-                   "stable_dt": None, "note": FEM_NOTE}]  # fmt: skip
+                   "stable_dt": None, "note": tc.fem_note or FEM_NOTE}]  # fmt: skip
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the native callback's timestep warnings: the limit is ours to probe
         pending = []  # (record, scene, snapshot) to time
@@ -260,11 +274,13 @@ def _variant_records(tc, level, sc, base, u_fem, damping, settings, log, pending
     run = tc.run or (lambda sc, lv, dt, st: settle(sc, lv, dt, st, tc.measure))
     model, integrator = _label(v)
     if v.unconditional:
-        choices, stable = [("implicit", dt) for dt in IMPLICIT_DTS], None
+        choices, stable = [("implicit", dt) for dt in settings.implicit_dts], None
     else:
+        elastic = v.model if c.prestress is None else build_model(_static_model(v), c.mesh, bc.MATERIAL,
+                                                                  Prestress.coerce(c.prestress))  # fmt: skip
         est = min(
             stable_timestep(
-                c.mesh, bc.MATERIAL, model=v.model, integrator="euler", fixed=c.fixed, x=x, damping=damping
+                c.mesh, bc.MATERIAL, model=elastic, integrator="euler", fixed=c.fixed, x=x, damping=damping
             ).dt_limit
             for x in (None, c.mesh.vertices + u_fem)
         )

@@ -12,27 +12,41 @@ quantity read from a displacement field (:attr:`TruthCase.measure`) and its refe
   extrapolation (:func:`msmtn_mj.truth.richardson`) of the StVK FEM on meshes of :data:`SQUARE_TRUTH_CELLS`,
   its observed order and error estimate in ``truth_source``.
 
+* ``drum-patch``: the same disk pre-tensioned to :data:`DRUM_PRESTRESS` (isotropic, through the ``prestress``
+  input of every model: the mesh is the tensioned state) under :data:`DRUM_PATCH_LOAD` on the central patch of
+  radius :data:`DRUM_PATCH_RADIUS` (a contact-like tactile load; consistent nodal loads, exact where the patch
+  edge cuts a triangle: :mod:`msmtn_mj.app.bench_truth_patch`), centre deflection against the small-deflection
+  closed form (:func:`msmtn_mj.truth.tensioned_disk_deflection`). The load is small enough that the linear
+  theory holds: the nonlinearity, measured from the FEM at ten times the load, is stated in ``truth_source``;
+* ``drum-frequency``: the same pre-tensioned drum unloaded, its fundamental frequency measured from a MuJoCo run
+  (:func:`ring_down`: released from the fundamental mode shape, undamped, zero crossings of the centre over
+  :data:`RING_PERIODS` periods) against :func:`msmtn_mj.truth.disk_frequency`; its ``fem`` record is the
+  lowest eigenfrequency of the same-mesh StVK FEM tangent with lumped masses (:func:`fem_frequency`).
+
 A new case is one function returning a :class:`TruthCase` (meshes, loads as gravity and nodal dead loads, the
-quantity, the truth) appended to :data:`CASES`; a dynamic one (e.g. a frequency) passes its own
-:attr:`TruthCase.run` measuring the quantity from a MuJoCo run instead of the damped steady state.
-Not yet here (they need the pre-stress input of issue 12): the pre-tensioned drum under a patch load
-(:func:`msmtn_mj.truth.tensioned_disk_deflection`) and the drum's fundamental frequency.
+quantity, the truth, its family and length scale) appended to :data:`CASES`; a dynamic one (e.g. a frequency)
+passes its own :attr:`TruthCase.run` measuring the quantity from a MuJoCo run instead of the damped steady state,
+and its :attr:`TruthCase.same_mesh` value of the FEM.
 """
 
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from typing import Callable
 
+import mujoco
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy.special import j0, jn_zeros
 
 from msmtn_mj import truth as tr
 from msmtn_mj.app import bench_cases as bc
-from msmtn_mj.elastic.fem import StVKFem
+from msmtn_mj.app.bench_truth_patch import patch_loads
 from msmtn_mj.mesh import Mesh
+from msmtn_mj.prestress import Prestress, build_model
 from msmtn_mj.scene.spec import lumped_masses
 from msmtn_mj.statics import solve_static
 
@@ -64,12 +78,24 @@ class Level:
     """One mesh of a case: the bench case (mesh, held vertices, gravity load) plus nodal dead loads.
 
     Attributes:
-        case: :class:`~msmtn_mj.app.bench_cases.Case` (its ``gravity`` is the mass-proportional load).
+        case: :class:`~msmtn_mj.app.bench_cases.Case` (its ``gravity`` is the mass-proportional load, its
+            ``prestress`` the pre-tension of every model).
         point_loads: ``(n, 3) float`` further dead loads (MuJoCo: ``qfrc_applied`` on the slide joints).
     """
 
     case: bc.Case
     point_loads: np.ndarray
+
+    @property
+    def prestress(self):
+        """The pre-tension of the mesh (the case's; ``None``: none)."""
+        return self.case.prestress
+
+    @property
+    def mean_edge(self) -> float:
+        """Mean edge length of the mesh."""
+        v, e = self.case.mesh.vertices, self.case.mesh.edges()
+        return float(np.mean(np.linalg.norm(v[e[:, 1]] - v[e[:, 0]], axis=1)))
 
     def loads(self) -> np.ndarray:
         """``(n, 3) float`` all nodal loads: gravity on the lumped masses plus :attr:`point_loads`."""
@@ -89,6 +115,13 @@ class TruthCase:
         run: ``None`` (the damped steady state, :func:`settle`), or a dynamic case's own
             ``(scene, level, dt, settings) -> bench_truth.Run``.
         damping: mass-proportional damping, 1/s (``None``: twice the lowest frequency of the loaded FEM).
+        family: the error model's family in the records: ``"smooth"``, ``"point"``, ``"patch"``, ``"dynamic"``.
+        length: the case's length scale (disk radius, square side): records carry mean edge / ``length``.
+        patch_radius: radius of a patch load (records then carry mean edge / ``patch_radius`` too), else ``None``.
+        prestress: the pre-tension its levels carry (Pa, isotropic), for the records; ``None``: none.
+        same_mesh: ``level -> float``, the same-mesh FEM value (``None``: :attr:`measure` of the FEM static
+            solution).
+        fem_note: note of the ``fem`` records (``None``: the static solve's).
     """
 
     name: str
@@ -98,6 +131,12 @@ class TruthCase:
     truth: Callable[[bool], Truth]
     run: Callable | None = None
     damping: float | None = None
+    family: str = "smooth"
+    length: float = 1.0
+    patch_radius: float | None = None
+    prestress: float | None = None
+    same_mesh: Callable[[Level], float] | None = None
+    fem_note: str | None = None
 
     def levels(self, quick: bool = False) -> list[Level]:
         """The meshes of a run (``quick``: fewer, coarser)."""
@@ -135,7 +174,8 @@ def _hencky_truth(quick: bool) -> Truth:
 def hencky_disk() -> TruthCase:
     """The clamped disk under a uniform vertical load against Hencky's closed form."""
     return TruthCase("hencky-disk", "centre deflection", lambda quick: [_disk_level(k) for k in
-                     (QUICK_DISK_RINGS if quick else DISK_RINGS)], centre_deflection, _hencky_truth)  # fmt: skip
+                     (QUICK_DISK_RINGS if quick else DISK_RINGS)], centre_deflection, _hencky_truth,
+                     family="smooth", length=bc.DISK_RADIUS)  # fmt: skip
 
 
 #: Cells per side of the point-loaded square (even: a vertex at the centre; 72 to 20,000 triangles).
@@ -171,11 +211,154 @@ def point_square() -> TruthCase:
     """The point-loaded square against the Richardson-extrapolated FEM sequence."""
     return TruthCase("point-square", "centre deflection", lambda quick: [square_level(n) for n in
                      (QUICK_SQUARE_CELLS if quick else SQUARE_CELLS)], centre_deflection,
-                     lambda quick: square_truth(QUICK_SQUARE_TRUTH_CELLS if quick else SQUARE_TRUTH_CELLS))  # fmt: skip
+                     lambda quick: square_truth(QUICK_SQUARE_TRUTH_CELLS if quick else SQUARE_TRUTH_CELLS),
+                     family="point", length=1.0)  # fmt: skip
+
+
+#: The drum: the bench disk pre-tensioned isotropically to this Cauchy stress, Pa (tension ``T = sigma t``
+#: = 0.8 N/m, a pre-strain of 0.6 %, wave speed ``sqrt(T / rho t)`` = 8.9 m/s).
+DRUM_PRESTRESS = 800.0
+#: Radius of the loaded central patch (a quarter of the drum's) and its load, Pa: centre deflection 9.2e-5
+#: (w / R = 1.8e-4), so the load's own stretching ``E t (w / R)^2 / T`` is about 3e-6 of the tension.
+DRUM_PATCH_RADIUS, DRUM_PATCH_LOAD = bc.DISK_RADIUS / 4, 0.005
+#: Rings of the drum meshes (those of the Hencky disk: 54 to 19,494 triangles).
+DRUM_RINGS, QUICK_DRUM_RINGS = DISK_RINGS, QUICK_DISK_RINGS
+#: Rings of the mesh on which ``drum-patch``'s truth measures the nonlinearity (600 triangles), and the load factor.
+NONLINEARITY_RINGS, NONLINEARITY_FACTOR = 10, 10.0
+#: The ring-down: initial amplitude / radius (its own stretching shifts the frequency by ~E (A / R)^2 / sigma,
+#: 1e-6), and the periods its zero crossings span.
+RING_AMPLITUDE, RING_PERIODS = 1e-4, 3
+#: Longest ring-down, in closed-form periods (a run that found too few crossings by then has no value).
+RING_MAX_PERIODS = 3 * (RING_PERIODS + 1)
+
+
+def drum_level(rings: int, *, load: float = DRUM_PATCH_LOAD) -> Level:
+    """The pre-tensioned drum on ``Mesh.disk(R, R / rings)``, rim held, ``load`` (Pa) on the central patch."""
+    mesh = Mesh.disk(bc.DISK_RADIUS, bc.DISK_RADIUS / rings)
+    loads = np.zeros((mesh.n_vertices, 3))
+    if load:
+        loads[:, 2] = -patch_loads(mesh, DRUM_PATCH_RADIUS, load)
+    case = bc.Case(f"drum-{mesh.n_triangles}", mesh, mesh.boundary_vertices(), 0.0, 0, DRUM_PRESTRESS)
+    return Level(case, loads)
+
+
+def drum_tension() -> float:
+    """The drum's tension ``T = sigma t``, N/m."""
+    return DRUM_PRESTRESS * bc.MATERIAL.thickness
+
+
+def patch_nonlinearity(rings: int = NONLINEARITY_RINGS, factor: float = NONLINEARITY_FACTOR) -> float:
+    r"""The nonlinearity at the patch load: ``c`` in :math:`w(\lambda p) = \lambda w_1 (1 - c \lambda^2)`.
+
+    From the StVK FEM's centre deflection at the load and at ``factor`` times it:
+    :math:`c = (w(p) - w(\lambda p) / \lambda) / ((\lambda^2 - 1)\, w(p))` (the stiffening of a membrane is odd
+    in the load: its first term is cubic).
+    """
+    w1 = fem_value(drum_level(rings))
+    wk = fem_value(drum_level(rings, load=factor * DRUM_PATCH_LOAD)) / factor
+    return (w1 - wk) / ((factor**2 - 1.0) * w1)
+
+
+def _patch_truth(quick: bool) -> Truth:
+    w = tr.tensioned_disk_deflection(0.0, radius=bc.DISK_RADIUS, tension=drum_tension(), load=DRUM_PATCH_LOAD,
+                                     patch_radius=DRUM_PATCH_RADIUS)  # fmt: skip
+    c = patch_nonlinearity()
+    return Truth(w, f"closed form: small-deflection pre-tensioned disk (Poisson equation), T = {drum_tension():g} N/m, "
+                    f"patch a = R / {bc.DISK_RADIUS / DRUM_PATCH_RADIUS:g}, p = {DRUM_PATCH_LOAD:g} Pa; nonlinearity "
+                    f"{c:.1e} (StVK FEM at {NONLINEARITY_FACTOR:g} p, 600 triangles)")  # fmt: skip
+
+
+def drum_patch() -> TruthCase:
+    """The pre-tensioned drum under a central patch load against the small-deflection closed form."""
+    return TruthCase("drum-patch", "centre deflection", lambda quick: [drum_level(k) for k in
+                     (QUICK_DRUM_RINGS if quick else DRUM_RINGS)], centre_deflection, _patch_truth, family="patch",
+                     length=bc.DISK_RADIUS, patch_radius=DRUM_PATCH_RADIUS, prestress=DRUM_PRESTRESS)  # fmt: skip
+
+
+def drum_frequency_truth() -> float:
+    """The drum's fundamental frequency, Hz (:func:`msmtn_mj.truth.disk_frequency`)."""
+    return tr.disk_frequency(radius=bc.DISK_RADIUS, tension=drum_tension(), areal_density=bc.MATERIAL.areal_density)
+
+
+def fem_frequency(level: Level) -> float:
+    """Lowest eigenfrequency (Hz) of the same-mesh StVK FEM at its static state, lumped masses."""
+    return lowest_omega(level) / (2.0 * math.pi)
+
+
+def crossing_frequency(t: np.ndarray, z: np.ndarray) -> tuple[float, int]:
+    """Frequency (Hz) from the zero crossings of ``z (k,)`` at times ``t (k,)``, and the number of crossings.
+
+    Crossings are interpolated linearly between samples; the half period is the least-squares slope of the
+    crossing times against their index. ``nan`` with fewer than three crossings.
+    """
+    k = np.flatnonzero(np.sign(z[1:]) * np.sign(z[:-1]) < 0)
+    times = t[k] - z[k] * (t[k + 1] - t[k]) / (z[k + 1] - z[k])
+    if len(times) < 3:
+        return math.nan, len(times)
+    half = np.polyfit(np.arange(len(times)), times, 1)[0]
+    return 0.5 / half, len(times)
+
+
+def ring_down(sc: bc.Scene, level: Level, dt: float, settings) -> object:
+    """``bench_truth.Run`` of the drum's ring-down: released from the mode shape, the centre's zero crossings.
+
+    The free vertices start at ``A R J0(j01 r / R)`` (:data:`RING_AMPLITUDE`), at rest, no load; the run stops
+    after ``2 RING_PERIODS + 1`` zero crossings of the centre (``RING_PERIODS`` periods) or
+    :data:`RING_MAX_PERIODS` closed-form periods; the timing snapshot is the state at the first crossing.
+    """
+    from msmtn_mj.app.bench_truth import Quiet, Run  # bench_truth imports this module
+
+    m, d = sc.model, sc.data
+    m.opt.timestep = dt
+    m.opt.gravity[:] = 0.0
+    mujoco.mj_resetData(m, d)
+    x = level.case.mesh.vertices[sc.free]
+    radius = bc.DISK_RADIUS
+    d.qpos[sc.qadr[:, 2]] = RING_AMPLITUDE * radius * j0(jn_zeros(0, 1)[0] * np.linalg.norm(x[:, :2], axis=1) / radius)
+    adr = int(sc.qadr[int(np.flatnonzero(sc.free == level.case.centre)[0]), 2])
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    snapshot = np.zeros(mujoco.mj_stateSize(m, spec))
+    steps = math.ceil(RING_MAX_PERIODS / drum_frequency_truth() / dt)
+    z, want, found = np.zeros(steps + 1), 2 * RING_PERIODS + 1, 0
+    z[0] = d.qpos[adr]
+    with sc.forces(), Quiet(), np.errstate(all="ignore"):
+        t0 = time.perf_counter()
+        for i in range(1, steps + 1):
+            mujoco.mj_step(m, d)
+            z[i] = d.qpos[adr]
+            if not math.isfinite(z[i]):
+                break
+            if z[i] * z[i - 1] < 0.0:
+                found += 1
+                if found == 1:
+                    mujoco.mj_getState(m, d, snapshot, spec)
+                if found == want:
+                    break
+        wall = time.perf_counter() - t0
+    z = z[: i + 1]
+    value = crossing_frequency(dt * np.arange(len(z)), z)[0] if found == want and np.all(np.isfinite(z)) else math.nan
+    return Run(value, found == want, i, wall, snapshot)
+
+
+#: Note of the ``drum-frequency`` ``fem`` records.
+FREQUENCY_NOTE = "StVK FEM: lowest eigenfrequency of the same-mesh tangent, lumped masses (no MuJoCo run)"
+
+
+def drum_frequency() -> TruthCase:
+    """The pre-tensioned drum's fundamental frequency from a MuJoCo ring-down against the closed form."""
+    src = (f"closed form: j01 c / (2 pi R), c = sqrt(T / rho t), T = {drum_tension():g} N/m, "
+           f"R = {bc.DISK_RADIUS:g}; MuJoCo ring-down from the mode shape (amplitude {RING_AMPLITUDE:g} R), "
+           f"{RING_PERIODS} periods")  # fmt: skip
+    return TruthCase("drum-frequency", "fundamental frequency (Hz)", lambda quick: [drum_level(k, load=0.0) for k in
+                     (QUICK_DRUM_RINGS if quick else DRUM_RINGS)], centre_deflection,
+                     lambda quick: Truth(drum_frequency_truth(), src), run=ring_down, damping=0.0, family="dynamic",
+                     length=bc.DISK_RADIUS, prestress=DRUM_PRESTRESS, same_mesh=fem_frequency,
+                     fem_note=FREQUENCY_NOTE)  # fmt: skip
 
 
 #: The cases of a run, by name.
-CASES: dict[str, Callable[[], TruthCase]] = {"hencky-disk": hencky_disk, "point-square": point_square}
+CASES: dict[str, Callable[[], TruthCase]] = {"hencky-disk": hencky_disk, "point-square": point_square,
+                                             "drum-patch": drum_patch, "drum-frequency": drum_frequency}  # fmt: skip
 
 
 # ---------------------------------------------------------------------------------------------- solves
@@ -188,7 +371,10 @@ def static_solution(level: Level, model: str) -> np.ndarray:
     key = (id(level), model)
     if key not in _STATIC:
         c = level.case
-        _STATIC[key] = (level, solve_static(c.mesh, bc.MATERIAL, fixed=c.fixed, loads=level.loads(), model=model))
+        # a pre-tensioned membrane under a small load is nearly linear: one increment (two Newton iterations)
+        steps = 5 if c.prestress is None else 1
+        _STATIC[key] = (level, solve_static(c.mesh, bc.MATERIAL, fixed=c.fixed, loads=level.loads(), model=model,
+                                            prestress=c.prestress, steps=steps))  # fmt: skip
     return _STATIC[key][1]
 
 
@@ -204,6 +390,7 @@ def lowest_omega(level: Level) -> float:
     free = np.setdiff1d(np.arange(c.mesh.n_vertices), c.fixed)
     dofs = (3 * free[:, None] + np.arange(3)).ravel()
     scale = sp.diags(1.0 / np.sqrt(np.repeat(lumped_masses(c.mesh, bc.MATERIAL), 3)[dofs]))
-    k = StVKFem(c.mesh, bc.MATERIAL).tangent(x).tocsr()[dofs][:, dofs]
+    fem = build_model("fem", c.mesh, bc.MATERIAL, Prestress.coerce(c.prestress))
+    k = fem.tangent(x).tocsr()[dofs][:, dofs]
     w2 = spla.eigsh((scale @ k @ scale).tocsc(), k=1, sigma=0.0, which="LM", return_eigenvectors=False)
     return math.sqrt(max(float(w2[0]), 0.0))
