@@ -52,6 +52,13 @@ def test_pareto_front_of_a_hand_made_list():
     assert [r["id"] for r in front] == ["d", "a", "e"]
 
 
+def test_pareto_front_treats_errors_within_its_tolerance_as_one_level():
+    """A dearer record whose error is lower by less than FRONT_RTOL does not join the front; rtol=0 lets it in."""
+    recs = _hand_records()[:1] + [{"id": "a2", "cost_per_simulated_s": 1.5, "rel_error_vs_truth": 0.1 * (1 - 1e-3)}]
+    assert [r["id"] for r in btr.pareto_front(recs)] == ["a"]
+    assert [r["id"] for r in btr.pareto_front(recs, rtol=0.0)] == ["a", "a2"]
+
+
 @pytest.fixture(scope="module")
 def disk_records():
     """Records of the coarsest Hencky disk (54 triangles) for three variants."""

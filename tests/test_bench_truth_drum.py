@@ -175,4 +175,5 @@ def test_case_families_and_bad_names():
     with pytest.raises(ValueError, match="cases must be among.*drum-patch") as info:
         bt.run(cases=["drum-patch", "drum"])
     assert "'drum'" in str(info.value)
-    assert max(bt.IMPLICIT_DTS) >= 0.02 and max(bt.QUICK_IMPLICIT_DTS) > 2e-3
+    assert max(bt.IMPLICIT_DTS) >= 0.02 and bt.Settings().implicit_dts == bt.IMPLICIT_DTS
+    assert bt.Settings.quick().implicit_dts == bt.QUICK_IMPLICIT_DTS and 2e-3 in bt.QUICK_IMPLICIT_DTS

@@ -207,7 +207,7 @@ class Scene:
         if self.variant.callback == "native":
             stack = contextlib.ExitStack()
             stack.enter_context(passive_callback(None))
-            self.installed = stack.enter_context(install_native(self.model, [self.binding]))
+            self.installed = stack.enter_context(install_native(self.model, [self.binding], check_timestep=False))
             return stack
         return passive_callback(None)  # MuJoCo's flex
 

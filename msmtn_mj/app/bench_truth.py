@@ -59,8 +59,9 @@ from msmtn_mj.prestress import Prestress, build_model
 
 #: Explicit runs use this fraction of the stable-timestep estimate (the drop strains beyond the loaded state).
 SAFETY = 0.9
-#: Timesteps of the unconditionally stable variants, s (MuJoCo's default first), and those of ``--quick``.
-IMPLICIT_DTS, QUICK_IMPLICIT_DTS = (2e-3, 1e-2, 2e-2), (2e-3, 2e-2)
+#: Timesteps of the unconditionally stable variants, s (MuJoCo's default first), and those of ``--quick`` (which
+#: keeps under ~5 minutes on 2 shared cores by leaving out the larger ones).
+IMPLICIT_DTS, QUICK_IMPLICIT_DTS = (2e-3, 1e-2, 2e-2), (2e-3,)
 #: The load rises linearly from zero over this time, s: a point load on a flat membrane, which has no transverse
 #: stiffness, would otherwise punch its vertex through (on 48 x 48 cells ``msmtn-linear`` then failed at 70x
 #: stretch within 1.4 ms); a user ramps such a load too.
@@ -103,8 +104,8 @@ class Settings:
 
     @classmethod
     def quick(cls) -> "Settings":
-        """The ``--quick`` effort."""
-        return cls(repeats=5, min_seconds=0.03, wall_budget=20.0, implicit_dts=QUICK_IMPLICIT_DTS)
+        """The ``--quick`` effort: three timing rounds, 15 s settling budget, the implicit variants at 2 ms only."""
+        return cls(repeats=3, min_seconds=0.03, wall_budget=15.0, implicit_dts=QUICK_IMPLICIT_DTS)
 
 
 # ---------------------------------------------------------------------------------------------- MuJoCo runs

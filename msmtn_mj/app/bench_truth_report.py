@@ -10,16 +10,23 @@ def _finite(record: dict, key: str) -> bool:
     return isinstance(value, (int, float)) and math.isfinite(value)
 
 
-def pareto_front(records: list[dict], *, cost: str = "cost_per_simulated_s",
-                 error: str = "rel_error_vs_truth") -> list[dict]:  # fmt: skip
+#: Errors within this fraction of each other are one error level on the front (the cheaper configuration is kept):
+#: models that share a discretisation differ by the settle tolerance (~1e-7) there, which is not accuracy.
+FRONT_RTOL = 0.01
+
+
+def pareto_front(records: list[dict], *, cost: str = "cost_per_simulated_s", error: str = "rel_error_vs_truth",
+                 rtol: float = FRONT_RTOL) -> list[dict]:  # fmt: skip
     """The cheapest configuration at each error level: sorted by cost, each below every cheaper one's error.
 
-    Records without a finite cost or error are left out; ties in cost keep the lower error first.
+    A record joins the front when its error is below ``(1 - rtol)`` times the lowest error of the cheaper ones
+    (:data:`FRONT_RTOL`; ``rtol=0``: any lower error). Records without a finite cost or error are left out; ties in
+    cost keep the lower error first.
     """
     ok = [r for r in records if _finite(r, cost) and _finite(r, error)]
     front, best = [], math.inf
     for r in sorted(ok, key=lambda r: (r[cost], r[error])):
-        if r[error] < best:
+        if r[error] < (1.0 - rtol) * best:
             front.append(r)
             best = r[error]
     return front
