@@ -177,3 +177,14 @@ def test_case_families_and_bad_names():
     assert "'drum'" in str(info.value)
     assert max(bt.IMPLICIT_DTS) >= 0.02 and bt.Settings().implicit_dts == bt.IMPLICIT_DTS
     assert bt.Settings.quick().implicit_dts == bt.QUICK_IMPLICIT_DTS and 2e-3 in bt.QUICK_IMPLICIT_DTS
+
+
+def test_a_ring_down_cut_at_its_wall_budget_says_so():
+    """No wall time for the ring-down: no frequency, no halving, and the note says why (not 'diverged')."""
+    settings = bt.Settings(repeats=1, min_seconds=0.001, wall_budget=0.0, implicit_dts=(2e-3,))
+    records = bt.case_records(btc.drum_frequency(), quick=True, settings=settings, levels=1,
+                              variants=(bc.Variant("msmtn"),))  # fmt: skip
+    (rec,) = [r for r in records if r["model"] == "msmtn"]
+    assert rec["value"] is None and not rec["settled"]
+    assert "ring-down cut" in rec["note"] and "diverged" not in rec["note"]
+    assert rec["timestep"] == pytest.approx(bt.SAFETY * rec["stable_dt"])  # not halved

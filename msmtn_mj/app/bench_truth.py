@@ -113,13 +113,18 @@ class Settings:
 
 @dataclass
 class Run:
-    """A MuJoCo run of one configuration: the measured value, whether it settled, the timing snapshot."""
+    """A MuJoCo run of one configuration: the measured value, whether it settled, the timing snapshot.
+
+    ``note``: why a run that did not diverge ended without its full measurement (e.g. a ring-down cut at its wall
+    budget), else ``None``.
+    """
 
     value: float
     settled: bool
     steps: int
     wall_s: float
     snapshot: np.ndarray = field(repr=False)
+    note: str | None = None
 
 
 class Quiet:
@@ -294,15 +299,15 @@ def _variant_records(tc, level, sc, base, u_fem, damping, settings, log, pending
             except RuntimeError as exc:  # the native guard's DivergenceError: a state the model cannot carry
                 r, note = Run(math.nan, False, 0, time.perf_counter() - t0, None), " ".join(str(exc).split())[:160]
                 break
-            if math.isfinite(r.value) or choice != "stable":
+            if math.isfinite(r.value) or choice != "stable" or r.note:
                 break
             dt, note = 0.5 * dt, "diverged at the first timestep: halved"
         rec = base | {"model": model, "integrator": integrator, "timestep": dt, "dt_choice": choice,
                       "stable_dt": stable, "settled": r.settled, "settle_steps": r.steps,
-                      "settle_wall_s": r.wall_s, "note": note}  # fmt: skip
+                      "settle_wall_s": r.wall_s, "note": r.note or note}  # fmt: skip
         if not math.isfinite(r.value):
             rec |= {"value": None, "value_from": None, "us_per_step": None, "cost_per_simulated_s": None,
-                    "note": f"diverged: {note}" if note else "diverged"}  # fmt: skip
+                    "note": r.note or (f"diverged: {note}" if note else "diverged")}  # fmt: skip
         else:
             value, source = r.value, "mujoco"
             if not r.settled and tc.run is None:

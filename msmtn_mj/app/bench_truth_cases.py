@@ -303,8 +303,10 @@ def ring_down(sc: bc.Scene, level: Level, dt: float, settings) -> object:
     """``bench_truth.Run`` of the drum's ring-down: released from the mode shape, the centre's zero crossings.
 
     The free vertices start at ``A R J0(j01 r / R)`` (:data:`RING_AMPLITUDE`), at rest, no load; the run stops
-    after ``2 RING_PERIODS + 1`` zero crossings of the centre (``RING_PERIODS`` periods) or
-    :data:`RING_MAX_PERIODS` closed-form periods; the timing snapshot is the state at the first crossing.
+    after ``2 RING_PERIODS + 1`` zero crossings of the centre (``RING_PERIODS`` periods), after
+    :data:`RING_MAX_PERIODS` closed-form periods, or at ``settings.wall_budget`` s of wall time (then the value is
+    that of the crossings found, if at least three, ``settled`` is false and ``note`` says so); the timing
+    snapshot is the state at the first crossing.
     """
     from msmtn_mj.app.bench_truth import Quiet, Run  # bench_truth imports this module
 
@@ -334,10 +336,17 @@ def ring_down(sc: bc.Scene, level: Level, dt: float, settings) -> object:
                     mujoco.mj_getState(m, d, snapshot, spec)
                 if found == want:
                     break
+            if time.perf_counter() - t0 > settings.wall_budget:
+                break
         wall = time.perf_counter() - t0
     z = z[: i + 1]
-    value = crossing_frequency(dt * np.arange(len(z)), z)[0] if found == want and np.all(np.isfinite(z)) else math.nan
-    return Run(value, found == want, i, wall, snapshot)
+    if not np.all(np.isfinite(z)):
+        return Run(math.nan, False, i, wall, snapshot)
+    value, note = crossing_frequency(dt * np.arange(len(z)), z)[0], None
+    if found < want:
+        note = (f"ring-down cut after {found} zero crossings ({wall:.0f} s wall, {i * dt:.3g} s simulated): "
+                + ("frequency from those" if found >= 3 else "no frequency"))  # fmt: skip
+    return Run(value, found == want, i, wall, snapshot, note)
 
 
 #: Note of the ``drum-frequency`` ``fem`` records.
