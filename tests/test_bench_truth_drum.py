@@ -1,4 +1,4 @@
-"""Tests for the pre-tensioned drum cases of bench_truth_cases.py and the patch loads of bench_truth_patch.py."""
+"""Tests for the drum cases of bench_truth_cases.py, bench_truth_patch.py (patch loads), bench_truth_ring.py."""
 
 import math
 
@@ -9,6 +9,7 @@ from msmtn_mj.app import bench_cases as bc
 from msmtn_mj.app import bench_truth as bt
 from msmtn_mj.app import bench_truth_cases as btc
 from msmtn_mj.app.bench_truth_patch import patch_loads, wedge_moments
+from msmtn_mj.app.bench_truth_ring import crossing_frequency
 from msmtn_mj.mesh import Mesh
 from msmtn_mj.statics import solve_static
 
@@ -163,9 +164,9 @@ def test_the_frequency_case_is_within_one_percent_on_the_finest_mesh():
 def test_crossing_frequency_of_a_sampled_cosine():
     """Zero crossings of cos(2 pi f t), sampled coarsely, give f; too short a signal gives nan."""
     t = np.linspace(0.0, 2.0, 801)
-    f, n = btc.crossing_frequency(t, np.cos(2 * np.pi * 3.3 * t + 0.2))
+    f, n = crossing_frequency(t, np.cos(2 * np.pi * 3.3 * t + 0.2))
     assert n == 13 and f == pytest.approx(3.3, rel=1e-4)
-    assert math.isnan(btc.crossing_frequency(t[:100], np.cos(t[:100]))[0])
+    assert math.isnan(crossing_frequency(t[:100], np.cos(t[:100]))[0])
 
 
 def test_case_families_and_bad_names():

@@ -19,9 +19,10 @@ quantity read from a displacement field (:attr:`TruthCase.measure`) and its refe
   closed form (:func:`msmtn_mj.truth.tensioned_disk_deflection`). The load is small enough that the linear
   theory holds: the nonlinearity, measured from the FEM at ten times the load, is stated in ``truth_source``;
 * ``drum-frequency``: the same pre-tensioned drum unloaded, its fundamental frequency measured from a MuJoCo run
-  (:func:`ring_down`: released from the fundamental mode shape, undamped, zero crossings of the centre over
-  :data:`RING_PERIODS` periods) against :func:`msmtn_mj.truth.disk_frequency`; its ``fem`` record is the
-  lowest eigenfrequency of the same-mesh StVK FEM tangent with lumped masses (:func:`fem_frequency`).
+  (:func:`~msmtn_mj.app.bench_truth_ring.ring_down`: released from the fundamental mode shape, undamped, zero
+  crossings of the centre over :data:`~msmtn_mj.app.bench_truth_ring.RING_PERIODS` periods) against
+  :func:`msmtn_mj.truth.disk_frequency`; its ``fem`` record is the lowest eigenfrequency of the same-mesh StVK
+  FEM tangent with lumped masses (:func:`fem_frequency`).
 
 A new case is one function returning a :class:`TruthCase` (meshes, loads as gravity and nodal dead loads, the
 quantity, the truth, its family and length scale) appended to :data:`CASES`; a dynamic one (e.g. a frequency)
@@ -32,19 +33,17 @@ and its :attr:`TruthCase.same_mesh` value of the FEM.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 from typing import Callable
 
-import mujoco
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from scipy.special import j0, jn_zeros
 
 from msmtn_mj import truth as tr
 from msmtn_mj.app import bench_cases as bc
 from msmtn_mj.app.bench_truth_patch import patch_loads
+from msmtn_mj.app.bench_truth_ring import RING_AMPLITUDE, RING_PERIODS, ring_down
 from msmtn_mj.mesh import Mesh
 from msmtn_mj.prestress import Prestress, build_model
 from msmtn_mj.scene.spec import lumped_masses
@@ -225,11 +224,6 @@ DRUM_PATCH_RADIUS, DRUM_PATCH_LOAD = bc.DISK_RADIUS / 4, 0.005
 DRUM_RINGS, QUICK_DRUM_RINGS = DISK_RINGS, QUICK_DISK_RINGS
 #: Rings of the mesh on which ``drum-patch``'s truth measures the nonlinearity (600 triangles), and the load factor.
 NONLINEARITY_RINGS, NONLINEARITY_FACTOR = 10, 10.0
-#: The ring-down: initial amplitude / radius (its own stretching shifts the frequency by ~E (A / R)^2 / sigma,
-#: 1e-6), and the periods its zero crossings span.
-RING_AMPLITUDE, RING_PERIODS = 1e-4, 3
-#: Longest ring-down, in closed-form periods (a run that found too few crossings by then has no value).
-RING_MAX_PERIODS = 3 * (RING_PERIODS + 1)
 
 
 def drum_level(rings: int, *, load: float = DRUM_PATCH_LOAD) -> Level:
@@ -285,68 +279,9 @@ def fem_frequency(level: Level) -> float:
     return lowest_omega(level) / (2.0 * math.pi)
 
 
-def crossing_frequency(t: np.ndarray, z: np.ndarray) -> tuple[float, int]:
-    """Frequency (Hz) from the zero crossings of ``z (k,)`` at times ``t (k,)``, and the number of crossings.
-
-    Crossings are interpolated linearly between samples; the half period is the least-squares slope of the
-    crossing times against their index. ``nan`` with fewer than three crossings.
-    """
-    k = np.flatnonzero(np.sign(z[1:]) * np.sign(z[:-1]) < 0)
-    times = t[k] - z[k] * (t[k + 1] - t[k]) / (z[k + 1] - z[k])
-    if len(times) < 3:
-        return math.nan, len(times)
-    half = np.polyfit(np.arange(len(times)), times, 1)[0]
-    return 0.5 / half, len(times)
-
-
-def ring_down(sc: bc.Scene, level: Level, dt: float, settings) -> object:
-    """``bench_truth.Run`` of the drum's ring-down: released from the mode shape, the centre's zero crossings.
-
-    The free vertices start at ``A R J0(j01 r / R)`` (:data:`RING_AMPLITUDE`), at rest, no load; the run stops
-    after ``2 RING_PERIODS + 1`` zero crossings of the centre (``RING_PERIODS`` periods), after
-    :data:`RING_MAX_PERIODS` closed-form periods, or at ``settings.wall_budget`` s of wall time (then the value is
-    that of the crossings found, if at least three, ``settled`` is false and ``note`` says so); the timing
-    snapshot is the state at the first crossing.
-    """
-    from msmtn_mj.app.bench_truth import Quiet, Run  # bench_truth imports this module
-
-    m, d = sc.model, sc.data
-    m.opt.timestep = dt
-    m.opt.gravity[:] = 0.0
-    mujoco.mj_resetData(m, d)
-    x = level.case.mesh.vertices[sc.free]
-    radius = bc.DISK_RADIUS
-    d.qpos[sc.qadr[:, 2]] = RING_AMPLITUDE * radius * j0(jn_zeros(0, 1)[0] * np.linalg.norm(x[:, :2], axis=1) / radius)
-    adr = int(sc.qadr[int(np.flatnonzero(sc.free == level.case.centre)[0]), 2])
-    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-    snapshot = np.zeros(mujoco.mj_stateSize(m, spec))
-    steps = math.ceil(RING_MAX_PERIODS / drum_frequency_truth() / dt)
-    z, want, found = np.zeros(steps + 1), 2 * RING_PERIODS + 1, 0
-    z[0] = d.qpos[adr]
-    with sc.forces(), Quiet(), np.errstate(all="ignore"):
-        t0 = time.perf_counter()
-        for i in range(1, steps + 1):
-            mujoco.mj_step(m, d)
-            z[i] = d.qpos[adr]
-            if not math.isfinite(z[i]):
-                break
-            if z[i] * z[i - 1] < 0.0:
-                found += 1
-                if found == 1:
-                    mujoco.mj_getState(m, d, snapshot, spec)
-                if found == want:
-                    break
-            if time.perf_counter() - t0 > settings.wall_budget:
-                break
-        wall = time.perf_counter() - t0
-    z = z[: i + 1]
-    if not np.all(np.isfinite(z)):
-        return Run(math.nan, False, i, wall, snapshot)
-    value, note = crossing_frequency(dt * np.arange(len(z)), z)[0], None
-    if found < want:
-        note = (f"ring-down cut after {found} zero crossings ({wall:.0f} s wall, {i * dt:.3g} s simulated): "
-                + ("frequency from those" if found >= 3 else "no frequency"))  # fmt: skip
-    return Run(value, found == want, i, wall, snapshot, note)
+def _drum_ring_down(sc: bc.Scene, level: Level, dt: float, settings) -> object:
+    """The drum's ring-down (:func:`msmtn_mj.app.bench_truth_ring.ring_down`), run as long as its closed form says."""
+    return ring_down(sc, level, dt, settings, radius=bc.DISK_RADIUS, frequency=drum_frequency_truth())
 
 
 #: Note of the ``drum-frequency`` ``fem`` records.
@@ -360,8 +295,8 @@ def drum_frequency() -> TruthCase:
            f"{RING_PERIODS} periods")  # fmt: skip
     return TruthCase("drum-frequency", "fundamental frequency (Hz)", lambda quick: [drum_level(k, load=0.0) for k in
                      (QUICK_DRUM_RINGS if quick else DRUM_RINGS)], centre_deflection,
-                     lambda quick: Truth(drum_frequency_truth(), src), run=ring_down, damping=0.0, family="dynamic",
-                     length=bc.DISK_RADIUS, prestress=DRUM_PRESTRESS, same_mesh=fem_frequency,
+                     lambda quick: Truth(drum_frequency_truth(), src), run=_drum_ring_down, damping=0.0,
+                     family="dynamic", length=bc.DISK_RADIUS, prestress=DRUM_PRESTRESS, same_mesh=fem_frequency,
                      fem_note=FREQUENCY_NOTE)  # fmt: skip
 
 
