@@ -66,9 +66,13 @@ def plot(records: list[dict], path) -> str:
     if plt is None:
         return NO_MATPLOTLIB
     names = list(dict.fromkeys(r["case"] for r in records))
-    fig, axes = plt.subplots(1, max(1, len(names)), figsize=(6.5 * max(1, len(names)), 5), squeeze=False)
+    cols = min(2, max(1, len(names)))  # two panels a row: four cases in a 2 x 2 grid
+    rows = -(-max(1, len(names)) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5.5 * cols, 4.2 * rows), squeeze=False)
+    for ax in axes.ravel()[len(names) :]:
+        ax.set_visible(False)
     markers = "osD^v<>ph*"
-    for ax, name in zip(axes[0], names):
+    for ax, name in zip(axes.ravel(), names):
         rs = [r for r in records if r["case"] == name]
         keys = list(dict.fromkeys((r["model"], r["integrator"], r["timestep"] if r["dt_choice"] == "implicit"
                                    else None) for r in rs))  # fmt: skip
