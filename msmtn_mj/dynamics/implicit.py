@@ -63,9 +63,10 @@ NEWTON_MAX_ITER = 20
 TRUST_EDGES = 1.0
 #: Halvings of the line search on the incremental potential.
 _LINE_SEARCH_HALVINGS = 20
-#: A Newton step whose decrement ``-grad . step`` is below this fraction of the potential is round-off: the
-#: iterations stop (as :data:`msmtn_mj.native.implicit.ROUNDOFF`).
-_ROUNDOFF = 1e-13
+#: The gradient test's round-off floor, times the gross force scale ``2 E / L`` (elastic energy over the trust
+#: length, the median rest edge), as :data:`msmtn_mj.native.implicit.GROSS_ROUNDOFF`: a pre-stressed membrane at
+#: rest has ``|f| ~ 0`` and a gradient of round-off.
+GROSS_ROUNDOFF = 1e-10
 #: A step that ends with an elastic energy below this fraction of the membrane's energy scale
 #: (:func:`energy_floor`) has run away (module docstring, "Runaways"): far above round-off, and a physical
 #: elastic energy is never negative.
@@ -237,7 +238,8 @@ class ImplicitStep:
             grad = self.m * (yf - xhat) / h**2 + self.alpha * self.m * (yf - x_free) / h - f
             if held is not None:
                 grad = grad + held.gradient(yf)
-            if np.linalg.norm(grad) <= NEWTON_RTOL * (scale + np.linalg.norm(f)):
+            floor = GROSS_ROUNDOFF * 2.0 * abs(float(self.model.energy(y))) / self.max_move
+            if np.linalg.norm(grad) <= NEWTON_RTOL * (scale + np.linalg.norm(f)) + floor:
                 break
             hess = sp.diags(mdiag) + sp.csr_matrix(self.model.tangent(y))[self.dofs][:, self.dofs]
             if held is not None:
@@ -245,8 +247,6 @@ class ImplicitStep:
             step = spla.spsolve(sp.csc_matrix(hess), -grad)
             if not np.all(np.isfinite(step)) or step @ grad >= 0.0:  # indefinite: a mass-scaled descent instead
                 step = -grad / mdiag
-            if -float(step @ grad) <= _ROUNDOFF * abs(phi):  # converged as far as phi can tell (pre-stress at rest)
-                break
             alpha = min(1.0, self.max_move / max(float(np.abs(step).max()), 1e-300))  # trust region
             for _ in range(_LINE_SEARCH_HALVINGS):
                 trial = y.ravel().copy()

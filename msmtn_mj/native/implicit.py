@@ -26,10 +26,11 @@ while it earns its keep: a step taken with a kept factor must reduce the gradien
 changes. Each iteration takes the step :math:`-A^{-1}\nabla\Phi` (mass-scaled steepest descent without a
 factor), capped at ``max_move`` per coordinate, and halves it until :math:`\Phi` decreases (Armijo), so every
 iteration decreases :math:`\Phi`; iterations stop when :math:`|\nabla\Phi| \le` ``rtol``
-:math:`(|M(\hat x - x)|/h^2 + |f|)`, as in :mod:`msmtn_mj.dynamics.implicit`, or when the Newton decrement
-:math:`-\nabla\Phi \cdot \Delta y` is below :data:`ROUNDOFF` :math:`|\Phi|` (the state is converged as far as
-:math:`\Phi` can tell: a pre-stressed membrane at rest has :math:`|f| \approx 0`, and its gradient is the
-round-off of large balanced forces, which the first test alone would chase to ``max_newton``). Trial states
+:math:`(|M(\hat x - x)|/h^2 + |f|)` :math:`+` :data:`GROSS_ROUNDOFF` :math:`2 E / L`, as in
+:mod:`msmtn_mj.dynamics.implicit`: :math:`E` the elastic energy, :math:`L` the median rest edge. The last term is
+a round-off floor at the scale of the membrane's gross forces: a pre-stressed membrane at rest has
+:math:`|f| \approx 0` and a gradient that is the round-off of large balanced forces, which the relative test
+alone chased to ``max_newton`` (14 iterations and factorisations a step on a drum at rest). Trial states
 whose slaves cannot be placed (collapsed or inverted triangles) have :math:`\Phi = \infty`.
 
 **Warm start.** A step starts from the lower of :math:`\Phi(\hat x + d_{prev})`, with :math:`d = y - \hat x`
@@ -99,6 +100,10 @@ REFACTOR_RATIO = 0.5
 LINE_SEARCH_HALVINGS = 20
 #: Armijo constant of the line search.
 ARMIJO = 1e-4
+#: The gradient test's round-off floor, times the gross force scale ``2 E / L`` (elastic energy over the median rest
+#: edge): 1e-10 is ~100x the round-off of a pre-stressed drum's balanced forces at rest (2e-13 N against 0.28 N
+#: on 2,400 triangles) and ~100x below a small load's own tolerance (``rtol`` times a 0.25 mN patch).
+GROSS_ROUNDOFF = 1e-10
 #: Changes of the potential below this fraction of it are round-off: a trial there is accepted when it
 #: reduces the gradient norm instead.
 ROUNDOFF = 1e-13
@@ -200,22 +205,21 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
     iterations = 0
     for _ in range(int(opts[OPT.max_newton])):
         gnorm, fnorm = _gradient(yf, xf, xhat, f, mass, h, alpha, g, cons)
-        tol_g = rtol * (scale + fnorm)  # as msmtn_mj.dynamics.implicit: |M (x_hat - x)| / h^2 + |f| at the iterate
+        # as msmtn_mj.dynamics.implicit: |M (x_hat - x)| / h^2 + |f| at the iterate, and a round-off floor: the
+        # gross force scale 2 E / L (a pre-stressed membrane at rest has |f| ~ 0 and a gradient of round-off)
+        tol_g = rtol * (scale + fnorm) + GROSS_ROUNDOFF * 2.0 * abs(energy) / opts[OPT.max_move]
         if gnorm <= tol_g:
             break
         if not fresh and hist[HIST.dt] != h:
             _potential(yf, y, xf, xhat, *args, work, buf, hist)  # the slaves at y
             fresh = _refactor(y, yf, model, cons, False)
-        accepted = settled = False
+        accepted = False
         for _attempt in range(3):  # the kept factor; if its step fails, a fresh one; if uphill, the CST one
             factored, indefinite = hist[HIST.dt] == h, hist[HIST.indefinite] != 0
             slope = _direction(values, lin, g, dy, work, mdiag, factored, indefinite)
             if slope == math.inf:
                 fresh = _refactor(y, yf, model, cons, True)
                 continue
-            if -slope <= ROUNDOFF * abs(phi):  # the step would change Phi below its round-off: converged as far
-                settled = True  # as Phi can tell (a pre-stressed membrane at rest: |f| ~ 0, its gradient round-off)
-                break
             big = 0.0
             for i in range(nsys):
                 big = max(big, abs(dy[i]))
@@ -240,8 +244,6 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
                 break
             _potential(yf, y, xf, xhat, *args, work, buf, hist)
             fresh = _refactor(y, yf, model, cons, False)
-        if settled:
-            break
         if not accepted:
             hist[HIST.stalls] += 1
             break
