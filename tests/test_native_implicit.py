@@ -369,11 +369,11 @@ def test_envelope_pattern_of_the_step_covers_its_triangles():
         assert stored.all()
 
 
-def test_a_prestressed_drum_at_rest_costs_no_newton_iterations():
+def test_a_prestressed_drum_at_rest_costs_one_kept_factor_iteration_a_step():
     """A pre-tensioned drum at its given state is in equilibrium: the step sees it converged.
 
     There |f| ~ 0 while the gradient is the round-off of large balanced forces; the gradient test alone chased
-    it with 14 iterations and factorisations a step.
+    it with 14 iterations and factorisations a step. Now one iteration on the kept factor shows the stall.
     """
     mesh = Mesh.disk(0.5, 0.1)
     spec = mujoco.MjSpec()
@@ -387,10 +387,48 @@ def test_a_prestressed_drum_at_rest_costs_no_newton_iterations():
         for _ in range(40):
             mujoco.mj_step(m, d)
         stats = ctx.implicit_stats()
-    assert stats["iterations"] <= 2 and stats["factorisations"] <= 2 and stats["stalls"] == 0, stats
+    assert stats["iterations"] <= 40 + 2 and stats["factorisations"] <= 2 and stats["stalls"] == 0, stats
     assert np.abs(d.qvel).max() < 1e-12
     step = ImplicitStep(mems["d"].elastic, mems["d"].record.masses, free=mems["d"].record.free)  # the reference
     x = np.array(mesh.vertices)
     f = step.effective_forces(x, np.zeros_like(x), 0.002, external=np.zeros_like(x))
     assert step.iterations <= 1
     np.testing.assert_allclose(f, 0.0, atol=1e-9)
+
+
+def test_a_prestressed_drum_vibrating_slightly_keeps_its_linear_force():
+    """A small vibration of a pre-tensioned drum is linear: the step's velocity change scales with its amplitude.
+
+    Its Newton decrement lies far below 1e-13 of the potential (which holds the pre-stress energy) while its
+    gradient is far above round-off: a round-off stop on the decrement alone returned no membrane force at all.
+    """
+    mesh = Mesh.disk(0.5, 0.1)
+    spec = mujoco.MjSpec()
+    spec.option.timestep, spec.option.gravity = 0.002, [0.0, 0.0, 0.0]
+    add_membrane(spec, mesh, Material(80000.0, 0.4, 0.001, 10.0), name="d", fixed=mesh.boundary_vertices(),
+                 prestress=800.0)  # fmt: skip
+    m = spec.compile()
+    mems = membranes_from_model(m)
+    free = mems["d"].record.free
+    assert m.nv == 3 * len(free) and np.allclose(m.jnt_axis[2::3], [0.0, 0.0, 1.0])  # x, y, z slides per vertex
+    x = np.array(mesh.vertices)
+    shape = np.cos(np.pi * np.linalg.norm(x[free, :2], axis=1))  # the drum's first mode, roughly
+    changes = {}
+    for amp in (1e-3, 1e-7):
+        d = mujoco.MjData(m)
+        d.qvel[2::3] = amp * shape
+        with install_native(m, mems, implicit=True):
+            for _ in range(3):
+                mujoco.mj_step(m, d)
+        changes[amp] = (d.qvel[2::3] - amp * shape) / amp
+    assert np.abs(changes[1e-3]).max() > 1e-3  # the membrane does pull the drum back
+    np.testing.assert_allclose(changes[1e-7], changes[1e-3], rtol=1e-3)  # the Newton tolerance: ~4e-5
+    step = ImplicitStep(mems["d"].elastic, mems["d"].record.masses, free=free)  # the reference
+    forces = {}
+    for amp in (1e-3, 1e-7):
+        v = np.zeros_like(x)
+        v[free, 2] = amp * shape
+        forces[amp] = step.effective_forces(x, v, 0.002, external=np.zeros_like(x)) / amp
+    assert np.abs(forces[1e-3]).max() > 0.0
+    fz = {amp: f[:, 2] for amp, f in forces.items()}  # in-plane: second order in the amplitude, and round-off
+    np.testing.assert_allclose(fz[1e-7], fz[1e-3], rtol=1e-5, atol=1e-6 * np.abs(fz[1e-3]).max())

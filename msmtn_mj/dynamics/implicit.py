@@ -63,8 +63,10 @@ NEWTON_MAX_ITER = 20
 TRUST_EDGES = 1.0
 #: Halvings of the line search on the incremental potential.
 _LINE_SEARCH_HALVINGS = 20
-#: A Newton step whose decrement ``-grad . step`` is below this fraction of the potential is round-off: the
-#: iterations stop (as :data:`msmtn_mj.native.implicit.ROUNDOFF`).
+#: A Newton step whose decrement ``-grad . step`` is below this fraction of the potential, after an iteration that
+#: did not halve the gradient norm, is round-off: the iterations stop (as :data:`msmtn_mj.native.implicit.ROUNDOFF`).
+#: The decrement alone is no test: a pre-stressed membrane's potential holds its large pre-stress energy, and a small
+#: vibration's decrement lies far below 1e-13 of it while its gradient is still far above round-off.
 _ROUNDOFF = 1e-13
 #: A step that ends with an elastic energy below this fraction of the membrane's energy scale
 #: (:func:`energy_floor`) has run away (module docstring, "Runaways"): far above round-off, and a physical
@@ -231,13 +233,15 @@ class ImplicitStep:
         if phi_x < phi:  # near equilibrium the minimiser lies closer to x than to the prediction
             y, phi = x.copy(), phi_x
         self.iterations = 0
+        gprev = np.inf
         for _ in range(self.max_iter):
             yf = y.ravel()[self.dofs]
             f = self.model.forces(y).ravel()[self.dofs]
             grad = self.m * (yf - xhat) / h**2 + self.alpha * self.m * (yf - x_free) / h - f
             if held is not None:
                 grad = grad + held.gradient(yf)
-            if np.linalg.norm(grad) <= NEWTON_RTOL * (scale + np.linalg.norm(f)):
+            gnorm = float(np.linalg.norm(grad))
+            if gnorm <= NEWTON_RTOL * (scale + np.linalg.norm(f)):
                 break
             hess = sp.diags(mdiag) + sp.csr_matrix(self.model.tangent(y))[self.dofs][:, self.dofs]
             if held is not None:
@@ -245,8 +249,9 @@ class ImplicitStep:
             step = spla.spsolve(sp.csc_matrix(hess), -grad)
             if not np.all(np.isfinite(step)) or step @ grad >= 0.0:  # indefinite: a mass-scaled descent instead
                 step = -grad / mdiag
-            if -float(step @ grad) <= _ROUNDOFF * abs(phi):  # converged as far as phi can tell (pre-stress at rest)
-                break
+            if -float(step @ grad) <= _ROUNDOFF * abs(phi) and gnorm > 0.5 * gprev:  # stalled at round-off
+                break  # (a pre-stressed membrane at rest); a Newton step that still halves the gradient is no round-off
+            gprev = gnorm
             alpha = min(1.0, self.max_move / max(float(np.abs(step).max()), 1e-300))  # trust region
             for _ in range(_LINE_SEARCH_HALVINGS):
                 trial = y.ravel().copy()

@@ -27,9 +27,11 @@ changes. Each iteration takes the step :math:`-A^{-1}\nabla\Phi` (mass-scaled st
 factor), capped at ``max_move`` per coordinate, and halves it until :math:`\Phi` decreases (Armijo), so every
 iteration decreases :math:`\Phi`; iterations stop when :math:`|\nabla\Phi| \le` ``rtol``
 :math:`(|M(\hat x - x)|/h^2 + |f|)`, as in :mod:`msmtn_mj.dynamics.implicit`, or when the Newton decrement
-:math:`-\nabla\Phi \cdot \Delta y` is below :data:`ROUNDOFF` :math:`|\Phi|` (the state is converged as far as
-:math:`\Phi` can tell: a pre-stressed membrane at rest has :math:`|f| \approx 0`, and its gradient is the
-round-off of large balanced forces, which the first test alone would chase to ``max_newton``). Trial states
+:math:`-\nabla\Phi \cdot \Delta y` is below :data:`ROUNDOFF` :math:`|\Phi|` and Newton has stalled (the last
+iteration did not halve the gradient norm, or the line search found nothing): a pre-stressed membrane at rest has
+:math:`|f| \approx 0`, and its gradient is the round-off of large balanced forces, which the first test alone
+would chase to ``max_newton``. The decrement alone is no test: :math:`\Phi` holds the large pre-stress energy, and
+a small vibration's decrement lies far below 1e-13 of it while its gradient is far above round-off. Trial states
 whose slaves cannot be placed (collapsed or inverted triangles) have :math:`\Phi = \infty`.
 
 **Warm start.** A step starts from the lower of :math:`\Phi(\hat x + d_{prev})`, with :math:`d = y - \hat x`
@@ -198,6 +200,7 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
     model = (kind, tri, k, st, kv, dmat, pos, diag, mdiag, values, lin, hist, h, work)
     fresh = False  # whether the factor was built at the current iterate
     iterations = 0
+    gprev = math.inf  # the gradient norm at the previous iterate
     for _ in range(int(opts[OPT.max_newton])):
         gnorm, fnorm = _gradient(yf, xf, xhat, f, mass, h, alpha, g, cons)
         tol_g = rtol * (scale + fnorm)  # as msmtn_mj.dynamics.implicit: |M (x_hat - x)| / h^2 + |f| at the iterate
@@ -213,8 +216,9 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
             if slope == math.inf:
                 fresh = _refactor(y, yf, model, cons, True)
                 continue
-            if -slope <= ROUNDOFF * abs(phi):  # the step would change Phi below its round-off: converged as far
-                settled = True  # as Phi can tell (a pre-stressed membrane at rest: |f| ~ 0, its gradient round-off)
+            tiny = -slope <= ROUNDOFF * abs(phi)  # the step would change Phi below its round-off
+            if tiny and gnorm > REFACTOR_RATIO * gprev:  # and the last iteration did not halve the gradient: settled
+                settled = True  # (a pre-stressed membrane at rest: |f| ~ 0, its gradient round-off)
                 break
             big = 0.0
             for i in range(nsys):
@@ -230,13 +234,16 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
                 # a state that can be evaluated, and Armijo, or for a change below round-off a smaller gradient
                 decrease = phi_t <= phi + ARMIJO * t * slope
                 accepted = phi_t < math.inf and (decrease or (phi_t <= phi + ROUNDOFF * abs(phi) and gt < gnorm))
-                if accepted and not fresh and gt > REFACTOR_RATIO * gnorm and gt > tol_g:
+                if accepted and not fresh and gt > REFACTOR_RATIO * gnorm and gt > tol_g and not tiny:
                     accepted = False  # a kept factor must earn its keep: a fresh one instead
                     break
                 if accepted:
                     break
                 t *= 0.5
             if accepted or fresh:
+                break
+            if tiny:  # a round-off step that finds neither a decrease nor a smaller gradient: settled
+                settled = True
                 break
             _potential(yf, y, xf, xhat, *args, work, buf, hist)
             fresh = _refactor(y, yf, model, cons, False)
@@ -249,6 +256,7 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
         y, trial = trial, y
         f, ftrial = ftrial, f
         phi, energy = phi_t, energy_t
+        gprev = gnorm
         iterations += 1
         fresh = False
     for i in range(nsys):  # the membrane's own force at y: MuJoCo applies the constraints' (the penalty's)
