@@ -46,6 +46,44 @@ def test_subdivided_grid_is_the_grid_of_twice_the_cells():
     assert key(mine) == key(fine)
 
 
+_SHEET_OBJ = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0.5 0.5 0\nf 1 2 5\nf 2 3 5\nf 3 4 5\nf 4 1 5\n"
+_SHEET = """<mujoco>
+  <worldbody>
+    <body name="frame" pos="0 0 1">
+      <flexcomp name="sheet" type="mesh" file="sq.obj" dim="2" radius="0.005" scale="0.5 0.5 1" pos="0.1 0 0"/>
+    </body>
+  </worldbody>
+  <custom>
+    <text name="msmtn:sheet" data="model=msmtn young=80000 poisson=0.4 thickness=0.001 density=10 fixed=boundary"/>
+  </custom>
+</mujoco>
+"""
+
+
+def test_refined_mesh_flexcomp_keeps_its_placement(tmp_path):
+    """A mesh flexcomp with its own scale and pos: the refined scene's membrane is the same sheet, subdivided.
+
+    The rest mesh holds the flexcomp's placement already; writing it back under the same scale and pos placed the
+    refined sheet at half its size and shifted.
+    """
+    from msmtn_mj.scene.mjcf import load
+    from msmtn_mj.scene.remesh import refined_scene
+
+    (tmp_path / "scene").mkdir()
+    (tmp_path / "scene" / "sq.obj").write_text(_SHEET_OBJ)
+    (tmp_path / "scene" / "scene.xml").write_text(_SHEET)
+    refined = refined_scene(tmp_path / "scene" / "scene.xml", "sheet", 1, folder=tmp_path / "out")
+    _, membranes = load(str(refined))
+    rec = membranes["sheet"].record
+    square = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0.5, 0.5, 0]]) * [0.5, 0.5, 1.0] + [0.1, 0, 0]
+    tri = np.array([[0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]])
+    want, want_fixed = subdivide(Mesh(square, tri), [0, 1, 2, 3])  # the sheet placed by hand, then subdivided
+    np.testing.assert_allclose(rec.mesh.vertices, want.vertices, atol=1e-7)  # float32 points
+    np.testing.assert_array_equal(rec.mesh.triangles, want.triangles)
+    np.testing.assert_array_equal(np.sort(rec.fixed), want_fixed)
+    assert want.vertices[:, 0].max() == pytest.approx(0.6)  # the hand placement itself: x in [0.1, 0.6]
+
+
 def test_subdivided_rejects_negative_levels():
     """A negative number of subdivisions is named."""
     with pytest.raises(ValueError, match="levels"):

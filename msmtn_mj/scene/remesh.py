@@ -6,9 +6,11 @@ triangles); a midpoint is held where both ends of a boundary edge are. On MuJoCo
 
 :func:`refined_scene` writes a copy of a scene whose membrane is refined ``levels`` times: a grid
 ``flexcomp``'s ``count`` becomes ``(c - 1) 2^k + 1`` at ``spacing / 2^k`` (its ``<pin gridrange>`` scaled),
-a mesh ``flexcomp``'s file is replaced by the subdivided mesh; ``xfrc:`` run directives on one of its vertex
-bodies move to the vertex at the same rest position. The scene's folder is copied, so ``<include>`` files and
-assets resolve as before. Used by :mod:`msmtn_mj.advice` to measure what a finer mesh costs.
+a mesh ``flexcomp``'s file is replaced by the subdivided mesh, written in the parent body's frame (the
+``flexcomp``'s own ``pos``, orientation and ``scale`` are removed: the membrane's rest mesh already holds
+them); ``xfrc:`` run directives on one of its vertex bodies move to the vertex at the same rest position. The
+scene's folder is copied, so ``<include>`` files and assets resolve as before. Used by :mod:`msmtn_mj.advice`
+to measure what a finer mesh costs.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import mujoco
 import numpy as np
 
 from msmtn_mj.mesh import Mesh
@@ -80,8 +83,14 @@ def _xml_files(root: Path) -> list[Path]:
     return out
 
 
-def _refine_flexcomp(node: ET.Element, folder: Path, levels: int, mesh: Mesh, fixed) -> None:
-    """Edit one ``flexcomp`` element in place (module docstring)."""
+#: The attributes of a ``flexcomp`` that place its points (dropped where the refined mesh is written in the parent
+#: frame).
+_PLACEMENT = ("pos", "quat", "axisangle", "xyaxes", "zaxis", "euler", "scale")
+
+
+def _refine_flexcomp(node: ET.Element, folder: Path, levels: int, rec) -> None:
+    """Edit one ``flexcomp`` element in place (module docstring); ``rec``: the membrane's record."""
+    mesh, fixed = rec.mesh, rec.fixed
     scale = 2**levels
     kind = node.get("type")
     if kind == "grid":
@@ -98,8 +107,13 @@ def _refine_flexcomp(node: ET.Element, folder: Path, levels: int, mesh: Mesh, fi
         if any(pin.get("id") is not None for pin in node.iter("pin")):
             raise RemeshError(f"flexcomp {node.get('name')!r}: <pin id=...> cannot follow a refinement")
         fine, _ = subdivided(mesh, fixed, levels)
+        rot = np.zeros(9)
+        mujoco.mju_quat2Mat(rot, np.asarray(rec.quat, dtype=np.float64))
+        points = np.asarray(rec.pos, dtype=np.float64) + fine.vertices @ rot.reshape(3, 3).T  # the parent frame
+        for key in _PLACEMENT:
+            node.attrib.pop(key, None)
         path = folder / f"_refined_{node.get('name')}_{levels}.obj"
-        lines = [f"v {x:.17g} {y:.17g} {z:.17g}" for x, y, z in fine.vertices]
+        lines = [f"v {x:.17g} {y:.17g} {z:.17g}" for x, y, z in points]
         lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in fine.triangles]
         path.write_text("\n".join(lines) + "\n")
         node.set("file", str(path))
@@ -142,7 +156,7 @@ def refined_scene(path, membrane: str, levels: int, *, folder=None, record=None)
         for node in tree.getroot().iter("flexcomp"):
             if node.get("name") == rec.flex:
                 found = True
-                _refine_flexcomp(node, xml.parent, int(levels), rec.mesh, rec.fixed)
+                _refine_flexcomp(node, xml.parent, int(levels), rec)
         if found:
             tree.write(xml)
             break
