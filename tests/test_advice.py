@@ -307,6 +307,18 @@ def test_advise_membrane_in_python():
         advise_membrane(mesh, MATERIAL, 0.05, fixed=mesh.boundary_vertices(), family="bumpy")
 
 
+def test_a_membrane_no_load_deflects_gets_no_configuration():
+    """Without gravity, pressure or forces the deflection is zero: nothing chosen, not a zero-error advice.
+
+    Every error would read 0 (``w* = 0``) and the cheapest configuration on any mesh would "reach" the tolerance.
+    """
+    mesh = Mesh.grid(1.0, 1.0, 4, 4)
+    a = advise_membrane(mesh, MATERIAL, 0.05, fixed=mesh.boundary_vertices())
+    assert a.chosen is None and a.configs == []
+    assert "deflects it by nothing" in a.reason and "none" in a.reason
+    assert a.record()["model"] is None and a.record()["predicted_error"] is None
+
+
 @pytest.mark.parametrize("tol", [0.0, 1.0, -0.1, float("nan"), "x"])
 def test_bad_tolerance_is_named(tol):
     """A tolerance outside (0, 1) is refused by name."""

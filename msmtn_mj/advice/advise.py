@@ -315,6 +315,11 @@ def _advice_for(source, name: str, rec, load: _error.Load, current: Config, sett
     load = _error.converging_load(rec.mesh, rec.material, rec.fixed, load, rec.prestress)
     args = (rec.mesh, rec.material, rec.fixed, load)
     mesh_err = _error.mesh_error(*args, cal.order_of(load.family), prestress=rec.prestress)
+    if not any(mesh_err.levels):  # no load deflects it: every error would read 0 and any mesh "reach" the tolerance
+        reason = (f"membrane {name!r}: its load ({'; '.join(load.parts)}) deflects it by nothing, so there is no "
+                  "error to estimate: give the scene the load it is meant for (gravity, pressure, xfrc: vertex "
+                  "forces, or a contact the probe run reaches)")  # fmt: skip
+        return Advice(name, tol, None, current, [], rec.mesh.n_triangles, None, mesh_err, load, 0.0, reason, [], run)
     configs = _configs(current.timestep, models)
     wanted = sorted({c.model for c in configs} | ({rec.model} - {"custom"}))
     errs = _error.model_errors(*args, wanted, mesh_err.coarse, prestress=rec.prestress)
