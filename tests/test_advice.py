@@ -84,6 +84,32 @@ def test_refined_mesh_flexcomp_keeps_its_placement(tmp_path):
     assert want.vertices[:, 0].max() == pytest.approx(0.6)  # the hand placement itself: x in [0.1, 0.6]
 
 
+def test_refined_grid_scene_holds_the_same_points_given_by_index(tmp_path):
+    """``fixed=`` indices name the held points of the scene's grid; in the refined grid they name others.
+
+    Held here: two corners and a boundary edge, whose midpoint the refinement holds too (positions by hand).
+    """
+    from msmtn_mj.scene.mjcf import load
+    from msmtn_mj.scene.remesh import refined_scene
+
+    (tmp_path / "scene").mkdir()
+    (tmp_path / "scene" / "scene.xml").write_text(
+        _SHEET.replace('type="mesh" file="sq.obj"', 'type="grid" count="5 5 1" spacing="0.25 0.25 1"')
+        .replace(' scale="0.5 0.5 1" pos="0.1 0 0"', "")
+        .replace("fixed=boundary", "fixed=0,1,24")
+    )  # fmt: skip
+    _, membranes = load(str(tmp_path / "scene" / "scene.xml"))
+    given = membranes["sheet"].record.mesh.vertices[[0, 1, 24]]
+    np.testing.assert_allclose(given, [[-0.5, -0.5, 0.0], [-0.5, -0.25, 0.0], [0.5, 0.5, 0.0]])  # the grid's order
+    refined = refined_scene(tmp_path / "scene" / "scene.xml", "sheet", 1, folder=tmp_path / "out")
+    _, membranes = load(str(refined))
+    rec = membranes["sheet"].record
+    assert rec.mesh.n_vertices == 81
+    held = rec.mesh.vertices[rec.fixed]
+    want = [[-0.5, -0.5, 0.0], [-0.5, -0.375, 0.0], [-0.5, -0.25, 0.0], [0.5, 0.5, 0.0]]
+    np.testing.assert_allclose(held[np.lexsort(held.T[::-1])], want, atol=1e-7)
+
+
 def test_subdivided_rejects_negative_levels():
     """A negative number of subdivisions is named."""
     with pytest.raises(ValueError, match="levels"):

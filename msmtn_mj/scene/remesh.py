@@ -8,7 +8,9 @@ triangles); a midpoint is held where both ends of a boundary edge are. On MuJoCo
 ``flexcomp``'s ``count`` becomes ``(c - 1) 2^k + 1`` at ``spacing / 2^k`` (its ``<pin gridrange>`` scaled),
 a mesh ``flexcomp``'s file is replaced by the subdivided mesh, written in the parent body's frame (the
 ``flexcomp``'s own ``pos``, orientation and ``scale`` are removed: the membrane's rest mesh already holds
-them); ``xfrc:`` run directives on one of its vertex bodies move to the vertex at the same rest position. The
+them); a ``fixed=`` list of vertex indices in the membrane's declaration becomes the refined mesh's held
+vertices (:func:`subdivide`'s; an index of the old mesh names another vertex in the new one); ``xfrc:`` run
+directives on one of its vertex bodies move to the vertex at the same rest position. The
 scene's folder is copied, so ``<include>`` files and assets resolve as before. Used by :mod:`msmtn_mj.advice`
 to measure what a finer mesh costs.
 """
@@ -162,8 +164,34 @@ def refined_scene(path, membrane: str, levels: int, *, folder=None, record=None)
             break
     if not found:
         raise RemeshError(f"scene {src}: membrane {membrane!r} is not a flexcomp; refine its mesh with subdivide()")
+    _rewrite_fixed(dest / src.name, rec, int(levels))
     _move_vertex_directives(dest / src.name, rec)
     return dest / src.name
+
+
+def _rewrite_fixed(path: Path, old, levels: int) -> None:
+    """Give the declaration's ``fixed=`` indices the refined mesh's held vertices (``fixed=boundary`` stays)."""
+    from msmtn_mj.scene.declaration import DECLARATION_PREFIX
+    from msmtn_mj.scene.mjcf import load
+
+    for xml in _xml_files(path):
+        tree = ET.parse(xml)
+        for text in tree.getroot().iter("text"):
+            if text.get("name") != DECLARATION_PREFIX + old.name:
+                continue
+            fields = text.get("data").split()
+            at = [i for i, f in enumerate(fields) if f.startswith("fixed=")]
+            if not at or fields[at[0]] == "fixed=boundary":
+                return
+            _, membranes = load(str(path))  # the refined mesh's vertex order
+            new = membranes[old.name].record
+            fine, held = subdivided(old.mesh, old.fixed, levels)
+            fields[at[0]] = "fixed=" + ",".join(
+                str(j) for j in sorted({new.mesh.vertex_nearest(p) for p in fine.vertices[held]})
+            )
+            text.set("data", " ".join(fields))
+            tree.write(xml)
+            return
 
 
 def _move_vertex_directives(path: Path, old) -> None:
