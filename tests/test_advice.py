@@ -382,6 +382,23 @@ def test_contact_nothing_touches_is_reported(tmp_path):
     assert kwargs["contact_off"] == (a.membrane,)
 
 
+def test_contact_is_kept_where_the_probe_stopped_short():
+    """A probe cut short by its budget saw no contact in part of the run only: contact stays on (not "contact:")."""
+    from msmtn_mj.advice.probe import MembraneProbe, Probe
+    from msmtn_mj.advice.unneeded import unneeded
+    from msmtn_mj.scene.simulation import Simulation
+
+    sim = Simulation(str(ROOT / "models" / "trampoline" / "scene.xml"))
+    (name,) = sim.membranes
+    n = sim.membranes[name].mesh.n_vertices
+    quiet = MembraneProbe(0.0, np.zeros(n))
+    short = Probe({name: quiet}, 40, 5000, 0.08, 10.0, 0.002, False)
+    whole = Probe({name: quiet}, 5000, 5000, 10.0, 10.0, 0.002, False)
+    kept = unneeded(sim, name, quiet, short, [], 0.1)
+    assert not any(u.startswith("contact:") for u in kept) and any("40 of 5000" in u for u in kept), kept
+    assert any(u.startswith("contact:") for u in unneeded(sim, name, quiet, whole, [], 0.1))
+
+
 def test_run_advise_from_another_folder(tmp_path):
     """``run --advise`` runs and says what it changed."""
     res = _cli("run", str(SQUARE), "--advise", "0.2", "--steps", "50", "--quiet", "--json", cwd=tmp_path)

@@ -1,6 +1,7 @@
 r"""What a scene pays for that its membrane may not need, from the probe run: :func:`unneeded`.
 
-* contact on a membrane nothing touched in the probe;
+* contact on a membrane nothing touched in the probe, where the probe ran the whole run (a probe cut short by
+  its CPU budget says so, and :func:`msmtn_mj.app.advise.applied` keeps the contact);
 * ``msmtn-classic``'s iterated slaves (``msmtn`` condenses them in closed form and is the StVK CST at any strain);
 * Kelvin–Voigt (strain-rate) damping that lowers the explicit timestep limit below :data:`DAMPING_LIMIT_FRACTION`
   of the undamped one;
@@ -35,9 +36,12 @@ def unneeded(sim: Simulation, name: str, rec_probe, probe_run: Probe, configs: l
     mem = sim.membranes[name]
     rec = mem.record
     out = []
-    if rec.contact and rec_probe.contacts_seen == 0:
+    if rec.contact and rec_probe.contacts_seen == 0 and probe_run.steps >= probe_run.planned:
         out.append(f"contact: the membrane collides, but nothing touched it in the probe ({probe_run.sim_time:.3g} s "
                    "simulated); switch it off (contact=false, or run --advise)")  # fmt: skip
+    elif rec.contact and rec_probe.contacts_seen == 0:  # the rest of the run may touch it: not "contact:" (applied)
+        out.append(f"contact kept: nothing touched the membrane in the probe, but the probe stopped at its "
+                   f"CPU budget after {probe_run.steps} of {probe_run.planned} steps")  # fmt: skip
     errs = {c.model: c.model_error for c in configs if c.integrator == "euler"}
     if rec.model == "msmtn-classic":
         linear = abs(errs.get("msmtn-linear", 0.0))
