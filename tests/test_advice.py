@@ -46,6 +46,70 @@ def test_subdivided_grid_is_the_grid_of_twice_the_cells():
     assert key(mine) == key(fine)
 
 
+_SHEET_OBJ = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0.5 0.5 0\nf 1 2 5\nf 2 3 5\nf 3 4 5\nf 4 1 5\n"
+_SHEET = """<mujoco>
+  <worldbody>
+    <body name="frame" pos="0 0 1">
+      <flexcomp name="sheet" type="mesh" file="sq.obj" dim="2" radius="0.005" scale="0.5 0.5 1" pos="0.1 0 0"/>
+    </body>
+  </worldbody>
+  <custom>
+    <text name="msmtn:sheet" data="model=msmtn young=80000 poisson=0.4 thickness=0.001 density=10 fixed=boundary"/>
+  </custom>
+</mujoco>
+"""
+
+
+def test_refined_mesh_flexcomp_keeps_its_placement(tmp_path):
+    """A mesh flexcomp with its own scale and pos: the refined scene's membrane is the same sheet, subdivided.
+
+    The rest mesh holds the flexcomp's placement already; writing it back under the same scale and pos placed the
+    refined sheet at half its size and shifted.
+    """
+    from msmtn_mj.scene.mjcf import load
+    from msmtn_mj.scene.remesh import refined_scene
+
+    (tmp_path / "scene").mkdir()
+    (tmp_path / "scene" / "sq.obj").write_text(_SHEET_OBJ)
+    (tmp_path / "scene" / "scene.xml").write_text(_SHEET)
+    refined = refined_scene(tmp_path / "scene" / "scene.xml", "sheet", 1, folder=tmp_path / "out")
+    _, membranes = load(str(refined))
+    rec = membranes["sheet"].record
+    square = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0.5, 0.5, 0]]) * [0.5, 0.5, 1.0] + [0.1, 0, 0]
+    tri = np.array([[0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]])
+    want, want_fixed = subdivide(Mesh(square, tri), [0, 1, 2, 3])  # the sheet placed by hand, then subdivided
+    np.testing.assert_allclose(rec.mesh.vertices, want.vertices, atol=1e-7)  # float32 points
+    np.testing.assert_array_equal(rec.mesh.triangles, want.triangles)
+    np.testing.assert_array_equal(np.sort(rec.fixed), want_fixed)
+    assert want.vertices[:, 0].max() == pytest.approx(0.6)  # the hand placement itself: x in [0.1, 0.6]
+
+
+def test_refined_grid_scene_holds_the_same_points_given_by_index(tmp_path):
+    """``fixed=`` indices name the held points of the scene's grid; in the refined grid they name others.
+
+    Held here: two corners and a boundary edge, whose midpoint the refinement holds too (positions by hand).
+    """
+    from msmtn_mj.scene.mjcf import load
+    from msmtn_mj.scene.remesh import refined_scene
+
+    (tmp_path / "scene").mkdir()
+    (tmp_path / "scene" / "scene.xml").write_text(
+        _SHEET.replace('type="mesh" file="sq.obj"', 'type="grid" count="5 5 1" spacing="0.25 0.25 1"')
+        .replace(' scale="0.5 0.5 1" pos="0.1 0 0"', "")
+        .replace("fixed=boundary", "fixed=0,1,24")
+    )  # fmt: skip
+    _, membranes = load(str(tmp_path / "scene" / "scene.xml"))
+    given = membranes["sheet"].record.mesh.vertices[[0, 1, 24]]
+    np.testing.assert_allclose(given, [[-0.5, -0.5, 0.0], [-0.5, -0.25, 0.0], [0.5, 0.5, 0.0]])  # the grid's order
+    refined = refined_scene(tmp_path / "scene" / "scene.xml", "sheet", 1, folder=tmp_path / "out")
+    _, membranes = load(str(refined))
+    rec = membranes["sheet"].record
+    assert rec.mesh.n_vertices == 81
+    held = rec.mesh.vertices[rec.fixed]
+    want = [[-0.5, -0.5, 0.0], [-0.5, -0.375, 0.0], [-0.5, -0.25, 0.0], [0.5, 0.5, 0.0]]
+    np.testing.assert_allclose(held[np.lexsort(held.T[::-1])], want, atol=1e-7)
+
+
 def test_subdivided_rejects_negative_levels():
     """A negative number of subdivisions is named."""
     with pytest.raises(ValueError, match="levels"):
@@ -269,6 +333,18 @@ def test_advise_membrane_in_python():
         advise_membrane(mesh, MATERIAL, 0.05, fixed=mesh.boundary_vertices(), family="bumpy")
 
 
+def test_a_membrane_no_load_deflects_gets_no_configuration():
+    """Without gravity, pressure or forces the deflection is zero: nothing chosen, not a zero-error advice.
+
+    Every error would read 0 (``w* = 0``) and the cheapest configuration on any mesh would "reach" the tolerance.
+    """
+    mesh = Mesh.grid(1.0, 1.0, 4, 4)
+    a = advise_membrane(mesh, MATERIAL, 0.05, fixed=mesh.boundary_vertices())
+    assert a.chosen is None and a.configs == []
+    assert "deflects it by nothing" in a.reason and "none" in a.reason
+    assert a.record()["model"] is None and a.record()["predicted_error"] is None
+
+
 @pytest.mark.parametrize("tol", [0.0, 1.0, -0.1, float("nan"), "x"])
 def test_bad_tolerance_is_named(tol):
     """A tolerance outside (0, 1) is refused by name."""
@@ -304,6 +380,23 @@ def test_contact_nothing_touches_is_reported(tmp_path):
     assert a.load.family == "smooth"
     kwargs, _ = applied([a])
     assert kwargs["contact_off"] == (a.membrane,)
+
+
+def test_contact_is_kept_where_the_probe_stopped_short():
+    """A probe cut short by its budget saw no contact in part of the run only: contact stays on (not "contact:")."""
+    from msmtn_mj.advice.probe import MembraneProbe, Probe
+    from msmtn_mj.advice.unneeded import unneeded
+    from msmtn_mj.scene.simulation import Simulation
+
+    sim = Simulation(str(ROOT / "models" / "trampoline" / "scene.xml"))
+    (name,) = sim.membranes
+    n = sim.membranes[name].mesh.n_vertices
+    quiet = MembraneProbe(0.0, np.zeros(n))
+    short = Probe({name: quiet}, 40, 5000, 0.08, 10.0, 0.002, False)
+    whole = Probe({name: quiet}, 5000, 5000, 10.0, 10.0, 0.002, False)
+    kept = unneeded(sim, name, quiet, short, [], 0.1)
+    assert not any(u.startswith("contact:") for u in kept) and any("40 of 5000" in u for u in kept), kept
+    assert any(u.startswith("contact:") for u in unneeded(sim, name, quiet, whole, [], 0.1))
 
 
 def test_run_advise_from_another_folder(tmp_path):

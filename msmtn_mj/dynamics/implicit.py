@@ -66,7 +66,7 @@ _LINE_SEARCH_HALVINGS = 20
 #: The gradient test's round-off floor, times the gross force scale ``2 E / L`` (elastic energy over the trust
 #: length, the median rest edge), as :data:`msmtn_mj.native.implicit.GROSS_ROUNDOFF`: a pre-stressed membrane at
 #: rest has ``|f| ~ 0`` and a gradient of round-off.
-GROSS_ROUNDOFF = 1e-10
+GROSS_ROUNDOFF = 1e-11
 #: A step that ends with an elastic energy below this fraction of the membrane's energy scale
 #: (:func:`energy_floor`) has run away (module docstring, "Runaways"): far above round-off, and a physical
 #: elastic energy is never negative.

@@ -101,9 +101,10 @@ LINE_SEARCH_HALVINGS = 20
 #: Armijo constant of the line search.
 ARMIJO = 1e-4
 #: The gradient test's round-off floor, times the gross force scale ``2 E / L`` (elastic energy over the median rest
-#: edge): 1e-10 is ~100x the round-off of a pre-stressed drum's balanced forces at rest (2e-13 N against 0.28 N
-#: on 2,400 triangles) and ~100x below a small load's own tolerance (``rtol`` times a 0.25 mN patch).
-GROSS_ROUNDOFF = 1e-10
+#: edge): 1e-11 is ~14x the round-off of a pre-stressed drum's balanced forces at rest (2e-13 N against 0.28 N
+#: on 2,400 triangles), ~1000x below a small load's own tolerance (``rtol`` times a 0.25 mN patch), and keeps a
+#: 1e-7 m/s vibration of the drum linear to 2e-4 (at 1e-10: 2e-3).
+GROSS_ROUNDOFF = 1e-11
 #: Changes of the potential below this fraction of it are round-off: a trial there is accepted when it
 #: reduces the gradient norm instead.
 ROUNDOFF = 1e-13
