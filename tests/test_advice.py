@@ -221,6 +221,17 @@ def test_mesh_error_estimate_matches_the_closed_form_error():
     assert 0.5 < two.at(3) / true[3] < 2.0
 
 
+def test_a_point_load_on_a_tensioned_membrane_hardly_converges_and_says_so():
+    """Its deflection grows like ln(1/h) (Green's function of the Laplacian): a tiny observed order, a bounded w*."""
+    mesh = Mesh.grid(1.0, 1.0, 8, 8)
+    load = err.Load(np.zeros((mesh.n_vertices, 3)), {mesh.vertex_nearest((0.0, 0.0)): np.array([0.0, 0.0, -1e-6])})
+    est = err.mesh_error(mesh, MATERIAL, mesh.boundary_vertices(), load, order=0.69, prestress=100.0)
+    d1, d2 = est.levels[0] - est.levels[1], est.levels[1] - est.levels[2]
+    assert d1 < 0 and d2 < 0 and math.isclose(d1, d2, rel_tol=0.3)  # ln(1/h): equal steps per halving
+    assert est.observed is not None and est.observed < 0.3
+    assert est.extrapolated > est.levels[-1] > 0  # finite, past the finest level (the clamped order)
+
+
 def test_mesh_error_rejects_a_bad_order():
     """A non-positive order is named."""
     mesh = Mesh.grid(1.0, 1.0, 2, 2)

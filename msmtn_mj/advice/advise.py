@@ -283,9 +283,13 @@ def _needed(mesh_err: _error.MeshError, budget: float, triangles: int) -> int | 
 def _reason(chosen: Config | None, current: Config, mesh_err: _error.MeshError, load, triangles: int,
             needed: int | None, tol: float) -> str:  # fmt: skip
     if chosen is None:
-        return (f"no configuration reaches {tol:g} within {MAX_REFINEMENTS} subdivisions: the mesh error is "
-                f"{abs(mesh_err.error):.2g} on {triangles} triangles at order {mesh_err.order:.2g} "
-                f"({load.family} load)")  # fmt: skip
+        out = (f"no configuration reaches {tol:g} within {MAX_REFINEMENTS} subdivisions: the mesh error is "
+               f"{abs(mesh_err.error):.2g} on {triangles} triangles at order {mesh_err.order:.2g} "
+               f"({load.family} load)")  # fmt: skip
+        if mesh_err.observed is not None and mesh_err.observed < 2 * _error.MIN_ORDER:
+            out += ("; the mesh hardly converges (a point load on a tensioned membrane is singular: its deflection "
+                    "grows like ln(1/h)): spread the load over a patch")  # fmt: skip
+        return out
     k = chosen.refinements or 0
     parts = []
     if abs(current.model_error) >= tol:

@@ -38,6 +38,9 @@ from msmtn_mj.statics import ConvergenceError, solve_static
 
 #: Load increments of a static solve whose default ones do not converge (large deflections under a contact load).
 STATIC_STEPS = 20
+#: Richardson's ``w*`` uses at least this order: below it the mesh hardly converges (a point load on a
+#: pre-tensioned membrane, whose deflection grows like ``ln(1/h)``), and ``2^p - 1`` would blow ``w*`` up.
+MIN_ORDER = 0.3
 #: The mesh error takes a second subdivision when it has at most this many triangles.
 THREE_LEVEL_TRIANGLES = 20_000
 #: Halvings of a representative load whose static solve does not converge (:func:`converging_load`).
@@ -203,7 +206,7 @@ def mesh_error(mesh: Mesh, material, fixed, load: Load, order: float, prestress=
         d1, d2 = values[0] - values[1], values[1] - values[2]
         if d1 * d2 > 0 and abs(d2) < abs(d1):
             observed = math.log2(d1 / d2)
-    p = order if observed is None else observed
+    p = order if observed is None else max(observed, MIN_ORDER)  # a near-zero order would blow w* up
     star = values[-1] + (values[-1] - values[-2]) / (2.0**p - 1.0)
     beyond = order if observed is None else min(order, observed)
     return MeshError(tuple(float(v) for v in values), float(star), float(beyond), observed)
