@@ -369,18 +369,23 @@ def test_envelope_pattern_of_the_step_covers_its_triangles():
         assert stored.all()
 
 
+def _prestressed_drum():
+    """``(mesh, model)``: a 0.5 m disk drum pre-tensioned to 800 Pa, 2 ms, no gravity."""
+    mesh = Mesh.disk(0.5, 0.1)
+    spec = mujoco.MjSpec()
+    spec.option.timestep, spec.option.gravity = 0.002, [0.0, 0.0, 0.0]
+    add_membrane(spec, mesh, Material(80000.0, 0.4, 0.001, 10.0), name="d", fixed=mesh.boundary_vertices(),
+                 prestress=800.0)  # fmt: skip
+    return mesh, spec.compile()
+
+
 def test_a_prestressed_drum_at_rest_costs_no_newton_iterations():
     """A pre-tensioned drum at its given state is in equilibrium: the step sees it converged.
 
     There |f| ~ 0 while the gradient is the round-off of large balanced forces; the gradient test alone chased
     it with 14 iterations and factorisations a step; the test's round-off floor (2 E / L) sees it converged.
     """
-    mesh = Mesh.disk(0.5, 0.1)
-    spec = mujoco.MjSpec()
-    spec.option.timestep, spec.option.gravity = 0.002, [0.0, 0.0, 0.0]
-    add_membrane(spec, mesh, Material(80000.0, 0.4, 0.001, 10.0), name="d", fixed=mesh.boundary_vertices(),
-                 prestress=800.0)  # fmt: skip
-    m = spec.compile()
+    mesh, m = _prestressed_drum()
     d = mujoco.MjData(m)
     mems = membranes_from_model(m)
     with install_native(m, mems, implicit=True) as ctx:
@@ -403,12 +408,7 @@ def test_a_prestressed_drum_vibrating_slightly_keeps_its_linear_force():
     gradient is far above round-off: a round-off stop on the decrement alone returned no membrane force at all;
     the gradient test's floor must stay below it.
     """
-    mesh = Mesh.disk(0.5, 0.1)
-    spec = mujoco.MjSpec()
-    spec.option.timestep, spec.option.gravity = 0.002, [0.0, 0.0, 0.0]
-    add_membrane(spec, mesh, Material(80000.0, 0.4, 0.001, 10.0), name="d", fixed=mesh.boundary_vertices(),
-                 prestress=800.0)  # fmt: skip
-    m = spec.compile()
+    mesh, m = _prestressed_drum()
     mems = membranes_from_model(m)
     free = mems["d"].record.free
     assert m.nv == 3 * len(free) and np.allclose(m.jnt_axis[2::3], [0.0, 0.0, 1.0])  # x, y, z slides per vertex
