@@ -88,8 +88,8 @@ def _measured_cost(path, advice: Advice, rec) -> dict:
         try:
             scene = refined_scene(path, advice.membrane, k, record=rec)
             folder = scene.parent.parent
-        except RemeshError as exc:
-            return {"cost_note": f"not measured: {exc}"}
+        except (RemeshError, OSError, ValueError) as exc:  # not a flexcomp, an include above the scene's folder
+            return {"cost_note": f"not measured: {type(exc).__name__}: {exc}"}
     dt = c.timestep if c.implicit else c.timestep * 2.0**-k
     try:
         timing = _cost.time_config(str(scene), c.model, c.implicit, dt, budget=CHECK_BUDGET)
