@@ -316,9 +316,9 @@ def _advice_for(source, name: str, rec, load: _error.Load, current: Config, sett
                 run=None, sim=None) -> Advice:  # fmt: skip
     """The advice for one membrane of ``source`` under ``load`` (steps 2 to 4 of the module docstring)."""
     tol, cal, dynamic, models = settings["tol"], settings["cal"], settings["dynamic"], settings["models"]
-    load = _error.converging_load(rec.mesh, rec.material, rec.fixed, load, rec.prestress)
+    load, u_fem = _error.converging_load(rec.mesh, rec.material, rec.fixed, load, rec.prestress)
     args = (rec.mesh, rec.material, rec.fixed, load)
-    mesh_err = _error.mesh_error(*args, cal.order_of(load.family), prestress=rec.prestress)
+    mesh_err = _error.mesh_error(*args, cal.order_of(load.family), prestress=rec.prestress, coarse=u_fem)
     if not any(mesh_err.levels):  # no load deflects it: every error would read 0 and any mesh "reach" the tolerance
         reason = (f"membrane {name!r}: its load ({'; '.join(load.parts)}) deflects it by nothing, so there is no "
                   "error to estimate: give the scene the load it is meant for (gravity, pressure, xfrc: vertex "
@@ -327,7 +327,7 @@ def _advice_for(source, name: str, rec, load: _error.Load, current: Config, sett
     configs = _configs(current.timestep, models)
     wanted = sorted({c.model for c in configs} | ({rec.model} - {"custom"}))
     errs = _error.model_errors(*args, wanted, mesh_err.coarse, prestress=rec.prestress)
-    omega = _error.lowest_frequency(*args, rec.masses, prestress=rec.prestress)
+    omega = _error.lowest_frequency(*args, rec.masses, prestress=rec.prestress, u=u_fem)
     for cfg in [*configs, current]:
         cfg.model_error = errs.get(cfg.model, 0.0)
     for cfg in configs:

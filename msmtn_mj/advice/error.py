@@ -165,12 +165,17 @@ class MeshError:
         return (self.levels[k] - star) / star * 2.0 ** (-self.order * max(refinements - last, 0))
 
 
-def converging_load(mesh: Mesh, material, fixed, load: Load, prestress=None, halvings: int = MAX_HALVINGS) -> Load:
+def converging_load(mesh: Mesh, material, fixed, load: Load, prestress=None,
+                    halvings: int = MAX_HALVINGS) -> tuple[Load, np.ndarray]:  # fmt: skip
     """``load``, or the largest ``2^-k`` of it (``k <= halvings``) whose FEM static solve converges on ``mesh``.
 
     A dead load in place of a contact can have no static equilibrium the solver reaches (the contact's shape
     held the membrane); without pre-tension a membrane's answer is self-similar in the load (Föppl:
     ``w ~ (F / E t)^(1/3)``), so the relative errors hardly depend on its size.
+
+    Returns:
+        ``(the load, (n, 3) float the FEM's static displacements under it)``, which :func:`mesh_error` and
+        :func:`lowest_frequency` take instead of solving again.
 
     Raises:
         ConvergenceError: not even the smallest converges.
@@ -178,25 +183,27 @@ def converging_load(mesh: Mesh, material, fixed, load: Load, prestress=None, hal
     for k in range(halvings + 1):
         trial = load if k == 0 else load.scaled(2.0**-k)
         try:
-            peak_deflection(mesh, material, fixed, trial, "fem", prestress)
-            return trial
+            return trial, static_displacements(mesh, material, fixed, trial, "fem", prestress)
         except ConvergenceError:
             if k == halvings:
                 raise
-    return load
+    raise AssertionError("unreachable: the last halving raises")
 
 
 def mesh_error(mesh: Mesh, material, fixed, load: Load, order: float, prestress=None,
-               three_levels: int = THREE_LEVEL_TRIANGLES) -> MeshError:  # fmt: skip
+               three_levels: int = THREE_LEVEL_TRIANGLES, coarse: np.ndarray | None = None) -> MeshError:  # fmt: skip
     """:class:`MeshError` from the FEM on ``mesh`` and its subdivisions (module docstring).
 
     Two subdivisions where the second has at most ``three_levels`` triangles, else one. Three values that
     converge monotonically give the scene's own order and Richardson's ``w*`` from it; otherwise ``w*`` comes
-    from the finest two with the calibrated ``order``.
+    from the finest two with the calibrated ``order``. ``coarse``: the FEM's ``(n, 3)`` displacements on
+    ``mesh`` where already solved (:func:`converging_load`).
     """
     if not order > 0:
         raise ValueError(f"order must be > 0, got {order!r}")
-    values = [peak_deflection(mesh, material, fixed, load, "fem", prestress)]
+    if coarse is None:
+        coarse = static_displacements(mesh, material, fixed, load, "fem", prestress)
+    values = [float(np.linalg.norm(coarse, axis=1).max())]
     m, f, q = mesh, fixed, load
     while len(values) < 3 and (len(values) < 2 or 4 * m.n_triangles <= three_levels):
         m, f, q = refine_load(m, f, q)
@@ -231,9 +238,14 @@ def model_errors(mesh: Mesh, material, fixed, load: Load, models, reference: flo
     return out
 
 
-def lowest_frequency(mesh: Mesh, material, fixed, load: Load, masses: np.ndarray, prestress=None) -> float:
-    """Lowest natural frequency (rad/s) of the FEM at its static solution under ``load``, ``(n,)`` lumped ``masses``."""
-    u = static_displacements(mesh, material, fixed, load, "fem", prestress)
+def lowest_frequency(mesh: Mesh, material, fixed, load: Load, masses: np.ndarray, prestress=None,
+                     u: np.ndarray | None = None) -> float:  # fmt: skip
+    """Lowest natural frequency (rad/s) of the FEM at its static solution under ``load``, ``(n,)`` lumped ``masses``.
+
+    ``u``: that solution's ``(n, 3)`` displacements where already solved (:func:`converging_load`).
+    """
+    if u is None:
+        u = static_displacements(mesh, material, fixed, load, "fem", prestress)
     fem = _prestress.build_model("fem", mesh, material, _prestress.Prestress.coerce(prestress))
     free = np.setdiff1d(np.arange(mesh.n_vertices), fixed)
     dofs = (3 * free[:, None] + np.arange(3)).ravel()
