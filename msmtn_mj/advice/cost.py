@@ -89,7 +89,7 @@ def time_config(path, model: str, implicit: bool, timestep: float | None, *, dur
         duration = sim.directives.steps * float(m.opt.timestep) if sim.directives.steps else DEFAULT_DURATION
     steps = max(BATCH_STEPS, math.ceil(duration / timestep))
     m.opt.timestep = timestep
-    switch_off_contact(sim, contact_off)
+    sim.switch_off_contact(contact_off)
     done = 0
     try:
         with sim:
@@ -122,19 +122,6 @@ def explicit_timestep(sim, state=None) -> float:
     if not finite:
         raise ValueError("no finite stable-timestep estimate for these membranes")
     return min(finite)
-
-
-def switch_off_contact(sim, names) -> list[str]:
-    """Make the flexes of membranes ``names`` collide with nothing; returns the names switched."""
-    out = []
-    for name in names:
-        fid = sim._flex.pop(name, None)
-        if fid is None:
-            continue
-        sim.model.flex_contype[fid] = 0
-        sim.model.flex_conaffinity[fid] = 0
-        out.append(name)
-    return out
 
 
 def two_level_cost(coarse: Timing, fine: Timing, refinements: int, exponent: float,

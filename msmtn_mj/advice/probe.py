@@ -85,7 +85,7 @@ def _principal(strain: np.ndarray) -> float:
 
 
 def _contact(sim, name: str):
-    if name not in sim._flex:
+    if not sim.collides(name):
         return None
     report = sim.contacts(name)
     _, rot = sim.membranes[name].frame(sim.data)

@@ -118,10 +118,7 @@ def run_scene(
             steps = max(1, round(sim.directives.steps * float(m.opt.timestep) / timestep))
         m.opt.timestep = timestep
         m.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
-    if contact_off:
-        from msmtn_mj.advice.cost import switch_off_contact
-
-        switch_off_contact(sim, contact_off)
+    sim.switch_off_contact(contact_off)
     limits = {} if implicit else _timestep_limits(sim)  # implicit: the explicit limit does not bind
     steps = int(steps if steps is not None else sim.directives.steps or DEFAULT_STEPS)
     if steps < 0:
@@ -183,7 +180,7 @@ def run_scene(
                 }
                 if name in sim.directives.pressure or mem.pressure:
                     entry["pressure"] = mem.pressure
-                if name in sim._flex:
+                if sim.collides(name):
                     report = sim.contacts(name)
                     entry["contact_force"] = float(np.linalg.norm(report.total))
                     entry["contacts"] = report.count

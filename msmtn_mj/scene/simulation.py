@@ -219,6 +219,25 @@ class Simulation:
         """Largest vertex displacement of membrane ``name`` from its rest mesh."""
         return float(np.linalg.norm(self.membranes[name].displacements(self.data), axis=1).max())
 
+    def collides(self, name: str) -> bool:
+        """Whether membrane ``name``'s flex collides (declared with contact and not switched off)."""
+        return name in self._flex
+
+    def switch_off_contact(self, names) -> list[str]:
+        """Make the flexes of membranes ``names`` collide with nothing; returns the names switched.
+
+        What ``msmtn-mj run --advise`` applies where nothing touched a membrane (:mod:`msmtn_mj.advice`).
+        """
+        out = []
+        for name in names:
+            fid = self._flex.pop(name, None)
+            if fid is None:
+                continue
+            self.model.flex_contype[fid] = 0
+            self.model.flex_conaffinity[fid] = 0
+            out.append(name)
+        return out
+
     def contact_force(self, name: str) -> float:
         """Magnitude of the total contact force on membrane ``name`` (N; 0 without contact), see :meth:`contacts`."""
         return float(np.linalg.norm(self.contacts(name).total))
