@@ -41,12 +41,10 @@ def subdivide(mesh: Mesh, fixed=()) -> tuple[Mesh, np.ndarray]:
         ``(Mesh of n + e vertices and 4 m triangles, (k',) int held vertices)``.
     """
     n, tri = mesh.n_vertices, mesh.triangles
-    corners = np.stack([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]], axis=1)  # (m, 3, 2) edges a->b
-    keys = np.sort(corners, axis=2)
-    flat = keys[..., 0] * n + keys[..., 1]  # (m, 3)
-    unique, index = np.unique(flat, return_inverse=True)
-    index = index.reshape(flat.shape) + n  # midpoint vertex of each triangle edge
-    ends = np.stack([unique // n, unique % n], axis=1)
+    ends = mesh.edges()  # (e, 2), a < b, sorted: midpoint n + j sits on edge j (refine_load relies on this order)
+    unique = ends[:, 0] * n + ends[:, 1]
+    corners = np.sort(np.stack([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]], axis=1), axis=2)  # (m, 3, 2)
+    index = np.searchsorted(unique, corners[..., 0] * n + corners[..., 1]) + n  # midpoint of each triangle edge
     vertices = np.vstack([mesh.vertices, 0.5 * (mesh.vertices[ends[:, 0]] + mesh.vertices[ends[:, 1]])])
     a, b, c = tri.T
     mab, mbc, mca = index.T
