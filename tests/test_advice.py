@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from msmtn_mj import Material, Mesh
+from msmtn_mj import Material, Mesh, UnstableTimestepWarning
 from msmtn_mj.advice import advise, advise_membrane
 from msmtn_mj.advice import calibration as cal
 from msmtn_mj.advice import error as err
@@ -408,6 +408,19 @@ def test_contact_is_kept_where_the_probe_stopped_short():
     kept = unneeded(sim, name, quiet, short, [], 0.1)
     assert not any(u.startswith("contact:") for u in kept) and any("40 of 5000" in u for u in kept), kept
     assert any(u.startswith("contact:") for u in unneeded(sim, name, quiet, whole, [], 0.1))
+
+
+def test_a_scene_that_diverges_as_given_is_probed_implicitly_and_says_so(tmp_path):
+    """The gripper drum at 4.5 ms, 9x its explicit limit: the explicit probe diverges, the advice still comes."""
+    scene = tmp_path / "gripper_drum" / "scene.xml"
+    scene.parent.mkdir()
+    scene.write_text((ROOT / "models" / "gripper_drum" / "scene.xml").read_text().replace(
+        '<option timestep="0.0002"', '<option timestep="0.0045"'))  # fmt: skip
+    with pytest.warns(UnstableTimestepWarning):
+        (a,) = advise(scene, 0.1, models=("msmtn",), probe_steps=200)
+    assert a.reason.startswith("the scene as given diverges (") and "implicit step" in a.reason
+    assert a.chosen is not None and a.chosen.implicit
+    assert a.current.integrator == "implicit"
 
 
 def test_run_advise_from_another_folder(tmp_path):

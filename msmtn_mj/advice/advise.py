@@ -377,8 +377,8 @@ def advise(path, tolerance, *, dynamic: bool = False, calibration=None, models=M
     """
     settings = _settings(tolerance, calibration, dynamic, models)
     run = probe(path, steps=probe_steps)
-    if run.diverged:
-        first = run.diverged
+    first = run.diverged
+    if first:
         run = probe(path, steps=probe_steps, implicit=True)
         if run.diverged:
             raise DivergenceError(f"the scene diverges as given ({first}) and with the implicit step ({run.diverged})")
@@ -391,7 +391,10 @@ def advise(path, tolerance, *, dynamic: bool = False, calibration=None, models=M
         current = Config(rec.model, "implicit" if run.implicit else "euler", scene_dt)
         current.timing = _cost.Timing(run.us_per_step, scene_dt, run.steps)
         load = representative_load(sim, name, rp)
-        out.append(_advice_for(path, name, rec, load, current, settings, rp, run, sim))
+        advice = _advice_for(path, name, rec, load, current, settings, rp, run, sim)
+        if first:  # the "as given" row is then the implicit step at the scene's timestep
+            advice.reason = f"the scene as given diverges ({first}); probed with the implicit step; " + advice.reason
+        out.append(advice)
     return out
 
 

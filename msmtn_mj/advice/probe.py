@@ -109,9 +109,9 @@ def probe(path, *, steps: int | None = None, implicit: bool = False, wall_budget
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
     recs = {name: MembraneProbe(0.0, np.zeros(mem.mesh.n_vertices)) for name, mem in sim.membranes.items()}
     done, diverged = 0, None
-    with sim:
-        start = time.process_time()
-        try:
+    start = time.process_time()
+    try:  # around the with: leaving it raises what the callback recorded, as after a user's run
+        with sim:
             while done < planned and time.process_time() - start < wall_budget:
                 chunk = min(every, planned - done)
                 sim.step(chunk)
@@ -119,9 +119,9 @@ def probe(path, *, steps: int | None = None, implicit: bool = False, wall_budget
                 mujoco.mj_forward(m, d)
                 for name, rec in recs.items():
                     _sample(sim, name, rec, spec)
-        except DivergenceError as exc:
-            diverged = str(exc).splitlines()[0]
-        wall = time.process_time() - start
+    except DivergenceError as exc:
+        diverged = str(exc).splitlines()[0]
+    wall = time.process_time() - start
     return Probe(recs, done, planned, float(d.time), 1e6 * wall / max(done, 1), float(m.opt.timestep), implicit,
                  diverged)  # fmt: skip
 
