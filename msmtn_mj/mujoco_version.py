@@ -14,7 +14,7 @@ import os
 import re
 
 #: Lowest tested MuJoCo release (inclusive) and the first untested one above (exclusive).
-SUPPORTED = ((4, 0, 1), (4, 2))
+SUPPORTED = ((4, 0, 1), (4, 3))
 #: The environment variable that skips the check.
 SKIP_VARIABLE = "MSMTN_MJ_ANY_MUJOCO"
 
@@ -32,7 +32,7 @@ def _dotted(version: tuple[int, ...]) -> str:
 
 
 def supported_range() -> str:
-    """The supported versions in pip's notation, e.g. ``">=4.0.1,<4.2"``."""
+    """The supported versions in pip's notation, e.g. ``">=4.0.1,<4.3"``."""
     low, high = SUPPORTED
     return f">={_dotted(low)},<{_dotted(high)}"
 

@@ -19,20 +19,20 @@ def test_installed_mujoco_is_supported():
     check_mujoco_version(mujoco.__version__)
 
 
-@pytest.mark.parametrize("version", ["4.0.1", "4.1.0", "4.1.7", "4.1.0rc1"])
+@pytest.mark.parametrize("version", ["4.0.1", "4.1.0", "4.1.7", "4.1.0rc1", "4.2.0", "4.2.3"])
 def test_versions_inside_the_range_pass(version):
-    """Every release from 4.0.1 up to, not including, 4.2 passes."""
+    """Every release from 4.0.1 up to, not including, 4.3 passes."""
     check_mujoco_version(version)
 
 
-@pytest.mark.parametrize("version", ["3.17.0", "4.0.0", "4.2.0", "5.0"])
+@pytest.mark.parametrize("version", ["3.17.0", "4.0.0", "4.3.0", "5.0"])
 def test_versions_outside_the_range_are_refused_by_name(version):
     """A version outside the range: ImportError naming the installed version, the range and the way out."""
     with pytest.raises(ImportError) as info:
         check_mujoco_version(version)
     message = str(info.value)
     assert f"mujoco {version} is installed" in message
-    assert ">=4.0.1,<4.2" in message and SKIP_VARIABLE in message
+    assert ">=4.0.1,<4.3" in message and SKIP_VARIABLE in message
 
 
 def test_not_a_version_is_a_value_error():
@@ -43,11 +43,11 @@ def test_not_a_version_is_a_value_error():
 
 def test_import_of_msmtn_mj_refuses_an_untested_mujoco(monkeypatch):
     """``import msmtn_mj`` under an untested ``mujoco.__version__`` raises that ImportError; the variable skips it."""
-    monkeypatch.setattr(mujoco, "__version__", "4.2.0")
+    monkeypatch.setattr(mujoco, "__version__", "4.3.0")
     monkeypatch.delenv(SKIP_VARIABLE, raising=False)
     saved = sys.modules.pop("msmtn_mj")
     try:
-        with pytest.raises(ImportError, match=re.escape("mujoco 4.2.0 is installed")):
+        with pytest.raises(ImportError, match=re.escape("mujoco 4.3.0 is installed")):
             importlib.import_module("msmtn_mj")
         monkeypatch.setenv(SKIP_VARIABLE, "1")
         assert importlib.import_module("msmtn_mj").Mesh is not None

@@ -180,7 +180,8 @@ class Contact:
         flex.contype = self.contype
         flex.conaffinity = self.conaffinity
         flex.selfcollide = SELFCOLLIDE[self.selfcollide]
-        flex.passive = False  # constraint-solver contact (MuJoCo's passive flex contact needs `discrete`)
+        if hasattr(flex, "passive"):  # MuJoCo < 4.2: constraint-solver contact, not the removed passive option
+            flex.passive = False
 
 
 #: A flex that does not collide (drawing only): no type, no affinity.
