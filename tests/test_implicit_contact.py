@@ -238,7 +238,8 @@ def test_a_hand_gripping_the_classic_drum_follows_the_reference_at_2ms_with_the_
 def test_a_runaway_implicit_step_raises_through_the_native_callback():
     """``msmtn-classic`` on the point-loaded square at 30x the explicit limit runs off (no minimum near the state).
 
-    The native guard stops adding the membrane's forces at the first stretched triangle (at twice its rest
+    The load enters the first step itself (``scene.host_forces``), which finds the energy falling below zero; the
+    native guard stops adding the membrane's forces there (or at the first triangle stretched to twice its rest
     length) and the context raises on closing: the run does not end quietly with a wrecked membrane.
     """
     from test_native_implicit import _scene
@@ -248,7 +249,7 @@ def test_a_runaway_implicit_step_raises_through_the_native_callback():
     mesh, m, d, mems, _ = _scene(model="msmtn-classic")
     limit = stable_timestep(mesh, MATERIAL, model="msmtn-classic", fixed=mesh.boundary_vertices()).dt_limit
     m.opt.timestep = 30.0 * limit
-    with pytest.raises(DivergenceError, match="stretched triangle") as info:
+    with pytest.raises(DivergenceError, match="ran away|stretched triangle") as info:
         with install_native(m, mems, implicit=True):
             for _ in range(50):
                 mujoco.mj_step(m, d)
@@ -281,7 +282,8 @@ def test_the_native_callback_reads_the_rows_the_python_reference_builds():
         v = np.zeros_like(x)
         v[plan.free] = data.qvel[plan.dof]
         rows, _ = constraint_rows(model, data, system)
-        data.qfrc_passive[plan.dof] += step.effective_forces(x, v, model.opt.timestep, rows)[plan.free]
+        known = mem.known_forces(model, data)  # the host's forces at this step, as the native callback takes them
+        data.qfrc_passive[plan.dof] += step.effective_forces(x, v, model.opt.timestep, rows, known=known)[plan.free]
 
     states = []
     mujoco.set_mjcb_passive(python_callback)

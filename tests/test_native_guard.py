@@ -154,10 +154,15 @@ def test_a_huge_pressure_raises():
 
 
 def test_the_implicit_step_at_a_hundred_times_the_euler_limit_raises():
-    """``msmtn-classic``'s implicit step at 100x the explicit limit runs to a wrecked state: raised, as implicit."""
-    compiled, membranes, _, limit = _sheet("msmtn-classic")
+    """``msmtn-classic``'s implicit step at 100x the explicit limit, pressed at the centre, runs off: raised.
+
+    (Under its own weight alone it now settles there: the weight enters the step at once, ``scene.host_forces``.)
+    """
+    compiled, membranes, mesh, limit = _sheet("msmtn-classic")
     compiled.opt.timestep = 100.0 * limit
     data = mujoco.MjData(compiled)
+    plan = membranes["m"].plan
+    data.xfrc_applied[plan.body[list(plan.free).index(mesh.vertex_nearest((0.0, 0.0)))], 2] = -0.1
     with warnings.catch_warnings():
         warnings.simplefilter("error", UnstableTimestepWarning)  # the implicit path does not warn
         err = _diverge(compiled, membranes, data, implicit=True)

@@ -20,10 +20,15 @@ potential, and iterations stop when the gradient is small: the step is stable at
 energy. ``M`` is the lumped vertex mass.
 
 Other forces (gravity, contact, the robot) stay explicit, and MuJoCo adds them after the callback. So that a
-membrane at rest under a steady load sits exactly at its equilibrium (not ``h^2 f / m`` beside it), the
-prediction includes the other forces of the previous step, :math:`\hat x = x + h v + h^2 M^{-1} f_{pred}`,
-measured from the velocity change they caused (a lagged, exact-at-steady-state estimate), and the effective
-force subtracts them again.
+membrane at rest under a steady load sits exactly at its equilibrium (not ``h^2 f / m`` beside it), and so that a
+load switched on moves the membrane the way backward Euler would (from rest, towards the static answer without
+overshooting it), the prediction includes the other forces of the step,
+:math:`\hat x = x + h v + h^2 M^{-1} f_{pred}`, and the effective force subtracts them again. What the host has
+computed by the passive stage enters at the current step (``known``: gravity and the bias forces, ``qfrc_applied``,
+``xfrc_applied``, MuJoCo's other passive forces except damping; :func:`msmtn_mj.scene.host_forces.known_forces`); the
+rest (actuators, tendons, the parent's acceleration, damping, constraint rows the step does not hold) is measured
+from the velocity change of the previous step, less what was known then (a lagged, exact-at-steady-state estimate):
+:math:`f_{pred} = f_{known} + [M (v - v_{prev}) / h - f_{eff,prev} - f_{known,prev}]`.
 
 **Constraints.** MuJoCo's constraint solver runs after the callback and sees the lumped vertex masses only. A
 constraint force lagged into the prediction (as the estimate of the other forces has it) couples the membrane's
@@ -151,7 +156,7 @@ class ImplicitStep:
         self.held_rows, self.dropped_rows = 0, 0
         self._held = np.zeros(len(self.dofs))  # the force of the rows the previous step held
         self._f_pred = np.zeros(len(self.dofs))
-        self._last = None  # (v, f_eff) of the previous step, to measure the other forces
+        self._last = None  # (v, f_eff, f_known) of the previous step, to measure the other forces
         self._last_time, self._last_out, self._last_state = None, None, None
 
     def _potential(self, y, x, xhat, h, held=None):
@@ -185,15 +190,19 @@ class ImplicitStep:
         self._last, self._last_time, self._last_out = None, None, None
 
     def effective_forces(self, x: np.ndarray, v: np.ndarray, h: float, external: np.ndarray | None = None,
-                         time: float | None = None, rows: np.ndarray | None = None, dropped: int = 0):  # fmt: skip
+                         time: float | None = None, rows: np.ndarray | None = None, dropped: int = 0,
+                         known: np.ndarray | None = None):  # fmt: skip
         """``(n, 3)`` forces to apply in one explicit Euler step of size ``h`` from state ``(x, v)``.
 
         Args:
             x: ``(n, 3) float`` positions.
             v: ``(n, 3) float`` velocities.
             h: timestep.
-            external: ``(n, 3) float`` the other forces the host will add this step, where known (gravity,
-                applied forces); ``None`` estimates them from the previous step (lagged).
+            external: ``(n, 3) float`` all the other forces the host will add this step, where the caller knows
+                them; ``None`` takes ``known`` and estimates the rest from the previous step (module docstring).
+            known: ``(n, 3) float`` the other forces the host has computed by the passive stage
+                (:func:`msmtn_mj.scene.host_forces.known_forces`, in the frame of ``x``); ``None``: none known, all
+                lagged.
             time: the host's simulated time; a second call at the same time and state (``mj_forward``
                 between steps) returns the same forces and leaves the history alone. The history goes on only
                 at the previous call's time plus ``h`` (as ``mj_step`` advances it); any other time, or another
@@ -213,11 +222,14 @@ class ImplicitStep:
                 self.reset()
         x_free = x.ravel()[self.dofs]
         v_free = np.asarray(v, dtype=np.float64).ravel()[self.dofs]
+        f_known = np.zeros(len(self.dofs)) if known is None else _free_part(known, x.shape, self.dofs)
         if external is not None:
-            self._f_pred = np.asarray(external, dtype=np.float64).ravel()[self.dofs]
+            self._f_pred = _free_part(external, x.shape, self.dofs)
         elif self._last is not None:
-            v_prev, f_eff_prev = self._last
-            self._f_pred = self.m * (v_free - v_prev) / h - f_eff_prev
+            v_prev, f_eff_prev, f_known_prev = self._last
+            self._f_pred = f_known + (self.m * (v_free - v_prev) / h - f_eff_prev - f_known_prev)
+        else:
+            self._f_pred = f_known
         held = _Held.of(rows, self.dofs, x_free, v_free, h) if self._last is not None else None
         self.dropped_rows += int(dropped)
         f_other = self._f_pred - self._held  # the rows held last step: held again (module docstring)
@@ -271,11 +283,19 @@ class ImplicitStep:
                 self.negative_energy_steps += 1
         except (RuntimeError, np.linalg.LinAlgError):  # a wrecked state: counted as a runaway too
             self.negative_energy_steps += 1
-        self._last = (v_free, f_eff)
+        self._last = (v_free, f_eff, f_known)
         out = np.zeros(x.size)
         out[self.dofs] = f_eff
         self._last_time, self._last_out, self._last_state = time, out.reshape(x.shape), (x.copy(), v.copy())
         return out.reshape(x.shape).copy()
+
+
+def _free_part(forces, shape, dofs) -> np.ndarray:
+    """``(len(dofs),)`` the free dofs' part of ``forces`` (``shape``, the state's), checked finite."""
+    forces = np.asarray(forces, dtype=np.float64)
+    if forces.shape != shape or not np.all(np.isfinite(forces)):
+        raise ValueError(f"the other forces must be finite {shape}, got shape {forces.shape}")
+    return forces.ravel()[dofs]
 
 
 class _Held:

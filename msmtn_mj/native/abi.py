@@ -231,11 +231,13 @@ def mjdata_offsets() -> dict[str, int]:
     return off
 
 
-#: The arrays an implicit step reads for MuJoCo's constraints (``native.constraints``): the previous step's
-#: accelerations, and the constraint rows, pointers into ``mjData``'s arena set anew every
-#: step. ``nefc``, the rows' count, is an integer field.
+#: The arrays an implicit step reads: for MuJoCo's constraints (``native.constraints``), the previous step's
+#: accelerations and the constraint rows, pointers into ``mjData``'s arena set anew every step (``nefc``, the rows'
+#: count, is an integer field); for the host's known forces (``scene.host_forces``), the applied forces, the bodies'
+#: centres of mass and MuJoCo's damping forces.
 CONSTRAINT_FIELDS = ("qacc", "efc_type", "efc_id", "efc_J_rownnz", "efc_J_rowadr", "efc_J_colind", "efc_J", "efc_pos",
-                     "efc_margin", "efc_R", "efc_KBIP")  # fmt: skip
+                     "efc_margin", "efc_R", "efc_KBIP",
+                     "qfrc_applied", "xfrc_applied", "xipos", "qfrc_damper")  # fmt: skip
 #: The ones a dense Jacobian leaves empty.
 _SPARSE_ONLY = ("efc_J_rownnz", "efc_J_rowadr", "efc_J_colind")
 

@@ -120,6 +120,7 @@ from msmtn_mj.native.intrinsics import (
     _atomic_add,
     _call_apply_ft,
     _call_passive,
+    _call_rne,
     _calloc,
     _cas,
     _ptr_f64,
@@ -134,8 +135,10 @@ SYMBOL = "msmtn_mj_native_registry"
 _REGISTRY = np.zeros(REG.size, dtype=np.int64)
 _CELL = np.array([_REGISTRY.ctypes.data], dtype=np.int64)
 _STATE: dict = {"previous": None, "contexts": []}  # the Python objects behind the registry
-# A block starts with the kernel scratch, then AUX_SIZE floats: membrane-frame wrench (6), world force, torque.
+# A block starts with the kernel scratch, then AUX_SIZE floats: membrane-frame wrench (6), world force, torque;
+# then, with an implicit membrane, the host's known forces (nv floats, :func:`_host_forces`) at HOST_OFF.
 AUX_OFF, AUX_SIZE = nk.BUF_ROWS * nk.CHUNK, 12
+HOST_OFF = AUX_OFF + AUX_SIZE
 #: Statistics counters (:data:`msmtn_mj.native.layout.STAT`): calls on the model, triangles re-solved, slaves
 #: left unconverged, cold starts, calls without a free slot.
 STATS = STAT._fields[:-1]
@@ -188,6 +191,32 @@ def _parent_wrench(ctx, memf, mptr, dptr, parent, aux_addr):
     point = _word(dptr + ctx[CTX.xpos]) + 24 * parent
     _call_apply_ft(ctx[CTX.applyft], mptr, dptr, aux_addr + 48, aux_addr + 72, point, parent,
                    _word(dptr + ctx[CTX.qfrc]))  # fmt: skip
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _host_forces(ctx, mptr, dptr, out):
+    """``out (nv,)`` := the host's forces known at the passive stage (:func:`msmtn_mj.scene.host_forces.known_forces`).
+
+    ``-mj_rne(flg_acc=0) + qfrc_applied + J^T xfrc_applied + qfrc_passive - qfrc_damper``; call it before any
+    membrane adds to ``qfrc_passive``.
+    """
+    nv = ctx[CTX.nv]
+    out[:] = 0.0
+    _call_rne(ctx[CTX.rne], mptr, dptr, out.ctypes.data)
+    applied = carray(_ptr_f64(_word(dptr + ctx[CTX.qfrcapp])), (nv,))
+    passive = carray(_ptr_f64(_word(dptr + ctx[CTX.qfrc])), (nv,))
+    damper = carray(_ptr_f64(_word(dptr + ctx[CTX.qfrcdamp])), (nv,))
+    for j in range(nv):
+        out[j] = applied[j] + passive[j] - damper[j] - out[j]
+    xfrc_at, xipos_at = _word(dptr + ctx[CTX.xfrcapp]), _word(dptr + ctx[CTX.xipos])
+    xfrc = carray(_ptr_f64(xfrc_at), (ctx[CTX.nbody], 6))
+    for b in range(ctx[CTX.nbody]):
+        wrenched = False
+        for c in range(6):
+            wrenched = wrenched or xfrc[b, c] != 0.0
+        if wrenched:  # as MuJoCo's own accumulation: the wrench at the body's centre of mass
+            _call_apply_ft(ctx[CTX.applyft], mptr, dptr, xfrc_at + 48 * b, xfrc_at + 48 * b + 24, xipos_at + 24 * b, b,
+                           out.ctypes.data)  # fmt: skip
 
 
 @njit(**nk.NJIT_OPTIONS)
@@ -290,6 +319,12 @@ def _implicit(ctx, ctxf, mem, mptr, dptr, x, v, tri, k, bary, st, block):
         qacc = carray(_ptr_f64(_word(dptr + ctx[CTX.qacc])), (ctx[CTX.nv],))  # the previous step's
         ncrow, left_out = nc.read_rows(ctx, dptr, qvel, qacc, sysmap, crow)
         hist[HIST.dropped_rows] += left_out
+        host = carray(_ptr_f64(block + 8 * HOST_OFF), (ctx[CTX.nv],))
+        for i in range(n):
+            q, s = target[i], sidx[i]
+            if q >= 0 and s >= 0:
+                for c in range(3):
+                    vecs[VEC.known, s + c] = host[q + c]
         ni.step(
             x, v, tri, k, bary, st, mem[MEM.kind], ctx[CTX.steps], ctxf[CTXF.tol], ctx[CTX.maxiter],
             carray(_ptr_f64(imp[IMP.kv]), (nk.KV_ROWS, m)), carray(_ptr_f64(imp[IMP.dmat]), (9,)),
@@ -325,6 +360,8 @@ def _membranes(ctx, ctxf, mptr, dptr, block, time):
     lim_area2, lim_stretch2, lim_small2 = ctxf[CTXF.area2], ctxf[CTXF.stretch2], ctxf[CTXF.stretch2_small]
     repaired = 0
     failed = 0
+    if ctx[CTX.rne] != 0:  # an implicit membrane: the host's known forces, before any membrane adds its own
+        _host_forces(ctx, mptr, dptr, carray(_ptr_f64(block + 8 * HOST_OFF), (ctx[CTX.nv],)))
     for mi in range(ctx[CTX.nmem]):
         row = mems[mi]
         if checks and carray(_ptr_f64(block + 8 * row[MEM.dead]), (1,))[0] != 0.0:
@@ -586,7 +623,8 @@ class NativeForces:
     def _context(self) -> None:
         off = mjdata_offsets()
         self._imps, self._guards = [], []
-        rows, floats, block = [], [], AUX_OFF + AUX_SIZE
+        implicit = any(b.implicit is not None for b in self.bindings)
+        rows, floats, block = [], [], HOST_OFF + (self.model.nv if implicit else 0)
         for b in self.bindings:
             nat, n, m = b.native, len(b.base), b.triangles.shape[1]
             xoff, voff, stoff = block, block + 3 * n, block + 6 * n
@@ -626,7 +664,7 @@ class NativeForces:
             stretch2_small=MAX_EDGE_STRETCH_SMALL_STRAIN**2 * (1.0 - _STRETCH_SLACK), accept=SLAVE_ACCEPT_TOL,
         )  # fmt: skip
         self._fail[:], self._failf[:] = 0, 0.0
-        apply_ft = mujoco_function("mj_applyFT") if any(b.parent >= 0 for b in self.bindings) else 0
+        apply_ft = mujoco_function("mj_applyFT") if implicit or any(b.parent >= 0 for b in self.bindings) else 0
         self._ctx = pack(
             CTX, model=self.model._address, qpos=off["qpos"], qfrc=off["qfrc_passive"], time=off["time"],
             nq=self.model.nq, nv=self.model.nv, nmem=len(rows), mems=self._mems.ctypes.data, nslot=self.max_data,
@@ -634,7 +672,8 @@ class NativeForces:
             calloc=_libc_calloc(), stats=self._stats.ctypes.data, block=block, steps=self.steps, maxiter=self.max_iter,
             enabled=1, floats=self._ctxf.ctypes.data, qvel=off["qvel"], xpos=off["xpos"], xmat=off["xmat"],
             **self._constraint_context(),
-            applyft=apply_ft, pressure=self._pressure.ctypes.data, memf=self._memf.ctypes.data,
+            applyft=apply_ft, rne=mujoco_function("mj_rne") if implicit else 0, nbody=self.model.nbody,
+            pressure=self._pressure.ctypes.data, memf=self._memf.ctypes.data,
             timestep=self._timestep_offset(), checks=int(self.checks), fail=self._fail.ctypes.data,
             failf=self._failf.ctypes.data,
         )  # fmt: skip
@@ -655,7 +694,8 @@ class NativeForces:
         """
         names = {"qacc": "qacc", "efcmargin": "efc_margin", "nefc": "nefc", "efctype": "efc_type",
                  "efcid": "efc_id", "rownnz": "efc_J_rownnz", "rowadr": "efc_J_rowadr", "colind": "efc_J_colind",
-                 "efcj": "efc_J", "efcpos": "efc_pos", "efcr": "efc_R", "kbip": "efc_KBIP"}  # fmt: skip
+                 "efcj": "efc_J", "efcpos": "efc_pos", "efcr": "efc_R", "kbip": "efc_KBIP", "qfrcapp": "qfrc_applied",
+                 "xfrcapp": "xfrc_applied", "xipos": "xipos", "qfrcdamp": "qfrc_damper"}  # fmt: skip
         if not any(b.implicit is not None for b in self.bindings):
             return dict.fromkeys([*names, "nefc64", "sparse"], 0)
         off = constraint_offsets()

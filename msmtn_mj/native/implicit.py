@@ -35,8 +35,10 @@ whose slaves cannot be placed (collapsed or inverted triangles) have :math:`\Phi
 
 **Warm start.** A step starts from the lower of :math:`\Phi(\hat x + d_{prev})`, with :math:`d = y - \hat x`
 the previous step's correction (at a steady state that *is* the answer: the step costs two force
-evaluations), and :math:`\Phi(x)`. The other forces of a step (gravity, the robot) are estimated
-from the previous step's velocity change, as in :mod:`msmtn_mj.dynamics.implicit`.
+evaluations), and :math:`\Phi(x)`. The other forces of a step are, as in :mod:`msmtn_mj.dynamics.implicit`, the
+host's forces known at the passive stage (``vecs[VEC.known]``, :mod:`msmtn_mj.scene.host_forces`: gravity, applied
+forces, MuJoCo's passive forces but damping) at this step, plus the rest estimated from the previous step's
+velocity change.
 
 **Constraints.** MuJoCo's constraint solver runs after the callback and sees the vertices' masses only, so a
 constraint force lagged into :math:`\hat x` couples the membrane's stiffness to the constraint explicitly: a
@@ -179,9 +181,11 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
         hist[HIST.dt], hist[HIST.contacts] = 0.0, signature
     cons = (crow, ncrow, xf, vel, lin)
     scale = 0.0
-    for i in range(nsys):  # prediction, with the other forces of the previous step (lagged); constraints apart
-        fpred = mass[i] * (vel[i] - vecs[VEC.prev, i]) / h - vecs[VEC.feff, i] if have else 0.0
-        fpred -= vecs[VEC.fheld, i] if have else 0.0  # the held rows' force: the step holds them again
+    for i in range(nsys):  # prediction: the host's known forces now, the rest lagged; constraints apart
+        fpred = vecs[VEC.known, i]
+        if have:  # the previous step's other forces, less its known ones and the held rows' (held again)
+            fpred += mass[i] * (vel[i] - vecs[VEC.prev, i]) / h - vecs[VEC.feff, i]
+            fpred -= vecs[VEC.fheld, i] + vecs[VEC.kprev, i]
         xhat[i] = xf[i] + h * vel[i] + h * h * fpred / mass[i]
         yf[i] = xhat[i] + (dprev[i] if have else 0.0)
         mdiag[i] = mass[i] * (1.0 / (h * h) + alpha / h)
@@ -258,6 +262,7 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
         vecs[VEC.dprev, i] = yf[i] - xhat[i]
         vecs[VEC.feff, i] = mass[i] * (yf[i] - xhat[i]) / (h * h)
         vecs[VEC.prev, i] = vel[i]
+        vecs[VEC.kprev, i] = vecs[VEC.known, i]
     vecs[VEC.fheld, :] = 0.0
     nc.penalty(crow, ncrow, yf, xf, vel, h, vecs[VEC.fheld], True)
     for i in range(nsys):  # the penalty's force on the membrane: what MuJoCo's held rows apply this step
@@ -432,7 +437,8 @@ class NativeImplicitStep:
         n, rows = self.native.n_vertices, self.max_rows
         return 8 * (HIST.size + OPT.size + VEC.size * len(self.mass) + 6 * n + self.pattern.size + rows * CROW.size)
 
-    def effective_forces(self, x: np.ndarray, v: np.ndarray, h: float, rows: np.ndarray | None = None) -> np.ndarray:
+    def effective_forces(self, x: np.ndarray, v: np.ndarray, h: float, rows: np.ndarray | None = None,
+                         known: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
         """``(n, 3)`` forces to apply in one explicit Euler step of size ``h`` from ``(x, v)`` (0 at fixed ones).
 
         Args:
@@ -442,6 +448,8 @@ class NativeImplicitStep:
             rows: ``(R, CROW.size)`` MuJoCo's constraint rows on the membrane this step (module docstring,
                 "Constraints"; :func:`msmtn_mj.native.constraints.constraint_rows` builds them); their ``pen``
                 is the step's. ``None``: none.
+            known: ``(n, 3)`` the host's forces known at the passive stage, in the frame of ``x``
+                (:func:`msmtn_mj.scene.host_forces.known_forces`); ``None``: none known (all lagged).
         """
         nat, env = self.native, self.envelope
         x = np.ascontiguousarray(x, dtype=np.float64)
@@ -461,6 +469,10 @@ class NativeImplicitStep:
             self._work = (np.zeros(env.size), np.zeros((VEC.size, len(self.mass))), np.zeros((2, nat.n_vertices, 3)),
                           np.zeros(nk.BUF_ROWS * nk.CHUNK))  # fmt: skip
         values, vecs, pts, buf = self._work
+        known = np.zeros_like(x) if known is None else np.asarray(known, dtype=np.float64)
+        if known.shape != x.shape or not np.all(np.isfinite(known)):
+            raise ValueError(f"known must be finite {x.shape}, got shape {known.shape}")
+        vecs[VEC.known] = known[self.free].ravel()
         self.iterations = step(
             x, v, nat.triangles, nat.constants, nat.bary, nat.st, nat.kind, steps, tol, max_iter, self.kv,
             self.dmat, self.mass, self.sidx, self.lin, env.pos, env.diag, values, vecs, pts, buf, self.hist, self.opts,

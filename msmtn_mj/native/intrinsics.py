@@ -75,6 +75,22 @@ def _call_apply_ft(typingctx, fn, m, d, force, torque, point, body, qfrc):
 
 
 @intrinsic
+def _call_rne(typingctx, fn, m, d, result):
+    """Call ``mj_rne(m, d, 0, result)`` at address ``fn``: the bias forces without acceleration (all addresses)."""
+    sig = types.void(types.int64, types.int64, types.int64, types.int64)
+
+    def codegen(context, builder, s, args):
+        vp, dp, i32 = ir.IntType(8).as_pointer(), ir.DoubleType().as_pointer(), ir.IntType(32)
+        fnty = ir.FunctionType(ir.VoidType(), [vp, vp, i32, dp])
+        f = builder.inttoptr(args[0], fnty.as_pointer())
+        m_, d_ = builder.inttoptr(args[1], vp), builder.inttoptr(args[2], vp)
+        builder.call(f, [m_, d_, ir.Constant(i32, 0), builder.inttoptr(args[3], dp)])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
 def _calloc(typingctx, fn, count, size):
     """Call the C ``calloc`` at address ``fn``; returns the block's address (0 on failure)."""
     sig = types.int64(types.int64, types.int64, types.int64)

@@ -61,7 +61,8 @@ CTX = record("Context", (
     "model", "qpos", "qfrc", "time", "nq", "nv", "nmem", "mems", "nslot", "keys", "slotmem", "slottime", "calloc",
     "stats", "block", "steps", "maxiter", "enabled", "floats", "qvel", "xpos", "xmat", "applyft", "pressure", "memf",
     "timestep", "checks", "fail", "failf", "nefc", "nefc64", "efctype", "efcid", "rownnz", "rowadr", "colind",
-    "efcj", "efcpos", "efcr", "kbip", "sparse", "qacc", "efcmargin",
+    "efcj", "efcpos", "efcr", "kbip", "sparse", "qacc", "efcmargin", "qfrcapp", "xfrcapp", "xipos", "qfrcdamp",
+    "nbody", "rne",
 ))  # fmt: skip
 #: A context's floats: slave tolerance, the (3, 3) slave barycentric coordinates, the guard's limits (squared
 #: collapsed area ratio, squared edge stretch, accepted slave residual).
@@ -118,9 +119,11 @@ OPT = record("Options", ("rtol", "max_newton", "max_move", "dt", "alpha", "energ
 #: Rows of the per-step vectors ``(VEC.size, N)``: previous velocity, effective force and correction (the
 #: history), then scratch: positions, prediction, velocities, iterate, trial iterate, forces there and at the
 #: trial, gradient, step, solve work, mass diagonal of the Newton matrix, the force of the constraint rows the
-#: previous step held (history).
+#: previous step held (history), the host's forces known at this step (input: ``scene.host_forces.known_forces``) and at
+#: the previous one (history).
 VEC = record("Vectors", (
     "prev", "feff", "dprev", "x", "xhat", "vel", "y", "ytrial", "f", "ftrial", "g", "step", "work", "mdiag", "fheld",
+    "known", "kprev",
 ))  # fmt: skip
 #: A constraint row of an implicit step (``native.implicit``, "Constraints"), one of MuJoCo's ``efc`` rows that
 #: moves the membrane: the system indices of the membrane dofs it moves (-1: none) and its Jacobian there, MuJoCo's

@@ -35,6 +35,7 @@ from msmtn_mj.loads import pressure_forces
 from msmtn_mj.prestress import build_model
 from msmtn_mj.scene import spec as scene
 from msmtn_mj.scene.contact import ContactReport, membrane_contact
+from msmtn_mj.scene.host_forces import applied_forces, known_forces
 
 #: The divergence guard evaluates the elastic energy every this many callback calls (it costs a force evaluation).
 ENERGY_CHECK_EVERY = 25
@@ -277,6 +278,18 @@ class Membrane:
         v[self.plan.free] = np.einsum("fjc,fj->fc", d.xaxis[self.plan.joint], d.qvel[self.plan.dof]) @ rot
         return v
 
+    def known_forces(self, m: mujoco.MjModel, d: mujoco.MjData) -> np.ndarray:
+        """``(n, 3) float`` the host's forces on the vertices known at the passive stage, in the membrane frame.
+
+        :func:`msmtn_mj.scene.host_forces.known_forces` on the vertices' slide joints (0 at the fixed vertices); inside
+        the passive callback, before this membrane's own forces are added.
+        """
+        _, rot = self.frame(d)
+        q = known_forces(m, d)
+        f = np.zeros_like(self.plan.rest)
+        f[self.plan.free] = np.einsum("fjc,fj->fc", d.xaxis[self.plan.joint], q[self.plan.dof]) @ rot
+        return f
+
     def energy(self, d: mujoco.MjData) -> float:
         """Elastic energy; for ``"mujoco-flex"`` the StVK energy MuJoCo's membrane stores."""
         x = self.positions(d, frame="membrane")
@@ -356,7 +369,7 @@ class Membrane:
                 negative = stepper.negative_energy_steps
                 rows, dropped = self._constraint_rows(m, d)
                 f_implicit = stepper.effective_forces(x, self.velocities(d), m.opt.timestep, time=d.time, rows=rows,
-                                                      dropped=dropped)  # fmt: skip
+                                                      dropped=dropped, known=self.known_forces(m, d))  # fmt: skip
                 if self.guard is not None and stepper.negative_energy_steps > negative:
                     raise RuntimeError(
                         "the implicit step ran away: its elastic energy fell below zero (MSMTN's energy has no "
@@ -395,10 +408,11 @@ class Membrane:
 
         A rollout would stop quietly on MuJoCo's own warning; for ``"mujoco-flex"`` MuJoCo's elastic forces are
         in ``qfrc`` already. A finger pressing a light vertex balances a force that alone would throw it far in a
-        step, so the check takes the forces net of the previous step's constraint forces.
+        step, so the check takes the forces net of the previous step's constraint forces; a load the implicit
+        step balances, net of the host's forces of this step (gravity, applied forces).
         """
         if self.guard is not None:  # net of the constraints' forces of the previous step, that hold them now
-            net = qfrc[self.plan.dof] + d.qfrc_constraint[self.plan.dof]
+            net = qfrc[self.plan.dof] + d.qfrc_constraint[self.plan.dof] + applied_forces(m, d)[self.plan.dof]
             move = m.opt.timestep**2 * np.linalg.norm(net / self.plan.dof_mass(m), axis=1)
             self.guard.check_forces(self.plan.free, move, d.time)
 
