@@ -149,10 +149,11 @@ def _implicit_slot_bytes(triangles: int) -> int:
 
 
 def test_memory_bytes_is_the_callback_slot_of_the_implicit_step():
-    """NativeImplicitStep.memory_bytes equals what the installed callback's slot grows by for the implicit step."""
+    """The slot grows by NativeImplicitStep.memory_bytes plus the host's known forces (``nv`` floats, per slot)."""
     case = bc.square_case(50)
     (sc,) = bc.build_scenes(case, [bc.Variant("msmtn-implicit")])
-    assert sc.binding.implicit.memory_bytes() == _implicit_slot_bytes(50) > sc.binding.implicit.envelope.nbytes
+    step = sc.binding.implicit
+    assert step.memory_bytes() + 8 * sc.model.nv == _implicit_slot_bytes(50) > step.envelope.nbytes
 
 
 def test_selective_cli_run_from_another_folder(tmp_path):

@@ -86,7 +86,8 @@ def solver_fields(sc: bc.Scene, per_step: list[dict], whole_run: dict, steps: in
         def run(key):
             return whole_run.get(key, 0) / max(steps, 1)
 
-        return {"solver": getattr(step, "solver", DEFAULT_SOLVER), "memory_mb": step.memory_bytes() / _MB,
+        slot = step.memory_bytes() + 8 * sc.model.nv  # and the context's host forces (nv floats, once per slot)
+        return {"solver": getattr(step, "solver", DEFAULT_SOLVER), "memory_mb": slot / _MB,
                 "factor_mb": step.envelope.nbytes / _MB, "newton_iterations_per_step": mean("iterations"),
                 "cg_iterations_per_step": mean("cg_iterations"), "factorisations_per_step": mean("factorisations"),
                 "settle_newton_iterations_per_step": run("iterations"),
