@@ -80,6 +80,7 @@ from llvmlite import ir
 from numba import carray, cfunc, njit, types
 from numba.extending import intrinsic
 
+from msmtn_mj.dynamics.contact_coupling import check_contact_coupling
 from msmtn_mj.dynamics.divergence import COLLAPSED_AREA_RATIO, DivergenceError
 from msmtn_mj.elastic.forces import SLAVE_ACCEPT_TOL
 from msmtn_mj.native import constraints as nc
@@ -778,6 +779,9 @@ class NativeForces:
             raise ValueError(f"at most {REG.size - REG.ctx} native contexts can be installed at once")
         self._refuse_installed()
         if self.check_timestep:
+            for b in self.bindings:
+                if b.membrane is not None:
+                    check_contact_coupling(self.model, [b.membrane], implicit=b.implicit is not None)
             handles = [b.membrane for b in self.bindings if b.membrane is not None and b.implicit is None]
             if handles:
                 from msmtn_mj.dynamics.stability import check_timestep

@@ -30,6 +30,7 @@ import mujoco
 import numpy as np
 
 from msmtn_mj import validation
+from msmtn_mj.dynamics.contact_coupling import check_contact_coupling
 from msmtn_mj.scene.membrane import (  # re-exported: their import path since before the split
     ENERGY_CHECK_EVERY,
     Membrane,
@@ -221,6 +222,8 @@ class MembraneForces:
                 masses[mem.plan.free] = mem.plan.mass
                 alpha = mem.plan.explicit_mass_damping
                 mem.implicit = ImplicitStep(mem.elastic, masses, mem.plan.free, alpha=alpha)
+        if self.check_timestep:
+            check_contact_coupling(self.model, self.membranes, implicit=self.implicit)
         if self.check_timestep and not self.implicit:
             from msmtn_mj.dynamics.stability import check_timestep
 
