@@ -19,6 +19,8 @@ from msmtn_mj.scene.spec import add_membrane
 _ULP_TRAJECTORY_RTOL = 1e-10
 #: to_xml writes body positions and masses with 6 digits: without refresh the rest state is off by about 1e-6.
 _SIX_DIGITS = 1e-7
+#: Sums of about a hundred masses in another order: round-off.
+_SUM_RTOL = 1e-12
 
 ROOT = Path(__file__).resolve().parents[1]
 MATERIAL = Material(80000.0, 0.4, 0.001, 10.0)
@@ -122,6 +124,24 @@ def test_declaration_sets_the_layout():
     data.qpos[7:] = np.random.default_rng(0).normal(scale=0.01, size=model.nq - 7)
     mujoco.mj_forward(model, data)  # no callback: MuJoCo alone adds no membrane force
     np.testing.assert_array_equal(data.qfrc_passive[7:], 0.0)
+
+
+@pytest.mark.parametrize("option", ["", "fixed_mass=true", "fixed_mass=1", "fixed_mass=false", "fixed_mass=0"])
+def test_declared_fixed_vertices_mass_goes_to_the_frame(option):
+    """The frame carries the fixed vertices: total mass = frame + ball + density t A, unless fixed_mass=false."""
+    model, membranes = mjcf.load_string(declared_xml(declaration=f"{DECLARATION} {option}"))
+    rec = membranes["sheet"].record
+    mesh = Mesh.grid(1.0, 1.0, 8, 8)
+    cell_share = MATERIAL.density * MATERIAL.thickness * 0.125**2 / 2 / 3  # a third of one grid triangle
+    touching = np.zeros(mesh.n_vertices)
+    np.add.at(touching, mesh.triangles, 1)
+    missing = cell_share * touching[rec.fixed].sum()
+    carried = not option.endswith(("false", "0"))
+    want = 0.5 + 0.02 + MATERIAL.density * MATERIAL.thickness * 1.0 - (0.0 if carried else missing)
+    np.testing.assert_allclose(model.body_mass.sum(), want, rtol=_SUM_RTOL)
+    assert (rec.rim == "sheet/rim") == carried
+    if carried:
+        assert model.body_parentid[model.body("sheet/rim").id] == model.body("frame").id
 
 
 def test_flexcomp_elasticity_supplies_the_material_and_is_switched_off():
@@ -231,6 +251,7 @@ def test_spurious_flex_warning_is_silenced_only_for_membranes():
         ("young=1 poisson=0.3 thickness=0.001 density=1 model=rubber", "unknown membrane model"),
         ("young=1 poisson=0.3 thickness=0.001 density=1 young=2", "twice"),
         ("young = 1", "key=value"),
+        ("young=1 poisson=0.3 thickness=0.001 density=1 fixed=boundary fixed_mass=yes", "fixed_mass= takes true"),
     ],
 )
 def test_bad_declarations_name_the_text(declaration, match):
@@ -241,13 +262,15 @@ def test_bad_declarations_name_the_text(declaration, match):
 
 
 def test_declarations_the_layout_cannot_take():
-    """No such flex, an edge equality constraint, every vertex fixed: each refused with the reason."""
+    """No such flex, an edge equality constraint, every vertex fixed, the rim's name taken: each refused, saying why."""
     with pytest.raises(ValueError, match="no flex 'sheet'"):
         mjcf.load_string(declared_xml().replace('name="sheet"', 'name="cloth"'))
     with pytest.raises(ValueError, match="equality"):
         mjcf.load_string(declared_xml().replace('<edge damping="1e-5"/>', '<edge equality="true"/>'))
     with pytest.raises(ValueError, match="every point is pinned"):
         mjcf.load_string(declared_xml(pins="<pin gridrange='0 0 8 8'/>"))
+    with pytest.raises(ValueError, match="a body 'sheet/rim' already exists"):
+        mjcf.load_string(declared_xml().replace('<body name="ball"', '<body name="sheet/rim"/><body name="ball"'))
 
 
 def test_declared_membrane_relaxes_like_the_python_one_on_a_moving_parent():

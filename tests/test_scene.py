@@ -65,20 +65,22 @@ def test_lumped_masses_sum_to_the_membrane_mass():
     np.testing.assert_allclose(m, MATERIAL.areal_density * count * 0.5 * cell / 3.0, rtol=_MASS_RTOL)
 
 
-def test_free_vertices_become_bodies_and_fixed_ones_add_nothing():
-    """The dof count is 3 x free vertices; fixed vertices add no body, dof or mass."""
+@pytest.mark.parametrize("fixed_mass", [True, False])
+def test_free_vertices_become_bodies_and_fixed_ones_add_no_dof(fixed_mass):
+    """The dof count is 3 x free vertices; fixed vertices add no dof, their mass one rim body (or nothing)."""
     mesh = Mesh.grid(1.0, 1.0, 5, 5)
     fixed = edge_vertices(mesh)
     spec = spec_with_arm()
     base = spec.compile()
-    rec = add_membrane(spec, mesh, MATERIAL, name="m", model="fem", fixed=fixed, parent="arm")
+    rec = add_membrane(spec, mesh, MATERIAL, name="m", model="fem", fixed=fixed, parent="arm", fixed_mass=fixed_mass)
     model = spec.compile()
     n_free = mesh.n_vertices - len(fixed)
     assert len(rec.free) == n_free and model.nv == base.nv + 3 * n_free
-    assert model.nbody == base.nbody + n_free
+    assert model.nbody == base.nbody + n_free + fixed_mass and (rec.rim == "m/rim") == fixed_mass
     bodies = [model.body(b).id for b in rec.bodies]
     np.testing.assert_allclose(model.body_mass[bodies], rec.masses[rec.free], rtol=_MASS_RTOL)
-    np.testing.assert_allclose(model.body_mass.sum() - base.body_mass.sum(), rec.masses[rec.free].sum())
+    carried = rec.masses if fixed_mass else rec.masses[rec.free]
+    np.testing.assert_allclose(model.body_mass.sum() - base.body_mass.sum(), carried.sum(), rtol=_MASS_RTOL)
     assert np.all(model.body_parentid[bodies] == model.body("arm").id)
     assert np.all(model.jnt_type[model.body_jntadr[bodies]] == mujoco.mjtJoint.mjJNT_SLIDE)
 

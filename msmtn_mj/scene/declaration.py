@@ -29,6 +29,9 @@ A membrane is declared in MJCF by a 2D flex (normally a ``<flexcomp>``) and a cu
 ``density``        mass density (kg/m^3) -- or ``mass``: the membrane's total mass (kg); one is required
 ``fixed``          vertex indices and/or ``boundary`` (all boundary vertices), e.g. ``fixed=boundary`` or
                    ``fixed=0,10,110``; the flexcomp's ``<pin>`` points are always fixed
+``fixed_mass``     ``true`` (default) or ``1``: the fixed vertices' lumped masses are carried by the parent body
+                   (a welded child body ``{name}/rim``, :mod:`msmtn_mj.scene.rim`); ``false`` or ``0``: left
+                   out (the robot's own masses already count them)
 ``pos``, ``quat``  membrane frame in the parent body's frame (default ``0,0,0`` and ``1,0,0,0``); the rest
                    mesh is the flex's points expressed in it. Give the flexcomp's own ``pos``/``quat`` to
                    have the mesh in the flexcomp's point coordinates (the frame of an orthotropic fibre
@@ -59,7 +62,8 @@ vertices whatever the timestep. ``contact_*`` fields override both. Every parame
 into the layout of :mod:`msmtn_mj.scene.spec` **in place**, so the body order, names and every reference to the
 flex stay as written: the vertex bodies get lumped masses ``density t A / 3``, the layout's nominal inertia
 and their rest pose, their joints are named ``{body}/x|y|z``, vertices fixed by ``fixed=`` lose their body
-and become points of the parent, MuJoCo's elasticity and edge stiffness on the flex are switched off (on,
+and become points of the parent, whose welded child body ``{name}/rim`` carries the fixed vertices' masses
+(unless ``fixed_mass=false``), MuJoCo's elasticity and edge stiffness on the flex are switched off (on,
 with the material, for ``mujoco-flex``), the flex's contact, radius and drawing settings are kept, and the
 JSON record ``msmtn_mj/{name}`` that :func:`msmtn_mj.scene.spec.read_membranes` reads is added. A flex equality
 constraint on a declared flex is refused (it would make the membrane inextensible).
@@ -86,6 +90,7 @@ from msmtn_mj.damping import Damping
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
 from msmtn_mj.prestress import Prestress
+from msmtn_mj.scene import rim as _rim
 from msmtn_mj.scene import spec as scene
 from msmtn_mj.scene.contact import MUJOCO_SOLIMP, MUJOCO_SOLREF, SELFCOLLIDE, Contact
 
@@ -97,7 +102,7 @@ CONTACT_KEYS = (
     "solref", "solimp", "friction", "condim", "margin", "gap", "priority", "contype", "conaffinity", "selfcollide",
 )  # fmt: skip
 DECLARATION_KEYS = (
-    "model", "young", "poisson", "orthotropic", "thickness", "density", "mass", "fixed", "pos", "quat",
+    "model", "young", "poisson", "orthotropic", "thickness", "density", "mass", "fixed", "fixed_mass", "pos", "quat",
     "damping_mass", "damping_strain", "damping_edge", "pressure", "tension_field", "prestress", "prestretch",
     *(f"contact_{k}" for k in CONTACT_KEYS),
 )  # fmt: skip
@@ -231,9 +236,9 @@ def _prestress(fields: dict, model: str, mesh: Mesh, material: Material, where: 
         raise ValueError(f"{where}: {exc}") from None
 
 
-def _flag(fields: dict, key: str, where: str) -> bool:
-    """A ``key=true|false|1|0`` field (absent: False)."""
-    value = fields.get(key, "false").lower()
+def _flag(fields: dict, key: str, where: str, default: bool = False) -> bool:
+    """A ``key=true|false|1|0`` field (absent: ``default``)."""
+    value = fields.get(key, str(default)).lower()
     if value not in ("true", "false", "1", "0"):
         raise ValueError(f"{where}: {key}= takes true, false, 1 or 0, got {fields[key]!r}")
     return value in ("true", "1")
@@ -346,11 +351,16 @@ def declare(spec: mujoco.MjSpec, name: str, data: str) -> scene.MembraneSpec:
     free = np.setdiff1d(np.arange(mesh.n_vertices), fixed)
     if free.size == 0:
         raise ValueError(f"{where}: every vertex is fixed")
+    parent_name = None if parent is spec.worldbody else parent.name
+    carried = _flag(fields, "fixed_mass", where, default=True)
+    rim_name = _rim.rim_name(name, parent_name, scene.lumped_masses(mesh, material)[fixed], carried)
+    if rim_name is not None and spec.body(rim_name) is not None:
+        raise ValueError(f"{where}: a body {rim_name!r} already exists (the fixed vertices' mass goes to that name)")
     rec = scene.MembraneSpec.derived(
         name, model_name, mesh, material, fixed, bodies=[owners[i].name for i in free],
-        parent=None if parent is spec.worldbody else parent.name, pos=pos, quat=quat, flex=name, damping=damping,
+        parent=parent_name, pos=pos, quat=quat, flex=name, damping=damping,
         pressure=_number(fields, "pressure", where, 0.0), contact=contact is not None, radius=float(flex.radius),
-        contact_settings=contact, prestress=prestress,
+        contact_settings=contact, prestress=prestress, rim=rim_name,
     )  # fmt: skip
     if np.any(rec.masses[free] <= 0.0):
         raise ValueError(f"{where}: free vertex {int(free[rec.masses[free] <= 0.0][0])} is in no triangle")
@@ -363,5 +373,7 @@ def declare(spec: mujoco.MjSpec, name: str, data: str) -> scene.MembraneSpec:
     scene.configure_flex(flex, rec, placed)  # before deleting bodies: deleting a flex's body deletes the flex
     for i in np.setdiff1d(fixed, pinned):
         spec.delete(owners[i])
+    if rec.rim is not None:
+        _rim.configure_rim_body(parent.add_body(name=rec.rim), rec)
     spec.add_text(name=rec.text_name, data=json.dumps(rec.metadata()))
     return rec

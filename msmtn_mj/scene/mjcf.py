@@ -30,6 +30,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from msmtn_mj.scene import rim
 from msmtn_mj.scene import spec as scene
 from msmtn_mj.scene.declaration import DECLARATION_KEYS, DECLARATION_PREFIX, declare, parse_fields, parse_floats
 
@@ -73,6 +74,11 @@ def _apply(spec: mujoco.MjSpec, rec: scene.MembraneSpec) -> None:
         if body is None or len(body.joints) != 3 or any(j.type != slide for j in body.joints):
             raise ValueError(f"membrane {rec.name!r}: vertex body {name!r} missing or without three slide joints")
         scene.configure_vertex_body(body, rec, i, placed[i])
+    if rec.rim is not None:
+        body = spec.body(rec.rim)
+        if body is None or len(body.joints) != 0:
+            raise ValueError(f"membrane {rec.name!r}: body {rec.rim!r} (its fixed vertices' mass) missing or jointed")
+        rim.configure_rim_body(body, rec)
     if rec.flex:
         flex = spec.flex(rec.flex)
         if flex is None:
@@ -84,9 +90,10 @@ def _apply(spec: mujoco.MjSpec, rec: scene.MembraneSpec) -> None:
 def refresh(spec: mujoco.MjSpec) -> dict[str, scene.MembraneSpec]:
     """Write every recorded membrane's exact layout back into ``spec`` (``to_xml`` keeps 6 digits).
 
-    Sets, from the JSON records, the vertex bodies' poses, masses, inertias and joint damping and the flex's
-    vertices, radius and elasticity, so that a scene reloaded from XML compiles to the membranes that
-    :func:`~msmtn_mj.scene.spec.add_membrane` built. Everything else in the scene is as the XML says.
+    Sets, from the JSON records, the vertex bodies' poses, masses, inertias and joint damping, the rim body's
+    (:mod:`msmtn_mj.scene.rim`) pose, mass and inertia, and the flex's vertices, radius and elasticity, so that a
+    scene reloaded from XML compiles to the membranes that :func:`~msmtn_mj.scene.spec.add_membrane` built.
+    Everything else in the scene is as the XML says.
 
     Returns:
         ``{name: MembraneSpec}`` of the membranes in the spec.

@@ -9,7 +9,9 @@ Layout of a membrane called ``name`` (all names prefixed by it):
   without straining it. Its mass is the lumped mass ``density * thickness * area / 3`` of each adjacent
   triangle; inertia is that of a small sphere (slide joints never rotate it).
 - **fixed** vertices add no body and no dof: they are points of ``parent``, move with it and pass the
-  membrane's reaction to it. Their lumped mass is left out (it belongs to whatever holds them).
+  membrane's reaction to it. Their lumped masses go to ``parent`` as one welded child body ``{name}/rim``
+  (no joint; their total mass, centre of mass and full inertia, :mod:`msmtn_mj.scene.rim`), so the model's total
+  mass is the host's plus the membrane's ``density t A``; none under the world, none with ``fixed_mass=False``.
 - a ``flex`` (dim 2) over the vertex bodies (fixed vertices are flex vertices of the parent) when
   ``contact`` or ``visual`` is asked for, with MuJoCo's elasticity and edge constraints off, so MuJoCo collides
   and draws the membrane while the elasticity comes from :mod:`msmtn_mj.scene.callback`. ``model="mujoco-flex"``
@@ -64,6 +66,7 @@ from msmtn_mj.damping import Damping
 from msmtn_mj.elastic import registry
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
+from msmtn_mj.scene import rim as _rim
 from msmtn_mj.scene.contact import NO_CONTACT, Contact
 
 #: The documented elastic models (:data:`msmtn_mj.elastic.registry.BUILTIN_MODELS`).
@@ -102,7 +105,7 @@ class MembraneSpec:
         parent: name of the body holding the membrane, ``None`` for the world.
         pos: ``(3,) float`` membrane frame origin in the parent frame.
         quat: ``(4,) float`` membrane frame orientation in the parent frame (unit, ``w x y z``).
-        masses: ``(n,) float`` lumped masses of all vertices (the fixed ones are not in the model).
+        masses: ``(n,) float`` lumped masses of all vertices (the fixed ones are carried by ``rim``, if any).
         bodies: names of the free vertex bodies, in the order of ``free``.
         flex: name of the flex, ``None`` without one.
         damping: the :class:`~msmtn_mj.damping.Damping`.
@@ -114,6 +117,9 @@ class MembraneSpec:
             or metadata written before it was recorded).
         prestress: the :class:`~msmtn_mj.prestress.Prestress` of the membrane, whose ``mesh`` is then the tensioned
             state (the elastic model's rest shape is shrunk, :mod:`msmtn_mj.prestress`); ``None``: none.
+        rim: name of the welded child body of ``parent`` carrying the fixed vertices' mass
+            (:mod:`msmtn_mj.scene.rim`); ``None``: none (``fixed_mass=False``, a world parent, or metadata written
+            before the fixed mass was carried).
     """
 
     name: str
@@ -135,6 +141,7 @@ class MembraneSpec:
     radius: float | None = None
     contact_settings: Contact | None = None
     prestress: _prestress.Prestress | None = None
+    rim: str | None = None
 
     @classmethod
     def derived(cls, name: str, model: str, mesh: Mesh, material: Material, fixed, *, bodies=None, **fields):
@@ -205,6 +212,7 @@ class MembraneSpec:
             "contact_settings": None if self.contact_settings is None else self.contact_settings.to_dict(),
             "radius": self.radius,
             "prestress": None if self.prestress is None else self.prestress.to_dict(),
+            "rim": self.rim,
             **({} if self.bodies == default_bodies(self.name, self.free) else {"bodies": list(self.bodies)}),
         }
 
@@ -354,6 +362,7 @@ def add_membrane(
     rgba=DEFAULT_RGBA,
     radius: float | None = None,
     prestress=None,
+    fixed_mass: bool = True,
 ) -> MembraneSpec:
     """Add a membrane to ``spec`` (see the module docstring for what is added).
 
@@ -393,6 +402,9 @@ def add_membrane(
             ``"mujoco-flex"`` the flex's rest shape is set when :func:`msmtn_mj.scene.mjcf.compile_spec` (or
             :func:`msmtn_mj.scene.mjcf.load`) compiles the spec (:func:`apply_flex_prestress`); a plain
             ``spec.compile()`` leaves it unstressed, and :func:`check_compiled` refuses that model.
+        fixed_mass: ``True``: the fixed vertices' lumped masses are carried by ``parent``, as its welded child body
+            ``{name}/rim`` (:mod:`msmtn_mj.scene.rim`); ``False``: left out of the model (a robot whose own masses
+            already count them). Nothing is added under the world either way.
 
     Returns:
         the :class:`MembraneSpec` record.
@@ -424,16 +436,19 @@ def add_membrane(
     if contact is not None:
         contact = contact.resolved(radius)
     prestress = check_prestress(prestress, model_name, mesh, material)
+    if not isinstance(fixed_mass, (bool, np.bool_)):
+        raise TypeError(f"fixed_mass must be True or False, got {type(fixed_mass).__name__}")
+    rim = _rim.rim_name(name, parent, lumped_masses(mesh, material)[fixed_idx], bool(fixed_mass))
     record = MembraneSpec.derived(
         name, model_name, mesh, material, fixed_idx, parent=parent, pos=pos, quat=quat,
         flex=name if use_flex else None, damping=damping, pressure=pressure, contact=contact is not None,
-        elastic=elastic, radius=radius, contact_settings=contact, prestress=prestress,
+        elastic=elastic, radius=radius, contact_settings=contact, prestress=prestress, rim=rim,
     )  # fmt: skip
     empty = record.free[record.masses[record.free] <= 0.0]
     if empty.size:
         raise ValueError(f"free vertex {int(empty[0])} belongs to no triangle of positive area (zero mass)")
     body_names, joint_names, flex_names, text_names = _existing_names(spec)
-    clash = [b for b in record.bodies if b in body_names]
+    clash = [b for b in (*record.bodies, record.rim) if b in body_names]
     clash += [j for i in record.free for j in record.joints(i) if j in joint_names]
     if record.text_name in text_names or (use_flex and name in flex_names) or clash:
         raise ValueError(f"membrane name {name!r} is already used in the spec ({(clash or [name])[0]!r})")
@@ -554,6 +569,8 @@ def _build(spec: mujoco.MjSpec, rec: MembraneSpec, rgba: np.ndarray) -> None:
         for joint_name in rec.joints(i):
             body.add_joint(name=joint_name, type=mujoco.mjtJoint.mjJNT_SLIDE)
         configure_vertex_body(body, rec, i, placed[i])
+    if rec.rim is not None:
+        _rim.configure_rim_body(holder.add_body(name=rec.rim), rec)
     if rec.flex:
         add_flex(spec, rec, rgba, placed)
     spec.add_text(name=rec.text_name, data=json.dumps(rec.metadata()))
@@ -576,7 +593,7 @@ def _record_from_metadata(meta: dict) -> MembraneSpec:
         parent=meta["parent"], pos=np.asarray(meta["pos"]), quat=np.asarray(meta["quat"]), flex=meta["flex"],
         damping=Damping(**meta["damping"]), pressure=float(meta["pressure"]), contact=bool(meta["contact"]),
         radius=meta.get("radius"), contact_settings=None if settings is None else Contact(**settings),
-        prestress=_prestress.Prestress.coerce(meta.get("prestress")),
+        prestress=_prestress.Prestress.coerce(meta.get("prestress")), rim=meta.get("rim"),
     )  # fmt: skip
 
 
@@ -608,7 +625,7 @@ def renamed_record(rec: MembraneSpec, prefix: str, suffix: str) -> MembraneSpec:
 
     return replace(
         rec, name=named(rec.name), bodies=tuple(named(b) for b in rec.bodies), flex=named(rec.flex),
-        parent=named(rec.parent),
+        parent=named(rec.parent), rim=named(rec.rim),
     )  # fmt: skip
 
 
@@ -635,7 +652,8 @@ def attached_record(model: mujoco.MjModel, rec: MembraneSpec, prefix: str, suffi
 def check_compiled(model: mujoco.MjModel, rec: MembraneSpec) -> None:
     """Refuse a compiled model in which something outside the membrane changed its physics.
 
-    Checks the free vertices' bodies and slide joints against the layout: masses (``<compiler settotalmass>``,
+    Checks the free vertices' bodies and slide joints against the layout (and the rim body,
+    :func:`msmtn_mj.scene.rim.check_rim`): masses (``<compiler settotalmass>``,
     ``boundmass`` rescale them), no gravity compensation, and joints without limits, armature, friction loss,
     stiffness or margin (set explicitly by :func:`configure_slide_joint`; a model edited after compiling can
     still change them).
@@ -646,6 +664,7 @@ def check_compiled(model: mujoco.MjModel, rec: MembraneSpec) -> None:
         ValueError: naming the membrane, the vertex, the attribute and the likely cause.
     """
     _check_flex_prestress(model, rec)
+    _rim.check_rim(model, rec, MASS_RTOL)
     body = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, b) for b in rec.bodies], dtype=int)
     if np.any(body < 0):
         raise ValueError(f"membrane {rec.name!r}: vertex body {rec.bodies[int(np.argmin(body))]!r} missing")
