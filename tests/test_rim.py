@@ -208,3 +208,18 @@ def test_a_rescaled_rim_mass_is_refused():
     model.body_mass[model.body(rec.rim).id] *= 2.0
     with pytest.raises(ValueError, match="m/rim"):
         check_compiled(model, rec)
+
+
+def test_the_rim_survives_fusestatic_and_an_xml_round_trip():
+    """``<compiler fusestatic>`` keeps the rim body; to_xml and load give it the same mass, COM and inertia."""
+    mesh = Mesh.disk(R, R / 4)
+    spec = arm()
+    spec.compiler.fusestatic = True
+    rec = add_membrane(spec, mesh, MATERIAL, name="drum", fixed=mesh.boundary_vertices(), parent="fore", quat=DISK_QUAT)
+    built = mjcf.compile_spec(spec)
+    loaded, membranes = mjcf.load_string(spec.to_xml())
+    assert membranes["drum"].record.rim == rec.rim
+    a, b = built.body(rec.rim), loaded.body(rec.rim)
+    assert a.parentid[0] == built.body("fore").id
+    for field in ("mass", "ipos", "iquat", "inertia", "pos", "quat"):
+        np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)
