@@ -2,6 +2,7 @@
 
 import json
 import math
+import re
 import subprocess
 import sys
 
@@ -237,3 +238,36 @@ def test_the_implicit_step_is_selectable_with_each_linear_solver():
     assert all(v.implicit for v in got)
     with pytest.raises(ValueError, match="unknown variant"):
         bsel.parse_variants("msmtn-implicit:cholmod")
+
+
+@pytest.mark.parametrize(
+    ("argv", "match"),
+    [(["--quick"], "is a file, not a folder"), (["--truth", "--quick"], "is a file, not a folder"),
+     (["--quick", "--plot", "{tmp}/p.txt"], "--plot .* has suffix '.txt'")],
+)  # fmt: skip
+def test_bench_out_onto_a_file_fails_before_the_run(argv, match, monkeypatch, capsys, tmp_path):
+    """--out onto an existing file (or a bad --plot): exit status 2 at once with one line, nothing runs."""
+    import msmtn_mj.app.bench_truth as bench_truth
+
+    (tmp_path / "records").write_text("keep")
+    monkeypatch.setattr(bench, "run", lambda **k: pytest.fail("the bench ran"))
+    monkeypatch.setattr(bench_truth, "run", lambda *a, **k: pytest.fail("the bench ran"), raising=False)
+    monkeypatch.setattr(bench_truth, "main", lambda args: pytest.fail("the bench ran"))
+    argv = [a.format(tmp=tmp_path) for a in argv]
+    out = "records" if "--plot" not in argv else "fresh"
+    assert main(["bench", *argv, "--out", str(tmp_path / out)]) == 2
+    err = capsys.readouterr().err
+    assert re.search(match, err) and err.count("\n") == 1, err
+    assert (tmp_path / "records").read_text() == "keep"
+
+
+def test_bench_records_are_not_overwritten_without_force(monkeypatch, capsys, tmp_path):
+    """A folder that already holds this bench's records is refused before the run; --force writes over them."""
+    (tmp_path / "bench_quick.json").write_text("old")
+    monkeypatch.setattr(bench, "run", lambda **k: [])
+    monkeypatch.setattr(bench, "format_report", lambda records: "table")
+    assert main(["bench", "--quick", "--out", str(tmp_path)]) == 2
+    assert "already holds bench_quick.json" in capsys.readouterr().err
+    assert (tmp_path / "bench_quick.json").read_text() == "old"
+    assert main(["bench", "--quick", "--out", str(tmp_path), "--force"]) == 0
+    assert json.loads((tmp_path / "bench_quick.json").read_text()) == []

@@ -1,6 +1,7 @@
 """Tests for runner.py, video.py and the ``msmtn-mj run`` command."""
 
 import os
+import re
 import struct
 import subprocess
 import sys
@@ -219,13 +220,114 @@ def test_frame_of_the_wrong_shape_is_refused(tmp_path):
         writer.write(np.zeros((6, 8, 3), dtype=np.uint8))
 
 
-@pytest.mark.parametrize(("suffix", "module", "package"), [(".mp4", "imageio_ffmpeg", "imageio-ffmpeg"),
-                                                           (".png", "PIL.Image", "Pillow")])  # fmt: skip
-def test_video_without_its_package_names_the_extra(tmp_path, monkeypatch, suffix, module, package):
-    """A suffix whose writer is not installed is refused with the package and the extra that provides it."""
-    monkeypatch.setitem(sys.modules, module, None)  # import of it raises ImportError
-    with pytest.raises(ImportError, match=f"needs {package}.*msmtn_mj\\[video\\]"):
-        VideoWriter(tmp_path / f"v{suffix}", 8, 6)
+def test_video_without_its_package_names_the_extra(tmp_path, monkeypatch):
+    """An .mp4 without imageio-ffmpeg is refused with the package and the extra that provides it."""
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # import of it raises ImportError
+    with pytest.raises(ImportError, match="needs imageio-ffmpeg.*msmtn_mj\\[video\\]"):
+        VideoWriter(tmp_path / "v.mp4", 8, 6)
+
+
+def test_apng_needs_no_extra_package(tmp_path, monkeypatch):
+    """The animated PNG is written without Pillow (the writer is the package's own)."""
+    monkeypatch.setitem(sys.modules, "PIL", None)
+    monkeypatch.setitem(sys.modules, "PIL.Image", None)
+    with VideoWriter(tmp_path / "v.png", 8, 6) as writer:
+        writer.write(np.zeros((6, 8, 3), dtype=np.uint8))
+    assert png_chunks(tmp_path / "v.png")[2][-1] == b"IEND"
+
+
+def test_apng_frames_stream_to_disk(tmp_path):
+    """After each write the file on disk alone is a valid APNG of the frames so far: a killed run keeps them."""
+    image = pytest.importorskip("PIL.Image", reason="decoding needs Pillow")
+    rng = np.random.default_rng(1)
+    frames = [rng.integers(0, 256, size=(6, 8, 3), dtype=np.uint8) for _ in range(4)]
+    path = tmp_path / "v.png"
+    writer = VideoWriter(path, 8, 6, fps=10)
+    sizes = []
+    for k, frame in enumerate(frames, start=1):
+        writer.write(frame)
+        snapshot = tmp_path / f"copy{k}.png"  # what a kill at this point leaves
+        snapshot.write_bytes(path.read_bytes())
+        sizes.append(snapshot.stat().st_size)
+        _, _, kinds = png_chunks(snapshot)
+        assert kinds.count(b"fcTL") == k and kinds[-1] == b"IEND"
+        with image.open(snapshot) as decoded:
+            assert decoded.n_frames == k
+            decoded.seek(k - 1)
+            np.testing.assert_array_equal(np.asarray(decoded.convert("RGB")), frame)
+    writer.close()
+    assert np.all(np.diff(sizes) > 0)  # each frame's bytes went to the file as it came
+
+
+#: Python memory a streaming writer may peak at, in frames: the test's rolled frame, the writer's checked copy,
+#: the filtered rows and their zlib output (random pixels do not compress: about a frame), plus slack; a writer
+#: that keeps the frames holds all 24.
+_STREAM_FRAMES_HELD = 6
+
+
+def test_apng_memory_is_bounded_by_a_frame(tmp_path):
+    """Writing 24 full-size frames peaks at a few frames of Python memory, not at 24."""
+    import tracemalloc
+
+    rng = np.random.default_rng(2)
+    frame = rng.integers(0, 256, size=(480, 640, 3), dtype=np.uint8)
+    tracemalloc.start()
+    with VideoWriter(tmp_path / "v.png", 640, 480) as writer:
+        for k in range(24):
+            writer.write(np.roll(frame, k, axis=1))
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert writer.frames == 24 and peak < _STREAM_FRAMES_HELD * frame.nbytes, peak / frame.nbytes
+
+
+@pytest.mark.parametrize(
+    ("name", "match"),
+    [("out.xyz", "has suffix '.xyz': use one of .png"), ("missing/out.png", "does not exist; create it"),
+     (".", "is a folder: give a file name"), ("old.png", "exists already.*--force")],
+)  # fmt: skip
+def test_video_path_is_refused_before_the_scene_loads(tmp_path, monkeypatch, capsys, name, match):
+    """A --video that cannot be written is refused (exit 2, the cause named) before the scene loads.
+
+    Cases: an unknown suffix, a missing folder, a folder, an existing file without --force (left untouched).
+    """
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "old.png").write_bytes(b"keep me")
+    monkeypatch.setattr(Simulation, "__init__", lambda *a, **k: pytest.fail("the scene was loaded"))
+    assert cli.main(["run", str(SQUARE), "--steps", "2", "--quiet", "--video", name]) == 2
+    err = capsys.readouterr().err
+    assert re.search(match, err) and err.count("\n") == 1, err
+    assert (tmp_path / "old.png").read_bytes() == b"keep me"
+
+
+def test_video_force_overwrites(tmp_path, monkeypatch):
+    """With force an existing file passes the check (the writer then replaces it)."""
+    (tmp_path / "old.png").write_bytes(b"old")
+    from msmtn_mj.app.video import check_video_path
+
+    assert check_video_path(tmp_path / "old.png", force=True) == tmp_path / "old.png"
+    with pytest.raises(ValueError, match="exists already"):
+        check_video_path(tmp_path / "old.png")
+
+
+def test_ctrl_c_prints_the_summary_so_far_and_exits_130(monkeypatch, capsys):
+    """SIGINT during the steps: the summary of the steps done, one line saying so, no traceback, exit 130."""
+    import signal
+
+    step = Simulation.step
+    calls = []
+
+    def step_then_ctrl_c(self):
+        calls.append(1)
+        step(self)
+        if len(calls) == 7:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    monkeypatch.setattr(Simulation, "step", step_then_ctrl_c)
+    assert cli.main(["run", str(SQUARE), "--steps", "50", "--quiet"]) == cli.INTERRUPTED
+    out, err = capsys.readouterr()
+    assert "steps            7 x 0.0004 s" in out and "by Ctrl-C after 7 of 50 steps" in out
+    assert err == "msmtn-mj run: interrupted (Ctrl-C) after 7 of 50 steps; summary above\n"
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
 
 
 def test_not_a_png_is_refused(tmp_path):

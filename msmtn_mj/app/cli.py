@@ -4,8 +4,10 @@ Subcommands: ``run``, ``validate``, ``large-strain``, ``bench``, ``stability``, 
 
 ``strain-study`` runs the single-triangle study of spring laws and slave condensations (docs/strain_study.md).
 
-Bad input (a missing file, a bad option, directive or timestep) and a diverging run end with exit status 2
-and one line ``msmtn-mj ...: error: ...`` on stderr, no traceback.
+Bad input (a missing file, a bad option, directive or timestep, an output path that cannot be written) and a
+diverging run end with exit status 2 and one line ``msmtn-mj ...: error: ...`` on stderr, no traceback. Output
+paths are checked before anything runs; an existing output file is overwritten only with ``--force``. Ctrl-C
+ends with exit status 130 (``run``: after the summary of the steps done), no traceback.
 """
 
 from __future__ import annotations
@@ -16,6 +18,9 @@ import math
 import sys
 
 from msmtn_mj.app.tables import format_table
+
+#: Exit status after Ctrl-C (128 + SIGINT, as shells report it).
+INTERRUPTED = 130
 
 
 def _emit(records: list[dict], columns: list[str], as_json: bool, title: str) -> None:
@@ -142,16 +147,19 @@ def _strain_study(args) -> int:
 
 def _run(args) -> int:
     from msmtn_mj.app.runner import RunError, format_summary, run_scene
+    from msmtn_mj.app.video import check_video_path
     from msmtn_mj.dynamics.divergence import DivergenceError
 
     kwargs, changes = {}, []
     try:
+        if args.video is not None:  # before --advise's probe runs, too
+            check_video_path(args.video, force=args.force)
         if args.advise is not None:
             kwargs, changes = _advised(args)
         kwargs = {"model": args.model, "implicit": args.implicit, **kwargs}
         summary = run_scene(
             args.scene, steps=args.steps, viewer=args.viewer, video=args.video,
-            progress=not args.quiet, callback=args.callback, **kwargs,
+            progress=not args.quiet, callback=args.callback, force=args.force, **kwargs,
         )  # fmt: skip
     except (RunError, DivergenceError, OSError, ValueError, TypeError, KeyError) as exc:
         return _fail("run", exc if not isinstance(exc, KeyError) else f"{type(exc).__name__}: {exc}")
@@ -162,6 +170,10 @@ def _run(args) -> int:
         sys.stdout.write(json.dumps(summary, indent=1) + "\n")
     else:
         sys.stdout.write(format_summary(summary) + "\n")
+    if summary.get("interrupted"):
+        done, asked = summary["steps"], summary["steps_asked"]
+        sys.stderr.write(f"msmtn-mj run: interrupted (Ctrl-C) after {done} of {asked} steps; summary above\n")
+        return INTERRUPTED
     return 0
 
 
@@ -227,13 +239,42 @@ def _bench_selection(args) -> dict:
             "contact": not args.no_contact, "max_time": max_time}  # fmt: skip
 
 
+def _bench_selective(args) -> bool:
+    return args.no_contact or any(
+        x is not None for x in (args.case, args.triangles, args.variants, args.timestep, args.max_time)
+    )
+
+
+def _bench_stem(args) -> str:
+    """The name (no suffix) of the files ``bench`` writes into ``--out``."""
+    if args.truth:
+        return "bench_truth_quick" if args.quick else "bench_truth"
+    if _bench_selective(args):
+        return "bench_select"
+    return "bench_scale" if args.scale else "bench_quick" if args.quick else "bench"
+
+
+def _bench_outputs(args):
+    """``--out`` as a ``Path`` once its files and ``--plot`` can be written (``OutputError`` before the run)."""
+    from msmtn_mj.app.outputs import check_output, check_output_folder
+
+    stem = _bench_stem(args)
+    out = check_output_folder(args.out, [f"{stem}.json", f"{stem}.txt"], what="--out", force=args.force)
+    if args.plot:
+        check_output(args.plot, what="--plot", suffixes=(".png",), force=args.force)
+    return out
+
+
 def _bench(args) -> int:
     import time
-    from pathlib import Path
 
     from msmtn_mj.app.bench import format_report, plot, run
     from msmtn_mj.app.bench_select import selected_records
 
+    try:
+        out = _bench_outputs(args)
+    except ValueError as exc:
+        return _fail("bench", exc)
     if args.truth:
         from msmtn_mj.app.bench_truth import main
 
@@ -246,9 +287,7 @@ def _bench(args) -> int:
     def log(msg: str) -> None:
         sys.stderr.write(f"bench: {msg}\n")
 
-    selective = args.no_contact or any(
-        x is not None for x in (args.case, args.triangles, args.variants, args.timestep, args.max_time)
-    )
+    selective = _bench_selective(args)
     if selective:
         try:
             selection = _bench_selection(args)
@@ -257,9 +296,8 @@ def _bench(args) -> int:
         records = selected_records(**selection, log=log)
     else:
         records = run(quick=args.quick, scale_only=args.scale, log=log)
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    stem = "bench_select" if selective else "bench_scale" if args.scale else "bench_quick" if args.quick else "bench"
+    stem = _bench_stem(args)
     text = format_report(records) + f"\n\nTotal {time.perf_counter() - t0:.0f} s.\n"
     (out / f"{stem}.json").write_text(json.dumps(records, indent=1) + "\n")
     (out / f"{stem}.txt").write_text(text)
@@ -324,6 +362,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="backward Euler of the membranes inside the callback (timesteps beyond the explicit limit)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --video file")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--advise", type=float, metavar="TOL", default=None,
                    help="apply the advice for this tolerance: model, integrator, timestep, contact off")  # fmt: skip
@@ -344,6 +383,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the records as one JSON list")
     p.add_argument("--out", default="bench_out", help="folder for the JSON records and the table (default bench_out)")
     p.add_argument("--plot", metavar="PATH", default=None, help="PNG: error vs cost per simulated s (matplotlib)")
+    p.add_argument("--force", action="store_true", help="overwrite the records and --plot where they exist")
     p.add_argument("--case", default=None, help="selective run: square or disk (default square)")
     p.add_argument("--triangles", default=None, help="selective run: triangle counts, comma list (default 2048)")
     p.add_argument(
@@ -366,7 +406,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``msmtn-mj``."""
     args = build_parser().parse_args(argv)
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:  # Ctrl-C outside a run's steps (loading, a bench): one line, no traceback
+        sys.stderr.write(f"msmtn-mj {args.command}: interrupted (Ctrl-C) before it finished\n")
+        return INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -8,14 +8,23 @@ optionally in MuJoCo's viewer or into a video (:mod:`msmtn_mj.app.video`), and r
 
 from __future__ import annotations
 
+import contextlib
 import math
+import signal
 import sys
+import threading
 import time
 
 import mujoco
 import numpy as np
 
-from msmtn_mj.app.video import RenderingUnavailable, VideoWriter, display_available, offscreen_renderer
+from msmtn_mj.app.video import (
+    RenderingUnavailable,
+    VideoWriter,
+    check_video_path,
+    display_available,
+    offscreen_renderer,
+)
 from msmtn_mj.scene.directives import RUN_TEXT, RunError, Schedule, read_directives
 from msmtn_mj.scene.simulation import Simulation, open_viewer
 
@@ -67,6 +76,33 @@ class _Progress:
         self.bar.close()
 
 
+class _CtrlC:
+    """While entered (main thread only), Ctrl-C sets :attr:`pressed` instead of raising inside a step.
+
+    A ``KeyboardInterrupt`` raised inside MuJoCo's passive callback would surface as an engine error; the flag is
+    read between steps instead. A second Ctrl-C raises at once, as usual.
+    """
+
+    def __init__(self):
+        self.pressed = False
+        self._previous = None
+
+    def _handler(self, signum, frame):
+        if self.pressed:
+            raise KeyboardInterrupt
+        self.pressed = True
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def __exit__(self, *exc):
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+        return False
+
+
 def run_scene(
     path,
     *,
@@ -80,6 +116,7 @@ def run_scene(
     stream=None,
     timestep: float | None = None,
     contact_off=(),
+    force: bool = False,
 ) -> dict:
     """Load ``path`` with :func:`msmtn_mj.scene.mjcf.load`, apply its directives, run it, return a summary.
 
@@ -96,17 +133,22 @@ def run_scene(
         timestep: override the scene's timestep, s (under Euler, as ``run --advise`` sets it); without ``steps``
             the run keeps the scene's simulated duration (its ``steps=`` at its own timestep).
         contact_off: membrane names whose flex contact is switched off.
+        force: overwrite an existing ``video`` file (else it is refused before the run).
 
     Returns:
         the summary: ``scene, steps, timestep, sim_time, wall_time, realtime_factor, callback, implicit, warnings,
         membranes`` (per membrane ``model, vertices, triangles, deflection, peak_deflection, energy`` and,
         where they apply, ``pressure``, ``contact_force``), ``table`` (rows, see :meth:`Simulation.row`) and
-        ``video`` / ``frames`` when a video was written.
+        ``video`` / ``frames`` when a video was written; ``interrupted: True`` when Ctrl-C ended the run early
+        (the summary is of the steps done).
 
     Raises:
         RunError: no display for ``viewer``, no offscreen renderer for ``video``, bad directives.
+        OutputError: a ``video`` path that cannot be written (checked before the scene is loaded).
     """
     stream = sys.stderr if stream is None else stream
+    if video is not None:
+        video = check_video_path(video, force=force)
     if viewer and not display_available():
         raise RunError("the viewer needs a display (DISPLAY / WAYLAND_DISPLAY is not set); use --video out.png")
     sim = Simulation(path, model=model, callback=callback, implicit=implicit)
@@ -128,7 +170,7 @@ def run_scene(
     rows, peak = [], dict.fromkeys(sim.membranes, 0.0)
     peak_every = max(1, steps // 500)
     frame_every = max(1, round(1.0 / (VIDEO_FPS * m.opt.timestep)))
-    bar = None
+    bar, interrupted = None, False
     try:
         if video is not None:
             try:
@@ -141,28 +183,33 @@ def run_scene(
         bar = _Progress(steps, stream, progress)  # after the video and viewer set-up, which may refuse
         with sim:
             start = time.perf_counter()
-            for k in range(steps + 1):
-                if k in table_at:
-                    sim.apply_schedules()  # the values the next step uses, at the current time
-                    mujoco.mj_forward(m, d)  # contact forces of the current state
-                    rows.append(sim.row())
-                if k % peak_every == 0 or k == steps:
-                    for name in peak:
-                        peak[name] = max(peak[name], sim.deflection(name))
-                if writer is not None and k % frame_every == 0:
-                    renderer.update_scene(d)
-                    writer.write(renderer.render())
-                if handle is not None:
-                    if not handle.is_running():
+            k = 0
+            with _CtrlC() as ctrl_c, contextlib.suppress(KeyboardInterrupt):  # a second Ctrl-C: stop at once
+                for k in range(steps + 1):
+                    if k in table_at:
+                        sim.apply_schedules()  # the values the next step uses, at the current time
+                        mujoco.mj_forward(m, d)  # contact forces of the current state
+                        rows.append(sim.row())
+                    if k % peak_every == 0 or k == steps:
+                        for name in peak:
+                            peak[name] = max(peak[name], sim.deflection(name))
+                    if writer is not None and k % frame_every == 0:
+                        renderer.update_scene(d)
+                        writer.write(renderer.render())
+                    if handle is not None:
+                        if not handle.is_running():
+                            break
+                        handle.sync()
+                        ahead = d.time - (time.perf_counter() - start)
+                        if ahead > 0:
+                            time.sleep(ahead)
+                    if k == steps:
                         break
-                    handle.sync()
-                    ahead = d.time - (time.perf_counter() - start)
-                    if ahead > 0:
-                        time.sleep(ahead)
-                if k == steps:
-                    break
-                sim.step()
-                bar.update(k + 1, d.time)
+                    if ctrl_c.pressed:  # Ctrl-C: the summary of the k steps done, then exit status 130
+                        break
+                    sim.step()
+                    bar.update(k + 1, d.time)
+            interrupted = ctrl_c.pressed
             wall = time.perf_counter() - start
             done = k
             bar.close(done, d.time)
@@ -212,6 +259,8 @@ def run_scene(
     }
     if writer is not None:
         summary.update(video=str(video), frames=writer.frames)
+    if interrupted:
+        summary.update(interrupted=True, steps_asked=steps)
     return summary
 
 
@@ -260,6 +309,8 @@ def format_summary(summary: dict) -> str:
     lines.append("MuJoCo warnings  " + (", ".join(f"{k} x{v}" for k, v in s["warnings"].items()) or "none"))
     if "video" in s:
         lines.append(f"video            {s['video']} ({s['frames']} frames)")
+    if s.get("interrupted"):
+        lines.append(f"interrupted      by Ctrl-C after {s['steps']} of {s['steps_asked']} steps (the figures above)")
     if s["table"]:
         from msmtn_mj.app.tables import format_table
 

@@ -2,9 +2,11 @@
 
 :func:`offscreen_renderer` makes a ``mujoco.Renderer``; on Linux without a display and with ``MUJOCO_GL``
 unset it renders through EGL, else OSMesa, and says what to set when neither works. :class:`VideoWriter` picks
-the writer by suffix, each from the ``video`` extra (``pip install "msmtn_mj[video]"``): ``.png`` / ``.apng``
-through Pillow (lossless animated PNG; browsers play them), any other suffix (``.mp4``, ``.webm``, ...) through
-imageio-ffmpeg, which ships its own ffmpeg binary, so nothing has to be on ``PATH``.
+the writer by suffix (:func:`check_video_path` refuses others before a run starts): ``.png`` / ``.apng`` are
+lossless animated PNGs written here, frame by frame (:class:`msmtn_mj.app.apng.APNGWriter`: memory bounded by one
+frame, and a killed run keeps a playable file of every frame written before), :data:`FFMPEG_SUFFIXES`
+(``.mp4``: H.264) go through imageio-ffmpeg from the ``video`` extra (``pip install "msmtn_mj[video]"``), which
+ships its own ffmpeg binary, so nothing has to be on ``PATH``.
 """
 
 from __future__ import annotations
@@ -15,8 +17,16 @@ from pathlib import Path
 
 import numpy as np
 
-#: Suffixes written as animated PNG (Pillow).
+from msmtn_mj.app.apng import APNGWriter
+from msmtn_mj.app.outputs import check_output
+
+#: Suffixes written as animated PNG (:class:`~msmtn_mj.app.apng.APNGWriter`, no extra package).
 APNG_SUFFIXES = (".png", ".apng")
+#: Suffixes written as H.264 through imageio-ffmpeg (others, e.g. ``.webm`` or ``.gif``, need another codec:
+#: ffmpeg writes an empty file for them).
+FFMPEG_SUFFIXES = (".mp4", ".m4v", ".mov", ".mkv", ".avi")
+#: Every suffix :class:`VideoWriter` writes.
+VIDEO_SUFFIXES = APNG_SUFFIXES + FFMPEG_SUFFIXES
 #: How to get the writers.
 _EXTRA = 'pip install "msmtn_mj[video]"'
 
@@ -44,30 +54,8 @@ def _require(module: str, package: str, path: Path):
         ) from None
 
 
-class _APNG:
-    """Animated PNG through Pillow; Pillow writes all frames at once, so they are held until :meth:`close`."""
-
-    def __init__(self, path: Path, fps: float):
-        self.image = _require("PIL.Image", "Pillow", path)
-        self.path, self.duration = path, max(1, round(1000.0 / fps))  # ms per frame
-        self.held: list[np.ndarray] = []
-
-    @property
-    def frames(self) -> int:
-        return len(self.held)
-
-    def write(self, frame: np.ndarray) -> None:
-        self.held.append(frame)
-
-    def close(self) -> None:
-        if not self.held:
-            return
-        first, *rest = (self.image.fromarray(frame) for frame in self.held)
-        first.save(self.path, format="PNG", save_all=True, append_images=rest, duration=self.duration, loop=0)
-
-
 class _FFmpeg:
-    """Any format ffmpeg writes, through imageio-ffmpeg's frame generator (streamed, not held)."""
+    """H.264 (:data:`FFMPEG_SUFFIXES`) through imageio-ffmpeg's frame generator (streamed, not held)."""
 
     def __init__(self, path: Path, width: int, height: int, fps: float):
         imageio_ffmpeg = _require("imageio_ffmpeg", "imageio-ffmpeg", path)
@@ -76,7 +64,7 @@ class _FFmpeg:
             str(path), (width, height), fps=fps, macro_block_size=2, ffmpeg_log_level="error"
         )
         self.writer.send(None)  # start ffmpeg
-        self.frames = 0
+        self.path, self.frames = path, 0
 
     def write(self, frame: np.ndarray) -> None:
         self.writer.send(frame)
@@ -84,28 +72,44 @@ class _FFmpeg:
 
     def close(self) -> None:
         self.writer.close()
+        if self.frames and not (self.path.is_file() and self.path.stat().st_size > 0):
+            raise RuntimeError(f"video {str(self.path)!r}: ffmpeg wrote no file; use .png or .mp4")
+
+
+def check_video_path(path, *, force: bool = False) -> Path:
+    """``path`` once a video can be written there (:func:`~msmtn_mj.app.outputs.check_output`), before a run.
+
+    Raises:
+        OutputError: a suffix not in :data:`VIDEO_SUFFIXES`, a missing parent folder, a folder, or an existing
+            file without ``force``.
+    """
+    return check_output(path, what="--video", suffixes=VIDEO_SUFFIXES, force=force)
 
 
 class VideoWriter:
     """Write ``(height, width, 3) uint8`` frames to ``path`` at ``fps``; a context manager.
 
     Args:
-        path: output file; ``.png`` / ``.apng`` is an animated PNG (Pillow), other suffixes go through
-            imageio-ffmpeg (``.mp4``: H.264).
+        path: output file; ``.png`` / ``.apng`` is an animated PNG streamed to disk, :data:`FFMPEG_SUFFIXES`
+            go through imageio-ffmpeg (``.mp4``: H.264).
         width: frame width in pixels (even for ffmpeg's usual pixel format).
         height: frame height in pixels (even for ffmpeg).
         fps: frames per second.
 
     Raises:
         ImportError: the package that writes this suffix is not installed (the message names the extra).
-        ValueError: a frame of another shape than ``(height, width, 3)``.
+        ValueError: a suffix not in :data:`VIDEO_SUFFIXES`, or a frame of another shape than ``(height, width, 3)``.
     """
 
     def __init__(self, path, width: int, height: int, fps: float = 30.0):
         self.path = Path(path)
         self.shape = (int(height), int(width), 3)
-        if self.path.suffix.lower() in APNG_SUFFIXES:
-            self._writer = _APNG(self.path, float(fps))
+        suffix = self.path.suffix.lower()
+        if suffix not in VIDEO_SUFFIXES:
+            known = ", ".join(VIDEO_SUFFIXES)
+            raise ValueError(f"video {str(self.path)!r}: unknown suffix {suffix!r}, use one of {known}")
+        if suffix in APNG_SUFFIXES:
+            self._writer = APNGWriter(self.path, int(width), int(height), fps=float(fps))
         else:
             self._writer = _FFmpeg(self.path, int(width), int(height), float(fps))
 
@@ -133,23 +137,14 @@ class VideoWriter:
 
 
 def apng_frame_count(path) -> int:
-    """Number of frames in an animated PNG (1 for a still PNG), read by Pillow.
-
-    Pillow merges identical consecutive frames into one longer frame, so a still scene gives fewer frames than
-    were written.
+    """Number of frames an animated PNG states (1 for a still PNG); :func:`msmtn_mj.app.apng.frame_count`.
 
     Raises:
         ValueError: ``path`` is not a PNG file.
     """
-    from PIL import Image, UnidentifiedImageError
+    from msmtn_mj.app.apng import frame_count
 
-    try:
-        with Image.open(path) as image:
-            if image.format != "PNG":
-                raise ValueError(f"{str(path)!r} is not a PNG file")
-            return int(getattr(image, "n_frames", 1))
-    except UnidentifiedImageError:
-        raise ValueError(f"{str(path)!r} is not a PNG file") from None
+    return frame_count(path)
 
 
 def _gl_backends() -> list[str]:
