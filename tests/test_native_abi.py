@@ -179,3 +179,40 @@ def test_native_install_prints_nothing_and_writes_no_file(tmp_path):
         assert "WARNING" not in text.upper(), text
         assert "Check model" not in text, text
     assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+_SAVE_LAST_SCRIPT = textwrap.dedent(
+    """
+    import sys
+    import mujoco
+    import msmtn_mj
+    from msmtn_mj import native
+
+    user = mujoco.MjModel.from_xml_string(sys.argv[1])  # the user's model A, the last one MuJoCo loaded
+    spec = mujoco.MjSpec()
+    mesh = msmtn_mj.Mesh.grid(0.2, 0.2, 3, 3)
+    msmtn_mj.add_membrane(spec, mesh, msmtn_mj.Material(1e4, 0.3, 0.001, 1000.0), name="m",
+                          fixed=mesh.boundary_vertices())
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    with native.install_native(model, msmtn_mj.membranes_from_model(model)):  # the first: the probes run
+        mujoco.mj_step(model, data)
+    mujoco.mj_saveLastXML("saved.xml", user)
+    again = mujoco.MjModel.from_xml_path("saved.xml")
+    print(again.nbody, again.njnt, again.nu)
+    """
+)
+
+
+def test_first_native_install_leaves_the_users_last_loaded_model(tmp_path):
+    """The ABI probes run at the first install do not replace MuJoCo's last loaded model.
+
+    ``mj_saveLastXML`` still saves the user's model A (loaded before the install), which reloads with A's
+    bodies, joints and actuators.
+    """
+    run = subprocess.run(
+        [sys.executable, "-c", _SAVE_LAST_SCRIPT, _XML], cwd=tmp_path, capture_output=True, text=True, timeout=600
+    )
+    assert run.returncode == 0, run.stderr
+    user = mujoco.MjModel.from_xml_string(_XML)
+    assert run.stdout.split() == [str(user.nbody), str(user.njnt), str(user.nu)]

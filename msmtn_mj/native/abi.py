@@ -112,6 +112,15 @@ def header_struct(name: str) -> type:
         raise _LayoutError(f"cannot lay out {name}: {err}") from None
 
 
+def _compile(xml: str) -> mujoco.MjModel:
+    """``xml`` compiled through an ``MjSpec``, which leaves MuJoCo's last loaded model alone.
+
+    ``MjModel.from_xml_string`` (``mj_loadXML``) would replace it, and the user's ``mj_saveLastXML`` would then
+    fail ("incompatible models in CopyBack").
+    """
+    return mujoco.MjSpec.from_string(xml).compile()
+
+
 def _probe_models() -> list[mujoco.MjModel]:
     """Two small well-conditioned models of different sizes: their buffers differ, the struct layouts do not.
 
@@ -124,7 +133,7 @@ def _probe_models() -> list[mujoco.MjModel]:
             f'<body pos="{j} 0 0"><joint type="slide" axis="0 0 1"/><geom size=".1" mass="1"/></body>'
             for j in range(nq)
         )
-        out.append(mujoco.MjModel.from_xml_string(f"<mujoco><worldbody>{bodies}</worldbody></mujoco>"))
+        out.append(_compile(f"<mujoco><worldbody>{bodies}</worldbody></mujoco>"))
     return out
 
 
@@ -242,7 +251,7 @@ _SPARSE_ONLY = ("efc_J_rownnz", "efc_J_rowadr", "efc_J_colind")
 
 def _constraint_probe(jacobian: str) -> mujoco.MjData:
     """A sphere resting on a plane, with a ``dense`` or ``sparse`` Jacobian, after ``mj_forward`` (rows > 0)."""
-    model = mujoco.MjModel.from_xml_string(
+    model = _compile(
         f'<mujoco><option jacobian="{jacobian}"/><worldbody><geom type="plane" size="1 1 .1"/>'
         '<body pos="0 0 .09"><freejoint/><geom size=".1" mass="1"/></body></worldbody></mujoco>'
     )
