@@ -431,3 +431,15 @@ def test_run_advise_from_another_folder(tmp_path):
     assert isinstance(summary["advice_applied"], list)
     assert "run --advise" in res.stderr
     assert summary["steps"] == 50
+
+
+@pytest.mark.parametrize("argv", [["advise", "{scene}", "--tolerance", "0.1"], ["run", "{scene}", "--advise", "0.1"]])
+def test_advise_on_a_scene_without_membranes_says_so(argv, tmp_path, capsys):
+    """``advise`` (and ``run --advise``) on a scene without membranes: exit status 2 and a line saying so."""
+    from msmtn_mj.app import cli
+
+    scene = tmp_path / "empty.xml"
+    scene.write_text('<mujoco><worldbody><body><freejoint/><geom size=".1"/></body></worldbody></mujoco>')
+    assert cli.main([a.format(scene=scene) for a in argv]) == 2
+    err = capsys.readouterr().err
+    assert "has no membranes, so there is nothing to advise" in err and "msmtn:NAME" in err

@@ -308,3 +308,61 @@ def test_simulation_takes_a_spec_and_a_string():
             runs.append(sim.data.qpos.copy())
             assert sim.path in ("<MJCF string>", "<MjSpec>")
     np.testing.assert_array_equal(runs[0], runs[1])
+
+
+@pytest.mark.parametrize(
+    ("text", "right"),
+    [("msmnt:sheet", "msmtn:sheet"), ("MSMTN:sheet", "msmtn:sheet"), ("msmtn-sheet", "msmtn:sheet"),
+     ("msmn:sheet", "msmtn:sheet")],
+)  # fmt: skip
+def test_misspelt_declaration_prefix_names_the_right_spelling(text, right):
+    """A text one or two edits from ``msmtn:`` is refused with the right spelling, not run without the membrane."""
+    xml = declared_xml().replace('name="msmtn:sheet"', f'name="{text}"')
+    with pytest.raises(ValueError, match=f"custom text '{text}' looks like a misspelt.*write '{right}'"):
+        mjcf.load_string(xml)
+
+
+def test_texts_far_from_the_prefix_are_left_alone():
+    """Other custom texts (``note:...``, ``mesh:...``) are not taken for declarations: the scene loads."""
+    xml = declared_xml().replace("<custom>", '<custom><text name="note:sheet" data="x"/><text name="mesh:a" data="y"/>')
+    _, membranes = mjcf.load_string(xml)
+    assert list(membranes) == ["sheet"]
+
+
+def _area(mesh: Mesh) -> float:
+    return float(np.abs(mesh.areas()).sum())
+
+
+@pytest.mark.parametrize("quat", ["2 0 0 0", "1 1 0 0", "0 0 0 2", "0.5 0 0 0.5"])
+def test_non_unit_flexcomp_quat_is_normalised(quat):
+    """A non-unit flexcomp quat places the points as its unit quat does (as MuJoCo treats a body's quat).
+
+    The 8 x 8-cell grid of spacing 0.125 is a unit square: area 1.0, and the vertices (a pinned one included)
+    equal those of the flexcomp given the normalised quat.
+    """
+    q = np.array(quat.split(), dtype=float)
+    unit = " ".join(repr(float(v)) for v in q / np.linalg.norm(q))
+    extra = 'pos="0.1 -0.2 0.05" quat="{}"'
+    _, given = mjcf.load_string(declared_xml(flexcomp_extra=extra.format(quat)))
+    _, normal = mjcf.load_string(declared_xml(flexcomp_extra=extra.format(unit)))
+    assert _area(given["sheet"].mesh) == pytest.approx(1.0, rel=1e-12)
+    np.testing.assert_allclose(given["sheet"].mesh.vertices, normal["sheet"].mesh.vertices, atol=1e-12)
+    np.testing.assert_allclose(given["sheet"].record.masses, normal["sheet"].record.masses, rtol=1e-12)
+
+
+def test_singular_flexcomp_quat_is_refused():
+    """A non-unit quat whose map collapses the points (``0 0.7071 0 0``: w = 0, |u|^2 = 1/2) is refused."""
+    with pytest.raises(ValueError, match="flexcomp 'sheet': quat .* singular.*give a unit quat"):
+        mjcf.load_string(declared_xml(flexcomp_extra='quat="0 0.7071067811865476 0 0"'))
+
+
+@pytest.mark.parametrize(("name", "content", "match"), [
+    ("README.md", "# a readme\n", "is not an MJCF/XML scene"),
+    ("scene.txt", "<mujoco/>", r"only from files named \*.xml; rename it to 'scene.xml'"),
+    ("scene.XML", "<mujoco/>", "rename it to 'scene.xml'"),
+])  # fmt: skip
+def test_a_file_that_is_not_an_mjcf_scene_says_so(tmp_path, name, content, match):
+    """A non-.xml file is refused with what it is, not MuJoCo's 'could not find decoder for resource'."""
+    (tmp_path / name).write_text(content)
+    with pytest.raises(ValueError, match=match):
+        mjcf.load(tmp_path / name)

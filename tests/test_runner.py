@@ -77,6 +77,22 @@ def test_bad_directives_raise_run_error(directives, match, tmp_path):
         Simulation(scene_with(directives, tmp_path))
 
 
+@pytest.mark.parametrize("name", ["msmtn_run", "msmtn-runs", "MSMTN-RUN", "msmnt-run"])
+def test_misspelt_run_directives_text_names_the_right_one(name, tmp_path):
+    """A directives text named one or two edits from ``msmtn-run`` is refused (its load would go missing)."""
+    path = scene_with("steps=3000 xfrc:square_60=0,0,-0.1", tmp_path)
+    path.write_text(path.read_text().replace('name="msmtn-run"', f'name="{name}"'))
+    with pytest.raises(RunError, match=f"custom text '{name}' is not read: .* named 'msmtn-run'"):
+        Simulation(path)
+
+
+def test_run_on_a_file_that_is_not_a_scene_says_so(capsys):
+    """``msmtn-mj run README.md``: exit status 2, one line saying it is not an MJCF/XML scene."""
+    assert cli.main(["run", str(ROOT / "README.md"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "README.md' is not an MJCF/XML scene" in err and "decoder" not in err and err.count("\n") == 1
+
+
 def test_run_scene_summary_and_table():
     """The summary has the run's numbers, the table the scene's directives, the schedules were applied."""
     summary = run_scene(GRIPPER, steps=300, progress=False, callback="python")

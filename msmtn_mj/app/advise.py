@@ -168,8 +168,23 @@ def calibrate(records_path, out=None) -> str:
     return f"calibration written to {target}: order {fitted.order}, cost exponent {fitted.cost_exponent}"
 
 
+def require_membranes(path) -> None:
+    """Refuse a scene without membranes: there is nothing to advise on (``ValueError`` saying how to add one)."""
+    _, membranes = load(str(path))
+    if not membranes:
+        raise ValueError(
+            f"{str(path)!r} has no membranes, so there is nothing to advise: declare one with a custom text "
+            "'msmtn:NAME' on a 2D flexcomp NAME (docs/mjcf.md) or add one with msmtn_mj.add_membrane"
+        )
+
+
 def advise_records(path, tolerance, *, dynamic=False, with_check=False) -> list[dict]:
-    """The records ``msmtn-mj advise`` prints (with ``check`` merged under ``"check"``)."""
+    """The records ``msmtn-mj advise`` prints (with ``check`` merged under ``"check"``).
+
+    Raises:
+        ValueError: a scene without membranes (:func:`require_membranes`), before any probe runs.
+    """
+    require_membranes(path)
     out = []
     for a in advise(path, tolerance, dynamic=dynamic):
         rec = a.record()

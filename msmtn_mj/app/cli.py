@@ -180,11 +180,12 @@ def _run(args) -> int:
 def _advised(args) -> tuple[dict, list[str]]:
     """``run --advise TOL``: the run's keyword arguments from the advice, and what they change."""
     from msmtn_mj.advice import advise
-    from msmtn_mj.app.advise import applied, describe_changes
+    from msmtn_mj.app.advise import applied, describe_changes, require_membranes
     from msmtn_mj.scene.mjcf import load
 
     if args.model is not None or args.implicit:
         raise ValueError("--advise chooses the model and the integrator: leave out --model and --implicit")
+    require_membranes(args.scene)
     advices = advise(args.scene, args.advise, probe_steps=args.steps)  # advice for the run about to be made
     kwargs, notes = applied(advices)
     m, membranes = load(args.scene)

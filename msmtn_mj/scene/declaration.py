@@ -105,6 +105,58 @@ _CONTACT_SIZES = {"solref": 2, "solimp": 5, "friction": 3}
 _CONTACT_INTS = ("condim", "priority", "contype", "conaffinity")
 
 
+#: Edits (a swap of neighbours counts one) within which a name is taken for a misspelling of a reserved one.
+NEAR_MISS_EDITS = 2
+
+
+def edits(a: str, b: str) -> int:
+    """Edits from ``a`` to ``b``: insertions, deletions, substitutions and swaps of neighbours (each counts one).
+
+    The optimal-string-alignment distance, case ignored; ``"msmnt"`` is one swap from ``"msmtn"``.
+    """
+    a, b = a.lower(), b.lower()
+    d = np.zeros((len(a) + 1, len(b) + 1), dtype=np.int64)
+    d[:, 0], d[0, :] = np.arange(len(a) + 1), np.arange(len(b) + 1)
+    for i in range(1, len(a) + 1):  # strings of a few characters: a loop over them is clearest
+        for j in range(1, len(b) + 1):
+            d[i, j] = min(d[i - 1, j] + 1, d[i, j - 1] + 1, d[i - 1, j - 1] + (a[i - 1] != b[j - 1]))
+            if i > 1 and j > 1 and a[i - 1] == b[j - 2] and a[i - 2] == b[j - 1]:
+                d[i, j] = min(d[i, j], d[i - 2, j - 2] + 1)
+    return int(d[-1, -1])
+
+
+def near_miss(name: str, right: str) -> bool:
+    """Whether ``name`` looks like a misspelling of the reserved ``right``: not it, within :data:`NEAR_MISS_EDITS`."""
+    return name != right and edits(name, right) <= NEAR_MISS_EDITS
+
+
+def misspelt_declaration(name: str, flexes) -> str | None:
+    """The right spelling of a custom text ``name`` that looks like a misspelt ``msmtn:FLEX``, else ``None``.
+
+    Caught: a prefix within :data:`NEAR_MISS_EDITS` of ``msmtn`` before the ``:`` (``msmnt:drum``, ``MSMTN:drum``,
+    ``msmtn :drum``; after an ``<attach>`` prefix too: ``p_msmnt:drum``), and ``msmtn`` with another separator
+    before the name of an existing flex (``msmtn-drum``, ``msmtn_drum``).
+
+    Args:
+        name: the text's name.
+        flexes: the names of the spec's flexes.
+    """
+    word = DECLARATION_PREFIX[:-1]
+    head, sep, rest = name.partition(":")
+    if sep and rest and not name.startswith(DECLARATION_PREFIX) and DECLARATION_PREFIX not in name:
+        for width in range(len(word) - 1, len(word) + NEAR_MISS_EDITS + 1):  # 4 characters at least
+            if width > len(head):
+                break
+            tail = head[-width:]
+            whole = width == len(head) or not head[-width - 1].isalnum()  # the tail starts a word
+            if whole and near_miss(tail, word):
+                return head[:-width] + DECLARATION_PREFIX + rest.strip()
+    match = re.fullmatch(rf"(?i)({word})[-_. ]+(.+)", name)
+    if match and match.group(2) in set(flexes) and not name.startswith(scene.TEXT_PREFIX):
+        return DECLARATION_PREFIX + match.group(2)
+    return None
+
+
 def parse_fields(data: str, *, where: str) -> dict[str, str]:
     """``{key: value}`` of whitespace-separated ``key=value`` fields.
 

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from msmtn_mj.scene.declaration import parse_fields, parse_floats
+from msmtn_mj.scene.declaration import near_miss, parse_fields, parse_floats
 
 #: Name of the custom text holding run directives.
 RUN_TEXT = "msmtn-run"
@@ -93,6 +93,13 @@ def read_directives(model: mujoco.MjModel) -> Directives:
     out = Directives()
     tid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_TEXT, RUN_TEXT)
     if tid < 0:
+        for i in range(model.ntext):
+            name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_TEXT, i) or ""
+            if near_miss(name, RUN_TEXT):
+                raise RunError(
+                    f"custom text {name!r} is not read: the run directives text is named {RUN_TEXT!r} "
+                    f"(rename it; as written its loads and schedules would be ignored)"
+                )
         return out
     adr, size = int(model.text_adr[tid]), int(model.text_size[tid])
     data = bytes(model.text_data[adr : adr + size]).split(b"\x00", 1)[0].decode("utf-8")
