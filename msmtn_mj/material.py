@@ -26,6 +26,22 @@ def _positive(name: str, value: float) -> float:
     return validation.positive_number(name, value)
 
 
+#: The magnitudes a material's parameters and their products (``D t``, ``density t``) may take, in any consistent
+#: units. The forces multiply them by areas and strains and the energy and tangent square them, so beyond 1e30
+#: (or below 1e-30) those leave double precision or give a stable timestep no run can take (``young=1e300``).
+#: Real membranes, in SI, lie far inside: graphene's E t is about 340 N/m, a gel's E about 1e3 Pa.
+MATERIAL_RANGE = (1e-30, 1e30)
+
+
+def _in_range(name: str, value: float) -> None:
+    low, high = MATERIAL_RANGE
+    if not low <= abs(value) <= high:
+        raise ValueError(
+            f"{name} = {value!r} is outside [{low:g}, {high:g}], the magnitudes this package computes with (its "
+            "products in the forces and the energy would leave double precision); check the units (SI: Pa, m, kg/m^3)"
+        )
+
+
 def isotropic_matrix(young: float, poisson: float) -> np.ndarray:
     r"""Plane-stress constitutive matrix of an isotropic material.
 
@@ -239,6 +255,7 @@ class Material:
                     )
             object.__setattr__(self, "D", iso)
         self.D.setflags(write=False)
+        self._check_range()
         if self.tension_field:
             try:
                 isotropic_moduli(self.D)
@@ -248,6 +265,18 @@ class Material:
                     f"(msmtn_mj.elastic.tension_field) is implemented for isotropic D only, and this D is anisotropic "
                     f"({err})"
                 ) from None
+
+    def _check_range(self) -> None:
+        """Each parameter and product within :data:`MATERIAL_RANGE` (ValueError naming the first outside)."""
+        scale = float(np.abs(self.D).max())
+        if not _is_nan(self.young):
+            _in_range("young", self.young)
+        else:
+            _in_range("D (largest entry)", scale)
+        _in_range("thickness", self.thickness)
+        _in_range("density", self.density)
+        _in_range("D * thickness (largest entry, the membrane stiffness)", scale * self.thickness)
+        _in_range("density * thickness (the areal density)", self.density * self.thickness)
 
     @classmethod
     def from_matrix(
@@ -287,6 +316,8 @@ class Material:
                 (``e1 = e2``, ``g12 = e1 / (2 (1 + nu12))``).
         """
         e1, e2, g12 = _positive("e1", e1), _positive("e2", e2), _positive("g12", g12)
+        for name, value in (("e1", e1), ("e2", e2), ("g12", g12)):
+            _in_range(name, value)
         nu12 = _number("nu12", nu12)
         nu21 = nu12 * e2 / e1
         if not math.isfinite(nu12) or nu12 * nu21 >= 1.0:

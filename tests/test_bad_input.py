@@ -120,6 +120,24 @@ def test_grid_names_a_non_numeric_cell_count():
 # --- Material -------------------------------------------------------------------------------------------------
 
 
+def test_material_refuses_magnitudes_outside_the_computable_range():
+    """young=1e300 is refused naming the parameter; so is any magnitude or product outside MATERIAL_RANGE.
+
+    SI values of real membranes (graphene, a gel) pass.
+    """
+    for kwargs, name in [
+        ({"young": 1e300, "poisson": 0.3}, "young"), ({"young": 1e5, "poisson": 0.3, "thickness": 1e-40}, "thickness"),
+        ({"young": 1e5, "poisson": 0.3, "density": 1e31}, "density"),
+        ({"young": 1e20, "poisson": 0.3, "thickness": 1e20}, "D \\* thickness"),
+    ]:  # fmt: skip
+        with pytest.raises(BAD, match=f"{name}.* = .* is outside \\[1e-30, 1e\\+30\\]"):
+            Material(**kwargs)
+    with pytest.raises(BAD, match="e1 = 1e\\+300 is outside"):
+        Material.orthotropic(1e300, 1e5, 1e5, 0.3)
+    Material(340.0 / 3.4e-10, 0.17, 3.4e-10, 2200.0)  # graphene
+    Material(1e3, 0.49, 1e-3, 1000.0)  # a gel
+
+
 @pytest.mark.parametrize(
     "args, match",
     [
