@@ -1,5 +1,7 @@
 """Tests for mjcf.py: membranes declared in MJCF, Python-built scenes saved and reloaded."""
 
+import subprocess
+import sys
 import warnings
 from pathlib import Path
 
@@ -366,3 +368,76 @@ def test_a_file_that_is_not_an_mjcf_scene_says_so(tmp_path, name, content, match
     (tmp_path / name).write_text(content)
     with pytest.raises(ValueError, match=match):
         mjcf.load(tmp_path / name)
+
+
+def test_declared_patch_too_light_for_mujoco_names_the_flexcomp_radius():
+    """A declared 1 cm, 20 x 20 patch of 0.2 mm rubber: the membrane and the flexcomp's radius= that compiles."""
+    import re
+
+    patch = """<mujoco><worldbody><body name="finger">
+      <flexcomp name="pad" type="grid" dim="2" count="21 21 1" spacing="0.0005 0.0005 1" radius="{r}"/>
+    </body></worldbody><custom><text name="msmtn:pad"
+      data="young=1e6 poisson=0.45 thickness=0.0002 density=1000 fixed=boundary"/></custom></mujoco>"""
+    with pytest.raises(ValueError, match="custom text 'msmtn:pad': membrane 'pad': vertex body") as info:
+        mjcf.load_string(patch.format(r="0.00002"))
+    radius = re.search(r"pass the flexcomp's radius=(\S+) or more", str(info.value)).group(1)
+    _, membranes = mjcf.load_string(patch.format(r=radius))
+    assert membranes["pad"].mesh.n_vertices == 441
+
+
+def _soup_xml(*, welded: bool) -> str:
+    """A 2 x 2-cell unit square as a direct flexcomp: each point once, or every triangle with its own points."""
+    points = np.array([[x, y, 0.0] for x in (0.0, 0.5, 1.0) for y in (0.0, 0.5, 1.0)])
+    triangles = []
+    for i in range(2):
+        for j in range(2):
+            a, b, c, d = 3 * i + j, 3 * (i + 1) + j, 3 * (i + 1) + j + 1, 3 * i + j + 1
+            triangles += [(a, b, c), (a, c, d)]
+    triangles = np.array(triangles)
+    if not welded:
+        points, triangles = points[triangles.ravel()], np.arange(triangles.size).reshape(-1, 3)
+    return f"""<mujoco><worldbody><body name="frame">
+      <flexcomp name="soup" type="direct" dim="2" radius="0.01" point="{" ".join(map(str, points.ravel()))}"
+                element="{" ".join(map(str, triangles.ravel()))}"/>
+    </body></worldbody><custom><text name="msmtn:soup"
+      data="young=1e4 poisson=0.3 thickness=0.001 density=1000 fixed=boundary"/></custom></mujoco>"""
+
+
+def test_triangle_soup_is_reported_as_such():
+    """Unwelded duplicate points are named a triangle soup with the fix, not 'every vertex is fixed'."""
+    with pytest.raises(ValueError, match="flex .soup. is a triangle soup: 15 of its 24 points .* 8 unconnected") as e:
+        mjcf.load_string(_soup_xml(welded=False))
+    assert "every vertex is fixed" not in str(e.value)
+    _, membranes = mjcf.load_string(_soup_xml(welded=True))
+    assert membranes["soup"].mesh.n_vertices == 9
+
+
+_ARENA_SCRIPT = """
+import resource, sys
+import mujoco, msmtn_mj
+from msmtn_mj.scene import mjcf
+resource.setrlimit(resource.RLIMIT_AS, (900 << 20, resource.RLIM_INFINITY))  # MuJoCo's guess here: about 1 GB
+spec = mujoco.MjSpec()
+mesh = msmtn_mj.Mesh.grid(1.0, 1.0, 40, 40)
+msmtn_mj.add_membrane(spec, mesh, msmtn_mj.Material(1e5, 0.3, 0.001, 1000.0), name="big",
+                      fixed=mesh.boundary_vertices())
+if sys.argv[1] == "set":
+    spec.memory = 64 << 20
+try:
+    mjcf.load(spec)
+    print("loaded")
+except ValueError as exc:
+    print(exc)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the address-space limit is Linux's")
+def test_arena_too_large_to_allocate_suggests_spec_memory():
+    """MuJoCo's arena guess failing to allocate ("Could not allocate memory") is explained with spec.memory."""
+    runs = {
+        how: subprocess.run([sys.executable, "-c", _ARENA_SCRIPT, how], capture_output=True, text=True, timeout=300)
+        for how in ("guess", "set")
+    }
+    assert "could not allocate mjData's arena" in runs["guess"].stdout, runs["guess"]
+    assert "spec.memory = 2**29" in runs["guess"].stdout and "1521 of them membrane vertices" in runs["guess"].stdout
+    assert runs["set"].stdout.strip() == "loaded", runs["set"]

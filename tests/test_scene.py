@@ -310,3 +310,31 @@ def test_broken_metadata_is_reported():
     spec.add_text(name="msmtn_mj/bad", data="{not json")
     with pytest.raises(ValueError, match="msmtn_mj/bad"):
         read_membranes(spec.compile())
+
+
+#: A 1 cm, 20 x 20-cell tactile patch of 0.2 mm rubber: its vertex bodies are about 5e-8 kg.
+PATCH = Mesh.grid(0.01, 0.01, 20, 20)
+RUBBER = Material(1e6, 0.45, 0.0002, 1000.0)
+
+
+def test_vertex_bodies_too_light_for_mujoco_name_the_membrane_and_the_radius(monkeypatch):
+    """Instead of MuJoCo's raw mjMINVAL error: the membrane, the body and the radius that compiles.
+
+    The limit is MuJoCo's own: the suggested radius compiles, 0.9 of it (the check switched off) fails in MuJoCo.
+    """
+    import re
+
+    from msmtn_mj.scene import spec as scene
+
+    with pytest.raises(ValueError, match="membrane 'patch': vertex body 'patch/v") as info:
+        add_membrane(mujoco.MjSpec(), PATCH, RUBBER, name="patch", fixed=PATCH.boundary_vertices())
+    radius = float(re.search(r"pass radius=(\S+) or more", str(info.value)).group(1))
+    spec = mujoco.MjSpec()
+    add_membrane(spec, PATCH, RUBBER, name="patch", fixed=PATCH.boundary_vertices(), radius=radius)
+    spec.compile()
+    monkeypatch.setattr(scene, "check_vertex_bodies", lambda rec, **kw: None)
+    for r in (None, 0.9 * radius):  # the default radius, and just below the suggestion
+        spec = mujoco.MjSpec()
+        add_membrane(spec, PATCH, RUBBER, name="patch", fixed=PATCH.boundary_vertices(), radius=r)
+        with pytest.raises(ValueError, match="mass and inertia of moving bodies must be larger than mjMINVAL"):
+            spec.compile()

@@ -347,6 +347,41 @@ def _to_frame(points: np.ndarray, pos: np.ndarray, quat: np.ndarray) -> np.ndarr
     return (points - pos) @ rot.reshape(3, 3)
 
 
+#: Points closer than this, relative to the mesh's extent, are one point (a weld tolerance well above the
+#: single precision mesh files are read in, 6e-8, and far below any element size).
+_WELD_RTOL = 1e-6
+
+
+def _pieces(triangles: np.ndarray, n: int) -> int:
+    """Number of edge-connected pieces of a triangle mesh on ``n`` vertices."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    a, b = triangles.ravel(), np.roll(triangles, 1, axis=1).ravel()
+    graph = coo_matrix((np.ones(a.size), (a, b)), shape=(n, n))
+    return int(connected_components(graph, directed=False)[0])
+
+
+def _check_welded(mesh: Mesh, name: str, where: str) -> None:
+    """Refuse a flex whose pieces meet only at coincident but distinct points: a triangle soup, not one sheet."""
+    v = mesh.vertices
+    scale = float(np.ptp(v, axis=0).max()) or 1.0
+    _, welded = np.unique(np.round(v / (_WELD_RTOL * scale)), axis=0, return_inverse=True)
+    n_welded = int(welded.max()) + 1
+    if n_welded == mesh.n_vertices:
+        return
+    pieces = _pieces(mesh.triangles, mesh.n_vertices)
+    if _pieces(welded.ravel()[mesh.triangles], n_welded) == pieces:
+        return  # coincident points on either side of a slit: the sheet is connected anyway
+    raise ValueError(
+        f"{where}: flex {name!r} is a triangle soup: {mesh.n_vertices - n_welded} of its {mesh.n_vertices} points "
+        f"repeat another point instead of being one shared vertex, so its {mesh.n_triangles} triangles fall into "
+        f"{pieces} unconnected pieces (each would move alone; fixed=boundary would fix every vertex); weld it: list "
+        "each point once and index it from every triangle that has it (MuJoCo welds mesh files itself, not the "
+        "points of a <flexcomp type='direct'> or a <flex>)"
+    )
+
+
 def declare(spec: mujoco.MjSpec, name: str, data: str) -> scene.MembraneSpec:
     """Turn the 2D flex ``name`` of ``spec`` into a membrane declared by ``data`` (the module's format).
 
@@ -381,6 +416,7 @@ def declare(spec: mujoco.MjSpec, name: str, data: str) -> scene.MembraneSpec:
         mesh = Mesh(_to_frame(_rest_points(flex, owners), pos, quat), np.array(flex.elem).reshape(-1, 3))
     except ValueError as exc:
         raise ValueError(f"{where}: the flex's triangles are not a valid membrane mesh: {exc}") from exc
+    _check_welded(mesh, name, where)
     try:
         material = _material(fields, flex, float(np.abs(mesh.areas()).sum()), where)
         model_name, _ = scene.check_model(fields.get("model", "msmtn"), material)
@@ -406,6 +442,10 @@ def declare(spec: mujoco.MjSpec, name: str, data: str) -> scene.MembraneSpec:
     )  # fmt: skip
     if np.any(rec.masses[free] <= 0.0):
         raise ValueError(f"{where}: free vertex {int(free[rec.masses[free] <= 0.0][0])} is in no triangle")
+    try:
+        scene.check_vertex_bodies(rec, radius_is="the flexcomp's radius=")
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from None
     placed = scene.placed_vertices(rec)
     for i in free:
         body = owners[i]

@@ -254,16 +254,48 @@ def compile_spec(spec: mujoco.MjSpec) -> mujoco.MjModel:
     Raises:
         ValueError: when the compiled model changed a membrane's physics (e.g. ``<compiler settotalmass>``).
     """
-    for rec in spec_membranes(spec).values():
+    records = spec_membranes(spec)
+    for rec in records.values():
         if rec.flex:
             scene.silence_flex_warning(rec.flex)
-    model = spec.compile()
+    try:
+        model = spec.compile()
+    except ValueError as exc:
+        raise _compile_failure(spec, records, exc) from None
     if _place_attached_flexes(spec, model):
         model = spec.compile()
     for rec in scene.read_membranes(model).values():
         scene.apply_flex_prestress(model, rec)  # "mujoco-flex" takes its rest shape from the compiled positions
         scene.check_compiled(model, rec)
     return model
+
+
+def _compile_failure(spec: mujoco.MjSpec, records: dict, exc: ValueError) -> ValueError:
+    """MuJoCo's compile error ``exc``, with the membrane and the fix where it is one a membrane causes."""
+    text = " ".join(str(exc).split())
+    if "mjMINVAL" in text:
+        body = text.partition("Element name '")[2].partition("'")[0]
+        for rec in records.values():
+            if body in rec.bodies:
+                try:
+                    scene.check_vertex_bodies(rec)
+                except ValueError as ours:
+                    return ValueError(f"{ours} (MuJoCo: {text})")
+                return ValueError(f"membrane {rec.name!r}: vertex body {body!r} is too light for MuJoCo ({text})")
+    if "Could not allocate memory" in text:
+        vertices = sum(len(rec.free) for rec in records.values())
+        if spec.memory == -1:
+            return ValueError(
+                f"MuJoCo could not allocate mjData's arena while compiling ({len(spec.bodies)} bodies, {vertices} of "
+                'them membrane vertices): left unset (spec.memory = -1, <size memory="-1"/>) its guess grows '
+                "faster than the body count (about 1 GB at 1,500 vertex bodies); set it, e.g. spec.memory = 2**29 "
+                'or <size memory="512M"/> in the MJCF (more where the scene makes many contacts)'
+            )
+        return ValueError(
+            f"MuJoCo could not allocate the arena this scene asks for (spec.memory = {spec.memory} bytes, "
+            "<size memory>): lower it"
+        )
+    return exc
 
 
 def _place_attached_flexes(spec: mujoco.MjSpec, model: mujoco.MjModel) -> bool:

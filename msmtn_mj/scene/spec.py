@@ -51,6 +51,7 @@ the layout is one edit here, seen whole.
 from __future__ import annotations
 
 import json
+import math
 import re
 import warnings
 from dataclasses import dataclass, field, replace
@@ -432,6 +433,7 @@ def add_membrane(
     empty = record.free[record.masses[record.free] <= 0.0]
     if empty.size:
         raise ValueError(f"free vertex {int(empty[0])} belongs to no triangle of positive area (zero mass)")
+    check_vertex_bodies(record)
     body_names, joint_names, flex_names, text_names = _existing_names(spec)
     clash = [b for b in record.bodies if b in body_names]
     clash += [j for i in record.free for j in record.joints(i) if j in joint_names]
@@ -439,6 +441,43 @@ def add_membrane(
         raise ValueError(f"membrane name {name!r} is already used in the spec ({(clash or [name])[0]!r})")
     _build(spec, record, rgba)
     return record
+
+
+#: MuJoCo's ``mjMINVAL``: a moving body's mass and each principal inertia must exceed it, or compiling fails.
+MJ_MINVAL = 1e-15
+
+
+def check_vertex_bodies(rec: MembraneSpec, *, radius_is: str = "radius=") -> None:
+    """Refuse a membrane whose vertex bodies MuJoCo would refuse (mass or inertia below :data:`MJ_MINVAL`).
+
+    The nominal inertia ``0.4 m radius^2`` (slide joints never rotate a vertex body) is what fails first on small,
+    fine or light membranes (a 1 cm, 20 x 20 patch of 0.2 mm rubber): the message gives the radius that passes.
+
+    Raises:
+        ValueError: naming the membrane, the body, its mass and inertia, and the fix.
+    """
+    masses = rec.masses[rec.free]
+    if masses.size == 0:
+        return
+    k = int(np.argmin(masses))
+    mass, radius = float(masses[k]), float(rec.radius)
+    inertia = 0.4 * mass * radius**2
+    if mass > MJ_MINVAL and inertia > MJ_MINVAL:
+        return
+    body = rec.bodies[k]
+    where = f"membrane {rec.name!r}: vertex body {body!r} (mass {mass:.3g} kg, nominal inertia {inertia:.3g} kg m^2)"
+    if not mass > MJ_MINVAL:
+        raise ValueError(
+            f"{where}: its mass is below MuJoCo's limit for moving bodies (mjMINVAL = {MJ_MINVAL:g}), so the model "
+            "cannot compile; use a coarser mesh, a thicker or denser material, or fix that vertex"
+        )
+    needed = float(f"{1.01 * math.sqrt(MJ_MINVAL / (0.4 * mass)):.2g}")
+    needed = needed if 0.4 * mass * needed**2 > MJ_MINVAL else needed * 1.1
+    raise ValueError(
+        f"{where}: the inertia 0.4 m radius^2 is below MuJoCo's limit for moving bodies (mjMINVAL = {MJ_MINVAL:g}) "
+        f"with radius {radius:.3g} m, so the model cannot compile; pass {radius_is}{needed:.2g} or more (the "
+        "radius only sets this nominal inertia, which slide joints never use, and the flex's contact thickness)"
+    )
 
 
 def placed_vertices(rec: MembraneSpec) -> np.ndarray:
