@@ -26,10 +26,8 @@ def _positive(name: str, value: float) -> float:
     return validation.positive_number(name, value)
 
 
-#: The magnitudes a material's parameters and their products (``D t``, ``density t``) may take, in any consistent
-#: units. The forces multiply them by areas and strains and the energy and tangent square them, so beyond 1e30
-#: (or below 1e-30) those leave double precision or give a stable timestep no run can take (``young=1e300``).
-#: Real membranes, in SI, lie far inside: graphene's E t is about 340 N/m, a gel's E about 1e3 Pa.
+#: Magnitudes of the parameters and of ``D t``, ``density t`` (any units): the forces and energy multiply and square
+#: them, so beyond these they leave double precision (``young=1e300``); graphene's E t is 340 N/m, a gel's E 1e3 Pa.
 MATERIAL_RANGE = (1e-30, 1e30)
 
 
@@ -269,10 +267,8 @@ class Material:
     def _check_range(self) -> None:
         """Each parameter and product within :data:`MATERIAL_RANGE` (ValueError naming the first outside)."""
         scale = float(np.abs(self.D).max())
-        if not _is_nan(self.young):
-            _in_range("young", self.young)
-        else:
-            _in_range("D (largest entry)", scale)
+        name, value = ("D (largest entry)", scale) if _is_nan(self.young) else ("young", self.young)
+        _in_range(name, value)
         _in_range("thickness", self.thickness)
         _in_range("density", self.density)
         _in_range("D * thickness (largest entry, the membrane stiffness)", scale * self.thickness)

@@ -240,40 +240,15 @@ def _bench_selection(args) -> dict:
             "contact": not args.no_contact, "max_time": max_time}  # fmt: skip
 
 
-def _bench_selective(args) -> bool:
-    return args.no_contact or any(
-        x is not None for x in (args.case, args.triangles, args.variants, args.timestep, args.max_time)
-    )
-
-
-def _bench_stem(args) -> str:
-    """The name (no suffix) of the files ``bench`` writes into ``--out``."""
-    if args.truth:
-        return "bench_truth_quick" if args.quick else "bench_truth"
-    if _bench_selective(args):
-        return "bench_select"
-    return "bench_scale" if args.scale else "bench_quick" if args.quick else "bench"
-
-
-def _bench_outputs(args):
-    """``--out`` as a ``Path`` once its files and ``--plot`` can be written (``OutputError`` before the run)."""
-    from msmtn_mj.app.outputs import check_output, check_output_folder
-
-    stem = _bench_stem(args)
-    out = check_output_folder(args.out, [f"{stem}.json", f"{stem}.txt"], what="--out", force=args.force)
-    if args.plot:
-        check_output(args.plot, what="--plot", suffixes=(".png",), force=args.force)
-    return out
-
-
 def _bench(args) -> int:
     import time
 
     from msmtn_mj.app.bench import format_report, plot, run
     from msmtn_mj.app.bench_select import selected_records
+    from msmtn_mj.app.outputs import bench_outputs, bench_selective, bench_stem
 
     try:
-        out = _bench_outputs(args)
+        out = bench_outputs(args)
     except ValueError as exc:
         return _fail("bench", exc)
     if args.truth:
@@ -288,7 +263,7 @@ def _bench(args) -> int:
     def log(msg: str) -> None:
         sys.stderr.write(f"bench: {msg}\n")
 
-    selective = _bench_selective(args)
+    selective = bench_selective(args)
     if selective:
         try:
             selection = _bench_selection(args)
@@ -298,7 +273,7 @@ def _bench(args) -> int:
     else:
         records = run(quick=args.quick, scale_only=args.scale, log=log)
     out.mkdir(parents=True, exist_ok=True)
-    stem = _bench_stem(args)
+    stem = bench_stem(args)
     text = format_report(records) + f"\n\nTotal {time.perf_counter() - t0:.0f} s.\n"
     (out / f"{stem}.json").write_text(json.dumps(records, indent=1) + "\n")
     (out / f"{stem}.txt").write_text(text)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["OutputError", "check_output", "check_output_folder"]
+__all__ = ["OutputError", "bench_outputs", "bench_selective", "bench_stem", "check_output", "check_output_folder"]
 
 
 class OutputError(ValueError):
@@ -65,3 +65,32 @@ def check_output_folder(folder, names: list[str], *, what: str, force: bool = Fa
             f"{what} {str(p)!r} already holds {', '.join(there)}: choose another folder, remove them, or pass --force"
         )
     return p
+
+
+def bench_selective(args) -> bool:
+    """Whether ``msmtn-mj bench`` was given a selection (``--case``, ``--triangles``, ...): a selective run."""
+    return args.no_contact or any(
+        x is not None for x in (args.case, args.triangles, args.variants, args.timestep, args.max_time)
+    )
+
+
+def bench_stem(args) -> str:
+    """The name (no suffix) of the files ``msmtn-mj bench`` writes into ``--out``."""
+    if args.truth:
+        return "bench_truth_quick" if args.quick else "bench_truth"
+    if bench_selective(args):
+        return "bench_select"
+    return "bench_scale" if args.scale else "bench_quick" if args.quick else "bench"
+
+
+def bench_outputs(args) -> Path:
+    """``msmtn-mj bench``'s ``--out`` as a ``Path`` once its files and ``--plot`` can be written.
+
+    Raises:
+        OutputError: before the bench runs (:func:`check_output_folder`, :func:`check_output`).
+    """
+    stem = bench_stem(args)
+    out = check_output_folder(args.out, [f"{stem}.json", f"{stem}.txt"], what="--out", force=args.force)
+    if args.plot:
+        check_output(args.plot, what="--plot", suffixes=(".png",), force=args.force)
+    return out

@@ -88,6 +88,7 @@ from msmtn_mj.mesh import Mesh
 from msmtn_mj.prestress import Prestress
 from msmtn_mj.scene import spec as scene
 from msmtn_mj.scene.contact import MUJOCO_SOLIMP, MUJOCO_SOLREF, SELFCOLLIDE, Contact
+from msmtn_mj.scene.mjcf_checks import check_welded
 
 #: Prefix of the custom text declaring a membrane on the flex named by the rest of the text name.
 DECLARATION_PREFIX = "msmtn:"
@@ -103,58 +104,6 @@ DECLARATION_KEYS = (
 )  # fmt: skip
 _CONTACT_SIZES = {"solref": 2, "solimp": 5, "friction": 3}
 _CONTACT_INTS = ("condim", "priority", "contype", "conaffinity")
-
-
-#: Edits (a swap of neighbours counts one) within which a name is taken for a misspelling of a reserved one.
-NEAR_MISS_EDITS = 2
-
-
-def edits(a: str, b: str) -> int:
-    """Edits from ``a`` to ``b``: insertions, deletions, substitutions and swaps of neighbours (each counts one).
-
-    The optimal-string-alignment distance, case ignored; ``"msmnt"`` is one swap from ``"msmtn"``.
-    """
-    a, b = a.lower(), b.lower()
-    d = np.zeros((len(a) + 1, len(b) + 1), dtype=np.int64)
-    d[:, 0], d[0, :] = np.arange(len(a) + 1), np.arange(len(b) + 1)
-    for i in range(1, len(a) + 1):  # strings of a few characters: a loop over them is clearest
-        for j in range(1, len(b) + 1):
-            d[i, j] = min(d[i - 1, j] + 1, d[i, j - 1] + 1, d[i - 1, j - 1] + (a[i - 1] != b[j - 1]))
-            if i > 1 and j > 1 and a[i - 1] == b[j - 2] and a[i - 2] == b[j - 1]:
-                d[i, j] = min(d[i, j], d[i - 2, j - 2] + 1)
-    return int(d[-1, -1])
-
-
-def near_miss(name: str, right: str) -> bool:
-    """Whether ``name`` looks like a misspelling of the reserved ``right``: not it, within :data:`NEAR_MISS_EDITS`."""
-    return name != right and edits(name, right) <= NEAR_MISS_EDITS
-
-
-def misspelt_declaration(name: str, flexes) -> str | None:
-    """The right spelling of a custom text ``name`` that looks like a misspelt ``msmtn:FLEX``, else ``None``.
-
-    Caught: a prefix within :data:`NEAR_MISS_EDITS` of ``msmtn`` before the ``:`` (``msmnt:drum``, ``MSMTN:drum``,
-    ``msmtn :drum``; after an ``<attach>`` prefix too: ``p_msmnt:drum``), and ``msmtn`` with another separator
-    before the name of an existing flex (``msmtn-drum``, ``msmtn_drum``).
-
-    Args:
-        name: the text's name.
-        flexes: the names of the spec's flexes.
-    """
-    word = DECLARATION_PREFIX[:-1]
-    head, sep, rest = name.partition(":")
-    if sep and rest and not name.startswith(DECLARATION_PREFIX) and DECLARATION_PREFIX not in name:
-        for width in range(len(word) - 1, len(word) + NEAR_MISS_EDITS + 1):  # 4 characters at least
-            if width > len(head):
-                break
-            tail = head[-width:]
-            whole = width == len(head) or not head[-width - 1].isalnum()  # the tail starts a word
-            if whole and near_miss(tail, word):
-                return head[:-width] + DECLARATION_PREFIX + rest.strip()
-    match = re.fullmatch(rf"(?i)({word})[-_. ]+(.+)", name)
-    if match and match.group(2) in set(flexes) and not name.startswith(scene.TEXT_PREFIX):
-        return DECLARATION_PREFIX + match.group(2)
-    return None
 
 
 def parse_fields(data: str, *, where: str) -> dict[str, str]:
@@ -347,41 +296,6 @@ def _to_frame(points: np.ndarray, pos: np.ndarray, quat: np.ndarray) -> np.ndarr
     return (points - pos) @ rot.reshape(3, 3)
 
 
-#: Points closer than this, relative to the mesh's extent, are one point (a weld tolerance well above the
-#: single precision mesh files are read in, 6e-8, and far below any element size).
-_WELD_RTOL = 1e-6
-
-
-def _pieces(triangles: np.ndarray, n: int) -> int:
-    """Number of edge-connected pieces of a triangle mesh on ``n`` vertices."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    a, b = triangles.ravel(), np.roll(triangles, 1, axis=1).ravel()
-    graph = coo_matrix((np.ones(a.size), (a, b)), shape=(n, n))
-    return int(connected_components(graph, directed=False)[0])
-
-
-def _check_welded(mesh: Mesh, name: str, where: str) -> None:
-    """Refuse a flex whose pieces meet only at coincident but distinct points: a triangle soup, not one sheet."""
-    v = mesh.vertices
-    scale = float(np.ptp(v, axis=0).max()) or 1.0
-    _, welded = np.unique(np.round(v / (_WELD_RTOL * scale)), axis=0, return_inverse=True)
-    n_welded = int(welded.max()) + 1
-    if n_welded == mesh.n_vertices:
-        return
-    pieces = _pieces(mesh.triangles, mesh.n_vertices)
-    if _pieces(welded.ravel()[mesh.triangles], n_welded) == pieces:
-        return  # coincident points on either side of a slit: the sheet is connected anyway
-    raise ValueError(
-        f"{where}: flex {name!r} is a triangle soup: {mesh.n_vertices - n_welded} of its {mesh.n_vertices} points "
-        f"repeat another point instead of being one shared vertex, so its {mesh.n_triangles} triangles fall into "
-        f"{pieces} unconnected pieces (each would move alone; fixed=boundary would fix every vertex); weld it: list "
-        "each point once and index it from every triangle that has it (MuJoCo welds mesh files itself, not the "
-        "points of a <flexcomp type='direct'> or a <flex>)"
-    )
-
-
 def declare(spec: mujoco.MjSpec, name: str, data: str) -> scene.MembraneSpec:
     """Turn the 2D flex ``name`` of ``spec`` into a membrane declared by ``data`` (the module's format).
 
@@ -416,7 +330,7 @@ def declare(spec: mujoco.MjSpec, name: str, data: str) -> scene.MembraneSpec:
         mesh = Mesh(_to_frame(_rest_points(flex, owners), pos, quat), np.array(flex.elem).reshape(-1, 3))
     except ValueError as exc:
         raise ValueError(f"{where}: the flex's triangles are not a valid membrane mesh: {exc}") from exc
-    _check_welded(mesh, name, where)
+    check_welded(mesh, name, where)
     try:
         material = _material(fields, flex, float(np.abs(mesh.areas()).sum()), where)
         model_name, _ = scene.check_model(fields.get("model", "msmtn"), material)

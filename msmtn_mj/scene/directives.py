@@ -31,7 +31,8 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from msmtn_mj.scene.declaration import near_miss, parse_fields, parse_floats
+from msmtn_mj.scene.declaration import parse_fields, parse_floats
+from msmtn_mj.scene.mjcf_checks import near_miss
 
 #: Name of the custom text holding run directives.
 RUN_TEXT = "msmtn-run"

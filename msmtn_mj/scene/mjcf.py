@@ -30,12 +30,12 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from msmtn_mj.scene import mjcf_checks as checks
 from msmtn_mj.scene import spec as scene
 from msmtn_mj.scene.declaration import (
     DECLARATION_KEYS,
     DECLARATION_PREFIX,
     declare,
-    misspelt_declaration,
     parse_fields,
     parse_floats,
 )
@@ -132,95 +132,6 @@ def set_model(spec: mujoco.MjSpec, name: str, model: str) -> scene.MembraneSpec:
     return new
 
 
-#: A flexcomp ``quat`` farther than this from unit length is normalised (:func:`normalise_flexcomp_quats`).
-_UNIT_QUAT_TOL = 1e-10
-#: A non-unit quat whose matrix has a condition number above this collapsed the points: refused.
-_SINGULAR_COND = 1e8
-
-
-def flexcomp_quats(xml: str, folder: Path | None = None, _seen: frozenset = frozenset()) -> dict[str, tuple]:
-    """``{flexcomp name: (pos, quat)}``, each ``(3,)`` and ``(4,) float``, of the flexcomps with a non-unit ``quat``.
-
-    Args:
-        xml: the MJCF text; the flexcomps of the files it includes are read too.
-        folder: where ``<include file=>`` paths start (``None``: includes are not followed).
-    """
-    import xml.etree.ElementTree as ET
-
-    try:
-        root = ET.fromstring(xml)
-    except ET.ParseError:
-        return {}  # MuJoCo's parser says what is wrong
-    out = {}
-    for element in root.iter("flexcomp"):
-        try:
-            quat = np.array((element.get("quat") or "1 0 0 0").split(), dtype=np.float64)
-            pos = np.array((element.get("pos") or "0 0 0").split(), dtype=np.float64)
-        except ValueError:
-            continue  # MuJoCo's parser refuses it
-        if quat.size == 4 and np.all(np.isfinite(quat)) and abs(np.linalg.norm(quat) - 1.0) > _UNIT_QUAT_TOL:
-            out[element.get("name")] = (pos, quat)
-    for element in root.iter("include") if folder is not None else ():
-        path = (folder / element.get("file", "")).resolve()
-        if path.is_file() and path not in _seen:
-            out.update(flexcomp_quats(path.read_text(errors="replace"), path.parent, _seen | {path}))
-    return out
-
-
-def _rotation_of(quat: np.ndarray) -> np.ndarray:
-    """``(3, 3) float`` the map ``mju_rotVecQuat`` applies with ``quat`` as given (no rotation unless unit).
-
-    For ``q = (w, u)`` it is ``I + 2 w [u]x + 2 [u]x^2``, the map MuJoCo's flexcomp placed its points with
-    (``quat="0 0 0 2"`` scales x and y by -7, ``"2 0 0 0"`` leaves them).
-    """
-    out = np.zeros((3, 3))
-    for k in range(3):
-        column = np.zeros(3)
-        mujoco.mju_rotVecQuat(column, np.eye(3)[k], quat)
-        out[:, k] = column
-    return out
-
-
-def normalise_flexcomp_quats(spec: mujoco.MjSpec, frames: dict[str, tuple]) -> None:
-    """Give the declared flexcomps of ``frames`` the points a unit quat gives, as MuJoCo does for a body's quat.
-
-    MuJoCo places a flexcomp's points with the matrix of its ``quat`` as written, which for a non-unit quat is no
-    rotation (``quat="1 1 0 0"`` stretches the mesh by sqrt(5)): the rest mesh, its area and its mass would be
-    wrong. Each point ``p = pos + R(q) x`` (vertex body positions, pinned points) becomes ``pos + R(q/|q|) x``.
-    Only flexes declared as membranes (``msmtn:NAME``) are changed.
-
-    Args:
-        spec: the parsed spec, before :func:`prepare`.
-        frames: :func:`flexcomp_quats` of its MJCF.
-
-    Raises:
-        ValueError: a quat whose matrix is singular (MuJoCo collapsed the points): give a unit quat.
-    """
-    declared = {t.name.partition(DECLARATION_PREFIX)[2] for t in spec.texts if DECLARATION_PREFIX in t.name}
-    for name, (pos, quat) in frames.items():
-        flex = spec.flex(name) if name in declared else None
-        if flex is None:
-            continue
-        given, unit = _rotation_of(quat), _rotation_of(quat / np.linalg.norm(quat))
-        if not np.linalg.cond(given) < _SINGULAR_COND:
-            raise ValueError(
-                f"flexcomp {name!r}: quat {quat.tolist()} is not unit and its matrix is singular, so MuJoCo collapsed "
-                f"the points; give a unit quat, e.g. {(quat / np.linalg.norm(quat)).round(6).tolist()}"
-            )
-        fix = unit @ np.linalg.inv(given)
-        vert = np.array(flex.vert, dtype=np.float64).reshape(-1, 3)
-        moved = False
-        for i, owner in enumerate(flex.vertbody):
-            if owner == f"{name}_{i}":  # flexcomp's vertex body i, at its point (its offset in vert is zero)
-                body = spec.body(owner)
-                body.pos = pos + fix @ (np.asarray(body.pos, dtype=np.float64) - pos)
-            else:  # a pinned point, in the parent body's frame
-                vert[i] = pos + fix @ (vert[i] - pos)
-                moved = True
-        if moved:
-            flex.vert = vert.ravel()
-
-
 def prepare(spec: mujoco.MjSpec, *, model: str | None = None) -> dict[str, scene.MembraneSpec]:
     """Declare, refresh and optionally re-model every membrane of ``spec``, in place.
 
@@ -237,7 +148,10 @@ def prepare(spec: mujoco.MjSpec, *, model: str | None = None) -> dict[str, scene
         if sep and rest:  # "p_msmtn:drum" after <attach prefix="p_">: the flex is "p_drum"
             declare(spec, prefix + rest, text.data)
             spec.delete(text)
-        elif text.name != RUN_TEXT and (right := misspelt_declaration(text.name, flexes)) is not None:
+        elif (
+            text.name != RUN_TEXT
+            and (right := checks.misspelt_declaration(text.name, flexes, DECLARATION_PREFIX)) is not None
+        ):
             raise ValueError(
                 f"custom text {text.name!r} looks like a misspelt membrane declaration: write {right!r} (the prefix "
                 f"is {DECLARATION_PREFIX!r}); as written it declares nothing and the scene would run without it"
@@ -261,41 +175,13 @@ def compile_spec(spec: mujoco.MjSpec) -> mujoco.MjModel:
     try:
         model = spec.compile()
     except ValueError as exc:
-        raise _compile_failure(spec, records, exc) from None
+        raise checks.compile_failure(spec, records, exc) from None
     if _place_attached_flexes(spec, model):
         model = spec.compile()
     for rec in scene.read_membranes(model).values():
         scene.apply_flex_prestress(model, rec)  # "mujoco-flex" takes its rest shape from the compiled positions
         scene.check_compiled(model, rec)
     return model
-
-
-def _compile_failure(spec: mujoco.MjSpec, records: dict, exc: ValueError) -> ValueError:
-    """MuJoCo's compile error ``exc``, with the membrane and the fix where it is one a membrane causes."""
-    text = " ".join(str(exc).split())
-    if "mjMINVAL" in text:
-        body = text.partition("Element name '")[2].partition("'")[0]
-        for rec in records.values():
-            if body in rec.bodies:
-                try:
-                    scene.check_vertex_bodies(rec)
-                except ValueError as ours:
-                    return ValueError(f"{ours} (MuJoCo: {text})")
-                return ValueError(f"membrane {rec.name!r}: vertex body {body!r} is too light for MuJoCo ({text})")
-    if "Could not allocate memory" in text:
-        vertices = sum(len(rec.free) for rec in records.values())
-        if spec.memory == -1:
-            return ValueError(
-                f"MuJoCo could not allocate mjData's arena while compiling ({len(spec.bodies)} bodies, {vertices} of "
-                'them membrane vertices): left unset (spec.memory = -1, <size memory="-1"/>) its guess grows '
-                "faster than the body count (about 1 GB at 1,500 vertex bodies); set it, e.g. spec.memory = 2**29 "
-                'or <size memory="512M"/> in the MJCF (more where the scene makes many contacts)'
-            )
-        return ValueError(
-            f"MuJoCo could not allocate the arena this scene asks for (spec.memory = {spec.memory} bytes, "
-            "<size memory>): lower it"
-        )
-    return exc
 
 
 def _place_attached_flexes(spec: mujoco.MjSpec, model: mujoco.MjModel) -> bool:
@@ -338,26 +224,12 @@ def load_spec(path, *, model: str | None = None) -> tuple[mujoco.MjSpec, dict[st
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no scene file {str(path)!r}")
-    _check_mjcf_file(path)
+    checks.check_mjcf_file(path)
     spec = mujoco.MjSpec.from_file(str(path))
-    normalise_flexcomp_quats(spec, flexcomp_quats(path.read_text(errors="replace"), path.parent))
+    checks.normalise_flexcomp_quats(
+        spec, checks.flexcomp_quats(path.read_text(errors="replace"), path.parent), DECLARATION_PREFIX
+    )
     return spec, prepare(spec, model=model)
-
-
-def _check_mjcf_file(path: Path) -> None:
-    """Refuse a file MuJoCo would not read as MJCF ("could not find decoder"), saying what it is instead."""
-    if path.suffix == ".xml":  # MuJoCo picks its decoder by this suffix, lower case
-        return
-    with open(path, "rb") as f:
-        head = f.read(4096)
-    looks_xml = head.lstrip(b"\xef\xbb\xbf \t\r\n").startswith(b"<")
-    what = f"a {path.suffix} file" if path.suffix else "a file without suffix"
-    if looks_xml:
-        raise ValueError(
-            f"{str(path)!r} is {what}: MuJoCo reads MJCF (XML) scenes only from files named *.xml; "
-            f"rename it to {path.with_suffix('.xml').name!r}"
-        )
-    raise ValueError(f"{str(path)!r} is not an MJCF/XML scene ({what} that is not XML): give the scene's .xml file")
 
 
 def load(source, *, model: str | None = None):
@@ -413,7 +285,7 @@ def load_string(xml: str, *, model: str | None = None, assets: dict | None = Non
     from msmtn_mj.scene.callback import membranes_from_model
 
     spec = mujoco.MjSpec.from_string(xml, assets=assets or {})
-    normalise_flexcomp_quats(spec, flexcomp_quats(xml, Path.cwd()))
+    checks.normalise_flexcomp_quats(spec, checks.flexcomp_quats(xml, Path.cwd()), DECLARATION_PREFIX)
     prepare(spec, model=model)
     mj_model = compile_spec(spec)
     return mj_model, membranes_from_model(mj_model)
