@@ -462,3 +462,39 @@ def test_timestep_override_keeps_the_scenes_duration_and_contact_off_removes_con
     assert on["membranes"]["bed"]["contacts"] > 0  # the ball lands on the bed by 0.6 s
     with pytest.raises(RunError, match="timestep"):
         run_scene(GRIPPER, progress=False, timestep=-1.0)
+
+
+def test_ctrl_c_before_the_steps_is_one_line_and_130(monkeypatch, capsys):
+    """Ctrl-C while the scene loads (before any step): one line on stderr, no traceback, exit status 130."""
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(Simulation, "__init__", interrupted)
+    assert cli.main(["run", str(SQUARE), "--steps", "5", "--quiet"]) == cli.INTERRUPTED
+    out, err = capsys.readouterr()
+    assert out == "" and err == "msmtn-mj run: interrupted (Ctrl-C) before it finished\n"
+
+
+def test_sigint_to_a_running_command_prints_the_summary_and_exits_130():
+    """A real SIGINT to ``msmtn-mj run`` mid-run (native callback, progress bar): summary, one line, status 130."""
+    import signal
+    import time
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "msmtn_mj", "run", str(SQUARE), "--steps", "10000000"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=headless_env(),
+    )  # fmt: skip
+    try:
+        deadline, seen = time.monotonic() + 120, ""
+        while "steps [" not in seen and time.monotonic() < deadline and proc.poll() is None:
+            seen += proc.stderr.read(16)  # the progress bar: the steps have begun
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+        err = seen + err
+    finally:
+        proc.kill()
+    assert proc.returncode == cli.INTERRUPTED, err
+    assert "Traceback" not in err and "interrupted (Ctrl-C) after" in err
+    assert "membrane square" in out and "of 10000000 steps" in out

@@ -69,8 +69,10 @@ Equivalence with Python: an MJCF-declared membrane compiles to the same model as
 damping, ``radius`` and ``visual=True`` (or ``contact=True``), declared at the same place in the tree.
 MuJoCo computes grid points as ``spacing * (i - (count - 1) / 2)`` (:meth:`Mesh.grid` uses ``linspace``: equal
 for dyadic spacings, within 1 ulp otherwise) and reads mesh files in single precision (write them with
-float32-exact coordinates to get the same vertices). MuJoCo 4.0.1 does not normalise a flexcomp's ``quat``:
-give a unit one or an ``euler`` (a non-unit quat distorts the points, and the membrane with them).
+float32-exact coordinates to get the same vertices). MuJoCo does not normalise a flexcomp's ``quat`` (a non-unit
+one distorts the points); :func:`msmtn_mj.scene.mjcf.load` normalises it on declared membranes, as MuJoCo does a
+body's (:func:`msmtn_mj.scene.mjcf_checks.normalise_flexcomp_quats`). A flex whose points repeat instead of being
+shared (a triangle soup) is refused.
 """
 
 from __future__ import annotations
