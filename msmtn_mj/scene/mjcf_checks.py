@@ -59,11 +59,11 @@ def misspelt_declaration(name: str, flexes, prefix: str) -> str | None:
     Args:
         name: the text's name.
         flexes: the names of the spec's flexes.
-        prefix: the declaration prefix (:data:`msmtn_mj.scene.declaration.prefix`).
+        prefix: the declaration prefix (:data:`msmtn_mj.scene.declaration.DECLARATION_PREFIX`).
     """
     word = prefix[:-1]
     head, sep, rest = name.partition(":")
-    if sep and rest and not name.startswith(prefix) and prefix not in name:
+    if sep and rest and prefix not in name:
         for width in range(len(word) - 1, len(word) + NEAR_MISS_EDITS + 1):  # 4 characters at least
             if width > len(head):
                 break
