@@ -1,5 +1,7 @@
 """Tests for mjcf.py: membranes declared in MJCF, Python-built scenes saved and reloaded."""
 
+import subprocess
+import sys
 import warnings
 from pathlib import Path
 
@@ -331,3 +333,134 @@ def test_simulation_takes_a_spec_and_a_string():
             runs.append(sim.data.qpos.copy())
             assert sim.path in ("<MJCF string>", "<MjSpec>")
     np.testing.assert_array_equal(runs[0], runs[1])
+
+
+@pytest.mark.parametrize(
+    ("text", "right"),
+    [("msmnt:sheet", "msmtn:sheet"), ("MSMTN:sheet", "msmtn:sheet"), ("msmtn-sheet", "msmtn:sheet"),
+     ("msmn:sheet", "msmtn:sheet")],
+)  # fmt: skip
+def test_misspelt_declaration_prefix_names_the_right_spelling(text, right):
+    """A text one or two edits from ``msmtn:`` is refused with the right spelling, not run without the membrane."""
+    xml = declared_xml().replace('name="msmtn:sheet"', f'name="{text}"')
+    with pytest.raises(ValueError, match=f"custom text '{text}' looks like a misspelt.*write '{right}'"):
+        mjcf.load_string(xml)
+
+
+def test_texts_far_from_the_prefix_are_left_alone():
+    """Other custom texts (``note:...``, ``mesh:...``) are not taken for declarations: the scene loads."""
+    xml = declared_xml().replace("<custom>", '<custom><text name="note:sheet" data="x"/><text name="mesh:a" data="y"/>')
+    _, membranes = mjcf.load_string(xml)
+    assert list(membranes) == ["sheet"]
+
+
+def _area(mesh: Mesh) -> float:
+    return float(np.abs(mesh.areas()).sum())
+
+
+@pytest.mark.parametrize("quat", ["2 0 0 0", "1 1 0 0", "0 0 0 2", "0.5 0 0 0.5"])
+def test_non_unit_flexcomp_quat_is_normalised(quat):
+    """A non-unit flexcomp quat places the points as its unit quat does (as MuJoCo treats a body's quat).
+
+    The 8 x 8-cell grid of spacing 0.125 is a unit square: area 1.0, and the vertices (a pinned one included)
+    equal those of the flexcomp given the normalised quat.
+    """
+    q = np.array(quat.split(), dtype=float)
+    unit = " ".join(repr(float(v)) for v in q / np.linalg.norm(q))
+    extra = 'pos="0.1 -0.2 0.05" quat="{}"'
+    _, given = mjcf.load_string(declared_xml(flexcomp_extra=extra.format(quat)))
+    _, normal = mjcf.load_string(declared_xml(flexcomp_extra=extra.format(unit)))
+    assert _area(given["sheet"].mesh) == pytest.approx(1.0, rel=1e-12)
+    np.testing.assert_allclose(given["sheet"].mesh.vertices, normal["sheet"].mesh.vertices, atol=1e-12)
+    np.testing.assert_allclose(given["sheet"].record.masses, normal["sheet"].record.masses, rtol=1e-12)
+
+
+def test_singular_flexcomp_quat_is_refused():
+    """A non-unit quat whose map collapses the points (``0 0.7071 0 0``: w = 0, |u|^2 = 1/2) is refused."""
+    with pytest.raises(ValueError, match="flexcomp 'sheet': quat .* singular.*give a unit quat"):
+        mjcf.load_string(declared_xml(flexcomp_extra='quat="0 0.7071067811865476 0 0"'))
+
+
+@pytest.mark.parametrize(("name", "content", "match"), [
+    ("README.md", "# a readme\n", "is not an MJCF/XML scene"),
+    ("scene.txt", "<mujoco/>", r"only from files named \*.xml; rename it to 'scene.xml'"),
+    ("scene.XML", "<mujoco/>", "rename it to 'scene.xml'"),
+])  # fmt: skip
+def test_a_file_that_is_not_an_mjcf_scene_says_so(tmp_path, name, content, match):
+    """A non-.xml file is refused with what it is, not MuJoCo's 'could not find decoder for resource'."""
+    (tmp_path / name).write_text(content)
+    with pytest.raises(ValueError, match=match):
+        mjcf.load(tmp_path / name)
+
+
+def test_declared_patch_too_light_for_mujoco_names_the_flexcomp_radius():
+    """A declared 1 cm, 20 x 20 patch of 0.2 mm rubber: the membrane and the flexcomp's radius= that compiles."""
+    import re
+
+    patch = """<mujoco><worldbody><body name="finger">
+      <flexcomp name="pad" type="grid" dim="2" count="21 21 1" spacing="0.0005 0.0005 1" radius="{r}"/>
+    </body></worldbody><custom><text name="msmtn:pad"
+      data="young=1e6 poisson=0.45 thickness=0.0002 density=1000 fixed=boundary"/></custom></mujoco>"""
+    with pytest.raises(ValueError, match="custom text 'msmtn:pad': membrane 'pad': vertex body") as info:
+        mjcf.load_string(patch.format(r="0.00002"))
+    radius = re.search(r"pass the flexcomp's radius=(\S+) or more", str(info.value)).group(1)
+    _, membranes = mjcf.load_string(patch.format(r=radius))
+    assert membranes["pad"].mesh.n_vertices == 441
+
+
+def _soup_xml(*, welded: bool) -> str:
+    """A 2 x 2-cell unit square as a direct flexcomp: each point once, or every triangle with its own points."""
+    points = np.array([[x, y, 0.0] for x in (0.0, 0.5, 1.0) for y in (0.0, 0.5, 1.0)])
+    triangles = []
+    for i in range(2):
+        for j in range(2):
+            a, b, c, d = 3 * i + j, 3 * (i + 1) + j, 3 * (i + 1) + j + 1, 3 * i + j + 1
+            triangles += [(a, b, c), (a, c, d)]
+    triangles = np.array(triangles)
+    if not welded:
+        points, triangles = points[triangles.ravel()], np.arange(triangles.size).reshape(-1, 3)
+    return f"""<mujoco><worldbody><body name="frame">
+      <flexcomp name="soup" type="direct" dim="2" radius="0.01" point="{" ".join(map(str, points.ravel()))}"
+                element="{" ".join(map(str, triangles.ravel()))}"/>
+    </body></worldbody><custom><text name="msmtn:soup"
+      data="young=1e4 poisson=0.3 thickness=0.001 density=1000 fixed=boundary"/></custom></mujoco>"""
+
+
+def test_triangle_soup_is_reported_as_such():
+    """Unwelded duplicate points are named a triangle soup with the fix, not 'every vertex is fixed'."""
+    with pytest.raises(ValueError, match="flex .soup. is a triangle soup: 15 of its 24 points .* 8 unconnected") as e:
+        mjcf.load_string(_soup_xml(welded=False))
+    assert "every vertex is fixed" not in str(e.value)
+    _, membranes = mjcf.load_string(_soup_xml(welded=True))
+    assert membranes["soup"].mesh.n_vertices == 9
+
+
+_ARENA_SCRIPT = """
+import resource, sys
+import mujoco, msmtn_mj
+from msmtn_mj.scene import mjcf
+resource.setrlimit(resource.RLIMIT_AS, (900 << 20, resource.RLIM_INFINITY))  # MuJoCo's guess here: about 1 GB
+spec = mujoco.MjSpec()
+mesh = msmtn_mj.Mesh.grid(1.0, 1.0, 40, 40)
+msmtn_mj.add_membrane(spec, mesh, msmtn_mj.Material(1e5, 0.3, 0.001, 1000.0), name="big",
+                      fixed=mesh.boundary_vertices())
+if sys.argv[1] == "set":
+    spec.memory = 64 << 20
+try:
+    mjcf.load(spec)
+    print("loaded")
+except ValueError as exc:
+    print(exc)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the address-space limit is Linux's")
+def test_arena_too_large_to_allocate_suggests_spec_memory():
+    """MuJoCo's arena guess failing to allocate ("Could not allocate memory") is explained with spec.memory."""
+    runs = {
+        how: subprocess.run([sys.executable, "-c", _ARENA_SCRIPT, how], capture_output=True, text=True, timeout=300)
+        for how in ("guess", "set")
+    }
+    assert "could not allocate mjData's arena" in runs["guess"].stdout, runs["guess"]
+    assert "spec.memory = 2**29" in runs["guess"].stdout and "1521 of them membrane vertices" in runs["guess"].stdout
+    assert runs["set"].stdout.strip() == "loaded", runs["set"]

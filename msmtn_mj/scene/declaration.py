@@ -73,8 +73,10 @@ Equivalence with Python: an MJCF-declared membrane compiles to the same model as
 damping, ``radius`` and ``visual=True`` (or ``contact=True``), declared at the same place in the tree.
 MuJoCo computes grid points as ``spacing * (i - (count - 1) / 2)`` (:meth:`Mesh.grid` uses ``linspace``: equal
 for dyadic spacings, within 1 ulp otherwise) and reads mesh files in single precision (write them with
-float32-exact coordinates to get the same vertices). MuJoCo 4.0.1 does not normalise a flexcomp's ``quat``:
-give a unit one or an ``euler`` (a non-unit quat distorts the points, and the membrane with them).
+float32-exact coordinates to get the same vertices). MuJoCo does not normalise a flexcomp's ``quat`` (a non-unit
+one distorts the points); :func:`msmtn_mj.scene.mjcf.load` normalises it on declared membranes, as MuJoCo does a
+body's (:func:`msmtn_mj.scene.mjcf_checks.normalise_flexcomp_quats`). A flex whose points repeat instead of being
+shared (a triangle soup) is refused.
 """
 
 from __future__ import annotations
@@ -93,6 +95,7 @@ from msmtn_mj.prestress import Prestress
 from msmtn_mj.scene import rim as _rim
 from msmtn_mj.scene import spec as scene
 from msmtn_mj.scene.contact import MUJOCO_SOLIMP, MUJOCO_SOLREF, SELFCOLLIDE, Contact
+from msmtn_mj.scene.mjcf_checks import check_welded
 
 #: Prefix of the custom text declaring a membrane on the flex named by the rest of the text name.
 DECLARATION_PREFIX = "msmtn:"
@@ -334,6 +337,7 @@ def declare(spec: mujoco.MjSpec, name: str, data: str) -> scene.MembraneSpec:
         mesh = Mesh(_to_frame(_rest_points(flex, owners), pos, quat), np.array(flex.elem).reshape(-1, 3))
     except ValueError as exc:
         raise ValueError(f"{where}: the flex's triangles are not a valid membrane mesh: {exc}") from exc
+    check_welded(mesh, name, where)
     try:
         material = _material(fields, flex, float(np.abs(mesh.areas()).sum()), where)
         model_name, _ = scene.check_model(fields.get("model", "msmtn"), material)
@@ -364,6 +368,10 @@ def declare(spec: mujoco.MjSpec, name: str, data: str) -> scene.MembraneSpec:
     )  # fmt: skip
     if np.any(rec.masses[free] <= 0.0):
         raise ValueError(f"{where}: free vertex {int(free[rec.masses[free] <= 0.0][0])} is in no triangle")
+    try:
+        scene.check_vertex_bodies(rec, radius_is="the flexcomp's radius=")
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from None
     placed = scene.placed_vertices(rec)
     for i in free:
         body = owners[i]
