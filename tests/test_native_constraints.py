@@ -283,7 +283,8 @@ def test_the_dense_native_step_follows_a_python_callback_of_the_same_rows():
         v = np.zeros_like(x)
         v[plan.free] = data.qvel[plan.dof]
         rows, _ = constraint_rows(model, data, system)
-        data.qfrc_passive[plan.dof] += step.effective_forces(x, v, model.opt.timestep, rows)[plan.free]
+        known = mem.known_forces(model, data)  # the host's forces at this step, as the native callback takes them
+        data.qfrc_passive[plan.dof] += step.effective_forces(x, v, model.opt.timestep, rows, known=known)[plan.free]
 
     mujoco.set_mjcb_passive(python_callback)
     try:
@@ -377,7 +378,7 @@ def _plate_to_rest(dt: float, implicit: bool, cone: str, condim: int):
         while d.time < 0.3:
             d.ctrl[0] = _press(d.time)
             mujoco.mj_step(m, d)
-    assert d.ncon > 50
+    assert d.ncon > 40  # MuJoCo 4.2 makes 44-46 plate contacts here (4.1: over 50)
     return float(d.qfrc_constraint[mem.plan.dof][:, 2].sum()), float(mem.displacements(d)[:, 2].min())
 
 
