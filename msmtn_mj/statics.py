@@ -362,7 +362,7 @@ def solve_static(
     loads: np.ndarray | None = None,
     pressure: float = 0.0,
     prescribed: dict | None = None,
-    model="fem",
+    model="msmtn",
     prestress=None,
     steps: int = 5,
     tol: float = 1e-8,
@@ -389,8 +389,10 @@ def solve_static(
             at ``X + lambda (p - X)`` at load fraction ``lambda``, held there like ``fixed`` vertices; a vertex is
             either fixed or prescribed. With prescribed motions the residual tolerance's reference adds the
             free-dof forces that the full motion makes at rest (the rest of the mesh undeformed).
-        model: a name in :data:`MODELS` (``"fem"``: :class:`~msmtn_mj.elastic.fem.StVKFem`, ``"fem-linear"``:
-            :class:`~msmtn_mj.elastic.fem.LinearFem`, others added by :func:`register_model`) or a model object.
+        model: a name in :data:`MODELS` (the default ``"msmtn"``, as for
+            :func:`~msmtn_mj.scene.spec.add_membrane`; ``"fem"``: :class:`~msmtn_mj.elastic.fem.StVKFem`,
+            ``"fem-linear"``: :class:`~msmtn_mj.elastic.fem.LinearFem`, others added by :func:`register_model`) or a
+            model object.
         prestress: in-plane pre-tension of ``mesh``, which is then the tensioned state (the model's rest shape is
             shrunk so that the membrane carries it there, :mod:`msmtn_mj.prestress`): a number (isotropic Cauchy
             stress, Pa), ``(sxx, syy)``, ``(sxx, syy, sxy)`` in the material frame (x, y for a flat mesh in the

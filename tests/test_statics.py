@@ -155,7 +155,7 @@ def test_flat_linear_membrane_under_normal_load_raises():
 def test_zero_load_gives_zero_displacement():
     """No load: the rest state, reported converged."""
     mesh, fixed, _, _ = _square(4)
-    u, report = solve_static(mesh, SQUARE_MATERIAL, fixed=fixed, return_report=True)
+    u, report = solve_static(mesh, SQUARE_MATERIAL, fixed=fixed, return_report=True, model="fem")
     assert np.all(u == 0.0) and report.converged
 
 
@@ -169,7 +169,7 @@ def square_deflections():
     for n in (10, 20, 40) + ((80,) if SLOW else ()):
         for diagonal in ("flexcomp", "alternate", "unionjack"):
             mesh, fixed, loads, centre = _square(n, diagonal)
-            u, report = solve_static(mesh, SQUARE_MATERIAL, fixed=fixed, loads=loads, return_report=True)
+            u, report = solve_static(mesh, SQUARE_MATERIAL, fixed=fixed, loads=loads, return_report=True, model="fem")
             assert report.converged
             out[n, diagonal] = float(u[centre, 2])
     lines = [
@@ -208,8 +208,8 @@ def test_square_membrane_placement_invariance():
     mesh, fixed, loads, _ = _square(10, "unionjack")
     R, shift = _rotation(), np.array([120.0, -40.0, 75.0])
     placed = Mesh(mesh.vertices @ R.T + shift, mesh.triangles)
-    u = solve_static(mesh, SQUARE_MATERIAL, fixed=fixed, loads=loads)
-    u_placed = solve_static(placed, SQUARE_MATERIAL, fixed=fixed, loads=loads @ R.T)
+    u = solve_static(mesh, SQUARE_MATERIAL, fixed=fixed, loads=loads, model="fem")
+    u_placed = solve_static(placed, SQUARE_MATERIAL, fixed=fixed, loads=loads @ R.T, model="fem")
     _assert_close(u_placed, u @ R.T, PLACEMENT_RTOL)
 
 
@@ -222,8 +222,8 @@ def test_curved_cap_under_pressure_placement_invariance():
     R, shift = _rotation(5), np.array([-3.0, 8.0, 1.5])
     placed = Mesh(cap.vertices @ R.T + shift, cap.triangles)
     fixed = _boundary(cap)
-    u = solve_static(cap, SQUARE_MATERIAL, fixed=fixed, pressure=2.0)
-    u_placed = solve_static(placed, SQUARE_MATERIAL, fixed=fixed, pressure=2.0)
+    u = solve_static(cap, SQUARE_MATERIAL, fixed=fixed, pressure=2.0, model="fem")
+    u_placed = solve_static(placed, SQUARE_MATERIAL, fixed=fixed, pressure=2.0, model="fem")
     assert u[0, 2] > 0.0  # the apex rises
     _assert_close(u_placed, u @ R.T, PLACEMENT_RTOL)
 
@@ -299,12 +299,12 @@ def _hencky_fem(h, follower=False):
     mesh = _disk(h)
     centre = mesh.vertex_nearest((0.0, 0.0))
     if follower:
-        u = solve_static(mesh, mat, fixed=_boundary(mesh), pressure=q)
+        u = solve_static(mesh, mat, fixed=_boundary(mesh), pressure=q, model="fem")
     else:  # consistent nodal loads of a uniform vertical load per rest area: q A / 3 on each corner
         fe = np.zeros((mesh.n_triangles, 3, 3))
         fe[:, :, 2] = (q * mesh.areas() / 3.0)[:, None]
         loads = TriangleAssembler(mesh.triangles, mesh.n_vertices).vector(fe)
-        u = solve_static(mesh, mat, fixed=_boundary(mesh), loads=loads)
+        u = solve_static(mesh, mat, fixed=_boundary(mesh), loads=loads, model="fem")
     return u[centre, 2] / HENCKY_LOAD ** (1 / 3)
 
 
@@ -339,7 +339,7 @@ def test_report_and_convergence_criterion():
     """The report lists increasing load fractions up to 1, each step ending below the documented tolerance."""
     mesh, fixed, loads, _ = _square(8, "alternate")
     tol = 1e-10
-    _, report = solve_static(mesh, SQUARE_MATERIAL, fixed=fixed, loads=loads, tol=tol, return_report=True)
+    _, report = solve_static(mesh, SQUARE_MATERIAL, fixed=fixed, loads=loads, tol=tol, return_report=True, model="fem")
     assert isinstance(report, SolveReport) and report.converged
     assert np.all(np.diff(report.load_fractions) > 0) and report.load_fractions[-1] == 1.0
     assert report.load_scale == pytest.approx(np.linalg.norm(loads))
@@ -353,7 +353,7 @@ def test_nonconvergence_raises_with_load_fraction_and_residual():
     """With one Newton iteration per increment a nonlinear solve fails, naming load fraction and residual."""
     mesh, fixed, loads, _ = _square(6)
     with pytest.raises(ConvergenceError, match=r"load fraction .* residual") as err:
-        solve_static(mesh, SQUARE_MATERIAL, fixed=fixed, loads=loads, steps=1, max_iter=1)
+        solve_static(mesh, SQUARE_MATERIAL, fixed=fixed, loads=loads, steps=1, max_iter=1, model="fem")
     assert isinstance(err.value, RuntimeError)
     assert err.value.report.converged is False and err.value.residual > 0
 
@@ -361,7 +361,7 @@ def test_nonconvergence_raises_with_load_fraction_and_residual():
 def test_models_by_name_instance_and_registry():
     """A model may be named, registered under a new name, or passed as an instance: same answer."""
     mesh, fixed, loads, centre = _square(6)
-    u = solve_static(mesh, SQUARE_MATERIAL, fixed=fixed, loads=loads)
+    u = solve_static(mesh, SQUARE_MATERIAL, fixed=fixed, loads=loads, model="fem")
     u_instance = solve_static(mesh, None, fixed=fixed, loads=loads, model=StVKFem(mesh, SQUARE_MATERIAL))
     _assert_close(u_instance, u, 1e-12)
     assert MODELS["fem"] is StVKFem and MODELS["fem-linear"] is LinearFem
@@ -442,3 +442,22 @@ def test_msmtn_under_pressure_finds_the_same_dome_with_few_or_many_load_steps():
     w_fem = solve_static(mesh, mat, fixed=fixed, pressure=200.0, model="fem")[0, 2]
     assert w5 == pytest.approx(w20, rel=1e-8)
     assert w5 == pytest.approx(w_fem, rel=2e-2)  # 1.3 % apart: linear springs vs StVK at ~10 % strain
+
+
+def test_default_model_is_the_one_add_membrane_builds():
+    """``solve_static`` without ``model=`` solves the model a scene gets from ``add_membrane`` without it (msmtn).
+
+    Its answer is the StVK FEM's, which msmtn's energy equals at every strain (docs/accuracy.md).
+    """
+    import inspect
+
+    from msmtn_mj.scene.spec import add_membrane
+
+    default = inspect.signature(add_membrane).parameters["model"].default
+    assert default == "msmtn"
+    assert inspect.signature(solve_static).parameters["model"].default == default
+    mesh, fixed, loads, centre = _square(6)
+    u = solve_static(mesh, SQUARE_MATERIAL, fixed=fixed, loads=loads)
+    assert np.array_equal(u, solve_static(mesh, SQUARE_MATERIAL, fixed=fixed, loads=loads, model=default))
+    fem = solve_static(mesh, SQUARE_MATERIAL, fixed=fixed, loads=loads, model="fem")
+    _assert_close(u, fem, 1e-8)

@@ -452,13 +452,13 @@ def test_prescribed_with_fixed_and_without_free_dofs():
     X = mesh.vertices
     left, right = np.flatnonzero(np.isclose(X[:, 0], -1.0)), np.flatnonzero(np.isclose(X[:, 0], 1.0))
     moved = {int(k): X[k] + [0.02, 0.0, 0.0] for k in right}
-    u = solve_static(mesh, Material(1000.0, 0.3, 0.01), fixed=left, prescribed=moved)
+    u = solve_static(mesh, Material(1000.0, 0.3, 0.01), fixed=left, prescribed=moved, model="fem")
     assert np.all(u[left] == 0.0)
     assert_close(u[right], np.broadcast_to([0.02, 0.0, 0.0], (len(right), 3)), 1e-15, "prescribed")
     assert np.all(u[np.setdiff1d(np.arange(len(X)), np.r_[left, right]), 0] > 0.0)  # pulled along
     everything = {int(k): X[k] * 1.01 for k in range(len(X))}
-    assert_close(solve_static(mesh, Material(1000.0, 0.3, 0.01), fixed=None, prescribed=everything), 0.01 * X,
-                 1e-15, "no free dofs")  # fmt: skip
+    u_all = solve_static(mesh, Material(1000.0, 0.3, 0.01), fixed=None, prescribed=everything, model="fem")
+    assert_close(u_all, 0.01 * X, 1e-15, "no free dofs")
 
 
 def test_prescribed_bad_input_refused():
