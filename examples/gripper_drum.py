@@ -16,11 +16,16 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from msmtn_mj.app.runner import Simulation
-from msmtn_mj.app.tables import format_table
-from msmtn_mj.statics import solve_static
+import msmtn_mj as mm
 
 SCENE = Path(__file__).resolve().parents[1] / "models" / "gripper_drum" / "scene.xml"
+
+
+def format_table(rows: list[dict]) -> str:
+    """``rows`` as aligned plain-text columns, headed by the first row's keys."""
+    cells = [list(rows[0])] + [[f"{v:.6g}" if isinstance(v, float) else str(v) for v in r.values()] for r in rows]
+    widths = [max(len(row[i]) for row in cells) for i in range(len(cells[0]))]
+    return "\n".join("  ".join(c.ljust(w) for c, w in zip(row, widths)) for row in cells)
 
 
 def main(steps: int = 4000, viewer: bool = False, rows: int = 10) -> float:
@@ -30,7 +35,7 @@ def main(steps: int = 4000, viewer: bool = False, rows: int = 10) -> float:
         the relative deviation of the drum's final peak deflection from the static one.
     """
     table = []
-    with Simulation(SCENE) as sim:
+    with mm.Simulation(SCENE) as sim:
         m, d = sim.model, sim.data
         chunk = max(1, steps // rows)
         done = 0
@@ -46,11 +51,11 @@ def main(steps: int = 4000, viewer: bool = False, rows: int = 10) -> float:
         u = membrane.displacements(d)
         _, rot = membrane.frame(d)
         push = d.qfrc_constraint[membrane.plan.dof]  # (f, 3) contact loads, membrane frame
-    print(format_table(table, list(table[0])))
+    print(format_table(table))
     rec = membrane.record
     loads = np.zeros_like(rec.mesh.vertices)
     loads[rec.free] = push + np.outer(rec.masses[rec.free], rot.T @ m.opt.gravity)
-    static = solve_static(rec.mesh, rec.material, fixed=rec.fixed, loads=loads, model=rec.model)
+    static = mm.solve_static(rec.mesh, rec.material, fixed=rec.fixed, loads=loads, model=rec.model)
     peak = int(np.argmax(np.linalg.norm(static, axis=1)))
     error = float(np.linalg.norm(u[peak] - static[peak]) / np.linalg.norm(static[peak]))
     print(

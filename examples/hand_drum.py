@@ -4,7 +4,7 @@ Runs ``models/hand_drum/scene.xml`` (``hand.xml`` included, with limits, armatur
 main ``<default>``): position servos close the three knuckles towards 1 rad, which would put the fingertips
 29 mm below the drum's rest plane; the drum stops them short. Prints the knuckle angles and the contact force
 on the membrane against time, then checks action = reaction: the membrane's contact force (``J^T f`` at its
-vertices, :func:`msmtn_mj.scene.contact.membrane_contact`) against the contact forces on the fingertips
+vertices, :meth:`msmtn_mj.Membrane.contact_force`) against the contact forces on the fingertips
 (``mj_contactForce``), and runs the same hand once more with the drum's contact switched off, where the
 fingers reach their target.
 
@@ -19,13 +19,18 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from msmtn_mj.app.runner import Simulation
-from msmtn_mj.app.tables import format_table
-from msmtn_mj.scene.contact import membrane_contact
+import msmtn_mj as mm
 
 SCENE = Path(__file__).resolve().parents[1] / "models" / "hand_drum" / "scene.xml"
 KNUCKLES = ("knuckle1", "knuckle2", "knuckle3")
 TIPS = ("tip1", "tip2", "tip3")
+
+
+def format_table(rows: list[dict]) -> str:
+    """``rows`` as aligned plain-text columns, headed by the first row's keys."""
+    cells = [list(rows[0])] + [[f"{v:.6g}" if isinstance(v, float) else str(v) for v in r.values()] for r in rows]
+    widths = [max(len(row[i]) for row in cells) for i in range(len(cells[0]))]
+    return "\n".join("  ".join(c.ljust(w) for c, w in zip(row, widths)) for row in cells)
 
 
 def fingertip_force(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
@@ -44,7 +49,7 @@ def fingertip_force(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
 
 def run(seconds: float, *, drum_contact: bool = True, viewer: bool = False, rows: int = 10) -> dict:
     """Close the hand for ``seconds``; return the final angles, targets and forces (and print a table)."""
-    with Simulation(SCENE) as sim:
+    with mm.Simulation(SCENE) as sim:
         m, d = sim.model, sim.data
         if not drum_contact:
             fid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_FLEX, "drum")
@@ -56,11 +61,11 @@ def run(seconds: float, *, drum_contact: bool = True, viewer: bool = False, rows
             n = min(chunk, steps - done)
             sim.run(n, viewer=viewer)
             done += n
-            report = membrane_contact(m, d, sim.membranes["drum"])
+            report = sim.membranes["drum"].contact_force(m, d)
             table.append({"t (s)": round(d.time, 3), "knuckles (rad)": np.round(d.qpos[qadr], 4).tolist(),
                           "target (rad)": round(float(d.ctrl[0]), 4), "contacts": report.count,
                           "drum contact force z (N)": round(float(report.total[2]), 5)})  # fmt: skip
-        report = membrane_contact(m, d, sim.membranes["drum"])
+        report = sim.membranes["drum"].contact_force(m, d)
         out = {
             "angles": d.qpos[qadr].copy(),
             "target": d.ctrl[:3].copy(),
@@ -70,7 +75,7 @@ def run(seconds: float, *, drum_contact: bool = True, viewer: bool = False, rows
             "finger_force": fingertip_force(m, d),
             "deflection": sim.deflection("drum"),
         }
-    print(format_table(table, list(table[0])))
+    print(format_table(table))
     return out
 
 

@@ -15,15 +15,14 @@ from pathlib import Path
 
 import numpy as np
 
-from msmtn_mj.app.runner import Simulation
-from msmtn_mj.statics import solve_static
+import msmtn_mj as mm
 
 SCENE = Path(__file__).resolve().parents[1] / "models" / "held_sheet" / "scene.xml"
 
 
 def main(steps: int = 2000, viewer: bool = False) -> float:
     """Lift and settle for ``steps`` steps; return ``max |u - u_static| / max |u_static|``."""
-    with Simulation(SCENE) as sim:
+    with mm.Simulation(SCENE) as sim:
         m, d = sim.model, sim.data
         start = d.xpos[m.body("carriage").id].copy()
         peak = 0.0
@@ -36,7 +35,7 @@ def main(steps: int = 2000, viewer: bool = False) -> float:
         lift = d.xpos[m.body("carriage").id] - start
     rec = sheet.record
     loads = np.outer(rec.masses, rot.T @ m.opt.gravity)  # the weight, in the membrane frame
-    static = solve_static(rec.mesh, rec.material, fixed=rec.fixed, loads=loads, model=rec.model)
+    static = mm.solve_static(rec.mesh, rec.material, fixed=rec.fixed, loads=loads, model=rec.model)
     error = float(np.abs(u - static).max() / np.abs(static).max())
     print(
         f"{d.time:.3f} s simulated ({sim.callback} callback): holder lifted {lift[2]:.4f} m, peak stretch "

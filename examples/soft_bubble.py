@@ -18,25 +18,23 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from msmtn_mj.scene.callback import install
-from msmtn_mj.scene.mjcf import load
-from msmtn_mj.statics import solve_static
+import msmtn_mj as mm
 
 SCENE = Path(__file__).resolve().parents[1] / "models" / "soft_bubble" / "scene.xml"
 
 
 def main(steps: int = 3000, pressure: float = 200.0, viewer: bool = False) -> float:
     """Inflate to ``pressure`` (Pa) over ``0.6 steps`` steps, hold; return the centre rise's static deviation."""
-    model, membranes = load(SCENE)
+    model, membranes = mm.load(SCENE)
     data = mujoco.MjData(model)
     bubble = membranes["bubble"]
     handle = None
     if viewer:
-        from msmtn_mj.app.runner import open_viewer
+        from mujoco import viewer as mj_viewer  # needs a display
 
-        handle = open_viewer(model, data)
+        handle = mj_viewer.launch_passive(model, data)
     ramp = max(1, int(0.6 * steps))
-    with install(model, membranes):
+    with mm.install(model, membranes):
         for k in range(steps):
             bubble.pressure = pressure * min(1.0, k / ramp)  # read by the callback on every call
             mujoco.mj_step(model, data)
@@ -49,7 +47,7 @@ def main(steps: int = 3000, pressure: float = 200.0, viewer: bool = False) -> fl
     weight = np.outer(rec.masses, bubble.frame(data)[1].T @ model.opt.gravity)
     # 20 load steps: with the default 5, the MSMTN solve jumps to another, higher-energy equilibrium (a dome
     # 25 % higher); 20 follow the branch that the inflating dynamics takes.
-    static = solve_static(
+    static = mm.solve_static(
         rec.mesh, rec.material, fixed=rec.fixed, loads=weight, pressure=pressure, model=rec.model, steps=20
     )
     centre = int(np.argmin(np.linalg.norm(rec.mesh.vertices[:, :2], axis=1)))  # Mesh.disk: vertex 0

@@ -15,8 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from msmtn_mj.app.runner import Simulation
-from msmtn_mj.statics import solve_static
+import msmtn_mj as mm
 
 SCENE = Path(__file__).resolve().parents[1] / "models" / "square_membrane" / "scene.xml"
 
@@ -30,7 +29,7 @@ def main(steps: int = 3000, viewer: bool = False, implicit: bool = False, timest
         implicit: integrate the membrane by backward Euler inside the callback.
         timestep: override the scene's timestep (s).
     """
-    sim = Simulation(SCENE, implicit=implicit)
+    sim = mm.Simulation(SCENE, implicit=implicit)
     if timestep is not None:
         sim.model.opt.timestep = timestep
     with sim:
@@ -41,7 +40,7 @@ def main(steps: int = 3000, viewer: bool = False, implicit: bool = False, timest
     rec = membrane.record
     loads = np.zeros_like(rec.mesh.vertices)
     loads[vertex] = force
-    static = solve_static(rec.mesh, rec.material, fixed=rec.fixed, loads=loads, model=rec.model)
+    static = mm.solve_static(rec.mesh, rec.material, fixed=rec.fixed, loads=loads, model=rec.model)
     error = float(np.abs(u - static).max() / np.abs(static).max())
     mode = "implicit" if implicit else "explicit"
     print(f"{sim.data.time:.3f} s simulated at {sim.model.opt.timestep:g} s ({sim.callback} callback, {mode})")

@@ -15,8 +15,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from msmtn_mj.app.runner import Simulation
-from msmtn_mj.statics import solve_static
+import msmtn_mj as mm
 
 SCENE = Path(__file__).resolve().parents[1] / "models" / "trampoline" / "scene.xml"
 
@@ -27,7 +26,7 @@ def main(steps: int = 5000, height: float | None = None, viewer: bool = False) -
     Returns:
         the relative deviation of the centre deflection from the static one under the ball's weight.
     """
-    with Simulation(SCENE) as sim:
+    with mm.Simulation(SCENE) as sim:
         m, d = sim.model, sim.data
         ball = m.body("ball")
         radius = float(m.geom_size[ball.geomadr[0], 0])
@@ -47,7 +46,7 @@ def main(steps: int = 5000, height: float | None = None, viewer: bool = False) -
     loads = np.zeros_like(rec.mesh.vertices)
     own_weight = np.outer(rec.masses[rec.free], rot.T @ m.opt.gravity)
     loads[rec.free] = np.outer(share, rot.T @ [0.0, 0.0, -weight]) + own_weight
-    static = solve_static(rec.mesh, rec.material, fixed=rec.fixed, loads=loads, model=rec.model)
+    static = mm.solve_static(rec.mesh, rec.material, fixed=rec.fixed, loads=loads, model=rec.model)
     centre = int(np.argmax(np.abs(static[:, 2])))
     error = float(abs(u[centre, 2] - static[centre, 2]) / abs(static[centre, 2]))
     print(

@@ -9,7 +9,6 @@ from msmtn_mj.mujoco_version import check_mujoco_version
 check_mujoco_version()  # before anything reads MuJoCo's structs: a clear ImportError outside the tested versions
 
 from msmtn_mj.advice import advise, advise_membrane
-from msmtn_mj.app.runner import run_scene
 from msmtn_mj.damping import Damping
 from msmtn_mj.dynamics.divergence import DivergenceError, DivergenceGuard
 from msmtn_mj.dynamics.implicit import ImplicitStep
@@ -25,7 +24,9 @@ from msmtn_mj.elastic.identification import lloyd_constants, spring_constants, v
 from msmtn_mj.loads import pressure_forces
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
+from msmtn_mj.prestress import Prestress
 from msmtn_mj.scene.callback import Membrane, MembraneForces, install, membranes_from_model
+from msmtn_mj.scene.contact import Contact
 from msmtn_mj.scene.mjcf import compile_spec, load
 from msmtn_mj.scene.simulation import Simulation
 from msmtn_mj.scene.spec import MembraneSpec, add_membrane, read_membranes
@@ -34,6 +35,7 @@ from msmtn_mj.statics import MODELS, ConvergenceError, SolveReport, register_mod
 __all__ = [
     "MODELS",
     "SPRING_MODELS",
+    "Contact",
     "ConvergenceError",
     "Damping",
     "DivergenceError",
@@ -45,6 +47,7 @@ __all__ = [
     "MembraneForces",
     "MembraneSpec",
     "Mesh",
+    "Prestress",
     "Simulation",
     "SolveReport",
     "SpringModel",
@@ -74,9 +77,17 @@ __all__ = [
 
 
 def __getattr__(name: str):
-    """``install_native`` on first use: it imports numba (about a second), which ``import msmtn_mj`` does not."""
+    """Two names on first use, which ``import msmtn_mj`` does not load.
+
+    ``install_native`` imports numba (about a second); ``run_scene`` is the command line's runner
+    (:mod:`msmtn_mj.app`, with the benches), which the package's import leaves out.
+    """
     if name == "install_native":
         from msmtn_mj.native import install_native
 
         return install_native
+    if name == "run_scene":
+        from msmtn_mj.app.runner import run_scene
+
+        return run_scene
     raise AttributeError(f"module 'msmtn_mj' has no attribute {name!r}")

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from msmtn_mj.elastic.fem import TriangleAssembler
+from msmtn_mj.mesh.assembly import TriangleAssembler
 
 
 def _corners(x: np.ndarray, triangles: np.ndarray) -> np.ndarray:
@@ -32,7 +32,7 @@ def pressure_forces(
         x: ``(n, 3) float`` current positions.
         triangles: ``(m, 3) int`` vertex indices.
         p: pressure (force per current area); ``p > 0`` pushes along the counter-clockwise normal.
-        assembler: optional :class:`~msmtn_mj.elastic.fem.TriangleAssembler` for the same ``triangles``.
+        assembler: optional :class:`~msmtn_mj.mesh.assembly.TriangleAssembler` for the same ``triangles``.
 
     Returns:
         ``(n, 3) float`` nodal forces.
@@ -82,7 +82,7 @@ def pressure_tangent(
         x: ``(n, 3) float`` current positions.
         triangles: ``(m, 3) int`` vertex indices.
         p: pressure.
-        assembler: reuse the index arrays of a :class:`~msmtn_mj.elastic.fem.TriangleAssembler` built for the same
+        assembler: reuse the index arrays of a :class:`~msmtn_mj.mesh.assembly.TriangleAssembler` built for the same
             ``triangles`` and vertex count (optional, saves rebuilding them on every call).
 
     Returns:

@@ -8,11 +8,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from msmtn_mj import validation
 from msmtn_mj.mesh.geometry import triangle_frames
+
+if TYPE_CHECKING:
+    from msmtn_mj.mesh import Mesh
 
 
 def _number(name: str, value) -> float:
@@ -368,3 +372,12 @@ def _check_spd(D) -> np.ndarray:
     if eig.min() <= 1e-12 * eig.max():
         raise ValueError(f"constitutive matrix D must be positive definite, eigenvalues {eig}")
     return 0.5 * (D + D.T)
+
+
+def lumped_masses(mesh: "Mesh", material: Material) -> np.ndarray:
+    r"""``(n,) float`` lumped vertex masses, a third of each adjacent triangle's mass.
+
+    .. math:: m_i = \sum_{e \ni i} \rho\, t\, A_e / 3
+    """
+    share = np.repeat(material.areal_density * np.abs(mesh.areas()) / 3.0, 3)
+    return np.bincount(mesh.triangles.ravel(), weights=share, minlength=mesh.n_vertices)

@@ -48,11 +48,11 @@ from scipy.optimize import brentq
 
 from msmtn_mj import prestress as _prestress
 from msmtn_mj import validation
-from msmtn_mj.elastic.fem import TriangleAssembler
 from msmtn_mj.elastic.registry import MODELS, register_model
 from msmtn_mj.loads import pressure_element_tangent, pressure_forces
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh, geometry
+from msmtn_mj.mesh.assembly import TriangleAssembler
 
 __all__ = ["MODELS", "ConvergenceError", "SolveReport", "register_model", "solve_static"]
 

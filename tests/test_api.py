@@ -36,3 +36,33 @@ def test_long_modules_state_why_they_are_one():
     assert not missing, f"modules over {_MODULE_LINES} lines without a 'Why one module' paragraph: {missing}"
     stale = sorted(_REASON_PENDING - {name for name, stated in long.items() if not stated})
     assert not stale, f"remove from _REASON_PENDING (short now, or stating a reason): {stale}"
+
+
+def test_import_leaves_out_the_app_and_numba():
+    """``import msmtn_mj`` loads neither :mod:`msmtn_mj.app` (command line, benches) nor numba, in a fresh process."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = "import msmtn_mj, sys; print(sorted(m for m in sys.modules if m.startswith(('msmtn_mj.app', 'numba'))))"
+    root = Path(msmtn_mj.__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout
+    assert callable(msmtn_mj.run_scene) and callable(msmtn_mj.install_native)  # on first use
+
+
+def test_examples_use_only_the_public_api():
+    """Each script in examples/ imports the package as ``import msmtn_mj as mm`` and nothing below it."""
+    import ast
+    from pathlib import Path
+
+    examples = sorted((Path(msmtn_mj.__file__).resolve().parents[1] / "examples").glob("*.py"))
+    assert examples
+    for path in examples:
+        found = []
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Import):
+                found += [(a.name, a.asname) for a in node.names if a.name.split(".")[0] == "msmtn_mj"]
+            elif isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] == "msmtn_mj":
+                found.append((f"from {node.module}", None))
+        assert found == [("msmtn_mj", "mm")], f"{path.name}: {found}"

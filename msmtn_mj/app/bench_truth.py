@@ -37,7 +37,7 @@ from __future__ import annotations
 import math
 import time
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
@@ -54,6 +54,7 @@ from msmtn_mj.app.bench_truth_cases import (
     lowest_omega,
     static_solution,
 )
+from msmtn_mj.app.bench_truth_ring import Quiet, Run
 from msmtn_mj.dynamics.stability import stable_timestep
 from msmtn_mj.prestress import Prestress, build_model
 
@@ -109,33 +110,6 @@ class Settings:
 
 
 # ---------------------------------------------------------------------------------------------- MuJoCo runs
-
-
-@dataclass
-class Run:
-    """A MuJoCo run of one configuration: the measured value, whether it settled, the timing snapshot.
-
-    ``note``: why a run that did not diverge ended without its full measurement (e.g. a ring-down cut at its wall
-    budget), else ``None``.
-    """
-
-    value: float
-    settled: bool
-    steps: int
-    wall_s: float
-    snapshot: np.ndarray = field(repr=False)
-    note: str | None = None
-
-
-class Quiet:
-    """Context in which MuJoCo's warnings (a diverging run) are dropped instead of printed."""
-
-    def __enter__(self):
-        self.previous = mujoco.get_mju_user_warning()
-        mujoco.set_mju_user_warning(lambda msg: None)
-
-    def __exit__(self, *exc):
-        mujoco.set_mju_user_warning(self.previous)
 
 
 def _apply_load(sc: bc.Scene, level: Level, fraction: float) -> None:

@@ -112,7 +112,7 @@ class TruthCase:
         measure: ``(level, u) -> float``, ``u: (n, 3) float`` displacements.
         truth: ``quick -> Truth``.
         run: ``None`` (the damped steady state, :func:`settle`), or a dynamic case's own
-            ``(scene, level, dt, settings) -> bench_truth.Run``.
+            ``(scene, level, dt, settings) -> bench_truth_ring.Run``.
         damping: mass-proportional damping, 1/s (``None``: twice the lowest frequency of the loaded FEM).
         family: the error model's family in the records: ``"smooth"``, ``"point"``, ``"patch"``, ``"dynamic"``.
         length: the case's length scale (disk radius, square side): records carry mean edge / ``length``.

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
@@ -21,6 +22,33 @@ from msmtn_mj.app import bench_cases as bc
 RING_AMPLITUDE, RING_PERIODS = 1e-4, 3
 #: Longest ring-down, in closed-form periods (a run that found too few crossings by then has no value).
 RING_MAX_PERIODS = 3 * (RING_PERIODS + 1)
+
+
+@dataclass
+class Run:
+    """A MuJoCo run of one configuration: the measured value, whether it settled, the timing snapshot.
+
+    ``note``: why a run that did not diverge ended without its full measurement (e.g. a ring-down cut at its wall
+    budget), else ``None``.
+    """
+
+    value: float
+    settled: bool
+    steps: int
+    wall_s: float
+    snapshot: np.ndarray = field(repr=False)
+    note: str | None = None
+
+
+class Quiet:
+    """Context in which MuJoCo's warnings (a diverging run) are dropped instead of printed."""
+
+    def __enter__(self):
+        self.previous = mujoco.get_mju_user_warning()
+        mujoco.set_mju_user_warning(lambda msg: None)
+
+    def __exit__(self, *exc):
+        mujoco.set_mju_user_warning(self.previous)
 
 
 def crossing_frequency(t: np.ndarray, z: np.ndarray) -> tuple[float, int]:
@@ -38,7 +66,7 @@ def crossing_frequency(t: np.ndarray, z: np.ndarray) -> tuple[float, int]:
 
 
 def ring_down(sc: bc.Scene, level, dt: float, settings, *, radius: float, frequency: float) -> object:
-    """``bench_truth.Run`` of a disk drum's ring-down: released from its mode shape, the centre's zero crossings.
+    """A :class:`Run` of a disk drum's ring-down: released from its mode shape, the centre's zero crossings.
 
     The free vertices start at ``A R J0(j01 r / R)`` (:data:`RING_AMPLITUDE`, ``R = radius``, the disk centred at
     the origin), at rest, no load (``level``: a :class:`~msmtn_mj.app.bench_truth_cases.Level`); the run stops
@@ -47,8 +75,6 @@ def ring_down(sc: bc.Scene, level, dt: float, settings, *, radius: float, freque
     time (then the value is that of the crossings found, if at least three, ``settled`` is false and ``note``
     says so); the timing snapshot is the state at the first crossing.
     """
-    from msmtn_mj.app.bench_truth import Quiet, Run  # bench_truth imports this module
-
     m, d = sc.model, sc.data
     m.opt.timestep = dt
     m.opt.gravity[:] = 0.0

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from msmtn_mj.scene.simulation import display_available  # the viewer's check, in the layer that opens it
+
 #: Suffixes written as animated PNG (Pillow).
 APNG_SUFFIXES = (".png", ".apng")
 #: How to get the writers.
@@ -23,13 +25,6 @@ _EXTRA = 'pip install "msmtn_mj[video]"'
 
 class RenderingUnavailable(RuntimeError):
     """No OpenGL backend can render offscreen here."""
-
-
-def display_available() -> bool:
-    """Whether a window can open: on Linux, ``DISPLAY`` or ``WAYLAND_DISPLAY`` is set; elsewhere, assumed."""
-    if sys.platform.startswith("linux"):
-        return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
-    return True
 
 
 def _require(module: str, package: str, path: Path):

@@ -64,7 +64,7 @@ from msmtn_mj import validation
 from msmtn_mj.damping import Damping
 from msmtn_mj.elastic import fem, registry
 from msmtn_mj.elastic.forces import SpringModel
-from msmtn_mj.material import Material
+from msmtn_mj.material import Material, lumped_masses
 from msmtn_mj.mesh import Mesh
 
 #: Integrator names accepted (MuJoCo's, lower case).
@@ -233,8 +233,6 @@ def _top_eigenvalue(a) -> tuple[float, str]:
 
 
 def _dof_masses(masses, mesh: Mesh, material: Material) -> np.ndarray:
-    from msmtn_mj.scene.spec import lumped_masses
-
     n = mesh.n_vertices
     raw = lumped_masses(mesh, material) if masses is None else masses
     arr = np.asarray(raw, dtype=np.float64)

@@ -13,12 +13,13 @@ sphere below the membrane's rest plane.
 from __future__ import annotations
 
 import functools
+import os
+import sys
 import time
 
 import mujoco
 import numpy as np
 
-from msmtn_mj.app.video import display_available
 from msmtn_mj.scene import callback as py_callback
 from msmtn_mj.scene.directives import RUN_TEXT, RunError, read_directives
 from msmtn_mj.scene.mjcf import describe, load
@@ -286,6 +287,13 @@ class Simulation:
             if name in self._indent:
                 out[f"indent:{name}"] = self.indentation(name)
         return out
+
+
+def display_available() -> bool:
+    """Whether a window can open: on Linux, ``DISPLAY`` or ``WAYLAND_DISPLAY`` is set; elsewhere, assumed."""
+    if sys.platform.startswith("linux"):
+        return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    return True
 
 
 def open_viewer(model: mujoco.MjModel, data: mujoco.MjData):

@@ -62,7 +62,7 @@ from msmtn_mj import prestress as _prestress
 from msmtn_mj import validation
 from msmtn_mj.damping import Damping
 from msmtn_mj.elastic import registry
-from msmtn_mj.material import Material
+from msmtn_mj.material import Material, lumped_masses
 from msmtn_mj.mesh import Mesh
 from msmtn_mj.scene.contact import NO_CONTACT, Contact
 
@@ -212,15 +212,6 @@ class MembraneSpec:
 def default_bodies(name: str, free: np.ndarray) -> tuple[str, ...]:
     """Names :func:`add_membrane` gives the free vertex bodies: ``{name}/v{i}``."""
     return tuple(f"{name}/v{int(i)}" for i in free)
-
-
-def lumped_masses(mesh: Mesh, material: Material) -> np.ndarray:
-    r"""``(n,) float`` lumped vertex masses, a third of each adjacent triangle's mass.
-
-    .. math:: m_i = \sum_{e \ni i} \rho\, t\, A_e / 3
-    """
-    share = np.repeat(material.areal_density * np.abs(mesh.areas()) / 3.0, 3)
-    return np.bincount(mesh.triangles.ravel(), weights=share, minlength=mesh.n_vertices)
 
 
 def default_radius(mesh: Mesh) -> float:
