@@ -187,3 +187,27 @@ def test_links_resolve_inside_the_repository(page):
 def test_readme_is_short():
     """The README is at most 100 lines; the rest lives in docs/."""
     assert len((ROOT / "README.md").read_text(encoding="utf-8").splitlines()) <= 100
+
+
+#: A repository path named in prose: a test, benchmark, example, module or scene file.
+_PATH = re.compile(r"(?<![\w/.-])((?:tests|benchmarks|examples|msmtn_mj|models|\.ci)/[\w/.-]*\w)(?![\w*/.-])")
+
+
+def test_named_files_exist():
+    """Every ``tests/...``, ``benchmarks/...``, ``examples/...``, ``msmtn_mj/...`` path on a page exists."""
+    missing = []
+    for page in DOCS:
+        for path in _PATH.findall(page.read_text(encoding="utf-8")):
+            if "NAME" not in path and "<" not in path and not (ROOT / path).exists():
+                missing.append(f"{_rel(page)}: {path}")
+    assert not missing, missing
+
+
+def test_benchmark_options_exist():
+    """Each ``python benchmarks/X.py --option`` on a page names an option that script declares."""
+    found = []
+    for page in DOCS:
+        for script, options in re.findall(r"python (benchmarks/\w+\.py)((?: --[\w-]+)*)", page.read_text()):
+            source = (ROOT / script).read_text(encoding="utf-8")
+            found += [f"{_rel(page)}: {script} {o}" for o in options.split() if f'"{o}"' not in source]
+    assert not found, found
