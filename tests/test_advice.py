@@ -191,6 +191,7 @@ def _square_poisson_centre(side: float, tension: float, pressure: float, terms: 
     return 16.0 * pressure * side**2 / (math.pi**4 * tension) * total
 
 
+@pytest.mark.slow
 def test_mesh_error_estimate_matches_the_closed_form_error():
     """Richardson's estimate against the true error of a tensioned square under pressure (double sine series).
 
@@ -304,6 +305,7 @@ def square_advice():
     return advise(SQUARE, 0.2, probe_steps=600)
 
 
+@pytest.mark.slow
 def test_advice_on_the_point_loaded_square(square_advice):
     """The record has the issue's fields; the edge-only models are off by their measured error."""
     (a,) = square_advice
@@ -318,6 +320,7 @@ def test_advice_on_the_point_loaded_square(square_advice):
     assert abs(lloyd["model_error"]) > 0.01
 
 
+@pytest.mark.slow
 def test_check_measures_the_predicted_error_within_a_factor_two(square_advice):
     """The truth is an independent Richardson sequence (its own observed order)."""
     out = check(SQUARE, square_advice[0], max_truth_triangles=3200, cost=False)  # 200, 800, 3,200 triangles
@@ -410,6 +413,7 @@ def test_contact_is_kept_where_the_probe_stopped_short():
     assert any(u.startswith("contact:") for u in unneeded(sim, name, quiet, whole, [], 0.1))
 
 
+@pytest.mark.slow
 def test_a_scene_that_diverges_as_given_is_probed_implicitly_and_says_so(tmp_path):
     """The gripper drum at 4.5 ms, 9x its explicit limit: the explicit probe diverges, the advice still comes."""
     scene = tmp_path / "gripper_drum" / "scene.xml"
@@ -423,6 +427,7 @@ def test_a_scene_that_diverges_as_given_is_probed_implicitly_and_says_so(tmp_pat
     assert a.current.integrator == "implicit"
 
 
+@pytest.mark.slow
 def test_run_advise_from_another_folder(tmp_path):
     """``run --advise`` runs and says what it changed."""
     res = _cli("run", str(SQUARE), "--advise", "0.2", "--steps", "50", "--quiet", "--json", cwd=tmp_path)

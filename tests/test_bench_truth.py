@@ -129,6 +129,7 @@ def test_fem_converges_to_hencky_on_the_bench_disk():
     assert errors[-1] < _FINEST_RTOL, errors
 
 
+@pytest.mark.slow
 def test_point_square_richardson_order_is_that_of_a_singular_load():
     """Richardson on 4 to 32 cells: observed order in the singular band, the value beyond the finest mesh."""
     cells = (4, 8, 16, 32)
@@ -162,6 +163,7 @@ def _cli(*args, cwd):
                           text=True, cwd=cwd, timeout=600)  # fmt: skip
 
 
+@pytest.mark.slow
 def test_cli_truth_quick_json_from_another_folder(tmp_path):
     """``bench --truth --quick --json`` on one mesh and one model prints the records and writes them to --out."""
     result = _cli("--quick", "--json", "--cases", "hencky-disk", "--levels", "1", "--models", "msmtn",

@@ -653,6 +653,7 @@ def test_membrane_on_a_pushed_body_conserves_momentum():
 
 
 @pytest.mark.parametrize("model_name", ["fem", "msmtn", "vangelder", "lloyd"])
+@pytest.mark.slow
 def test_damped_relaxation_reaches_the_static_solution(model_name):
     """Unit square, edges fixed, 0.1 N at the centre: the damped MuJoCo run ends within 0.5 % of statics."""
     statics = pytest.importorskip("msmtn_mj.statics")
@@ -728,6 +729,7 @@ def _stiff_square_scene(dt, cells=6, alpha=20.0):
     return mesh, mat, m, d, mems, centre
 
 
+@pytest.mark.slow
 def test_implicit_membrane_runs_at_2ms_where_explicit_diverges():
     """At MuJoCo's default 2 ms (about 2x the Euler limit) implicit settles, explicit diverges and is caught.
 

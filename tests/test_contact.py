@@ -51,6 +51,7 @@ def test_default_contact_keeps_a_rigid_body_within_a_flex_radius(resting):
     assert 0.0 < depth < mem.record.radius
 
 
+@pytest.mark.slow
 def test_mujoco_default_contact_sinks_deeper():
     """With MuJoCo's own solref/solimp and priority 0 the same ball sinks several flex radii: the defaults matter."""
     model, data, mem = _drum({"solref": ct.MUJOCO_SOLREF, "solimp": ct.MUJOCO_SOLIMP, "priority": 0})

@@ -76,6 +76,7 @@ def test_finger_pressing_the_drum_prints_force_against_indentation(capsys):
     assert "indentation (m)" in out and "contact force (N)" in out
 
 
+@pytest.mark.slow
 def test_inflated_bubble_reaches_the_static_dome():
     """Pressure ramped on the handle while running: the dome height of solve_static at that pressure."""
     assert example("soft_bubble").main(steps=1500) < _BUBBLE_RTOL
@@ -86,6 +87,7 @@ def test_sheet_on_a_moving_body_settles_on_its_static_hanging_shape():
     assert example("held_sheet").main(steps=1500) < _SHEET_RTOL
 
 
+@pytest.mark.slow
 def test_hand_closing_on_the_drum_is_stopped_by_it(capsys):
     """A hand with its own default classes closes on the drum for 2 s: contacts, fingers stopped, action = reaction."""
     runs = example("hand_drum").main(seconds=2.0)

@@ -150,6 +150,7 @@ def test_pressure_1e12_raises_naming_the_pressure():
     assert d.warning[BADQACC].number == 0  # caught before MuJoCo saw it
 
 
+@pytest.mark.slow
 def test_implicit_step_at_100x_is_either_sound_or_raises():
     """The Python implicit step at 100x the Euler limit stays sound: damped, its energy never exceeds the start.
 

@@ -270,6 +270,7 @@ def _drum_rows_and_step(dt: float):
     return m, d, mem, step, system
 
 
+@pytest.mark.slow
 def test_the_native_callback_reads_the_rows_the_python_reference_builds():
     """Native callback against a Python callback (``constraint_rows`` + the same native step): one trajectory."""
     dt, steps = 0.002, 120  # contact from about 0.05 s on

@@ -147,6 +147,7 @@ def test_cold_start_is_repaired():
     assert_forces_close(nat.warm_start, np.tile(nat.bary[:, 1:].reshape(6, 1), (1, mesh.n_triangles)), rtol=0)
 
 
+@pytest.mark.slow
 def test_compile_seconds_are_reported():
     """After a kernel call and an install, compile_seconds names both (a cache hit is fast, not zero)."""
     nat = native.NativeModel.from_spring_model(SpringModel(MESHES["grid"], MATERIAL, "lloyd"))

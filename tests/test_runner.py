@@ -93,6 +93,7 @@ def test_run_scene_summary_and_table():
         assert needle in text
 
 
+@pytest.mark.slow
 def test_model_override_runs_mujocos_membrane():
     """--model mujoco-flex: the same scene with MuJoCo's own membrane deflects alike under the same force."""
     ours = run_scene(SQUARE, steps=200, progress=False, callback="python")
@@ -136,6 +137,7 @@ def test_command_runs_a_bundled_scene():
     assert "5/5 steps" in result.stderr  # the progress bar
 
 
+@pytest.mark.slow
 def test_video_headless(tmp_path):
     """--video out.png with no display: an animated PNG (EGL or OSMesa), or a clean error where neither works."""
     pytest.importorskip("PIL.Image", reason="animated PNG needs Pillow (the video extra)")
@@ -313,6 +315,7 @@ def test_summary_reports_the_stable_timestep():
     assert "stable timestep" in format_summary(summary)
 
 
+@pytest.mark.slow
 def test_implicit_run_settles_where_the_explicit_one_does():
     """--implicit ends at the explicit run's deflection (the static answer) and says it ran implicitly.
 

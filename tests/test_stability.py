@@ -232,6 +232,7 @@ def test_implicit_joint_damping_raises_the_euler_limit_in_mujoco():
 
 
 @pytest.mark.parametrize("model", ["msmtn", "vangelder"])
+@pytest.mark.slow
 def test_undamped_run_conserves_energy(model):
     """10^4 Euler steps at 0.1 of the limit: energy within the symplectic band, no secular drift.
 
@@ -297,6 +298,7 @@ def _guarded_run(probe, est, fraction, gravity, steps=1000):
     return None, step, grown_at
 
 
+@pytest.mark.slow
 def test_guard_catches_an_unstable_run_within_a_few_steps():
     """At 3 times the limit the guard raises within a few steps of the energy growing tenfold.
 

@@ -315,6 +315,7 @@ def test_hencky_reference_matches_literature():
     assert abs(c - HENCKY_C_LIT) < HENCKY_LIT_ATOL[1]
 
 
+@pytest.mark.slow
 def test_hencky_circular_membrane_convergence(record_property):
     """Clamped disk, uniform vertical load: FEM centre deflection converges to Hencky's at about O(h^2)."""
     _, c = _hencky(HENCKY_NU)
@@ -428,6 +429,7 @@ def test_follower_pressure_is_the_gradient_of_the_swept_volume_on_free_vertices(
             assert 2.0 * grad == pytest.approx(f[v, c], rel=1e-6, abs=1e-9)
 
 
+@pytest.mark.slow
 def test_msmtn_under_pressure_finds_the_same_dome_with_few_or_many_load_steps():
     """The potential line search also holds under pressure: 5 and 20 load steps reach the same equilibrium.
 

@@ -225,6 +225,7 @@ def test_bad_subsets_are_named():
         ss.run_study(poisson=(0.5,))
 
 
+@pytest.mark.slow
 def test_cli_json_runs_from_another_folder(tmp_path):
     """``msmtn-mj strain-study --json --shape equilateral`` runs outside the repository and prints the records."""
     out = subprocess.run(

@@ -158,6 +158,7 @@ def test_hencky_stress_satisfies_the_clamped_edge():
     assert truth.hencky_deflection(2.0, **kw) == pytest.approx(0.0, abs=1e-15)
 
 
+@pytest.mark.slow
 def test_hencky_fem_converges_to_the_series(record_property):
     """Clamped disk, uniform vertical load: FEM centre deflection and stress converge to Hencky's."""
     mat = HENCKY_MATERIAL

@@ -49,6 +49,7 @@ def test_table3_msmtn_over_linear_fem_ratio_matches_paper_claim():
     assert recs["msmtn-classic"]["value"] / recs["fem-linear"]["value"] == pytest.approx(1.0, abs=1e-3)
 
 
+@pytest.mark.slow
 def test_validate_command_prints_json_records():
     """``msmtn-mj validate --quick --json`` prints one JSON list with the documented keys."""
     out = subprocess.run(
