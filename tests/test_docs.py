@@ -211,3 +211,15 @@ def test_benchmark_options_exist():
             source = (ROOT / script).read_text(encoding="utf-8")
             found += [f"{_rel(page)}: {script} {o}" for o in options.split() if f'"{o}"' not in source]
     assert not found, found
+
+
+def test_mjcf_page_documents_every_declaration_key():
+    """Each key a ``msmtn:NAME`` declaration accepts is in docs/mjcf.md's key table (``contact_KEY`` once)."""
+    from msmtn_mj.scene.declaration import CONTACT_KEYS, DECLARATION_KEYS
+
+    table = (ROOT / "docs" / "mjcf.md").read_text(encoding="utf-8")
+    rows = [line.split("|")[1] for line in table.splitlines() if line.startswith("| `")]
+    documented = set(re.findall(r"`(\w+)`", " ".join(rows)))
+    missing = [k for k in DECLARATION_KEYS if not k.startswith("contact_") and k not in documented]
+    assert not missing, f"docs/mjcf.md's table omits {missing}"
+    assert "contact_KEY" in documented and all(f"`{k}`" in table for k in CONTACT_KEYS)
