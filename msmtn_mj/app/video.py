@@ -19,6 +19,7 @@ import numpy as np
 
 from msmtn_mj.app.apng import APNGWriter
 from msmtn_mj.app.outputs import check_output
+from msmtn_mj.scene.simulation import display_available  # the viewer's check, in the layer that opens it
 
 #: Suffixes written as animated PNG (:class:`~msmtn_mj.app.apng.APNGWriter`, no extra package).
 APNG_SUFFIXES = (".png", ".apng")
@@ -33,13 +34,6 @@ _EXTRA = 'pip install "msmtn_mj[video]"'
 
 class RenderingUnavailable(RuntimeError):
     """No OpenGL backend can render offscreen here."""
-
-
-def display_available() -> bool:
-    """Whether a window can open: on Linux, ``DISPLAY`` or ``WAYLAND_DISPLAY`` is set; elsewhere, assumed."""
-    if sys.platform.startswith("linux"):
-        return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
-    return True
 
 
 def _require(module: str, package: str, path: Path):
