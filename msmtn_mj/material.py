@@ -2,6 +2,9 @@
 
 Voigt order is ``(xx, yy, xy)`` with engineering shear strain ``gamma_xy = 2 eps_xy``, so that
 ``sigma = D eps`` and the strain energy density is ``0.5 eps^T D eps``.
+
+**Why one module** (about 410 lines): ``Material`` validates its moduli against the isotropic form and the
+material axes it is given, and the lumped masses are its density on a mesh; the Voigt maps are the axes' algebra.
 """
 
 from __future__ import annotations
