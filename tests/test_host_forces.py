@@ -113,7 +113,7 @@ def _square_run(callback, factor, gravity=False, implicit=True):
 
 
 @pytest.mark.parametrize("callback", ["python", "native"])
-@pytest.mark.parametrize("factor", [10, 30, 100])
+@pytest.mark.parametrize("factor", [pytest.param(10, marks=pytest.mark.slow), 30, 100])
 def test_the_point_loaded_square_does_not_overshoot_at_large_steps(callback, factor):
     """Backward Euler from rest with the load taken at the current step: peak <= 1.05 static, final within 1 %.
 
