@@ -391,17 +391,20 @@ def _plate_to_rest(dt: float, implicit: bool, cone: str, condim: int):
     ],
 )
 def test_a_plate_pressed_into_the_drum_rests_where_the_explicit_run_does(cone, condim):
-    """A plate on about 100 triangles at 2 ms against explicit at 0.1 ms: contact force and depth within 2 %.
+    """A plate on about 100 triangles at 2 ms against explicit at 0.1 ms: force within 5 %, depth within 2 %.
 
-    Measured at 2 ms: pyramidal condim 3 (404 rows) to four digits; condim 6 (1,010 rows) with ``max_rows`` above
+    Measured at 2 ms on MuJoCo 4.1: pyramidal condim 3 (404 rows) to four digits; on 4.2 (fewer contacts, a
+    different sticking state) 4 % at 2 ms and 2e-5 at 0.5 ms. Condim 6 (1,010 rows) with ``max_rows`` above
     that, as the Python reference (no buffer), to four digits. Elliptic: its friction rows held two-sided (as
     sticking) ran away at the first contact (0.03 s); left out, and so lagged in the step's estimate of the other
     forces, at 0.19 s (open: an elliptic cone in the step).
     """
     ref_force, ref_depth = _plate_to_rest(1e-4, False, cone, condim)
     force, depth = _plate_to_rest(2e-3, True, cone, condim)
-    assert force == pytest.approx(ref_force, rel=0.02)
+    assert force == pytest.approx(ref_force, rel=0.05)  # MuJoCo 4.2 (44-46 contacts, sticking): 3-4 % at 2 ms
     assert depth == pytest.approx(ref_depth, rel=0.02)
+    force, depth = _plate_to_rest(5e-4, True, cone, condim)  # and it converges on the explicit answer
+    assert force == pytest.approx(ref_force, rel=1e-3) and depth == pytest.approx(ref_depth, rel=1e-3)
 
 
 def test_rows_left_out_show_in_the_implicit_stats():
