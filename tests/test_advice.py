@@ -6,6 +6,7 @@ import json
 import math
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -424,7 +425,8 @@ def test_a_scene_that_diverges_as_given_is_probed_implicitly_and_says_so(tmp_pat
         (a,) = advise(scene, 0.1, models=("msmtn",), probe_steps=200)
     assert a.reason.startswith("the scene as given diverges (") and "implicit step" in a.reason
     assert a.chosen is not None and a.chosen.implicit
-    assert a.current.integrator == "implicit"
+    assert a.current.integrator == "euler" and a.current.note.startswith("diverges")  # the scene as given
+    assert "no configuration" not in a.reason
 
 
 @pytest.mark.slow
@@ -448,3 +450,24 @@ def test_advise_on_a_scene_without_membranes_says_so(argv, tmp_path, capsys):
     assert cli.main([a.format(scene=scene) for a in argv]) == 2
     err = capsys.readouterr().err
     assert "has no membranes, so there is nothing to advise" in err and "msmtn:NAME" in err
+
+
+def test_a_flat_pad_scene_is_advised_the_implicit_step_at_its_own_timestep(tmp_path):
+    """The box press at the robot's 2 ms: explicit steps are not advised (they cannot hold a flat pad), implicit is.
+
+    The scene as given is described as it is (Euler, diverging), and the reason does not contradict the rows.
+    """
+    from test_contact_coupling import press_spec
+
+    spec = press_spec(0.002)
+    spec.add_text(name="msmtn-run", data="steps=150 ctrl:pz=ramp(0,-0.006,0,0.03)")
+    scene = tmp_path / "press.xml"
+    scene.write_text(spec.to_xml())
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        (a,) = advise(scene, 0.1, models=("msmtn", "vangelder"), probe_steps=150)
+    explicit = [c for c in a.configs if not c.implicit]
+    assert explicit and all(c.note.startswith("not advised: ") and "'pad'" in c.note for c in explicit)
+    assert a.chosen is not None and a.chosen.implicit and a.chosen.timestep == pytest.approx(0.002)
+    assert a.current.integrator == "euler"
+    assert "no configuration" not in a.reason

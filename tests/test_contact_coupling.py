@@ -21,7 +21,14 @@ _GAP = 0.002  # the pad's face starts this far above the drum
 _SLIDE = (0.1, 0.25)  # slide from .. to (s) at 0.1 m/s
 
 
-def _press_scene(dt, *, model="msmtn", integrator="Euler", cone="pyramidal", pad="box", contype=1):
+def _press_scene(dt, **options):
+    """The compiled press and its membranes (:func:`press_spec`)."""
+    m = compile_spec(press_spec(dt, **options))
+    return m, mm.membranes_from_model(m)
+
+
+def press_spec(dt, *, model="msmtn", integrator="Euler", cone="pyramidal", pad="box", contype=1):
+    """The drum and the pad on their servos (module docstring), uncompiled; ``pad``: ``"box"`` or ``"sphere"``."""
     spec = mujoco.MjSpec()
     spec.option.timestep = dt
     spec.option.integrator = getattr(mujoco.mjtIntegrator, "mjINT_" + integrator.upper())
@@ -39,8 +46,7 @@ def _press_scene(dt, *, model="msmtn", integrator="Euler", cone="pyramidal", pad
     body.add_geom(name="pad", type=shape[0], size=shape[1], mass=1.0, contype=contype, conaffinity=contype)
     for name in ("px", "pz"):
         spec.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT).set_to_position(kp=1e4, kv=200)
-    m = compile_spec(spec)
-    return m, mm.membranes_from_model(m)
+    return spec
 
 
 def _press(dt, depth, slide, *, implicit=True, callback="native", **scene):

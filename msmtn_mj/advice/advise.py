@@ -39,6 +39,7 @@ from msmtn_mj.advice import cost as _cost
 from msmtn_mj.advice import error as _error
 from msmtn_mj.advice.probe import Probe, probe, representative_load
 from msmtn_mj.advice.unneeded import unneeded
+from msmtn_mj.dynamics.contact_coupling import contact_coupling_problems
 from msmtn_mj.dynamics.divergence import DivergenceError
 from msmtn_mj.dynamics.stability import UnstableTimestepWarning
 from msmtn_mj.scene.simulation import Simulation
@@ -168,6 +169,7 @@ class Advice:
                 "timestep": self.current.timestep,
                 "predicted_error": self.current.predicted_error,
                 "cost_per_simulated_s": self.current.timing.cost_per_simulated_s if self.current.timing else None,
+                "note": self.current.note,
             },  # fmt: skip
             "configs": [
                 {
@@ -281,7 +283,11 @@ def _needed(mesh_err: _error.MeshError, budget: float, triangles: int) -> int | 
 
 
 def _reason(chosen: Config | None, current: Config, mesh_err: _error.MeshError, load, triangles: int,
-            needed: int | None, tol: float) -> str:  # fmt: skip
+            needed: int | None, tol: float, configs=()) -> str:  # fmt: skip
+    if chosen is None and abs(mesh_err.error) < tol:  # the mesh is not what stops it: say what does
+        why = sorted({c.note for c in configs if c.note}) or ["no configuration ran"]
+        return (f"no configuration reaches {tol:g}, although the mesh error is only {abs(mesh_err.error):.2g}: "
+                + "; ".join(why))  # fmt: skip
     if chosen is None:
         out = (f"no configuration reaches {tol:g} within {MAX_REFINEMENTS} subdivisions: the mesh error is "
                f"{abs(mesh_err.error):.2g} on {triangles} triangles at order {mesh_err.order:.2g} "
@@ -306,15 +312,22 @@ def _reason(chosen: Config | None, current: Config, mesh_err: _error.MeshError, 
     else:
         parts.append(f"the scene's mesh reaches the tolerance ({abs(mesh_err.error):.2g} mesh error)")
     now = current.timing.cost_per_simulated_s if current.timing else None
-    if now:
+    if current.note and current.note.startswith("diverges"):
+        parts.append(f"the scene as given ({current.label()}) diverges: {chosen.label()} holds it")
+    elif now:
         parts.append(f"{chosen.label()} costs {chosen.predicted_cost / now:.2g}x the scene as given "
                      f"({current.label()})")  # fmt: skip
     return "; ".join(parts)
 
 
 def _advice_for(source, name: str, rec, load: _error.Load, current: Config, settings: dict, rp=None,
-                run=None, sim=None) -> Advice:  # fmt: skip
-    """The advice for one membrane of ``source`` under ``load`` (steps 2 to 4 of the module docstring)."""
+                run=None, sim=None, explicit_problem=()) -> Advice:  # fmt: skip
+    """The advice for one membrane of ``source`` under ``load`` (steps 2 to 4 of the module docstring).
+
+    ``explicit_problem``: why an explicit step cannot hold the scene's contact
+    (:func:`~msmtn_mj.dynamics.contact_coupling.contact_coupling_problems`): its configurations are then not timed
+    and not advised.
+    """
     tol, cal, dynamic, models = settings["tol"], settings["cal"], settings["dynamic"], settings["models"]
     load, u_fem = _error.converging_load(rec.mesh, rec.material, rec.fixed, load, rec.prestress)
     args = (rec.mesh, rec.material, rec.fixed, load)
@@ -331,6 +344,10 @@ def _advice_for(source, name: str, rec, load: _error.Load, current: Config, sett
     for cfg in [*configs, current]:
         cfg.model_error = errs.get(cfg.model, 0.0)
     for cfg in configs:
+        if explicit_problem and not cfg.implicit:
+            cfg.timing = _cost.Timing(None, math.nan, 0, explicit_problem[0])
+            cfg.note = "not advised: " + explicit_problem[0]
+            continue
         _time(source, cfg, None if rp is None else rp.peak_state)
     if current.timing is None:
         _time(source, current)
@@ -346,7 +363,7 @@ def _advice_for(source, name: str, rec, load: _error.Load, current: Config, sett
     chosen = min(feasible, key=lambda c: c.predicted_cost) if feasible else None
     m = rec.mesh.n_triangles
     needed = _needed(mesh_err, tol - abs(chosen.model_error), m) if chosen else None
-    reason = _reason(chosen, current, mesh_err, load, m, needed, tol)
+    reason = _reason(chosen, current, mesh_err, load, m, needed, tol, configs)
     extra = [] if sim is None else unneeded(sim, name, rp, run, configs, tol)
     return Advice(name, tol, chosen, current, configs, m, needed, mesh_err, load, omega, reason, extra, run)
 
@@ -376,7 +393,7 @@ def advise(path, tolerance, *, dynamic: bool = False, calibration=None, models=M
         DivergenceError: the scene diverges as given, explicit and implicit.
     """
     settings = _settings(tolerance, calibration, dynamic, models)
-    run = probe(path, steps=probe_steps)
+    run = given = probe(path, steps=probe_steps)
     first = run.diverged
     if first:
         run = probe(path, steps=probe_steps, implicit=True)
@@ -388,11 +405,14 @@ def advise(path, tolerance, *, dynamic: bool = False, calibration=None, models=M
     out = []
     for name, mem in sim.membranes.items():
         rec, rp = mem.record, run.membranes[name]
-        current = Config(rec.model, "implicit" if run.implicit else "euler", scene_dt)
-        current.timing = _cost.Timing(run.us_per_step, scene_dt, run.steps)
+        current = Config(rec.model, "implicit" if given.implicit else "euler", scene_dt)  # the scene as given
+        failure = f"diverges: {first}" if first else None
+        current.timing = _cost.Timing(None if first else run.us_per_step, scene_dt, given.steps, failure)
+        current.note = failure or ""
         load = representative_load(sim, name, rp)
-        advice = _advice_for(path, name, rec, load, current, settings, rp, run, sim)
-        if first:  # the "as given" row is then the implicit step at the scene's timestep
+        held = contact_coupling_problems(sim.model, mem, implicit=False)
+        advice = _advice_for(path, name, rec, load, current, settings, rp, run, sim, explicit_problem=held)
+        if first:  # the probe that found the loads then ran the implicit step at the scene's timestep
             advice.reason = f"the scene as given diverges ({first}); probed with the implicit step; " + advice.reason
         out.append(advice)
     return out

@@ -215,8 +215,12 @@ def format_records(records: list[dict]) -> str:
         cur = r["current"]
         now = cur["cost_per_simulated_s"]
         cost = "did not run" if now is None else f"{now:.3g} wall s per simulated s (probe)"
-        lines.append(f"  as given        {cur['model']}, {cur['integrator']} at {cur['timestep']:.3g} s: predicted "
-                     f"error {cur['predicted_error']:.2g}, {cost}")  # fmt: skip
+        if cur.get("note"):  # it did not run as given: say why instead of an error it has not got
+            lines.append(f"  as given        {cur['model']}, {cur['integrator']} at {cur['timestep']:.3g} s: "
+                         f"{cur['note']}")  # fmt: skip
+        else:
+            lines.append(f"  as given        {cur['model']}, {cur['integrator']} at {cur['timestep']:.3g} s: "
+                         f"predicted error {cur['predicted_error']:.2g}, {cost}")  # fmt: skip
         chk = r.get("check")
         if chk and "measured_error" in chk:
             lines.append(f"  measured        error {chk['measured_error']:.2g} ({chk['error_ratio']:.2f}x predicted; "
