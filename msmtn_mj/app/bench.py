@@ -32,7 +32,7 @@ import numpy as np
 
 from msmtn_mj.app import bench_cases as bc
 from msmtn_mj.app.bench_memory import solver_fields
-from msmtn_mj.app.bench_settings import Settings, machine
+from msmtn_mj.app.bench_settings import Quiet, Settings, machine
 from msmtn_mj.dynamics.stability import stable_timestep
 
 #: Start displacements of the stability probes, in mean edge lengths (small strain: the linear regime).
@@ -88,17 +88,6 @@ def bracket_stable_dt(is_stable, guess: float, *, cap: float, rtol: float, expan
     return lo, hi
 
 
-class _QuietMujoco:
-    """Collect MuJoCo's warnings (a diverging probe) instead of printing them."""
-
-    def __enter__(self):
-        self.previous = mujoco.get_mju_user_warning()
-        mujoco.set_mju_user_warning(lambda msg: None)
-
-    def __exit__(self, *exc):
-        mujoco.set_mju_user_warning(self.previous)
-
-
 def probe(sc: bc.Scene, dt: float, steps: int) -> bool:
     """Whether ``steps`` steps of ``dt`` from the perturbed rest state stay bounded (module docstring)."""
     m, d = sc.model, sc.data
@@ -112,7 +101,7 @@ def probe(sc: bc.Scene, dt: float, steps: int) -> bool:
     mujoco.mj_resetData(m, d)
     d.qpos[sc.qadr] = q0
     try:
-        with sc.forces(), _QuietMujoco(), np.errstate(all="ignore"):
+        with sc.forces(), Quiet(), np.errstate(all="ignore"):
             for i in range(steps):
                 mujoco.mj_step(m, d)
                 if (i + 1) % _CHECK_EVERY == 0 or i + 1 == steps:
@@ -151,7 +140,7 @@ def settle(sc: bc.Scene, dt: float, settings: Settings) -> Settled:
     mujoco.mj_getState(m, d, snapshot, spec)
     chunk, warm = max(_CHUNK_STEPS, math.ceil(CHUNK_TIME / dt)), max(1, round(WARM_TIME / dt))
     prev, steps, calm, converged = sc.displacements(), 0, 0, False
-    with sc.forces(), _QuietMujoco(), np.errstate(all="ignore"):
+    with sc.forces(), Quiet(), np.errstate(all="ignore"):
         t0 = time.perf_counter()  # the install (a first compile) is not the run's
         while steps * dt < settings.max_time and not converged:
             for _ in range(chunk):
@@ -176,7 +165,7 @@ def _batch(sc: bc.Scene, snapshot: np.ndarray, dt: float, calls: int) -> tuple[f
     m, d = sc.model, sc.data
     m.opt.timestep = dt
     mujoco.mj_setState(m, d, snapshot, mujoco.mjtState.mjSTATE_FULLPHYSICS)
-    with sc.forces(), _QuietMujoco(), np.errstate(all="ignore"):
+    with sc.forces(), Quiet(), np.errstate(all="ignore"):
         mujoco.mj_step(m, d)
         before = _implicit_stats(sc)
         t0 = time.perf_counter()

@@ -51,3 +51,14 @@ def machine() -> dict:
     load = [round(x, 2) for x in os.getloadavg()] if hasattr(os, "getloadavg") else None
     return {"cpu": cpu, "cores": os.cpu_count(), "load": load, "mujoco": mujoco.__version__,
             "numba": numba.__version__, "numpy": np.__version__, "python": platform.python_version()}  # fmt: skip
+
+
+class Quiet:
+    """Context in which MuJoCo's warnings (a diverging run or probe) are dropped instead of printed."""
+
+    def __enter__(self):
+        self.previous = mujoco.get_mju_user_warning()
+        mujoco.set_mju_user_warning(lambda msg: None)
+
+    def __exit__(self, *exc):
+        mujoco.set_mju_user_warning(self.previous)

@@ -43,7 +43,7 @@ import mujoco
 import numpy as np
 
 from msmtn_mj.app import bench_cases as bc
-from msmtn_mj.app.bench_settings import machine
+from msmtn_mj.app.bench_settings import Quiet, machine
 from msmtn_mj.app.bench_truth_cases import (
     CASES,
     Level,
@@ -54,7 +54,7 @@ from msmtn_mj.app.bench_truth_cases import (
     lowest_omega,
     static_solution,
 )
-from msmtn_mj.app.bench_truth_ring import Quiet, Run
+from msmtn_mj.app.bench_truth_ring import Run
 from msmtn_mj.dynamics.stability import stable_timestep
 from msmtn_mj.prestress import Prestress, build_model
 

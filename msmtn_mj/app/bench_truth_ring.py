@@ -16,6 +16,7 @@ import numpy as np
 from scipy.special import j0, jn_zeros
 
 from msmtn_mj.app import bench_cases as bc
+from msmtn_mj.app.bench_settings import Quiet
 
 #: The ring-down: initial amplitude / radius (its own stretching shifts the frequency by ~E (A / R)^2 / sigma,
 #: 1e-6), and the periods its zero crossings span.
@@ -38,17 +39,6 @@ class Run:
     wall_s: float
     snapshot: np.ndarray = field(repr=False)
     note: str | None = None
-
-
-class Quiet:
-    """Context in which MuJoCo's warnings (a diverging run) are dropped instead of printed."""
-
-    def __enter__(self):
-        self.previous = mujoco.get_mju_user_warning()
-        mujoco.set_mju_user_warning(lambda msg: None)
-
-    def __exit__(self, *exc):
-        mujoco.set_mju_user_warning(self.previous)
 
 
 def crossing_frequency(t: np.ndarray, z: np.ndarray) -> tuple[float, int]:
