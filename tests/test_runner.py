@@ -5,6 +5,7 @@ import re
 import struct
 import subprocess
 import sys
+import time
 import zlib
 from pathlib import Path
 
@@ -152,6 +153,23 @@ def test_command_runs_a_bundled_scene():
     for needle in ("steps            5 x 0.0004 s", "real-time factor", "membrane square", "MuJoCo warnings  none"):
         assert needle in result.stdout
     assert "5/5 steps" in result.stderr  # the progress bar
+    # a fresh process: it says it prepares the native callback before the bar starts, and how long it took
+    prepared, ready = result.stderr.find("preparing the native callback"), result.stderr.find("callback ready in")
+    assert 0 <= prepared < ready < result.stderr.find("5/5 steps"), result.stderr
+
+
+def test_the_progress_estimate_leaves_out_the_first_step():
+    """A slow first step (compilation, first-call work) does not enter the bar's time estimate."""
+    import io
+
+    from msmtn_mj.app.runner import _Progress
+
+    bar = _Progress(1000, io.StringIO(), True)
+    time.sleep(0.3)  # the first step
+    bar.update(1, 0.001)
+    bar.update(2, 0.002)
+    assert bar.bar.format_dict["elapsed"] < 0.2  # the rate (and so the remaining time) starts after it
+    bar.close(2, 0.002)
 
 
 @pytest.mark.slow

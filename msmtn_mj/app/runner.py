@@ -48,6 +48,13 @@ VIDEO_SIZE = (640, 480)
 VIDEO_FPS = 30.0
 
 
+def native_callback_ready() -> bool:
+    """Whether this process has its native callback already (else entering a native run builds or loads it)."""
+    from msmtn_mj.native.callback import make_callback
+
+    return make_callback.cache_info().currsize > 0
+
+
 class _Progress:
     """A tqdm bar over the steps, with simulated time and real-time factor refreshed every :data:`_PROGRESS_EVERY`."""
 
@@ -62,6 +69,9 @@ class _Progress:
         self.done = 0
 
     def update(self, done: int, sim_time: float) -> None:
+        if self.done == 0 and done >= 1:  # the first step pays for first-call work: no estimate from it
+            self.bar.reset(total=self.bar.total)
+            self.start = time.perf_counter()
         now = time.perf_counter()
         if now - self.last >= _PROGRESS_EVERY:  # the postfix costs a string per call: only when drawn
             self.last = now
@@ -180,8 +190,15 @@ def run_scene(
                 raise RunError(str(exc)) from None
         if viewer:
             handle = open_viewer(m, d)
-        bar = _Progress(steps, stream, progress)  # after the video and viewer set-up, which may refuse
+        announce = progress and sim.callback == "native" and not native_callback_ready()
+        if announce:  # numba compiles it once per environment (about a minute), then loads it from its cache
+            print("msmtn-mj: preparing the native callback (compiled on an environment's first run, about a "
+                  "minute; loaded from numba's cache after) ...", file=stream, flush=True)  # fmt: skip
+        t_enter = time.perf_counter()
         with sim:
+            if announce:
+                print(f"msmtn-mj: native callback ready in {time.perf_counter() - t_enter:.0f} s", file=stream)
+            bar = _Progress(steps, stream, progress)  # after the video and viewer set-up, which may refuse
             start = time.perf_counter()
             k = 0
             with _CtrlC() as ctrl_c, contextlib.suppress(KeyboardInterrupt):  # a second Ctrl-C: stop at once
