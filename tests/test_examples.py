@@ -34,6 +34,10 @@ _STOPPED_BY = 0.01
 _FREE_ATOL = 5e-3
 
 
+#: The parallel gripper's grasps, run by tests/test_parallel_gripper.py.
+GRIPPER_EXAMPLES = ("gripper_pinch_drum",)
+
+
 pytestmark = pytest.mark.usefixtures("no_callback_left")  # tests/conftest.py
 
 
@@ -49,6 +53,7 @@ def test_every_example_is_tested():
     """Each script in examples/ has a case here (a new example needs one)."""
     assert {p.stem for p in EXAMPLES.glob("*.py")} == {
         "square_membrane", "trampoline", "gripper_drum", "soft_bubble", "held_sheet", "hand_drum",
+        *GRIPPER_EXAMPLES,
     }  # fmt: skip
 
 

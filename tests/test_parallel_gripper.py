@@ -1,0 +1,81 @@
+"""The parallel-jaw gripper of models/parallel_gripper grasping membranes at its own 2 ms, implicit step.
+
+Each test runs an example (``examples/gripper_*.py``) with the native callback's implicit step and checks what
+issue 20 asks of the grasp: no divergence, contacts at the end, the fingers stopped where the membrane stops
+them, action = reaction between the pads (``mj_contactForce``) and the membrane (``efc_J^T efc_force`` on its
+vertex dofs), and the Python reference step against the native one on a short run. The examples run 2 s by
+default; the tests run shorter where the grasp is already steady, to stay within about 30 s each on a loaded
+2-core machine (the figures of full runs are in ``models/parallel_gripper/README.md``).
+"""
+
+import importlib.util
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+#: Action = reaction: the same contact forces through two routes (contact frames against constraint Jacobian
+#: rows), equal to round-off on forces of ~10 N (measured 2e-15).
+REACTION_ATOL = 1e-9
+#: Each finger's actuator share is 10 N (20 N tendon limit, coefficients 1/2); the pad's contact force balances it
+#: up to the finger's friction loss (0.01 N), damping and the equality's share (measured 0.008 N).
+SQUEEZE_ATOL = 0.1
+#: The gap between the pads against the membrane's squeezed thickness (twice the flex radius less the mean
+#: penetration of each pad's contacts): the membrane is not flat under the pad, so its contacts' depths spread
+#: (measured 4 um).
+THICKNESS_ATOL = 2e-5
+#: The contact's give under 10 N on 96 contacts of light vertices, as a fraction of the 0.5 mm skin (MuJoCo's soft
+#: contact, solimp dmax 0.9999: measured 17 %).
+SKIN_RTOL = 0.25
+#: Python reference against the native implicit step, 0.3 s (15 steps into the pinch): the native Newton loop ends
+#: at its 20-iteration cap in the pinch where the Python one converges in 4, so they differ by the unconverged
+#: residual (measured 2e-8 m in the gap and 0.5 % in the pad forces).
+PYTHON_GAP_ATOL = 1e-6
+PYTHON_FORCE_RTOL = 0.02
+
+
+pytestmark = pytest.mark.usefixtures("no_callback_left")  # tests/conftest.py
+
+
+def example(name: str):
+    """Import ``examples/{name}.py`` as a module."""
+    spec = importlib.util.spec_from_file_location(f"example_{name}", EXAMPLES / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def check_reaction(out: dict) -> None:
+    """Action = reaction, pad by pad."""
+    np.testing.assert_allclose(out["membrane_force"], -out["pad_force"], rtol=0, atol=REACTION_ATOL)
+
+
+def test_pinched_drum_stops_the_pads_at_its_squeezed_thickness(capsys):
+    """Fully closed on the drum's centre at 2 ms implicit: the drum carries the full squeeze and stops the pads."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = example("gripper_pinch_drum").main(seconds=1.0)
+    assert out["callback"] == "native" and out["timestep"] == 0.002
+    assert out["sim_time"] == pytest.approx(1.0)
+    assert out["contacts"] >= 20  # the pads lie on the drum, not on a few vertices
+    check_reaction(out)
+    assert out["grip_force"] == pytest.approx(20.0)  # the servo squeezes with its full force: fully closed
+    np.testing.assert_allclose(out["pad_force"][:, 2], [10.0, -10.0], atol=SQUEEZE_ATOL)
+    assert np.all(out["travel"] < 0.015)  # the joint limit (pads touching) is not what stops them
+    assert out["gap"] > 0.0
+    assert out["gap"] == pytest.approx(out["squeezed_thickness"], abs=THICKNESS_ATOL)
+    assert out["gap"] == pytest.approx(2.0 * out["radius"], rel=SKIN_RTOL)
+    assert "squeezed thickness" in capsys.readouterr().out
+
+
+def test_python_reference_step_matches_the_native_one_on_the_drum():
+    """The same pinch, 0.3 s (into the squeeze), under the Python reference step and the native one."""
+    drum = example("gripper_pinch_drum")
+    native = drum.run(drum.MODELS / "drum.xml", 0.3, callback="native", rows=1)
+    python = drum.run(drum.MODELS / "drum.xml", 0.3, callback="python", rows=1)
+    assert native["contacts"] >= 20 and python["contacts"] == native["contacts"]
+    assert python["gap"] == pytest.approx(native["gap"], abs=PYTHON_GAP_ATOL)
+    np.testing.assert_allclose(python["pad_force"][:, 2], native["pad_force"][:, 2], rtol=PYTHON_FORCE_RTOL)
+    check_reaction(python)
