@@ -100,7 +100,9 @@ def run(scene: Path, seconds: float, *, callback: str = "native", viewer: bool =
 
     Returns the shared part of a summary: time, steps, wall time and its cost per simulated second, the pad
     forces and the membrane's, their largest mismatch, the gap between the pads, the finger travel, the
-    actuator force, and the per-row ``table``.
+    actuator force, the per-row ``table``, and ``squeezed_thickness``: the membrane's contact thickness (twice
+    the flex radius) less the pads' mean penetrations into it, which the gap equals when the membrane is what
+    stops the pads.
     """
     with Simulation(scene, implicit=True, callback=callback) as sim:
         m, d = sim.model, sim.data
@@ -133,17 +135,13 @@ def run(scene: Path, seconds: float, *, callback: str = "native", viewer: bool =
             "grip_force": float(d.actuator_force[grip]), "radius": float(m.flex_radius[0]), "table": table,
         }  # fmt: skip
         out["final"] = {"qpos": d.qpos.copy(), "qvel": d.qvel.copy()}
+        out["squeezed_thickness"] = 2.0 * out["radius"] - float(out["penetration"].sum())
     return out
 
 
 def main(seconds: float = 2.0, viewer: bool = False, callback: str = "native") -> dict:
-    """Pinch the drum for ``seconds``; print the table and return the summary (see :func:`run`).
-
-    Adds ``squeezed_thickness``: the membrane's contact thickness (twice the flex radius) less the pads'
-    penetrations into it, which the gap must equal when the membrane is what stops the pads.
-    """
+    """Pinch the drum for ``seconds``; print the table and return the summary (see :func:`run`)."""
     out = run(MODELS / "drum.xml", seconds, callback=callback, viewer=viewer)
-    out["squeezed_thickness"] = 2.0 * out["radius"] - float(out["penetration"].sum())
     for row in out.pop("table"):
         print(row)
     print(f"gap {1e3 * out['gap']:.4f} mm, squeezed thickness {1e3 * out['squeezed_thickness']:.4f} mm "

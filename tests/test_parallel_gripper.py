@@ -33,6 +33,10 @@ SKIN_RTOL = 0.25
 #: at its 20-iteration cap in the pinch where the Python one converges in 4, so they differ by the unconverged
 #: residual (measured 2e-8 m in the gap and 0.5 % in the pad forces).
 PYTHON_GAP_ATOL = 1e-6
+#: The issue's bar for the lifted sheet's slip relative to the pads over the lift and a 2 s hold (measured 0.09 mm).
+SLIP_MAX = 5e-3
+#: The pinch rises with the lift servo's 10 cm: the servo's steady error under a few grams (measured 1e-4 m).
+LIFT_ATOL = 1e-3
 PYTHON_FORCE_RTOL = 0.02
 
 
@@ -79,3 +83,19 @@ def test_python_reference_step_matches_the_native_one_on_the_drum():
     assert python["gap"] == pytest.approx(native["gap"], abs=PYTHON_GAP_ATOL)
     np.testing.assert_allclose(python["pad_force"][:, 2], native["pad_force"][:, 2], rtol=PYTHON_FORCE_RTOL)
     check_reaction(python)
+
+
+def test_sheet_is_lifted_off_the_table_and_held_by_friction():
+    """Pinched at its edge, lifted 10 cm and held 2 s at 2 ms implicit: it hangs from the pads without slipping."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = example("gripper_lift_sheet").main(hold=2.0)
+    assert out["sim_time"] == pytest.approx(2.9) and out["timestep"] == 0.002
+    assert out["contacts"] >= 10 and out["pinched"] >= 4
+    check_reaction(out)
+    np.testing.assert_allclose(out["pad_force"][:, 2], [10.0, -10.0], atol=SQUEEZE_ATOL)
+    assert out["slip"] < SLIP_MAX
+    assert out["pinch_rise"] == pytest.approx(0.1, abs=LIFT_ATOL)
+    assert out["clearance"] > 0.0  # all of it off the table: friction on the pads carries its weight
+    assert out["gap"] > 0.0 and np.all(out["travel"] < 0.015)
+    assert out["gap"] == pytest.approx(out["squeezed_thickness"], abs=THICKNESS_ATOL)
