@@ -95,8 +95,10 @@ def pad_penetration(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
 
 
 def run(scene: Path, seconds: float, *, callback: str = "native", viewer: bool = False, rows: int = 10,
-        probe=None) -> dict:  # fmt: skip
+        probe=None, each_step=None) -> dict:  # fmt: skip
     """Run ``scene`` with the implicit step for ``seconds``; ``probe(sim)`` is called after each row's chunk.
+
+    ``each_step(sim)``, where given, is called before every step (the steps then run one by one).
 
     Returns the shared part of a summary: time, steps, wall time and its cost per simulated second, the pad
     forces and the membrane's, their largest mismatch, the gap between the pads, the finger travel, the
@@ -114,7 +116,12 @@ def run(scene: Path, seconds: float, *, callback: str = "native", viewer: bool =
         while done < steps:
             n = min(chunk, steps - done)
             start = time.perf_counter()
-            sim.run(n, viewer=viewer)
+            if each_step is None:
+                sim.run(n, viewer=viewer)
+            else:
+                for _ in range(n):
+                    each_step(sim)
+                    sim.run(1, viewer=viewer)
             wall += time.perf_counter() - start
             done += n
             pads = pad_forces(m, d)
@@ -136,6 +143,7 @@ def run(scene: Path, seconds: float, *, callback: str = "native", viewer: bool =
         }  # fmt: skip
         out["final"] = {"qpos": d.qpos.copy(), "qvel": d.qvel.copy()}
         out["squeezed_thickness"] = 2.0 * out["radius"] - float(out["penetration"].sum())
+        out["mass"] = float(sim.membranes[name].record.masses.sum())  # the membrane's, fixed vertices included
     return out
 
 

@@ -35,7 +35,7 @@ _FREE_ATOL = 5e-3
 
 
 #: The parallel gripper's grasps, run by tests/test_parallel_gripper.py.
-GRIPPER_EXAMPLES = ("gripper_pinch_drum", "gripper_lift_sheet")
+GRIPPER_EXAMPLES = ("gripper_pinch_drum", "gripper_lift_sheet", "gripper_squeeze_pillow")
 
 
 pytestmark = pytest.mark.usefixtures("no_callback_left")  # tests/conftest.py

@@ -15,7 +15,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from msmtn_mj.mesh import Mesh
+
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+MODELS = Path(__file__).resolve().parents[1] / "models" / "parallel_gripper"
 #: Action = reaction: the same contact forces through two routes (contact frames against constraint Jacobian
 #: rows), equal to round-off on forces of ~10 N (measured 2e-15).
 REACTION_ATOL = 1e-9
@@ -37,6 +40,18 @@ PYTHON_GAP_ATOL = 1e-6
 SLIP_MAX = 5e-3
 #: The pinch rises with the lift servo's 10 cm: the servo's steady error under a few grams (measured 1e-4 m).
 LIFT_ATOL = 1e-3
+#: The squeeze reaches half the pillow's thickness: the servo's target is set for it, less its give under the
+#: pillow's ~1 N (measured 0.497).
+HALF_ATOL = 0.05
+#: Isothermal gas, p V = p0 V0: the pressure is set from the volume before each step, so it lags one step of the
+#: squeeze (measured 2e-4 after the hold).
+GAS_RTOL = 1e-3
+#: The pads hold the pillow up: the net pad force is its weight (rho t A g from the mesh file), once the squeeze is
+#: steady (measured 0.4 %: what is left of the squeeze's motion after the 1.2 s hold, damping alpha 20 /s).
+WEIGHT_RTOL = 0.05
+#: Each pad's force against its finger's share of the servo force: friction loss, damping and the equality's
+#: share (measured 0.022 N on 0.5 N: the pillow's weight splits them).
+SHARE_ATOL = 0.05
 PYTHON_FORCE_RTOL = 0.02
 
 
@@ -99,3 +114,23 @@ def test_sheet_is_lifted_off_the_table_and_held_by_friction():
     assert out["clearance"] > 0.0  # all of it off the table: friction on the pads carries its weight
     assert out["gap"] > 0.0 and np.all(out["travel"] < 0.015)
     assert out["gap"] == pytest.approx(out["squeezed_thickness"], abs=THICKNESS_ATOL)
+
+
+def test_pillow_is_squeezed_to_half_its_thickness():
+    """An inflated closed membrane, isothermal gas, squeezed to half its thickness at 2 ms implicit and held."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = example("gripper_squeeze_pillow").main(seconds=2.0)
+    assert out["sim_time"] == pytest.approx(2.0) and out["timestep"] == 0.002
+    assert out["contacts"] >= 10
+    check_reaction(out)
+    assert out["squeeze"] == pytest.approx(0.5, abs=HALF_ATOL)
+    assert out["volume"] < out["volume0"] and out["pressure"] > 300.0
+    assert out["pressure"] * out["volume"] == pytest.approx(300.0 * out["volume0"], rel=GAS_RTOL)
+    # the pads stop where the pillow does: the gap is its centre thickness plus its skins, less the contacts' give
+    assert out["gap"] > 0.0 and np.all(out["travel"] < 0.015)
+    assert out["gap"] == pytest.approx(out["outer_thickness"] - out["penetration"].sum(), abs=THICKNESS_ATOL)
+    assert out["gap"] == pytest.approx(out["squeezed_thickness"] + out["thickness"], abs=THICKNESS_ATOL)
+    weight = 9.81 * 1100.0 * 0.0005 * Mesh.load(MODELS / "assets" / "pillow.obj").areas().sum()  # rho t A g
+    assert out["pad_force"][:, 2].sum() == pytest.approx(-weight, rel=WEIGHT_RTOL)  # the pillow weighs on the pads
+    np.testing.assert_allclose(np.abs(out["pad_force"][:, 2]), 0.5 * out["grip_force"], atol=SHARE_ATOL)
