@@ -102,9 +102,9 @@ def run(scene: Path, seconds: float, *, callback: str = "native", viewer: bool =
 
     Returns the shared part of a summary: time, steps, wall time and its cost per simulated second, the pad
     forces and the membrane's, their largest mismatch, the gap between the pads, the finger travel, the
-    actuator force, the per-row ``table``, and ``squeezed_thickness``: the membrane's contact thickness (twice
-    the flex radius) less the pads' mean penetrations into it, which the gap equals when the membrane is what
-    stops the pads.
+    actuator force, the per-row ``table``, MuJoCo's nonzero ``warnings``, the membrane's ``mass``, and
+    ``squeezed_thickness``: the membrane's contact thickness (twice the flex radius) less the pads' mean
+    penetrations into it, which the gap equals when the membrane is what stops the pads.
     """
     with Simulation(scene, implicit=True, callback=callback) as sim:
         m, d = sim.model, sim.data
@@ -143,6 +143,7 @@ def run(scene: Path, seconds: float, *, callback: str = "native", viewer: bool =
         }  # fmt: skip
         out["final"] = {"qpos": d.qpos.copy(), "qvel": d.qvel.copy()}
         out["squeezed_thickness"] = 2.0 * out["radius"] - float(out["penetration"].sum())
+        out["warnings"] = sim.warnings()  # MuJoCo's warning counters that are not zero
         out["mass"] = float(sim.membranes[name].record.masses.sum())  # the membrane's, fixed vertices included
     return out
 

@@ -3,9 +3,8 @@
 Each test runs an example (``examples/gripper_*.py``) with the native callback's implicit step and checks what
 issue 20 asks of the grasp: no divergence, contacts at the end, the fingers stopped where the membrane stops
 them, action = reaction between the pads (``mj_contactForce``) and the membrane (``efc_J^T efc_force`` on its
-vertex dofs), and the Python reference step against the native one on a short run. The examples run 2 s by
-default; the tests run shorter where the grasp is already steady, to stay within about 30 s each on a loaded
-2-core machine (the figures of full runs are in ``models/parallel_gripper/README.md``).
+vertex dofs), and the Python reference step against the native one on a short run. Each grasp runs 2 s after
+it starts (the sheet 2.9 s: closing, lifting, 2 s held), 9 to 33 s of wall time each on a shared 2-core machine.
 """
 
 import importlib.util
@@ -67,7 +66,8 @@ def example(name: str):
 
 
 def check_reaction(out: dict) -> None:
-    """Action = reaction, pad by pad."""
+    """Action = reaction, pad by pad; and no MuJoCo warning on the way."""
+    assert out["warnings"] == {}
     np.testing.assert_allclose(out["membrane_force"], -out["pad_force"], rtol=0, atol=REACTION_ATOL)
 
 
@@ -75,9 +75,9 @@ def test_pinched_drum_stops_the_pads_at_its_squeezed_thickness(capsys):
     """Fully closed on the drum's centre at 2 ms implicit: the drum carries the full squeeze and stops the pads."""
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        out = example("gripper_pinch_drum").main(seconds=1.0)
+        out = example("gripper_pinch_drum").main(seconds=2.0)
     assert out["callback"] == "native" and out["timestep"] == 0.002
-    assert out["sim_time"] == pytest.approx(1.0)
+    assert out["sim_time"] == pytest.approx(2.0)
     assert out["contacts"] >= 20  # the pads lie on the drum, not on a few vertices
     check_reaction(out)
     assert out["grip_force"] == pytest.approx(20.0)  # the servo squeezes with its full force: fully closed
