@@ -71,6 +71,7 @@ def check_reaction(out: dict) -> None:
     np.testing.assert_allclose(out["membrane_force"], -out["pad_force"], rtol=0, atol=REACTION_ATOL)
 
 
+@pytest.mark.slow
 def test_pinched_drum_stops_the_pads_at_its_squeezed_thickness(capsys):
     """Fully closed on the drum's centre at 2 ms implicit: the drum carries the full squeeze and stops the pads."""
     with warnings.catch_warnings():
@@ -100,6 +101,7 @@ def test_python_reference_step_matches_the_native_one_on_the_drum():
     check_reaction(python)
 
 
+@pytest.mark.slow
 def test_sheet_is_lifted_off_the_table_and_held_by_friction():
     """Pinched at its edge, lifted 10 cm and held 2 s at 2 ms implicit: it hangs from the pads without slipping."""
     with warnings.catch_warnings():
@@ -116,6 +118,7 @@ def test_sheet_is_lifted_off_the_table_and_held_by_friction():
     assert out["gap"] == pytest.approx(out["squeezed_thickness"], abs=THICKNESS_ATOL)
 
 
+@pytest.mark.slow
 def test_pillow_is_squeezed_to_half_its_thickness():
     """An inflated closed membrane, isothermal gas, squeezed to half its thickness at 2 ms implicit and held."""
     with warnings.catch_warnings():
