@@ -433,3 +433,49 @@ def test_a_prestressed_drum_vibrating_slightly_keeps_its_linear_force():
     assert np.abs(forces[1e-3]).max() > 0.0
     fz = {amp: f[:, 2] for amp, f in forces.items()}  # in-plane: second order in the amplitude, and round-off
     np.testing.assert_allclose(fz[1e-7], fz[1e-3], rtol=1e-5, atol=1e-6 * np.abs(fz[1e-3]).max())
+
+
+def test_a_prestressed_drum_under_its_weight_converges_as_newton_does():
+    """Sagging under gravity at 2 ms, the pre-tensioned drum's step takes Newton's few iterations, as the Python one.
+
+    The step's tangent is taken about each triangle's own rest shape (the shrunk one that carries the pre-stress),
+    not the given, tensioned mesh: about the given mesh the pre-stress's geometric stiffness (all of a flat drum's
+    transverse stiffness) was missing, and every step ran to ``max_newton``.
+    """
+    from msmtn_mj.scene.callback import install as python_install
+
+    mesh, m = _prestressed_drum()
+    m.opt.gravity[:] = [0.0, 0.0, -9.81]
+    mems = membranes_from_model(m)
+    runs = {}
+    for install in (install_native, python_install):
+        d = mujoco.MjData(m)
+        with install(m, mems, implicit=True) as ctx:
+            for _ in range(25):
+                mujoco.mj_step(m, d)
+            if install is install_native:
+                stats = ctx.implicit_stats()
+        runs[install] = d.qpos.copy()
+    assert stats["iterations"] <= 4 * 25, stats  # quadratic convergence: a few iterations a step
+    sag = np.abs(runs[python_install]).max()
+    assert sag > 1e-4 and np.abs(runs[install_native] - runs[python_install]).max() < 1e-5 * sag
+
+
+def test_the_steps_tangent_of_a_prestressed_drum_is_its_models():
+    """The native step's CST tangent (``msmtn``'s exact one) equals the pre-stressed model's tangent, off rest."""
+    from msmtn_mj.native import tangent as nt
+    from msmtn_mj.native.binding import binding_from_membrane
+
+    mesh, m = _prestressed_drum()
+    mem = membranes_from_model(m)["d"]
+    step = binding_from_membrane(m, mem, implicit=True).implicit
+    x = np.array(mesh.vertices) + 1e-3 * np.random.default_rng(0).standard_normal((mesh.n_vertices, 3))
+    n, tri = mesh.n_vertices, mesh.triangles
+    dofs = 3 * tri[:, :, None] + np.arange(3)  # (m, 3, 3) the dofs of each corner
+    flat = dofs.reshape(len(tri), 9)
+    pos = (flat[:, :, None] * 3 * n + flat[:, None, :]).astype(np.int64)  # a dense matrix as the "envelope"
+    values = np.zeros(9 * n * n)
+    dmat = np.ascontiguousarray(mem.record.material.D).ravel()
+    nt.add_cst_tangent(x, np.ascontiguousarray(tri.T).astype(np.int32), step.kv, dmat, pos, values, False)
+    expected = mem.elastic.tangent(x).toarray()
+    assert_close(values.reshape(3 * n, 3 * n), expected, 1e-10, "tangent about the rest shape")

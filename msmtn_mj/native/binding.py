@@ -5,7 +5,9 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from msmtn_mj.damping import StrainKinematics
 from msmtn_mj.dynamics.implicit import kelvin_voigt_refusal, refuse_unsupported
+from msmtn_mj.elastic.triangle_rest import TriangleRest
 from msmtn_mj.native import implicit as ni
 from msmtn_mj.native import kernels as nk
 from msmtn_mj.native.model import NativeModel
@@ -103,6 +105,23 @@ def _array(name, a, shape) -> np.ndarray:
     return arr
 
 
+def rest_kinematics(membrane) -> StrainKinematics:
+    """The strain kinematics about each triangle's rest shape: the step's CST tangent is taken about it.
+
+    A pre-stressed membrane rests on its model's rest mesh (:func:`msmtn_mj.prestress.build_model`: the shrunk
+    mesh of a uniform pre-stress, or a :class:`~msmtn_mj.elastic.triangle_rest.TriangleRest`'s exploded mesh,
+    triangle ``e``'s corners ``3 e + a``), not on the given, tensioned one, whose strain is zero there and would drop
+    the pre-stress's geometric stiffness from the tangent; otherwise :attr:`Membrane.kinematics`.
+    """
+    elastic = None if membrane.native else membrane.elastic
+    model = elastic.inner if isinstance(elastic, TriangleRest) else elastic
+    rest = getattr(model, "mesh", None)
+    if rest is None or rest is membrane.mesh:
+        return membrane.kinematics
+    material = membrane.record.material
+    return StrainKinematics(rest.vertices, rest.triangles, material.thickness, material.D)
+
+
 def binding_from_membrane(model: mujoco.MjModel, membrane, *, native=None, implicit: bool = False,
                           **implicit_options) -> Binding:  # fmt: skip
     """The :class:`Binding` of a :class:`msmtn_mj.scene.callback.Membrane` (its ``Plan`` gives the dof mapping).
@@ -164,7 +183,7 @@ def binding_from_membrane(model: mujoco.MjModel, membrane, *, native=None, impli
         masses = np.zeros(n)
         masses[plan.free] = plan.mass
         options = {"alpha": plan.explicit_mass_damping, "vertices": plan.rest} | implicit_options
-        step = ni.NativeImplicitStep(native, kin, masses, plan.free, **options)
+        step = ni.NativeImplicitStep(native, rest_kinematics(membrane), masses, plan.free, **options)
     elif plan.explicit_mass_damping > 0.0:
         damping = np.zeros(n)
         damping[plan.free] = plan.explicit_mass_damping * plan.mass
