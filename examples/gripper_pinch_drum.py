@@ -20,8 +20,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from msmtn_mj.app.runner import Simulation
-from msmtn_mj.native.constraints import dense_jacobian
+import msmtn_mj as mm
 
 MODELS = Path(__file__).resolve().parents[1] / "models" / "parallel_gripper"
 PADS = ("pad_top", "pad_bottom")
@@ -54,11 +53,10 @@ def pad_forces(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
 def membrane_forces(model: mujoco.MjModel, data: mujoco.MjData, membrane) -> np.ndarray:
     """``(2, 3)`` world force each pad's contacts exert on the membrane's free vertices: ``J^T f`` on its dofs.
 
-    Another route than :func:`pad_forces`: MuJoCo's constraint Jacobian and forces (``efc_J``, ``efc_force``),
-    mapped through the vertices' slide axes.
+    Another route than :func:`pad_forces`: MuJoCo's constraint Jacobian and forces (``efc_J^T efc_force`` of the
+    pad's contact rows, ``mj_mulJacTVec``), mapped through the vertices' slide axes.
     """
     pads = ids(model, mujoco.mjtObj.mjOBJ_GEOM, PADS)
-    jac = dense_jacobian(model, data)
     plan = membrane.plan
     axes = data.xaxis[plan.joint]  # (f, 3, 3) world axis of each vertex dof
     out = np.zeros((2, 3))
@@ -69,7 +67,9 @@ def membrane_forces(model: mujoco.MjModel, data: mujoco.MjData, membrane) -> np.
         for k, pad in enumerate(pads):
             if pad in con.geom:
                 rows = np.flatnonzero((data.efc_id == i) & np.isin(data.efc_type, CONTACT_ROWS))
-                qfrc = jac[rows].T @ data.efc_force[rows]
+                force, qfrc = np.zeros(data.nefc), np.zeros(model.nv)
+                force[rows] = data.efc_force[rows]
+                mujoco.mj_mulJacTVec(model, data, qfrc, force)
                 out[k] += np.einsum("fc,fcw->w", qfrc[plan.dof], axes)
     return out
 
@@ -106,7 +106,7 @@ def run(scene: Path, seconds: float, *, callback: str = "native", viewer: bool =
     ``squeezed_thickness``: the membrane's contact thickness (twice the flex radius) less the pads' mean
     penetrations into it, which the gap equals when the membrane is what stops the pads.
     """
-    with Simulation(scene, implicit=True, callback=callback) as sim:
+    with mm.Simulation(scene, implicit=True, callback=callback) as sim:
         m, d = sim.model, sim.data
         name = next(iter(sim.membranes))
         qadr = [m.jnt_qposadr[j] for j in ids(m, mujoco.mjtObj.mjOBJ_JOINT, FINGERS)]

@@ -65,4 +65,4 @@ def test_examples_use_only_the_public_api():
                 found += [(a.name, a.asname) for a in node.names if a.name.split(".")[0] == "msmtn_mj"]
             elif isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] == "msmtn_mj":
                 found.append((f"from {node.module}", None))
-        assert found == [("msmtn_mj", "mm")], f"{path.name}: {found}"
+        assert found in ([("msmtn_mj", "mm")], []), f"{path.name}: {found}"  # [] : only a sibling example's helpers
