@@ -51,7 +51,7 @@ class SlipProbe:
         return {"sheet z (m)": [round(float(x[:, 2].min()), 4), round(float(x[:, 2].max()), 4)]}
 
 
-def main(hold: float = 2.0, viewer: bool = False, callback: str = "native") -> dict:
+def main(hold: float = 2.0, viewer: bool = False, callback: str = "native", variant: str = "implicit") -> dict:
     """Pinch, lift and hold for ``hold`` s; print the table and return the summary.
 
     Adds ``slip`` (m, the largest move of a pinched vertex relative to the pads from the start of the lift to
@@ -70,7 +70,9 @@ def main(hold: float = 2.0, viewer: bool = False, callback: str = "native") -> d
             holder["x"] = sim.membranes["sheet"].positions(sim.data)
         return row
 
-    out = run(MODELS / "sheet.xml", seconds, callback=callback, viewer=viewer, rows=rows, probe=capture)
+    out = run(
+        MODELS / "sheet.xml", seconds, callback=callback, viewer=viewer, rows=rows, probe=capture, variant=variant
+    )
     x = holder["x"]
     out["pinched"] = int(probe.vertices.size)
     out["slip"] = float(np.linalg.norm(holder["offset"] - probe.offset, axis=1).max())

@@ -95,10 +95,12 @@ def pad_penetration(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
 
 
 def run(scene: Path, seconds: float, *, callback: str = "native", viewer: bool = False, rows: int = 10,
-        probe=None, each_step=None) -> dict:  # fmt: skip
+        probe=None, each_step=None, variant: str = "implicit") -> dict:  # fmt: skip
     """Run ``scene`` with the implicit step for ``seconds``; ``probe(sim)`` is called after each row's chunk.
 
-    ``each_step(sim)``, where given, is called before every step (the steps then run one by one).
+    ``each_step(sim)``, where given, is called before every step (the steps then run one by one). ``variant``
+    (``benchmarks/grasps.py``): ``"implicit"`` at the scene's 2 ms; ``"explicit"``: the package's forces explicit
+    at 0.9x the stable estimate; ``"flex-discrete"``: MuJoCo's own flex under ``integrator="discrete"`` at 2 ms.
 
     Returns the shared part of a summary: time, steps, wall time and its cost per simulated second, the pad
     forces and the membrane's, their largest mismatch, the gap between the pads, the finger travel, the
@@ -106,9 +108,15 @@ def run(scene: Path, seconds: float, *, callback: str = "native", viewer: bool =
     ``squeezed_thickness``: the membrane's contact thickness (twice the flex radius) less the pads' mean
     penetrations into it, which the gap equals when the membrane is what stops the pads.
     """
-    with mm.Simulation(scene, implicit=True, callback=callback) as sim:
+    sim = mm.Simulation(scene, implicit=variant == "implicit", callback=callback,
+                        model="mujoco-flex" if variant == "flex-discrete" else None)  # fmt: skip
+    name = next(iter(sim.membranes))
+    if variant == "explicit":
+        sim.model.opt.timestep = 0.9 * mm.stable_timestep_for_model(sim.model, sim.membranes)[name].dt_limit
+    elif variant == "flex-discrete":
+        sim.model.opt.integrator = mujoco.mjtIntegrator.mjINT_DISCRETE
+    with sim:
         m, d = sim.model, sim.data
-        name = next(iter(sim.membranes))
         qadr = [m.jnt_qposadr[j] for j in ids(m, mujoco.mjtObj.mjOBJ_JOINT, FINGERS)]
         grip = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, "grip")
         steps = int(round(seconds / m.opt.timestep))
@@ -148,9 +156,9 @@ def run(scene: Path, seconds: float, *, callback: str = "native", viewer: bool =
     return out
 
 
-def main(seconds: float = 2.0, viewer: bool = False, callback: str = "native") -> dict:
+def main(seconds: float = 2.0, viewer: bool = False, callback: str = "native", variant: str = "implicit") -> dict:
     """Pinch the drum for ``seconds``; print the table and return the summary (see :func:`run`)."""
-    out = run(MODELS / "drum.xml", seconds, callback=callback, viewer=viewer)
+    out = run(MODELS / "drum.xml", seconds, callback=callback, viewer=viewer, variant=variant)
     for row in out.pop("table"):
         print(row)
     print(f"gap {1e3 * out['gap']:.4f} mm, squeezed thickness {1e3 * out['squeezed_thickness']:.4f} mm "

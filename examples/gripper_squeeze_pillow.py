@@ -57,7 +57,7 @@ class Gas:
         sim.membranes["pillow"].pressure = FILL_PRESSURE * self.v0 / volume
 
 
-def main(seconds: float = 2.0, viewer: bool = False, callback: str = "native") -> dict:
+def main(seconds: float = 2.0, viewer: bool = False, callback: str = "native", variant: str = "implicit") -> dict:
     """Inflate, squeeze and hold the pillow for ``seconds``; print the table and return the summary.
 
     Adds ``thickness0``, ``volume0`` (at the start of the squeeze, at ``FILL_PRESSURE``), ``thickness``,
@@ -74,7 +74,16 @@ def main(seconds: float = 2.0, viewer: bool = False, callback: str = "native") -
         return {"thickness (mm)": round(1e3 * thickness, 3), "volume (cm^3)": round(1e6 * volume, 3),
                 "pressure (Pa)": round(end["pressure"], 2)}  # fmt: skip
 
-    out = run(MODELS / "pillow.xml", seconds, callback=callback, viewer=viewer, rows=20, probe=probe, each_step=gas)
+    out = run(
+        MODELS / "pillow.xml",
+        seconds,
+        callback=callback,
+        viewer=viewer,
+        rows=20,
+        probe=probe,
+        each_step=gas,
+        variant=variant,
+    )
     out.update(end, thickness0=gas.thickness0, volume0=gas.v0)
     out["squeeze"] = out["thickness"] / out["thickness0"]
     out["outer_thickness"] = out["thickness"] + 2.0 * out["radius"]
