@@ -21,10 +21,12 @@ from msmtn_mj.dynamics.stability import (
 )
 from msmtn_mj.elastic.fem import LinearFem, StVKFem, cst_stiffness
 from msmtn_mj.elastic.forces import SPRING_MODELS, SpringModel
+from msmtn_mj.elastic.hyperelastic import HyperelasticFem
 from msmtn_mj.elastic.identification import lloyd_constants, spring_constants, vangelder_constants
 from msmtn_mj.loads import pressure_forces
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
+from msmtn_mj.rubber import Gent, MooneyRivlin, NeoHookean, Ogden
 from msmtn_mj.scene.callback import Membrane, MembraneForces, install, membranes_from_model
 from msmtn_mj.scene.mjcf import compile_spec, load
 from msmtn_mj.scene.simulation import Simulation
@@ -38,6 +40,8 @@ __all__ = [
     "Damping",
     "DivergenceError",
     "DivergenceGuard",
+    "Gent",
+    "HyperelasticFem",
     "ImplicitStep",
     "LinearFem",
     "Material",
@@ -45,6 +49,9 @@ __all__ = [
     "MembraneForces",
     "MembraneSpec",
     "Mesh",
+    "MooneyRivlin",
+    "NeoHookean",
+    "Ogden",
     "Simulation",
     "SolveReport",
     "SpringModel",

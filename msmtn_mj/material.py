@@ -1,7 +1,11 @@
 """Plane-stress membrane materials: isotropic, orthotropic, or any SPD constitutive matrix.
 
 Voigt order is ``(xx, yy, xy)`` with engineering shear strain ``gamma_xy = 2 eps_xy``, so that
-``sigma = D eps`` and the strain energy density is ``0.5 eps^T D eps``.
+``sigma = D eps`` and the strain energy density is ``0.5 eps^T D eps``. A rubber material (``Material.rubber``,
+``Material.fit``) also carries an incompressible hyperelastic law (:mod:`msmtn_mj.rubber`).
+
+**Why one module** (about 420 lines): one class, :class:`Material`, with its constructors (isotropic, orthotropic,
+from a matrix, rubber, fitted) and the Voigt-frame algebra its per-triangle matrices need.
 """
 
 from __future__ import annotations
@@ -11,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from msmtn_mj import validation
+from msmtn_mj import rubber, validation
 from msmtn_mj.mesh.geometry import triangle_frames
 
 
@@ -195,6 +199,10 @@ class Material:
         tension_field: model wrinkling by the tension-field relaxation (:mod:`msmtn_mj.elastic.tension_field`):
             compressive stresses relax to zero. Isotropic materials only (ValueError otherwise); models that cannot
             honour it refuse such a material.
+        law: an incompressible hyperelastic law (:mod:`msmtn_mj.rubber`); give it through :meth:`rubber` or
+            :meth:`fit`, which set ``young = 3 mu_0`` and ``poisson = 0.5`` (its small-strain limit, the only
+            material for which ``poisson = 0.5`` is accepted). The model ``"fem-rubber"`` uses the law; the other
+            models see the small-strain ``D`` of ``young`` and ``poisson``.
 
     Attributes:
         D: ``(3, 3) float`` plane-stress constitutive matrix (Voigt, engineering shear).
@@ -206,8 +214,13 @@ class Material:
     density: float = 1.0
     D: np.ndarray = field(default=None, repr=False, compare=False)  # type: ignore[assignment]
     tension_field: bool = False
+    law: rubber.Law | None = None
 
     def __post_init__(self):
+        if self.law is not None and not isinstance(self.law, rubber.Law):
+            raise TypeError(
+                f"law must be a msmtn_mj.rubber law (NeoHookean, MooneyRivlin, Ogden, Gent), got {self.law!r}"
+            )
         if not isinstance(self.tension_field, (bool, np.bool_)):
             raise ValueError(
                 f"tension_field must be True or False, got {self.tension_field!r} ({type(self.tension_field).__name__})"
@@ -222,7 +235,15 @@ class Material:
         else:
             young = _positive("young", self.young)
             nu = _number("poisson", self.poisson)
-            if not math.isfinite(nu) or not -1.0 < nu < 0.5:
+            if self.law is not None:
+                if nu != 0.5 or not math.isclose(young, 3.0 * self.law.shear_modulus, rel_tol=1e-12):
+                    raise ValueError(
+                        f"Material with a law has young = 3 mu_0 = {3.0 * self.law.shear_modulus!r} and poisson = 0.5 "
+                        f"(got young={young!r}, poisson={nu!r}); build it with Material.rubber(law, ...)"
+                    )
+                if self.tension_field:
+                    raise ValueError("tension_field=True is not implemented for a hyperelastic law (Material.rubber)")
+            elif not math.isfinite(nu) or not -1.0 < nu < 0.5:
                 raise ValueError(
                     f"poisson must lie in the open interval (-1, 0.5) for a plane-stress membrane, got {nu!r}"
                 )
@@ -248,6 +269,44 @@ class Material:
                     f"(msmtn_mj.elastic.tension_field) is implemented for isotropic D only, and this D is anisotropic "
                     f"({err})"
                 ) from None
+
+    @classmethod
+    def rubber(cls, law: rubber.Law, thickness: float = 1.0, density: float = 1.0) -> "Material":
+        """An incompressible rubber membrane with the hyperelastic ``law`` (:mod:`msmtn_mj.rubber`).
+
+        Args:
+            law: e.g. ``rubber.NeoHookean(mu)``, ``rubber.MooneyRivlin(c1, c2)``, ``rubber.Ogden(mu, alpha)``,
+                ``rubber.Gent(mu, jm)``.
+            thickness: rest thickness.
+            density: mass density.
+
+        Returns:
+            a :class:`Material` with ``law`` set, ``young = 3 mu_0`` and ``poisson = 0.5``.
+        """
+        if not isinstance(law, rubber.Law):
+            raise TypeError(f"law must be a msmtn_mj.rubber law (NeoHookean, MooneyRivlin, Ogden, Gent), got {law!r}")
+        return cls(3.0 * law.shear_modulus, 0.5, thickness, density, law=law)
+
+    @classmethod
+    def fit(
+        cls, law: str, data: dict, *, terms: int = 3, thickness: float = 1.0, density: float = 1.0
+    ) -> tuple["Material", "rubber.FitReport"]:
+        """A rubber material fitted to homogeneous test data, and the fit's error per test.
+
+        Args:
+            law: ``"neo-hookean"``, ``"mooney-rivlin"``, ``"ogden"`` or ``"gent"``.
+            data: ``{test: (stretch (k,), nominal stress (k,))}``, ``test`` one of ``"uniaxial"``,
+                ``"equibiaxial"``, ``"pure_shear"`` (:func:`msmtn_mj.rubber.fit`).
+            terms: Ogden terms (1 to 3).
+            thickness: rest thickness.
+            density: mass density.
+
+        Returns:
+            ``(material, report)``: :meth:`rubber` of the fitted law and its :class:`~msmtn_mj.rubber.FitReport`
+            (``report.rms[test]``, ``report.max[test]``, ``report.table()``).
+        """
+        report = rubber.fit(law, data, terms=terms)
+        return cls.rubber(report.law, thickness, density), report
 
     @classmethod
     def from_matrix(

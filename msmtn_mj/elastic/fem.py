@@ -368,6 +368,11 @@ class NeoHookeanFem:
                 "one (Material.orthotropic / from_matrix); use the StVK model 'fem' for anisotropic membranes"
             )
         refuse_tension_field(material, "NeoHookeanFem ('fem-neohookean')")
+        if material.law is not None:
+            raise ValueError(
+                "material: NeoHookeanFem ('fem-neohookean') is the compressible law of young and poisson; this "
+                "material is incompressible rubber (Material.rubber, poisson = 0.5): use the model 'fem-rubber'"
+            )
         E, nu = material.young, material.poisson
         self.mu = E / (2.0 * (1.0 + nu))
         self.lam = E * nu / ((1.0 + nu) * (1.0 - 2.0 * nu))

@@ -19,18 +19,24 @@ from typing import Callable
 
 from msmtn_mj.elastic.fem import LinearFem, NeoHookeanFem, StVKFem
 from msmtn_mj.elastic.forces import SPRING_MODELS, SpringModel
+from msmtn_mj.elastic.hyperelastic import HyperelasticFem
 
 #: The CST finite-element references: geometrically nonlinear StVK, linear, and compressible neo-Hookean
 #: (plane stress, isotropic materials only).
 FEM_MODELS = ("fem", "fem-linear", "fem-neohookean")
 #: The built-in models, in the order the documentation lists them.
 BUILTIN_MODELS = SPRING_MODELS + FEM_MODELS
+#: The incompressible hyperelastic CST membrane of a ``Material.rubber`` law (issue 25). Registered in
+#: :data:`MODELS` but not yet one of :data:`BUILTIN_MODELS`: the tables, the native kernels and the app's lists that
+#: are tied to the built-in names do not know it yet (``docs/rubber.md``).
+RUBBER_MODELS = ("fem-rubber",)
 #: MuJoCo's own flex membrane (StVK, isotropic), computed by MuJoCo: a scene model, not a Python one.
 MUJOCO_FLEX = "mujoco-flex"
 
 #: Elastic models by name: ``factory(mesh, material) -> model``. Extend with :func:`register_model`.
 MODELS: dict[str, Callable] = {name: partial(SpringModel, model=name) for name in SPRING_MODELS}
 MODELS.update({"fem": StVKFem, "fem-linear": LinearFem, "fem-neohookean": NeoHookeanFem})
+MODELS["fem-rubber"] = HyperelasticFem
 
 
 def register_model(name: str, factory: Callable, *, replace: bool = False) -> None:
