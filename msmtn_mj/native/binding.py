@@ -132,9 +132,14 @@ def binding_from_membrane(model: mujoco.MjModel, membrane, *, native=None, impli
     else:
         beta = rec.damping.strain
     if native is None and not membrane.native:
-        if rec.model not in nk.KINDS:
-            raise ValueError(f"membrane {rec.name!r}: model {rec.model!r} has no native kernel, have {list(nk.KINDS)}")
-        native = NativeModel.from_spring_model(build_model(rec.model, rec.mesh, rec.material, rec.prestress))
+        if rec.model not in nk.KINDS and rec.model not in nk.FEM_KINDS:
+            have = [*nk.KINDS, *nk.FEM_KINDS]
+            raise ValueError(f"membrane {rec.name!r}: model {rec.model!r} has no native kernel, have {have}")
+        elastic = build_model(rec.model, rec.mesh, rec.material, rec.prestress)
+        if rec.model in nk.FEM_KINDS:  # "fem-rubber"
+            native = NativeModel.from_hyperelastic(elastic)
+        else:
+            native = NativeModel.from_spring_model(elastic)
     body, joint, dof = plan.body, plan.joint, plan.dof
     qadr = model.jnt_qposadr[joint]
     if np.any(np.diff(qadr, axis=1) != 1) or np.any(np.diff(dof, axis=1) != 1):

@@ -344,7 +344,7 @@ def _membranes(ctx, ctxf, mptr, dptr, block, time):
             _offend(ctx, block, row, mi, reason, vertex, time, value)
             continue
         if checks:
-            green = kind == nk.KIND_GREEN or kind == nk.KIND_GREEN_TF
+            green = kind == nk.KIND_GREEN or kind == nk.KIND_GREEN_TF or kind == nk.KIND_RUBBER  # finite strain
             if _bad_triangles(x, tri, guard, lim_area2, lim_stretch2 if green else lim_small2) > 0:
                 reason, t, value = _bad_triangle(x, tri, guard, lim_area2)
                 _offend(ctx, block, row, mi, reason, t, time, value)

@@ -33,6 +33,7 @@ and numba's on-disk cache, keyed per file, would need more of :func:`drop_stale_
 from __future__ import annotations
 
 import functools
+import math
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +43,7 @@ from numba.extending import intrinsic
 
 from msmtn_mj.elastic.forces import SLAVE_MAX_STEP
 from msmtn_mj.elastic.tension_field import STRAIN_ROUNDOFF
+from msmtn_mj.native import hyperelastic as nh
 
 #: numba options of every kernel: float64 IEEE arithmetic (no fastmath, so no FMA contraction either), no
 #: Python division checks (``error_model="numpy"``, needed for vectorisation), GIL released, disk cache.
@@ -50,6 +52,8 @@ NJIT_OPTIONS = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 CHUNK = 256
 #: Kernel kinds; ``KIND_NONE``: no elastic forces (``"mujoco-flex"``: MuJoCo computes them), loads only.
 KIND_NONE, KIND_EDGES, KIND_EXACT, KIND_LINEAR, KIND_GREEN, KIND_GREEN_TF = -1, 0, 1, 2, 3, 4
+#: The incompressible hyperelastic CST ``fem-rubber`` (:mod:`msmtn_mj.elastic.hyperelastic`, issue 25).
+KIND_RUBBER = 5
 #: The kinds of the finite-strain ``msmtn`` (:mod:`msmtn_mj.elastic.green`), plain and with a tension field.
 GREEN_KINDS = (KIND_GREEN, KIND_GREEN_TF)
 #: Rows of the per-triangle constant table ``(rows, m)``.
@@ -67,7 +71,11 @@ ROW_G0 = 6  # 3 rows: rest Gram G0_11, G0_22, G0_12
 ROW_GA = 9  # 4 rows: A = T0^-1 (rest 2D edge matrix inverse, row-major), so that E = A^T (G - G0) A / 2
 ROW_GT = 13  # 4 rows: T0 (row-major)
 ROW_GNU = 17  # 1 row: the Poisson ratio of the tension field (isotropic)
-ROWS = {KIND_EDGES: 6, KIND_EXACT: 21, KIND_LINEAR: 43, KIND_GREEN: 18, KIND_GREEN_TF: 18}
+#: Rows of ``fem-rubber``: the rest shape gradients ``A = [g_j; g_k]`` (row-major), so that ``F = [e_1 e_2] A``,
+#: area times thickness, then the law (:func:`msmtn_mj.native.hyperelastic.law_row`).
+ROW_RA, ROW_RAT, ROW_RLAW = 0, 4, 5
+ROWS = {KIND_EDGES: 6, KIND_EXACT: 21, KIND_LINEAR: 43, KIND_GREEN: 18, KIND_GREEN_TF: 18,
+        KIND_RUBBER: ROW_RLAW + nh.LAW_ROWS}  # fmt: skip
 #: Rows of the per-triangle Kelvin–Voigt constants ``(KV_ROWS, m)`` of :func:`add_loads`: the rest shape
 #: gradient ``g_a`` of corner ``a`` in rows ``2 a, 2 a + 1`` (:class:`msmtn_mj.damping.StrainKinematics`),
 #: then area times thickness.
@@ -86,6 +94,8 @@ def kv_table(kinematics) -> np.ndarray:
 #: Kernel kind of each spring model of :mod:`msmtn_mj.elastic.forces`.
 KINDS = {"msmtn": KIND_GREEN, "msmtn-classic": KIND_EXACT, "msmtn-linear": KIND_LINEAR, "vangelder": KIND_EDGES,
          "lloyd": KIND_EDGES}  # fmt: skip
+#: Kernel kind of the FEM models that have one (:class:`msmtn_mj.native.model.NativeModel.from_hyperelastic`).
+FEM_KINDS = {"fem-rubber": KIND_RUBBER}
 #: Seconds spent compiling or loading kernels and callbacks (see :func:`msmtn_mj.native.compile_seconds`).
 COMPILE_SECONDS: dict[str, float] = {}
 #: Rows of the chunk scratch: edge vectors e1, e2, e3 (9), corner forces (9), energy, residual.
@@ -129,7 +139,8 @@ def unblock_st(st: np.ndarray, m: int) -> np.ndarray:
 #: in the package. numba keys a cached function to its own file only, though its machine code includes what it
 #: uses from the modules before it: :func:`drop_stale_caches`.
 CACHED_MODULES = (
-    "elastic/tension_field", "elastic/forces", "native/kernels", "native/solve", "native/sparse_ldl", "native/linear",
+    "elastic/tension_field", "elastic/forces", "rubber/laws", "native/hyperelastic", "native/kernels", "native/solve",
+    "native/sparse_ldl", "native/linear",
     "native/cg", "native/tangent", "native/layout", "native/intrinsics", "native/constraints", "native/implicit",
     "native/guard", "native/callback",
 )  # fmt: skip
@@ -510,6 +521,45 @@ def linear_chunk(buf, k, bary, lo, n):
         )  # fmt: skip
 
 
+@njit(inline="always", **NJIT_OPTIONS)
+def rubber_stress(k, i, g11, g12, g22):
+    r"""``fem-rubber`` at the Gram matrix ``G`` of ``e_1, e_2``: energy density, ``C``, ``S`` and the law's derivatives.
+
+    .. math:: C = A^T G A,\qquad S = 2\,(w_T\, I + w_D \operatorname{adj} C)
+
+    (:math:`D\,C^{-1} = \operatorname{adj} C`). Returns ``w, (c00, c01, c11), (s00, s01, s11), derivatives``.
+    """
+    a00, a01, a10, a11 = k[ROW_RA, i], k[ROW_RA + 1, i], k[ROW_RA + 2, i], k[ROW_RA + 3, i]
+    h00, h01 = g11 * a00 + g12 * a10, g11 * a01 + g12 * a11  # G A
+    h10, h11 = g12 * a00 + g22 * a10, g12 * a01 + g22 * a11
+    c00, c01, c11 = a00 * h00 + a10 * h10, a00 * h01 + a10 * h11, a01 * h01 + a11 * h11
+    d = nh.derivatives(k, i, ROW_RLAW, c00 + c11, c00 * c11 - c01 * c01)
+    w_t, w_d = d[1], d[2]
+    return d[0], c00, c01, c11, 2.0 * (w_t + w_d * c11), -2.0 * w_d * c01, 2.0 * (w_t + w_d * c00), d
+
+
+@njit(**NJIT_OPTIONS)
+def rubber_chunk(buf, k, lo, n):
+    r"""``fem-rubber``: energy ``A t w`` and corner forces :math:`-A t\, F S g_a = -A t\,[e_1 e_2]\, A S g_a`.
+
+    A triangle outside its law's domain (collapsed, inverted, a Gent chain limit) gets energy ``inf`` and NaN forces,
+    as :class:`msmtn_mj.elastic.hyperelastic.HyperelasticFem`.
+    """
+    ulo = uint64(lo)
+    for j in range(uint64(n)):
+        i = ulo + j
+        e1x, e1y, e1z, e2x, e2y, e2z, g11, g12, g22, g33, tmax = _gram(buf, j)
+        w, c00, c01, c11, s00, s01, s11, _ = rubber_stress(k, i, g11, g12, g22)
+        a00, a01, a10, a11 = k[ROW_RA, i], k[ROW_RA + 1, i], k[ROW_RA + 2, i], k[ROW_RA + 3, i]
+        at = k[ROW_RAT, i]
+        m00, m01 = -at * (a00 * s00 + a01 * s01), -at * (a00 * s01 + a01 * s11)  # -A t (A S)
+        m10, m11 = -at * (a10 * s00 + a11 * s01), -at * (a10 * s01 + a11 * s11)
+        aj, bj = m00 * a00 + m01 * a01, m10 * a00 + m11 * a01  # (A S) g_j with g_j = (a00, a01)
+        ak, bk = m00 * a10 + m01 * a11, m10 * a10 + m11 * a11
+        energy = at * w if w == w else math.inf
+        _store(buf, j, energy, 0.0, e1x, e1y, e1z, e2x, e2y, e2z, -aj - ak, -bj - bk, aj, bj, ak, bk)
+
+
 @njit(**NJIT_OPTIONS)
 def gather(x, tri, lo, n, buf):
     """Edge vectors of triangles ``lo:lo+n`` into scratch columns ``0:n``.
@@ -630,6 +680,8 @@ def accumulate(x, tri, k, bary, st, kind, steps, tol, max_iter, target, out, buf
             green_chunk(buf, k, lo, n)
         elif kind == KIND_GREEN_TF:
             green_relaxed_chunk(buf, k, lo, n)
+        elif kind == KIND_RUBBER:
+            rubber_chunk(buf, k, lo, n)
         else:
             edge_chunk(buf, k, lo, n)
         for j in range(n):

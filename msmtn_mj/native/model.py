@@ -1,4 +1,4 @@
-"""A spring model packed for the native kernels: :class:`NativeModel` (per-triangle arrays), and compile times."""
+"""A spring model or the rubber CST packed for the native kernels: :class:`NativeModel`, and compile times."""
 
 from __future__ import annotations
 
@@ -8,9 +8,11 @@ import numpy as np
 
 from msmtn_mj.elastic import forces, green, identification
 from msmtn_mj.elastic.forces import SpringModel
+from msmtn_mj.elastic.hyperelastic import HyperelasticFem
 from msmtn_mj.elastic.triangle_rest import TriangleRest
 from msmtn_mj.material import isotropic_moduli
 from msmtn_mj.mesh import geometry
+from msmtn_mj.native import hyperelastic as nh
 from msmtn_mj.native import kernels as nk
 
 
@@ -62,7 +64,7 @@ def green_table(gs) -> np.ndarray:
 
 
 class NativeModel:
-    """A spring model packed for the native kernels (structure of arrays, per triangle).
+    """A spring model (or the rubber CST) packed for the native kernels (structure of arrays, per triangle).
 
     An instance keeps its own scratch and warm starts: use one per thread.
 
@@ -138,6 +140,28 @@ class NativeModel:
                 st = nk.block_st(st.T)
         out = cls(sm.model, kind, n_vertices, tri, np.ascontiguousarray(k), bary, st)
         out.median_edge = float(np.median(edges))
+        return out
+
+    @classmethod
+    def from_hyperelastic(cls, hf) -> "NativeModel":
+        """Pack a :class:`msmtn_mj.elastic.hyperelastic.HyperelasticFem` (``fem-rubber``) for ``KIND_RUBBER``.
+
+        Raises:
+            ValueError: not a ``HyperelasticFem`` (a pre-stressed rest shape is not packed), or a law without a
+                native kernel (:func:`msmtn_mj.native.hyperelastic.law_row`).
+        """
+        if not isinstance(hf, HyperelasticFem):
+            raise ValueError(f"hf must be a msmtn_mj.elastic.hyperelastic.HyperelasticFem, got {type(hf).__name__}")
+        mesh, m = hf.mesh, hf.mesh.n_triangles
+        k = np.zeros((nk.ROWS[nk.KIND_RUBBER], m))
+        k[nk.ROW_RA : nk.ROW_RA + 4] = hf._g[:, 1:].reshape(m, 4).T
+        k[nk.ROW_RAT] = hf._at
+        k[nk.ROW_RLAW :] = nh.law_row(hf.law)[:, None]
+        tri = np.ascontiguousarray(mesh.triangles.T, dtype=np.int32)
+        bary = np.ascontiguousarray(identification.SLAVE_BARYCENTRIC, dtype=np.float64)
+        out = cls("fem-rubber", nk.KIND_RUBBER, mesh.n_vertices, tri, np.ascontiguousarray(k), bary, np.zeros(0))
+        corners = mesh.vertices[mesh.triangles]
+        out.median_edge = float(np.median(np.linalg.norm(corners[:, [1, 2, 0]] - corners, axis=2)))
         return out
 
     @property

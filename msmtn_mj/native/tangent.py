@@ -78,6 +78,81 @@ def add_cst_tangent(x, tri, kv, dmat, pos, values, clamp=True):
 
 
 @njit(**nk.NJIT_OPTIONS)
+def rubber_material_tangent(cinv00, cinv01, cinv11, d, derivs, out):
+    r"""``out (3, 3)`` := the Voigt tangent ``dS/dE`` of ``fem-rubber`` (engineering shear).
+
+    As :meth:`msmtn_mj.elastic.hyperelastic.HyperelasticFem.material_tangent`:
+
+    .. math:: \mathbb{C} = 4\big[w_{TT}\, I \otimes I + w_{TD} D (I \otimes C^{-1} + C^{-1} \otimes I)
+        + (w_{DD} D^2 + w_D D)\, C^{-1} \otimes C^{-1}\big] - 2 w_D D\,(C^{-1}_{ik} C^{-1}_{jl}
+        + C^{-1}_{il} C^{-1}_{jk})
+    """
+    w_d, w_tt, w_td, w_dd = derivs[2], derivs[3], derivs[4], derivs[5]
+    ca, cb, cc, ce = 4.0 * w_tt, 4.0 * w_td * d, 4.0 * (w_dd * d * d + w_d * d), -2.0 * w_d * d
+    ci = ((cinv00, cinv01), (cinv01, cinv11))
+    for p in range(3):
+        i, j = (0, 0) if p == 0 else ((1, 1) if p == 1 else (0, 1))
+        for q in range(3):
+            k, n = (0, 0) if q == 0 else ((1, 1) if q == 1 else (0, 1))
+            eij, ekn = (1.0 if i == j else 0.0), (1.0 if k == n else 0.0)
+            out[p, q] = (
+                ca * eij * ekn + cb * (eij * ci[k][n] + ci[i][j] * ekn) + cc * ci[i][j] * ci[k][n]
+                + ce * (ci[i][k] * ci[j][n] + ci[i][n] * ci[j][k])
+            )  # fmt: skip
+
+
+@njit(**nk.NJIT_OPTIONS)
+def add_rubber_tangent(x, tri, k, pos, values, clamp):
+    r"""Add every triangle's ``fem-rubber`` tangent into ``values`` through ``pos`` (``KIND_RUBBER`` constants ``k``).
+
+    .. math:: K_{ab} = A t\,\big(B_a^T \mathbb{C} B_b + (g_a^T S g_b)\, I_3\big)
+
+    as :meth:`msmtn_mj.elastic.hyperelastic.HyperelasticFem.tangent` (:func:`rubber_material_tangent`,
+    ``S`` from :func:`msmtn_mj.native.kernels.rubber_stress`); ``clamp`` drops the compressive part of ``S`` from
+    the geometric term (the implicit step's fallback when the exact matrix does not factor). A triangle outside
+    its law's domain adds NaN.
+    """
+    g = np.empty((3, 2))
+    f = np.empty((3, 2))
+    b = np.empty((3, 3, 3))  # corner, strain row, displacement component
+    db = np.empty((3, 3, 3))
+    dm = np.empty((3, 3))
+    for e in range(tri.shape[1]):
+        a00, a01, a10, a11 = k[nk.ROW_RA, e], k[nk.ROW_RA + 1, e], k[nk.ROW_RA + 2, e], k[nk.ROW_RA + 3, e]
+        at = k[nk.ROW_RAT, e]
+        g[0, 0], g[0, 1], g[1, 0], g[1, 1], g[2, 0], g[2, 1] = -a00 - a10, -a01 - a11, a00, a01, a10, a11
+        g11 = g12 = g22 = 0.0
+        for c in range(3):
+            e1, e2 = x[tri[1, e], c] - x[tri[0, e], c], x[tri[2, e], c] - x[tri[0, e], c]
+            f[c, 0], f[c, 1] = e1 * a00 + e2 * a10, e1 * a01 + e2 * a11
+            g11 += e1 * e1
+            g12 += e1 * e2
+            g22 += e2 * e2
+        _, c00, c01, c11, s0, s2, s1, derivs = nk.rubber_stress(k, e, g11, g12, g22)
+        d = c00 * c11 - c01 * c01
+        rubber_material_tangent(c11 / d, -c01 / d, c00 / d, d, derivs, dm)
+        if clamp:
+            s0, s1, s2 = _positive_part(s0, s1, s2)
+        for a in range(3):
+            for c in range(3):
+                b[a, 0, c] = g[a, 0] * f[c, 0]
+                b[a, 1, c] = g[a, 1] * f[c, 1]
+                b[a, 2, c] = g[a, 1] * f[c, 0] + g[a, 0] * f[c, 1]
+            for r in range(3):
+                for c in range(3):
+                    db[a, r, c] = dm[r, 0] * b[a, 0, c] + dm[r, 1] * b[a, 1, c] + dm[r, 2] * b[a, 2, c]
+        for a in range(3):
+            for bb in range(3):
+                geo = g[a, 0] * (s0 * g[bb, 0] + s2 * g[bb, 1]) + g[a, 1] * (s2 * g[bb, 0] + s1 * g[bb, 1])
+                for c in range(3):
+                    for dd in range(3):
+                        p = pos[e, 3 * a + c, 3 * bb + dd]
+                        if p >= 0:
+                            kab = b[a, 0, c] * db[bb, 0, dd] + b[a, 1, c] * db[bb, 1, dd] + b[a, 2, c] * db[bb, 2, dd]
+                            values[p] += at * (kab + (geo if c == dd else 0.0))
+
+
+@njit(**nk.NJIT_OPTIONS)
 def _spring_hessian(kk, v, rest, out):
     """``out (3, 3)`` := ``kk`` times the Hessian of ``(|v| - rest)^2 / 2``.
 
@@ -219,7 +294,9 @@ def assemble(x, tri, k, st, kind, kv, dmat, pos, diag, mdiag, values, cst):
     values[:] = 0.0
     for i in range(mdiag.shape[0]):
         values[diag[i]] += mdiag[i]
-    if cst or kind == nk.KIND_LINEAR or kind == nk.KIND_GREEN_TF:  # no exact native tangent: the CST one
+    if kind == nk.KIND_RUBBER:  # its own tangent; the fallback (cst) drops the compressive geometric stress
+        add_rubber_tangent(x, tri, k, pos, values, cst)
+    elif cst or kind == nk.KIND_LINEAR or kind == nk.KIND_GREEN_TF:  # no exact native tangent: the CST one
         add_cst_tangent(x, tri, kv, dmat, pos, values, True)
     elif kind == nk.KIND_GREEN:  # its energy is the StVK CST's: the exact tangent keeps the whole stress
         add_cst_tangent(x, tri, kv, dmat, pos, values, False)

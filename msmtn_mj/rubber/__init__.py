@@ -13,6 +13,8 @@ from msmtn_mj.rubber.laws import (
     NeoHookean,
     Ogden,
     homogeneous_stretches,
+    law_from_dict,
+    law_to_dict,
     nominal_stress,
     power_sum,
 )
@@ -29,6 +31,8 @@ __all__ = [
     "fit",
     "fit_errors",
     "homogeneous_stretches",
+    "law_from_dict",
+    "law_to_dict",
     "nominal_stress",
     "power_sum",
 ]

@@ -281,6 +281,30 @@ def nominal_stress(law: Law, test: str, stretch) -> np.ndarray:
     return 2.0 * l1 * (w_t + l2 * l2 * w_d)
 
 
+_LAW_TYPES = {"NeoHookean": NeoHookean, "MooneyRivlin": MooneyRivlin, "Gent": Gent, "Ogden": Ogden}
+
+
+def law_to_dict(law: Law | None) -> dict | None:
+    """JSON-ready ``{"type": name, constant: value, ...}`` of ``law`` (``None`` stays ``None``): scene metadata."""
+    if law is None:
+        return None
+    fields = {k: (list(v) if isinstance(v, tuple) else float(v)) for k, v in vars(law).items()}
+    return {"type": type(law).__name__, **fields}
+
+
+def law_from_dict(data: dict) -> Law:
+    """The law of :func:`law_to_dict`'s dictionary.
+
+    Raises:
+        ValueError: an unknown ``type``, or constants the law refuses.
+    """
+    data = dict(data)
+    cls = _LAW_TYPES.get(data.pop("type", None))
+    if cls is None:
+        raise ValueError(f"law: unknown type in {data!r}, have {sorted(_LAW_TYPES)}")
+    return cls(**data)
+
+
 def _require(ok: bool, message: str) -> None:
     if not ok:
         raise ValueError(message)

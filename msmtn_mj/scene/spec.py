@@ -59,7 +59,7 @@ import mujoco
 import numpy as np
 
 from msmtn_mj import prestress as _prestress
-from msmtn_mj import validation
+from msmtn_mj import rubber, validation
 from msmtn_mj.damping import Damping
 from msmtn_mj.elastic import registry
 from msmtn_mj.material import Material
@@ -191,6 +191,7 @@ class MembraneSpec:
                 "density": mat.density,
                 "D": np.asarray(mat.D).ravel().tolist(),
                 "tension_field": mat.tension_field,
+                "law": rubber.law_to_dict(mat.law),  # Material.rubber (issue 25)
             },
             "vertices": self.mesh.vertices.tolist(),
             "triangles": self.mesh.triangles.tolist(),
@@ -564,7 +565,9 @@ def _record_from_metadata(meta: dict) -> MembraneSpec:
         raise ValueError(f"membrane metadata version {meta.get('version')!r} is not {METADATA_VERSION}")
     mat = meta["material"]
     wrinkles = bool(mat.get("tension_field", False))
-    if mat["young"] is not None:
+    if mat.get("law") is not None:  # Material.rubber
+        material = Material.rubber(rubber.law_from_dict(mat["law"]), mat["thickness"], mat["density"])
+    elif mat["young"] is not None:
         material = Material(mat["young"], mat["poisson"], mat["thickness"], mat["density"], tension_field=wrinkles)
     else:
         D = np.reshape(mat["D"], (3, 3))
