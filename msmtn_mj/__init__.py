@@ -32,6 +32,7 @@ from msmtn_mj.scene.mjcf import compile_spec, load
 from msmtn_mj.scene.simulation import Simulation
 from msmtn_mj.scene.spec import MembraneSpec, add_membrane, read_membranes
 from msmtn_mj.statics import MODELS, ConvergenceError, SolveReport, register_model, solve_static
+from msmtn_mj.volume_control import VolumePath, solve_volume
 
 __all__ = [
     "MODELS",
@@ -57,6 +58,7 @@ __all__ = [
     "SpringModel",
     "StVKFem",
     "UnstableTimestepWarning",
+    "VolumePath",
     "add_membrane",
     "advise",
     "advise_membrane",
@@ -73,6 +75,7 @@ __all__ = [
     "register_model",
     "run_scene",
     "solve_static",
+    "solve_volume",
     "spring_constants",
     "stable_timestep",
     "stable_timestep_for_model",
