@@ -61,7 +61,7 @@ def _dense_tangent(nat, x, clamp=False):
 
 
 @pytest.mark.parametrize("law", list(LAWS))
-@pytest.mark.parametrize(("stretch", "noise"), [(1.0, 0.0), (1.7, 0.04), (2.5, 0.0), (3.0, 0.1)])
+@pytest.mark.parametrize(("stretch", "noise"), [(1.0, 0.0), (1.7, 0.04), (2.5, 0.0), (3.0, 0.1), (5.0, 0.0)])
 def test_kernel_matches_the_reference(law, stretch, noise):
     """Energy and forces of the native kernel equal HyperelasticFem's on deformed meshes (equal stretches too)."""
     mesh = Mesh.disk(1.0, 0.3)
@@ -69,6 +69,9 @@ def test_kernel_matches_the_reference(law, stretch, noise):
     nat = NativeModel.from_hyperelastic(hf)
     assert nat.kind == nk.KIND_RUBBER
     x = _deformed(mesh, stretch, noise, seed=3)
+    if not np.isfinite(hf.energy(x)):  # Gent at 5x: past its chain limit (I1 - 3 > jm) in both
+        assert law == "gent" and nat.energy(x) == np.inf and np.isnan(nat.forces(x)).any()
+        return
     assert_close(nat.forces(x), hf.forces(x), _REF_RTOL)
     if stretch == 1.0 and noise == 0.0:  # the warped rest state is not stress-free: energy > 0
         assert nat.energy(x) > 0.0

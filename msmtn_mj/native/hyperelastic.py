@@ -67,49 +67,48 @@ def _i1_terms(w, d, w1, w11):
     return w, w1, -w1 / d2, w11, -w11 / d2, w11 / (d2 * d2) + 2.0 * w1 / (d2 * d)
 
 
-@njit(inline="always", **_NJIT)
-def _g(beta, n, c):
-    """``d^n/dc^n c^beta``."""
-    f = 1.0
-    for i in range(n):
-        f *= beta - i
-    return f * c ** (beta - n)
-
-
 @njit(**_NJIT)
 def power_sum(t, d, beta):
-    """``c_1^beta + c_2^beta`` of the eigenvalues of ``C`` and its five derivatives in ``(T, D)``."""
+    """``c_1^beta + c_2^beta`` of the eigenvalues of ``C`` and its five derivatives in ``(T, D)``.
+
+    The derivatives of ``c^beta`` are built by recurrence from one power per eigenvalue (``pow`` is most of the cost).
+    """
     m = 0.5 * t
     q = m * m - d
     r = math.sqrt(max(q, 0.0))
-    if r < _RATIO * m:  # Taylor series in q about c_1 = c_2 = m
+    if r < _RATIO * m:  # Taylor series in q about c_1 = c_2 = m: 2 sum_k g^(2k)(m) q^k / (2k)!
         f = fm = fmm = fq = fmq = fqq = 0.0
+        inv = 1.0 / m
+        g0 = m**beta  # g^(2k)(m), then g^(2k+1), g^(2k+2) from it
+        fact, qk, qk1, qk2 = 1.0, 1.0, 0.0, 0.0  # (2k)!, q^k, q^(k-1), q^(k-2)
         for k in range(_TERMS):
-            w = 2.0 / math.gamma(2 * k + 1)
-            qk = q**k
-            f += w * _g(beta, 2 * k, m) * qk
-            fm += w * _g(beta, 2 * k + 1, m) * qk
-            fmm += w * _g(beta, 2 * k + 2, m) * qk
-            if k >= 1:
-                qk1 = q ** (k - 1)
-                fq += w * k * _g(beta, 2 * k, m) * qk1
-                fmq += w * k * _g(beta, 2 * k + 1, m) * qk1
-            if k >= 2:
-                fqq += w * k * (k - 1) * _g(beta, 2 * k, m) * q ** (k - 2)
+            g1 = g0 * (beta - 2 * k) * inv
+            g2 = g1 * (beta - 2 * k - 1) * inv
+            w = 2.0 / fact
+            f += w * g0 * qk
+            fm += w * g1 * qk
+            fmm += w * g2 * qk
+            fq += w * k * g0 * qk1
+            fmq += w * k * g1 * qk1
+            fqq += w * k * (k - 1) * g0 * qk2
+            g0 = g2
+            fact *= (2 * k + 1) * (2 * k + 2)
+            qk2, qk1, qk = qk1, qk, qk * q
     else:
         c1, c2 = m + r, m - r
-        f = _g(beta, 0, c1) + _g(beta, 0, c2)
-        fm = _g(beta, 1, c1) + _g(beta, 1, c2)
-        fmm = _g(beta, 2, c1) + _g(beta, 2, c2)
-        fq = (_g(beta, 1, c1) - _g(beta, 1, c2)) / (2.0 * r)
-        fmq = (_g(beta, 2, c1) - _g(beta, 2, c2)) / (2.0 * r)
-        fqq = (r * (_g(beta, 2, c1) + _g(beta, 2, c2)) - (_g(beta, 1, c1) - _g(beta, 1, c2))) / (4.0 * r**3)
+        a0, b0 = c1**beta, c2**beta
+        a1, b1 = beta * a0 / c1, beta * b0 / c2
+        a2, b2 = (beta - 1.0) * a1 / c1, (beta - 1.0) * b1 / c2
+        f, fm, fmm = a0 + b0, a1 + b1, a2 + b2
+        fq = (a1 - b1) / (2.0 * r)
+        fmq = (a2 - b2) / (2.0 * r)
+        fqq = (r * (a2 + b2) - (a1 - b1)) / (4.0 * r**3)
     f_t = 0.5 * fm + m * fq
     f_tt = 0.25 * fmm + m * fmq + m * m * fqq + 0.5 * fq
     return f, f_t, -fq, f_tt, -0.5 * fmq - m * fqq, fqq
 
 
-@njit(**_NJIT)
+@njit(inline="always", **_NJIT)
 def derivatives(k, i, row, t, d):
     """``(w, w_T, w_D, w_TT, w_TD, w_DD)`` of the law in rows ``row:row + LAW_ROWS`` of column ``i`` of ``k``.
 
