@@ -245,3 +245,35 @@ def test_rubber_drum_pressed_by_a_finger_at_2ms_settles_on_the_static_solution()
         stats = installed.implicit_stats()
     assert_close(membranes["drum"].displacements(data), u, _SETTLED_RTOL)
     assert stats["steps"] == 500 and stats["failed_factorisations"] == 0
+
+
+@pytest.mark.filterwarnings("ignore::msmtn_mj.dynamics.stability.UnstableTimestepWarning")
+def test_the_guard_lets_rubber_stretch_to_its_finite_strain_limit_and_names_the_offence_beyond():
+    """A free rubber sheet at 2.5x its size runs on; at 3x the native guard refuses a "stretched triangle" at t = 0.
+
+    The small-strain models stop at 2x; 3x is the limit of the finite-strain kinds (``msmtn``, ``fem-rubber``).
+    """
+    from msmtn_mj.dynamics.divergence import DivergenceError
+
+    mesh = Mesh.grid(1.0, 1.0, 4, 4)
+    for factor, refused in ((2.5, False), (3.0, True)):
+        spec = mujoco.MjSpec()
+        spec.option.timestep = 1e-5
+        add_membrane(spec, mesh, SILICONE, name="m", model="fem-rubber", fixed=())
+        model = spec.compile()
+        membranes = membranes_from_model(model)
+        data = mujoco.MjData(model)
+        plan = membranes["m"].plan
+        qadr = model.jnt_qposadr[plan.joint]
+        x = np.column_stack([mesh.vertices[:, :2], np.zeros(mesh.n_vertices)])
+        data.qpos[qadr] = (factor - 1.0) * x[plan.free]
+        if refused:
+            with pytest.raises(DivergenceError) as caught:
+                with native.install_native(model, membranes):
+                    mujoco.mj_step(model, data)
+            assert caught.value.reason == "stretched triangle" and caught.value.time == 0.0
+        else:
+            with native.install_native(model, membranes) as installed:
+                for _ in range(5):
+                    mujoco.mj_step(model, data)
+                assert installed.failure() is None
