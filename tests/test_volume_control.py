@@ -214,16 +214,26 @@ def test_spherical_balloon_neo_hookean_pressure_maximum_at_the_closed_form_stret
     assert abs(fit(peak[0]) / p_max - 1.0) < _INFLATION_RTOL
 
 
-def test_spherical_balloon_mooney_rivlin_follows_its_closed_form():
-    r"""A Mooney-Rivlin balloon: :math:`p = \frac{4 t}{R}(l^{-1} - l^{-7})(c_1 + c_2 l^2)` within 1 % to l = 2.5."""
+def test_spherical_balloon_mooney_rivlin_snap_through_traced_to_5x_stretch():
+    r"""A Mooney-Rivlin balloon through its pressure maximum and minimum to 5x stretch, on its closed form within 1 %.
+
+    :math:`p = \frac{4 t}{R}(l^{-1} - l^{-7})(c_1 + c_2 l^2)` rises, falls and rises again for :math:`c_2 < 0.21 c_1`:
+    under pressure control the balloon snaps from the maximum to the far rising branch; under volume control the
+    falling branch between is traced, and the balloon stays spherical.
+    """
     c1, c2, t = 0.4, 0.04, 0.01
     mesh, fixed, held = _balloon(3)
     v0 = enclosed_volume(mesh.vertices, mesh.triangles)
-    lams = np.array([1.2, 1.4, 1.8, 2.5])
+    lams = np.array([1.2, 1.4, 1.8, 2.5, 3.0, 3.5, 4.2, 5.0])
     path = solve_volume(mesh, Material.rubber(rubber.MooneyRivlin(c1, c2), thickness=t), v0 * lams**3, fixed=fixed,
                         held_dofs=held)  # fmt: skip
     closed = 4.0 * t * (1.0 / lams - lams**-7.0) * (c1 + c2 * lams**2)
+    rises = np.sign(np.diff(path.pressures))
+    assert list(rises) == [1, -1, -1, -1, 1, 1, 1], "a maximum near 1.5 and a minimum near 3"
     assert np.abs(path.pressures / closed - 1.0).max() < _INFLATION_RTOL
+    x = path.positions[-1]
+    radius = np.linalg.norm(x - x.mean(axis=0), axis=1)
+    assert radius.std() < 1e-3 * radius.mean()
 
 
 # --- the volume and its derivatives, input checks -----------------------------------------------------------------
