@@ -45,6 +45,8 @@ from msmtn_mj.scene.simulation import Simulation
 
 #: Models a configuration may take (every membrane of the scene; ``mujoco-flex`` is MuJoCo's StVK flex).
 MODELS = ("msmtn", "msmtn-linear", "vangelder", "lloyd", "mujoco-flex")
+#: Added to the models of a rubber membrane (``Material.rubber``, issue 25), the truth its errors are measured from.
+RUBBER_MODELS = ("fem-rubber",)
 #: Explicit configurations run at this fraction of the stable timestep.
 SAFETY = 0.9
 #: Smallest timestep of the implicit configuration, s (MuJoCo's default).
@@ -324,6 +326,8 @@ def _advice_for(source, name: str, rec, load: _error.Load, current: Config, sett
                   "error to estimate: give the scene the load it is meant for (gravity, pressure, xfrc: vertex "
                   "forces, or a contact the probe run reaches)")  # fmt: skip
         return Advice(name, tol, None, current, [], rec.mesh.n_triangles, None, mesh_err, load, 0.0, reason, [], run)
+    if rec.material.law is not None:  # rubber: judged against fem-rubber, which runs too; MuJoCo's flex cannot take it
+        models = tuple(m for m in models if m != "mujoco-flex") + tuple(m for m in RUBBER_MODELS if m not in models)
     configs = _configs(current.timestep, models)
     wanted = sorted({c.model for c in configs} | ({rec.model} - {"custom"}))
     errs = _error.model_errors(*args, wanted, mesh_err.coarse, prestress=rec.prestress)
@@ -352,9 +356,9 @@ def _advice_for(source, name: str, rec, load: _error.Load, current: Config, sett
 
 
 def _settings(tolerance, calibration, dynamic, models) -> dict:
-    unknown = sorted(set(models) - set(MODELS))
+    unknown = sorted(set(models) - set(MODELS) - set(RUBBER_MODELS))
     if unknown:
-        raise ValueError(f"models: unknown {unknown}; choose from {', '.join(MODELS)}")
+        raise ValueError(f"models: unknown {unknown}; choose from {', '.join(MODELS + RUBBER_MODELS)}")
     cal = _calibration.stored() if calibration is None else calibration
     return {"tol": _check_tolerance(tolerance), "cal": cal, "dynamic": bool(dynamic), "models": tuple(models)}
 

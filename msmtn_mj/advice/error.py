@@ -110,6 +110,11 @@ def nodal_loads(mesh: Mesh, load: Load) -> np.ndarray:
     return f
 
 
+def truth_model(material) -> str:
+    """The FEM every model is judged against: ``"fem-rubber"`` for a rubber material (a law), else ``"fem"``."""
+    return "fem-rubber" if getattr(material, "law", None) is not None else "fem"
+
+
 def peak_deflection(mesh: Mesh, material, fixed, load: Load, model: str = "fem", prestress=None) -> float:
     """The largest vertex displacement of ``model``'s static solution under ``load``."""
     return float(np.linalg.norm(static_displacements(mesh, material, fixed, load, model, prestress), axis=1).max())
@@ -183,7 +188,7 @@ def converging_load(mesh: Mesh, material, fixed, load: Load, prestress=None,
     for k in range(halvings + 1):
         trial = load if k == 0 else load.scaled(2.0**-k)
         try:
-            return trial, static_displacements(mesh, material, fixed, trial, "fem", prestress)
+            return trial, static_displacements(mesh, material, fixed, trial, truth_model(material), prestress)
         except ConvergenceError:
             if k == halvings:
                 raise
@@ -202,12 +207,12 @@ def mesh_error(mesh: Mesh, material, fixed, load: Load, order: float, prestress=
     if not order > 0:
         raise ValueError(f"order must be > 0, got {order!r}")
     if coarse is None:
-        coarse = static_displacements(mesh, material, fixed, load, "fem", prestress)
+        coarse = static_displacements(mesh, material, fixed, load, truth_model(material), prestress)
     values = [float(np.linalg.norm(coarse, axis=1).max())]
     m, f, q = mesh, fixed, load
     while len(values) < 3 and (len(values) < 2 or 4 * m.n_triangles <= three_levels):
         m, f, q = refine_load(m, f, q)
-        values.append(peak_deflection(m, material, f, q, "fem", prestress))
+        values.append(peak_deflection(m, material, f, q, truth_model(material), prestress))
     observed = None
     if len(values) == 3:
         d1, d2 = values[0] - values[1], values[1] - values[2]
@@ -222,11 +227,13 @@ def mesh_error(mesh: Mesh, material, fixed, load: Load, order: float, prestress=
 def model_errors(mesh: Mesh, material, fixed, load: Load, models, reference: float, prestress=None) -> dict:
     """``{model: (w_model - w_fem) / w_fem}`` on ``mesh`` (``reference`` = ``w_fem``; mujoco-flex: 0).
 
+    ``fem`` is :func:`truth_model`'s: ``fem-rubber`` for a rubber material, against which ``fem`` (StVK) has an error.
+
     NaN where the model's static solve finds no equilibrium under the load.
     """
     out = {}
     for name in models:
-        if name in ("fem", "mujoco-flex"):
+        if name in (truth_model(material), "mujoco-flex"):
             out[name] = 0.0
             continue
         try:
@@ -245,8 +252,8 @@ def lowest_frequency(mesh: Mesh, material, fixed, load: Load, masses: np.ndarray
     ``u``: that solution's ``(n, 3)`` displacements where already solved (:func:`converging_load`).
     """
     if u is None:
-        u = static_displacements(mesh, material, fixed, load, "fem", prestress)
-    fem = _prestress.build_model("fem", mesh, material, _prestress.Prestress.coerce(prestress))
+        u = static_displacements(mesh, material, fixed, load, truth_model(material), prestress)
+    fem = _prestress.build_model(truth_model(material), mesh, material, _prestress.Prestress.coerce(prestress))
     free = np.setdiff1d(np.arange(mesh.n_vertices), fixed)
     dofs = (3 * free[:, None] + np.arange(3)).ravel()
     k = fem.tangent(mesh.vertices + u).tocsr()[dofs][:, dofs]
