@@ -329,6 +329,7 @@ def test_check_measures_the_predicted_error_within_a_factor_two(square_advice):
     assert 0.5 < out["error_ratio"] < 2.0, out
 
 
+@pytest.mark.slow
 def test_applied_sets_model_integrator_and_timestep(square_advice):
     """``run --advise`` takes the chosen model, integrator and timestep."""
     kwargs, _ = applied(square_advice)
