@@ -10,6 +10,7 @@ check_mujoco_version()  # before anything reads MuJoCo's structs: a clear Import
 
 from msmtn_mj.advice import advise, advise_membrane
 from msmtn_mj.damping import Damping
+from msmtn_mj.dynamics.contact_coupling import ContactCouplingWarning
 from msmtn_mj.dynamics.divergence import DivergenceError, DivergenceGuard
 from msmtn_mj.dynamics.implicit import ImplicitStep
 from msmtn_mj.dynamics.stability import (
@@ -39,6 +40,7 @@ __all__ = [
     "MODELS",
     "SPRING_MODELS",
     "Contact",
+    "ContactCouplingWarning",
     "ConvergenceError",
     "Damping",
     "DivergenceError",

@@ -31,9 +31,9 @@ THICKNESS_ATOL = 2e-5
 #: The contact's give under 10 N on 96 contacts of light vertices, as a fraction of the 0.5 mm skin (MuJoCo's soft
 #: contact, solimp dmax 0.9999: measured 17 %).
 SKIN_RTOL = 0.25
-#: Python reference against the native implicit step, 0.3 s (15 steps into the pinch): the native Newton loop ends
-#: at its 20-iteration cap in the pinch where the Python one converges in 4, so they differ by the unconverged
-#: residual (measured 2e-8 m in the gap and 0.5 % in the pad forces).
+#: Python reference against the native implicit step, 0.3 s (15 steps into the pinch): the two Newton loops stop at
+#: different residuals within their tolerances (measured 2e-8 m in the gap and 0.5 % in the pad forces while the
+#: native step's tangent still missed the pre-stress; bounds kept).
 PYTHON_GAP_ATOL = 1e-6
 #: The issue's bar for the lifted sheet's slip relative to the pads over the lift and a 2 s hold (measured 0.09 mm).
 SLIP_MAX = 5e-3
@@ -137,3 +137,14 @@ def test_pillow_is_squeezed_to_half_its_thickness():
     weight = 9.81 * 1100.0 * 0.0005 * Mesh.load(MODELS / "assets" / "pillow.obj").areas().sum()  # rho t A g
     assert out["pad_force"][:, 2].sum() == pytest.approx(-weight, rel=WEIGHT_RTOL)  # the pillow weighs on the pads
     np.testing.assert_allclose(np.abs(out["pad_force"][:, 2]), 0.5 * out["grip_force"], atol=SHARE_ATOL)
+
+
+@pytest.mark.parametrize("scene", ["drum.xml", "sheet.xml", "pillow.xml"])
+def test_the_grasps_explicit_are_warned_about_at_install(scene):
+    """Explicit membrane forces against the box pads: the install names the pads and points to the implicit step."""
+    import msmtn_mj as mm
+
+    sim = mm.Simulation(MODELS / scene, implicit=False)
+    with pytest.warns(mm.ContactCouplingWarning, match="pad_top.*implicit=True"):
+        with sim:
+            pass
