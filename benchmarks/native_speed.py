@@ -185,11 +185,13 @@ def step_table(sizes, repeats, min_seconds) -> None:
 
 
 @njit(cache=False)
-def _checks_loop(qpos, base, qadr, x, memf, tri, guard, lim_area2, lim_stretch2, qfrc, target, save, reps, checks):
+def _checks_loop(
+    qpos, base, qadr, x, rest, memf, tri, guard, lim_area2, lim_stretch2, qfrc, target, save, reps, checks
+):
     """``reps`` times what the guard adds to one membrane's call (``checks``), or only the positions (not)."""
     bad = 0
     for _ in range(reps):
-        bad += ncb._positions(qpos, base, qadr, x, memf, checks)
+        bad += ncb._positions(qpos, base, qadr, x, rest, memf, checks)
         if checks:
             bad += ncb._bad_triangles(x, tri, guard, lim_area2, lim_stretch2)
             ncb._save(qfrc, target, save)
@@ -200,11 +202,11 @@ def _checks_loop(qpos, base, qadr, x, memf, tri, guard, lim_area2, lim_stretch2,
 def checks_alone(forces, model, data, reps=2000) -> tuple[float, float]:
     """Microseconds per call of the checks of ``forces``'s first membrane, on and off, at ``data``'s state."""
     b = forces.bindings[0]
-    _, guard = ncb._guard_table(model, b)
+    rest, guard = ncb._guard_table(model, b)
     memf = forces._memf[0]
     x, save = np.zeros((len(b.base), 3)), np.zeros((len(b.base), 3))
     lim = (ncb.COLLAPSED_AREA_RATIO**2, ncb.MAX_EDGE_STRETCH**2)
-    args = (data.qpos, b.base, b.qadr, x, memf, b.triangles, guard, *lim, data.qfrc_passive, b.dofadr, save)
+    args = (data.qpos, b.base, b.qadr, x, rest, memf, b.triangles, guard, *lim, data.qfrc_passive, b.dofadr, save)
     out = []
     for checks in (True, False):
         assert _checks_loop(*args, 1, checks) == 0  # compiled, and the state passes

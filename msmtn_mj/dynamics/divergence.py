@@ -35,10 +35,15 @@ neighbour): a local fold-through, not a fold of the whole sheet (a creased sheet
 with most of its neighbours). The guard keeps the mask in :attr:`DivergenceGuard.inverted` and warns once
 with :class:`InvertedTriangleWarning`.
 
-**Why one module** (about 490 lines): the guard, its error and MuJoCo's warnings of a bad state
+5. an edge is at ``max_stretch`` times its rest length or more (the triangle: the most stretched one), the
+   limit of :func:`msmtn_mj.dynamics.policy.max_edge_stretch` for the membrane's model.
+
+The limits of 1--3 and 5 are the policy's (:mod:`msmtn_mj.dynamics.policy`), which the native guard
+(:mod:`msmtn_mj.native.guard`) applies too: one verdict and one element for a state in both paths.
+
+**Why one module** (about 520 lines): the guard, its error and MuJoCo's warnings of a bad state
 (:class:`StateWatch`, :func:`warning_error`) make one :class:`DivergenceError` with one message format, which both
-callbacks raise; the native guard (:mod:`msmtn_mj.native.guard`) checks the collapsed-area limit defined here, with
-limits of its own for exploded positions and stretched edges.
+callbacks raise.
 """
 
 from __future__ import annotations
@@ -49,11 +54,12 @@ import warnings
 import numpy as np
 
 from msmtn_mj import validation
+from msmtn_mj.dynamics import policy
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh, geometry
 
-#: A triangle whose area falls below this fraction of its rest area has collapsed.
-COLLAPSED_AREA_RATIO = 1e-6
+#: A triangle whose area falls below this fraction of its rest area has collapsed (the policy's).
+COLLAPSED_AREA_RATIO = policy.COLLAPSED_AREA_RATIO
 #: The energy criterion's factor ``f``: orders of magnitude, not a physical load change.
 ENERGY_FACTOR = 1e6
 #: Strain of the energy scale ``E_s`` (so that from rest ``sqrt(f) * 1e-3 = 100 %`` strain triggers).
@@ -61,9 +67,8 @@ ENERGY_SCALE_STRAIN = 1e-3
 #: Largest growth of the reference energy per check.
 REFERENCE_GROWTH = 2.0
 #: A vertex farther than this many mesh diameters from its rest position (membrane frame, less the membrane's mean
-#: displacement) has exploded: no
-#: membrane deforms by ten times its size, a numerical blow-up gets there before MuJoCo's own checks (1e10).
-EXPLODED_DIAMETERS = 10.0
+#: displacement) has exploded (the policy's, :data:`msmtn_mj.dynamics.policy.EXPLODED_DIAMETERS`).
+EXPLODED_DIAMETERS = policy.EXPLODED_DIAMETERS
 #: Forces that would move a vertex by more than this many mesh diameters in one step (``h^2 |f| / m``) explode.
 #: Checked before MuJoCo sees them, so that ``mujoco.rollout`` (which stops a trajectory quietly on MuJoCo's
 #: warning) cannot hide it.
@@ -101,6 +106,7 @@ class DivergenceError(RuntimeError):
         super().__init__(message)
         self.membrane, self.element, self.time, self.reason = membrane, element, time, reason
         self.vertex, self.cause = vertex, cause
+        self.batch: int | None = None  # the mujoco.rollout batch member, where the native callback named it
 
 
 class InvertedTriangleWarning(RuntimeWarning):
@@ -128,6 +134,19 @@ class _Topology:
         self.pairs = _neighbours(mesh.triangles, mesh.n_vertices)
         self.lonely = np.bincount(np.concatenate(self.pairs), minlength=len(rest)) == 0
         self.grads = geometry.shape_gradients(mesh.rest_coordinates())
+        edges = self._edges(mesh.vertices)
+        self.rest_edge2 = np.maximum(np.einsum("ekc,ekc->ek", edges, edges), np.finfo(float).tiny)
+
+    def _edges(self, x: np.ndarray) -> np.ndarray:
+        """``(3, m, 3)`` the triangles' edges: corner 0 to 1, 1 to 2, 2 to 0 (the native guard's order)."""
+        pts = x[self.triangles]
+        return np.stack([pts[:, 1] - pts[:, 0], pts[:, 2] - pts[:, 1], pts[:, 0] - pts[:, 2]])
+
+    def stretch2(self, x: np.ndarray) -> np.ndarray:
+        """``(m,) float`` the squared largest edge stretch of every triangle."""
+        e = self._edges(x)
+        sq = e[..., 0] * e[..., 0] + e[..., 1] * e[..., 1] + e[..., 2] * e[..., 2]
+        return (sq / self.rest_edge2).max(axis=0)
 
     def health(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         pts = x[self.triangles]
@@ -193,6 +212,8 @@ class DivergenceGuard:
         factor: energy factor ``f``.
         growth: reference growth ``g`` per check.
         collapse_ratio: area ratio of a collapsed triangle.
+        max_stretch: edge stretch (current over rest length) at which a triangle counts as stretched
+            (:func:`msmtn_mj.dynamics.policy.max_edge_stretch`); ``None``: not checked.
 
     Attributes:
         reference: the running reference energy ``R`` (``None`` before the first check).
@@ -215,6 +236,7 @@ class DivergenceGuard:
         factor: float = ENERGY_FACTOR,
         growth: float = REFERENCE_GROWTH,
         collapse_ratio: float = COLLAPSED_AREA_RATIO,
+        max_stretch: float | None = None,
     ):
         validation.instance_of("mesh", mesh, Mesh, "msmtn_mj.Mesh")
         if energy_scale is None:
@@ -226,6 +248,8 @@ class DivergenceGuard:
         self.factor = validation.finite_number("factor", factor, above=1.0)
         self.growth = validation.finite_number("growth", growth, above=1.0)
         self.collapse_ratio = validation.positive_number("collapse_ratio", collapse_ratio)
+        self.max_stretch = None if max_stretch is None else validation.finite_number("max_stretch", max_stretch,
+                                                                                      above=1.0)  # fmt: skip
         self.name, self.mesh = str(name), mesh
         self._topology = _Topology(mesh)
         v = mesh.vertices
@@ -328,6 +352,12 @@ class DivergenceGuard:
                 f"area ratio {abs(ratio[worst]):.3g} < {self.collapse_ratio:g} of the rest area",
                 x=x,
             )
+        if self.max_stretch is not None:
+            stretch = self._topology.stretch2(x)
+            most = int(np.argmax(stretch))
+            if stretch[most] >= self.max_stretch**2 * (1.0 - policy.STRETCH_SLACK):
+                detail = policy.stretch_detail(math.sqrt(stretch[most]), self.max_stretch)
+                self._fail("stretched triangle", most, time, detail, x=x)
         self.inverted = inverted
         if inverted.any() and self.first_inversion is None:
             self.first_inversion = time
@@ -456,27 +486,29 @@ def warning_error(model, membranes, event: tuple[str, int, float, bool], explain
         event: from :meth:`StateWatch.check`.
         explain: ``explain(membrane, x) -> str`` the likely cause, ``x`` ``(n, 3)`` or ``None``.
 
-    The membrane is the one owning the dof MuJoCo named (else the first); the triangle is the most strained
-    one of its last healthy state (its guard's :attr:`DivergenceGuard.last_x`) or one holding that vertex.
+    The membrane is the one owning the dof (or, for ``mjWARN_BADQPOS``, the ``qpos`` entry) MuJoCo named, else the
+    first; the vertex is the one MuJoCo named and the triangle the first holding it; with no vertex of ours named,
+    the most strained triangle of the last healthy state (its guard's :attr:`DivergenceGuard.last_x`).
     """
     import mujoco
 
     name, dof, before, went_back = event
     membranes = list(membranes)
     owner, vertex, ours = membranes[0], None, False
-    for mem in membranes:
-        rows = np.flatnonzero((np.asarray(mem.plan.dof) == dof).any(axis=1))
+    for mem in membranes:  # MuJoCo's index: a qpos address for mjWARN_BADQPOS, a dof address for the others
+        adr = np.asarray(mem.plan.dof) if name != "mjWARN_BADQPOS" else model.jnt_qposadr[np.asarray(mem.plan.joint)]
+        rows = np.flatnonzero((adr == dof).any(axis=1))
         if rows.size:
             owner, vertex, ours = mem, int(mem.plan.free[rows[0]]), True
             break
     guard = getattr(owner, "guard", None)
     x = None if guard is None else guard.last_x
     element = None
-    if x is not None and np.all(np.isfinite(x)):  # where the last healthy state was worst
+    if vertex is not None:  # the vertex MuJoCo named, and the first triangle holding it (as the native guard)
+        element = int(np.flatnonzero((owner.mesh.triangles == vertex).any(axis=1))[0])
+    elif x is not None and np.all(np.isfinite(x)):  # else where the last healthy state was worst
         element = int(np.argmax(triangle_strain(owner.mesh, x)))
         vertex = guard.start_vertex(element, x)
-    elif vertex is not None:
-        element = int(np.flatnonzero((owner.mesh.triangles == vertex).any(axis=1))[0])
     if not ours and 0 <= dof < model.nv:
         joint = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, int(model.dof_jntid[dof])) or "unnamed"
         detail = f"MuJoCo warned of a {_WARNING_TEXT[name]} at dof {dof} (joint {joint!r}, not a membrane vertex)"

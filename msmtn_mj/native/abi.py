@@ -350,6 +350,31 @@ def _libc():
     return lib
 
 
+@functools.lru_cache(maxsize=None)
+def mjmodel_option_int_offset(field: str) -> int:
+    """Byte offset of the ``int`` field ``opt.<field>`` of ``mjModel`` (``integrator``, ``disableflags``).
+
+    From the shipped declarations, checked with probe values on two models; ``-1`` where that fails (the callback
+    then leaves the check to Python).
+    """
+    models = _probe_models()
+    try:
+        off = header_struct("mjModel").opt.offset + getattr(header_struct("mjOption"), field).offset
+    except (_LayoutError, AttributeError):
+        return -1
+    saved = [int(getattr(m.opt, field)) for m in models]
+    try:
+        for probe in (1, 3):
+            for m in models:
+                setattr(m.opt, field, probe)
+            if any(ctypes.c_int32.from_address(m._address + off).value != probe for m in models):
+                return -1
+    finally:
+        for m, v in zip(models, saved):
+            setattr(m.opt, field, v)
+    return off
+
+
 def free_blocks(addresses) -> None:
     """``free`` the slot blocks the callback allocated."""
     for a in addresses:

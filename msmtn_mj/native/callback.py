@@ -72,6 +72,7 @@ import ctypes
 import functools
 import math
 import time
+import warnings
 
 import llvmlite.binding as llb
 import mujoco
@@ -80,6 +81,7 @@ from llvmlite import ir
 from numba import carray, cfunc, njit, types
 from numba.extending import intrinsic
 
+from msmtn_mj.dynamics import policy
 from msmtn_mj.dynamics.divergence import COLLAPSED_AREA_RATIO, DivergenceError
 from msmtn_mj.elastic.forces import SLAVE_ACCEPT_TOL
 from msmtn_mj.native import constraints as nc
@@ -90,6 +92,7 @@ from msmtn_mj.native.abi import (
     constraint_offsets,
     free_blocks,
     mjdata_offsets,
+    mjmodel_option_int_offset,
     mjmodel_timestep_offset,
     mujoco_function,
 )
@@ -100,19 +103,23 @@ from msmtn_mj.native.guard import (
     MAX_EDGE_STRETCH,
     MAX_EDGE_STRETCH_SMALL_STRAIN,
     R_IMPLICIT,
+    R_INTEGRATOR,
     R_NAN_F,
     R_RUNAWAY,
     R_SLAVES,
     REASONS,
+    START_OFF,
     _bad_triangle,
     _bad_triangles,
     _bad_vertex,
+    _forget,
     _guard_table,
     _nonfinite_force,
     _offend,
     _positions,
     _restore,
     _save,
+    _start,
     _worst_triangle,
 )  # fmt: skip
 from msmtn_mj.native.intrinsics import (
@@ -127,8 +134,29 @@ from msmtn_mj.native.intrinsics import (
     _ptr_i64,
     _word,
 )  # fmt: skip
-from msmtn_mj.native.layout import CROW, CTX, CTXF, FAIL, FAILF, HIST, IMP, MEM, MEMF, OPT, REG, STAT, VEC, pack
+from msmtn_mj.native.layout import (
+    CROW,
+    CTX,
+    CTXF,
+    DEAD,
+    FAIL,
+    FAILF,
+    HIST,
+    IMP,
+    MEM,
+    MEMF,
+    OPT,
+    REG,
+    START,
+    STAT,
+    VEC,
+    pack,
+)
+from msmtn_mj.scene import host_settings as host
 
+_IMPLICIT_INTEGRATORS = (mujoco.mjtIntegrator.mjINT_EULER, mujoco.mjtIntegrator.mjINT_IMPLICITFAST)
+_EULER, _IMPLICITFAST = (int(i) for i in _IMPLICIT_INTEGRATORS)
+_DAMPER = int(mujoco.mjtDisableBit.mjDSBL_DAMPER)
 #: Linker symbol holding the registry's address (:data:`msmtn_mj.native.layout.REG`).
 SYMBOL = "msmtn_mj_native_registry"
 _REGISTRY = np.zeros(REG.size, dtype=np.int64)
@@ -169,7 +197,7 @@ def _cold(ctx, ctxf, block):
         if mems[mi, MEM.impl] != 0:  # no history, no factor, no output (the counters stay)
             hist = carray(_ptr_f64(block + 8 * mems[mi, MEM.ioff]), (HIST.size,))
             hist[HIST.have] = hist[HIST.dt] = hist[HIST.time] = hist[HIST.out] = 0.0
-        carray(_ptr_f64(block + 8 * mems[mi, MEM.dead]), (1,))[0] = 0.0  # a new start may run again
+        carray(_ptr_f64(block + 8 * mems[mi, MEM.dead]), (DEAD.size,))[:] = 0.0  # a new start may run again
 
 
 @njit(**nk.NJIT_OPTIONS)
@@ -206,7 +234,8 @@ def _loads(ctx, mem, memf, pressure, mptr, dptr, x, v, block):
     qfrc = carray(_ptr_f64(_word(dptr + ctx[CTX.qfrc])), (ctx[CTX.nv],))
     n, m = mem[MEM.n], mem[MEM.m]
     target = carray(_ptr_i32(mem[MEM.target]), (n,))
-    beta = memf[MEMF.beta]
+    damped = ctx[CTX.dflags] < 0 or (carray(_ptr_i32(mptr + ctx[CTX.dflags]), (1,))[0] & _DAMPER) == 0
+    beta = memf[MEMF.beta] if damped else 0.0  # mjDSBL_DAMPER: no membrane damping (scene.host_settings)
     if pressure != 0.0 or beta > 0.0:
         if beta > 0.0:
             _gather_velocities(qvel, target, v)
@@ -218,7 +247,7 @@ def _loads(ctx, mem, memf, pressure, mptr, dptr, x, v, block):
         nk.add_loads(x, v, tri, kv, dmat, beta, pressure, center, target, qfrc, aux[:6])
         if pressure != 0.0 and mem[MEM.parent] >= 0:
             _parent_wrench(ctx, memf, mptr, dptr, mem[MEM.parent], block + 8 * AUX_OFF)
-    if mem[MEM.damp] != 0:  # joint damping, explicit: between vertex and parent, no wrench
+    if mem[MEM.damp] != 0 and damped:  # joint damping, explicit: between vertex and parent, no wrench
         damp = carray(_ptr_f64(mem[MEM.damp]), (n,))
         for i in range(n):
             q = target[i]
@@ -339,8 +368,9 @@ def _membranes(ctx, ctxf, mptr, dptr, block, time):
         st = carray(_ptr_f64(block + 8 * row[MEM.stoff]), (row[MEM.stlen],))
         guard = carray(_ptr_f64(row[MEM.guard]), (4, m))
         save = carray(_ptr_f64(block + 8 * row[MEM.save]), (n, 3))
-        if _positions(qpos, base, qadr, x, memf[mi], checks) > 0:
-            reason, vertex, value = _bad_vertex(x, memf[mi])
+        rest = carray(_ptr_f64(row[MEM.rest]), (n, 3))
+        if _positions(qpos, base, qadr, x, rest, memf[mi], checks) > 0:
+            reason, vertex, value = _bad_vertex(x, rest, memf[mi])
             _offend(ctx, block, row, mi, reason, vertex, time, value)
             continue
         if checks:
@@ -383,6 +413,24 @@ def _membranes(ctx, ctxf, mptr, dptr, block, time):
 
 
 @njit(**nk.NJIT_OPTIONS)
+def _integrator(ctx, mptr, block, time):
+    """Stop the implicit membranes when the model's integrator is no longer Euler or implicitfast.
+
+    ``ctx[CTX.integ]``: the offset of ``opt.integrator`` in ``mjModel``, ``-1`` when no membrane is implicit.
+    """
+    if ctx[CTX.integ] < 0:
+        return
+    integ = carray(_ptr_i32(mptr + ctx[CTX.integ]), (1,))[0]
+    if integ == _EULER or integ == _IMPLICITFAST:
+        return
+    mems = carray(_ptr_i64(ctx[CTX.mems]), (ctx[CTX.nmem], MEM.size))
+    for mi in range(ctx[CTX.nmem]):
+        row = mems[mi]
+        if row[MEM.impl] != 0 and carray(_ptr_f64(block + 8 * row[MEM.dead]), (1,))[0] == 0.0:
+            _offend(ctx, block, row, mi, R_INTEGRATOR, 0, time, float(integ))
+
+
+@njit(**nk.NJIT_OPTIONS)
 def passive(mptr, dptr, ctx_addr):
     """One installed context: add its membranes' forces if ``mptr`` is its model."""
     ctx = carray(_ptr_i64(ctx_addr), (CTX.size,))
@@ -405,13 +453,19 @@ def passive(mptr, dptr, ctx_addr):
         elif new or time < last[slot]:
             _atomic_add(stats + 8 * STAT.cold_starts, 1)
             _cold(ctx, ctxf, block)
+            _start(block, carray(_ptr_f64(_word(dptr + ctx[CTX.qpos])), (ctx[CTX.nq],)), time, dptr)
+            if not new:
+                _forget(ctx, dptr)
         if slot >= 0:
             last[slot] = time
+            _integrator(ctx, mptr, block, time)
             rep, fail = _membranes(ctx, ctxf, mptr, dptr, block, time)
     if slot < 0:
         _atomic_add(stats + 8 * STAT.no_slot, 1)
         tmp = np.zeros(ctx[CTX.block])
         _cold(ctx, ctxf, tmp.ctypes.data)
+        _start(tmp.ctypes.data, carray(_ptr_f64(_word(dptr + ctx[CTX.qpos])), (ctx[CTX.nq],)), time, dptr)
+        _integrator(ctx, mptr, tmp.ctypes.data, time)
         rep, fail = _membranes(ctx, ctxf, mptr, dptr, tmp.ctypes.data, time)
     _atomic_add(stats + 8 * STAT.repaired, rep)
     _atomic_add(stats + 8 * STAT.failed, fail)
@@ -460,14 +514,13 @@ def make_callback():
     return callback
 
 
-_IMPLICIT_INTEGRATORS = (mujoco.mjtIntegrator.mjINT_EULER, mujoco.mjtIntegrator.mjINT_IMPLICITFAST)
-
-
 #: Relative slave residual above which the callback re-solves a slave after its Newton steps. One step from
 #: the previous call's solution leaves about (strain change per call)^2.
 CALLBACK_TOL = 1e-9
-#: Most MjData with their own warm start per installed callback (more run cold, correct but slower).
-MAX_DATA = 64
+#: Most MjData with their own warm start and implicit history per installed callback (more run cold: correct but
+#: slower, and an implicit step then loses the history that corrects its lagged forces, which check() warns of).
+#: A slot costs 3 words until its MjData first calls (its block is allocated then).
+MAX_DATA = 1024
 #: Attribute of a :class:`msmtn_mj.scene.callback.Membrane` handle while native contexts run it: a list of ``(1,)``
 #: float64 arrays (one per context, the cell its callback reads) that the handle's ``pressure`` setter writes,
 #: ``for cell in getattr(self, PRESSURE_CELLS, ()): cell[0] = value``, as :class:`msmtn_mj.scene.callback.Membrane`
@@ -562,6 +615,20 @@ class NativeForces:
         self._fail = np.zeros(FAIL.size, dtype=np.int64)
         self._failf = np.zeros(FAILF.size)
         self._installed = False
+        self._asleep = {}  # tree id -> sleep policy before entering (host_settings.keep_awake)
+        self._warned_no_slot = False
+
+    def _host_kinds(self) -> dict:
+        """What :mod:`msmtn_mj.scene.host_settings` checks of these membranes."""
+        imp = [b for b in self.bindings if b.implicit is not None]
+        return {"flex": [b.name for b in self.bindings if b.kind == nk.KIND_NONE],
+                "implicit_damped": [b.name for b in imp if float(b.implicit.opts[OPT.alpha]) > 0.0],
+                "implicit": bool(imp)}  # fmt: skip
+
+    def _replaced(self) -> bool:
+        """Whether the passive callback was replaced by one that does not chain this context's cfunc."""
+        ours = make_callback().ctypes
+        return not host.chain_holds(mujoco.get_mjcb_passive(), lambda node: node is ours)
 
     def set_pressure(self, name: str, pressure: float) -> None:
         """Set membrane ``name``'s follower pressure, read by the callback from its next call on.
@@ -586,7 +653,7 @@ class NativeForces:
     def _context(self) -> None:
         off = mjdata_offsets()
         self._imps, self._guards = [], []
-        rows, floats, block = [], [], AUX_OFF + AUX_SIZE
+        rows, floats, block = [], [], START_OFF + START.size
         for b in self.bindings:
             nat, n, m = b.native, len(b.base), b.triangles.shape[1]
             xoff, voff, stoff = block, block + 3 * n, block + 6 * n
@@ -599,14 +666,16 @@ class NativeForces:
                 block += HIST.size + OPT.size + VEC.size * imp[IMP.nsys] + 6 * n + imp[IMP.envelope]
                 block += imp[IMP.rowcap] * CROW.size
             rest, table = _guard_table(self.model, b)
-            self._guards.append(table)
+            rest = np.ascontiguousarray(rest, dtype=np.float64)
+            self._guards.append((table, rest))
             save, dead = block, block + 3 * n
-            block = dead + 1
+            block = dead + DEAD.size
             rows.append(pack(
                 MEM, tri=b.triangles.ctypes.data, m=m, k=k.ctypes.data, rows=k.shape[0], kind=b.kind, n=n,
                 base=b.base.ctypes.data, qadr=b.qadr.ctypes.data, target=b.dofadr.ctypes.data, xoff=xoff, stoff=stoff,
                 stlen=stlen, damp=damp, kv=b.strain.ctypes.data, parent=b.parent, voff=voff,
                 impl=0 if imp is None else imp.ctypes.data, ioff=ioff, guard=table.ctypes.data, save=save, dead=dead,
+                rest=rest.ctypes.data,
             ))  # fmt: skip
             centroid = rest.mean(axis=0) if n else np.zeros(3)
             diameter = float(np.linalg.norm(rest.max(axis=0) - rest.min(axis=0))) if n else 0.0
@@ -636,7 +705,8 @@ class NativeForces:
             **self._constraint_context(),
             applyft=apply_ft, pressure=self._pressure.ctypes.data, memf=self._memf.ctypes.data,
             timestep=self._timestep_offset(), checks=int(self.checks), fail=self._fail.ctypes.data,
-            failf=self._failf.ctypes.data,
+            failf=self._failf.ctypes.data, dflags=mjmodel_option_int_offset("disableflags"),
+            integ=mjmodel_option_int_offset("integrator") if any(b.implicit is not None for b in self.bindings) else -1,
         )  # fmt: skip
 
     def _timestep_offset(self) -> int:
@@ -734,6 +804,9 @@ class NativeForces:
     def __enter__(self) -> "NativeForces":
         if self._installed:
             raise ValueError("this NativeForces is already installed")
+        host.refuse(self.model, **self._host_kinds(),
+                    damped=[b.name for b in self.bindings if _damped(b)],
+                    elastic=[b.name for b in self.bindings if b.kind != nk.KIND_NONE])  # fmt: skip
         if len(_STATE["contexts"]) >= REG.size - REG.ctx:
             raise ValueError(f"at most {REG.size - REG.ctx} native contexts can be installed at once")
         self._refuse_installed()
@@ -745,6 +818,7 @@ class NativeForces:
                 check_timestep(self.model, handles)
         self._refuse_unwired()
         self._context()
+        self._warned_no_slot = False
         t0 = time.perf_counter()
         callback = make_callback()
         nk.COMPILE_SECONDS.setdefault("callback", time.perf_counter() - t0)
@@ -761,6 +835,8 @@ class NativeForces:
             _REGISTRY[REG.prev] = 0 if current is None else ctypes.cast(current, ctypes.c_void_p).value
         self._attach()
         _disable_autoreset(self.model)
+        bodies = [self.model.dof_bodyid[b.dofadr[b.dofadr >= 0]] for b in self.bindings]
+        self._asleep = host.keep_awake(self.model, np.concatenate(bodies or [np.zeros(0, dtype=int)]))
         _STATE["contexts"].append(self)
         _sync_registry()
         if current is not callback.ctypes:
@@ -781,7 +857,7 @@ class NativeForces:
                             f"(as {other.name!r}): its forces would be added twice; leave that context first"
                         )
 
-    def __exit__(self, exc_type=None, *exc) -> None:
+    def __exit__(self, exc_type=None, exc=None, tb=None) -> None:
         """Remove this context, in any order; the last one out restores the callback installed before the first.
 
         Then, when the block ended without an exception, raise the guard's first offence (:meth:`check`).
@@ -792,6 +868,15 @@ class NativeForces:
         """
         if not self._installed or self not in _STATE["contexts"]:
             raise ValueError("this NativeForces is not installed: it was left already (or never entered)")
+        self._warn_no_slot()
+        late = None  # what a change of MuJoCo's settings or callback since entering broke
+        if self._replaced():
+            late = host.CallbackReplacedError(host.replaced_message(mujoco.get_mjcb_passive(), "native membranes"))
+        else:
+            try:
+                host.check(self.model, **self._host_kinds(), autoreset_off=True)
+            except host.HostSettingError as err:
+                late = err
         self._ctx[CTX.enabled] = 0
         _STATE["contexts"].remove(self)
         _sync_registry()
@@ -800,13 +885,24 @@ class NativeForces:
         self._slotmem[:] = 0
         self._installed = False
         _restore_autoreset(self.model)
+        host.restore_sleep(self.model, self._asleep)
         if not _STATE["contexts"] and mujoco.get_mjcb_passive() is make_callback().ctypes:
             mujoco.set_mjcb_passive(_STATE["previous"])
+            _STATE["previous"] = None
+            _REGISTRY[REG.prev] = 0
+        elif not _STATE["contexts"] and isinstance(late, host.CallbackReplacedError):  # the other one stays
             _STATE["previous"] = None
             _REGISTRY[REG.prev] = 0
         # Else a callback installed over ours may still chain it: it stays valid, chaining the previous one.
         if exc_type is None:
             self.check()
+            if late is not None:
+                raise late
+        elif isinstance(exc, mujoco.FatalError) and self.failure() is not None:  # MuJoCo failed after divergence
+            try:
+                self.check()
+            except DivergenceError as err:
+                raise err from exc
 
     def failure(self) -> dict | None:
         """The first offence the callback recorded, ``None`` if none.
@@ -829,7 +925,8 @@ class NativeForces:
             triangle = int(holding[0]) if holding.size else None
         return {"reason": reason, "membrane": b.name, "triangle": triangle, "vertex": vertex,
                 "time": float(self._failf[FAILF.time]), "value": float(self._failf[FAILF.value]),
-                "count": int(self._fail[FAIL.count])}  # fmt: skip
+                "count": int(self._fail[FAIL.count]), "data": int(self._fail[FAIL.data]),
+                "start_time": float(self._failf[FAILF.start_time])}  # fmt: skip
 
     def clear_failure(self) -> None:
         """Forget the recorded offence (after handling it, e.g. resetting the data); the next one is recorded.
@@ -840,35 +937,95 @@ class NativeForces:
         for block in self._slotmem:
             for row in self._mems:
                 if block:
-                    ctypes.c_double.from_address(int(block) + 8 * int(row[MEM.dead])).value = 0.0
+                    ctypes.memset(int(block) + 8 * int(row[MEM.dead]), 0, 8 * DEAD.size)
 
-    def check(self, data: mujoco.MjData | None = None) -> None:
+    def check(self, data: mujoco.MjData | None = None, *, initial_state: np.ndarray | None = None) -> None:
         """Raise the first offence the callback recorded, if any; call it as often as wanted (it is cheap).
 
-        Also after ``mujoco.rollout``: its threads record, this raises in the calling thread.
+        Also after ``mujoco.rollout``: its threads record, this raises in the calling thread. Once raised, the
+        offence is forgotten when the ``mjData`` it happened on restarts (``mj_resetData`` or ``d.time`` set back,
+        the next rollout: its membranes act again there), or by :meth:`clear_failure`; until then it is raised
+        again. While installed it also raises what a change of MuJoCo's settings or passive
+        callback since entering broke (:mod:`msmtn_mj.scene.host_settings`).
 
         Args:
             data: also report MuJoCo's instability warnings on it (``mjWARN_BADQACC``, ``mjWARN_BADQVEL``,
                 ``mjWARN_BADQPOS``: non-finite or huge accelerations, velocities, positions) as divergence.
+            initial_state: ``(nbatch, nstate) float`` the ``initial_state`` given to ``mujoco.rollout``
+                (``mjSTATE_FULLPHYSICS``, or the ``control_spec`` ... of the call: any spec holding ``time`` and
+                ``qpos``, named by ``state_spec``); the error then names the batch member that diverged.
 
         Raises:
             msmtn_mj.dynamics.divergence.DivergenceError: naming the membrane, the time, the triangle or vertex, the
-                value and the likely cause (the timestep against the stable estimate, the loads, contact).
+                value, the ``mjData`` (the rollout member) and the likely cause (timestep, loads, contact).
+            msmtn_mj.scene.host_settings.HostSettingError: a setting changed while installed.
+            msmtn_mj.scene.host_settings.CallbackReplacedError: another passive callback replaced this one.
         """
         rec = self.failure()
+        if rec is not None and int(self._fail[FAIL.reason]) == R_INTEGRATOR:  # a setting, not a divergence
+            self._fail[FAIL.reported] = 1
+            raise host.HostSettingError(
+                f"while the membranes were installed (t = {rec['time']:.6g} s): the integrator is "
+                f"{mujoco.mjtIntegrator(int(rec['value'])).name}, changed after install: implicit membranes need Euler "
+                "or implicitfast (RK4 calls the callback four times per step); set model.opt.integrator back, or "
+                "install without implicit (the implicit membranes stopped adding forces)"
+            )
         if rec is not None:
             b = self.bindings[int(self._fail[FAIL.membrane])]
             what = f"vertex {rec['vertex']} (triangle {rec['triangle']})" if rec["vertex"] is not None else (
                 f"triangle {rec['triangle']}")  # fmt: skip
             detail = REASONS[int(self._fail[FAIL.reason])][2].format(value=rec["value"])
             cause = self._cause(b, data)
-            message = (f"membrane {b.name!r} diverged at t = {rec['time']:.6g} s: {rec['reason']} at {what}: {detail} "
-                       f"({rec['count']} offence(s) recorded by the native callback, which stopped adding this "
-                       f"membrane's forces). Likely cause: {cause}")  # fmt: skip
-            raise DivergenceError(message, membrane=b.name, element=rec["triangle"], time=rec["time"],
+            where = self._where(rec, initial_state)
+            message = (f"membrane {b.name!r} diverged at t = {rec['time']:.6g} s{where}: {rec['reason']} at {what}: "
+                       f"{detail} ({rec['count']} offence(s) recorded by the native callback, which stopped adding "
+                       f"this membrane's forces there: the state after that time is not the membrane's, finite as it "
+                       f"may look). Likely cause: {cause}")  # fmt: skip
+            err = DivergenceError(message, membrane=b.name, element=rec["triangle"], time=rec["time"],
                                   reason=rec["reason"], vertex=rec["vertex"], cause=cause)  # fmt: skip
+            err.batch = self._member(rec, initial_state)
+            self._fail[FAIL.reported] = 1  # the next restart of that mjData forgets it (guard._forget)
+            raise err
+        if self._installed:
+            self._warn_no_slot()
+            if self._replaced():
+                raise host.CallbackReplacedError(host.replaced_message(mujoco.get_mjcb_passive(), "native membranes"))
+            host.check(self.model, **self._host_kinds(), autoreset_off=True)
         if data is not None:
             self._check_warnings(data)
+
+    def _warn_no_slot(self) -> None:
+        """Warn once when implicit membranes ran without their history (more ``mjData`` than ``max_data``)."""
+        if (
+            self._stats[STAT.no_slot]
+            and not self._warned_no_slot
+            and any(b.implicit is not None for b in self.bindings)
+        ):
+            self._warned_no_slot = True
+            warnings.warn(
+                f"{int(self._stats[STAT.no_slot])} call(s) ran on more mjData than max_data={self.max_data} slots: "
+                "their implicit steps ran without their history (the lagged forces it corrects are then missed); "
+                "install with a larger max_data",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+
+    def _member(self, rec: dict, initial_state) -> int | None:
+        """The row of ``initial_state`` the failed ``mjData`` started from (``None``: not given, or none)."""
+        if initial_state is None:
+            return None
+        return policy.rollout_member(self.model, initial_state, rec["start_time"], float(self._failf[FAILF.start_hash]))
+
+    def _where(self, rec: dict, initial_state) -> str:
+        """Where the offence happened: the batch member (with ``initial_state``) or the ``mjData``, and its start."""
+        start = f"it started at t = {rec['start_time']:.6g} s"
+        if rec["data"] == 0:
+            return ""
+        member = self._member(rec, initial_state)
+        if member is not None:
+            return f" in rollout batch member {member} ({start})"
+        hint = "" if initial_state is not None else "; pass check(initial_state=...) after mujoco.rollout to name it"
+        return f" on the mjData at {rec['data']:#x} ({start}{hint})"
 
     def _check_warnings(self, data: mujoco.MjData) -> None:
         for kind in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL,
@@ -932,6 +1089,12 @@ class NativeForces:
         above ``tol``), ``cold_starts``, ``no_slot`` (calls run cold because all ``max_data`` slots were taken).
         """
         return dict(zip(STATS, (int(v) for v in self._stats)))
+
+
+def _damped(b: Binding) -> bool:
+    """Whether ``b``'s membrane is damped (Kelvin--Voigt, or mass damping: the callback's or MuJoCo's joints')."""
+    mem = b.membrane
+    return b.beta > 0.0 or b.mass_damping is not None or (mem is not None and mem.damping.mass > 0.0)
 
 
 def _overlap(a: Binding, b: Binding) -> bool:

@@ -1,11 +1,12 @@
 """The native callback's guard: per call and membrane, checks that find a diverging state, and their record.
 
-Called from :func:`msmtn_mj.native.callback._membranes` without the GIL. A membrane's positions are checked
-while they are read (:func:`_positions`: non-finite, or beyond :data:`EXPLODE_DIAMETERS` mesh diameters of the
-rest centroid), its triangles against the rest table of :func:`_guard_table` (collapsed below
-``COLLAPSED_AREA_RATIO`` of the rest area, an edge at :data:`MAX_EDGE_STRETCH` times its rest length, or
-:data:`MAX_EDGE_STRETCH_SMALL_STRAIN` for the models other than ``msmtn``), its forces
-after they were added (:func:`_nonfinite_force`, undone with :func:`_restore`). The first offence is recorded by
+Called from :func:`msmtn_mj.native.callback._membranes` without the GIL. The limits are the policy's
+(:mod:`msmtn_mj.dynamics.policy`, the same the Python guard applies). A membrane's positions are checked once read
+(:func:`_positions`: non-finite, or a vertex deformed by more than ``EXPLODED_DIAMETERS`` mesh diameters about the
+membrane's own centroid, so that a falling sheet is fine), its triangles against the rest table of
+:func:`_guard_table` (collapsed below ``COLLAPSED_AREA_RATIO`` of the rest area, an edge at the model's
+``max_edge_stretch`` times its rest length), its forces after they were added (:func:`_nonfinite_force`, undone
+with :func:`_restore`). The first offence is recorded by
 :func:`_offend` in the context's ``FAIL`` record (:mod:`msmtn_mj.native.layout`), first wins across threads;
 :meth:`msmtn_mj.native.callback.NativeForces.check` raises it in Python.
 """
@@ -18,18 +19,21 @@ import mujoco
 import numpy as np
 from numba import carray, njit
 
+from msmtn_mj.dynamics import policy
 from msmtn_mj.native import kernels as nk
 from msmtn_mj.native.intrinsics import _atomic_add, _cas, _ptr_f64, _ptr_i64
-from msmtn_mj.native.layout import CTX, FAIL, FAILF, MEM, MEMF
+from msmtn_mj.native.layout import CTX, DEAD, FAIL, FAILF, MEM, MEMF, START
 
 #: Offences the callback records, by code: (reason of the :class:`~msmtn_mj.dynamics.divergence.DivergenceError`,
 #: whether the element is a vertex, what the value says).
 REASONS = (
     ("", False, ""),
     ("non-finite position", True, "a coordinate is {value:.4g}"),
-    ("exploded position", True, "{value:.4g} mesh diameters from the rest centroid"),
+    ("exploded position", True, "it is deformed by {value:.4g} mesh diameters about the membrane's centroid (over "
+     f"{policy.EXPLODED_DIAMETERS:g})"),
     ("collapsed triangle", False, "its area is {value:.3g} of its rest area"),
-    ("stretched triangle", False, "an edge is at {value:.4g} x its rest length"),
+    ("stretched triangle", False, "an edge is at {value:.4g} x its rest length (at or over the model's limit, twice "
+     "the strain range it is made for)"),
     ("non-finite force", True, "its force is {value:.4g}"),
     ("slave placement failed", False, "{value:.0f} slave(s) could not be placed (the most collapsed triangle)"),
     ("implicit step failed", False, "the step started where its potential cannot be evaluated, slaves cannot be "
@@ -37,17 +41,19 @@ REASONS = (
     ("implicit step ran away", False, "its elastic energy fell to {value:.4g} J, below zero: MSMTN's energy has no "
      "minimum near this state (a hard, uneven press); halve the timestep or soften the press (the "
      "triangle of smallest area ratio)"),
+    ("integrator changed", False, "the model's integrator is now {value:.0f} (mjtIntegrator), not Euler or "
+     "implicitfast, which the implicit step needs (RK4 calls it four times per step); set model.opt.integrator "
+     "back, or install without implicit"),
 )  # fmt: skip
-R_NAN_X, R_FAR_X, R_COLLAPSED, R_STRETCHED, R_NAN_F, R_SLAVES, R_IMPLICIT, R_RUNAWAY = range(1, 9)
-#: A coordinate farther than this many mesh diameters from the rest centroid is an explosion.
-EXPLODE_DIAMETERS = 1e3
-#: An edge at this many times its rest length (200 % strain) or more: twice the 100 % strain the finite-strain
-#: ``msmtn`` (``kernels.GREEN_KINDS``) is made for, beyond what a working membrane reaches under contact or pressure.
-MAX_EDGE_STRETCH = 3.0
-#: The same for the other models (100 % strain): far outside the small strains they are identified for.
-MAX_EDGE_STRETCH_SMALL_STRAIN = 2.0
-#: Relative slack on that limit, so that an edge doubled exactly counts whatever its rounding.
-_STRETCH_SLACK = 1e-9
+R_NAN_X, R_FAR_X, R_COLLAPSED, R_STRETCHED, R_NAN_F, R_SLAVES, R_IMPLICIT, R_RUNAWAY, R_INTEGRATOR = range(1, 10)
+#: Offset (floats) of a slot block's :data:`~msmtn_mj.native.layout.START` record: after the kernel scratch and
+#: the 12 floats of the parent wrench.
+START_OFF = nk.BUF_ROWS * nk.CHUNK + 12
+#: The policy's limits (:mod:`msmtn_mj.dynamics.policy`), under the names this module has exported.
+EXPLODE_DIAMETERS = policy.EXPLODED_DIAMETERS
+MAX_EDGE_STRETCH = policy.MAX_EDGE_STRETCH
+MAX_EDGE_STRETCH_SMALL_STRAIN = policy.MAX_EDGE_STRETCH_SMALL_STRAIN
+_STRETCH_SLACK = policy.STRETCH_SLACK
 
 
 # --- the guard: checks of one membrane per call (see NativeForces.check) ---------------------------------------
@@ -57,50 +63,114 @@ _STRETCH_SLACK = 1e-9
 def _offend(ctx, block, mem, mi, reason, element, time, value):
     """Record an offence of membrane ``mi`` (row ``mem``): it adds nothing more on this ``mjData``.
 
-    Every offence is counted; the context's record keeps the first (compare-and-swap: one writer wins, also
-    across the threads of ``mujoco.rollout``).
+    The slot's own record (:data:`~msmtn_mj.native.layout.DEAD`) keeps it for this ``mjData``; every offence is
+    counted; the context's record keeps the first (compare-and-swap: one writer wins, also across the threads of
+    ``mujoco.rollout``), with the ``mjData`` and the fingerprint of the state it started from.
     """
-    carray(_ptr_f64(block + 8 * mem[MEM.dead]), (1,))[0] = 1.0
+    dead = carray(_ptr_f64(block + 8 * mem[MEM.dead]), (DEAD.size,))
+    dead[DEAD.reason], dead[DEAD.element], dead[DEAD.time], dead[DEAD.value] = reason, element, time, value
     rec = ctx[CTX.fail]
     _atomic_add(rec + 8 * FAIL.count, 1)
     if _cas(rec + 8 * FAIL.state, 0, 1) == 0:
         words = carray(_ptr_i64(rec), (FAIL.size,))
         floats = carray(_ptr_f64(ctx[CTX.failf]), (FAILF.size,))
+        start = carray(_ptr_f64(block + 8 * START_OFF), (START.size,))
         words[FAIL.reason], words[FAIL.membrane], words[FAIL.element] = reason, mi, element
+        words[FAIL.data], words[FAIL.reported] = np.int64(start[START.data]), 0
         floats[FAILF.time], floats[FAILF.value] = time, value
+        floats[FAILF.start_time], floats[FAILF.start_hash] = start[START.time], start[START.hash]
         _cas(rec + 8 * FAIL.state, 1, 2)
 
 
 @njit(**nk.NJIT_OPTIONS)
-def _positions(qpos, base, qadr, x, memf, check):
-    """``x (n, 3)`` := ``base + qpos``; with ``check``, the number of bad coordinates (``0`` without).
+def _start(block, qpos, time, dptr):
+    """Write the slot's start record (:data:`~msmtn_mj.native.layout.START`): time, qpos hash, ``mjData``.
 
-    Bad: not finite, or farther than ``memf[MEMF.bound]`` from the rest centroid (NaN fails the comparison).
+    The hash is :func:`msmtn_mj.dynamics.policy.start_hash`'s (the same sums in the same order).
     """
-    bound = memf[MEMF.bound]
-    bad = 0
-    for v in range(x.shape[0]):
+    start = carray(_ptr_f64(block + 8 * START_OFF), (START.size,))
+    total = 0.0
+    for i in range(qpos.shape[0]):
+        total += (i + 1) * qpos[i]
+    start[START.time], start[START.hash], start[START.data] = time, total, float(dptr)
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _forget(ctx, dptr):
+    """``mjData`` ``dptr`` restarted (a reset): clear the context's record if it is ``dptr``'s and was raised.
+
+    Its membranes act again after the reset (:func:`~msmtn_mj.native.callback._cold`), so a later ``check()`` must
+    pass; a record not raised yet stays for ``check()`` to raise.
+    """
+    rec = ctx[CTX.fail]
+    words = carray(_ptr_i64(rec), (FAIL.size,))
+    if words[FAIL.state] != 2 or words[FAIL.data] != dptr or words[FAIL.reported] == 0:
+        return
+    if _cas(rec + 8 * FAIL.state, 2, 1) == 2:
+        words[FAIL.reason] = words[FAIL.membrane] = words[FAIL.element] = 0
+        words[FAIL.data] = words[FAIL.reported] = 0
+        _cas(rec + 8 * FAIL.state, 1, 0)
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _positions(qpos, base, qadr, x, rest, memf, check):
+    """``x (n, 3)`` := ``base + qpos``; with ``check``, the number of bad vertices (``0`` without).
+
+    Bad: a coordinate not finite, or the vertex deformed by more than ``memf[MEMF.bound]`` (:func:`_deformation2`
+    against ``rest (n, 3)``; NaN fails the comparison).
+    """
+    n = x.shape[0]
+    for v in range(n):
         q = qadr[v]
         for c in range(3):
-            xc = base[v, c] + (qpos[q + c] if q >= 0 else 0.0)
-            x[v, c] = xc
-            if check:
-                bad += 0 if abs(xc - memf[MEMF.centroid + c]) <= bound else 1
+            x[v, c] = base[v, c] + (qpos[q + c] if q >= 0 else 0.0)
+    if not check:
+        return 0
+    bound2 = memf[MEMF.bound] * memf[MEMF.bound]
+    shift = _centroid_shift(x, memf)
+    bad = 0
+    for v in range(n):
+        bad += 0 if _deformation2(x, rest, shift, v) <= bound2 else 1
     return bad
 
 
 @njit(**nk.NJIT_OPTIONS)
-def _bad_vertex(x, memf):
-    """``(reason, vertex, value)`` of the first non-finite coordinate, else of the farthest one."""
-    far, at = 0.0, -1
+def _centroid_shift(x, memf):
+    """``(3,)`` the centroid of ``x (n, 3)`` less the rest centroid: the membrane's rigid drift."""
+    n = x.shape[0]
+    shift = np.zeros(3)
+    for v in range(n):
+        for c in range(3):
+            shift[c] += x[v, c]
+    for c in range(3):
+        shift[c] = shift[c] / max(n, 1) - memf[MEMF.centroid + c]
+    return shift
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _deformation2(x, rest, shift, v):
+    """Squared deformation of vertex ``v``: ``|(x_v - centroid) - (X_v - rest centroid)|^2``."""
+    total = 0.0
+    for c in range(3):
+        d = x[v, c] - shift[c] - rest[v, c]
+        total += d * d
+    return total
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _bad_vertex(x, rest, memf):
+    """``(reason, vertex, value)`` of the first non-finite coordinate, else of the most deformed one (diameters)."""
     for v in range(x.shape[0]):
         for c in range(3):
-            d = abs(x[v, c] - memf[MEMF.centroid + c])
-            if not math.isfinite(d):
+            if not math.isfinite(x[v, c]):
                 return R_NAN_X, v, x[v, c]
-            if d > far:
-                far, at = d, v
-    return R_FAR_X, at, far * EXPLODE_DIAMETERS / memf[MEMF.bound]
+    shift = _centroid_shift(x, memf)
+    far, at = 0.0, -1
+    for v in range(x.shape[0]):
+        d = _deformation2(x, rest, shift, v)
+        if d > far:
+            far, at = d, v
+    return R_FAR_X, at, math.sqrt(far) * EXPLODE_DIAMETERS / memf[MEMF.bound]
 
 
 @njit(**nk.NJIT_OPTIONS)

@@ -56,12 +56,13 @@ def pack(layout: tuple, dtype=np.int64, **values) -> np.ndarray:
 MAX_CONTEXTS = 64
 REG = record("Registry", ("n", "prev", ("ctx", MAX_CONTEXTS)))
 #: A context (int64 words): model, mjData offsets, sizes, membrane table, slot table, options; the guard's
-#: switch (0: off), its offence record (FAIL) and that record's floats (FAILF).
+#: switch (0: off), its offence record (FAIL) and that record's floats (FAILF); the byte offsets of
+#: ``opt.integrator`` and ``opt.disableflags`` in ``mjModel`` (-1: not read).
 CTX = record("Context", (
     "model", "qpos", "qfrc", "time", "nq", "nv", "nmem", "mems", "nslot", "keys", "slotmem", "slottime", "calloc",
     "stats", "block", "steps", "maxiter", "enabled", "floats", "qvel", "xpos", "xmat", "applyft", "pressure", "memf",
     "timestep", "checks", "fail", "failf", "nefc", "nefc64", "efctype", "efcid", "rownnz", "rowadr", "colind",
-    "efcj", "efcpos", "efcr", "kbip", "sparse", "qacc", "efcmargin",
+    "efcj", "efcpos", "efcr", "kbip", "sparse", "qacc", "efcmargin", "integ", "dflags",
 ))  # fmt: skip
 #: A context's floats: slave tolerance, the (3, 3) slave barycentric coordinates, the guard's limits (squared
 #: collapsed area ratio, squared edge stretch, accepted slave residual).
@@ -70,10 +71,10 @@ CTXF = record("ContextFloats", ("tol", ("bary", 9), "area2", "stretch2", "stretc
 #: the loads (per-vertex explicit damping alpha m_i, 0: none; Kelvin–Voigt constants; the body that takes the
 #: pressure's wrench, -1: none; offset of the velocities); the implicit step (its IMP row's address, 0: explicit;
 #: offset of its slot state); the guard (its rest table, offsets of the saved qfrc_passive entries and of the
-#: "offended" flag).
+#: "offended" flag, its rest positions ``(n, 3)`` in the membrane frame).
 MEM = record("Membrane", (
     "tri", "m", "k", "rows", "kind", "n", "base", "qadr", "target", "xoff", "stoff", "stlen", "damp", "kv", "parent",
-    "voff", "impl", "ioff", "guard", "save", "dead",
+    "voff", "impl", "ioff", "guard", "save", "dead", "rest",
 ))  # fmt: skip
 #: An implicit membrane's row (int64 words): addresses of its arrays (``native.implicit.step``), system size,
 #: the size of its factor's values (envelope or sparse), the membrane system index of each MuJoCo dof
@@ -92,10 +93,18 @@ MEMF = record("MembraneFloats", ("beta", ("d", 9), ("center", 3), ("rot", 9), ("
 #: without a free slot.
 STAT = record("Stats", ("calls", "repaired", "failed", "cold_starts", "no_slot"))
 #: The offence record (int64 words): state (0 none, 1 being written, 2 written), reason (index in
-#: ``callback.REASONS``), membrane index, element (triangle, or vertex for the vertex reasons), offences seen.
-FAIL = record("Offence", ("state", "reason", "membrane", "element", "count"))
-#: ... and its floats: ``d.time`` and a value.
-FAILF = record("OffenceFloats", ("time", "value"))
+#: ``callback.REASONS``), membrane index, element (triangle, or vertex for the vertex reasons), offences seen, the
+#: ``mjData`` address, whether ``check()`` raised it (a reset of that ``mjData`` then clears it).
+FAIL = record("Offence", ("state", "reason", "membrane", "element", "count", "data", "reported"))
+#: ... and its floats: ``d.time``, a value, and the fingerprint of the state that ``mjData`` started from (its time
+#: and :data:`START`'s hash), which names a ``mujoco.rollout`` member.
+FAILF = record("OffenceFloats", ("time", "value", "start_time", "start_hash"))
+#: A slot's start (floats at ``START_OFF`` of its block, written at each cold start): time, the hash
+#: ``sum_i (i + 1) qpos[i]``, the ``mjData`` address.
+START = record("Start", ("time", "hash", "data"))
+#: A membrane's offence on one slot (floats in the block): the reason (``> 0``: not yet raised, ``< 0``: raised;
+#: ``0``: none, the membrane acts), element, ``d.time``, value.
+DEAD = record("Dead", ("reason", "element", "time", "value"))
 
 # The implicit step's slot state (``native.implicit.step``; float64 words). Its counters are named as
 # ``implicit.STAT_NAMES`` reports them.

@@ -30,6 +30,8 @@ import mujoco
 import numpy as np
 
 from msmtn_mj import validation
+from msmtn_mj.dynamics import policy
+from msmtn_mj.scene import host_settings as host
 from msmtn_mj.scene.membrane import (  # re-exported: their import path since before the split
     ENERGY_CHECK_EVERY,
     Membrane,
@@ -128,10 +130,10 @@ def _installed_callback_chain_unlink(context: "MembraneForces") -> None:
             node._previous = context._previous  # a later context now chains what this one chained
             return
         node = node._previous
-    raise RuntimeError(
+    raise host.CallbackReplacedError(
         f"cannot restore the passive callback: {current!r} replaced it after these membrane forces were "
-        "installed and does not chain them; leave contexts in the reverse order of entering them (these "
-        "membranes no longer act)"
+        "installed and does not chain them; leave contexts in the reverse order of entering them, and install "
+        "other libraries' callbacks before entering (these membranes no longer act)"
     )
 
 
@@ -175,12 +177,16 @@ class MembraneForces:
         self._failure = None  # the first exception raised in another thread (mujoco.rollout's)
         self._failed = set()  # addresses of the MjData whose membranes failed there (they stop acting)
         self._watches = {}  # MjData address -> StateWatch
+        self._starts = {}  # MjData address -> [start time, policy.start_hash of its qpos, last time]
         self._autoreset_off = False  # whether autoreset was already disabled before entering
+        self._asleep = {}  # tree id -> sleep policy before entering (host.keep_awake)
 
     def __enter__(self) -> "MembraneForces":
         if self._installed or self._address in _ACTIVE:
             raise ValueError("membrane forces are already installed for this model")
         _refuse_natively_installed(self.model, self.membranes)
+        host.refuse(self.model, **self._host_kinds(), damped=[m.name for m in self.membranes if _damped(m)],
+                    elastic=[m.name for m in self.membranes if not m.native])  # fmt: skip
         dt = float(self.model.opt.timestep)
         if not (math.isfinite(dt) and dt > 0.0):
             raise ValueError(f"the model's timestep must be a finite number > 0, got {dt!r}")
@@ -192,10 +198,23 @@ class MembraneForces:
             bit = int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
             self._autoreset_off = bool(self.model.opt.disableflags & bit)
             self.model.opt.disableflags |= bit
+        self._asleep = host.keep_awake(self.model, np.concatenate([m.plan.body for m in self.membranes] or [[]]))
         mujoco.set_mjcb_passive(self)
         _ACTIVE.add(self._address)
         self._installed = True
         return self
+
+    def _host_kinds(self) -> dict:
+        """What :mod:`msmtn_mj.scene.host_settings` checks of these membranes."""
+        damped = [m.name for m in self.membranes if self.implicit and not m.native and m.plan.explicit_mass_damping > 0]
+        return {"flex": [m.name for m in self.membranes if m.native], "implicit_damped": damped,
+                "implicit": self.implicit}  # fmt: skip
+
+    def _check_host(self) -> None:
+        """Raise what a change of MuJoCo's settings or callback since install broke (:mod:`.host_settings`)."""
+        if not host.chain_holds(mujoco.get_mjcb_passive(), lambda node: node is self):
+            raise host.CallbackReplacedError(host.replaced_message(mujoco.get_mjcb_passive(), "membrane forces"))
+        host.check(self.model, **self._host_kinds(), autoreset_off=self.guard)
 
     def _attach(self) -> None:
         """Give every membrane its guard and implicit step; check the timestep (warns, never changes it)."""
@@ -212,15 +231,19 @@ class MembraneForces:
         for mem in self.membranes:
             mem.guard = None
             if self.guard:
-                mem.guard = DivergenceGuard(mem.name, mem.mesh, material=mem.material)
+                stretch = policy.max_edge_stretch(mem.record.model in policy.FINITE_STRAIN_MODELS)
+                mem.guard = DivergenceGuard(mem.name, mem.mesh, material=mem.material, max_stretch=stretch)
                 mem.guard.explain = self._explainer(mem)
             mem._calls, mem._dt_limit = 0, None
-            mem.implicit, mem._implicit_steps = None, {}
+            mem.implicit = None
             if self.implicit and not mem.native:
                 masses = np.zeros(mem.mesh.n_vertices)
                 masses[mem.plan.free] = mem.plan.mass
                 alpha = mem.plan.explicit_mass_damping
                 mem.implicit = ImplicitStep(mem.elastic, masses, mem.plan.free, alpha=alpha)
+                key = (id(mem.elastic), float(alpha))
+                if getattr(mem, "_implicit_key", None) != key:  # the same step: each MjData keeps its history
+                    mem._implicit_steps, mem._implicit_key = {}, key  # across re-entry (a Gym env's step)
         if self.check_timestep and not self.implicit:
             from msmtn_mj.dynamics.stability import check_timestep
 
@@ -237,31 +260,61 @@ class MembraneForces:
     def __exit__(self, exc_type=None, exc=None, tb=None) -> None:
         if not self._installed:
             raise RuntimeError("these membrane forces are not installed: the context was left twice or never entered")
+        late = None  # what a change of settings since install broke (raised when nothing else is)
+        try:
+            host.check(self.model, **self._host_kinds(), autoreset_off=self.guard)
+        except host.HostSettingError as err:
+            late = err
         for mem in self.membranes:
             mem.guard, mem.implicit = None, None
         self._installed = False
         _ACTIVE.discard(self._address)
         if self.guard and not self._autoreset_off:
             self.model.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+        host.restore_sleep(self.model, self._asleep)
         failure, self._failure, self._failed, self._watches, self._data = self._failure, None, set(), {}, None
+        self._starts = {}
         try:
             _installed_callback_chain_unlink(self)
         finally:
             self._previous = None
         if failure is not None and exc_type is None:
             raise failure
+        if failure is not None and isinstance(exc, mujoco.FatalError):  # MuJoCo failed after the divergence
+            raise failure from exc
+        if failure is not None and exc is not None and hasattr(exc, "add_note"):
+            exc.add_note(f"the membranes had diverged before: {failure}")
+        if late is not None and exc_type is None:
+            raise late
 
-    def check(self, data: mujoco.MjData | None = None) -> None:
+    def check(self, data: mujoco.MjData | None = None, *, initial_state: np.ndarray | None = None) -> None:
         """Raise what went wrong since the last look, in the calling thread.
 
         The first exception recorded in another thread (a ``mujoco.rollout``), and, given ``data``, MuJoCo's
         warnings of a bad state in it (:class:`~msmtn_mj.dynamics.divergence.StateWatch`) as a
-        :class:`~msmtn_mj.dynamics.divergence.DivergenceError`. ``Simulation`` calls it after every step.
+        :class:`~msmtn_mj.dynamics.divergence.DivergenceError`; while installed, what a change of MuJoCo's
+        settings or passive callback broke (:mod:`msmtn_mj.scene.host_settings`). ``Simulation`` calls it after
+        every step.
+
+        Args:
+            data: the ``mjData`` whose warnings to check.
+            initial_state: ``(nbatch, nstate) float`` the ``initial_state`` given to ``mujoco.rollout``
+                (``mjSTATE_FULLPHYSICS``): the error then names the batch member (``err.batch``).
         """
         failure, self._failure = self._failure, None
         if failure is not None:
             self._failed = set()  # raised: the failed MjData's membranes act again (a reset, the next rollout)
+            start = getattr(failure, "_msmtn_start", None)
+            if start is not None and hasattr(failure, "batch"):
+                member = None if initial_state is None else policy.rollout_member(self.model, initial_state, *start)
+                failure.batch = member
+                where = (f"rollout batch member {member}" if member is not None else "an mjData") + (
+                    f" that started at t = {start[0]:.6g} s")  # fmt: skip
+                hint = "" if initial_state is not None else " (pass check(initial_state=...) to name the member)"
+                failure.args = (f"{failure.args[0]} [in {where}{hint}]", *failure.args[1:])
             raise failure
+        if self._installed:
+            self._check_host()
         if data is not None and self._installed and self.guard:
             self._watch(self.model, data)
 
@@ -289,6 +342,9 @@ class MembraneForces:
             if hasattr(exc, "add_note"):  # Python >= 3.11
                 exc.add_note("raised in another thread (e.g. mujoco.rollout's) and re-raised here")
             if self._failure is None:
+                start = self._starts.get(d._address)
+                if start is not None:
+                    exc._msmtn_start = (start[0], start[1])
                 self._failure = exc
             self._failed.add(d._address)
 
@@ -303,12 +359,24 @@ class MembraneForces:
             return
         if threading.get_ident() == self._thread:
             self.check()  # a failure recorded in another thread: raise it here, now
+        if self.implicit and int(m.opt.integrator) not in host.IMPLICIT_INTEGRATORS:  # changed after install
+            host.check(m, flex=[], implicit_damped=[], implicit=True)
+        if self.guard:
+            self._data = d
+            start = self._starts.get(d._address)
+            if start is None or d.time < start[2]:  # a new or reset mjData: where it starts (names a rollout member)
+                self._starts[d._address] = start = [d.time, policy.start_hash(d.qpos), d.time]
+            start[2] = d.time
+        qfrc = d.qfrc_passive
+        for mem in self.membranes:  # their guards first: a bad state is named where it is (as the native guard)
+            mem.step(m, d, qfrc)
         if self.guard:
             self._watch(m, d)
-            self._data = d
-        qfrc = d.qfrc_passive
-        for mem in self.membranes:
-            mem.step(m, d, qfrc)
+
+
+def _damped(mem: Membrane) -> bool:
+    """Whether the callback adds damping to ``mem`` (Kelvin--Voigt, or the explicit mass damping with a flex)."""
+    return (not mem.native and mem.damping.strain > 0.0) or mem.damping.mass > 0.0
 
 
 def _refuse_natively_installed(model: mujoco.MjModel, membranes: list) -> None:

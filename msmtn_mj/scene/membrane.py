@@ -36,6 +36,7 @@ from msmtn_mj.prestress import build_model
 from msmtn_mj.scene import spec as scene
 from msmtn_mj.scene.contact import ContactReport, membrane_contact
 
+_DAMPER = int(mujoco.mjtDisableBit.mjDSBL_DAMPER)
 #: The divergence guard evaluates the elastic energy every this many callback calls (it costs a force evaluation).
 ENERGY_CHECK_EVERY = 25
 
@@ -335,7 +336,8 @@ class Membrane:
         (:mod:`msmtn_mj.dynamics.implicit`).
         """
         forces = None if self.native else self.elastic.forces
-        beta = 0.0 if self.native else self.damping.strain  # native: MuJoCo's own flex damping
+        damped = not int(m.opt.disableflags) & _DAMPER  # mjDSBL_DAMPER: no membrane damping (scene.host_settings)
+        beta = 0.0 if self.native or not damped else self.damping.strain  # native: MuJoCo's own flex damping
         x = None
         if self.guard is not None:  # also for "mujoco-flex" membranes, which need no forces from here
             x = self.positions(d, frame="membrane")
@@ -344,7 +346,7 @@ class Membrane:
             if self._calls % ENERGY_CHECK_EVERY == 0 and np.all(np.isfinite(x)):
                 energy = self.kinematics.energy(x) if self.native else self.elastic.energy(x)
             self.guard.check(x, energy, d.time)
-        if forces is None and self._pressure == 0.0 and self.plan.explicit_mass_damping == 0.0:
+        if forces is None and self._pressure == 0.0 and (self.plan.explicit_mass_damping == 0.0 or not damped):
             self._check_forces(m, d, qfrc)
             return
         try:
@@ -365,7 +367,7 @@ class Membrane:
                 forces = lambda _x: f_implicit  # noqa: E731  (same positions: membrane_step recomputes them)
             wrench = membrane_step(
                 self.plan, d.xpos, d.xmat, d.xaxis, d.qvel, qfrc, forces, self._pressure, beta, self.kinematics,
-                self._pressure_forces, mass_damping=self.implicit is None,  # implicit: inside its step already
+                self._pressure_forces, mass_damping=self.implicit is None and damped,  # implicit: inside its step
                 elastic_wrench=self.implicit is None,
             )  # fmt: skip
         except (RuntimeError, np.linalg.LinAlgError) as err:  # the model cannot evaluate a wrecked state
