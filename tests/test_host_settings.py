@@ -247,3 +247,21 @@ def test_rk4_after_an_implicit_install_raises(backend):
             mujoco.mj_step(compiled, data)
             forces.check()
     compiled.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+
+
+@pytest.mark.parametrize("callback", ["python", "native"])
+def test_msmtn_mj_run_with_springs_and_dampers_off_fails_naming_the_flags(tmp_path, capsys, callback):
+    """The issue's run: the bundled square with both flags off printed a free fall and exit 0; now exit 2, why."""
+    from pathlib import Path
+
+    from msmtn_mj.app import cli
+
+    scene = Path(__file__).resolve().parents[1] / "models" / "square_membrane" / "scene.xml"
+    xml = scene.read_text().replace('integrator="Euler"/>', 'integrator="Euler"><flag spring="disable" '
+                                    'damper="disable"/></option>')  # fmt: skip
+    assert "spring=" in xml
+    path = tmp_path / "scene.xml"
+    path.write_text(xml)
+    assert cli.main(["run", str(path), "--steps", "5", "--quiet", "--callback", callback]) == 2
+    err = capsys.readouterr().err
+    assert "mjDSBL_SPRING | mjDSBL_DAMPER" in err and "Traceback" not in err

@@ -21,6 +21,8 @@ would throw a vertex away in one step, :mod:`msmtn_mj.dynamics.divergence`).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 #: A triangle whose area falls below this fraction of its rest area has collapsed: the exact MSMTN slave lies
@@ -52,19 +54,19 @@ def max_edge_stretch(finite_strain: bool) -> float:
 def timestep_cause(h: float, limit: float, *, implicit: bool) -> str:
     """The likely cause's words on the timestep ``h`` against the stable estimate ``limit`` (NaN: none)."""
     if limit != limit:  # NaN: no estimate
-        return f"the timestep {h:.4g} s (no stable estimate for this membrane)"
+        return f"the timestep {h:.3g} s (no stable estimate for this membrane)"
     if implicit:
-        return (f"the implicit step at timestep {h:.4g} s, {h / limit:.3g} x the explicit stable estimate "
-                f"{limit:.4g} s (backward Euler of MSMTN's non-convex energy holds to ~10 x)")  # fmt: skip
+        return (f"the implicit step at timestep {h:.3g} s, {h / limit:.3g} x the explicit stable estimate "
+                f"{limit:.3g} s (backward Euler of MSMTN's non-convex energy holds to ~10 x)")  # fmt: skip
     if h > limit:
-        return (f"the timestep {h:.4g} s exceeds the stable estimate {limit:.4g} s ({h / limit:.3g} x, "
+        return (f"the timestep {h:.3g} s exceeds the stable estimate {limit:.3g} s ({h / limit:.3g} x, "
                 "msmtn_mj.dynamics.stability.stable_timestep_for_model): reduce it")  # fmt: skip
-    return f"not the timestep ({h:.4g} s is within the stable estimate {limit:.4g} s)"
+    return f"not the timestep ({h:.3g} s is within the stable estimate {limit:.3g} s)"
 
 
 def contact_cause(ncon: int, time: float) -> str:
     """The likely cause's words on ``ncon`` contacts at ``time``."""
-    return f"{ncon} contacts at t = {time:.6g} s (contact too stiff for the timestep: solref, margin)"
+    return f"{ncon} contacts on the membrane at t = {time:.6g} s (contact too stiff for the timestep: solref, margin)"
 
 
 def stretch_detail(value: float, limit: float) -> str:
@@ -114,3 +116,68 @@ def rollout_member(model, initial_state, start_time: float, start: float) -> int
         if scratch.time == start_time and start_hash(scratch.qpos) == start:
             return i
     return None
+
+
+#: The likely cause names strain from this largest principal Green strain on (50 %: no membrane load of a stable
+#: run goes there; a 100 % pre-stretch, a vertex pushed through or a crushed triangle, 0.5, do).
+CAUSE_STRAIN = 0.5
+#: ... and pressure above this multiple of ``lambda_max(D) t / sqrt(A)`` (the pressure that strains the whole
+#: membrane by order one).
+CAUSE_PRESSURE = 1.0
+
+
+def likely_cause(model, membrane, x=None, data=None, *, implicit: bool = False) -> str:
+    """The likely cause of a divergence of ``membrane``, in words: what both guards' errors quote.
+
+    Names, where they apply: the timestep against the membrane's stable estimate
+    (:func:`msmtn_mj.dynamics.stability.stable_timestep_for_model`; for an implicit step, how far past it), a
+    largest Green strain above :data:`CAUSE_STRAIN` in ``x`` (a stretched or crushed start, a large load, a vertex
+    pushed through), a pressure above :data:`CAUSE_PRESSURE` times the membrane's stiffness scale, and contacts on
+    its flex in ``data``; else the timestep is said not to be it.
+
+    Args:
+        model: the compiled ``mujoco.MjModel``.
+        membrane: its runtime handle (:class:`msmtn_mj.scene.membrane.Membrane`: ``name``, ``mesh``, ``material``,
+            ``pressure``, ``record.flex``; the estimate is cached on it).
+        x: ``(n, 3) float`` positions in the membrane frame (the last healthy ones), or ``None``.
+        data: the ``mujoco.MjData`` (for contacts), or ``None``.
+        implicit: the membrane runs an implicit step (the explicit limit does not bind).
+    """
+    import mujoco
+
+    from msmtn_mj.dynamics.divergence import triangle_strain
+
+    parts = []
+    dt = float(model.opt.timestep)
+    limit = getattr(membrane, "_dt_limit", None)
+    if limit is None:
+        from msmtn_mj.dynamics.stability import stable_timestep_for_model
+
+        try:
+            limit = float(stable_timestep_for_model(model, [membrane])[membrane.name].dt_limit)
+        except (ValueError, NotImplementedError, RuntimeError, ArithmeticError, KeyError, np.linalg.LinAlgError):
+            limit = math.nan  # no tangent, or no estimate: nothing to compare with
+        membrane._dt_limit = limit
+    if implicit or (math.isfinite(limit) and dt > limit):
+        parts.append(timestep_cause(dt, limit, implicit=implicit))
+    if x is not None and np.all(np.isfinite(x)):
+        strain = triangle_strain(membrane.mesh, x)
+        worst = int(np.argmax(strain))
+        if strain[worst] >= CAUSE_STRAIN:
+            parts.append(f"a Green strain of {strain[worst]:.3g} at triangle {worst} (a stretched or crushed start, a "
+                         "large load or a vertex pushed through)")  # fmt: skip
+    if membrane.pressure != 0.0:
+        area = float(np.abs(membrane.mesh.areas()).sum())
+        stiffness = float(np.linalg.eigvalsh(membrane.material.D)[-1]) * membrane.material.thickness
+        load = abs(membrane.pressure) * math.sqrt(area) / stiffness
+        if load > CAUSE_PRESSURE:
+            parts.append(f"the pressure {membrane.pressure:.3g} Pa, {load:.3g} x the membrane's stiffness scale")
+    flex = getattr(getattr(membrane, "record", None), "flex", None)
+    if data is not None and flex:
+        fid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_FLEX, flex)
+        ncon = int(np.sum(np.any(data.contact.flex[: data.ncon] == fid, axis=1))) if fid >= 0 else 0
+        if ncon:
+            parts.append(contact_cause(ncon, float(data.time)))
+    if not parts:
+        parts.append(timestep_cause(dt, limit, implicit=False))
+    return "; ".join(parts)

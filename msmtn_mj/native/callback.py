@@ -794,6 +794,7 @@ class NativeForces:
             if mem is None:
                 continue
             self._pressure[i] = mem.pressure
+            mem._dt_limit = None  # the likely cause's estimate, for this model's settings now
             mem.__dict__.setdefault(PRESSURE_CELLS, []).append(self._pressure[i : i + 1])
 
     def _detach(self) -> None:
@@ -1052,35 +1053,18 @@ class NativeForces:
             )  # fmt: skip
 
     def _cause(self, b: Binding, data) -> str:
-        """A sentence on the likely cause of binding ``b``'s divergence: timestep, loads, contact."""
-        h = float(self.model.opt.timestep)
-        parts = []
-        estimate = None
-        if b.membrane is not None:
-            from msmtn_mj.dynamics.stability import stable_timestep_for_model
-
+        """The likely cause of binding ``b``'s divergence (:func:`msmtn_mj.dynamics.policy.likely_cause`)."""
+        implicit = b.implicit is not None
+        mem = b.membrane
+        if mem is None:  # a bare binding: only the timestep is known
+            return policy.timestep_cause(float(self.model.opt.timestep), math.nan, implicit=implicit)
+        x = None
+        if data is not None:
             try:
-                estimate = stable_timestep_for_model(self.model, [b.membrane]).get(b.name)
-            except (ValueError, RuntimeError, ArithmeticError, np.linalg.LinAlgError):
-                estimate = None
-        limit = estimate.dt_limit if estimate is not None else math.nan
-        if not math.isfinite(limit):
-            parts.append(f"the timestep {h:.4g} s (no stable estimate for this membrane)")
-        elif b.implicit is not None:
-            parts.append(f"the implicit step at timestep {h:.4g} s, {h / limit:.3g} x the explicit stable estimate "
-                         f"{limit:.4g} s (backward Euler of MSMTN's non-convex energy holds to ~10 x)")  # fmt: skip
-        elif h > limit:
-            return (f"the timestep {h:.4g} s exceeds the stable estimate {limit:.4g} s ({h / limit:.3g} x, "
-                    "msmtn_mj.dynamics.stability.stable_timestep_for_model): reduce it")  # fmt: skip
-        else:
-            parts.append(f"not the timestep ({h:.4g} s is within the stable estimate {limit:.4g} s)")
-        pressure = float(self._pressure[self.bindings.index(b)])
-        if pressure != 0.0:
-            parts.append(f"the pressure {pressure:.4g} Pa")
-        if data is not None and data.ncon > 0:
-            parts.append(f"contact ({data.ncon} contacts at t = {data.time:.6g} s)")
-        parts.append("large strain: a load, a contact pressing in too far, or a wrecked initial state")
-        return "; or ".join(parts)
+                x = mem.positions(data, frame="membrane")
+            except (ValueError, AttributeError):
+                x = None
+        return policy.likely_cause(self.model, mem, x, data, implicit=implicit)
 
     def stats(self) -> dict[str, int]:
         """Counters since install (see :data:`STATS`).

@@ -50,12 +50,8 @@ __all__ = [
 
 _ACTIVE: set[int] = set()  # addresses of models with an installed MembraneForces
 
-#: :func:`likely_cause` names strain from this largest principal Green strain on (50 %: no membrane load of a
-#: stable run goes there; a 100 % pre-stretch, a vertex pushed through or a crushed triangle, 0.5, do).
-CAUSE_STRAIN = 0.5
-#: ... and pressure above this multiple of ``lambda_max(D) t / sqrt(A)`` (the pressure that strains the whole
-#: membrane by order one).
-CAUSE_PRESSURE = 1.0
+#: The policy's criteria of the likely cause (:func:`msmtn_mj.dynamics.policy.likely_cause`).
+CAUSE_STRAIN, CAUSE_PRESSURE = policy.CAUSE_STRAIN, policy.CAUSE_PRESSURE
 
 
 def likely_cause(
@@ -66,56 +62,8 @@ def likely_cause(
     *,
     implicit: bool = False,
 ) -> str:
-    """The likely cause of a divergence of ``membrane``, in words (what a :class:`DivergenceError` quotes).
-
-    Names, where they apply: the timestep against the membrane's stable estimate
-    (:func:`msmtn_mj.dynamics.stability.stable_timestep_for_model`; not with an implicit step), a largest Green strain
-    above :data:`CAUSE_STRAIN` in ``x`` (a stretched or crushed start, a large load, a vertex pushed
-    through), a pressure above :data:`CAUSE_PRESSURE` times the membrane's stiffness scale, and contacts on
-    its flex in ``data``.
-
-    Args:
-        model: the compiled model.
-        membrane: its runtime handle.
-        x: ``(n, 3) float`` positions in the membrane frame (the last healthy ones), or ``None``.
-        data: the ``MjData`` (for contacts), or ``None``.
-        implicit: the membrane runs an implicit step (the explicit limit does not bind).
-    """
-    from msmtn_mj.dynamics.divergence import triangle_strain
-
-    parts = []
-    dt = float(model.opt.timestep)
-    if not implicit:
-        if membrane._dt_limit is None:
-            from msmtn_mj.dynamics.stability import stable_timestep_for_model
-
-            try:
-                membrane._dt_limit = float(stable_timestep_for_model(model, [membrane])[membrane.name].dt_limit)
-            except (ValueError, NotImplementedError, RuntimeError, np.linalg.LinAlgError):
-                membrane._dt_limit = math.nan  # no tangent, or no estimate: nothing to compare with
-        limit = membrane._dt_limit
-        if math.isfinite(limit) and dt > limit:
-            parts.append(f"the timestep {dt:.3g} s is {dt / limit:.3g} x the stable estimate {limit:.3g} s")
-    if x is not None and np.all(np.isfinite(x)):
-        strain = triangle_strain(membrane.mesh, x)
-        worst = int(np.argmax(strain))
-        if strain[worst] >= CAUSE_STRAIN:
-            parts.append(
-                f"a Green strain of {strain[worst]:.3g} at triangle {worst} (a stretched or crushed start, a large "
-                "load or a vertex pushed through)"
-            )
-    if membrane.pressure != 0.0:
-        area = float(np.abs(membrane.mesh.areas()).sum())
-        stiffness = float(np.linalg.eigvalsh(membrane.material.D)[-1]) * membrane.material.thickness
-        load = abs(membrane.pressure) * math.sqrt(area) / stiffness
-        if load > CAUSE_PRESSURE:
-            parts.append(f"the pressure {membrane.pressure:.3g} Pa, {load:.3g} x the membrane's stiffness scale")
-    if data is not None and membrane.record.flex:
-        fid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_FLEX, membrane.record.flex)
-        ncon = int(np.sum(np.any(data.contact.flex[: data.ncon] == fid, axis=1))) if fid >= 0 else 0
-        if ncon:
-            parts.append(f"{ncon} contacts on the membrane (contact too stiff for the timestep: solref, margin)")
-    return "; ".join(parts)
+    """The likely cause of a divergence of ``membrane``, in words: :func:`msmtn_mj.dynamics.policy.likely_cause`."""
+    return policy.likely_cause(model, membrane, x, data, implicit=implicit)
 
 
 def _installed_callback_chain_unlink(context: "MembraneForces") -> None:
