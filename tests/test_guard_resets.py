@@ -96,11 +96,7 @@ def test_seventy_mjdata_under_the_python_implicit_step_step_alike():
     np.testing.assert_array_equal(datas[-1].qpos, datas[0].qpos)
 
 
-@pytest.mark.parametrize("backend", [
-    "python",
-    pytest.param("native", marks=pytest.mark.xfail(strict=True, reason="until the native implicit step takes the "
-                                                   "host forces at the current step (main)")),
-])  # fmt: skip
+@pytest.mark.parametrize("backend", BACKENDS)
 def test_a_context_entered_around_each_step_settles_on_the_static_answer(backend):
     """A Gym-style env.step(): the context entered around every mj_step; it settles where the static solve does."""
     compiled, membranes, static = _hung(dt=0.02)
