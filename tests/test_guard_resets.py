@@ -84,6 +84,17 @@ def test_seventy_mjdata_each_keep_their_implicit_history():
     assert np.abs(u - static).max() <= SETTLED_RTOL * np.abs(static).max()
 
 
+def test_more_mjdata_than_slots_is_said_with_the_fix():
+    """Past max_data the implicit steps run without their history: a RuntimeWarning naming max_data, on leaving."""
+    compiled, membranes, _ = _hung()
+    datas = [mujoco.MjData(compiled) for _ in range(3)]
+    with pytest.warns(RuntimeWarning, match="larger max_data"):
+        with native.install_native(compiled, membranes, implicit=True, max_data=2) as forces:
+            for d in datas:
+                mujoco.mj_step(compiled, d)
+            assert forces.stats()["no_slot"] == 1
+
+
 def test_seventy_mjdata_under_the_python_implicit_step_step_alike():
     """The same under the Python implicit step (fewer steps: its cost): the 70th equals the first, bit for bit."""
     compiled, membranes, _ = _hung()

@@ -43,10 +43,12 @@ address may be reused by a new one: it then starts from a stale warm start, whic
 catches).
 
 **Guard.** On every call the callback checks each membrane, for a few nanoseconds per triangle
-(``benchmarks/native_speed.py --checks``): coordinates non-finite or beyond :data:`EXPLODE_DIAMETERS` mesh
-diameters of the rest centroid, triangles collapsed below
-:data:`msmtn_mj.dynamics.divergence.COLLAPSED_AREA_RATIO` of their rest area or with an edge at :data:`MAX_EDGE_STRETCH`
-times its rest length, non-finite forces, slaves that cannot be placed, and implicit steps that start where their
+(``benchmarks/native_speed.py --checks``), with the limits of :mod:`msmtn_mj.dynamics.policy` (the Python guard's):
+coordinates non-finite or a vertex deformed by more than :data:`EXPLODE_DIAMETERS` mesh diameters about the
+membrane's centroid (a falling sheet is fine), triangles collapsed below
+:data:`msmtn_mj.dynamics.divergence.COLLAPSED_AREA_RATIO` of their rest area or with an edge at the model's
+:func:`~msmtn_mj.dynamics.policy.max_edge_stretch` times its rest length, non-finite forces, slaves that cannot be
+placed, and implicit steps that start where their
 potential cannot be evaluated (the ``infeasible_starts`` counter of :mod:`msmtn_mj.native.implicit`; an implicit
 step that runs away shows in the next call's positions). The first offence is written into the context's record
 (compare-and-swap, first wins across threads, :data:`REASONS`); the membrane then adds nothing on that
@@ -590,10 +592,12 @@ class NativeForces:
     model), entering an entered context again or leaving one that is not entered raises ``ValueError``.
 
     **Guard.** With ``checks`` (the default) the callback checks every membrane on every call (cost: see
-    ``benchmarks/native_speed.py --checks``): non-finite coordinates or ones farther than
-    :data:`EXPLODE_DIAMETERS` mesh diameters from the rest centroid, collapsed triangles (area below
-    :data:`msmtn_mj.dynamics.divergence.COLLAPSED_AREA_RATIO` of the rest area), edges stretched to
-    :data:`MAX_EDGE_STRETCH` times their rest length, non-finite forces, slaves that cannot be placed (the
+    ``benchmarks/native_speed.py --checks``), with the policy's limits (:mod:`msmtn_mj.dynamics.policy`):
+    non-finite coordinates or a vertex deformed by more than :data:`EXPLODE_DIAMETERS` mesh diameters about the
+    membrane's centroid, collapsed triangles (area below
+    :data:`msmtn_mj.dynamics.divergence.COLLAPSED_AREA_RATIO` of the rest area), edges stretched to the model's
+    :func:`~msmtn_mj.dynamics.policy.max_edge_stretch` times their rest length, non-finite forces, slaves that
+    cannot be placed (the
     kernel's failed count, residual above ``SLAVE_ACCEPT_TOL``) and implicit steps that start where the potential
     cannot be evaluated. The first offence is recorded (first wins, also across ``mujoco.rollout`` threads); the
     membrane then adds nothing on that ``mjData`` (what it added in that call is undone) until it restarts cold
