@@ -179,9 +179,10 @@ def test_mujoco_instability_warnings_count_as_divergence():
     with native.install_native(compiled, membranes, checks=False) as forces:
         mujoco.mj_step(compiled, data)
         forces.check()  # no record: the checks are off
-        with pytest.raises(DivergenceError, match=f"mjWARN_BADQACC.*vertex {vertex} of membrane 'm'") as caught:
+        with pytest.raises(DivergenceError, match=f"mjWARN_BADQACC.*starting at vertex {vertex}") as caught:
             forces.check(data)
-    assert caught.value.reason == "mujoco warning" and caught.value.membrane == "m"
+    assert caught.value.reason == "MuJoCo warning mjWARN_BADQACC" and caught.value.membrane == "m"  # the Python one's
+    assert caught.value.vertex == vertex
     assert np.isnan(data.qpos).any()  # autoreset was off: the NaN stays visible
 
 

@@ -84,7 +84,7 @@ from numba import carray, cfunc, njit, types
 from numba.extending import intrinsic
 
 from msmtn_mj.dynamics import policy
-from msmtn_mj.dynamics.divergence import COLLAPSED_AREA_RATIO, DivergenceError
+from msmtn_mj.dynamics.divergence import COLLAPSED_AREA_RATIO, DivergenceError, StateWatch, warning_error
 from msmtn_mj.elastic.forces import SLAVE_ACCEPT_TOL
 from msmtn_mj.native import constraints as nc
 from msmtn_mj.native import implicit as ni
@@ -661,6 +661,7 @@ class NativeForces:
         self._installed = False
         self._asleep = {}  # tree id -> sleep policy before entering (host_settings.keep_awake)
         self._warned_no_slot = False
+        self._watches = {}  # MjData address -> StateWatch of check(data)
 
     def _host_kinds(self) -> dict:
         """What :mod:`msmtn_mj.scene.host_settings` checks of these membranes."""
@@ -866,7 +867,7 @@ class NativeForces:
                 check_timestep(self.model, handles)
         self._refuse_unwired()
         self._context()
-        self._warned_no_slot = False
+        self._warned_no_slot, self._watches = False, {}
         t0 = time.perf_counter()
         callback = make_callback()
         nk.COMPILE_SECONDS.setdefault("callback", time.perf_counter() - t0)
@@ -1080,6 +1081,30 @@ class NativeForces:
         return f" on the mjData at {rec['data']:#x} ({start}{hint})"
 
     def _check_warnings(self, data: mujoco.MjData) -> None:
+        """MuJoCo's warnings of a bad state on ``data`` since the last look (the first look: since it was made).
+
+        Raised as the Python callback raises them (:func:`msmtn_mj.dynamics.divergence.warning_error`: the same
+        reason, vertex and triangle) when every binding has its handle; bare bindings get a shorter error.
+        """
+        watch = self._watches.get(data._address)
+        if watch is None:
+            watch = self._watches[data._address] = StateWatch(data)
+            watch.counts = np.zeros_like(watch.counts)  # warnings from before the first look count too
+        event = watch.check(data)
+        handles = [b.membrane for b in self.bindings if b.membrane is not None]
+        if event is None or not handles or len(handles) != len(self.bindings):
+            if event is not None:
+                self._bare_warnings(data)
+            return
+        name, info, _, _ = event  # autoreset is off while installed: the state was not reset
+        implicit = {id(b.membrane) for b in self.bindings if b.implicit is not None}
+
+        def explain(mem, x):
+            return policy.likely_cause(self.model, mem, x, data, implicit=id(mem) in implicit)
+
+        raise warning_error(self.model, handles, (name, info, float(data.time), False), explain=explain)
+
+    def _bare_warnings(self, data: mujoco.MjData) -> None:
         for kind in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL,
                      mujoco.mjtWarning.mjWARN_BADQPOS):  # fmt: skip
             warning = data.warning[kind]
