@@ -2,17 +2,24 @@
 
 Voigt order is ``(xx, yy, xy)`` with engineering shear strain ``gamma_xy = 2 eps_xy``, so that
 ``sigma = D eps`` and the strain energy density is ``0.5 eps^T D eps``.
+
+**Why one module** (about 410 lines): ``Material`` validates its moduli against the isotropic form and the
+material axes it is given, and the lumped masses are its density on a mesh; the Voigt maps are the axes' algebra.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from msmtn_mj import validation
 from msmtn_mj.mesh.geometry import triangle_frames
+
+if TYPE_CHECKING:
+    from msmtn_mj.mesh import Mesh
 
 
 def _number(name: str, value) -> float:
@@ -24,6 +31,20 @@ def _number(name: str, value) -> float:
 
 def _positive(name: str, value: float) -> float:
     return validation.positive_number(name, value)
+
+
+#: Magnitudes of the parameters and of ``D t``, ``density t`` (any units): the forces and energy multiply and square
+#: them, so beyond these they leave double precision (``young=1e300``); graphene's E t is 340 N/m, a gel's E 1e3 Pa.
+MATERIAL_RANGE = (1e-30, 1e30)
+
+
+def _in_range(name: str, value: float) -> None:
+    low, high = MATERIAL_RANGE
+    if not low <= abs(value) <= high:
+        raise ValueError(
+            f"{name} = {value!r} is outside [{low:g}, {high:g}], the magnitudes this package computes with (its "
+            "products in the forces and the energy would leave double precision); check the units (SI: Pa, m, kg/m^3)"
+        )
 
 
 def isotropic_matrix(young: float, poisson: float) -> np.ndarray:
@@ -239,6 +260,7 @@ class Material:
                     )
             object.__setattr__(self, "D", iso)
         self.D.setflags(write=False)
+        self._check_range()
         if self.tension_field:
             try:
                 isotropic_moduli(self.D)
@@ -248,6 +270,16 @@ class Material:
                     f"(msmtn_mj.elastic.tension_field) is implemented for isotropic D only, and this D is anisotropic "
                     f"({err})"
                 ) from None
+
+    def _check_range(self) -> None:
+        """Each parameter and product within :data:`MATERIAL_RANGE` (ValueError naming the first outside)."""
+        scale = float(np.abs(self.D).max())
+        name, value = ("D (largest entry)", scale) if _is_nan(self.young) else ("young", self.young)
+        _in_range(name, value)
+        _in_range("thickness", self.thickness)
+        _in_range("density", self.density)
+        _in_range("D * thickness (largest entry, the membrane stiffness)", scale * self.thickness)
+        _in_range("density * thickness (the areal density)", self.density * self.thickness)
 
     @classmethod
     def from_matrix(
@@ -287,6 +319,8 @@ class Material:
                 (``e1 = e2``, ``g12 = e1 / (2 (1 + nu12))``).
         """
         e1, e2, g12 = _positive("e1", e1), _positive("e2", e2), _positive("g12", g12)
+        for name, value in (("e1", e1), ("e2", e2), ("g12", g12)):
+            _in_range(name, value)
         nu12 = _number("nu12", nu12)
         nu21 = nu12 * e2 / e1
         if not math.isfinite(nu12) or nu12 * nu21 >= 1.0:
@@ -368,3 +402,12 @@ def _check_spd(D) -> np.ndarray:
     if eig.min() <= 1e-12 * eig.max():
         raise ValueError(f"constitutive matrix D must be positive definite, eigenvalues {eig}")
     return 0.5 * (D + D.T)
+
+
+def lumped_masses(mesh: "Mesh", material: Material) -> np.ndarray:
+    r"""``(n,) float`` lumped vertex masses, a third of each adjacent triangle's mass.
+
+    .. math:: m_i = \sum_{e \ni i} \rho\, t\, A_e / 3
+    """
+    share = np.repeat(material.areal_density * np.abs(mesh.areas()) / 3.0, 3)
+    return np.bincount(mesh.triangles.ravel(), weights=share, minlength=mesh.n_vertices)

@@ -17,10 +17,10 @@ from msmtn_mj import native
 from msmtn_mj.damping import Damping
 from msmtn_mj.dynamics.divergence import DivergenceError
 from msmtn_mj.dynamics.stability import stable_timestep_for_model
-from msmtn_mj.material import Material
+from msmtn_mj.material import Material, lumped_masses
 from msmtn_mj.mesh import Mesh
 from msmtn_mj.scene.callback import install, membranes_from_model
-from msmtn_mj.scene.spec import add_membrane, lumped_masses
+from msmtn_mj.scene.spec import add_membrane
 from msmtn_mj.statics import solve_static
 
 MATERIAL = Material(80000.0, 0.4, 0.001, 10.0)

@@ -1,4 +1,4 @@
-"""Tests for scene/host_settings.py: MuJoCo settings that switch membranes off are refused, checked or undone.
+"""Tests for dynamics/host_settings.py: MuJoCo settings that switch membranes off are refused, checked or undone.
 
 Every case runs on both callbacks (``backend``): the Python one (:func:`msmtn_mj.scene.callback.install`) and the
 native one (:func:`msmtn_mj.native.install_native`).
@@ -12,10 +12,10 @@ import pytest
 
 from msmtn_mj import native
 from msmtn_mj.damping import Damping
+from msmtn_mj.dynamics import host_settings as host
 from msmtn_mj.dynamics.stability import stable_timestep_for_model
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
-from msmtn_mj.scene import host_settings as host
 from msmtn_mj.scene.callback import install, membranes_from_model
 from msmtn_mj.scene.spec import add_membrane
 

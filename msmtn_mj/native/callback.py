@@ -83,7 +83,9 @@ from llvmlite import ir
 from numba import carray, cfunc, njit, types
 from numba.extending import intrinsic
 
-from msmtn_mj.dynamics import policy
+from msmtn_mj.dynamics import cause as causes
+from msmtn_mj.dynamics import host_settings, policy
+from msmtn_mj.dynamics.contact_coupling import check_contact_coupling
 from msmtn_mj.dynamics.divergence import COLLAPSED_AREA_RATIO, DivergenceError, StateWatch, warning_error
 from msmtn_mj.elastic.forces import SLAVE_ACCEPT_TOL
 from msmtn_mj.native import constraints as nc
@@ -155,7 +157,6 @@ from msmtn_mj.native.layout import (
     VEC,
     pack,
 )
-from msmtn_mj.scene import host_settings
 
 _IMPLICIT_INTEGRATORS = (mujoco.mjtIntegrator.mjINT_EULER, mujoco.mjtIntegrator.mjINT_IMPLICITFAST)
 _EULER, _IMPLICITFAST = (int(i) for i in _IMPLICIT_INTEGRATORS)
@@ -269,7 +270,7 @@ def _loads(ctx, mem, memf, pressure, mptr, dptr, x, v, block):
     n, m = mem[MEM.n], mem[MEM.m]
     target = carray(_ptr_i32(mem[MEM.target]), (n,))
     damped = ctx[CTX.dflags] < 0 or (carray(_ptr_i32(mptr + ctx[CTX.dflags]), (1,))[0] & _DAMPER) == 0
-    beta = memf[MEMF.beta] if damped else 0.0  # mjDSBL_DAMPER: no membrane damping (scene.host_settings)
+    beta = memf[MEMF.beta] if damped else 0.0  # mjDSBL_DAMPER: no membrane damping (dynamics.host_settings)
     if pressure != 0.0 or beta > 0.0:
         if beta > 0.0:
             _gather_velocities(qvel, target, v)
@@ -664,7 +665,7 @@ class NativeForces:
         self._watches = {}  # MjData address -> StateWatch of check(data)
 
     def _host_kinds(self) -> dict:
-        """What :mod:`msmtn_mj.scene.host_settings` checks of these membranes."""
+        """What :mod:`msmtn_mj.dynamics.host_settings` checks of these membranes."""
         imp = [b for b in self.bindings if b.implicit is not None]
         return {"flex": [b.name for b in self.bindings if b.kind == nk.KIND_NONE],
                 "implicit_damped": [b.name for b in imp if float(b.implicit.opts[OPT.alpha]) > 0.0],
@@ -860,6 +861,9 @@ class NativeForces:
             raise ValueError(f"at most {REG.size - REG.ctx} native contexts can be installed at once")
         self._refuse_installed()
         if self.check_timestep:
+            for b in self.bindings:
+                if b.membrane is not None:
+                    check_contact_coupling(self.model, [b.membrane], implicit=b.implicit is not None)
             handles = [b.membrane for b in self.bindings if b.membrane is not None and b.implicit is None]
             if handles:
                 from msmtn_mj.dynamics.stability import check_timestep
@@ -997,7 +1001,7 @@ class NativeForces:
         offence is forgotten when the ``mjData`` it happened on restarts (``mj_resetData`` or ``d.time`` set back,
         the next rollout: its membranes act again there), or by :meth:`clear_failure`; until then it is raised
         again. While installed it also raises what a change of MuJoCo's settings or passive
-        callback since entering broke (:mod:`msmtn_mj.scene.host_settings`).
+        callback since entering broke (:mod:`msmtn_mj.dynamics.host_settings`).
 
         Args:
             data: also report MuJoCo's instability warnings on it (``mjWARN_BADQACC``, ``mjWARN_BADQVEL``,
@@ -1009,8 +1013,8 @@ class NativeForces:
         Raises:
             msmtn_mj.dynamics.divergence.DivergenceError: naming the membrane, the time, the triangle or vertex, the
                 value, the ``mjData`` (the rollout member) and the likely cause (timestep, loads, contact).
-            msmtn_mj.scene.host_settings.HostSettingError: a setting changed while installed.
-            msmtn_mj.scene.host_settings.CallbackReplacedError: another passive callback replaced this one.
+            msmtn_mj.dynamics.host_settings.HostSettingError: a setting changed while installed.
+            msmtn_mj.dynamics.host_settings.CallbackReplacedError: another passive callback replaced this one.
         """
         rec = self.failure()
         if rec is not None and int(self._fail[FAIL.reason]) == R_INTEGRATOR:  # a setting, not a divergence
@@ -1100,7 +1104,7 @@ class NativeForces:
         implicit = {id(b.membrane) for b in self.bindings if b.implicit is not None}
 
         def explain(mem, x):
-            return policy.likely_cause(self.model, mem, x, data, implicit=id(mem) in implicit)
+            return causes.likely_cause(self.model, mem, x, data, implicit=id(mem) in implicit)
 
         raise warning_error(self.model, handles, (name, info, float(data.time), False), explain=explain)
 
@@ -1129,7 +1133,7 @@ class NativeForces:
             )  # fmt: skip
 
     def _cause(self, b: Binding, data) -> str:
-        """The likely cause of binding ``b``'s divergence (:func:`msmtn_mj.dynamics.policy.likely_cause`)."""
+        """The likely cause of binding ``b``'s divergence (:func:`msmtn_mj.dynamics.cause.likely_cause`)."""
         implicit = b.implicit is not None
         mem = b.membrane
         if mem is None:  # a bare binding: only the timestep is known
@@ -1140,7 +1144,7 @@ class NativeForces:
                 x = mem.positions(data, frame="membrane")
             except (ValueError, AttributeError):
                 x = None
-        return policy.likely_cause(self.model, mem, x, data, implicit=implicit)
+        return causes.likely_cause(self.model, mem, x, data, implicit=implicit)
 
     def stats(self) -> dict[str, int]:
         """Counters since install (see :data:`STATS`).

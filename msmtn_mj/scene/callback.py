@@ -30,8 +30,10 @@ import mujoco
 import numpy as np
 
 from msmtn_mj import validation
+from msmtn_mj.dynamics import cause as causes
+from msmtn_mj.dynamics import host_settings as host
 from msmtn_mj.dynamics import policy
-from msmtn_mj.scene import host_settings as host
+from msmtn_mj.dynamics.contact_coupling import check_contact_coupling
 from msmtn_mj.scene.membrane import (  # re-exported: their import path since before the split
     ENERGY_CHECK_EVERY,
     Membrane,
@@ -50,8 +52,8 @@ __all__ = [
 
 _ACTIVE: set[int] = set()  # addresses of models with an installed MembraneForces
 
-#: The policy's criteria of the likely cause (:func:`msmtn_mj.dynamics.policy.likely_cause`).
-CAUSE_STRAIN, CAUSE_PRESSURE = policy.CAUSE_STRAIN, policy.CAUSE_PRESSURE
+#: The policy's criteria of the likely cause (:func:`msmtn_mj.dynamics.cause.likely_cause`).
+CAUSE_STRAIN, CAUSE_PRESSURE = causes.CAUSE_STRAIN, causes.CAUSE_PRESSURE
 
 
 def likely_cause(
@@ -62,8 +64,8 @@ def likely_cause(
     *,
     implicit: bool = False,
 ) -> str:
-    """The likely cause of a divergence of ``membrane``, in words: :func:`msmtn_mj.dynamics.policy.likely_cause`."""
-    return policy.likely_cause(model, membrane, x, data, implicit=implicit)
+    """The likely cause of a divergence of ``membrane``, in words: :func:`msmtn_mj.dynamics.cause.likely_cause`."""
+    return causes.likely_cause(model, membrane, x, data, implicit=implicit)
 
 
 def _installed_callback_chain_unlink(context: "MembraneForces") -> None:
@@ -153,13 +155,13 @@ class MembraneForces:
         return self
 
     def _host_kinds(self) -> dict:
-        """What :mod:`msmtn_mj.scene.host_settings` checks of these membranes."""
+        """What :mod:`msmtn_mj.dynamics.host_settings` checks of these membranes."""
         damped = [m.name for m in self.membranes if self.implicit and not m.native and m.plan.explicit_mass_damping > 0]
         return {"flex": [m.name for m in self.membranes if m.native], "implicit_damped": damped,
                 "implicit": self.implicit}  # fmt: skip
 
     def _check_host(self) -> None:
-        """Raise what a change of MuJoCo's settings or callback since install broke (:mod:`.host_settings`)."""
+        """Raise what a MuJoCo setting or callback changed since install broke (module host_settings)."""
         if not host.chain_holds(mujoco.get_mjcb_passive(), lambda node: node is self):
             raise host.CallbackReplacedError(host.replaced_message(mujoco.get_mjcb_passive(), "membrane forces"))
         host.check(self.model, **self._host_kinds(), autoreset_off=self.guard)
@@ -192,6 +194,8 @@ class MembraneForces:
                 key = (id(mem.elastic), float(alpha))
                 if getattr(mem, "_implicit_key", None) != key:  # the same step: each MjData keeps its history
                     mem._implicit_steps, mem._implicit_key = {}, key  # across re-entry (a Gym env's step)
+        if self.check_timestep:
+            check_contact_coupling(self.model, self.membranes, implicit=self.implicit)
         if self.check_timestep and not self.implicit:
             from msmtn_mj.dynamics.stability import check_timestep
 
@@ -241,7 +245,7 @@ class MembraneForces:
         The first exception recorded in another thread (a ``mujoco.rollout``), and, given ``data``, MuJoCo's
         warnings of a bad state in it (:class:`~msmtn_mj.dynamics.divergence.StateWatch`) as a
         :class:`~msmtn_mj.dynamics.divergence.DivergenceError`; while installed, what a change of MuJoCo's
-        settings or passive callback broke (:mod:`msmtn_mj.scene.host_settings`). ``Simulation`` calls it after
+        settings or passive callback broke (:mod:`msmtn_mj.dynamics.host_settings`). ``Simulation`` calls it after
         every step.
 
         Args:

@@ -349,7 +349,7 @@ class Membrane:
         (:mod:`msmtn_mj.dynamics.implicit`).
         """
         forces = None if self.native else self.elastic.forces
-        damped = not int(m.opt.disableflags) & _DAMPER  # mjDSBL_DAMPER: no membrane damping (scene.host_settings)
+        damped = not int(m.opt.disableflags) & _DAMPER  # mjDSBL_DAMPER: no membrane damping (dynamics.host_settings)
         beta = 0.0 if self.native or not damped else self.damping.strain  # native: MuJoCo's own flex damping
         x = None
         if self.guard is not None:  # also for "mujoco-flex" membranes, which need no forces from here

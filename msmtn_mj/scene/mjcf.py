@@ -30,8 +30,17 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from msmtn_mj.scene import mjcf_checks as checks
+from msmtn_mj.scene import rim
 from msmtn_mj.scene import spec as scene
-from msmtn_mj.scene.declaration import DECLARATION_KEYS, DECLARATION_PREFIX, declare, parse_fields, parse_floats
+from msmtn_mj.scene.declaration import (
+    DECLARATION_KEYS,
+    DECLARATION_PREFIX,
+    declare,
+    parse_fields,
+    parse_floats,
+)
+from msmtn_mj.scene.directives import RUN_TEXT
 
 __all__ = [
     "DECLARATION_KEYS", "DECLARATION_PREFIX", "compile_spec", "declare", "load", "load_spec", "load_string",
@@ -73,6 +82,11 @@ def _apply(spec: mujoco.MjSpec, rec: scene.MembraneSpec) -> None:
         if body is None or len(body.joints) != 3 or any(j.type != slide for j in body.joints):
             raise ValueError(f"membrane {rec.name!r}: vertex body {name!r} missing or without three slide joints")
         scene.configure_vertex_body(body, rec, i, placed[i])
+    if rec.rim is not None:
+        body = spec.body(rec.rim)
+        if body is None or len(body.joints) != 0:
+            raise ValueError(f"membrane {rec.name!r}: body {rec.rim!r} (its fixed vertices' mass) missing or jointed")
+        rim.configure_rim_body(body, rec)
     if rec.flex:
         flex = spec.flex(rec.flex)
         if flex is None:
@@ -84,9 +98,10 @@ def _apply(spec: mujoco.MjSpec, rec: scene.MembraneSpec) -> None:
 def refresh(spec: mujoco.MjSpec) -> dict[str, scene.MembraneSpec]:
     """Write every recorded membrane's exact layout back into ``spec`` (``to_xml`` keeps 6 digits).
 
-    Sets, from the JSON records, the vertex bodies' poses, masses, inertias and joint damping and the flex's
-    vertices, radius and elasticity, so that a scene reloaded from XML compiles to the membranes that
-    :func:`~msmtn_mj.scene.spec.add_membrane` built. Everything else in the scene is as the XML says.
+    Sets, from the JSON records, the vertex bodies' poses, masses, inertias and joint damping, the rim body's
+    (:mod:`msmtn_mj.scene.rim`) pose, mass and inertia, and the flex's vertices, radius and elasticity, so that a
+    scene reloaded from XML compiles to the membranes that :func:`~msmtn_mj.scene.spec.add_membrane` built.
+    Everything else in the scene is as the XML says.
 
     Returns:
         ``{name: MembraneSpec}`` of the membranes in the spec.
@@ -134,11 +149,20 @@ def prepare(spec: mujoco.MjSpec, *, model: str | None = None) -> dict[str, scene
     Returns:
         ``{name: MembraneSpec}`` of all membranes, declared and recorded, in record order.
     """
+    flexes = [f.name for f in spec.flexes]
     for text in list(spec.texts):
         prefix, sep, rest = text.name.partition(DECLARATION_PREFIX)
         if sep and rest:  # "p_msmtn:drum" after <attach prefix="p_">: the flex is "p_drum"
             declare(spec, prefix + rest, text.data)
             spec.delete(text)
+        elif (
+            text.name != RUN_TEXT
+            and (right := checks.misspelt_declaration(text.name, flexes, DECLARATION_PREFIX)) is not None
+        ):
+            raise ValueError(
+                f"custom text {text.name!r} looks like a misspelt membrane declaration: write {right!r} (the prefix "
+                f"is {DECLARATION_PREFIX!r}); as written it declares nothing and the scene would run without it"
+            )
     records = refresh(spec)
     if model is not None:
         records = {name: set_model(spec, name, model) for name in records}
@@ -151,10 +175,14 @@ def compile_spec(spec: mujoco.MjSpec) -> mujoco.MjModel:
     Raises:
         ValueError: when the compiled model changed a membrane's physics (e.g. ``<compiler settotalmass>``).
     """
-    for rec in spec_membranes(spec).values():
+    records = spec_membranes(spec)
+    for rec in records.values():
         if rec.flex:
             scene.silence_flex_warning(rec.flex)
-    model = spec.compile()
+    try:
+        model = spec.compile()
+    except ValueError as exc:
+        raise checks.compile_failure(spec, records, exc) from None
     if _place_attached_flexes(spec, model):
         model = spec.compile()
     for rec in scene.read_membranes(model).values():
@@ -203,7 +231,11 @@ def load_spec(path, *, model: str | None = None) -> tuple[mujoco.MjSpec, dict[st
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no scene file {str(path)!r}")
+    checks.check_mjcf_file(path)
     spec = mujoco.MjSpec.from_file(str(path))
+    checks.normalise_flexcomp_quats(
+        spec, checks.flexcomp_quats(path.read_text(errors="replace"), path.parent), DECLARATION_PREFIX
+    )
     return spec, prepare(spec, model=model)
 
 
@@ -260,6 +292,7 @@ def load_string(xml: str, *, model: str | None = None, assets: dict | None = Non
     from msmtn_mj.scene.callback import membranes_from_model
 
     spec = mujoco.MjSpec.from_string(xml, assets=assets or {})
+    checks.normalise_flexcomp_quats(spec, checks.flexcomp_quats(xml, Path.cwd()), DECLARATION_PREFIX)
     prepare(spec, model=model)
     mj_model = compile_spec(spec)
     return mj_model, membranes_from_model(mj_model)
