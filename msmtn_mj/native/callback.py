@@ -1,6 +1,6 @@
 """A native MuJoCo passive callback (numba ``cfunc``) that adds membrane forces without Python per step.
 
-**Why one module** (about 1,000 lines): it holds the cfunc's body (slots, loads, the implicit glue, dispatch) and
+**Why one module** (about 1,250 lines): it holds the cfunc's body (slots, loads, the implicit glue, dispatch) and
 :class:`NativeForces`, the context that packs the records that body reads; both follow the record layout of
 :mod:`msmtn_mj.native.layout` and the same block layout of a slot, so they change together. The guard's checks
 are in :mod:`msmtn_mj.native.guard`, the LLVM intrinsics in :mod:`msmtn_mj.native.intrinsics`, the membrane
