@@ -455,8 +455,13 @@ class StateWatch:
     """
 
     def __init__(self, data):
+        import mujoco
+
         self.counts = state_warnings(data)
         self.time = float(data.time)
+        # MuJoCo's counters, as live views (read in about a microsecond each: check() runs after every step)
+        self._stats = [data.warning[int(getattr(mujoco.mjtWarning, w))] for w in STATE_WARNINGS]
+        self._data = data._address
 
     def check(self, data) -> tuple[str, int, float, bool] | None:
         """``(warning name, MuJoCo's info on it (a dof index), last time seen before it, time went back)``.
@@ -465,11 +470,13 @@ class StateWatch:
         """
         import mujoco
 
-        counts, now = state_warnings(data), float(data.time)
-        grew = np.flatnonzero(counts > self.counts)
-        before, self.counts = self.time, counts
+        live = data._address == self._data
+        counts = [w.number for w in self._stats] if live else state_warnings(data).tolist()
+        now = float(data.time)
+        grew = [i for i, (c, old) in enumerate(zip(counts, self.counts)) if c > old]
+        before, self.counts = self.time, np.array(counts)
         self.time = now
-        if grew.size == 0:
+        if not grew:
             return None
         names = [STATE_WARNINGS[i] for i in grew]
         name = "mjWARN_BADQACC" if "mjWARN_BADQACC" in names else names[0]  # acceleration: where it began

@@ -871,7 +871,7 @@ class NativeForces:
                 check_timestep(self.model, handles)
         self._refuse_unwired()
         self._context()
-        self._warned_no_slot, self._watches = False, {}
+        self._warned_no_slot, self._watches, self._host_seen = False, {}, None
         t0 = time.perf_counter()
         callback = make_callback()
         nk.COMPILE_SECONDS.setdefault("callback", time.perf_counter() - t0)
@@ -1047,7 +1047,10 @@ class NativeForces:
                 raise host_settings.CallbackReplacedError(
                     host_settings.replaced_message(mujoco.get_mjcb_passive(), "native membranes")
                 )
-            host_settings.check(self.model, **self._host_kinds(), autoreset_off=True)
+            seen = (int(self.model.opt.disableflags), int(self.model.opt.integrator))
+            if seen != self._host_seen:  # the settings changed since the last look (check() runs after every step)
+                host_settings.check(self.model, **self._host_kinds(), autoreset_off=True)
+                self._host_seen = seen
         if data is not None:
             self._check_warnings(data)
 
@@ -1095,10 +1098,11 @@ class NativeForces:
             watch = self._watches[data._address] = StateWatch(data)
             watch.counts = np.zeros_like(watch.counts)  # warnings from before the first look count too
         event = watch.check(data)
+        if event is None:
+            return
         handles = [b.membrane for b in self.bindings if b.membrane is not None]
-        if event is None or not handles or len(handles) != len(self.bindings):
-            if event is not None:
-                self._bare_warnings(data)
+        if not handles or len(handles) != len(self.bindings):
+            self._bare_warnings(data)
             return
         name, info, _, _ = event  # autoreset is off while installed: the state was not reset
         implicit = {id(b.membrane) for b in self.bindings if b.implicit is not None}

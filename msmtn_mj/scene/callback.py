@@ -128,6 +128,7 @@ class MembraneForces:
         self._failed = set()  # addresses of the MjData whose membranes failed there (they stop acting)
         self._watches = {}  # MjData address -> StateWatch
         self._starts = {}  # MjData address -> [start time, policy.start_hash of its qpos, last time]
+        self._host_seen = None  # (disableflags, integrator) at the last host check
         self._autoreset_off = False  # whether autoreset was already disabled before entering
         self._asleep = {}  # tree id -> sleep policy before entering (host.keep_awake)
 
@@ -148,6 +149,7 @@ class MembraneForces:
             bit = int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
             self._autoreset_off = bool(self.model.opt.disableflags & bit)
             self.model.opt.disableflags |= bit
+        self._host_seen = None
         self._asleep = host.keep_awake(self.model, np.concatenate([m.plan.body for m in self.membranes] or [[]]))
         mujoco.set_mjcb_passive(self)
         _ACTIVE.add(self._address)
@@ -164,7 +166,10 @@ class MembraneForces:
         """Raise what a MuJoCo setting or callback changed since install broke (module host_settings)."""
         if not host.chain_holds(mujoco.get_mjcb_passive(), lambda node: node is self):
             raise host.CallbackReplacedError(host.replaced_message(mujoco.get_mjcb_passive(), "membrane forces"))
-        host.check(self.model, **self._host_kinds(), autoreset_off=self.guard)
+        seen = (int(self.model.opt.disableflags), int(self.model.opt.integrator))
+        if seen != self._host_seen:  # the settings changed since the last look (check() runs after every step)
+            host.check(self.model, **self._host_kinds(), autoreset_off=self.guard)
+            self._host_seen = seen
 
     def _attach(self) -> None:
         """Give every membrane its guard and implicit step; check the timestep (warns, never changes it)."""
