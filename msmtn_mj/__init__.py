@@ -11,6 +11,7 @@ check_mujoco_version()  # before anything reads MuJoCo's structs: a clear Import
 from msmtn_mj.advice import advise, advise_membrane
 from msmtn_mj.damping import Damping
 from msmtn_mj.dynamics.divergence import DivergenceError, DivergenceGuard
+from msmtn_mj.dynamics.host_settings import CallbackReplacedError, HostSettingError, HostSettingWarning
 from msmtn_mj.dynamics.implicit import ImplicitStep
 from msmtn_mj.dynamics.stability import (
     UnstableTimestepWarning,
@@ -35,11 +36,14 @@ from msmtn_mj.statics import MODELS, ConvergenceError, SolveReport, register_mod
 __all__ = [
     "MODELS",
     "SPRING_MODELS",
+    "CallbackReplacedError",
     "Contact",
     "ConvergenceError",
     "Damping",
     "DivergenceError",
     "DivergenceGuard",
+    "HostSettingError",
+    "HostSettingWarning",
     "ImplicitStep",
     "LinearFem",
     "Material",
