@@ -10,6 +10,7 @@ check_mujoco_version()  # before anything reads MuJoCo's structs: a clear Import
 
 from msmtn_mj.advice import advise, advise_membrane
 from msmtn_mj.damping import Damping
+from msmtn_mj.dynamics.contact_coupling import ContactCouplingWarning
 from msmtn_mj.dynamics.divergence import DivergenceError, DivergenceGuard
 from msmtn_mj.dynamics.host_settings import CallbackReplacedError, HostSettingError, HostSettingWarning
 from msmtn_mj.dynamics.implicit import ImplicitStep
@@ -21,29 +22,35 @@ from msmtn_mj.dynamics.stability import (
 )
 from msmtn_mj.elastic.fem import LinearFem, StVKFem, cst_stiffness
 from msmtn_mj.elastic.forces import SPRING_MODELS, SpringModel
+from msmtn_mj.elastic.hyperelastic import HyperelasticFem
 from msmtn_mj.elastic.identification import lloyd_constants, spring_constants, vangelder_constants
 from msmtn_mj.loads import pressure_forces
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
 from msmtn_mj.prestress import Prestress
+from msmtn_mj.rubber import Gent, MooneyRivlin, NeoHookean, Ogden
 from msmtn_mj.scene.callback import Membrane, MembraneForces, install, membranes_from_model
 from msmtn_mj.scene.contact import Contact
 from msmtn_mj.scene.mjcf import compile_spec, load
 from msmtn_mj.scene.simulation import Simulation
 from msmtn_mj.scene.spec import MembraneSpec, add_membrane, read_membranes
 from msmtn_mj.statics import MODELS, ConvergenceError, SolveReport, register_model, solve_static
+from msmtn_mj.volume_control import VolumePath, solve_volume
 
 __all__ = [
     "MODELS",
     "SPRING_MODELS",
     "CallbackReplacedError",
     "Contact",
+    "ContactCouplingWarning",
     "ConvergenceError",
     "Damping",
     "DivergenceError",
     "DivergenceGuard",
+    "Gent",
     "HostSettingError",
     "HostSettingWarning",
+    "HyperelasticFem",
     "ImplicitStep",
     "LinearFem",
     "Material",
@@ -51,12 +58,16 @@ __all__ = [
     "MembraneForces",
     "MembraneSpec",
     "Mesh",
+    "MooneyRivlin",
+    "NeoHookean",
+    "Ogden",
     "Prestress",
     "Simulation",
     "SolveReport",
     "SpringModel",
     "StVKFem",
     "UnstableTimestepWarning",
+    "VolumePath",
     "add_membrane",
     "advise",
     "advise_membrane",
@@ -73,6 +84,7 @@ __all__ = [
     "register_model",
     "run_scene",
     "solve_static",
+    "solve_volume",
     "spring_constants",
     "stable_timestep",
     "stable_timestep_for_model",

@@ -34,8 +34,9 @@ EXPLODED_DIAMETERS = 10.0
 MAX_EDGE_STRETCH = 3.0
 #: The same for the other models (100 % strain): far outside the small strains they are identified for.
 MAX_EDGE_STRETCH_SMALL_STRAIN = 2.0
-#: The model names identified for finite strain (:data:`MAX_EDGE_STRETCH`).
-FINITE_STRAIN_MODELS = ("msmtn",)
+#: The model names made for finite strain (:data:`MAX_EDGE_STRETCH`): ``msmtn`` and the finite-strain CST models;
+#: the native guard gives its finite-strain kinds (``msmtn``'s, ``fem-rubber``'s) the same limit.
+FINITE_STRAIN_MODELS = ("msmtn", "fem", "fem-neohookean", "fem-rubber")
 #: Relative slack on the stretch limit, so that an edge at the limit exactly counts whatever its rounding.
 STRETCH_SLACK = 1e-9
 
