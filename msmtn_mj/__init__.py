@@ -12,6 +12,7 @@ from msmtn_mj.advice import advise, advise_membrane
 from msmtn_mj.damping import Damping
 from msmtn_mj.dynamics.contact_coupling import ContactCouplingWarning
 from msmtn_mj.dynamics.divergence import DivergenceError, DivergenceGuard
+from msmtn_mj.dynamics.host_settings import CallbackReplacedError, HostSettingError, HostSettingWarning
 from msmtn_mj.dynamics.implicit import ImplicitStep
 from msmtn_mj.dynamics.stability import (
     UnstableTimestepWarning,
@@ -39,6 +40,7 @@ from msmtn_mj.volume_control import VolumePath, solve_volume
 __all__ = [
     "MODELS",
     "SPRING_MODELS",
+    "CallbackReplacedError",
     "Contact",
     "ContactCouplingWarning",
     "ConvergenceError",
@@ -46,6 +48,8 @@ __all__ = [
     "DivergenceError",
     "DivergenceGuard",
     "Gent",
+    "HostSettingError",
+    "HostSettingWarning",
     "HyperelasticFem",
     "ImplicitStep",
     "LinearFem",
