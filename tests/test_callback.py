@@ -11,7 +11,7 @@ from msmtn_mj.damping import Damping, StrainKinematics
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh, geometry
 from msmtn_mj.scene.callback import Membrane, install, membranes_from_model
-from msmtn_mj.scene.spec import NATIVE_MODEL, add_membrane
+from msmtn_mj.scene.spec import FLEX_MODEL, add_membrane
 
 _MAP_RTOL = 1e-10  # a Jacobian product against the same forces mapped another way: round-off only
 _NATIVE_RTOL = 1e-9  # MuJoCo's StVK flex against the stand-in StVK (measured about 1e-12)
@@ -237,7 +237,7 @@ def test_native_flex_matches_an_independent_stvk():
         mesh,
         MATERIAL,
         name="m",
-        model=NATIVE_MODEL,
+        model=FLEX_MODEL,
         fixed=[0, 4],
         parent="link",
         quat=quat_about([1, 0, 0], 0.7),

@@ -9,7 +9,7 @@ import pytest
 from msmtn_mj.damping import Damping
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
-from msmtn_mj.scene.spec import NATIVE_MODEL, add_membrane, lumped_masses, read_membranes
+from msmtn_mj.scene.spec import FLEX_MODEL, add_membrane, lumped_masses, read_membranes
 
 _MASS_RTOL = 1e-12  # sums of a few hundred positive terms
 _XML_ATOL = 1e-5  # to_xml writes body positions with 6 significant digits
@@ -207,9 +207,9 @@ def test_native_flex_needs_an_isotropic_material():
     spec = mujoco.MjSpec()
     ortho = Material.orthotropic(9e4, 3e4, 1e4, 0.3)
     with pytest.raises(ValueError, match="isotropic"):
-        add_membrane(spec, Mesh.grid(1, 1, 1, 1), ortho, name="a", model=NATIVE_MODEL)
+        add_membrane(spec, Mesh.grid(1, 1, 1, 1), ortho, name="a", model=FLEX_MODEL)
     with pytest.raises(ValueError, match="poisson"):
-        add_membrane(spec, Mesh.grid(1, 1, 1, 1), Material(1e3, -0.2), name="a", model=NATIVE_MODEL)
+        add_membrane(spec, Mesh.grid(1, 1, 1, 1), Material(1e3, -0.2), name="a", model=FLEX_MODEL)
     assert len(spec.bodies) == 1 and len(spec.texts) == 0
 
 
@@ -222,7 +222,7 @@ def test_native_flex_carries_the_material():
         mesh,
         MATERIAL,
         name="a",
-        model=NATIVE_MODEL,
+        model=FLEX_MODEL,
         fixed=[0, 2],
         damping=Damping(mass=3.0, strain=1e-3),
     )

@@ -286,7 +286,7 @@ def test_every_model_list_derives_from_the_registry():
 
     assert statics.MODELS is registry.MODELS
     assert spec.MODEL_NAMES == registry.BUILTIN_MODELS == SPRING_MODELS + registry.FEM_MODELS
-    assert spec.NATIVE_MODEL == registry.MUJOCO_FLEX
+    assert spec.FLEX_MODEL == registry.MUJOCO_FLEX
     assert spec.known_models() == registry.scene_models()
     assert set(registry.BUILTIN_MODELS) <= set(registry.MODELS)
 

@@ -8,7 +8,7 @@ For each membrane of a scene:
    on the scene's mesh and on its subdivision with the load family's calibrated order
    (:mod:`msmtn_mj.advice.calibration`, from ``msmtn-mj bench --truth``); each model's, against the FEM on the
    same mesh; with ``dynamic=True`` also the integrator's error on the lowest mode's frequency;
-3. the cost of each configuration (:data:`MODELS` under Euler at :data:`SAFETY` times its stable timestep at the
+3. the cost of each configuration (:data:`ADVISED_MODELS` under Euler at :data:`SAFETY` times its stable timestep at the
    probe's peak state, and the native backward Euler ``msmtn`` at the larger of the scene's timestep and
    :data:`IMPLICIT_TIMESTEP`), timed on the scene (:mod:`msmtn_mj.advice.cost`) and carried to finer meshes
    by the calibrated exponent;
@@ -45,7 +45,7 @@ from msmtn_mj.dynamics.stability import UnstableTimestepWarning
 from msmtn_mj.scene.simulation import Simulation
 
 #: Models a configuration may take (every membrane of the scene; ``mujoco-flex`` is MuJoCo's StVK flex).
-MODELS = ("msmtn", "msmtn-linear", "vangelder", "lloyd", "mujoco-flex")
+ADVISED_MODELS = ("msmtn", "msmtn-linear", "vangelder", "lloyd", "mujoco-flex")
 #: Added to the models of a rubber membrane (``Material.rubber``, issue 25), the truth its errors are measured from.
 RUBBER_MODELS = ("fem-rubber",)
 #: Explicit configurations run at this fraction of the stable timestep.
@@ -373,14 +373,14 @@ def _advice_for(source, name: str, rec, load: _error.Load, current: Config, sett
 
 
 def _settings(tolerance, calibration, dynamic, models) -> dict:
-    unknown = sorted(set(models) - set(MODELS) - set(RUBBER_MODELS))
+    unknown = sorted(set(models) - set(ADVISED_MODELS) - set(RUBBER_MODELS))
     if unknown:
-        raise ValueError(f"models: unknown {unknown}; choose from {', '.join(MODELS + RUBBER_MODELS)}")
+        raise ValueError(f"models: unknown {unknown}; choose from {', '.join(ADVISED_MODELS + RUBBER_MODELS)}")
     cal = _calibration.stored() if calibration is None else calibration
     return {"tol": _check_tolerance(tolerance), "cal": cal, "dynamic": bool(dynamic), "models": tuple(models)}
 
 
-def advise(path, tolerance, *, dynamic: bool = False, calibration=None, models=MODELS,
+def advise(path, tolerance, *, dynamic: bool = False, calibration=None, models=ADVISED_MODELS,
            probe_steps: int | None = None) -> list[Advice]:  # fmt: skip
     """The :class:`Advice` for every membrane of scene ``path`` at relative ``tolerance`` (module docstring).
 
@@ -389,7 +389,7 @@ def advise(path, tolerance, *, dynamic: bool = False, calibration=None, models=M
         tolerance: relative error of the peak deflection, in (0, 1).
         dynamic: also hold the lowest mode's frequency error of the integrator within the tolerance.
         calibration: a :class:`~msmtn_mj.advice.calibration.Calibration` (default: the stored one).
-        models: models to consider (of :data:`MODELS`).
+        models: models to consider (of :data:`ADVISED_MODELS`).
         probe_steps: steps of the probe run (default: the scene's).
 
     Raises:
@@ -425,7 +425,7 @@ def advise(path, tolerance, *, dynamic: bool = False, calibration=None, models=M
 def advise_membrane(mesh, material, tolerance, *, fixed, loads=None, pressure: float = 0.0, gravity=(0.0, 0.0, 0.0),
                     prestress=None, model: str = "msmtn", timestep: float | None = None,
                     family: str | None = None, dynamic: bool = False, calibration=None,
-                    models=MODELS) -> Advice:  # fmt: skip
+                    models=ADVISED_MODELS) -> Advice:  # fmt: skip
     """The :class:`Advice` for a membrane described in Python: a mesh, a material and its loads.
 
     The membrane is timed alone (a scene of it, :func:`~msmtn_mj.scene.spec.add_membrane`); nothing else loads,

@@ -188,7 +188,7 @@ class StabilityProbe:
         self._q0 = (x - placed.vertices)[plan.free]
         self._set_state(np.zeros_like(self._q0))
         self.estimates = {}
-        elastic = mem.elastic if not mem.native else _resolve_elastic(model, rest, mat)[0]  # StVK, as MuJoCo
+        elastic = mem.elastic if not mem.mujoco_flex else _resolve_elastic(model, rest, mat)[0]  # StVK, as MuJoCo
         altitude = (
             2.0
             * np.abs(placed.areas())

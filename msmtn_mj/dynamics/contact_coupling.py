@@ -67,12 +67,12 @@ def contact_coupling_problems(model: mujoco.MjModel, membrane, *, implicit: bool
         return out
     shown = ", ".join(repr(g) for g in flat[:4]) + (f" and {len(flat) - 4} more" if len(flat) > 4 else "")
     discrete = model.opt.integrator == getattr(mujoco.mjtIntegrator, "mjINT_DISCRETE", -1)
-    if membrane.native and not discrete:
+    if membrane.mujoco_flex and not discrete:
         out.append(f"membrane {membrane.name!r} (mujoco-flex) can touch flat geoms {shown}: under this integrator "
                    "its elastic forces meet a flat, hard face explicitly, which pumps energy into it until it "
                    "diverges (a smaller timestep only delays it); use integrator=\"discrete\", or a package model "
                    "with implicit=True")  # fmt: skip
-    elif not membrane.native and not implicit:
+    elif not membrane.mujoco_flex and not implicit:
         out.append(f"membrane {membrane.name!r} can touch flat geoms {shown}: with explicit membrane forces a "
                    "flat, hard face pumps energy into the membrane until it diverges (a smaller timestep only "
                    "delays it); install with implicit=True, whose step holds the contact rows")  # fmt: skip

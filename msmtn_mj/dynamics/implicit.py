@@ -102,7 +102,7 @@ def refuse_unsupported(model, membrane) -> None:
     MuJoCo's own flex (its elasticity stays MuJoCo's, explicit), vertex masses in the model that are not the
     membrane's lumped ones (armature: the step's mass matrix would be wrong), Kelvin–Voigt damping (explicit).
     """
-    if membrane.native:
+    if membrane.mujoco_flex:
         raise ValueError(f"membrane {membrane.name!r}: the implicit option needs a spring model, not "
                          f"{membrane.record.model!r} (MuJoCo's flex stays explicit)")  # fmt: skip
     plan = membrane.plan

@@ -353,7 +353,7 @@ def _membrane_estimate(mj_model: mujoco.MjModel, mem, data, method: str) -> Time
     ai = float(joint_alpha.min()) if implicit and joint_alpha.size else 0.0
     ae = plan.explicit_mass_damping + (0.0 if implicit else float(joint_alpha.max(initial=0.0)))
     x = None if data is None else mem.positions(data, frame="membrane")
-    model = rec.model if mem.native else mem.elastic
+    model = rec.model if mem.mujoco_flex else mem.elastic
     est = stable_timestep(
         rec.mesh,
         rec.material,
@@ -416,7 +416,7 @@ def check_timestep(
     dt = float(mj_model.opt.timestep)
     out = {}
     for mem in _as_list(membranes):
-        if not mem.native and not callable(getattr(mem.elastic, "tangent", None)):
+        if not mem.mujoco_flex and not callable(getattr(mem.elastic, "tangent", None)):
             continue  # a custom model without a tangent: nothing to estimate from
         if dt <= _membrane_estimate(mj_model, mem, data, "bound").dt_limit:
             continue

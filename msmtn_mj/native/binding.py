@@ -113,7 +113,7 @@ def rest_kinematics(membrane) -> StrainKinematics:
     triangle ``e``'s corners ``3 e + a``), not on the given, tensioned one, whose strain is zero there and would drop
     the pre-stress's geometric stiffness from the tangent; otherwise :attr:`Membrane.kinematics`.
     """
-    elastic = None if membrane.native else membrane.elastic
+    elastic = None if membrane.mujoco_flex else membrane.elastic
     model = elastic.inner if isinstance(elastic, TriangleRest) else elastic
     rest = getattr(model, "mesh", None)
     if rest is None or rest is membrane.mesh:
@@ -146,11 +146,11 @@ def binding_from_membrane(model: mujoco.MjModel, membrane, *, native=None, impli
     if getattr(membrane, "model_address", model._address) != model._address:
         raise ValueError(f"membrane {membrane.name!r} was built for another MjModel, not the model given")
     rec, plan = membrane.record, membrane.plan
-    if membrane.native:  # "mujoco-flex": MuJoCo's flex has the elasticity and the strain damping
+    if membrane.mujoco_flex:  # "mujoco-flex": MuJoCo's flex has the elasticity and the strain damping
         native, beta = None, 0.0
     else:
         beta = rec.damping.strain
-    if native is None and not membrane.native:
+    if native is None and not membrane.mujoco_flex:
         if rec.model not in nk.KINDS and rec.model not in nk.FEM_KINDS:
             have = [*nk.KINDS, *nk.FEM_KINDS]
             raise ValueError(f"membrane {rec.name!r}: model {rec.model!r} has no native kernel, have {have}")

@@ -201,7 +201,7 @@ def _cold(ctx, ctxf, block):
     mems = carray(_ptr_i64(ctx[CTX.mems]), (ctx[CTX.nmem], MEM.size))
     bary = carray(_ptr_f64(ctx[CTX.floats] + 8 * CTXF.bary), (3, 3))
     for mi in range(ctx[CTX.nmem]):
-        if mems[mi, MEM.kind] == nk.KIND_EXACT:
+        if mems[mi, MEM.kind] == nk.KIND_CLASSIC:
             nk.cold_start(carray(_ptr_f64(block + 8 * mems[mi, MEM.stoff]), (mems[mi, MEM.stlen],)), bary)
         if mems[mi, MEM.impl] != 0:  # no history, no factor, no output (the counters stay)
             hist = carray(_ptr_f64(block + 8 * mems[mi, MEM.ioff]), (HIST.size,))
@@ -704,7 +704,7 @@ class NativeForces:
         for b in self.bindings:
             nat, n, m = b.native, len(b.base), b.triangles.shape[1]
             xoff, voff, stoff = block, block + 3 * n, block + 6 * n
-            stlen = nk.st_size(m) if b.kind == nk.KIND_EXACT else 0
+            stlen = nk.st_size(m) if b.kind == nk.KIND_CLASSIC else 0
             block = stoff + stlen
             k = nat.constants if nat is not None else np.zeros((1, 1))
             damp = 0 if b.mass_damping is None else b.mass_damping.ctypes.data

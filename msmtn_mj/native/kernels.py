@@ -51,7 +51,7 @@ NJIT_OPTIONS = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 #: Triangles per chunk; the scratch (``BUF_ROWS * CHUNK`` floats, 40 KiB) stays in L1/L2.
 CHUNK = 256
 #: Kernel kinds; ``KIND_NONE``: no elastic forces (``"mujoco-flex"``: MuJoCo computes them), loads only.
-KIND_NONE, KIND_EDGES, KIND_EXACT, KIND_LINEAR, KIND_GREEN, KIND_GREEN_TF = -1, 0, 1, 2, 3, 4
+KIND_NONE, KIND_EDGES, KIND_CLASSIC, KIND_LINEAR, KIND_GREEN, KIND_GREEN_TF = -1, 0, 1, 2, 3, 4
 #: The incompressible hyperelastic CST ``fem-rubber`` (:mod:`msmtn_mj.elastic.hyperelastic`, issue 25).
 KIND_RUBBER = 5
 #: The kinds of the finite-strain ``msmtn`` (:mod:`msmtn_mj.elastic.green`), plain and with a tension field.
@@ -74,7 +74,7 @@ ROW_GNU = 17  # 1 row: the Poisson ratio of the tension field (isotropic)
 #: Rows of ``fem-rubber``: the rest shape gradients ``A = [g_j; g_k]`` (row-major), so that ``F = [e_1 e_2] A``,
 #: area times thickness, then the law (:func:`msmtn_mj.native.hyperelastic.law_row`).
 ROW_RA, ROW_RAT, ROW_RLAW = 0, 4, 5
-ROWS = {KIND_EDGES: 6, KIND_EXACT: 21, KIND_LINEAR: 43, KIND_GREEN: 18, KIND_GREEN_TF: 18,
+ROWS = {KIND_EDGES: 6, KIND_CLASSIC: 21, KIND_LINEAR: 43, KIND_GREEN: 18, KIND_GREEN_TF: 18,
         KIND_RUBBER: ROW_RLAW + nh.LAW_ROWS}  # fmt: skip
 #: Rows of the per-triangle Kelvin–Voigt constants ``(KV_ROWS, m)`` of :func:`add_loads`: the rest shape
 #: gradient ``g_a`` of corner ``a`` in rows ``2 a, 2 a + 1`` (:class:`msmtn_mj.damping.StrainKinematics`),
@@ -92,7 +92,7 @@ def kv_table(kinematics) -> np.ndarray:
 
 
 #: Kernel kind of each spring model of :mod:`msmtn_mj.elastic.forces`.
-KINDS = {"msmtn": KIND_GREEN, "msmtn-classic": KIND_EXACT, "msmtn-linear": KIND_LINEAR, "vangelder": KIND_EDGES,
+KINDS = {"msmtn": KIND_GREEN, "msmtn-classic": KIND_CLASSIC, "msmtn-linear": KIND_LINEAR, "vangelder": KIND_EDGES,
          "lloyd": KIND_EDGES}  # fmt: skip
 #: Kernel kind of the FEM models that have one (:class:`msmtn_mj.native.model.NativeModel.from_hyperelastic`).
 FEM_KINDS = {"fem-rubber": KIND_RUBBER}
@@ -656,7 +656,7 @@ def accumulate(x, tri, k, bary, st, kind, steps, tol, max_iter, target, out, buf
     for lo in range(0, m, CHUNK):
         n = min(CHUNK, m - lo)
         gather(x, tri, lo, n, buf)
-        if kind == KIND_EXACT:
+        if kind == KIND_CLASSIC:
             for _ in range(steps):
                 exact_step_chunk(buf, k, st, lo, n)
             exact_chunk(buf, k, st, lo, 0, n)

@@ -32,7 +32,7 @@ def _compile_kernels() -> None:
     target = np.array([0, 3, 6], dtype=np.int32)
     buf = np.zeros(nk.BUF_ROWS * nk.CHUNK)
     for kind, rows in nk.ROWS.items():
-        st = np.full(nk.st_size(1) if kind == nk.KIND_EXACT else 0, 1.0 / 3.0)
+        st = np.full(nk.st_size(1) if kind == nk.KIND_CLASSIC else 0, 1.0 / 3.0)
         k = np.ones((rows, 1))
         nk.accumulate(x, tri, k, identification.SLAVE_BARYCENTRIC, st, kind, 1, 1.0, 1, target, np.zeros(9), buf)
     nk.COMPILE_SECONDS["kernels"] = time.perf_counter() - t0
@@ -172,7 +172,7 @@ class NativeModel:
     @property
     def warm_start(self) -> np.ndarray:
         """``(6, m) float`` copy of the warm starts: ``(s, t)`` of slave ``s`` in rows ``2 s, 2 s + 1``."""
-        if self.kind != nk.KIND_EXACT:
+        if self.kind != nk.KIND_CLASSIC:
             return np.zeros((6, 0))
         return nk.unblock_st(self.st, self.n_triangles).copy()
 

@@ -201,7 +201,7 @@ def add_spring_tangent(x, tri, k, st, kind, pos, values):
                     ke[3 * b + i, 3 * b + j] += hb[0, i, j]
                     ke[3 * a + i, 3 * b + j] -= hb[0, i, j]
                     ke[3 * b + i, 3 * a + j] -= hb[0, i, j]
-        if kind == nk.KIND_EXACT:
+        if kind == nk.KIND_CLASSIC:
             lo = (e // nk.CHUNK) * nk.CHUNK
             for sl in range(3):
                 kc = k[nk.ROW_KC + sl, e]

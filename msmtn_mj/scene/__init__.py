@@ -5,6 +5,6 @@ Membranes in MuJoCo scenes: the spec builder (:mod:`.spec`), MJCF loading (:mod:
 (:mod:`.callback`) and :class:`~msmtn_mj.scene.simulation.Simulation`.
 """
 
-from msmtn_mj.scene.spec import NATIVE_MODEL, MembraneSpec, add_membrane, lumped_masses, read_membranes
+from msmtn_mj.scene.spec import FLEX_MODEL, MembraneSpec, add_membrane, lumped_masses, read_membranes
 
-__all__ = ["NATIVE_MODEL", "MembraneSpec", "add_membrane", "lumped_masses", "read_membranes"]
+__all__ = ["FLEX_MODEL", "MembraneSpec", "add_membrane", "lumped_masses", "read_membranes"]

@@ -137,7 +137,7 @@ class MembraneForces:
             raise ValueError("membrane forces are already installed for this model")
         _refuse_natively_installed(self.model, self.membranes)
         host.refuse(self.model, **self._host_kinds(), damped=[m.name for m in self.membranes if _damped(m)],
-                    elastic=[m.name for m in self.membranes if not m.native])  # fmt: skip
+                    elastic=[m.name for m in self.membranes if not m.mujoco_flex])  # fmt: skip
         dt = float(self.model.opt.timestep)
         if not (math.isfinite(dt) and dt > 0.0):
             raise ValueError(f"the model's timestep must be a finite number > 0, got {dt!r}")
@@ -158,8 +158,9 @@ class MembraneForces:
 
     def _host_kinds(self) -> dict:
         """What :mod:`msmtn_mj.dynamics.host_settings` checks of these membranes."""
-        damped = [m.name for m in self.membranes if self.implicit and not m.native and m.plan.explicit_mass_damping > 0]
-        return {"flex": [m.name for m in self.membranes if m.native], "implicit_damped": damped,
+        damped = [m.name for m in self.membranes
+                  if self.implicit and not m.mujoco_flex and m.plan.explicit_mass_damping > 0]  # fmt: skip
+        return {"flex": [m.name for m in self.membranes if m.mujoco_flex], "implicit_damped": damped,
                 "implicit": self.implicit}  # fmt: skip
 
     def _check_host(self) -> None:
@@ -191,7 +192,7 @@ class MembraneForces:
                 mem.guard.explain = self._explainer(mem)
             mem._calls, mem._dt_limit = 0, None
             mem.implicit = None
-            if self.implicit and not mem.native:
+            if self.implicit and not mem.mujoco_flex:
                 masses = np.zeros(mem.mesh.n_vertices)
                 masses[mem.plan.free] = mem.plan.mass
                 alpha = mem.plan.explicit_mass_damping
@@ -333,7 +334,7 @@ class MembraneForces:
 
 def _damped(mem: Membrane) -> bool:
     """Whether the callback adds damping to ``mem`` (Kelvin--Voigt, or the explicit mass damping with a flex)."""
-    return (not mem.native and mem.damping.strain > 0.0) or mem.damping.mass > 0.0
+    return (not mem.mujoco_flex and mem.damping.strain > 0.0) or mem.damping.mass > 0.0
 
 
 def _refuse_natively_installed(model: mujoco.MjModel, membranes: list) -> None:

@@ -230,14 +230,14 @@ class Membrane:
         )
 
     @property
-    def native(self) -> bool:
+    def mujoco_flex(self) -> bool:
         """Whether MuJoCo computes this membrane's elasticity (``model="mujoco-flex"``)."""
-        return self.record.model == scene.NATIVE_MODEL
+        return self.record.model == scene.FLEX_MODEL
 
     @property
     def elastic(self):
         """The elastic model (``energy``, ``forces``, ``tangent``, membrane frame); ``None`` if native."""
-        if self._elastic is None and not self.native:
+        if self._elastic is None and not self.mujoco_flex:
             self._elastic = elastic_model(self.record.model, self.mesh, self.material, self.record.prestress)
         return self._elastic
 
@@ -294,7 +294,7 @@ class Membrane:
     def energy(self, d: mujoco.MjData) -> float:
         """Elastic energy; for ``"mujoco-flex"`` the StVK energy MuJoCo's membrane stores."""
         x = self.positions(d, frame="membrane")
-        return self.kinematics.energy(x) if self.native else float(self.elastic.energy(x))
+        return self.kinematics.energy(x) if self.mujoco_flex else float(self.elastic.energy(x))
 
     def strain(self, d: mujoco.MjData) -> np.ndarray:
         """``(m, 3) float`` membrane Green strain per triangle, Voigt ``(xx, yy, 2 xy)``, membrane-aligned."""
@@ -348,16 +348,16 @@ class Membrane:
         :attr:`implicit` step, the elastic forces are replaced by the effective forces of a backward-Euler step
         (:mod:`msmtn_mj.dynamics.implicit`).
         """
-        forces = None if self.native else self.elastic.forces
+        forces = None if self.mujoco_flex else self.elastic.forces
         damped = not int(m.opt.disableflags) & _DAMPER  # mjDSBL_DAMPER: no membrane damping (dynamics.host_settings)
-        beta = 0.0 if self.native or not damped else self.damping.strain  # native: MuJoCo's own flex damping
+        beta = 0.0 if self.mujoco_flex or not damped else self.damping.strain  # native: MuJoCo's own flex damping
         x = None
         if self.guard is not None:  # also for "mujoco-flex" membranes, which need no forces from here
             x = self.positions(d, frame="membrane")
             self._calls += 1
             energy = None
             if self._calls % ENERGY_CHECK_EVERY == 0 and np.all(np.isfinite(x)):
-                energy = self.kinematics.energy(x) if self.native else self.elastic.energy(x)
+                energy = self.kinematics.energy(x) if self.mujoco_flex else self.elastic.energy(x)
             self.guard.check(x, energy, d.time)
         if forces is None and self._pressure == 0.0 and (self.plan.explicit_mass_damping == 0.0 or not damped):
             self._check_forces(m, d, qfrc)

@@ -129,7 +129,7 @@ def set_model(spec: mujoco.MjSpec, name: str, model: str) -> scene.MembraneSpec:
     text, rec = texts[name]
     model_name, _ = scene.check_model(model, rec.material)
     new = replace(rec, model=model_name)
-    if model_name == scene.NATIVE_MODEL and rec.flex is None:
+    if model_name == scene.FLEX_MODEL and rec.flex is None:
         if spec.flex(rec.name) is not None:
             raise ValueError(f"membrane {name!r}: a flex named {name!r} already exists, cannot add one")
         new = replace(new, flex=rec.name, radius=rec.radius or scene.default_radius(rec.mesh))

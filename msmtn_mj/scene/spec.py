@@ -73,7 +73,7 @@ from msmtn_mj.scene.contact import NO_CONTACT, Contact
 #: The documented elastic models (:data:`msmtn_mj.elastic.registry.BUILTIN_MODELS`).
 MODEL_NAMES = registry.BUILTIN_MODELS
 #: MuJoCo's own flex membrane (StVK, isotropic), computed natively by MuJoCo.
-NATIVE_MODEL = registry.MUJOCO_FLEX
+FLEX_MODEL = registry.MUJOCO_FLEX
 #: Model name recorded for an elastic model given as an instance.
 CUSTOM_MODEL = "custom"
 #: Prefix of the custom text holding a membrane's metadata.
@@ -245,7 +245,7 @@ def check_model(model, material: Material) -> tuple[str, object | None]:
     name, elastic = validation.model_choice(model, known_models(), ("forces",), what="membrane model")
     if name is None:
         return CUSTOM_MODEL, elastic
-    if name == NATIVE_MODEL:
+    if name == FLEX_MODEL:
         if not material.is_isotropic:
             raise ValueError("model 'mujoco-flex' needs an isotropic material (MuJoCo's flex is isotropic)")
         if not 0.0 <= material.poisson < 0.5:
@@ -270,7 +270,7 @@ def check_prestress(prestress, model: str, mesh: Mesh, material: Material) -> _p
         return None
     if model == CUSTOM_MODEL:
         raise ValueError("prestress needs a model name: a model instance carries its own rest shape")
-    if model == NATIVE_MODEL:
+    if model == FLEX_MODEL:
         _prestress.uniform_stretch(model, mesh, material, prestress)
     else:
         _prestress.rest_stretches(model, mesh, material, prestress)
@@ -294,11 +294,11 @@ def apply_flex_prestress(model: mujoco.MjModel, rec: MembraneSpec) -> None:
     Raises:
         ValueError: the flex's edges are not those of the rest compile (it is not the membrane's flex).
     """
-    if rec.model != NATIVE_MODEL or rec.prestress is None:
+    if rec.model != FLEX_MODEL or rec.prestress is None:
         return
     rest = _flex_rest_mesh(rec)
     twin = mujoco.MjSpec()
-    add_membrane(twin, rest, rec.material, name="msmtn_mj_prestress_rest", model=NATIVE_MODEL, fixed=rec.fixed,
+    add_membrane(twin, rest, rec.material, name="msmtn_mj_prestress_rest", model=FLEX_MODEL, fixed=rec.fixed,
                  radius=rec.radius)  # fmt: skip
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
@@ -314,7 +314,7 @@ def apply_flex_prestress(model: mujoco.MjModel, rec: MembraneSpec) -> None:
 
 def _check_flex_prestress(model: mujoco.MjModel, rec: MembraneSpec) -> None:
     """ValueError unless a pre-tensioned ``"mujoco-flex"`` flex has its rest lengths (:func:`apply_flex_prestress`)."""
-    if rec.model != NATIVE_MODEL or rec.prestress is None:
+    if rec.model != FLEX_MODEL or rec.prestress is None:
         return
     rest = _flex_rest_mesh(rec)
     fid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_FLEX, rec.flex)
@@ -420,7 +420,7 @@ def add_membrane(
     pressure = validation.finite_number("pressure", pressure)
     rgba = validation.finite_vector("rgba", rgba, 4)
     contact = Contact.coerce(contact)
-    use_flex = bool(contact is not None or visual or model_name == NATIVE_MODEL)
+    use_flex = bool(contact is not None or visual or model_name == FLEX_MODEL)
     if damping.edge > 0.0 and not use_flex:
         raise ValueError("damping edge needs a flex: pass contact=True or visual=True")
     if radius is not None:
@@ -559,7 +559,7 @@ def configure_flex(flex, rec: MembraneSpec, placed: np.ndarray) -> None:
     flex.elem = rec.mesh.triangles.ravel()
     flex.edgedamping = rec.damping.edge
     flex.edgestiffness = 0.0
-    native = rec.model == NATIVE_MODEL
+    native = rec.model == FLEX_MODEL
     flex.young = rec.material.young if native else 0.0
     flex.poisson = rec.material.poisson if native else 0.0
     flex.thickness = rec.material.thickness if native else -1.0
