@@ -1,0 +1,220 @@
+"""Membranes on MuJoCo Warp's batched worlds: :func:`attach` sets the per-model passive hook.
+
+MuJoCo Warp calls ``Model.callback.passive(m, d)`` at the end of its passive stage, where MuJoCo C calls
+``mjcb_passive``; the hook here launches :mod:`msmtn_mj.warp.kernels` for every membrane, adding into
+``d.qfrc_passive`` ``(nworld, nv)`` in every world, and reads nothing back to the host (so a captured graph
+replays it). A membrane is ported from its :class:`msmtn_mj.native.binding.Binding` (the numba callback's packed
+membrane: the ``msmtn`` table, the slide-joint addresses, the explicit mass damping), so both backends read one
+policy; its addresses are then taken again through MuJoCo Warp's own body and joint maps (``body_jntadr``,
+``jnt_qposadr``, ``jnt_dofadr`` of ``mujoco_warp.Model``) and must agree.
+
+Supported: the default finite-strain ``msmtn`` without tension field or pre-stress, follower pressure and
+mass-proportional damping, on a parent that does not move. Everything else is refused by name.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import warp as wp
+
+from msmtn_mj.native import kernels as nk
+from msmtn_mj.native.binding import binding_from_membrane
+from msmtn_mj.scene.membrane import _as_list
+from msmtn_mj.warp import kernels as wk
+
+#: The only elastic model with a Warp kernel.
+SUPPORTED_MODEL = "msmtn"
+
+
+class _Packed:
+    """One membrane's device arrays (:func:`_pack`)."""
+
+    def __init__(self, name, arrays, n_triangles, damping, nworld, pressure, device):
+        self.name, self.arrays, self.n_triangles, self.damping = name, arrays, n_triangles, damping
+        self.young_scale = wp.array(np.ones(nworld, dtype=np.float32), dtype=float, device=device)
+        self.damping_scale = wp.array(np.ones(nworld, dtype=np.float32), dtype=float, device=device)
+        self.pressure = wp.array(np.full(nworld, pressure, dtype=np.float32), dtype=float, device=device)
+
+
+def _refuse(membrane) -> None:
+    """``ValueError`` naming what this backend does not run on ``membrane``."""
+    rec, plan = membrane.record, membrane.plan
+    if rec.model != SUPPORTED_MODEL:
+        raise ValueError(
+            f"membrane {rec.name!r}: model {rec.model!r} has no Warp kernel; msmtn_mj.warp runs {SUPPORTED_MODEL!r}"
+        )
+    if rec.material.tension_field:
+        raise ValueError(f"membrane {rec.name!r}: the tension field has no Warp kernel yet")
+    if rec.prestress is not None:
+        raise ValueError(f"membrane {rec.name!r}: pre-stress has no Warp kernel yet")
+    if rec.damping.strain > 0.0:
+        raise ValueError(
+            f"membrane {rec.name!r}: Kelvin-Voigt strain damping has no Warp kernel yet (damping_mass has)"
+        )
+    if plan.parent_moves:
+        raise ValueError(
+            f"membrane {rec.name!r}: its parent body {plan.parent} moves; msmtn_mj.warp holds membranes on bodies "
+            "fixed to the world only (the pressure's wrench on a moving parent is not applied yet)"
+        )
+
+
+def _warp_addresses(mjw_model, body: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(f,)`` qpos and dof addresses of each vertex body's first slide joint, from MuJoCo Warp's maps."""
+    jnt = mjw_model.body_jntadr.numpy()[body]
+    return mjw_model.jnt_qposadr.numpy()[jnt], mjw_model.jnt_dofadr.numpy()[jnt]
+
+
+def _pack(mjw_model, model, membrane, nworld, device) -> _Packed:
+    """Port ``membrane``'s binding to device arrays, its addresses checked against MuJoCo Warp's."""
+    _refuse(membrane)
+    b = binding_from_membrane(model, membrane)
+    if b.kind != nk.KIND_GREEN:
+        raise ValueError(f"membrane {membrane.name!r}: kernel kind {b.kind} is not the plain msmtn's")
+    plan = membrane.plan
+    qadr, dofadr = _warp_addresses(mjw_model, plan.body)
+    if not (np.array_equal(qadr, b.qadr[plan.free]) and np.array_equal(dofadr, b.dofadr[plan.free])):
+        raise ValueError(
+            f"membrane {membrane.name!r}: MuJoCo Warp's body/joint maps give other slide-joint addresses than "
+            "MuJoCo's (was mjw_model put from this model?)"
+        )
+    k = b.native.constants
+    tri = b.triangles.T  # (m, 3)
+    e1 = b.base[tri[:, 1]] - b.base[tri[:, 0]]
+    e2 = b.base[tri[:, 2]] - b.base[tri[:, 0]]
+    g0 = k[nk.ROW_G0 : nk.ROW_G0 + 3].T
+    residual = np.stack([np.sum(e1 * e1, 1), np.sum(e2 * e2, 1), np.sum(e1 * e2, 1)], axis=1) - g0
+    q = k[nk.ROW_GQ : nk.ROW_GQ + 6].T  # Q00, Q11, Q22, Q01, Q02, Q12
+
+    def vec3(a):
+        return wp.array(np.ascontiguousarray(a, dtype=np.float32), dtype=wp.vec3, device=device)
+
+    def ints(a):
+        return wp.array(np.ascontiguousarray(a, dtype=np.int32), dtype=int, device=device)
+
+    arrays = dict(
+        tri=wp.array(np.ascontiguousarray(tri, dtype=np.int32), dtype=wp.vec3i, device=device),
+        qadr=ints(b.qadr), dofadr=ints(b.dofadr), rest_e1=vec3(e1), rest_e2=vec3(e2), gram_residual=vec3(residual),
+        q_diag=vec3(q[:, :3]), q_off=vec3(q[:, 3:]),
+    )  # fmt: skip
+    damping = None
+    if b.mass_damping is not None:
+        free = np.flatnonzero(b.dofadr >= 0)
+        dof = (b.dofadr[free][:, None] + np.arange(3)).ravel()
+        coeff = np.repeat(b.mass_damping[free], 3)
+        damping = (ints(dof), wp.array(coeff.astype(np.float32), dtype=float, device=device))
+    return _Packed(membrane.name, arrays, len(tri), damping, nworld, b.pressure, device)
+
+
+class WarpMembranes:
+    """The membranes attached to one ``mujoco_warp.Model`` (from :func:`attach`), with per-world parameters.
+
+    Attributes:
+        nworld: number of worlds the per-world arrays hold.
+        names: membrane names, in order.
+    """
+
+    def __init__(self, mjw_model, packed: list[_Packed], nworld: int, previous):
+        self.mjw_model, self._packed, self.nworld, self._previous = mjw_model, packed, nworld, previous
+        self.names = [p.name for p in packed]
+        self._by_name = {p.name: p for p in packed}
+
+    def __call__(self, m, d) -> None:
+        """The passive hook: add every membrane's forces into ``d.qfrc_passive`` in every world."""
+        if self._previous is not None:
+            self._previous(m, d)
+        if d.nworld != self.nworld:
+            raise ValueError(f"msmtn_mj.warp was attached for nworld={self.nworld}, the Data has {d.nworld} worlds")
+        for p in self._packed:
+            a = p.arrays
+            wp.launch(
+                wk.green_forces, dim=(d.nworld, p.n_triangles),
+                inputs=[d.qpos, a["tri"], a["qadr"], a["dofadr"], a["rest_e1"], a["rest_e2"], a["gram_residual"],
+                        a["q_diag"], a["q_off"], p.young_scale, p.pressure],
+                outputs=[d.qfrc_passive],
+            )  # fmt: skip
+            if p.damping is not None:
+                wp.launch(
+                    wk.mass_damping, dim=(d.nworld, p.damping[0].shape[0]),
+                    inputs=[d.qvel, p.damping[0], p.damping[1], p.damping_scale], outputs=[d.qfrc_passive],
+                )  # fmt: skip
+
+    def _membrane(self, name: str) -> _Packed:
+        if name not in self._by_name:
+            raise ValueError(f"no membrane {name!r} attached; have {self.names}")
+        return self._by_name[name]
+
+    def _per_world(self, what: str, values, *, positive: bool) -> np.ndarray:
+        arr = np.broadcast_to(np.asarray(values, dtype=np.float64), (self.nworld,)) if np.ndim(values) == 0 else values
+        arr = np.asarray(arr, dtype=np.float64)
+        if arr.shape != (self.nworld,):
+            raise ValueError(f"{what} must be a number or ({self.nworld},) per world, got shape {arr.shape}")
+        bad = np.flatnonzero(~np.isfinite(arr) | ((arr <= 0.0) if positive else False))
+        if bad.size:
+            rule = "finite and > 0" if positive else "finite"
+            raise ValueError(f"{what} must be {rule}: world {bad[0]} has {arr[bad[0]]!r}")
+        return arr.astype(np.float32)
+
+    def set_pressure(self, name: str, pressure) -> None:
+        """Follower pressure of membrane ``name``: a number, or ``(nworld,) float`` one per world."""
+        self._membrane(name).pressure.assign(self._per_world("pressure", pressure, positive=False))
+
+    def set_young_scale(self, name: str, scale) -> None:
+        """Young's modulus of membrane ``name`` relative to its own, ``(nworld,) float`` (or one number), > 0."""
+        self._membrane(name).young_scale.assign(self._per_world("young_scale", scale, positive=True))
+
+    def set_damping_scale(self, name: str, scale) -> None:
+        """Mass damping ``alpha`` of membrane ``name`` relative to its own, ``(nworld,) float`` (or one number), > 0."""
+        self._membrane(name).damping_scale.assign(self._per_world("damping_scale", scale, positive=True))
+
+    def pressure(self, name: str) -> np.ndarray:
+        """``(nworld,) float`` follower pressure of membrane ``name``."""
+        return self._membrane(name).pressure.numpy().astype(np.float64)
+
+    def detach(self) -> None:
+        """Restore the passive hook that was set before :func:`attach`."""
+        if self.mjw_model.callback.passive is not self:
+            raise RuntimeError("msmtn_mj.warp: the passive hook was replaced since attach; not restoring it")
+        self.mjw_model.callback.passive = self._previous
+
+
+def attach(mjw_model, model: mujoco.MjModel, membranes, *, nworld: int) -> WarpMembranes:
+    """Set ``mjw_model``'s passive hook so that every ``mujoco_warp.step`` adds the membranes' forces in every world.
+
+    A hook set before is called first (chained) and restored by :meth:`WarpMembranes.detach`.
+
+    Args:
+        mjw_model: ``mujoco_warp.Model`` put from ``model`` (``mujoco_warp.put_model``).
+        model: the compiled ``MjModel`` the membranes were loaded with (:func:`msmtn_mj.load`).
+        membranes: :class:`~msmtn_mj.scene.membrane.Membrane` handles: one, a list, or the dict ``load`` returns.
+        nworld: number of worlds of the ``mujoco_warp.Data`` that will be stepped (the per-world arrays' length).
+
+    Returns:
+        the :class:`WarpMembranes` hook (per-world pressure, Young's modulus scale, damping scale).
+
+    Raises:
+        ValueError: a model this backend does not run (not ``msmtn``, tension field, pre-stress, Kelvin-Voigt
+            damping, a moving parent), membranes of another ``MjModel``, or a ``mjw_model`` of another model.
+    """
+    import mujoco_warp as mjw
+
+    if not isinstance(mjw_model, mjw.Model):
+        raise TypeError(f"mjw_model must be a mujoco_warp.Model, got {type(mjw_model).__name__}")
+    if not isinstance(model, mujoco.MjModel):
+        raise TypeError(f"model must be a compiled mujoco.MjModel, got {type(model).__name__}")
+    if (mjw_model.nq, mjw_model.nv, mjw_model.nbody) != (model.nq, model.nv, model.nbody):
+        raise ValueError(
+            f"mjw_model (nq, nv, nbody) = {(mjw_model.nq, mjw_model.nv, mjw_model.nbody)} is not model's "
+            f"{(model.nq, model.nv, model.nbody)}: put it from this model"
+        )
+    nworld = int(nworld)
+    if nworld < 1:
+        raise ValueError(f"nworld must be >= 1, got {nworld}")
+    mems = _as_list(membranes)
+    if not mems:
+        raise ValueError("no membranes to attach")
+    device = mjw_model.qpos0.device
+    packed = [_pack(mjw_model, model, mem, nworld, device) for mem in mems]
+    hook = WarpMembranes(mjw_model, packed, nworld, mjw_model.callback.passive)
+    mjw_model.callback.passive = hook
+    return hook
