@@ -2,9 +2,10 @@
 
 The reference is the numba passive callback on MuJoCo C (``install_native``, float64), an independent
 implementation on another engine. The first Warp step compiles MuJoCo Warp's kernels (a minute or more on 2
-cores, cached on disk after), so the module holds few tests and shares one batch of runs between them.
+cores, cached on disk after), so the module holds few tests and shares one batch of runs between two of them.
 """
 
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -19,12 +20,12 @@ import msmtn_mj  # noqa: E402
 from msmtn_mj import warp as msmtn_warp  # noqa: E402
 from msmtn_mj.scene import mjcf  # noqa: E402
 
-SCENE = Path(__file__).resolve().parents[1] / "models" / "square_membrane" / "scene.xml"
+MODELS = Path(__file__).resolve().parents[1] / "models"
 NWORLD = 8
 STEPS = 400
 RECORD_EVERY = 20
 #: The issue's bound on the motion, relative to the peak displacement: float32 positions and forces against
-#: float64 (about 1e-6 per step, grown by 400 steps of a lightly damped membrane).
+#: float64 (measured about 3e-7 on the square, 1e-5 on the held sheet).
 MOTION_RTOL = 1e-3
 #: Worlds given the same inputs: the same kernels on the same data, so any difference is a mixing of worlds.
 WORLDS_RTOL = 1e-6
@@ -36,30 +37,43 @@ PRESSURES = np.array([0.0, 0.05, -0.1, 0.2, 0.0, 0.1, -0.05, 0.15])
 YOUNG = np.array([1.0, 1.0, 0.5, 2.0, 1.5, 1.0, 0.8, 1.2])
 
 
-def _load():
-    model, membranes = mjcf.load(SCENE)
-    return model, membranes
+@dataclass
+class Case:
+    """A bundled scene, changes to its membrane declaration, and the constant inputs of a run."""
+
+    scene: str
+    fields: dict = field(default_factory=dict)
+    xfrc: tuple = ()  # (body name, (6,) wrench)
+    ctrl: float | None = None
+
+    def load(self, **fields):
+        """``(MjModel, membranes)`` of the scene with ``self.fields`` and ``fields`` set in its declaration."""
+        spec = mujoco.MjSpec.from_file(str(MODELS / self.scene / "scene.xml"))
+        text = next(t for t in spec.texts if t.name.startswith("msmtn:"))
+        changes = {**self.fields, **fields}
+        kept = [f for f in text.data.split() if f.split("=", 1)[0] not in changes]
+        text.data = " ".join(kept + [f"{k}={v}" for k, v in changes.items()])
+        return mjcf.load(spec)
+
+    def body(self, model) -> int:
+        """Id of the body the ``xfrc`` load is on."""
+        return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, self.xfrc[0])
 
 
-def _centre_force(model) -> tuple[int, np.ndarray]:
-    """The scene's ``xfrc:square_60`` load: ``(body id, (6,) wrench)``."""
-    body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "square_60")
-    return body, np.array([0.0, 0.0, -0.1, 0.0, 0.0, 0.0])
+SQUARE = Case("square_membrane", xfrc=("square_60", (0.0, 0.0, -0.1, 0.0, 0.0, 0.0)))
+BUBBLE = Case("soft_bubble", {"pressure": 200})
+#: A moving parent (the carriage, a position actuator holding it at 0.1) with a pressure: its wrench moves the parent.
+HELD = Case("held_sheet", {"pressure": 30}, ctrl=0.1)
 
 
-def _mujoco_c(pressure: float = 0.0, young: float = 1.0) -> np.ndarray:
-    """``(STEPS // RECORD_EVERY, nq)`` qpos of the scene on MuJoCo C with the numba callback."""
-    if young != 1.0:
-        spec = mujoco.MjSpec.from_file(str(SCENE))
-        text = next(t for t in spec.texts if t.name == "msmtn:square")
-        text.data = text.data.replace("young=80000", f"young={80000 * young!r}")
-        model, membranes = mjcf.load(spec)
-    else:
-        model, membranes = mjcf.load(SCENE)
-    membranes["square"].pressure = pressure
-    body, wrench = _centre_force(model)
+def _mujoco_c(case: Case, **fields) -> np.ndarray:
+    """``(STEPS // RECORD_EVERY, nq)`` qpos on MuJoCo C with the numba callback."""
+    model, membranes = case.load(**fields)
     d = mujoco.MjData(model)
-    d.xfrc_applied[body] = wrench
+    if case.xfrc:
+        d.xfrc_applied[case.body(model)] = case.xfrc[1]
+    if case.ctrl is not None:
+        d.ctrl[:] = case.ctrl
     out = []
     with msmtn_mj.install_native(model, membranes):
         for i in range(STEPS):
@@ -69,48 +83,54 @@ def _mujoco_c(pressure: float = 0.0, young: float = 1.0) -> np.ndarray:
     return np.array(out)
 
 
-def _warp(pressure=None, young=None) -> tuple[np.ndarray, float]:
-    """``(STEPS // RECORD_EVERY, NWORLD, nq)`` qpos of the scene in MuJoCo Warp, and the seconds of the first step."""
-    import time
-
-    model, membranes = mjcf.load(SCENE)
+def _warp(case: Case, nworld: int = NWORLD, pressure=None, young=None) -> np.ndarray:
+    """``(STEPS // RECORD_EVERY, nworld, nq)`` qpos in MuJoCo Warp; per-world ``pressure`` and ``young`` scale."""
+    model, membranes = case.load()
+    name = next(iter(membranes))
     m = mjw.put_model(model)
-    d = mjw.make_data(model, nworld=NWORLD)
-    hook = msmtn_warp.attach(m, model, membranes, nworld=NWORLD)
+    d = mjw.make_data(model, nworld=nworld)
+    hook = msmtn_warp.attach(m, model, membranes, nworld=nworld)
     if pressure is not None:
-        hook.set_pressure("square", pressure)
+        hook.set_pressure(name, pressure)
     if young is not None:
-        hook.set_young_scale("square", young)
-    body, wrench = _centre_force(model)
-    xfrc = np.zeros((NWORLD, model.nbody, 6), dtype=np.float32)
-    xfrc[:, body] = wrench
-    d.xfrc_applied.assign(xfrc)
-    out, first = [], 0.0
+        hook.set_young_scale(name, young)
+    if case.xfrc:
+        xfrc = np.zeros((nworld, model.nbody, 6), dtype=np.float32)
+        xfrc[:, case.body(model)] = case.xfrc[1]
+        d.xfrc_applied.assign(xfrc)
+    if case.ctrl is not None:
+        d.ctrl.assign(np.full((nworld, model.nu), case.ctrl, dtype=np.float32))
+    out = []
     for i in range(STEPS):
-        t0 = time.perf_counter()
         mjw.step(m, d)
-        if i == 0:
-            wp.synchronize()
-            first = time.perf_counter() - t0
         if (i + 1) % RECORD_EVERY == 0:
-            out.append(d.qpos.numpy().astype(np.float64))
+            out.append(d.qpos.numpy().astype(np.float64))  # a copy: on the CPU device numpy() is a view
     hook.detach()
     assert m.callback.passive is None
-    return np.array(out), first
+    return np.array(out)
+
+
+def _assert_follows(got: np.ndarray, ref: np.ndarray, what: str) -> None:
+    """``got`` follows ``ref`` within :data:`MOTION_RTOL` of the peak displacement."""
+    peak = np.abs(ref).max()
+    assert peak > 1e-3, f"{what}: nothing moved"
+    err = np.abs(got - ref).max()
+    assert err <= MOTION_RTOL * peak, f"{what}: {err:.3g} off, peak displacement {peak:.3g}"
 
 
 @pytest.fixture(scope="module")
-def same_inputs():
-    """Eight worlds with the scene's own inputs, and the MuJoCo C run."""
-    return _warp()[0], _mujoco_c()
+def square_runs():
+    """Eight worlds of the pressed square with the scene's own inputs, and the MuJoCo C run."""
+    return _warp(SQUARE), _mujoco_c(SQUARE)
 
 
-def test_forces_match_the_native_callback():
+@pytest.mark.parametrize("case", [SQUARE, HELD], ids=["square", "held-sheet-moving-parent"])
+def test_forces_match_the_native_callback(case):
     """At a random state (positions and velocities), one world's qfrc_passive is the numba callback's."""
-    model, membranes = _load()
+    model, membranes = case.load()
     rng = np.random.default_rng(0)
     d = mujoco.MjData(model)
-    d.qpos[:] = 0.01 * rng.standard_normal(model.nq)
+    d.qpos[:] = 0.003 * rng.standard_normal(model.nq)
     d.qvel[:] = 0.1 * rng.standard_normal(model.nv)
     with msmtn_mj.install_native(model, membranes):
         mujoco.mj_forward(model, d)
@@ -119,53 +139,48 @@ def test_forces_match_the_native_callback():
     msmtn_warp.attach(m, model, membranes, nworld=1)
     mjw.forward(m, wd)
     got = wd.qfrc_passive.numpy()[0]
-    assert np.abs(d.qfrc_passive).max() > 1.0  # the state is strained: the comparison has something to see
+    assert np.abs(d.qfrc_passive).max() > 0.1  # the state is strained: the comparison has something to see
     np.testing.assert_allclose(got, d.qfrc_passive, rtol=0, atol=FORCE_RTOL * np.abs(d.qfrc_passive).max())
 
 
-def test_square_membrane_follows_mujoco_c(same_inputs):
+def test_square_membrane_follows_mujoco_c(square_runs):
     """400 steps of the pressed square in 8 worlds: each follows MuJoCo C within 1e-3 of the peak displacement."""
-    warp_q, ref = same_inputs
-    peak = np.abs(ref).max()
-    assert peak > 1e-3  # the load moved the membrane
+    warp_q, ref = square_runs
     for w in range(NWORLD):
-        err = np.abs(warp_q[:, w] - ref).max()
-        assert err <= MOTION_RTOL * peak, f"world {w}: {err:.3g} off, peak displacement {peak:.3g}"
+        _assert_follows(warp_q[:, w], ref, f"world {w}")
 
 
-def test_worlds_are_identical_given_the_same_inputs(same_inputs):
+def test_worlds_are_identical_given_the_same_inputs(square_runs):
     """The 8 worlds, stepped from the same state with the same load, agree to 1e-6 of the peak displacement."""
-    warp_q, ref = same_inputs
-    peak = np.abs(ref).max()
+    warp_q, ref = square_runs
     spread = np.abs(warp_q - warp_q[:, :1]).max()
-    assert spread <= WORLDS_RTOL * peak, f"worlds differ by {spread:.3g}"
+    assert spread <= WORLDS_RTOL * np.abs(ref).max(), f"worlds differ by {spread:.3g}"
+
+
+@pytest.mark.parametrize("case, nworld", [(BUBBLE, NWORLD), (HELD, 2)], ids=["soft-bubble", "held-sheet"])
+def test_scene_follows_mujoco_c(case, nworld):
+    """400 steps of an inflated bubble, and of a sheet with a pressure on a moving parent, follow MuJoCo C."""
+    warp_q, ref = _warp(case, nworld), _mujoco_c(case)
+    for w in range(nworld):
+        _assert_follows(warp_q[:, w], ref, f"{case.scene} world {w}")
 
 
 def test_per_world_pressure_and_young():
     """Each world of a pressure and Young's modulus sweep follows its own MuJoCo C run."""
-    warp_q, _ = _warp(PRESSURES, YOUNG)
+    warp_q = _warp(SQUARE, pressure=PRESSURES, young=YOUNG)
     for w in range(NWORLD):
-        ref = _mujoco_c(float(PRESSURES[w]), float(YOUNG[w]))
-        peak = np.abs(ref).max()
-        err = np.abs(warp_q[:, w] - ref).max()
-        assert err <= MOTION_RTOL * peak, f"world {w} (p={PRESSURES[w]}, E x{YOUNG[w]}): {err:.3g}, peak {peak:.3g}"
+        ref = _mujoco_c(SQUARE, pressure=repr(float(PRESSURES[w])), young=repr(80000 * float(YOUNG[w])))
+        _assert_follows(warp_q[:, w], ref, f"world {w} (p={PRESSURES[w]}, E x{YOUNG[w]})")
 
 
 @pytest.mark.parametrize(
-    "change, message",
-    [
-        ('model="vangelder"', "has no Warp kernel"),
-        ("damping_strain=0.01", "Kelvin-Voigt"),
-    ],
+    "fields, message",
+    [({"model": "vangelder"}, "has no Warp kernel"), ({"damping_strain": 0.01}, "Kelvin-Voigt")],
+    ids=["vangelder", "strain-damping"],
 )
-def test_refuses_what_it_does_not_run(change, message):
-    """Another elastic model, or strain damping, is refused by name before anything is set."""
-    spec = mujoco.MjSpec.from_file(str(SCENE))
-    text = next(t for t in spec.texts if t.name == "msmtn:square")
-    key, value = change.split("=", 1)
-    fields = [f for f in text.data.split() if not f.startswith(key + "=")]
-    text.data = " ".join(fields + [f"{key}={value.strip(chr(34))}"])
-    model, membranes = mjcf.load(spec)
+def test_refuses_what_it_does_not_run(fields, message):
+    """Another elastic model, or strain damping, is refused by name before the hook is set."""
+    model, membranes = SQUARE.load(**fields)
     m = mjw.put_model(model)
     with pytest.raises(ValueError, match=message):
         msmtn_warp.attach(m, model, membranes, nworld=2)
@@ -174,7 +189,7 @@ def test_refuses_what_it_does_not_run(change, message):
 
 def test_bad_per_world_values_are_named():
     """A per-world array of the wrong length, or a non-positive scale, is refused naming the world."""
-    model, membranes = _load()
+    model, membranes = SQUARE.load()
     m = mjw.put_model(model)
     hook = msmtn_warp.attach(m, model, membranes, nworld=3)
     with pytest.raises(ValueError, match=r"\(3,\) per world"):

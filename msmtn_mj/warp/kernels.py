@@ -46,6 +46,7 @@ def green_forces(
     tri: wp.array(dtype=wp.vec3i),
     qadr: wp.array(dtype=int),
     dofadr: wp.array(dtype=int),
+    base: wp.array(dtype=wp.vec3),
     rest_e1: wp.array(dtype=wp.vec3),
     rest_e2: wp.array(dtype=wp.vec3),
     gram_residual: wp.array(dtype=wp.vec3),
@@ -53,15 +54,21 @@ def green_forces(
     q_off: wp.array(dtype=wp.vec3),
     young_scale: wp.array(dtype=float),
     pressure: wp.array(dtype=float),
+    moving_parent: int,
     qfrc: wp.array2d(dtype=float),
+    wrench: wp.array2d(dtype=wp.vec3),
 ):
     """Add the ``msmtn`` forces and the follower pressure of triangle ``t`` in world ``w`` to ``qfrc``.
+
+    On a moving parent the pressure's force and moment about the membrane origin (membrane frame) are summed
+    into ``wrench`` for :func:`parent_wrench`; the elastic forces are balanced and have none.
 
     Args:
         qpos: ``(nworld, nq)`` ``d.qpos``.
         tri: ``(m,)`` corners ``(i, j, k)``.
         qadr: ``(n,)`` qpos address of each vertex's first slide joint, ``-1`` if fixed.
         dofadr: ``(n,)`` dof address of the same joint, ``-1`` if fixed.
+        base: ``(n,)`` vertex positions at ``qpos = 0`` (membrane frame).
         rest_e1: ``(m,)`` edge ``x_j - x_i`` at ``qpos = 0`` (membrane frame).
         rest_e2: ``(m,)`` edge ``x_k - x_i`` at ``qpos = 0``.
         gram_residual: ``(m,)`` ``G(e^0) - G^0`` as ``(11, 22, 12)``.
@@ -69,7 +76,9 @@ def green_forces(
         q_off: ``(m,)`` ``Q01, Q02, Q12``.
         young_scale: ``(nworld,)`` factor on ``Q`` (Young's modulus relative to the membrane's).
         pressure: ``(nworld,)`` follower pressure.
+        moving_parent: ``1``: sum the pressure's wrench into ``wrench``.
         qfrc: ``(nworld, nv)`` ``d.qfrc_passive``, added to.
+        wrench: ``(nworld, 2)`` force and moment about the membrane origin, added to (when ``moving_parent``).
     """
     w, t = wp.tid()
     c = tri[t]
@@ -97,6 +106,66 @@ def green_forces(
     _add(qfrc, dofadr, w, c[0], fi + fp)
     _add(qfrc, dofadr, w, c[1], fj + fp)
     _add(qfrc, dofadr, w, c[2], fk + fp)
+    if moving_parent != 0:
+        xs = base[c[0]] + base[c[1]] + base[c[2]] + 3.0 * ua + du1 + du2  # x_i + x_j + x_k
+        wp.atomic_add(wrench, w, 0, 3.0 * fp)
+        wp.atomic_add(wrench, w, 1, wp.cross(xs, fp))
+
+
+@wp.func
+def _quat_to_mat(q: wp.quat):
+    """Rotation matrix of a MuJoCo quaternion stored ``(w, x, y, z)`` (as ``mju_quat2Mat``)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return wp.mat33(
+        w * w + x * x - y * y - z * z, 2.0 * (x * y - w * z), 2.0 * (x * z + w * y),
+        2.0 * (x * y + w * z), w * w - x * x + y * y - z * z, 2.0 * (y * z - w * x),
+        2.0 * (x * z - w * y), 2.0 * (y * z + w * x), w * w - x * x - y * y + z * z,
+    )  # fmt: skip
+
+
+@wp.kernel
+def parent_wrench(
+    xpos: wp.array2d(dtype=wp.vec3),
+    xquat: wp.array2d(dtype=wp.quat),
+    subtree_com: wp.array2d(dtype=wp.vec3),
+    cdof: wp.array2d(dtype=wp.spatial_vector),
+    parent: int,
+    root: int,
+    rotation: wp.mat33,
+    offset: wp.vec3,
+    chain: wp.array(dtype=int),
+    wrench: wp.array2d(dtype=wp.vec3),
+    qfrc: wp.array2d(dtype=float),
+):
+    r"""Apply the wrench summed by :func:`green_forces` to the parent: ``qfrc += J^T (f, torque)`` (``mj_applyFT``).
+
+    With :math:`R` the membrane axes in the world and :math:`o` its origin, the world force is :math:`R F` and the
+    torque about the root's subtree centre of mass :math:`c` is :math:`R M_o + (o - c) \times R F`; dof ``j`` of the
+    parent's chain gets :math:`\mathrm{cdof}_{lin} \cdot f + \mathrm{cdof}_{ang} \cdot \tau` (MuJoCo's ``cdof``
+    is angular, then linear).
+
+    Args:
+        xpos: ``(nworld, nbody)`` ``d.xpos``.
+        xquat: ``(nworld, nbody)`` ``d.xquat`` (MuJoCo's order ``w, x, y, z`` in Warp's ``quat``).
+        subtree_com: ``(nworld, nbody)`` ``d.subtree_com``.
+        cdof: ``(nworld, nv)`` ``d.cdof``.
+        parent: the parent body id.
+        root: its root body id.
+        rotation: membrane axes in the parent frame (columns).
+        offset: membrane origin in the parent frame.
+        chain: ``(c,)`` the dofs the parent's motion depends on.
+        wrench: ``(nworld, 2)`` force and moment about the membrane origin, membrane frame.
+        qfrc: ``(nworld, nv)`` ``d.qfrc_passive``, added to.
+    """
+    w, i = wp.tid()
+    r = _quat_to_mat(xquat[w, parent])
+    rm = r * rotation
+    origin = xpos[w, parent] + r * offset
+    f = rm * wrench[w, 0]
+    torque = rm * wrench[w, 1] + wp.cross(origin - subtree_com[w, root], f)
+    dof = chain[i]
+    c = cdof[w, dof]
+    qfrc[w, dof] = qfrc[w, dof] + wp.dot(wp.spatial_bottom(c), f) + wp.dot(wp.spatial_top(c), torque)
 
 
 @wp.kernel

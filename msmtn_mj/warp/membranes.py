@@ -9,7 +9,9 @@ policy; its addresses are then taken again through MuJoCo Warp's own body and jo
 ``jnt_qposadr``, ``jnt_dofadr`` of ``mujoco_warp.Model``) and must agree.
 
 Supported: the default finite-strain ``msmtn`` without tension field or pre-stress, follower pressure and
-mass-proportional damping, on a parent that does not move. Everything else is refused by name.
+mass-proportional damping, on the world or a moving parent (the pressure's wrench then goes to the parent's dofs
+as the numba callback's ``mj_applyFT``; the elastic forces are balanced and have none). Everything else is refused
+by name.
 """
 
 from __future__ import annotations
@@ -30,8 +32,10 @@ SUPPORTED_MODEL = "msmtn"
 class _Packed:
     """One membrane's device arrays (:func:`_pack`)."""
 
-    def __init__(self, name, arrays, n_triangles, damping, nworld, pressure, device):
+    def __init__(self, name, arrays, n_triangles, damping, nworld, pressure, device, parent=None):
         self.name, self.arrays, self.n_triangles, self.damping = name, arrays, n_triangles, damping
+        self.parent = parent  # (body, root, rotation, offset, chain) of a moving parent, else None
+        self.wrench = wp.zeros((nworld, 2), dtype=wp.vec3, device=device)
         self.young_scale = wp.array(np.ones(nworld, dtype=np.float32), dtype=float, device=device)
         self.damping_scale = wp.array(np.ones(nworld, dtype=np.float32), dtype=float, device=device)
         self.pressure = wp.array(np.full(nworld, pressure, dtype=np.float32), dtype=float, device=device)
@@ -39,7 +43,7 @@ class _Packed:
 
 def _refuse(membrane) -> None:
     """``ValueError`` naming what this backend does not run on ``membrane``."""
-    rec, plan = membrane.record, membrane.plan
+    rec = membrane.record
     if rec.model != SUPPORTED_MODEL:
         raise ValueError(
             f"membrane {rec.name!r}: model {rec.model!r} has no Warp kernel; msmtn_mj.warp runs {SUPPORTED_MODEL!r}"
@@ -51,11 +55,6 @@ def _refuse(membrane) -> None:
     if rec.damping.strain > 0.0:
         raise ValueError(
             f"membrane {rec.name!r}: Kelvin-Voigt strain damping has no Warp kernel yet (damping_mass has)"
-        )
-    if plan.parent_moves:
-        raise ValueError(
-            f"membrane {rec.name!r}: its parent body {plan.parent} moves; msmtn_mj.warp holds membranes on bodies "
-            "fixed to the world only (the pressure's wrench on a moving parent is not applied yet)"
         )
 
 
@@ -94,7 +93,8 @@ def _pack(mjw_model, model, membrane, nworld, device) -> _Packed:
 
     arrays = dict(
         tri=wp.array(np.ascontiguousarray(tri, dtype=np.int32), dtype=wp.vec3i, device=device),
-        qadr=ints(b.qadr), dofadr=ints(b.dofadr), rest_e1=vec3(e1), rest_e2=vec3(e2), gram_residual=vec3(residual),
+        qadr=ints(b.qadr), dofadr=ints(b.dofadr), base=vec3(b.base), rest_e1=vec3(e1), rest_e2=vec3(e2),
+        gram_residual=vec3(residual),
         q_diag=vec3(q[:, :3]), q_off=vec3(q[:, 3:]),
     )  # fmt: skip
     damping = None
@@ -103,7 +103,26 @@ def _pack(mjw_model, model, membrane, nworld, device) -> _Packed:
         dof = (b.dofadr[free][:, None] + np.arange(3)).ravel()
         coeff = np.repeat(b.mass_damping[free], 3)
         damping = (ints(dof), wp.array(coeff.astype(np.float32), dtype=float, device=device))
-    return _Packed(membrane.name, arrays, len(tri), damping, nworld, b.pressure, device)
+    parent = None
+    if plan.parent_moves:  # the pressure's wrench goes to the parent's dofs (the numba callback's mj_applyFT)
+        parent = (
+            plan.parent, int(mjw_model.body_rootid.numpy()[plan.parent]),
+            wp.mat33(*plan.rotation.ravel().astype(np.float32)), wp.vec3(*plan.offset.astype(np.float32)),
+            ints(_dof_chain(mjw_model, plan.parent)),
+        )  # fmt: skip
+    return _Packed(membrane.name, arrays, len(tri), damping, nworld, b.pressure, device, parent)
+
+
+def _dof_chain(mjw_model, body: int) -> np.ndarray:
+    """``(c,) int`` the dofs whose motion moves ``body`` (its weld's last dof and its ancestors, MuJoCo Warp's maps)."""
+    weld = int(mjw_model.body_weldid.numpy()[body])
+    dofnum, dofadr = mjw_model.body_dofnum.numpy()[weld], mjw_model.body_dofadr.numpy()[weld]
+    parent_of = mjw_model.dof_parentid.numpy()
+    chain, dof = [], int(dofadr + dofnum - 1) if dofnum > 0 else -1
+    while dof >= 0:
+        chain.append(dof)
+        dof = int(parent_of[dof])
+    return np.array(chain, dtype=np.int32)
 
 
 class WarpMembranes:
@@ -127,12 +146,22 @@ class WarpMembranes:
             raise ValueError(f"msmtn_mj.warp was attached for nworld={self.nworld}, the Data has {d.nworld} worlds")
         for p in self._packed:
             a = p.arrays
+            if p.parent is not None:
+                p.wrench.zero_()
             wp.launch(
                 wk.green_forces, dim=(d.nworld, p.n_triangles),
-                inputs=[d.qpos, a["tri"], a["qadr"], a["dofadr"], a["rest_e1"], a["rest_e2"], a["gram_residual"],
-                        a["q_diag"], a["q_off"], p.young_scale, p.pressure],
-                outputs=[d.qfrc_passive],
+                inputs=[d.qpos, a["tri"], a["qadr"], a["dofadr"], a["base"], a["rest_e1"], a["rest_e2"],
+                        a["gram_residual"], a["q_diag"], a["q_off"], p.young_scale, p.pressure,
+                        int(p.parent is not None)],
+                outputs=[d.qfrc_passive, p.wrench],
             )  # fmt: skip
+            if p.parent is not None and p.parent[4].shape[0] > 0:
+                body, root, rotation, offset, chain = p.parent
+                wp.launch(
+                    wk.parent_wrench, dim=(d.nworld, chain.shape[0]),
+                    inputs=[d.xpos, d.xquat, d.subtree_com, d.cdof, body, root, rotation, offset, chain, p.wrench],
+                    outputs=[d.qfrc_passive],
+                )  # fmt: skip
             if p.damping is not None:
                 wp.launch(
                     wk.mass_damping, dim=(d.nworld, p.damping[0].shape[0]),
@@ -194,7 +223,7 @@ def attach(mjw_model, model: mujoco.MjModel, membranes, *, nworld: int) -> WarpM
 
     Raises:
         ValueError: a model this backend does not run (not ``msmtn``, tension field, pre-stress, Kelvin-Voigt
-            damping, a moving parent), membranes of another ``MjModel``, or a ``mjw_model`` of another model.
+            damping), membranes of another ``MjModel``, or a ``mjw_model`` of another model.
     """
     import mujoco_warp as mjw
 
