@@ -5,6 +5,7 @@ implementation on another engine. The first Warp step compiles MuJoCo Warp's ker
 cores, cached on disk after), so the module holds few tests and shares one batch of runs between two of them.
 """
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -31,10 +32,14 @@ MOTION_RTOL = 1e-3
 WORLDS_RTOL = 1e-6
 #: One force evaluation, float32 against float64: a few float32 roundings of the largest force.
 FORCE_RTOL = 1e-5
+#: Replays of the captured step (the same launches on the same data: equal to the eager steps bit for bit).
+GRAPH_STEPS = 50
 #: Per-world follower pressures of the sweep (Pa; the centre load of 0.1 N spread on the unit square is 0.1 Pa).
 PRESSURES = np.array([0.0, 0.05, -0.1, 0.2, 0.0, 0.1, -0.05, 0.15])
 #: Per-world Young's modulus scales of the sweep.
 YOUNG = np.array([1.0, 1.0, 0.5, 2.0, 1.5, 1.0, 0.8, 1.2])
+#: Per-world mass-damping scales of the sweep (the scene's damping_mass is 30).
+DAMPING = np.array([1.0, 0.5, 1.0, 2.0, 1.0, 0.25, 1.5, 1.0])
 
 
 @dataclass
@@ -83,8 +88,8 @@ def _mujoco_c(case: Case, **fields) -> np.ndarray:
     return np.array(out)
 
 
-def _warp(case: Case, nworld: int = NWORLD, pressure=None, young=None) -> np.ndarray:
-    """``(STEPS // RECORD_EVERY, nworld, nq)`` qpos in MuJoCo Warp; per-world ``pressure`` and ``young`` scale."""
+def _warp(case: Case, nworld: int = NWORLD, pressure=None, young=None, damping=None) -> np.ndarray:
+    """``(STEPS // RECORD_EVERY, nworld, nq)`` qpos in MuJoCo Warp; per-world pressure, Young and damping scales."""
     model, membranes = case.load()
     name = next(iter(membranes))
     m = mjw.put_model(model)
@@ -94,6 +99,8 @@ def _warp(case: Case, nworld: int = NWORLD, pressure=None, young=None) -> np.nda
         hook.set_pressure(name, pressure)
     if young is not None:
         hook.set_young_scale(name, young)
+    if damping is not None:
+        hook.set_damping_scale(name, damping)
     if case.xfrc:
         xfrc = np.zeros((nworld, model.nbody, 6), dtype=np.float32)
         xfrc[:, case.body(model)] = case.xfrc[1]
@@ -165,12 +172,13 @@ def test_scene_follows_mujoco_c(case, nworld):
         _assert_follows(warp_q[:, w], ref, f"{case.scene} world {w}")
 
 
-def test_per_world_pressure_and_young():
-    """Each world of a pressure and Young's modulus sweep follows its own MuJoCo C run."""
-    warp_q = _warp(SQUARE, pressure=PRESSURES, young=YOUNG)
+def test_per_world_pressure_young_and_damping():
+    """Each world of a pressure, Young's modulus and mass-damping sweep follows its own MuJoCo C run."""
+    warp_q = _warp(SQUARE, pressure=PRESSURES, young=YOUNG, damping=DAMPING)
     for w in range(NWORLD):
-        ref = _mujoco_c(SQUARE, pressure=repr(float(PRESSURES[w])), young=repr(80000 * float(YOUNG[w])))
-        _assert_follows(warp_q[:, w], ref, f"world {w} (p={PRESSURES[w]}, E x{YOUNG[w]})")
+        p, e, a = float(PRESSURES[w]), 80000 * float(YOUNG[w]), 30 * float(DAMPING[w])
+        ref = _mujoco_c(SQUARE, pressure=repr(p), young=repr(e), damping_mass=repr(a))
+        _assert_follows(warp_q[:, w], ref, f"world {w} (p={p}, E={e}, damping_mass={a})")
 
 
 @pytest.mark.parametrize(
@@ -198,3 +206,36 @@ def test_bad_per_world_values_are_named():
         hook.set_young_scale("square", [1.0, 0.0, 1.0])
     with pytest.raises(ValueError, match="no membrane 'drum'"):
         hook.set_pressure("drum", 0.0)
+
+
+def test_the_pinned_mujoco_warp_is_installed():
+    """The [warp] extra, SUPPORTED_MUJOCO_WARP and the installed mujoco_warp agree; its passive hook is public."""
+    text = (MODELS.parent / "pyproject.toml").read_text(encoding="utf-8")
+    assert f'"mujoco-warp=={msmtn_warp.SUPPORTED_MUJOCO_WARP}"' in text
+    assert mjw.__version__ == msmtn_warp.SUPPORTED_MUJOCO_WARP
+    assert "passive" in {f.name for f in dataclasses.fields(mjw.Callback)}
+
+
+def test_graph_replay_equals_eager_stepping():
+    """A step captured as a Warp graph (hook included) and replayed gives the eager steps' states exactly."""
+
+    def batch():
+        model, membranes = SQUARE.load()
+        m, d = mjw.put_model(model), mjw.make_data(model, nworld=NWORLD)
+        msmtn_warp.attach(m, model, membranes, nworld=NWORLD).set_pressure("square", PRESSURES)
+        xfrc = np.zeros((NWORLD, model.nbody, 6), dtype=np.float32)
+        xfrc[:, SQUARE.body(model)] = SQUARE.xfrc[1]
+        d.xfrc_applied.assign(xfrc)
+        return m, d
+
+    m, d = batch()
+    mjw.step(m, d)  # compiles (and loads) every kernel before the capture, which records without running
+    with wp.ScopedCapture(device=d.qpos.device) as capture:
+        mjw.step(m, d)
+    for _ in range(GRAPH_STEPS):
+        wp.capture_launch(capture.graph)
+    m2, d2 = batch()
+    for _ in range(GRAPH_STEPS + 1):
+        mjw.step(m2, d2)
+    assert np.abs(d2.qpos.numpy()).max() > 1e-3
+    np.testing.assert_array_equal(d.qpos.numpy(), d2.qpos.numpy())

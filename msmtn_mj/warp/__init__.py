@@ -5,6 +5,6 @@
 Warp kernels of :mod:`msmtn_mj.warp.kernels` in float32.
 """
 
-from msmtn_mj.warp.membranes import SUPPORTED_MODEL, WarpMembranes, attach
+from msmtn_mj.warp.membranes import SUPPORTED_MODEL, SUPPORTED_MUJOCO_WARP, WarpMembranes, attach
 
-__all__ = ["SUPPORTED_MODEL", "WarpMembranes", "attach"]
+__all__ = ["SUPPORTED_MODEL", "SUPPORTED_MUJOCO_WARP", "WarpMembranes", "attach"]

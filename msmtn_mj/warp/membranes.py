@@ -27,6 +27,9 @@ from msmtn_mj.warp import kernels as wk
 
 #: The only elastic model with a Warp kernel.
 SUPPORTED_MODEL = "msmtn"
+#: The MuJoCo Warp release this backend is tested on (the ``[warp]`` extra pins it; a test ties them): its passive
+#: hook ``Model.callback.passive`` and the body/joint/dof maps read here are public fields of that release.
+SUPPORTED_MUJOCO_WARP = "4.2.0"
 
 
 class _Packed:
@@ -227,8 +230,15 @@ def attach(mjw_model, model: mujoco.MjModel, membranes, *, nworld: int) -> WarpM
     """
     import mujoco_warp as mjw
 
+    if mjw.__version__ != SUPPORTED_MUJOCO_WARP:
+        raise ImportError(
+            f"msmtn_mj.warp is tested on mujoco-warp {SUPPORTED_MUJOCO_WARP}, found {mjw.__version__}: "
+            f"pip install 'msmtn_mj[warp]' (mujoco-warp=={SUPPORTED_MUJOCO_WARP})"
+        )
     if not isinstance(mjw_model, mjw.Model):
         raise TypeError(f"mjw_model must be a mujoco_warp.Model, got {type(mjw_model).__name__}")
+    if not hasattr(getattr(mjw_model, "callback", None), "passive"):
+        raise RuntimeError("this mujoco_warp.Model has no callback.passive hook: msmtn_mj.warp cannot attach")
     if not isinstance(model, mujoco.MjModel):
         raise TypeError(f"model must be a compiled mujoco.MjModel, got {type(model).__name__}")
     if (mjw_model.nq, mjw_model.nv, mjw_model.nbody) != (model.nq, model.nv, model.nbody):
