@@ -32,6 +32,9 @@ MOTION_RTOL = 1e-3
 WORLDS_RTOL = 1e-6
 #: One force evaluation, float32 against float64: a few float32 roundings of the largest force.
 FORCE_RTOL = 1e-5
+#: Stresses from float32 slide coordinates (displacements, float32-rounded; rest positions in float64): measured
+#: 3e-8 of the largest stress, bounded at a few float32 roundings.
+STRESS_RTOL = 1e-6
 #: Replays of the captured step (the same launches on the same data: equal to the eager steps bit for bit).
 GRAPH_STEPS = 50
 #: Per-world follower pressures of the sweep (Pa; the centre load of 0.1 N spread on the unit square is 0.1 Pa).
@@ -239,3 +242,25 @@ def test_graph_replay_equals_eager_stepping():
         mjw.step(m2, d2)
     assert np.abs(d2.qpos.numpy()).max() > 1e-3
     np.testing.assert_array_equal(d.qpos.numpy(), d2.qpos.numpy())
+
+
+def test_stresses_read_back_per_world():
+    """Per-world stresses read back from a batch equal the Membrane handle's on MuJoCo C at each world's state."""
+    model, membranes = SQUARE.load()
+    rng = np.random.default_rng(1)
+    m = mjw.put_model(model)
+    hook = msmtn_warp.attach(m, model, membranes, nworld=2)
+    states, expected = [], []
+    for _ in range(2):
+        d = mujoco.MjData(model)
+        d.qpos[:] = 0.003 * rng.standard_normal(model.nq)
+        mujoco.mj_kinematics(model, d)
+        states.append(d.qpos.copy())
+        expected.append(membranes["square"].stress(d))
+    wd = mjw.make_data(model, nworld=2)
+    wd.qpos.assign(np.array(states, dtype=np.float32))
+    got = hook.stress("square", wd)
+    assert got.shape == (2, membranes["square"].mesh.n_triangles, 3)
+    scale = np.abs(expected).max()
+    assert scale > 0.0 and not np.allclose(expected[0], expected[1])
+    np.testing.assert_allclose(got, np.array(expected), rtol=0, atol=STRESS_RTOL * scale)

@@ -35,8 +35,9 @@ SUPPORTED_MUJOCO_WARP = "4.2.0"
 class _Packed:
     """One membrane's device arrays (:func:`_pack`)."""
 
-    def __init__(self, name, arrays, n_triangles, damping, nworld, pressure, device, parent=None):
+    def __init__(self, name, arrays, n_triangles, damping, nworld, pressure, device, parent=None, host=None):
         self.name, self.arrays, self.n_triangles, self.damping = name, arrays, n_triangles, damping
+        self.host = host  # (membrane handle, base (n, 3) float64, qadr (n,) int) for read-backs
         self.parent = parent  # (body, root, rotation, offset, chain) of a moving parent, else None
         self.wrench = wp.zeros((nworld, 2), dtype=wp.vec3, device=device)
         self.young_scale = wp.array(np.ones(nworld, dtype=np.float32), dtype=float, device=device)
@@ -113,7 +114,8 @@ def _pack(mjw_model, model, membrane, nworld, device) -> _Packed:
             wp.mat33(*plan.rotation.ravel().astype(np.float32)), wp.vec3(*plan.offset.astype(np.float32)),
             ints(_dof_chain(mjw_model, plan.parent)),
         )  # fmt: skip
-    return _Packed(membrane.name, arrays, len(tri), damping, nworld, b.pressure, device, parent)
+    host = (membrane, b.base, b.qadr)
+    return _Packed(membrane.name, arrays, len(tri), damping, nworld, b.pressure, device, parent, host)
 
 
 def _dof_chain(mjw_model, body: int) -> np.ndarray:
@@ -202,6 +204,26 @@ class WarpMembranes:
     def pressure(self, name: str) -> np.ndarray:
         """``(nworld,) float`` follower pressure of membrane ``name``."""
         return self._membrane(name).pressure.numpy().astype(np.float64)
+
+    def positions(self, name: str, d) -> np.ndarray:
+        """``(nworld, n, 3) float`` vertex positions of membrane ``name`` in its frame, read back from ``d.qpos``."""
+        _, base, qadr = self._membrane(name).host
+        if d.nworld != self.nworld:
+            raise ValueError(f"d has {d.nworld} worlds, msmtn_mj.warp was attached for {self.nworld}")
+        qpos = d.qpos.numpy().astype(np.float64)
+        x = np.repeat(base[None], d.nworld, axis=0)
+        free = np.flatnonzero(qadr >= 0)
+        x[:, free] += qpos[:, qadr[free, None] + np.arange(3)]
+        return x
+
+    def stress(self, name: str, d) -> np.ndarray:
+        """``(nworld, m, 3) float`` second Piola–Kirchhoff stress per world and triangle, Voigt ``(xx, yy, xy)``.
+
+        As :meth:`msmtn_mj.scene.membrane.Membrane.stress` (``D`` times the Green strain, membrane-aligned triangle
+        frames), from the positions read back by :meth:`positions`, in float64.
+        """
+        kin = self._membrane(name).host[0].kinematics
+        return np.stack([kin.stress(kin.green_strain(x)) for x in self.positions(name, d)])
 
     def detach(self) -> None:
         """Restore the passive hook that was set before :func:`attach`."""
