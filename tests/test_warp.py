@@ -35,6 +35,8 @@ FORCE_RTOL = 1e-5
 #: Stresses from float32 slide coordinates (displacements, float32-rounded; rest positions in float64): measured
 #: 3e-8 of the largest stress, bounded at a few float32 roundings.
 STRESS_RTOL = 1e-6
+#: The world the guard test makes diverge.
+DIVERGING_WORLD = 3
 #: Replays of the captured step (the same launches on the same data: equal to the eager steps bit for bit).
 GRAPH_STEPS = 50
 #: Per-world follower pressures of the sweep (Pa; the centre load of 0.1 N spread on the unit square is 0.1 Pa).
@@ -264,3 +266,32 @@ def test_stresses_read_back_per_world():
     scale = np.abs(expected).max()
     assert scale > 0.0 and not np.allclose(expected[0], expected[1])
     np.testing.assert_allclose(got, np.array(expected), rtol=0, atol=STRESS_RTOL * scale)
+
+
+def test_guard_marks_one_diverging_world_while_the_others_go_on():
+    """A world made 10^4 times too stiff for the timestep diverges: it alone is marked, the others follow MuJoCo C."""
+    model, membranes = SQUARE.load()
+    m, d = mjw.put_model(model), mjw.make_data(model, nworld=NWORLD)
+    hook = msmtn_warp.attach(m, model, membranes, nworld=NWORLD)
+    young = np.ones(NWORLD)
+    young[DIVERGING_WORLD] = 1e4  # Euler's stable timestep shrinks 100 times, far below the scene's
+    hook.set_young_scale("square", young)
+    xfrc = np.zeros((NWORLD, model.nbody, 6), dtype=np.float32)
+    xfrc[:, SQUARE.body(model)] = SQUARE.xfrc[1]
+    d.xfrc_applied.assign(xfrc)
+    out = []
+    for i in range(STEPS):
+        mjw.step(m, d)
+        if (i + 1) % RECORD_EVERY == 0:
+            out.append(d.qpos.numpy().astype(np.float64))
+    marks = hook.marks()
+    assert [w for w, _, _ in marks] == [DIVERGING_WORLD], marks
+    _, when, reason = marks[0]
+    assert reason in msmtn_warp.membranes.REASONS[1:] and 0.0 < when < STEPS * model.opt.timestep
+    ref, q = _mujoco_c(SQUARE), np.array(out)
+    for w in set(range(NWORLD)) - {DIVERGING_WORLD}:
+        _assert_follows(q[:, w], ref, f"world {w} beside the diverging one")
+    assert np.array_equal(hook.reset_marked(d), [DIVERGING_WORLD])
+    assert not hook.marked.any()
+    qpos = d.qpos.numpy()
+    assert np.all(qpos[DIVERGING_WORLD] == model.qpos0) and np.array_equal(qpos[0], q[-1, 0].astype(np.float32))

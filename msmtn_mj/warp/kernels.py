@@ -55,6 +55,7 @@ def green_forces(
     young_scale: wp.array(dtype=float),
     pressure: wp.array(dtype=float),
     moving_parent: int,
+    marked: wp.array(dtype=int),
     qfrc: wp.array2d(dtype=float),
     wrench: wp.array2d(dtype=wp.vec3),
 ):
@@ -77,10 +78,13 @@ def green_forces(
         young_scale: ``(nworld,)`` factor on ``Q`` (Young's modulus relative to the membrane's).
         pressure: ``(nworld,)`` follower pressure.
         moving_parent: ``1``: sum the pressure's wrench into ``wrench``.
+        marked: ``(nworld,)`` the guard's marks (:func:`guard`): a marked world gets nothing.
         qfrc: ``(nworld, nv)`` ``d.qfrc_passive``, added to.
         wrench: ``(nworld, 2)`` force and moment about the membrane origin, added to (when ``moving_parent``).
     """
     w, t = wp.tid()
+    if marked[w] != 0:
+        return
     c = tri[t]
     ua = _displacement(qpos, qadr, w, c[0])
     du1 = _displacement(qpos, qadr, w, c[1]) - ua
@@ -168,12 +172,70 @@ def parent_wrench(
     qfrc[w, dof] = qfrc[w, dof] + wp.dot(wp.spatial_bottom(c), f) + wp.dot(wp.spatial_top(c), torque)
 
 
+#: Reasons a world is marked by :func:`guard` (index into :data:`msmtn_mj.warp.membranes.REASONS`).
+REASON_NONFINITE = wp.constant(1)
+REASON_STRETCHED = wp.constant(2)
+
+
+@wp.kernel
+def guard(
+    qpos: wp.array2d(dtype=float),
+    time: wp.array(dtype=float),
+    tri: wp.array(dtype=wp.vec3i),
+    qadr: wp.array(dtype=int),
+    rest_e1: wp.array(dtype=wp.vec3),
+    rest_e2: wp.array(dtype=wp.vec3),
+    max_stretch2: float,
+    marked: wp.array(dtype=int),
+    mark_time: wp.array(dtype=float),
+):
+    """Mark world ``w`` where triangle ``t`` has a non-finite corner or an edge beyond ``sqrt(max_stretch2)`` x rest.
+
+    The first mark of a world wins (compare-and-swap); its time is ``d.time`` then. A marked world is skipped by
+    the force kernels until it is reset; the other worlds go on.
+
+    Args:
+        qpos: ``(nworld, nq)`` ``d.qpos``.
+        time: ``(nworld,)`` ``d.time``.
+        tri: ``(m,)`` corners.
+        qadr: ``(n,)`` qpos address of each vertex's first slide joint, ``-1`` if fixed.
+        rest_e1: ``(m,)`` edge ``x_j - x_i`` at ``qpos = 0``.
+        rest_e2: ``(m,)`` edge ``x_k - x_i`` at ``qpos = 0``.
+        max_stretch2: the squared largest edge stretch.
+        marked: ``(nworld,)`` ``0`` or the reason (``REASON_*``), set here.
+        mark_time: ``(nworld,)`` time of the mark, set here.
+    """
+    w, t = wp.tid()
+    if marked[w] != 0:
+        return
+    c = tri[t]
+    ua = _displacement(qpos, qadr, w, c[0])
+    e01 = rest_e1[t]
+    e02 = rest_e2[t]
+    e1 = e01 + _displacement(qpos, qadr, w, c[1]) - ua
+    e2 = e02 + _displacement(qpos, qadr, w, c[2]) - ua
+    e3 = e2 - e1
+    reason = int(0)
+    if not (wp.isfinite(ua) and wp.isfinite(e1) and wp.isfinite(e2)):
+        reason = REASON_NONFINITE
+    elif (
+        wp.dot(e1, e1) > max_stretch2 * wp.dot(e01, e01)
+        or wp.dot(e2, e2) > max_stretch2 * wp.dot(e02, e02)
+        or wp.dot(e3, e3) > max_stretch2 * wp.dot(e02 - e01, e02 - e01)
+    ):
+        reason = REASON_STRETCHED
+    if reason != 0:
+        if wp.atomic_cas(marked, w, 0, reason) == 0:
+            mark_time[w] = time[w]
+
+
 @wp.kernel
 def mass_damping(
     qvel: wp.array2d(dtype=float),
     dof: wp.array(dtype=int),
     coefficient: wp.array(dtype=float),
     scale: wp.array(dtype=float),
+    marked: wp.array(dtype=int),
     qfrc: wp.array2d(dtype=float),
 ):
     """Explicit mass-proportional damping ``-alpha m_i qvel`` on slide dof ``dof[i]`` in world ``w``.
@@ -183,8 +245,11 @@ def mass_damping(
         dof: ``(f,)`` dof addresses (each once).
         coefficient: ``(f,)`` ``alpha m_i`` (N s/m).
         scale: ``(nworld,)`` factor on ``alpha`` per world.
+        marked: ``(nworld,)`` the guard's marks: a marked world gets nothing.
         qfrc: ``(nworld, nv)`` ``d.qfrc_passive``, added to.
     """
     w, i = wp.tid()
+    if marked[w] != 0:
+        return
     a = dof[i]
     qfrc[w, a] = qfrc[w, a] - scale[w] * coefficient[i] * qvel[w, a]

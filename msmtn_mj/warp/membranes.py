@@ -22,11 +22,14 @@ import warp as wp
 
 from msmtn_mj.native import kernels as nk
 from msmtn_mj.native.binding import binding_from_membrane
+from msmtn_mj.native.guard import MAX_EDGE_STRETCH
 from msmtn_mj.scene.membrane import _as_list
 from msmtn_mj.warp import kernels as wk
 
 #: The only elastic model with a Warp kernel.
 SUPPORTED_MODEL = "msmtn"
+#: Why a world was marked, by the code :func:`msmtn_mj.warp.kernels.guard` stores (``0``: not marked).
+REASONS = ("", "non-finite position", "stretched triangle")
 #: The MuJoCo Warp release this backend is tested on (the ``[warp]`` extra pins it; a test ties them): its passive
 #: hook ``Model.callback.passive`` and the body/joint/dof maps read here are public fields of that release.
 SUPPORTED_MUJOCO_WARP = "4.2.0"
@@ -142,6 +145,9 @@ class WarpMembranes:
         self.mjw_model, self._packed, self.nworld, self._previous = mjw_model, packed, nworld, previous
         self.names = [p.name for p in packed]
         self._by_name = {p.name: p for p in packed}
+        device = mjw_model.qpos0.device
+        self._marked = wp.zeros(nworld, dtype=int, device=device)
+        self._mark_time = wp.zeros(nworld, dtype=float, device=device)
 
     def __call__(self, m, d) -> None:
         """The passive hook: add every membrane's forces into ``d.qfrc_passive`` in every world."""
@@ -149,6 +155,13 @@ class WarpMembranes:
             self._previous(m, d)
         if d.nworld != self.nworld:
             raise ValueError(f"msmtn_mj.warp was attached for nworld={self.nworld}, the Data has {d.nworld} worlds")
+        for p in self._packed:  # the guard first: a world it marks gets no forces from here on
+            a = p.arrays
+            wp.launch(
+                wk.guard, dim=(d.nworld, p.n_triangles),
+                inputs=[d.qpos, d.time, a["tri"], a["qadr"], a["rest_e1"], a["rest_e2"], MAX_EDGE_STRETCH**2],
+                outputs=[self._marked, self._mark_time],
+            )  # fmt: skip
         for p in self._packed:
             a = p.arrays
             if p.parent is not None:
@@ -157,7 +170,7 @@ class WarpMembranes:
                 wk.green_forces, dim=(d.nworld, p.n_triangles),
                 inputs=[d.qpos, a["tri"], a["qadr"], a["dofadr"], a["base"], a["rest_e1"], a["rest_e2"],
                         a["gram_residual"], a["q_diag"], a["q_off"], p.young_scale, p.pressure,
-                        int(p.parent is not None)],
+                        int(p.parent is not None), self._marked],
                 outputs=[d.qfrc_passive, p.wrench],
             )  # fmt: skip
             if p.parent is not None and p.parent[4].shape[0] > 0:
@@ -170,7 +183,8 @@ class WarpMembranes:
             if p.damping is not None:
                 wp.launch(
                     wk.mass_damping, dim=(d.nworld, p.damping[0].shape[0]),
-                    inputs=[d.qvel, p.damping[0], p.damping[1], p.damping_scale], outputs=[d.qfrc_passive],
+                    inputs=[d.qvel, p.damping[0], p.damping[1], p.damping_scale, self._marked],
+                    outputs=[d.qfrc_passive],
                 )  # fmt: skip
 
     def _membrane(self, name: str) -> _Packed:
@@ -204,6 +218,33 @@ class WarpMembranes:
     def pressure(self, name: str) -> np.ndarray:
         """``(nworld,) float`` follower pressure of membrane ``name``."""
         return self._membrane(name).pressure.numpy().astype(np.float64)
+
+    @property
+    def marked(self) -> np.ndarray:
+        """``(nworld,) bool`` the worlds the guard marked (a non-finite or torn membrane); they get no forces."""
+        return self._marked.numpy() != 0
+
+    def marks(self) -> list[tuple[int, float, str]]:
+        """``[(world, time, reason), ...]`` of the marked worlds: the time and reason of each world's first mark."""
+        codes, times = self._marked.numpy(), self._mark_time.numpy()
+        return [(int(w), float(times[w]), REASONS[codes[w]]) for w in np.flatnonzero(codes)]
+
+    def reset_marked(self, d) -> np.ndarray:
+        """Reset the marked worlds of ``d`` (``mujoco_warp.reset_data`` on them) and clear their marks.
+
+        As ``reset_data``, a reset world loses its ``ctrl`` and ``xfrc_applied`` too; the others are untouched.
+
+        Returns:
+            ``(k,) int`` the worlds reset.
+        """
+        import mujoco_warp as mjw
+
+        mask = self.marked
+        if mask.any():
+            mjw.reset_data(self.mjw_model, d, reset=wp.array(mask, dtype=bool, device=self._marked.device))
+            self._marked.zero_()  # marks are per world: cleared only where they were set
+            self._mark_time.zero_()
+        return np.flatnonzero(mask)
 
     def positions(self, name: str, d) -> np.ndarray:
         """``(nworld, n, 3) float`` vertex positions of membrane ``name`` in its frame, read back from ``d.qpos``."""
