@@ -72,6 +72,8 @@ class Case:
 
 SQUARE = Case("square_membrane", xfrc=("square_60", (0.0, 0.0, -0.1, 0.0, 0.0, 0.0)))
 BUBBLE = Case("soft_bubble", {"pressure": 200})
+#: A pre-stressed square (its triangles' rest shapes shrunk by 1 %) with Kelvin-Voigt strain damping.
+PRESTRESSED = Case("square_membrane", {"prestretch": "1.01", "damping_strain": "0.0002"}, xfrc=SQUARE.xfrc)
 #: A moving parent (the carriage, a position actuator holding it at 0.1) with a pressure: its wrench moves the parent.
 HELD = Case("held_sheet", {"pressure": 30}, ctrl=0.1)
 
@@ -136,7 +138,9 @@ def square_runs():
     return _warp(SQUARE), _mujoco_c(SQUARE)
 
 
-@pytest.mark.parametrize("case", [SQUARE, HELD], ids=["square", "held-sheet-moving-parent"])
+@pytest.mark.parametrize(
+    "case", [SQUARE, HELD, PRESTRESSED], ids=["square", "held-sheet-moving-parent", "prestressed-strain-damping"]
+)
 def test_forces_match_the_native_callback(case):
     """At a random state (positions and velocities), one world's qfrc_passive is the numba callback's."""
     model, membranes = case.load()
@@ -169,9 +173,11 @@ def test_worlds_are_identical_given_the_same_inputs(square_runs):
     assert spread <= WORLDS_RTOL * np.abs(ref).max(), f"worlds differ by {spread:.3g}"
 
 
-@pytest.mark.parametrize("case, nworld", [(BUBBLE, NWORLD), (HELD, 2)], ids=["soft-bubble", "held-sheet"])
+@pytest.mark.parametrize(
+    "case, nworld", [(BUBBLE, NWORLD), (HELD, 2), (PRESTRESSED, 2)], ids=["soft-bubble", "held-sheet", "prestressed"]
+)
 def test_scene_follows_mujoco_c(case, nworld):
-    """400 steps of an inflated bubble, and of a sheet with a pressure on a moving parent, follow MuJoCo C."""
+    """400 steps of a bubble, a sheet pressed on a moving parent, a pre-stressed damped square follow MuJoCo C."""
     warp_q, ref = _warp(case, nworld), _mujoco_c(case)
     for w in range(nworld):
         _assert_follows(warp_q[:, w], ref, f"{case.scene} world {w}")
@@ -188,11 +194,11 @@ def test_per_world_pressure_young_and_damping():
 
 @pytest.mark.parametrize(
     "fields, message",
-    [({"model": "vangelder"}, "has no Warp kernel"), ({"damping_strain": 0.01}, "Kelvin-Voigt")],
-    ids=["vangelder", "strain-damping"],
+    [({"model": "vangelder"}, "has no Warp kernel"), ({"tension_field": "true"}, "tension field")],
+    ids=["vangelder", "tension-field"],
 )
 def test_refuses_what_it_does_not_run(fields, message):
-    """Another elastic model, or strain damping, is refused by name before the hook is set."""
+    """Another elastic model, or the tension field, is refused by name before the hook is set."""
     model, membranes = SQUARE.load(**fields)
     m = mjw.put_model(model)
     with pytest.raises(ValueError, match=message):

@@ -172,6 +172,65 @@ def parent_wrench(
     qfrc[w, dof] = qfrc[w, dof] + wp.dot(wp.spatial_bottom(c), f) + wp.dot(wp.spatial_top(c), torque)
 
 
+@wp.kernel
+def strain_damping(
+    qpos: wp.array2d(dtype=float),
+    qvel: wp.array2d(dtype=float),
+    tri: wp.array(dtype=wp.vec3i),
+    qadr: wp.array(dtype=int),
+    dofadr: wp.array(dtype=int),
+    base: wp.array(dtype=wp.vec3),
+    grads: wp.array(dtype=wp.mat33),
+    at: wp.array(dtype=float),
+    dmat: wp.mat33,
+    beta: float,
+    marked: wp.array(dtype=int),
+    qfrc: wp.array2d(dtype=float),
+):
+    r"""Kelvin–Voigt strain damping of triangle ``t`` in world ``w`` (the numba ``add_loads``'s ``beta`` term).
+
+    .. math:: f_a \mathrel{-}= A t\, F S_v g_a,\qquad S_v = \beta D \operatorname{sym}(F^T \dot F),\quad
+              F = \sum_a x_a g_a^T,\ \dot F = \sum_a v_a g_a^T
+
+    Args:
+        qpos: ``(nworld, nq)`` ``d.qpos``.
+        qvel: ``(nworld, nv)`` ``d.qvel`` (slide velocities relative to the parent, along the membrane axes).
+        tri: ``(m,)`` corners.
+        qadr: ``(n,)`` qpos address of each vertex's first slide joint, ``-1`` if fixed.
+        dofadr: ``(n,)`` its dof address, ``-1`` if fixed.
+        base: ``(n,)`` vertex positions at ``qpos = 0`` (membrane frame).
+        grads: ``(m,)`` rows ``a``: the rest shape gradient ``g_a`` of corner ``a`` (third column unused).
+        at: ``(m,)`` rest area times thickness.
+        dmat: the plane-stress matrix ``D`` (Voigt, engineering shear).
+        beta: Kelvin–Voigt coefficient (s).
+        marked: ``(nworld,)`` the guard's marks: a marked world gets nothing.
+        qfrc: ``(nworld, nv)`` ``d.qfrc_passive``, added to.
+    """
+    w, t = wp.tid()
+    if marked[w] != 0:
+        return
+    c = tri[t]
+    g = grads[t]
+    f0 = wp.vec3(0.0)
+    f1 = wp.vec3(0.0)
+    d0 = wp.vec3(0.0)
+    d1 = wp.vec3(0.0)
+    for a in range(3):
+        x = base[c[a]] + _displacement(qpos, qadr, w, c[a])
+        v = _displacement(qvel, dofadr, w, c[a])
+        f0 += g[a, 0] * x
+        f1 += g[a, 1] * x
+        d0 += g[a, 0] * v
+        d1 += g[a, 1] * v
+    rate = wp.vec3(wp.dot(f0, d0), wp.dot(f1, d1), wp.dot(f0, d1) + wp.dot(f1, d0))  # strain rate, Voigt
+    sv = beta * (dmat * rate)
+    p0 = sv[0] * f0 + sv[2] * f1  # the columns of F S_v
+    p1 = sv[2] * f0 + sv[1] * f1
+    k = at[t]
+    for a in range(3):
+        _add(qfrc, dofadr, w, c[a], -k * (g[a, 0] * p0 + g[a, 1] * p1))
+
+
 #: Reasons a world is marked by :func:`guard` (index into :data:`msmtn_mj.warp.membranes.REASONS`).
 REASON_NONFINITE = wp.constant(1)
 REASON_STRETCHED = wp.constant(2)

@@ -8,10 +8,11 @@ membrane: the ``msmtn`` table, the slide-joint addresses, the explicit mass damp
 policy; its addresses are then taken again through MuJoCo Warp's own body and joint maps (``body_jntadr``,
 ``jnt_qposadr``, ``jnt_dofadr`` of ``mujoco_warp.Model``) and must agree.
 
-Supported: the default finite-strain ``msmtn`` without tension field or pre-stress, follower pressure and
-mass-proportional damping, on the world or a moving parent (the pressure's wrench then goes to the parent's dofs
-as the numba callback's ``mj_applyFT``; the elastic forces are balanced and have none). Everything else is refused
-by name.
+Supported: the default finite-strain ``msmtn`` (pre-stressed too) without tension field, follower pressure,
+mass-proportional and Kelvin–Voigt strain damping, on the world or a moving parent (the pressure's wrench then
+goes to the parent's dofs as the numba callback's ``mj_applyFT``; the elastic and damping forces are balanced and
+have none). Everything else is refused by name. Explicit only: MuJoCo Warp's integrators do not see these forces'
+stiffness, so the timestep must be below the explicit limit (``msmtn_mj.stable_timestep``).
 """
 
 from __future__ import annotations
@@ -57,12 +58,6 @@ def _refuse(membrane) -> None:
         )
     if rec.material.tension_field:
         raise ValueError(f"membrane {rec.name!r}: the tension field has no Warp kernel yet")
-    if rec.prestress is not None:
-        raise ValueError(f"membrane {rec.name!r}: pre-stress has no Warp kernel yet")
-    if rec.damping.strain > 0.0:
-        raise ValueError(
-            f"membrane {rec.name!r}: Kelvin-Voigt strain damping has no Warp kernel yet (damping_mass has)"
-        )
 
 
 def _warp_addresses(mjw_model, body: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -117,6 +112,12 @@ def _pack(mjw_model, model, membrane, nworld, device) -> _Packed:
             wp.mat33(*plan.rotation.ravel().astype(np.float32)), wp.vec3(*plan.offset.astype(np.float32)),
             ints(_dof_chain(mjw_model, plan.parent)),
         )  # fmt: skip
+    if b.beta > 0.0:  # Kelvin-Voigt: the rest shape gradients and A t of the binding's table
+        g = b.strain[nk.KV_G : nk.KV_G + 6].T.reshape(-1, 3, 2)
+        arrays["grads"] = wp.array(np.concatenate([g, np.zeros_like(g[..., :1])], -1).astype(np.float32),
+                                   dtype=wp.mat33, device=device)  # fmt: skip
+        arrays["at"] = wp.array(b.strain[nk.KV_AT].astype(np.float32), dtype=float, device=device)
+        arrays["dmat"], arrays["beta"] = wp.mat33(*b.D.ravel().astype(np.float32)), float(b.beta)
     host = (membrane, b.base, b.qadr)
     return _Packed(membrane.name, arrays, len(tri), damping, nworld, b.pressure, device, parent, host)
 
@@ -178,6 +179,13 @@ class WarpMembranes:
                 wp.launch(
                     wk.parent_wrench, dim=(d.nworld, chain.shape[0]),
                     inputs=[d.xpos, d.xquat, d.subtree_com, d.cdof, body, root, rotation, offset, chain, p.wrench],
+                    outputs=[d.qfrc_passive],
+                )  # fmt: skip
+            if "beta" in a:
+                wp.launch(
+                    wk.strain_damping, dim=(d.nworld, p.n_triangles),
+                    inputs=[d.qpos, d.qvel, a["tri"], a["qadr"], a["dofadr"], a["base"], a["grads"], a["at"],
+                            a["dmat"], a["beta"], self._marked],
                     outputs=[d.qfrc_passive],
                 )  # fmt: skip
             if p.damping is not None:
@@ -288,8 +296,8 @@ def attach(mjw_model, model: mujoco.MjModel, membranes, *, nworld: int) -> WarpM
         the :class:`WarpMembranes` hook (per-world pressure, Young's modulus scale, damping scale).
 
     Raises:
-        ValueError: a model this backend does not run (not ``msmtn``, tension field, pre-stress, Kelvin-Voigt
-            damping), membranes of another ``MjModel``, or a ``mjw_model`` of another model.
+        ValueError: a model this backend does not run (not ``msmtn``, a tension field), membranes of another
+            ``MjModel``, or a ``mjw_model`` of another model.
     """
     import mujoco_warp as mjw
 
