@@ -74,6 +74,8 @@ SQUARE = Case("square_membrane", xfrc=("square_60", (0.0, 0.0, -0.1, 0.0, 0.0, 0
 BUBBLE = Case("soft_bubble", {"pressure": 200})
 #: A pre-stressed square (its triangles' rest shapes shrunk by 1 %) with Kelvin-Voigt strain damping.
 PRESTRESSED = Case("square_membrane", {"prestretch": "1.01", "damping_strain": "0.0002"}, xfrc=SQUARE.xfrc)
+#: The pressed square with a tension field: the point load's hoop compression wrinkles it.
+WRINKLING = Case("square_membrane", {"tension_field": "true"}, xfrc=SQUARE.xfrc)
 #: A moving parent (the carriage, a position actuator holding it at 0.1) with a pressure: its wrench moves the parent.
 HELD = Case("held_sheet", {"pressure": 30}, ctrl=0.1)
 
@@ -139,7 +141,9 @@ def square_runs():
 
 
 @pytest.mark.parametrize(
-    "case", [SQUARE, HELD, PRESTRESSED], ids=["square", "held-sheet-moving-parent", "prestressed-strain-damping"]
+    "case",
+    [SQUARE, HELD, PRESTRESSED, WRINKLING],
+    ids=["square", "held-sheet-moving-parent", "prestressed-strain-damping", "tension-field"],
 )
 def test_forces_match_the_native_callback(case):
     """At a random state (positions and velocities), one world's qfrc_passive is the numba callback's."""
@@ -174,10 +178,12 @@ def test_worlds_are_identical_given_the_same_inputs(square_runs):
 
 
 @pytest.mark.parametrize(
-    "case, nworld", [(BUBBLE, NWORLD), (HELD, 2), (PRESTRESSED, 2)], ids=["soft-bubble", "held-sheet", "prestressed"]
+    "case, nworld",
+    [(BUBBLE, NWORLD), (HELD, 2), (PRESTRESSED, 2), (WRINKLING, 2)],
+    ids=["soft-bubble", "held-sheet", "prestressed", "tension-field"],
 )
 def test_scene_follows_mujoco_c(case, nworld):
-    """400 steps of a bubble, a sheet pressed on a moving parent, a pre-stressed damped square follow MuJoCo C."""
+    """400 steps of a bubble, a sheet pressed on a moving parent, a pre-stressed damped square, a wrinkling square."""
     warp_q, ref = _warp(case, nworld), _mujoco_c(case)
     for w in range(nworld):
         _assert_follows(warp_q[:, w], ref, f"{case.scene} world {w}")
@@ -194,11 +200,11 @@ def test_per_world_pressure_young_and_damping():
 
 @pytest.mark.parametrize(
     "fields, message",
-    [({"model": "vangelder"}, "has no Warp kernel"), ({"tension_field": "true"}, "tension field")],
-    ids=["vangelder", "tension-field"],
+    [({"model": "vangelder"}, "has no Warp kernel"), ({"model": "mujoco-flex"}, "has no Warp kernel")],
+    ids=["vangelder", "mujoco-flex"],
 )
 def test_refuses_what_it_does_not_run(fields, message):
-    """Another elastic model, or the tension field, is refused by name before the hook is set."""
+    """Another elastic model (MuJoCo's own flex included) is refused by name before the hook is set."""
     model, membranes = SQUARE.load(**fields)
     m = mjw.put_model(model)
     with pytest.raises(ValueError, match=message):

@@ -20,6 +20,11 @@ No ``from __future__ import annotations`` here: Warp reads the kernels' annotati
 
 import warp as wp
 
+from msmtn_mj.elastic.tension_field import STRAIN_ROUNDOFF
+
+#: Principal strains below this are rest round-off, never wrinkles (as the numba ``relaxed_gram``).
+_ROUNDOFF = wp.constant(float(STRAIN_ROUNDOFF))
+
 
 @wp.func
 def _displacement(qpos: wp.array2d(dtype=float), qadr: wp.array(dtype=int), world: int, vertex: int):
@@ -40,6 +45,43 @@ def _add(qfrc: wp.array2d(dtype=float), dofadr: wp.array(dtype=int), world: int,
         wp.atomic_add(qfrc, world, a + 2, f[2])
 
 
+@wp.func
+def _relaxed(d: wp.vec3, a: wp.vec4, t0: wp.vec4, nu: float):
+    r"""Gram change of the elastic strain of the isotropic tension field (the numba ``relaxed_gram``).
+
+    :math:`E = A^T \Delta G A / 2`, principal :math:`E_1 \ge E_2`: taut (:math:`E_2 + \nu E_1 \ge 0`) keeps
+    :math:`E`; slack (:math:`E_1 \le 0`) gives 0; wrinkled gives :math:`E_{el} = (1 + \nu) E_1 (E - E_2 I) /
+    (E_1 - E_2) - \nu E_1 I`; returns :math:`\Delta G_{el} = 2 T_0^T E_{el} T_0` as ``(11, 22, 12)``.
+    """
+    m00 = d[0] * a[0] + d[2] * a[2]
+    m01 = d[0] * a[1] + d[2] * a[3]
+    m10 = d[2] * a[0] + d[1] * a[2]
+    m11 = d[2] * a[1] + d[1] * a[3]
+    exx = 0.5 * (a[0] * m00 + a[2] * m10)
+    exy = 0.5 * (a[0] * m01 + a[2] * m11)
+    eyy = 0.5 * (a[1] * m01 + a[3] * m11)
+    mean = 0.5 * (exx + eyy)
+    half = 0.5 * (exx - eyy)
+    r = wp.sqrt(half * half + exy * exy)
+    e1 = mean + r
+    e2 = mean - r
+    if e2 + nu * e1 >= 0.0 or wp.max(wp.abs(e1), wp.abs(e2)) <= _ROUNDOFF:
+        return d
+    if e1 <= 0.0:
+        return wp.vec3(0.0, 0.0, 0.0)
+    c = (1.0 + nu) * e1 / (e1 - e2)
+    fxx = c * (exx - e2) - nu * e1
+    fyy = c * (eyy - e2) - nu * e1
+    fxy = c * exy
+    p00 = fxx * t0[0] + fxy * t0[2]
+    p01 = fxx * t0[1] + fxy * t0[3]
+    p10 = fxy * t0[0] + fyy * t0[2]
+    p11 = fxy * t0[1] + fyy * t0[3]
+    return wp.vec3(
+        2.0 * (t0[0] * p00 + t0[2] * p10), 2.0 * (t0[1] * p01 + t0[3] * p11), 2.0 * (t0[0] * p01 + t0[2] * p11)
+    )
+
+
 @wp.kernel
 def green_forces(
     qpos: wp.array2d(dtype=float),
@@ -52,6 +94,10 @@ def green_forces(
     gram_residual: wp.array(dtype=wp.vec3),
     q_diag: wp.array(dtype=wp.vec3),
     q_off: wp.array(dtype=wp.vec3),
+    relax: int,
+    rest_inverse: wp.array(dtype=wp.vec4),
+    rest_edges: wp.array(dtype=wp.vec4),
+    poisson: wp.array(dtype=float),
     young_scale: wp.array(dtype=float),
     pressure: wp.array(dtype=float),
     moving_parent: int,
@@ -75,6 +121,10 @@ def green_forces(
         gram_residual: ``(m,)`` ``G(e^0) - G^0`` as ``(11, 22, 12)``.
         q_diag: ``(m,)`` ``Q00, Q11, Q22``.
         q_off: ``(m,)`` ``Q01, Q02, Q12``.
+        relax: ``1``: the tension field (the springs at the elastic strain, :func:`_relaxed`).
+        rest_inverse: ``(m,)`` ``A = T0^-1`` row-major (read with ``relax``).
+        rest_edges: ``(m,)`` ``T0`` row-major, the rest 2D edges as columns (read with ``relax``).
+        poisson: ``(m,)`` Poisson ratio of the tension field (read with ``relax``).
         young_scale: ``(nworld,)`` factor on ``Q`` (Young's modulus relative to the membrane's).
         pressure: ``(nworld,)`` follower pressure.
         moving_parent: ``1``: sum the pressure's wrench into ``wrench``.
@@ -95,6 +145,12 @@ def green_forces(
     d0 = r[0] + 2.0 * wp.dot(e01, du1) + wp.dot(du1, du1)
     d1 = r[1] + 2.0 * wp.dot(e02, du2) + wp.dot(du2, du2)
     d2 = r[2] + wp.dot(e01, du2) + wp.dot(du1, e02) + wp.dot(du1, du2)
+    d = wp.vec3(d0, d1, d2)
+    if relax != 0:
+        d = _relaxed(d, rest_inverse[t], rest_edges[t], poisson[t])
+    d0 = d[0]
+    d1 = d[1]
+    d2 = d[2]
     qd = q_diag[t]
     qo = q_off[t]
     k = young_scale[w]

@@ -8,7 +8,7 @@ membrane: the ``msmtn`` table, the slide-joint addresses, the explicit mass damp
 policy; its addresses are then taken again through MuJoCo Warp's own body and joint maps (``body_jntadr``,
 ``jnt_qposadr``, ``jnt_dofadr`` of ``mujoco_warp.Model``) and must agree.
 
-Supported: the default finite-strain ``msmtn`` (pre-stressed too) without tension field, follower pressure,
+Supported: the default finite-strain ``msmtn`` (pre-stressed, with a tension field), follower pressure,
 mass-proportional and Kelvin–Voigt strain damping, on the world or a moving parent (the pressure's wrench then
 goes to the parent's dofs as the numba callback's ``mj_applyFT``; the elastic and damping forces are balanced and
 have none). Everything else is refused by name. Explicit only: MuJoCo Warp's integrators do not see these forces'
@@ -56,8 +56,6 @@ def _refuse(membrane) -> None:
         raise ValueError(
             f"membrane {rec.name!r}: model {rec.model!r} has no Warp kernel; msmtn_mj.warp runs {SUPPORTED_MODEL!r}"
         )
-    if rec.material.tension_field:
-        raise ValueError(f"membrane {rec.name!r}: the tension field has no Warp kernel yet")
 
 
 def _warp_addresses(mjw_model, body: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -70,7 +68,7 @@ def _pack(mjw_model, model, membrane, nworld, device) -> _Packed:
     """Port ``membrane``'s binding to device arrays, its addresses checked against MuJoCo Warp's."""
     _refuse(membrane)
     b = binding_from_membrane(model, membrane)
-    if b.kind != nk.KIND_GREEN:
+    if b.kind not in nk.GREEN_KINDS:
         raise ValueError(f"membrane {membrane.name!r}: kernel kind {b.kind} is not the plain msmtn's")
     plan = membrane.plan
     qadr, dofadr = _warp_addresses(mjw_model, plan.body)
@@ -96,7 +94,10 @@ def _pack(mjw_model, model, membrane, nworld, device) -> _Packed:
     arrays = dict(
         tri=wp.array(np.ascontiguousarray(tri, dtype=np.int32), dtype=wp.vec3i, device=device),
         qadr=ints(b.qadr), dofadr=ints(b.dofadr), base=vec3(b.base), rest_e1=vec3(e1), rest_e2=vec3(e2),
-        gram_residual=vec3(residual),
+        gram_residual=vec3(residual), relax=int(b.kind == nk.KIND_GREEN_TF),
+        rest_inverse=wp.array(k[nk.ROW_GA : nk.ROW_GA + 4].T.astype(np.float32), dtype=wp.vec4, device=device),
+        rest_edges=wp.array(k[nk.ROW_GT : nk.ROW_GT + 4].T.astype(np.float32), dtype=wp.vec4, device=device),
+        poisson=wp.array(k[nk.ROW_GNU].astype(np.float32), dtype=float, device=device),
         q_diag=vec3(q[:, :3]), q_off=vec3(q[:, 3:]),
     )  # fmt: skip
     damping = None
@@ -170,7 +171,8 @@ class WarpMembranes:
             wp.launch(
                 wk.green_forces, dim=(d.nworld, p.n_triangles),
                 inputs=[d.qpos, a["tri"], a["qadr"], a["dofadr"], a["base"], a["rest_e1"], a["rest_e2"],
-                        a["gram_residual"], a["q_diag"], a["q_off"], p.young_scale, p.pressure,
+                        a["gram_residual"], a["q_diag"], a["q_off"], a["relax"], a["rest_inverse"],
+                        a["rest_edges"], a["poisson"], p.young_scale, p.pressure,
                         int(p.parent is not None), self._marked],
                 outputs=[d.qfrc_passive, p.wrench],
             )  # fmt: skip
@@ -296,7 +298,7 @@ def attach(mjw_model, model: mujoco.MjModel, membranes, *, nworld: int) -> WarpM
         the :class:`WarpMembranes` hook (per-world pressure, Young's modulus scale, damping scale).
 
     Raises:
-        ValueError: a model this backend does not run (not ``msmtn``, a tension field), membranes of another
+        ValueError: a model this backend does not run (not ``msmtn``), membranes of another
             ``MjModel``, or a ``mjw_model`` of another model.
     """
     import mujoco_warp as mjw
