@@ -76,6 +76,8 @@ def bench_selective(args) -> bool:
 
 def bench_stem(args) -> str:
     """The name (no suffix) of the files ``msmtn-mj bench`` writes into ``--out``."""
+    if getattr(args, "backend", "mujoco") == "warp":
+        return "bench_warp"
     if args.truth:
         return "bench_truth_quick" if args.quick else "bench_truth"
     if bench_selective(args):

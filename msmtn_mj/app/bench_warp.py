@@ -1,0 +1,125 @@
+"""``msmtn-mj bench --backend warp``: a bundled scene in MuJoCo Warp's batched worlds, beside MuJoCo C.
+
+For each ``nworld`` the scene's membranes are attached (:func:`msmtn_mj.warp.attach`), one step runs eagerly
+(``first_step_s``: compiling MuJoCo Warp's and this package's kernels, or loading them from Warp's cache), one
+step is captured as a Warp graph and replayed ``steps`` times (``steps_per_s``: batch steps per second,
+``world_steps_per_s``: times ``nworld``). The MuJoCo C row steps one world with the numba callback. Every row
+states the scene's timestep and the explicit stable limit of its membranes (:func:`msmtn_mj.stable_timestep_for_model`):
+MuJoCo Warp's integrators do not see the membrane forces' stiffness, so the timestep must stay below it;
+``cost_per_simulated_s`` is wall seconds per simulated second of all worlds together.
+"""
+
+from __future__ import annotations
+
+import time
+
+import mujoco
+import numpy as np
+
+from msmtn_mj.app.bench_settings import machine
+from msmtn_mj.dynamics.stability import stable_timestep_for_model
+
+#: Replayed steps per row, and MuJoCo C steps of its row.
+STEPS = 200
+
+
+def _scene_path(scene: str) -> str:
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "models" / scene / "scene.xml"
+    if not path.is_file():
+        raise ValueError(f"--scene: no bundled scene {scene!r} ({path} missing)")
+    return str(path)
+
+
+def _stable_dt(model, membranes) -> float:
+    """The smallest stable timestep of the scene's membranes under its integrator (their forces explicit)."""
+    return min(est.dt_limit for est in stable_timestep_for_model(model, membranes).values())
+
+
+def _warp_row(model, membranes, nworld: int, device, steps: int) -> dict:
+    import mujoco_warp as mjw
+    import warp as wp
+
+    from msmtn_mj import warp as msmtn_warp
+
+    with wp.ScopedDevice(device):
+        m = mjw.put_model(model)
+        d = mjw.make_data(model, nworld=nworld)
+        msmtn_warp.attach(m, model, membranes, nworld=nworld)
+        t0 = time.perf_counter()
+        mjw.step(m, d)
+        wp.synchronize()
+        first = time.perf_counter() - t0
+        with wp.ScopedCapture() as capture:
+            mjw.step(m, d)
+        wp.capture_launch(capture.graph)
+        wp.synchronize()
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            wp.capture_launch(capture.graph)
+        wp.synchronize()
+        seconds = time.perf_counter() - t0
+        finite = bool(np.all(np.isfinite(d.qpos.numpy())))
+    return {"backend": "mujoco-warp", "device": str(wp.get_device(device)), "nworld": nworld, "graph": True,
+            "first_step_s": first, "steps_per_s": steps / seconds, "world_steps_per_s": nworld * steps / seconds,
+            "finite": finite}  # fmt: skip
+
+
+def _c_row(model, membranes, steps: int) -> dict:
+    from msmtn_mj.native import install_native
+
+    d = mujoco.MjData(model)
+    with install_native(model, membranes):
+        mujoco.mj_step(model, d)
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            mujoco.mj_step(model, d)
+        seconds = time.perf_counter() - t0
+    return {"backend": "mujoco-c+numba", "device": "cpu (1 thread)", "nworld": 1, "graph": False,
+            "first_step_s": None, "steps_per_s": steps / seconds, "world_steps_per_s": steps / seconds,
+            "finite": bool(np.all(np.isfinite(d.qpos)))}  # fmt: skip
+
+
+def run(scene: str = "square_membrane", nworlds=(1, 64, 1024), *, device=None, steps: int = STEPS, log=None) -> list:
+    """Bench records: one MuJoCo C row, then one MuJoCo Warp row per ``nworld``.
+
+    Args:
+        scene: a bundled scene (``models/<scene>/scene.xml``) whose membranes :func:`msmtn_mj.warp.attach` runs.
+        nworlds: batch sizes.
+        device: Warp device (``"cpu"``, ``"cuda"``, ``"cuda:0"``); ``None``: Warp's default.
+        steps: timed steps per row.
+        log: ``log(str)`` progress, optional.
+    """
+    from msmtn_mj.scene import mjcf
+
+    nworlds = [int(n) for n in nworlds]
+    if not nworlds or min(nworlds) < 1:
+        raise ValueError(f"--nworld: positive integers, got {nworlds}")
+    model, membranes = mjcf.load(_scene_path(scene))
+    common = {"scene": scene, "timestep": float(model.opt.timestep), "stable_dt": _stable_dt(model, membranes),
+              "machine": machine()}  # fmt: skip
+    rows = [_c_row(model, membranes, 10 * steps)]
+    for n in nworlds:
+        if log:
+            log(f"{scene}: {n} worlds on {device or 'the default device'}")
+        rows.append(_warp_row(model, membranes, n, device, steps))
+    for r in rows:
+        r.update(common)
+        r["cost_per_simulated_s"] = r["nworld"] / (r["world_steps_per_s"] * r["timestep"])
+    return rows
+
+
+def format_table(records: list) -> str:
+    """The plain-text table of :func:`run`'s records."""
+    r0 = records[0]
+    lines = [
+        f"{r0['scene']}: timestep {r0['timestep'] * 1e3:.3g} ms, explicit stable limit {r0['stable_dt'] * 1e3:.3g} ms"
+        f" ({r0['machine']['cpu']}, {r0['machine']['cores']} cores)",
+        f"{'backend':<16} {'device':<16} {'nworld':>7} {'steps/s':>10} {'world-steps/s':>14} {'first step s':>13}",
+    ]
+    for r in records:
+        first = "" if r["first_step_s"] is None else f"{r['first_step_s']:.1f}"
+        lines.append(f"{r['backend']:<16} {r['device']:<16} {r['nworld']:>7} {r['steps_per_s']:>10.1f} "
+                     f"{r['world_steps_per_s']:>14.1f} {first:>13}")  # fmt: skip
+    return "\n".join(lines)

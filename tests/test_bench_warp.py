@@ -1,0 +1,29 @@
+"""Tests for bench_warp.py: ``msmtn-mj bench --backend warp`` on Warp's CPU device."""
+
+import json
+
+import pytest
+
+pytest.importorskip("mujoco_warp")
+
+from msmtn_mj.app.cli import main  # noqa: E402
+
+
+def test_bench_warp_writes_one_row_per_batch_beside_mujoco_c(tmp_path, capsys):
+    """Two batch sizes give a MuJoCo C row and two finite MuJoCo Warp rows, with the timestep and its limit."""
+    argv = ["bench", "--backend", "warp", "--nworld", "1,2", "--device", "cpu", "--out", str(tmp_path)]
+    assert main(argv) == 0
+    records = json.loads((tmp_path / "bench_warp.json").read_text())
+    assert [(r["backend"], r["nworld"]) for r in records] == [("mujoco-c+numba", 1), ("mujoco-warp", 1),
+                                                              ("mujoco-warp", 2)]  # fmt: skip
+    for r in records:
+        assert r["finite"] and r["steps_per_s"] > 0
+        assert r["world_steps_per_s"] == pytest.approx(r["nworld"] * r["steps_per_s"])
+        assert 0 < r["timestep"] < r["stable_dt"]  # the scene runs inside the explicit limit
+    assert "explicit stable limit" in capsys.readouterr().out
+
+
+def test_bench_warp_refuses_a_bad_batch_size(tmp_path, capsys):
+    """A zero batch size is refused in one line naming --nworld."""
+    assert main(["bench", "--backend", "warp", "--nworld", "0", "--out", str(tmp_path)]) == 2
+    assert "--nworld" in capsys.readouterr().err
