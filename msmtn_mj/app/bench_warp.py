@@ -11,6 +11,8 @@ MuJoCo Warp's integrators do not see the membrane forces' stiffness, so the time
 
 from __future__ import annotations
 
+import json
+import sys
 import time
 
 import mujoco
@@ -123,3 +125,31 @@ def format_table(records: list) -> str:
         lines.append(f"{r['backend']:<16} {r['device']:<16} {r['nworld']:>7} {r['steps_per_s']:>10.1f} "
                      f"{r['world_steps_per_s']:>14.1f} {first:>13}")  # fmt: skip
     return "\n".join(lines)
+
+
+def main(args, out, fail) -> int:
+    """``bench --backend warp`` (needs the ``[warp]`` extra): run, write ``bench_warp.json`` and ``.txt`` to ``out``.
+
+    Args:
+        args: the parsed ``bench`` arguments (``nworld``, ``device``, ``json``); the scene is ``square_membrane``.
+        out: the checked ``--out`` folder.
+        fail: ``fail(command, message) -> int``, the command line's one-line error.
+    """
+    try:
+        nworlds = [int(n) for n in args.nworld.split(",")]
+    except ValueError:
+        return fail("bench", f"--nworld: a comma list of batch sizes, got {args.nworld!r}")
+    try:
+        records = run(
+            "square_membrane", nworlds, device=args.device, log=lambda msg: sys.stderr.write(f"bench: {msg}\n")
+        )
+    except ImportError as exc:
+        return fail("bench", f"--backend warp needs pip install 'msmtn_mj[warp]' ({exc})")
+    except ValueError as exc:
+        return fail("bench", exc)
+    text = format_table(records) + "\n"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench_warp.json").write_text(json.dumps(records, indent=1) + "\n")
+    (out / "bench_warp.txt").write_text(text)
+    sys.stdout.write(json.dumps(records, indent=1) + "\n" if args.json else text)
+    return 0

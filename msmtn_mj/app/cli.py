@@ -252,7 +252,9 @@ def _bench(args) -> int:
     except ValueError as exc:
         return _fail("bench", exc)
     if args.backend == "warp":
-        return _bench_warp(args, out)
+        from msmtn_mj.app.bench_warp import main as bench_warp
+
+        return bench_warp(args, out, _fail)
     if args.truth:
         from msmtn_mj.app.bench_truth import main
 
@@ -283,26 +285,6 @@ def _bench(args) -> int:
     sys.stderr.write(f"bench: records written to {out / (stem + '.json')}\n")
     if args.plot:
         sys.stderr.write(f"bench: {plot(records, args.plot)}\n")
-    return 0
-
-
-def _bench_warp(args, out) -> int:
-    """``bench --backend warp``: :mod:`msmtn_mj.app.bench_warp` (needs the ``[warp]`` extra)."""
-    try:
-        from msmtn_mj.app import bench_warp
-    except ImportError as exc:
-        return _fail("bench", ImportError(f"--backend warp needs pip install 'msmtn_mj[warp]' ({exc})"))
-    try:
-        nworlds = [int(n) for n in args.nworld.split(",")]
-        records = bench_warp.run(args.scene, nworlds, device=args.device,
-                                 log=lambda msg: sys.stderr.write(f"bench: {msg}\n"))  # fmt: skip
-    except (ValueError, ImportError) as exc:
-        return _fail("bench", exc)
-    text = bench_warp.format_table(records) + "\n"
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "bench_warp.json").write_text(json.dumps(records, indent=1) + "\n")
-    (out / "bench_warp.txt").write_text(text)
-    sys.stdout.write(json.dumps(records, indent=1) + "\n" if args.json else text)
     return 0
 
 
@@ -397,15 +379,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cases", default=None, help="--truth: comma-separated case names (default all)")
     p.add_argument("--models", default=None, help="--truth: comma-separated model names (default all)")
     p.add_argument("--levels", type=int, default=None, help="--truth: only the first N meshes of each case")
-    p.add_argument(
-        "--backend",
-        choices=("mujoco", "warp"),
-        default="mujoco",
-        help="warp: steps per second in MuJoCo Warp's batched worlds beside MuJoCo C ([warp] extra)",
-    )
+    p.add_argument("--backend", choices=("mujoco", "warp"), default="mujoco", help="warp: MuJoCo Warp's batches")
     p.add_argument("--nworld", default="1,64,1024", help="--backend warp: batch sizes, comma list (default 1,64,1024)")
     p.add_argument("--device", default=None, help="--backend warp: Warp device, cpu or cuda (default Warp's own)")
-    p.add_argument("--scene", default="square_membrane", help="--backend warp: bundled scene (default square_membrane)")
     p.set_defaults(func=_bench)
     return parser
 
