@@ -33,6 +33,8 @@ _REACTION_ATOL = 1e-9
 _STOPPED_BY = 0.01
 _FREE_ATOL = 5e-3
 
+#: MuJoCo Warp (float32) against MuJoCo C (float64) after 100 steps: the issue's 1e-3 of the motion.
+_WARP_RTOL = 1e-3
 
 pytestmark = pytest.mark.usefixtures("no_callback_left")  # tests/conftest.py
 
@@ -49,6 +51,7 @@ def test_every_example_is_tested():
     """Each script in examples/ has a case here (a new example needs one)."""
     assert {p.stem for p in EXAMPLES.glob("*.py")} == {
         "square_membrane", "trampoline", "gripper_drum", "soft_bubble", "held_sheet", "hand_drum",
+        "warp_training_loop",
     }  # fmt: skip
 
 
@@ -99,3 +102,28 @@ def test_hand_closing_on_the_drum_is_stopped_by_it(capsys):
     np.testing.assert_allclose(pressed["membrane_total"], -pressed["finger_force"], rtol=0, atol=_REACTION_ATOL)
     assert pressed["finger_force"][2] > 1.0  # the drum pushes the fingers up with Newtons
     assert "without its contact" in capsys.readouterr().out
+
+
+def test_warp_training_loop_follows_mujoco_c_in_each_world(capsys):
+    """The batched bubbles' dome heights after a random-pressure episode: world 0 equals MuJoCo C under its draws."""
+    pytest.importorskip("mujoco_warp")
+    import mujoco
+
+    import msmtn_mj as mm
+
+    nworld, steps, decimation = 3, 100, 25
+    heights = example("warp_training_loop").main(nworld=nworld, episodes=1, steps=steps, decimation=decimation)
+    assert "worlds reset []" in capsys.readouterr().out
+    model, membranes = mm.load(EXAMPLES.parent / "models" / "soft_bubble" / "scene.xml")
+    bubble = membranes["bubble"]
+    centre = int(np.argmin(np.linalg.norm(bubble.mesh.vertices[:, :2], axis=1)))
+    rng, d = np.random.default_rng(0), mujoco.MjData(model)
+    with mm.install_native(model, membranes) as forces:
+        for k in range(steps):
+            if k % decimation == 0:
+                forces.set_pressure("bubble", rng.uniform(0.0, 200.0, nworld)[0])
+            mujoco.mj_step(model, d)
+    mujoco.mj_kinematics(model, d)  # after mj_step, xpos is the step's start; the batch reads qpos
+    expected = bubble.positions(d, frame="membrane")[centre, 2]
+    assert expected > 1e-3  # inflated
+    assert abs(heights[0] - expected) < _WARP_RTOL * expected
