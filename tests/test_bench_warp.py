@@ -6,20 +6,26 @@ import pytest
 
 pytest.importorskip("mujoco_warp")
 
+from msmtn_mj.app import bench_warp  # noqa: E402
 from msmtn_mj.app.cli import main  # noqa: E402
 
 
 def test_bench_warp_writes_one_row_per_batch_beside_mujoco_c(tmp_path, capsys):
-    """Two batch sizes give a MuJoCo C row and two finite MuJoCo Warp rows, with the timestep and its limit."""
+    """Two batch sizes: a MuJoCo C row, then per batch a MuJoCo Warp row (inside the explicit limit) and a flex row."""
     argv = ["bench", "--backend", "warp", "--nworld", "1,2", "--device", "cpu", "--out", str(tmp_path)]
     assert main(argv) == 0
     records = json.loads((tmp_path / "bench_warp.json").read_text())
-    assert [(r["backend"], r["nworld"]) for r in records] == [("mujoco-c+numba", 1), ("mujoco-warp", 1),
-                                                              ("mujoco-warp", 2)]  # fmt: skip
+    assert [(r["backend"], r["nworld"]) for r in records] == [
+        ("mujoco-c+numba", 1), ("mujoco-warp", 1), ("mujoco-warp-flex", 1), ("mujoco-warp", 2), ("mujoco-warp-flex", 2),
+    ]  # fmt: skip
     for r in records:
         assert r["finite"] and r["steps_per_s"] > 0
         assert r["world_steps_per_s"] == pytest.approx(r["nworld"] * r["steps_per_s"])
-        assert 0 < r["timestep"] < r["stable_dt"]  # the scene runs inside the explicit limit
+        assert r["cost_per_simulated_s"] == pytest.approx(r["nworld"] / (r["world_steps_per_s"] * r["timestep"]))
+        if r["backend"] == "mujoco-warp-flex":
+            assert r["timestep"] == bench_warp.FLEX_TIMESTEP
+        else:
+            assert 0 < r["timestep"] < r["stable_dt"]  # the explicit membrane runs inside its limit
     assert "explicit stable limit" in capsys.readouterr().out
 
 

@@ -5,8 +5,10 @@ For each ``nworld`` the scene's membranes are attached (:func:`msmtn_mj.warp.att
 step is captured as a Warp graph and replayed ``steps`` times (``steps_per_s``: batch steps per second,
 ``world_steps_per_s``: times ``nworld``). The MuJoCo C row steps one world with the numba callback. Every row
 states the scene's timestep and the explicit stable limit of its membranes (:func:`msmtn_mj.stable_timestep_for_model`):
-MuJoCo Warp's integrators do not see the membrane forces' stiffness, so the timestep must stay below it;
-``cost_per_simulated_s`` is wall seconds per simulated second of all worlds together.
+MuJoCo Warp's integrators do not see the membrane forces' stiffness, so the timestep must stay below it. The
+``mujoco-warp-flex`` rows run the same scene with MuJoCo's own StVK flex under ``discrete`` at
+:data:`FLEX_TIMESTEP` (what the explicit limit costs against it); ``cost_per_simulated_s`` is wall seconds per
+simulated second of all worlds together.
 """
 
 from __future__ import annotations
@@ -23,6 +25,9 @@ from msmtn_mj.dynamics.stability import stable_timestep_for_model
 
 #: Replayed steps per row, and MuJoCo C steps of its row.
 STEPS = 200
+#: MuJoCo's own flex (``model="mujoco-flex"``) in MuJoCo Warp: its stiffness-aware ``discrete`` integrator at
+#: MuJoCo's default timestep (an explicit membrane cannot take it), for the cost per simulated second.
+FLEX_TIMESTEP = 0.002
 
 
 def _scene_path(scene: str) -> str:
@@ -40,6 +45,7 @@ def _stable_dt(model, membranes) -> float:
 
 
 def _warp_row(model, membranes, nworld: int, device, steps: int) -> dict:
+    """Our membranes (``membranes`` given) or MuJoCo's flex (``None``) in ``nworld`` MuJoCo Warp worlds."""
     import mujoco_warp as mjw
     import warp as wp
 
@@ -48,7 +54,8 @@ def _warp_row(model, membranes, nworld: int, device, steps: int) -> dict:
     with wp.ScopedDevice(device):
         m = mjw.put_model(model)
         d = mjw.make_data(model, nworld=nworld)
-        msmtn_warp.attach(m, model, membranes, nworld=nworld)
+        if membranes is not None:
+            msmtn_warp.attach(m, model, membranes, nworld=nworld)
         t0 = time.perf_counter()
         mjw.step(m, d)
         wp.synchronize()
@@ -63,7 +70,8 @@ def _warp_row(model, membranes, nworld: int, device, steps: int) -> dict:
         wp.synchronize()
         seconds = time.perf_counter() - t0
         finite = bool(np.all(np.isfinite(d.qpos.numpy())))
-    return {"backend": "mujoco-warp", "device": str(wp.get_device(device)), "nworld": nworld, "graph": True,
+    backend = "mujoco-warp" if membranes is not None else "mujoco-warp-flex"
+    return {"backend": backend, "device": str(wp.get_device(device)), "nworld": nworld, "graph": True,
             "first_step_s": first, "steps_per_s": steps / seconds, "world_steps_per_s": nworld * steps / seconds,
             "finite": finite}  # fmt: skip
 
@@ -83,14 +91,17 @@ def _c_row(model, membranes, steps: int) -> dict:
             "finite": bool(np.all(np.isfinite(d.qpos)))}  # fmt: skip
 
 
-def run(scene: str = "square_membrane", nworlds=(1, 64, 1024), *, device=None, steps: int = STEPS, log=None) -> list:
-    """Bench records: one MuJoCo C row, then one MuJoCo Warp row per ``nworld``.
+def run(scene: str = "square_membrane", nworlds=(1, 64, 1024), *, device=None, steps: int = STEPS, flex_rows=True,
+        log=None) -> list:  # fmt: skip
+    """Bench records: one MuJoCo C row, then per ``nworld`` a MuJoCo Warp row and one of MuJoCo's own flex.
 
     Args:
         scene: a bundled scene (``models/<scene>/scene.xml``) whose membranes :func:`msmtn_mj.warp.attach` runs.
         nworlds: batch sizes.
         device: Warp device (``"cpu"``, ``"cuda"``, ``"cuda:0"``); ``None``: Warp's default.
         steps: timed steps per row.
+        flex_rows: add, per ``nworld``, the scene with ``model="mujoco-flex"`` under ``discrete`` at
+            :data:`FLEX_TIMESTEP` (``mujoco-warp-flex``).
         log: ``log(str)`` progress, optional.
     """
     from msmtn_mj.scene import mjcf
@@ -101,13 +112,17 @@ def run(scene: str = "square_membrane", nworlds=(1, 64, 1024), *, device=None, s
     model, membranes = mjcf.load(_scene_path(scene))
     common = {"scene": scene, "timestep": float(model.opt.timestep), "stable_dt": _stable_dt(model, membranes),
               "machine": machine()}  # fmt: skip
+    flex, _ = mjcf.load(_scene_path(scene), model="mujoco-flex")
+    flex.opt.timestep, flex.opt.integrator = FLEX_TIMESTEP, mujoco.mjtIntegrator.mjINT_DISCRETE
     rows = [_c_row(model, membranes, 10 * steps)]
     for n in nworlds:
         if log:
             log(f"{scene}: {n} worlds on {device or 'the default device'}")
-        rows.append(_warp_row(model, membranes, n, device, steps))
+        rows.append(_warp_row(model, membranes, n, device, steps) | {"timestep": float(model.opt.timestep)})
+        if flex_rows:
+            rows.append(_warp_row(flex, None, n, device, steps) | {"timestep": FLEX_TIMESTEP})
     for r in rows:
-        r.update(common)
+        r.update({k: v for k, v in common.items() if k not in r})
         r["cost_per_simulated_s"] = r["nworld"] / (r["world_steps_per_s"] * r["timestep"])
     return rows
 
@@ -118,12 +133,14 @@ def format_table(records: list) -> str:
     lines = [
         f"{r0['scene']}: timestep {r0['timestep'] * 1e3:.3g} ms, explicit stable limit {r0['stable_dt'] * 1e3:.3g} ms"
         f" ({r0['machine']['cpu']}, {r0['machine']['cores']} cores)",
-        f"{'backend':<16} {'device':<16} {'nworld':>7} {'steps/s':>10} {'world-steps/s':>14} {'first step s':>13}",
+        f"{'backend':<17} {'device':<15} {'nworld':>7} {'dt ms':>6} {'steps/s':>10} {'world-steps/s':>14} "
+        f"{'wall s per sim s':>17} {'first step s':>13}",
     ]
     for r in records:
         first = "" if r["first_step_s"] is None else f"{r['first_step_s']:.1f}"
-        lines.append(f"{r['backend']:<16} {r['device']:<16} {r['nworld']:>7} {r['steps_per_s']:>10.1f} "
-                     f"{r['world_steps_per_s']:>14.1f} {first:>13}")  # fmt: skip
+        lines.append(f"{r['backend']:<17} {r['device']:<15} {r['nworld']:>7} {r['timestep'] * 1e3:>6.3g} "
+                     f"{r['steps_per_s']:>10.1f} {r['world_steps_per_s']:>14.1f} {r['cost_per_simulated_s']:>17.3g} "
+                     f"{first:>13}")  # fmt: skip
     return "\n".join(lines)
 
 
