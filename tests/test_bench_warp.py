@@ -33,3 +33,21 @@ def test_bench_warp_refuses_a_bad_batch_size(tmp_path, capsys):
     """A zero batch size is refused in one line naming --nworld."""
     assert main(["bench", "--backend", "warp", "--nworld", "0", "--out", str(tmp_path)]) == 2
     assert "--nworld" in capsys.readouterr().err
+
+
+def test_gpu_script_is_a_no_op_without_cuda(capsys):
+    """benchmarks/warp_gpu.py exits 0 with one line where Warp sees no CUDA device (as on the test machines)."""
+    import importlib.util
+    from pathlib import Path
+
+    import warp as wp
+
+    wp.init()
+    if wp.get_cuda_device_count() > 0:
+        pytest.skip("a CUDA device is present: the script would run the GPU bench")
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "warp_gpu.py"
+    spec = importlib.util.spec_from_file_location("warp_gpu", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert module.main([]) == 0
+    assert "no CUDA device" in capsys.readouterr().err

@@ -69,7 +69,7 @@ def _pack(mjw_model, model, membrane, nworld, device) -> _Packed:
     _refuse(membrane)
     b = binding_from_membrane(model, membrane)
     if b.kind not in nk.GREEN_KINDS:
-        raise ValueError(f"membrane {membrane.name!r}: kernel kind {b.kind} is not the plain msmtn's")
+        raise ValueError(f"membrane {membrane.name!r}: kernel kind {b.kind} is not msmtn's")
     plan = membrane.plan
     qadr, dofadr = _warp_addresses(mjw_model, plan.body)
     if not (np.array_equal(qadr, b.qadr[plan.free]) and np.array_equal(dofadr, b.dofadr[plan.free])):
@@ -218,7 +218,11 @@ class WarpMembranes:
         self._membrane(name).pressure.assign(self._per_world("pressure", pressure, positive=False))
 
     def set_young_scale(self, name: str, scale) -> None:
-        """Young's modulus of membrane ``name`` relative to its own, ``(nworld,) float`` (or one number), > 0."""
+        """Young's modulus of membrane ``name`` relative to its own, ``(nworld,) float`` (or one number), > 0.
+
+        It scales the elastic forces (every spring constant is linear in ``E``); the Kelvin–Voigt damping keeps the
+        membrane's own ``beta D``.
+        """
         self._membrane(name).young_scale.assign(self._per_world("young_scale", scale, positive=True))
 
     def set_damping_scale(self, name: str, scale) -> None:
