@@ -19,7 +19,12 @@ from __future__ import annotations
 
 import mujoco
 import numpy as np
-import warp as wp
+
+try:
+    import mujoco_warp  # noqa: F401  (checked here: the extra brings both)
+    import warp as wp
+except ImportError as exc:  # pragma: no cover - exercised without the extra (tests/test_warp_extra.py)
+    raise ImportError(f"msmtn_mj.warp needs the [warp] extra: pip install 'msmtn_mj[warp]' ({exc})") from exc
 
 from msmtn_mj.native import kernels as nk
 from msmtn_mj.native.binding import binding_from_membrane
