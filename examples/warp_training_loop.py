@@ -1,7 +1,7 @@
 """A training loop's shape in MuJoCo Warp: batched soft bubbles, a random policy setting each world's pressure.
 
 Loads ``models/soft_bubble/scene.xml`` into ``nworld`` MuJoCo Warp worlds (``pip install 'msmtn_mj[warp]'``),
-attaches the membrane (:func:`msmtn_mj.warp.attach`) and runs episodes: every ``decimation`` steps a random
+attaches the membrane (``mm.warp.attach``) and runs episodes: every ``decimation`` steps a random
 policy picks each world's pressure (the action), the dome height of each world is read back (the observation)
 and rewarded for being near ``target``; worlds the guard marks (a torn or non-finite membrane) are reset. Warp's
 CPU device needs no GPU; ``--device cuda`` runs the same batch on one.
@@ -19,7 +19,6 @@ import numpy as np
 import warp as wp
 
 import msmtn_mj as mm
-from msmtn_mj import warp as msmtn_warp
 
 SCENE = Path(__file__).resolve().parents[1] / "models" / "soft_bubble" / "scene.xml"
 
@@ -31,7 +30,7 @@ def main(nworld=64, episodes=2, steps=500, decimation=25, target=0.01, device=No
     centre = int(np.argmin(np.linalg.norm(membranes["bubble"].mesh.vertices[:, :2], axis=1)))
     with wp.ScopedDevice(device):
         m, d = mjw.put_model(model), mjw.make_data(model, nworld=nworld)
-        bubbles = msmtn_warp.attach(m, model, membranes, nworld=nworld)
+        bubbles = mm.warp.attach(m, model, membranes, nworld=nworld)
         for episode in range(episodes):
             mjw.reset_data(m, d)
             total = np.zeros(nworld)

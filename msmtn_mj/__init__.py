@@ -77,10 +77,11 @@ __all__ = [
 
 
 def __getattr__(name: str):
-    """Two names on first use, which ``import msmtn_mj`` does not load.
+    """Three names on first use, which ``import msmtn_mj`` does not load.
 
     ``install_native`` imports numba (about a second); ``run_scene`` is the command line's runner
-    (:mod:`msmtn_mj.app`, with the benches), which the package's import leaves out.
+    (:mod:`msmtn_mj.app`, with the benches), which the package's import leaves out; ``warp`` is
+    :mod:`msmtn_mj.warp`, membranes in MuJoCo Warp's batched worlds (the optional ``[warp]`` extra).
     """
     if name == "install_native":
         from msmtn_mj.native import install_native
@@ -90,4 +91,8 @@ def __getattr__(name: str):
         from msmtn_mj.app.runner import run_scene
 
         return run_scene
+    if name == "warp":
+        import msmtn_mj.warp as warp
+
+        return warp
     raise AttributeError(f"module 'msmtn_mj' has no attribute {name!r}")
