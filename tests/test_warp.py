@@ -234,7 +234,7 @@ def test_the_pinned_mujoco_warp_is_installed():
 
 
 def test_graph_replay_equals_eager_stepping():
-    """A step captured as a Warp graph (hook included) and replayed gives the eager steps' states exactly."""
+    """A captured step (hook included) replayed, its pressures changed halfway, gives the eager steps exactly."""
 
     def batch():
         model, membranes = SQUARE.load()
@@ -246,13 +246,18 @@ def test_graph_replay_equals_eager_stepping():
         return m, d
 
     m, d = batch()
+    hook = m.callback.passive
     mjw.step(m, d)  # compiles (and loads) every kernel before the capture, which records without running
     with wp.ScopedCapture(device=d.qpos.device) as capture:
         mjw.step(m, d)
-    for _ in range(GRAPH_STEPS):
+    for i in range(GRAPH_STEPS):
+        if i == GRAPH_STEPS // 2:  # new per-world values reach the captured graph (written in place)
+            hook.set_pressure("square", PRESSURES[::-1])
         wp.capture_launch(capture.graph)
     m2, d2 = batch()
-    for _ in range(GRAPH_STEPS + 1):
+    for i in range(GRAPH_STEPS + 1):
+        if i == GRAPH_STEPS // 2 + 1:
+            m2.callback.passive.set_pressure("square", PRESSURES[::-1])
         mjw.step(m2, d2)
     assert np.abs(d2.qpos.numpy()).max() > 1e-3
     np.testing.assert_array_equal(d.qpos.numpy(), d2.qpos.numpy())
