@@ -251,6 +251,10 @@ def _bench(args) -> int:
         out = bench_outputs(args)
     except ValueError as exc:
         return _fail("bench", exc)
+    if args.backend == "warp":
+        from msmtn_mj.app.bench_warp import main as bench_warp
+
+        return bench_warp(args, out, _fail)
     if args.truth:
         from msmtn_mj.app.bench_truth import main
 
@@ -375,6 +379,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cases", default=None, help="--truth: comma-separated case names (default all)")
     p.add_argument("--models", default=None, help="--truth: comma-separated model names (default all)")
     p.add_argument("--levels", type=int, default=None, help="--truth: only the first N meshes of each case")
+    p.add_argument("--backend", choices=("mujoco", "warp"), default="mujoco", help="warp: MuJoCo Warp's batches")
+    p.add_argument("--nworld", default="1,64,1024", help="--backend warp: batch sizes, comma list (default 1,64,1024)")
+    p.add_argument("--device", default=None, help="--backend warp: Warp device, cpu or cuda (default Warp's own)")
     p.set_defaults(func=_bench)
     return parser
 
