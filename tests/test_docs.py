@@ -68,6 +68,8 @@ def test_blocks_are_found():
 )
 def test_python_block_runs(page, index, text, recwarn):
     """A Python block of the docs runs as printed, headless, and leaves no passive callback installed."""
+    if "import mujoco_warp" in text:
+        pytest.importorskip("mujoco_warp", reason="the [warp] extra's block (.ci/run runs it in its warp stage)")
     mujoco.set_mjcb_passive(None)
     try:
         exec(compile(text, f"{_rel(page)} block {index}", "exec"), {"__name__": "__doc_block__"})  # noqa: S102
