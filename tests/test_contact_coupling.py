@@ -148,3 +148,14 @@ def test_the_python_reference_step_presses_as_the_native_one():
     native, _, _ = _press(0.002, 0.008, 0.0)
     python, _, _ = _press(0.002, 0.008, 0.0, callback="python")
     assert abs(native - python) <= 1e-3 * native
+
+
+def test_a_free_sheet_counts_the_table_it_lies_on():
+    """A membrane with no fixed vertex comes to lie on static flat geoms: they count; a held drum's floor does not."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "models"
+    m, mems = mm.load(root / "parallel_gripper" / "sheet.xml")
+    assert {"table", "pad_top", "pad_bottom"} <= set(flat_contacts(m, mems["sheet"]))
+    m, mems = mm.load(root / "gripper_drum" / "scene.xml")  # held by its frame, 0.1 m above the floor
+    assert flat_contacts(m, mems["drum"]) == []

@@ -39,7 +39,7 @@ from msmtn_mj.advice import cost as _cost
 from msmtn_mj.advice import error as _error
 from msmtn_mj.advice.probe import Probe, probe, representative_load
 from msmtn_mj.advice.unneeded import unneeded
-from msmtn_mj.dynamics.contact_coupling import contact_coupling_problems
+from msmtn_mj.dynamics.contact_coupling import flat_contacts
 from msmtn_mj.dynamics.divergence import DivergenceError
 from msmtn_mj.dynamics.stability import UnstableTimestepWarning
 from msmtn_mj.scene.simulation import Simulation
@@ -287,7 +287,7 @@ def _needed(mesh_err: _error.MeshError, budget: float, triangles: int) -> int | 
 def _reason(chosen: Config | None, current: Config, mesh_err: _error.MeshError, load, triangles: int,
             needed: int | None, tol: float, configs=()) -> str:  # fmt: skip
     if chosen is None and abs(mesh_err.error) < tol:  # the mesh is not what stops it: say what does
-        why = sorted({c.note for c in configs if c.note}) or ["no configuration ran"]
+        why = sorted({c.note for c in configs if c.note}) or [f"none reaches it within {MAX_REFINEMENTS} subdivisions"]
         return (f"no configuration reaches {tol:g}, although the mesh error is only {abs(mesh_err.error):.2g}: "
                 + "; ".join(why))  # fmt: skip
     if chosen is None:
@@ -314,9 +314,7 @@ def _reason(chosen: Config | None, current: Config, mesh_err: _error.MeshError, 
     else:
         parts.append(f"the scene's mesh reaches the tolerance ({abs(mesh_err.error):.2g} mesh error)")
     now = current.timing.cost_per_simulated_s if current.timing else None
-    if current.note and current.note.startswith("diverges"):
-        parts.append(f"the scene as given ({current.label()}) diverges: {chosen.label()} holds it")
-    elif now:
+    if now and not (current.note and current.note.startswith("diverges")):  # (a diverging scene says so first)
         parts.append(f"{chosen.label()} costs {chosen.predicted_cost / now:.2g}x the scene as given "
                      f"({current.label()})")  # fmt: skip
     return "; ".join(parts)
@@ -414,7 +412,9 @@ def advise(path, tolerance, *, dynamic: bool = False, calibration=None, models=A
         current.timing = _cost.Timing(None if first else run.us_per_step, scene_dt, given.steps, failure)
         current.note = failure or ""
         load = representative_load(sim, name, rp)
-        held = contact_coupling_problems(sim.model, mem, implicit=False)
+        flat = flat_contacts(sim.model, mem)  # every explicit configuration runs Euler, whatever the scene's model
+        held = [f"flat geoms {', '.join(map(repr, flat[:4]))} can touch it: an explicit step cannot hold a flat, "
+                "hard face (ContactCouplingWarning); the implicit step does"] if flat else []  # fmt: skip
         advice = _advice_for(path, name, rec, load, current, settings, rp, run, sim, explicit_problem=held)
         if first:  # the probe that found the loads then ran the implicit step at the scene's timestep
             advice.reason = f"the scene as given diverges ({first}); probed with the implicit step; " + advice.reason

@@ -215,7 +215,7 @@ def format_records(records: list[dict]) -> str:
         cur = r["current"]
         now = cur["cost_per_simulated_s"]
         cost = "did not run" if now is None else f"{now:.3g} wall s per simulated s (probe)"
-        if cur.get("note"):  # it did not run as given: say why instead of an error it has not got
+        if now is None and cur.get("note"):  # it did not run as given: say why instead of an error it has not got
             lines.append(f"  as given        {cur['model']}, {cur['integrator']} at {cur['timestep']:.3g} s: "
                          f"{cur['note']}")  # fmt: skip
         else:

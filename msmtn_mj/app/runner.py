@@ -103,13 +103,14 @@ class _CtrlC:
         self.pressed = True
 
     def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
+        self._installed = threading.current_thread() is threading.main_thread()
+        if self._installed:
             self._previous = signal.signal(signal.SIGINT, self._handler)
         return self
 
     def __exit__(self, *exc):
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
+        if self._installed:  # None: a handler set outside Python; the default is then the best restore
+            signal.signal(signal.SIGINT, signal.SIG_DFL if self._previous is None else self._previous)
         return False
 
 

@@ -48,7 +48,7 @@ def flat_contacts(model: mujoco.MjModel, membrane) -> list[str]:
     holder = model.body_weldid[membrane.plan.parent]  # the frame holding the rim moves with it: it does not press
     moving = (weld != 0) & (weld != holder)
     held = len(membrane.plan.free) < membrane.mesh.n_vertices
-    static = (weld == 0) & (weld != holder) & (not held)  # a free membrane comes to lie on the floor, the table
+    static = (weld == 0) & (not held)  # a free membrane comes to lie on the floor, the table
     found = np.flatnonzero(flat & touch & (moving | static))
     return [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, int(g)) or f"geom {int(g)}" for g in found]
 

@@ -92,8 +92,8 @@ def problems(model: mujoco.MjModel, *, flex: list[str], implicit_damped: list[st
     if implicit and int(model.opt.integrator) not in IMPLICIT_INTEGRATORS:
         bad = mujoco.mjtIntegrator(int(model.opt.integrator)).name
         out.append(
-            f"the integrator is {bad}, changed after install: implicit membranes need Euler or implicitfast (RK4 "
-            "calls the callback four times per step); set model.opt.integrator back, or install without implicit"
+            f"the integrator is {bad}: implicit membranes need Euler or implicitfast (RK4 calls the callback four "
+            "times per step); set model.opt.integrator to one of them, or install without implicit"
         )
     return out
 

@@ -399,7 +399,7 @@ def _membranes(ctx, ctxf, mptr, dptr, block, time):
         _host_forces(ctx, mptr, dptr, carray(_ptr_f64(block + 8 * HOST_OFF), (ctx[CTX.nv],)))
     for mi in range(ctx[CTX.nmem]):
         row = mems[mi]
-        if checks and carray(_ptr_f64(block + 8 * row[MEM.dead]), (1,))[0] != 0.0:
+        if carray(_ptr_f64(block + 8 * row[MEM.dead]), (1,))[0] != 0.0:  # its guard, or RK4 under implicit
             continue
         m, n, kind = row[MEM.m], row[MEM.n], row[MEM.kind]
         tri = carray(_ptr_i32(row[MEM.tri]), (3, m))

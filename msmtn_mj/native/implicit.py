@@ -364,8 +364,8 @@ def stats_of(hist: np.ndarray) -> dict[str, int]:
 class NativeImplicitStep:
     """The native backward-Euler step of one membrane, from Python (the callback runs :func:`step` itself).
 
-    The counterpart of :class:`msmtn_mj.dynamics.implicit.ImplicitStep`, with its ``effective_forces`` (the other
-    forces of a step estimated from the previous one, lagged).
+    The counterpart of :class:`msmtn_mj.dynamics.implicit.ImplicitStep`, with its ``effective_forces`` (the host's
+    forces known at the passive stage taken at this step, the rest estimated from the previous one).
 
     Args:
         native: a :class:`msmtn_mj.native.NativeModel` (its warm starts are used and updated).

@@ -287,6 +287,8 @@ class Membrane:
         """
         _, rot = self.frame(d)
         q = known_forces(m, d)
+        if not np.all(np.isfinite(q[self.plan.dof])):
+            raise RuntimeError("the host's forces on the vertices are not finite (a non-finite state)")
         f = np.zeros_like(self.plan.rest)
         f[self.plan.free] = np.einsum("fjc,fj->fc", d.xaxis[self.plan.joint], q[self.plan.dof]) @ rot
         return f
