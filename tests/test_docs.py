@@ -135,6 +135,8 @@ def test_names_are_found():
 @pytest.mark.parametrize("page, dotted", mentioned_names())
 def test_mentioned_name_exists(page, dotted):
     """``mm.X`` and ``msmtn_mj.X.Y`` on a page name something the package has."""
+    if dotted.split(".")[0] == "warp":  # the [warp] extra's subpackage (.ci/run checks it in its warp stage)
+        pytest.importorskip("mujoco_warp", reason="the [warp] extra is not installed")
     try:
         _resolve(dotted)
     except (AttributeError, ImportError) as exc:
