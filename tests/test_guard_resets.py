@@ -252,3 +252,26 @@ def test_a_mujoco_failure_after_a_divergence_keeps_the_divergence(model):
             raise mujoco.FatalError("mj_stackAlloc: stack overflow (max = 1000000, available = 0)")
     assert isinstance(caught.value.__cause__, mujoco.FatalError)
     assert caught.value.membrane == "m"
+
+
+@pytest.mark.parametrize("backend", ["native", "python"])
+def test_a_fresh_mjdata_per_episode_is_let_go(backend):
+    """Checked once each inside one context, 200 episodes' MjData: the context does not keep them all alive."""
+    import gc
+    import weakref
+
+    from msmtn_mj.dynamics.divergence import MAX_WATCHES
+
+    compiled, membranes, _, _ = _sheet()
+    refs = []
+    with _install(backend, compiled, membranes) as forces:
+        for _ in range(200):
+            data = mujoco.MjData(compiled)
+            mujoco.mj_step(compiled, data)
+            forces.check(data) if backend == "native" else None  # the Python callback watches inside the step
+            refs.append(weakref.ref(data))
+            del data
+        gc.collect()
+        alive = sum(r() is not None for r in refs)
+        assert alive <= MAX_WATCHES, alive
+        assert refs[0]() is None  # the first episode's data is gone

@@ -439,6 +439,25 @@ def state_warnings(data) -> np.ndarray:
     return np.array([int(data.warning[int(getattr(mujoco.mjtWarning, w))].number) for w in STATE_WARNINGS])
 
 
+#: Most ``MjData`` a context keeps a :class:`StateWatch` for: a watch's live views keep its ``MjData`` alive, so a
+#: loop that makes a fresh ``MjData`` per episode would otherwise keep every one; the oldest is let go.
+MAX_WATCHES = 64
+
+
+def watch_of(watches: dict, data) -> "tuple[StateWatch, bool]":
+    """``(watch, new)``: ``data``'s :class:`StateWatch` in ``watches`` (by address), made if missing.
+
+    At :data:`MAX_WATCHES` the oldest is dropped first (and with it the ``MjData`` its views hold).
+    """
+    watch = watches.get(data._address)
+    if watch is not None:
+        return watch, False
+    while len(watches) >= MAX_WATCHES:
+        watches.pop(next(iter(watches)))
+    watch = watches[data._address] = StateWatch(data)
+    return watch, True
+
+
 class StateWatch:
     """Watches one ``MjData`` for MuJoCo's :data:`STATE_WARNINGS` and for time going backwards.
 

@@ -86,7 +86,7 @@ from numba.extending import intrinsic
 from msmtn_mj.dynamics import cause as causes
 from msmtn_mj.dynamics import host_settings, policy
 from msmtn_mj.dynamics.contact_coupling import check_contact_coupling
-from msmtn_mj.dynamics.divergence import COLLAPSED_AREA_RATIO, DivergenceError, StateWatch, warning_error
+from msmtn_mj.dynamics.divergence import COLLAPSED_AREA_RATIO, DivergenceError, warning_error, watch_of
 from msmtn_mj.elastic.forces import SLAVE_ACCEPT_TOL
 from msmtn_mj.native import constraints as nc
 from msmtn_mj.native import implicit as ni
@@ -1093,9 +1093,8 @@ class NativeForces:
         Raised as the Python callback raises them (:func:`msmtn_mj.dynamics.divergence.warning_error`: the same
         reason, vertex and triangle) when every binding has its handle; bare bindings get a shorter error.
         """
-        watch = self._watches.get(data._address)
-        if watch is None:
-            watch = self._watches[data._address] = StateWatch(data)
+        watch, new = watch_of(self._watches, data)
+        if new:
             watch.counts = np.zeros_like(watch.counts)  # warnings from before the first look count too
         event = watch.check(data)
         if event is None:

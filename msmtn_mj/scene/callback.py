@@ -277,11 +277,10 @@ class MembraneForces:
             self._watch(self.model, data)
 
     def _watch(self, m: mujoco.MjModel, d: mujoco.MjData) -> None:
-        from msmtn_mj.dynamics.divergence import StateWatch, warning_error
+        from msmtn_mj.dynamics.divergence import warning_error, watch_of
 
-        watch = self._watches.get(d._address)
-        if watch is None:
-            self._watches[d._address] = StateWatch(d)
+        watch, new = watch_of(self._watches, d)
+        if new:
             return
         event = watch.check(d)
         if event is not None:
