@@ -43,6 +43,10 @@ def add_cst_tangent(x, tri, kv, dmat, pos, values, clamp=True):
     f = np.empty((3, 2))
     b = np.empty((3, 3, 3))  # corner, strain row, displacement component
     db = np.empty((3, 3, 3))  # D B of each corner
+    dm = np.empty((3, 3))
+    for r in range(3):
+        for c in range(3):
+            dm[r, c] = dmat[3 * r + c]
     for e in range(tri.shape[1]):
         at = kv[nk.KV_AT, e]
         for a in range(3):
@@ -58,23 +62,34 @@ def add_cst_tangent(x, tri, kv, dmat, pos, values, clamp=True):
         s2 = dmat[6] * e0 + dmat[7] * e1 + dmat[8] * e2
         if clamp:
             s0, s1, s2 = _positive_part(s0, s1, s2)
-        for a in range(3):
+        _add_element(e, g, f, dm, s0, s1, s2, at, pos, values, b, db)
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _add_element(e, g, f, dm, s0, s1, s2, at, pos, values, b, db):
+    r"""Add triangle ``e``'s :math:`A t\,(B_a^T D B_b + (g_a^T S g_b) I_3)` into ``values`` through ``pos``.
+
+    ``g (3, 2)`` rest shape gradients, ``f (3, 2)`` the deformation gradient, ``dm (3, 3)`` the material tangent
+    (Voigt, engineering shear), ``s0, s1, s2`` the stress ``S`` (xx, yy, xy) of the geometric term, ``at`` the rest
+    area times thickness; ``b``, ``db`` ``(3, 3, 3)`` scratch. Shared by the CST and the rubber tangents.
+    """
+    for a in range(3):
+        for c in range(3):
+            b[a, 0, c] = g[a, 0] * f[c, 0]
+            b[a, 1, c] = g[a, 1] * f[c, 1]
+            b[a, 2, c] = g[a, 1] * f[c, 0] + g[a, 0] * f[c, 1]
+        for r in range(3):
             for c in range(3):
-                b[a, 0, c] = g[a, 0] * f[c, 0]
-                b[a, 1, c] = g[a, 1] * f[c, 1]
-                b[a, 2, c] = g[a, 1] * f[c, 0] + g[a, 0] * f[c, 1]
-            for r in range(3):
-                for c in range(3):
-                    db[a, r, c] = dmat[3 * r] * b[a, 0, c] + dmat[3 * r + 1] * b[a, 1, c] + dmat[3 * r + 2] * b[a, 2, c]
-        for a in range(3):
-            for bb in range(3):
-                geo = g[a, 0] * (s0 * g[bb, 0] + s2 * g[bb, 1]) + g[a, 1] * (s2 * g[bb, 0] + s1 * g[bb, 1])
-                for c in range(3):
-                    for d in range(3):
-                        p = pos[e, 3 * a + c, 3 * bb + d]
-                        if p >= 0:
-                            kab = b[a, 0, c] * db[bb, 0, d] + b[a, 1, c] * db[bb, 1, d] + b[a, 2, c] * db[bb, 2, d]
-                            values[p] += at * (kab + (geo if c == d else 0.0))
+                db[a, r, c] = dm[r, 0] * b[a, 0, c] + dm[r, 1] * b[a, 1, c] + dm[r, 2] * b[a, 2, c]
+    for a in range(3):
+        for bb in range(3):
+            geo = g[a, 0] * (s0 * g[bb, 0] + s2 * g[bb, 1]) + g[a, 1] * (s2 * g[bb, 0] + s1 * g[bb, 1])
+            for c in range(3):
+                for d in range(3):
+                    p = pos[e, 3 * a + c, 3 * bb + d]
+                    if p >= 0:
+                        kab = b[a, 0, c] * db[bb, 0, d] + b[a, 1, c] * db[bb, 1, d] + b[a, 2, c] * db[bb, 2, d]
+                        values[p] += at * (kab + (geo if c == d else 0.0))
 
 
 @njit(**nk.NJIT_OPTIONS)
@@ -133,23 +148,7 @@ def add_rubber_tangent(x, tri, k, pos, values, clamp):
         rubber_material_tangent(c11 / d, -c01 / d, c00 / d, d, derivs, dm)
         if clamp:
             s0, s1, s2 = _positive_part(s0, s1, s2)
-        for a in range(3):
-            for c in range(3):
-                b[a, 0, c] = g[a, 0] * f[c, 0]
-                b[a, 1, c] = g[a, 1] * f[c, 1]
-                b[a, 2, c] = g[a, 1] * f[c, 0] + g[a, 0] * f[c, 1]
-            for r in range(3):
-                for c in range(3):
-                    db[a, r, c] = dm[r, 0] * b[a, 0, c] + dm[r, 1] * b[a, 1, c] + dm[r, 2] * b[a, 2, c]
-        for a in range(3):
-            for bb in range(3):
-                geo = g[a, 0] * (s0 * g[bb, 0] + s2 * g[bb, 1]) + g[a, 1] * (s2 * g[bb, 0] + s1 * g[bb, 1])
-                for c in range(3):
-                    for dd in range(3):
-                        p = pos[e, 3 * a + c, 3 * bb + dd]
-                        if p >= 0:
-                            kab = b[a, 0, c] * db[bb, 0, dd] + b[a, 1, c] * db[bb, 1, dd] + b[a, 2, c] * db[bb, 2, dd]
-                            values[p] += at * (kab + (geo if c == dd else 0.0))
+        _add_element(e, g, f, dm, s0, s1, s2, at, pos, values, b, db)
 
 
 @njit(**nk.NJIT_OPTIONS)
