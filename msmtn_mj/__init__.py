@@ -29,8 +29,9 @@ from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
 from msmtn_mj.prestress import Prestress
 from msmtn_mj.rubber import Gent, MooneyRivlin, NeoHookean, Ogden
-from msmtn_mj.scene.callback import Membrane, MembraneForces, install, membranes_from_model
+from msmtn_mj.scene.callback import Membrane, MembraneForces, membranes_from_model
 from msmtn_mj.scene.contact import Contact
+from msmtn_mj.scene.install import install
 from msmtn_mj.scene.mjcf import compile_spec, load
 from msmtn_mj.scene.simulation import Simulation
 from msmtn_mj.scene.spec import MembraneSpec, add_membrane, read_membranes

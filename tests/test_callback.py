@@ -10,7 +10,7 @@ import pytest
 from msmtn_mj.damping import Damping, StrainKinematics
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh, geometry
-from msmtn_mj.scene.callback import Membrane, install, membranes_from_model
+from msmtn_mj.scene.callback import Membrane, MembraneForces, membranes_from_model
 from msmtn_mj.scene.spec import FLEX_MODEL, add_membrane
 
 _MAP_RTOL = 1e-10  # a Jacobian product against the same forces mapped another way: round-off only
@@ -170,7 +170,7 @@ def passive_with(model, data, membranes):
     """``qfrc_passive`` after mj_forward with and without the membranes installed."""
     mujoco.mj_forward(model, data)
     bare = data.qfrc_passive.copy()
-    with install(model, membranes):
+    with MembraneForces(model, membranes):
         mujoco.mj_forward(model, data)
         on = data.qfrc_passive.copy()
     return bare, on
@@ -485,13 +485,13 @@ def test_user_callback_is_chained_and_restored():
     membrane = membranes_from_model(model)["m"]
     random_state(model, data, np.random.default_rng(10))
     user_only = data.qfrc_passive.copy()
-    with install(model, membrane):
+    with MembraneForces(model, membrane):
         assert mujoco.get_mjcb_passive() is not user
         mujoco.mj_forward(model, data)
         assert_close(data.qfrc_passive, user_only + membrane.qfrc(model, data), _MAP_RTOL)
     assert mujoco.get_mjcb_passive() is user and calls == [True, True]
     with pytest.raises(RuntimeError, match="inside"):
-        with install(model, membrane):
+        with MembraneForces(model, membrane):
             raise RuntimeError("inside")
     assert mujoco.get_mjcb_passive() is user
     mujoco.set_mjcb_passive(None)
@@ -509,7 +509,7 @@ def test_native_previous_callback_is_chained():
 
     mujoco.set_mjcb_passive(native)
     try:
-        with install(model, membranes_from_model(model)):
+        with MembraneForces(model, membranes_from_model(model)):
             mujoco.mj_forward(model, data)
         assert calls[-1] == (model._address, data._address)
         assert mujoco.get_mjcb_passive() is native
@@ -529,7 +529,7 @@ def test_an_error_in_the_model_propagates_and_uninstalls():
     model = spec.compile()
     membranes = membranes_from_model(model, models={"m": Broken()})
     with pytest.raises(FloatingPointError, match="blew up"):
-        with install(model, membranes):
+        with MembraneForces(model, membranes):
             mujoco.mj_step(model, mujoco.MjData(model))
     assert mujoco.get_mjcb_passive() is None
 
@@ -538,7 +538,7 @@ def test_uninstalled_runs_are_bitwise_identical():
     """After uninstall MuJoCo steps exactly as if nothing had ever been installed."""
     model = simple_scene().compile()
     never = trajectory(model)
-    with install(model, membranes_from_model(model)):
+    with MembraneForces(model, membranes_from_model(model)):
         during = trajectory(model)
     after = trajectory(model)
     assert not np.array_equal(during, never)
@@ -550,13 +550,13 @@ def test_two_models_in_one_process():
     m1, m2 = simple_scene().compile(), simple_scene().compile()
     pure2 = trajectory(m2)
     h1, h2 = membranes_from_model(m1), membranes_from_model(m2)
-    with install(m1, h1):
+    with MembraneForces(m1, h1):
         np.testing.assert_array_equal(trajectory(m2), pure2)  # unknown model: untouched
         with pytest.raises(ValueError, match="already installed"):
-            install(m1, h1).__enter__()
+            MembraneForces(m1, h1).__enter__()
         with pytest.raises(ValueError, match="another MjModel"):
-            install(m1, h2)
-        with install(m2, h2):
+            MembraneForces(m1, h2)
+        with MembraneForces(m2, h2):
             for m, h in ((m1, h1), (m2, h2)):
                 d = mujoco.MjData(m)
                 random_state(m, d, np.random.default_rng(11))  # mj_forward with both installed
@@ -584,7 +584,7 @@ def test_pressure_set_while_running():
     data = mujoco.MjData(model)
     membrane = membranes_from_model(model)["m"]
     rec = membrane.record
-    with install(model, membrane):
+    with MembraneForces(model, membrane):
         mujoco.mj_forward(model, data)
         before = data.qfrc_passive.copy()
         membrane.pressure = 40.0
@@ -639,7 +639,7 @@ def test_membrane_on_a_pushed_body_conserves_momentum():
 
     p0, start, holder_start = momentum(), membrane.positions(data).mean(axis=0), data.xpos[holder].copy()
     steps = 2000
-    with install(model, membrane):
+    with MembraneForces(model, membrane):
         for _ in range(steps):
             mujoco.mj_step(model, data)
     impulse = force * steps * model.opt.timestep
@@ -675,7 +675,7 @@ def test_damped_relaxation_reaches_the_static_solution(model_name):
     data = mujoco.MjData(model)
     membrane = membranes_from_model(model)["sq"]
     data.xfrc_applied[model.body(f"sq/v{centre}").id, :3] = loads[centre]
-    with install(model, membrane):
+    with MembraneForces(model, membrane):
         for _ in range(3000):
             mujoco.mj_step(model, data)
     u = membrane.displacements(data)
@@ -701,7 +701,7 @@ def test_contact_flex_catches_a_ball(contact):
     model = spec.compile()
     data = mujoco.MjData(model)
     lowest = np.inf
-    with install(model, membranes_from_model(model)):
+    with MembraneForces(model, membranes_from_model(model)):
         for _ in range(1500):  # 0.3 s: free fall would take the ball to z = -0.24
             mujoco.mj_step(model, data)
             lowest = min(lowest, data.qpos[2])
@@ -752,7 +752,7 @@ def test_implicit_membrane_runs_at_2ms_where_explicit_diverges():
         loads=np.eye(1, mesh.n_vertices, centre).T @ np.array([[0.0, 0.0, 0.1]]),
         model="msmtn",
     )
-    with install(m, mems, implicit=True):
+    with MembraneForces(m, mems, implicit=True):
         for _ in range(400):
             mujoco.mj_step(m, d)
     w = mems["sq"].displacements(d)[centre, 2]
@@ -761,7 +761,7 @@ def test_implicit_membrane_runs_at_2ms_where_explicit_diverges():
     d.qvel[:] = 1e-3 * np.random.default_rng(0).standard_normal(m.nv)
     with _warnings.catch_warnings(record=True) as caught:
         _warnings.simplefilter("always")
-        with pytest.raises(DivergenceError, match="'sq'"), install(m, mems):
+        with pytest.raises(DivergenceError, match="'sq'"), MembraneForces(m, mems):
             for _ in range(2000):
                 mujoco.mj_step(m, d)
     assert sum(issubclass(w.category, UnstableTimestepWarning) for w in caught) == 1
@@ -772,7 +772,7 @@ def test_implicit_option_refuses_rk4():
     _, _, m, d, mems, _ = _stiff_square_scene(0.002)
     m.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
     with pytest.raises(ValueError, match="Euler"):
-        with install(m, mems, implicit=True):
+        with MembraneForces(m, mems, implicit=True):
             pass
     assert mujoco.get_mjcb_passive() is None
 
@@ -784,7 +784,7 @@ def test_implicit_is_unchanged_by_mj_forward_between_steps_and_keeps_one_history
     d2.xfrc_applied[:] = d.xfrc_applied
     d3 = mujoco.MjData(m)
     d3.xfrc_applied[:] = d.xfrc_applied
-    with install(m, mems, implicit=True):
+    with MembraneForces(m, mems, implicit=True):
         for _ in range(60):
             mujoco.mj_step(m, d)
             mujoco.mj_step(m, d2)

@@ -9,7 +9,7 @@ import pytest
 from msmtn_mj import Material, Mesh, add_membrane
 from msmtn_mj.scene import contact as ct
 from msmtn_mj.scene import mjcf
-from msmtn_mj.scene.callback import install, membranes_from_model
+from msmtn_mj.scene.callback import MembraneForces, membranes_from_model
 
 TIMESTEP = 2e-4  # the drum's Euler limit is 0.33 ms
 BALL_MASS = 0.02
@@ -31,7 +31,7 @@ def _drum(contact=True, steps=2500):
     model = mjcf.compile_spec(spec)
     membranes = membranes_from_model(model)
     data = mujoco.MjData(model)
-    with install(model, membranes):
+    with MembraneForces(model, membranes):
         for _ in range(steps):
             mujoco.mj_step(model, data)
     return model, data, membranes["m"]

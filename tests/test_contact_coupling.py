@@ -53,7 +53,7 @@ def _press(dt, depth, slide, *, implicit=True, callback="native", **scene):
     """0.5 s of the press: ``(mean force on the pad, deepest penetration, contacts)`` over its last 0.1 s."""
     m, mems = _press_scene(dt, **scene)
     d = mujoco.MjData(m)
-    install = mm.install_native if callback == "native" else mm.install
+    install = mm.install_native if callback == "native" else mm.MembraneForces
     options = {"implicit": True} if implicit else {}
     zdof, pad = m.joint("pz").dofadr[0], m.geom("pad").id
     forces, depths, ncon = [], [], []
@@ -81,7 +81,7 @@ def test_the_flat_pads_that_can_touch_a_membrane_are_found():
         assert flat_contacts(m, mems["drum"]) == [], kwargs
 
 
-@pytest.mark.parametrize("install", [mm.install, mm.install_native], ids=["python", "native"])
+@pytest.mark.parametrize("install", [mm.MembraneForces, mm.install_native], ids=["python", "native"])
 def test_an_explicit_step_against_a_flat_pad_is_warned_at_install(install):
     """Explicit membrane forces against a box pad: one named warning pointing to the implicit step; none there."""
     m, mems = _press_scene(1e-4)

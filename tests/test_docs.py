@@ -129,7 +129,7 @@ def mentioned_names() -> list[tuple[str, str]]:
 def test_names_are_found():
     """The name scan sees names (a broken pattern would pass the next test vacuously)."""
     names = {d for _, d in mentioned_names()}
-    assert {"Mesh.grid", "solve_static", "install_native", "Simulation"} <= names
+    assert {"Mesh.grid", "solve_static", "install", "Simulation"} <= names
 
 
 @pytest.mark.parametrize("page, dotted", mentioned_names())

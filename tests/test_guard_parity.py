@@ -9,7 +9,7 @@ from msmtn_mj.dynamics import policy
 from msmtn_mj.dynamics.divergence import DivergenceError
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
-from msmtn_mj.scene.callback import install, membranes_from_model
+from msmtn_mj.scene.callback import MembraneForces, membranes_from_model
 from msmtn_mj.scene.spec import add_membrane
 
 MATERIAL = Material(80000.0, 0.4, 0.001, 10.0)
@@ -47,7 +47,7 @@ def _verdict(backend, model, membranes, data) -> DivergenceError | None:
             with native.install_native(model, membranes, check_timestep=False):
                 mujoco.mj_forward(model, data)
         else:
-            with install(model, membranes, check_timestep=False):
+            with MembraneForces(model, membranes, check_timestep=False):
                 mujoco.mj_forward(model, data)
     except DivergenceError as err:
         return err
@@ -72,7 +72,7 @@ def test_a_free_sheet_falling_a_thousand_diameters_is_not_an_explosion(backend):
     data = mujoco.MjData(compiled)
     diameter = float(np.linalg.norm(np.ptp(mesh.vertices, axis=0)))
     depth = 1000.0 * diameter
-    context = native.install_native if backend == "native" else install
+    context = native.install_native if backend == "native" else MembraneForces
     with context(compiled, membranes) as forces:
         while 0.5 * G * data.time**2 < depth:
             mujoco.mj_step(compiled, data)

@@ -19,7 +19,7 @@ from msmtn_mj import Material, Mesh
 from msmtn_mj.app.runner import RunError, Simulation, run_scene
 from msmtn_mj.dynamics.divergence import DivergenceError, StateWatch
 from msmtn_mj.dynamics.stability import UnstableTimestepWarning, stable_timestep_for_model
-from msmtn_mj.scene.callback import install, membranes_from_model
+from msmtn_mj.scene.callback import MembraneForces, membranes_from_model
 from msmtn_mj.scene.spec import add_membrane
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -66,7 +66,7 @@ def steps_to_divergence(m, membranes, d, *, implicit=False, steps=WITHIN):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UnstableTimestepWarning)
         with pytest.raises(DivergenceError) as info:
-            with install(m, membranes, implicit=implicit):
+            with MembraneForces(m, membranes, implicit=implicit):
                 for k in range(steps):
                     mujoco.mj_step(m, d)
     return k, info.value
@@ -164,7 +164,7 @@ def test_implicit_step_at_100x_is_either_sound_or_raises():
     mujoco.mj_forward(m, d)
     start = 0.5 * float(np.sum(mem.plan.dof_mass(m).ravel() * d.qvel[mem.plan.dof.ravel()] ** 2))
     n = 2 * WITHIN
-    with install(m, membranes, implicit=True):
+    with MembraneForces(m, membranes, implicit=True):
         for k in range(n):
             mujoco.mj_step(m, d)
             kinetic = 0.5 * float(np.sum(mem.plan.dof_mass(m).ravel() * d.qvel[mem.plan.dof.ravel()] ** 2))
@@ -188,15 +188,15 @@ def test_autoreset_is_off_while_guarded_and_restored():
     """guard=True switches MuJoCo's automatic reset off on the model and puts the flag back on exit."""
     m, membranes, _, _ = square()
     assert not m.opt.disableflags & AUTORESET
-    with install(m, membranes):
+    with MembraneForces(m, membranes):
         assert m.opt.disableflags & AUTORESET
     assert not m.opt.disableflags & AUTORESET
     m.opt.disableflags |= AUTORESET  # the user's own choice survives
-    with install(m, membranes):
+    with MembraneForces(m, membranes):
         pass
     assert m.opt.disableflags & AUTORESET
     m.opt.disableflags &= ~AUTORESET
-    with install(m, membranes, guard=False):
+    with MembraneForces(m, membranes, guard=False):
         assert not m.opt.disableflags & AUTORESET
 
 
@@ -225,7 +225,7 @@ def test_a_blow_up_outside_the_membranes_is_reported_not_reset():
         d = mujoco.MjData(m)
         mujoco.set_mjcb_passive(poison)
         try:
-            with install(m, membranes, guard=guard):
+            with MembraneForces(m, membranes, guard=guard):
                 for _ in range(20):
                     mujoco.mj_step(m, d)
         finally:
@@ -265,7 +265,7 @@ def test_a_user_reset_inside_a_guarded_run_is_no_divergence():
     m, membranes, _, _ = square()
     d = mujoco.MjData(m)
     kick(m, d)
-    with install(m, membranes) as forces:
+    with MembraneForces(m, membranes) as forces:
         for _ in range(5):
             mujoco.mj_step(m, d)
         mujoco.mj_resetData(m, d)
@@ -293,7 +293,7 @@ def test_contexts_left_out_of_order_keep_the_other_acting():
     d1, d2 = mujoco.MjData(m1), mujoco.MjData(m2)
     for m, d in ((m1, d1), (m2, d2)):
         kick(m, d, scale=0.1)
-    a, b = install(m1, h1), install(m2, h2)
+    a, b = MembraneForces(m1, h1), MembraneForces(m2, h2)
     a.__enter__()
     b.__enter__()
     a.__exit__(None, None, None)
@@ -313,7 +313,7 @@ def test_leaving_twice_is_an_error_that_leaves_the_callback_alone():
     def user(_m, _d):
         pass
 
-    ctx = install(m, membranes)
+    ctx = MembraneForces(m, membranes)
     with ctx:
         pass
     mujoco.set_mjcb_passive(user)
@@ -329,7 +329,7 @@ def test_a_non_positive_timestep_is_refused(dt):
     m, membranes, _, _ = square()
     m.opt.timestep = dt
     with pytest.raises(ValueError, match="timestep"):
-        with install(m, membranes):
+        with MembraneForces(m, membranes):
             pass
 
 
@@ -339,7 +339,7 @@ _ROLLOUT_SETUP = textwrap.dedent(
     import mujoco, numpy as np
     from mujoco import rollout
     from msmtn_mj import Material, Mesh
-    from msmtn_mj.scene.callback import install, membranes_from_model
+    from msmtn_mj.scene.callback import MembraneForces, membranes_from_model
     from msmtn_mj.dynamics.divergence import DivergenceError
     from msmtn_mj.scene.spec import add_membrane
 
@@ -359,7 +359,7 @@ _ROLLOUT_SETUP = textwrap.dedent(
 _ROLLOUT_SCRIPT = _ROLLOUT_SETUP + textwrap.dedent(
     """\
     try:
-        with install(m, membranes_from_model(m)):
+        with MembraneForces(m, membranes_from_model(m)):
             rollout.rollout([m] * 4, datas, np.tile(state, (4, 1)), nstep=50)
             print("rollout returned")
     except DivergenceError as err:
@@ -478,7 +478,7 @@ def test_a_healthy_run_raises_nothing_and_reports_what_ran():
 
 _ROLLOUT_AGAIN_SCRIPT = _ROLLOUT_SETUP + textwrap.dedent(
     """\
-    with install(m, membranes_from_model(m)) as forces:
+    with MembraneForces(m, membranes_from_model(m)) as forces:
         rollout.rollout([m] * 4, datas, np.tile(state, (4, 1)), nstep=50)
         try:
             forces.check()
@@ -512,7 +512,7 @@ def test_a_free_sheet_falling_far_is_not_an_explosion():
     m = spec.compile()
     membranes = membranes_from_model(m)
     d = mujoco.MjData(m)
-    with install(m, membranes):
+    with MembraneForces(m, membranes):
         while d.time < 1.0:  # falls g t^2 / 2 = 4.9 m, 70 diameters
             mujoco.mj_step(m, d)
     fallen = -membranes["m"].displacements(d)[:, 2].mean()

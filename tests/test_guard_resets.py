@@ -19,7 +19,7 @@ from msmtn_mj.dynamics.divergence import DivergenceError
 from msmtn_mj.dynamics.stability import stable_timestep_for_model
 from msmtn_mj.material import Material, lumped_masses
 from msmtn_mj.mesh import Mesh
-from msmtn_mj.scene.callback import install, membranes_from_model
+from msmtn_mj.scene.callback import MembraneForces, membranes_from_model
 from msmtn_mj.scene.spec import add_membrane
 from msmtn_mj.statics import solve_static
 
@@ -37,7 +37,7 @@ def _install(backend, model, membranes, **options):
     return (
         native.install_native(model, membranes, **options)
         if backend == "native"
-        else install(model, membranes, **options)
+        else MembraneForces(model, membranes, **options)
     )
 
 
@@ -99,7 +99,7 @@ def test_seventy_mjdata_under_the_python_implicit_step_step_alike():
     """The same under the Python implicit step (fewer steps: its cost): the 70th equals the first, bit for bit."""
     compiled, membranes, _ = _hung()
     datas = [mujoco.MjData(compiled) for _ in range(MANY)]
-    with install(compiled, membranes, implicit=True):
+    with MembraneForces(compiled, membranes, implicit=True):
         for _ in range(5):
             for d in datas:
                 mujoco.mj_step(compiled, d)
@@ -191,7 +191,7 @@ _PY_ROLLOUT = textwrap.dedent(
     import mujoco, numpy as np
     from mujoco import rollout
     from msmtn_mj import Material, Mesh
-    from msmtn_mj.scene.callback import install, membranes_from_model
+    from msmtn_mj.scene.callback import MembraneForces, membranes_from_model
     from msmtn_mj.dynamics.divergence import DivergenceError
     from msmtn_mj.scene.spec import add_membrane
 
@@ -213,7 +213,7 @@ _PY_ROLLOUT = textwrap.dedent(
         if i == 2:  # only member 2 is crushed onto one point: its triangles collapse
             datas[0].qpos[adr] = -mesh.vertices[plan.free]
         mujoco.mj_getState(m, datas[0], states[i], spec_)
-    with install(m, membranes) as forces:
+    with MembraneForces(m, membranes) as forces:
         rollout.rollout([m] * 3, datas, states, nstep=50)
         try:
             forces.check(initial_state=states)

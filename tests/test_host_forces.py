@@ -148,7 +148,7 @@ def test_native_and_python_steps_take_the_same_host_forces():
     """
     from msmtn_mj import Damping, Material, Mesh, add_membrane, membranes_from_model
     from msmtn_mj.native import install_native
-    from msmtn_mj.scene.callback import install as python_install
+    from msmtn_mj.scene.callback import MembraneForces as python_install
 
     mesh = Mesh.grid(0.2, 0.2, 4, 4)
     spec = mujoco.MjSpec()

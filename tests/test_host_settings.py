@@ -16,7 +16,7 @@ from msmtn_mj.dynamics import host_settings as host
 from msmtn_mj.dynamics.stability import stable_timestep_for_model
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
-from msmtn_mj.scene.callback import install, membranes_from_model
+from msmtn_mj.scene.callback import MembraneForces, membranes_from_model
 from msmtn_mj.scene.spec import add_membrane
 
 MATERIAL = Material(80000.0, 0.4, 0.001, 10.0)
@@ -35,7 +35,7 @@ def _install(backend, model, membranes, **options):
     return (
         native.install_native(model, membranes, **options)
         if backend == "native"
-        else install(model, membranes, **options)
+        else MembraneForces(model, membranes, **options)
     )
 
 
@@ -226,7 +226,7 @@ def test_a_callback_installed_before_entering_is_chained():
     calls = []
     mujoco.set_mjcb_passive(lambda m, d: calls.append(1))
     try:
-        with install(compiled, membranes) as forces:
+        with MembraneForces(compiled, membranes) as forces:
             mujoco.mj_step(compiled, data)
             forces.check()
     finally:

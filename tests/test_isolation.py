@@ -14,7 +14,7 @@ import pytest
 
 from msmtn_mj import Material, Mesh, add_membrane
 from msmtn_mj.scene import mjcf
-from msmtn_mj.scene.callback import install, membranes_from_model
+from msmtn_mj.scene.callback import MembraneForces, membranes_from_model
 
 #: Defaults of a hand model this package did not write, every physics attribute the membrane must not inherit.
 HOSTILE_DEFAULTS = """
@@ -67,7 +67,7 @@ def _trajectory(model: mujoco.MjModel, name: str) -> np.ndarray:
     mem = membranes[name]
     data = mujoco.MjData(model)
     out = []
-    with install(model, membranes):
+    with MembraneForces(model, membranes):
         for _ in range(STEPS):
             mujoco.mj_step(model, data)
             out.append(mem.positions(data, frame="membrane"))

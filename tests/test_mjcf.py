@@ -13,7 +13,7 @@ from msmtn_mj.damping import Damping
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
 from msmtn_mj.scene import mjcf
-from msmtn_mj.scene.callback import install, membranes_from_model
+from msmtn_mj.scene.callback import MembraneForces, membranes_from_model
 from msmtn_mj.scene.spec import add_membrane
 
 #: MuJoCo computes grid points as spacing * (i - (count - 1) / 2), Mesh.grid with linspace: for spacing 0.1 they
@@ -82,7 +82,7 @@ def trajectory(model, membranes, steps=200):
     """``(steps, nq + nv)`` states of a run under the membrane forces."""
     data = mujoco.MjData(model)
     out = np.zeros((steps, model.nq + model.nv))
-    with install(model, membranes):
+    with MembraneForces(model, membranes):
         for k in range(steps):
             mujoco.mj_step(model, data)
             out[k] = np.concatenate([data.qpos, data.qvel])
@@ -176,7 +176,7 @@ def test_model_override_switches_to_mujocos_membrane():
     for model, membranes in ((flex_model, flex_membranes), (fem_model, fem_membranes)):
         data = mujoco.MjData(model)
         data.qpos[:] = qpos
-        with install(model, membranes, guard=False):  # a random, wildly strained state: compare forces only
+        with MembraneForces(model, membranes, guard=False):  # a random, wildly strained state: compare forces only
             mujoco.mj_forward(model, data)
         forces.append(data.qfrc_passive[7:].copy())
     assert np.abs(forces[0]).max() > 0.0

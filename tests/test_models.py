@@ -11,7 +11,7 @@ import scipy.sparse as sp
 
 from msmtn_mj.app.runner import Simulation
 from msmtn_mj.scene import mjcf
-from msmtn_mj.scene.callback import install
+from msmtn_mj.scene.callback import MembraneForces
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = sorted((ROOT / "models").glob("*/scene.xml"))
@@ -114,7 +114,7 @@ def test_soft_bubble_pressure_is_settable_while_running():
     model, membranes = mjcf.load(ROOT / "models" / "soft_bubble" / "scene.xml")
     data = mujoco.MjData(model)
     bubble = membranes["bubble"]
-    with install(model, membranes):
+    with MembraneForces(model, membranes):
         for p in (0.0, 100.0):
             bubble.pressure = p
             mujoco.mj_forward(model, data)

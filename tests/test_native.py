@@ -16,7 +16,7 @@ from msmtn_mj.elastic.forces import SPRING_MODELS, SpringModel
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
 from msmtn_mj.native import kernels as nk
-from msmtn_mj.scene.callback import install as python_install
+from msmtn_mj.scene.callback import MembraneForces as python_install
 from msmtn_mj.scene.callback import membranes_from_model
 from msmtn_mj.scene.spec import add_membrane
 

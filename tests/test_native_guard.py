@@ -13,7 +13,7 @@ from msmtn_mj.dynamics.divergence import COLLAPSED_AREA_RATIO, DivergenceError
 from msmtn_mj.dynamics.stability import UnstableTimestepWarning, stable_timestep_for_model
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
-from msmtn_mj.scene.callback import install, membranes_from_model
+from msmtn_mj.scene.callback import MembraneForces, membranes_from_model
 from msmtn_mj.scene.spec import add_membrane
 
 MATERIAL = Material(80000.0, 0.4, 0.001, 10.0)
@@ -354,9 +354,9 @@ def test_clear_failure_lets_a_stopped_membrane_act_again():
 
 
 def test_the_python_callback_over_the_native_one_is_refused():
-    """install() of membranes install_native already runs would add their forces twice: refused."""
+    """MembraneForces() of membranes install_native already runs would add their forces twice: refused."""
     compiled, membranes, _, _ = _sheet()
     with native.install_native(compiled, membranes):
         with pytest.raises(ValueError, match="already installed by the native callback"):
-            with install(compiled, membranes):
+            with MembraneForces(compiled, membranes):
                 pass

@@ -217,7 +217,7 @@ def test_native_implicit_is_refused_where_it_cannot_work():
     would limit the timestep), masses the step does not know (armature), unknown options.
     """
     from msmtn_mj.native import Binding, binding_from_membrane
-    from msmtn_mj.scene.callback import install as python_install
+    from msmtn_mj.scene.callback import MembraneForces as python_install
 
     mesh, m, d, mems, centre = _scene()
     m.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
@@ -280,7 +280,7 @@ def test_a_history_goes_on_only_at_the_next_step():
     After a reset to new positions (native and Python callbacks), and in a one-thread rollout over states at
     the same or at later times, each step equals a fresh MjData's from that state.
     """
-    from msmtn_mj.scene.callback import install as python_install
+    from msmtn_mj.scene.callback import MembraneForces as python_install
 
     mesh, m, d, mems, centre = _scene()
     rng = np.random.default_rng(7)
@@ -327,7 +327,7 @@ def test_pressure_on_a_moving_frame_matches_the_explicit_run():
     reaches the frame, the effective forces' does not.
     """
     from msmtn_mj.dynamics.stability import stable_timestep
-    from msmtn_mj.scene.callback import install as python_install
+    from msmtn_mj.scene.callback import MembraneForces as python_install
 
     def frame_z(dt, install, implicit):
         mesh = Mesh.grid(0.2, 0.2, 4, 4)
@@ -442,7 +442,7 @@ def test_a_prestressed_drum_under_its_weight_converges_as_newton_does():
     not the given, tensioned mesh: about the given mesh the pre-stress's geometric stiffness (all of a flat drum's
     transverse stiffness) was missing, and every step ran to ``max_newton``.
     """
-    from msmtn_mj.scene.callback import install as python_install
+    from msmtn_mj.scene.callback import MembraneForces as python_install
 
     mesh, m = _prestressed_drum()
     m.opt.gravity[:] = [0.0, 0.0, -9.81]

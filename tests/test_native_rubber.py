@@ -12,7 +12,7 @@ from msmtn_mj.native import hyperelastic as nh
 from msmtn_mj.native import kernels as nk
 from msmtn_mj.native import tangent as nt
 from msmtn_mj.native.model import NativeModel
-from msmtn_mj.scene.callback import install as python_install
+from msmtn_mj.scene.callback import MembraneForces as python_install
 from msmtn_mj.scene.callback import membranes_from_model
 from msmtn_mj.scene.spec import add_membrane
 

@@ -7,7 +7,7 @@ import pytest
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
 from msmtn_mj.scene import mjcf
-from msmtn_mj.scene.callback import install, membranes_from_model
+from msmtn_mj.scene.callback import MembraneForces, membranes_from_model
 from msmtn_mj.scene.rim import SPHERE_INERTIA, rim_inertial
 from msmtn_mj.scene.spec import add_membrane, check_compiled
 
@@ -104,7 +104,7 @@ def arm_torques(model: mujoco.MjModel, states, membranes=None) -> np.ndarray:
         if membranes is None:
             mujoco.mj_inverse(model, data)
         else:
-            with install(model, membranes):
+            with MembraneForces(model, membranes):
                 mujoco.mj_inverse(model, data)
         out[k] = data.qfrc_inverse[:2]
     return out

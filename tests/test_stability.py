@@ -30,7 +30,7 @@ from msmtn_mj.dynamics.stability import (
 from msmtn_mj.elastic.fem import StVKFem
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
-from msmtn_mj.scene.callback import install, membranes_from_model
+from msmtn_mj.scene.callback import MembraneForces, membranes_from_model
 from msmtn_mj.scene.spec import add_membrane, lumped_masses
 
 _EIGEN_RTOL = 1e-9  # dense eigvalsh of the same matrix, round-off only
@@ -254,7 +254,7 @@ def test_undamped_run_conserves_energy(model):
     mem, mass = mems["two"], m.body_mass[1]
     e0 = mem.energy(d)
     energy = []
-    with install(m, mems):
+    with MembraneForces(m, mems):
         for i in range(10_000):
             mujoco.mj_step(m, d)
             if i % 10 == 0:
@@ -283,7 +283,12 @@ def _guarded_run(probe, est, fraction, gravity, steps=1000):
     kinetic = lambda: 0.5 * float(np.sum(probe._mass * d.qvel[probe._dof] ** 2))  # noqa: E731
     e0, grown_at = mem.energy(d) + kinetic(), None
     try:
-        with install(m, mems), np.errstate(all="ignore"), stability_table._quiet_mujoco(), warnings.catch_warnings():
+        with (
+            MembraneForces(m, mems),
+            np.errstate(all="ignore"),
+            stability_table._quiet_mujoco(),
+            warnings.catch_warnings(),
+        ):
             warnings.simplefilter("ignore", InvertedTriangleWarning)  # a diverging run inverts triangles
             for step in range(steps):
                 mujoco.mj_step(m, d)

@@ -136,10 +136,10 @@ def test_the_python_reference_holds_the_finger_as_the_native_step_does():
     Both steps hold MuJoCo's contact rows (the Python one with ``constraint_rows``); with the contact lagged, both
     ran away within this window. Same displacements to 1e-6 of the finger's travel (the Newton tolerances differ).
     """
-    from msmtn_mj.scene.callback import install
+    from msmtn_mj.scene.callback import MembraneForces
 
     finals = []
-    for installer in (install, install_native):
+    for installer in (MembraneForces, install_native):
         mesh, m, d, mems = _pressed_drum(2e-3, RUBBER)
         with installer(m, mems, implicit=True):
             while d.time < 0.2:

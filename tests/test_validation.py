@@ -187,7 +187,7 @@ def test_every_function_taking_a_compiled_model_refuses_anything_else_with_a_typ
 
     bad = mujoco.MjSpec() if bad == "spec" else bad
     calls = {
-        "install": lambda: callback.install(bad, {}),
+        "install": lambda: callback.MembraneForces(bad, {}),
         "membranes_from_model": lambda: callback.membranes_from_model(bad),
         "stable_timestep_for_model": lambda: stability.stable_timestep_for_model(bad, []),
         "check_timestep": lambda: stability.check_timestep(bad, []),

@@ -268,9 +268,9 @@ class StabilityProbe:
         base = mem.energy(self.d)
         e0 = 0.5 * float(np.sum(self._mass * v0**2))
         e_max = e = 1.0
-        from msmtn_mj.scene.callback import install
+        from msmtn_mj.scene.callback import MembraneForces
 
-        with install(self.m, mems), np.errstate(all="ignore"), _quiet_mujoco():
+        with MembraneForces(self.m, mems), np.errstate(all="ignore"), _quiet_mujoco():
             for i in range(steps):
                 try:
                     mujoco.mj_step(self.m, self.d)

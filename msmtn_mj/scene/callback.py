@@ -1,6 +1,7 @@
 """Runtime: the Python passive-force callback that drives the membranes of installed models.
 
-:func:`install` (a context manager, :class:`MembraneForces`) calls, per step, each membrane's
+The Python backend of :func:`msmtn_mj.scene.install.install`: :class:`MembraneForces` (a context manager)
+calls, per step, each membrane's
 :meth:`~msmtn_mj.scene.membrane.Membrane.step` (:func:`~msmtn_mj.scene.membrane.membrane_step`: the handles
 and the forces of one membrane live in :mod:`msmtn_mj.scene.membrane`, re-exported here).
 
@@ -47,7 +48,7 @@ from msmtn_mj.scene.membrane import (  # re-exported: their import path since be
 
 __all__ = [
     "CAUSE_PRESSURE", "CAUSE_STRAIN", "ENERGY_CHECK_EVERY", "Membrane", "MembraneForces", "Plan", "elastic_model",
-    "install", "likely_cause", "membrane_frame", "membrane_step", "membranes_from_model",
+    "likely_cause", "membrane_frame", "membrane_step", "membranes_from_model",
 ]  # fmt: skip
 
 _ACTIVE: set[int] = set()  # addresses of models with an installed MembraneForces
@@ -96,9 +97,11 @@ class MembraneForces:
     Args:
         model: the compiled model the membranes belong to.
         membranes: a :class:`Membrane`, a list of them, or the dict of :func:`membranes_from_model`.
-        implicit: backward Euler of the membranes (:func:`install`).
+        implicit: backward Euler of each membrane's stiffness and mass damping inside the callback
+            (:class:`msmtn_mj.dynamics.implicit.ImplicitStep`); Euler or implicitfast only.
         guard: divergence checks (module docstring); also switches MuJoCo's automatic reset off while installed.
-        check_timestep: warn about an unstable timestep (:func:`install`).
+        check_timestep: warn once per membrane whose stable timestep the model's exceeds
+            (:func:`msmtn_mj.dynamics.stability.check_timestep`); the model is never changed.
     """
 
     def __init__(
@@ -349,23 +352,3 @@ def _refuse_natively_installed(model: mujoco.MjModel, membranes: list) -> None:
                 f"membrane {both[0]!r} is already installed by the native callback (install_native) on this model; "
                 "installing the Python callback too would add its forces twice"
             )
-
-
-def install(
-    model: mujoco.MjModel, membranes, *, implicit: bool = False, guard: bool = True, check_timestep: bool = True
-) -> MembraneForces:
-    """The :class:`MembraneForces` context manager: the membranes act inside a ``with`` block.
-
-    Args:
-        model: the compiled model.
-        membranes: a :class:`Membrane`, a list of them, or the dict of :func:`membranes_from_model`.
-        implicit: integrate each membrane's stiffness (and its mass damping) by backward Euler inside the
-            callback (:class:`msmtn_mj.dynamics.implicit.ImplicitStep`), so stiff membranes run at large timesteps;
-            Euler or implicitfast only. Other forces stay explicit.
-        guard: check every step for divergence (:class:`msmtn_mj.dynamics.divergence.DivergenceGuard`): NaN or
-            collapsed states, and the energy every :data:`ENERGY_CHECK_EVERY` steps; MuJoCo's warnings of a
-            bad state; and switch MuJoCo's automatic reset off while installed (module docstring).
-        check_timestep: warn once per membrane whose stable timestep the model's exceeds
-            (:func:`msmtn_mj.dynamics.stability.check_timestep`); the model is never changed.
-    """
-    return MembraneForces(model, membranes, implicit=implicit, guard=guard, check_timestep=check_timestep)

@@ -20,8 +20,8 @@ import time
 import mujoco
 import numpy as np
 
-from msmtn_mj.scene import callback as py_callback
 from msmtn_mj.scene.directives import RUN_TEXT, RunError, read_directives
+from msmtn_mj.scene.install import install, native_refusal
 from msmtn_mj.scene.mjcf import describe, load
 
 #: With a native callback that has no ``check`` of its own, the divergence guard (non-finite or collapsed
@@ -29,33 +29,16 @@ from msmtn_mj.scene.mjcf import describe, load
 NATIVE_GUARD_EVERY = 10
 
 
-def _native_refusal(model: mujoco.MjModel, membranes: dict, directives, implicit: bool = False) -> str | None:
-    """Why the native callback cannot run these membranes (``None``: it can), asked without compiling it.
-
-    It runs pressure (also scheduled: the handles' setters reach it), damping and ``"mujoco-flex"`` membranes.
-    """
-    from msmtn_mj.native import binding_from_membrane  # imports numba: not at the package's import
-
-    for mem in membranes.values():
-        try:
-            binding_from_membrane(model, mem, implicit=implicit)
-        except ValueError as exc:
-            return str(exc)
-    return None
-
-
-def _installer(kind: str, model: mujoco.MjModel, membranes: dict, directives, implicit: bool = False) -> tuple:
+def _installer(kind: str, model: mujoco.MjModel, membranes: dict, implicit: bool = False) -> tuple:
     """``(install function, label, note)``: ``"auto"`` takes the native callback where it can run the scene."""
     if kind not in ("auto", "python", "native"):
         raise ValueError(f"callback must be 'auto', 'python' or 'native', got {kind!r}")
-    python = functools.partial(py_callback.install, implicit=implicit)
+    python = functools.partial(install, backend="python", implicit=implicit)
     if kind == "python":
         return python, "python", ""
-    refusal = _native_refusal(model, membranes, directives, implicit)
+    refusal = native_refusal(model, membranes, implicit)
     if refusal is None:
-        from msmtn_mj.native import install_native
-
-        return functools.partial(install_native, implicit=implicit), "native", ""
+        return functools.partial(install, backend="native", implicit=implicit), "native", ""
     if kind == "native":
         raise RunError(f"the native callback cannot run this scene: {refusal}")
     return python, "python", f"native refused: {refusal}"
@@ -90,7 +73,7 @@ class Simulation:
         self.data = mujoco.MjData(self.model)
         self.directives = read_directives(self.model)
         self._install, self.callback, self.callback_note = _installer(
-            callback, self.model, self.membranes, self.directives, self.implicit
+            callback, self.model, self.membranes, self.implicit
         )
         self._context = None
         self._viewer = None

@@ -68,6 +68,7 @@ from msmtn_mj.elastic import registry
 from msmtn_mj.material import Material, lumped_masses
 from msmtn_mj.mesh import Mesh
 from msmtn_mj.scene import rim as _rim
+from msmtn_mj.scene.arena import size_arena
 from msmtn_mj.scene.contact import NO_CONTACT, Contact
 
 #: The documented elastic models (:data:`msmtn_mj.elastic.registry.BUILTIN_MODELS`).
@@ -399,6 +400,9 @@ def add_membrane(
             ``{name}/rim`` (:mod:`msmtn_mj.scene.rim`); ``False``: left out of the model (a robot whose own masses
             already count them). Nothing is added under the world either way.
 
+    A scene grown past :data:`~msmtn_mj.scene.arena.SIZED_FROM_BODIES` bodies gets ``spec.memory`` sized for its
+    bodies where it was left to MuJoCo's guess, which grows as their square (:mod:`msmtn_mj.scene.arena`).
+
     Returns:
         the :class:`MembraneSpec` record.
     """
@@ -447,6 +451,7 @@ def add_membrane(
     if record.text_name in text_names or (use_flex and name in flex_names) or clash:
         raise ValueError(f"membrane name {name!r} is already used in the spec ({(clash or [name])[0]!r})")
     _build(spec, record, rgba)
+    size_arena(spec)  # MuJoCo's guess of the arena grows as the square of the vertex bodies (scene/arena.py)
     return record
 
 

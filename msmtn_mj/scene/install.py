@@ -1,0 +1,103 @@
+"""The runtime's one entry: :func:`install` puts membrane forces into ``qfrc_passive`` through one of two backends.
+
+- ``"native"``: :class:`msmtn_mj.native.callback.NativeForces`, the forces compiled with numba and called from
+  MuJoCo's C loop (no Python per step): the spring models (``msmtn`` and the others of
+  :data:`msmtn_mj.native.kernels.KINDS`), ``fem-rubber`` and MuJoCo's own ``"mujoco-flex"`` (its pressure and
+  damping).
+- ``"python"``: :class:`msmtn_mj.scene.callback.MembraneForces`, the reference the native backend is tested
+  against; every model, the FEM ones and registered custom models included.
+- ``"auto"`` (the default): native where every membrane has a native kernel, Python otherwise.
+
+Both backends read one policy (:mod:`msmtn_mj.dynamics.policy`: the guard's limits, the likely cause, MuJoCo's
+warnings, autoreset), refuse the same host settings (:mod:`msmtn_mj.dynamics.host_settings`) and raise the same
+errors; ``forces.backend`` says which one runs and ``forces.backend_reason`` why.
+"""
+
+from __future__ import annotations
+
+import mujoco
+
+from msmtn_mj import validation
+from msmtn_mj.scene.callback import MembraneForces
+from msmtn_mj.scene.membrane import _as_list
+
+#: The values of ``install(..., backend=)``.
+BACKENDS = ("auto", "native", "python")
+
+
+def native_refusal(model: mujoco.MjModel, membranes, implicit: bool = False) -> str | None:
+    """Why the native backend cannot run ``membranes`` on ``model`` (``None``: it can), by packing each one.
+
+    The packing (:func:`msmtn_mj.native.binding_from_membrane`) refuses what the native callback lacks: elastic
+    models without a native kernel (the FEM ones but ``fem-rubber``, registered custom models), slide joints off
+    the membrane axes; ``implicit`` adds the implicit step's own refusals (shared with the Python backend).
+    """
+    from msmtn_mj.native import binding_from_membrane  # numba: loaded only where the native backend is considered
+
+    for mem in _as_list(membranes):
+        try:
+            binding_from_membrane(model, mem, implicit=implicit)
+        except ValueError as exc:
+            return str(exc)
+    return None
+
+
+def install(
+    model: mujoco.MjModel,
+    membranes,
+    *,
+    backend: str = "auto",
+    implicit: bool = False,
+    guard: bool = True,
+    check_timestep: bool = True,
+    implicit_options: dict | None = None,
+    **native_options,
+):
+    """The context manager adding ``membranes``' forces to ``model``'s steps while it is entered.
+
+    Args:
+        model: the compiled model.
+        membranes: a :class:`~msmtn_mj.scene.membrane.Membrane`, a list of them, or the dict of
+            :func:`~msmtn_mj.scene.membrane.membranes_from_model`.
+        backend: ``"auto"``, ``"native"`` or ``"python"`` (module docstring).
+        implicit: integrate each membrane's stiffness and mass damping by backward Euler inside the callback, so
+            stiff membranes run at the robot's timestep; Euler or implicitfast only. Other forces stay explicit.
+        guard: check every call for divergence (non-finite or exploded states, collapsed or over-stretched
+            triangles, MuJoCo's warnings of a bad state) and switch MuJoCo's automatic reset off while entered,
+            which would otherwise hide a blow-up; a divergence raises
+            :class:`~msmtn_mj.dynamics.divergence.DivergenceError` from ``check()`` or on leaving.
+        check_timestep: warn once per explicit membrane whose stable timestep the model's exceeds.
+        implicit_options: the native implicit step's ``alpha``, ``rtol``, ``max_newton``, ``solver``, ``max_rows``.
+        **native_options: the native backend's ``steps``, ``tol``, ``max_iter``, ``max_data``
+            (:class:`~msmtn_mj.native.callback.NativeForces`).
+
+    Returns:
+        :class:`~msmtn_mj.scene.callback.MembraneForces` or :class:`~msmtn_mj.native.callback.NativeForces`.
+
+    Raises:
+        TypeError: ``model`` not a compiled ``MjModel``, or options the chosen backend does not take.
+        ValueError: an unknown ``backend``; with ``"native"``, a membrane the native backend cannot run (the
+            reason named: :func:`native_refusal`).
+    """
+    validation.instance_of("model", model, mujoco.MjModel, "compiled mujoco.MjModel")
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    mems = _as_list(membranes)
+    refusal = native_refusal(model, mems, implicit) if backend == "auto" else None
+    chosen = "python" if backend == "python" or refusal else "native"
+    if chosen == "python":
+        extra = sorted(native_options) + (["implicit_options"] if implicit_options else [])
+        if extra:
+            raise TypeError(f"options {extra} are the native backend's; the Python backend runs "
+                            f"({refusal or 'backend=python'})")  # fmt: skip
+        forces = MembraneForces(model, mems, implicit=implicit, guard=guard, check_timestep=check_timestep)
+    else:
+        from msmtn_mj.native.callback import install_native
+
+        forces = install_native(model, mems, implicit=implicit, implicit_options=implicit_options, checks=guard,
+                                check_timestep=check_timestep, **native_options)  # fmt: skip
+    forces.backend = chosen
+    forces.backend_reason = (
+        (refusal or "the native backend runs every membrane") if backend == "auto" else (f"backend={backend!r}")
+    )
+    return forces
