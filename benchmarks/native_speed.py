@@ -31,8 +31,9 @@ from numba import njit
 
 from msmtn_mj import Material, Mesh, native
 from msmtn_mj.app import bench
+from msmtn_mj.dynamics.divergence import COLLAPSED_AREA_RATIO
 from msmtn_mj.elastic.forces import SPRING_MODELS, SpringModel
-from msmtn_mj.native import callback as ncb
+from msmtn_mj.native import guard as ng
 from msmtn_mj.native import kernels as nk
 from msmtn_mj.scene.callback import membranes_from_model
 from msmtn_mj.scene.spec import add_membrane
@@ -191,21 +192,21 @@ def _checks_loop(
     """``reps`` times what the guard adds to one membrane's call (``checks``), or only the positions (not)."""
     bad = 0
     for _ in range(reps):
-        bad += ncb._positions(qpos, base, qadr, x, rest, memf, checks)
+        bad += ng._positions(qpos, base, qadr, x, rest, memf, checks)
         if checks:
-            bad += ncb._bad_triangles(x, tri, guard, lim_area2, lim_stretch2)
-            ncb._save(qfrc, target, save)
-            bad += ncb._nonfinite_force(qfrc, target)[0] + 1
+            bad += ng._bad_triangles(x, tri, guard, lim_area2, lim_stretch2)
+            ng._save(qfrc, target, save)
+            bad += ng._nonfinite_force(qfrc, target)[0] + 1
     return bad
 
 
 def checks_alone(forces, model, data, reps=2000) -> tuple[float, float]:
     """Microseconds per call of the checks of ``forces``'s first membrane, on and off, at ``data``'s state."""
     b = forces.bindings[0]
-    rest, guard = ncb._guard_table(model, b)
+    rest, guard = ng._guard_table(model, b)
     memf = forces._memf[0]
     x, save = np.zeros((len(b.base), 3)), np.zeros((len(b.base), 3))
-    lim = (ncb.COLLAPSED_AREA_RATIO**2, ncb.MAX_EDGE_STRETCH**2)
+    lim = (COLLAPSED_AREA_RATIO**2, ng.MAX_EDGE_STRETCH**2)
     args = (data.qpos, b.base, b.qadr, x, rest, memf, b.triangles, guard, *lim, data.qfrc_passive, b.dofadr, save)
     out = []
     for checks in (True, False):

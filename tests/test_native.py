@@ -488,8 +488,8 @@ def test_stale_numba_caches_of_dependent_modules_are_dropped():
 
     folder = Path(nk.__file__).resolve().parent / "__pycache__"
     folder.mkdir(exist_ok=True)
-    stale = folder / "callback.msmtn_test_stale-1.py0.nbi"
-    fresh = folder / "callback.msmtn_test_fresh-1.py0.nbi"
+    stale = folder / "registry.msmtn_test_stale-1.py0.nbi"
+    fresh = folder / "registry.msmtn_test_fresh-1.py0.nbi"
     for f in (stale, fresh):
         f.write_bytes(b"")
     upstream = Path(nk.__file__).resolve().stat().st_mtime

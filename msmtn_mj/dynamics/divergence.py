@@ -85,7 +85,7 @@ class DivergenceError(RuntimeError):
         reason: the Python guard's ``"non-finite position"``, ``"exploded position"``, ``"exploding force"``,
             ``"non-finite energy"``, ``"collapsed triangle"``, ``"energy"``, ``"elastic model failed"`` or
             ``"MuJoCo warning mjWARN_..."`` (see :data:`STATE_WARNINGS`); the native callback's
-            (:data:`msmtn_mj.native.callback.REASONS`) ``"stretched triangle"``,
+            (:data:`msmtn_mj.native.guard.REASONS`) ``"stretched triangle"``,
             ``"non-finite force"``, ``"slave placement failed"``, ``"implicit step failed"``, ``"mujoco warning"``.
         vertex: index of the vertex where it started, ``None`` if unknown.
         cause: the likely cause in words (timestep against its stable estimate, strain, contact, pressure),

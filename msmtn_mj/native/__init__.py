@@ -2,7 +2,7 @@
 
 :class:`NativeModel` packs a :class:`~msmtn_mj.elastic.forces.SpringModel` into per-triangle arrays for the kernels
 of :mod:`msmtn_mj.native.kernels`; with the defaults (``steps=0``, the reference tolerance) its forces and
-energy are those of the reference. :func:`install_native` installs :mod:`msmtn_mj.native.callback`'s
+energy are those of the reference. :func:`install_native` installs :mod:`msmtn_mj.native.registry`'s
 cfunc, which computes the membranes' forces inside ``mj_step`` with no Python and no GIL, also from the
 threads of ``mujoco.rollout``: the elastic forces, the follower pressure (settable while running,
 :func:`set_pressure`), Kelvin–Voigt strain damping and the explicit mass damping of membranes with a flex.

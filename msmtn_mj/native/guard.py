@@ -1,6 +1,6 @@
 """The native callback's guard: per call and membrane, checks that find a diverging state, and their record.
 
-Called from :func:`msmtn_mj.native.callback._membranes` without the GIL. The limits are the policy's
+Called from :func:`msmtn_mj.native.passive._membranes` without the GIL. The limits are the policy's
 (:mod:`msmtn_mj.dynamics.policy`, the same the Python guard applies). A membrane's positions are checked once read
 (:func:`_positions`: non-finite, or a vertex deformed by more than ``EXPLODED_DIAMETERS`` mesh diameters about the
 membrane's own centroid, so that a falling sheet is fine), its triangles against the rest table of
@@ -8,7 +8,7 @@ membrane's own centroid, so that a falling sheet is fine), its triangles against
 ``max_edge_stretch`` times its rest length), its forces after they were added (:func:`_nonfinite_force`, undone
 with :func:`_restore`). The first offence is recorded by
 :func:`_offend` in the context's ``FAIL`` record (:mod:`msmtn_mj.native.layout`), first wins across threads;
-:meth:`msmtn_mj.native.callback.NativeForces.check` raises it in Python.
+:meth:`msmtn_mj.native.forces.NativeForces.check` raises it in Python.
 """
 
 from __future__ import annotations
@@ -99,7 +99,7 @@ def _start(block, qpos, time, dptr):
 def _forget(ctx, dptr):
     """``mjData`` ``dptr`` restarted (a reset): clear the context's record if it is ``dptr``'s and was raised.
 
-    Its membranes act again after the reset (:func:`~msmtn_mj.native.callback._cold`), so a later ``check()`` must
+    Its membranes act again after the reset (:func:`~msmtn_mj.native.passive._cold`), so a later ``check()`` must
     pass; a record not raised yet stays for ``check()`` to raise.
     """
     rec = ctx[CTX.fail]
