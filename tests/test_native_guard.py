@@ -170,20 +170,25 @@ def test_the_implicit_step_at_a_hundred_times_the_euler_limit_raises():
 
 
 def test_mujoco_instability_warnings_count_as_divergence():
-    """With the checks off, a non-finite velocity still raises through check(data), naming the vertex."""
+    """With the guard off, a non-finite velocity still raises through check(data), naming the vertex.
+
+    Without the guard the user's autoreset stands (both backends' rule): MuJoCo resets the state, and its warning
+    is what is left to report.
+    """
     compiled, membranes, _, _ = _sheet()
     data = mujoco.MjData(compiled)
     mem = membranes["m"]
     vertex = int(mem.plan.free[3])
     data.qvel[compiled.jnt_dofadr[mem.plan.joint[3, 0]]] = np.nan
-    with native.install_native(compiled, membranes, checks=False) as forces:
+    with native.install_native(compiled, membranes, guard=False) as forces:
+        assert not compiled.opt.disableflags & AUTORESET
         mujoco.mj_step(compiled, data)
         forces.check()  # no record: the checks are off
-        with pytest.raises(DivergenceError, match=f"mjWARN_BADQACC.*starting at vertex {vertex}") as caught:
+        with pytest.raises(DivergenceError, match=f"mjWARN_BADQ(VEL|ACC).*starting at vertex {vertex}") as caught:
             forces.check(data)
-    assert caught.value.reason == "MuJoCo warning mjWARN_BADQACC" and caught.value.membrane == "m"  # the Python one's
+    assert caught.value.reason.startswith("MuJoCo warning mjWARN_BADQ") and caught.value.membrane == "m"
     assert caught.value.vertex == vertex
-    assert np.isnan(data.qpos).any()  # autoreset was off: the NaN stays visible
+    assert np.isfinite(data.qpos).all()  # MuJoCo's reset, which the user left on
 
 
 def test_an_exception_in_the_block_wins_and_the_context_still_uninstalls():

@@ -45,7 +45,7 @@ def install_native(model: mujoco.MjModel, membranes, *, implicit: bool = False, 
             only. Other forces (pressure, gravity, contact) stay explicit; Kelvin–Voigt damping is refused.
         implicit_options: ``{"alpha": ..., "rtol": ..., "max_newton": ..., "solver": ..., "max_rows": ...}`` of
             :class:`~msmtn_mj.native.implicit.NativeImplicitStep` (``alpha`` defaults to the membrane's mass damping).
-        **options: ``steps``, ``tol``, ``max_iter``, ``max_data``, ``checks``, ``check_timestep`` of
+        **options: ``steps``, ``tol``, ``max_iter``, ``max_data``, ``guard`` (or ``checks``), ``check_timestep`` of
             :class:`NativeForces` (its guard, the autoreset it disables and the timestep warning).
 
     Raises:

@@ -12,6 +12,7 @@ import time
 import mujoco
 import numpy as np
 
+from msmtn_mj import validation
 from msmtn_mj.dynamics import host_settings
 from msmtn_mj.dynamics.contact_coupling import check_contact_coupling
 from msmtn_mj.dynamics.divergence import DivergenceError
@@ -66,7 +67,8 @@ class NativeForces(ContextPacking, FailureReports):
     Entering the same membranes twice (the same handles, or membranes sharing vertex joints or a name on one
     model), entering an entered context again or leaving one that is not entered raises ``ValueError``.
 
-    **Guard.** With ``checks`` (the default) the callback checks every membrane on every call (cost: see
+    **Guard.** With ``guard`` (the default; ``checks`` is its older name) the callback checks every membrane on
+    every call (cost: see
     ``benchmarks/native_speed.py --checks``), with the policy's limits (:mod:`msmtn_mj.dynamics.policy`):
     non-finite coordinates or a vertex deformed by more than :data:`EXPLODE_DIAMETERS` mesh diameters about the
     membrane's centroid, collapsed triangles (area below
@@ -80,10 +82,11 @@ class NativeForces(ContextPacking, FailureReports):
     :class:`~msmtn_mj.dynamics.divergence.DivergenceError`, and so does leaving the ``with`` block without another
     exception.
 
-    **Autoreset.** While a context is entered, MuJoCo's automatic reset is disabled on its model
+    **Autoreset.** While a guarded context is entered, MuJoCo's automatic reset is disabled on its model
     (``mjDSBL_AUTORESET`` set in ``model.opt.disableflags``; restored when the last context on that model
     leaves), so that a blow-up leaves non-finite positions for the guard to see instead of a silent reset to
-    ``qpos0``. :meth:`check` with ``data`` also reports MuJoCo's own instability warnings.
+    ``qpos0``; without the guard the user's setting stands (the rule of :mod:`msmtn_mj.dynamics.policy`, the
+    Python backend's too). :meth:`check` with ``data`` also reports MuJoCo's own instability warnings.
 
     The pressures are read by the callback on every call, from an array this object owns: set them with
     :meth:`set_pressure`, or on a bound handle (``membrane.pressure = p``), while running.
@@ -95,17 +98,25 @@ class NativeForces(ContextPacking, FailureReports):
         tol: relative residual above which a slave is then solved to ``tol``.
         max_iter: step limit of that solve.
         max_data: slots for per-``mjData`` warm starts.
-        checks: run the guard's checks (off: only to measure what they cost).
+        guard: run the guard's checks and hold autoreset off (off: to measure what the checks cost, or where
+            MuJoCo's reset is wanted).
+        checks: ``guard``'s older name; giving both with different values is a ``TypeError``.
         check_timestep: on entering, warn about explicit membranes whose stable timestep the model's exceeds,
-            as :func:`msmtn_mj.scene.callback.install` does (:func:`msmtn_mj.dynamics.stability.check_timestep`).
+            as the Python backend does (:func:`msmtn_mj.dynamics.stability.check_timestep`).
     """
 
-    def __init__(self, model, bindings, *, steps=1, tol=CALLBACK_TOL, max_iter=50, max_data=MAX_DATA, checks=True,
-                 check_timestep=True):  # fmt: skip
-        if not isinstance(model, mujoco.MjModel):
-            raise ValueError(f"model must be a mujoco.MjModel, got {type(model).__name__}")
+    #: Which backend of :func:`msmtn_mj.install` this is.
+    backend, backend_reason = "native", "install_native"
+
+    def __init__(self, model, bindings, *, steps=1, tol=CALLBACK_TOL, max_iter=50, max_data=MAX_DATA, guard=None,
+                 checks=None, check_timestep=True):  # fmt: skip
+        validation.instance_of("model", model, mujoco.MjModel, "compiled mujoco.MjModel")
+        if guard is not None and checks is not None and bool(guard) != bool(checks):
+            raise TypeError(f"guard= and checks= are one switch (checks is its older name), got {guard} and {checks}")
         self.model, self.bindings = model, list(bindings)
-        self.checks, self.check_timestep = bool(checks), bool(check_timestep)
+        self.checks = bool(next((v for v in (guard, checks) if v is not None), True))
+        self.check_timestep = bool(check_timestep)
+        self._holds_autoreset = False  # set on entering
         for i, b in enumerate(self.bindings):
             if not isinstance(b, Binding):
                 raise ValueError(f"bindings must be Binding objects, got {type(b).__name__}")
@@ -233,7 +244,9 @@ class NativeForces(ContextPacking, FailureReports):
             _STATE["previous"] = current
             _REGISTRY[REG.prev] = 0 if current is None else ctypes.cast(current, ctypes.c_void_p).value
         self._attach()
-        _disable_autoreset(self.model)
+        self._holds_autoreset = self.checks  # only a guarded context holds it off, as in the Python backend
+        if self._holds_autoreset:
+            _disable_autoreset(self.model)
         bodies = [self.model.dof_bodyid[b.dofadr[b.dofadr >= 0]] for b in self.bindings]
         self._asleep = host_settings.keep_awake(self.model, np.concatenate(bodies or [np.zeros(0, dtype=int)]))
         _STATE["contexts"].append(self)
@@ -275,7 +288,7 @@ class NativeForces(ContextPacking, FailureReports):
             )
         else:
             try:
-                host_settings.check(self.model, **self._host_kinds(), autoreset_off=True)
+                host_settings.check(self.model, **self._host_kinds(), autoreset_off=self._holds_autoreset)
             except host_settings.HostSettingError as err:
                 late = err
         self._ctx[CTX.enabled] = 0
@@ -285,7 +298,8 @@ class NativeForces(ContextPacking, FailureReports):
         free_blocks(self._slotmem)
         self._slotmem[:] = 0
         self._installed = False
-        _restore_autoreset(self.model)
+        if self._holds_autoreset:
+            _restore_autoreset(self.model)
         host_settings.restore_sleep(self.model, self._asleep)
         if not _STATE["contexts"] and mujoco.get_mjcb_passive() is make_callback().ctypes:
             mujoco.set_mjcb_passive(_STATE["previous"])

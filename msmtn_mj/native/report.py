@@ -117,7 +117,7 @@ class FailureReports:
                 )
             seen = (int(self.model.opt.disableflags), int(self.model.opt.integrator))
             if seen != self._host_seen:  # the settings changed since the last look (check() runs after every step)
-                host_settings.check(self.model, **self._host_kinds(), autoreset_off=True)
+                host_settings.check(self.model, **self._host_kinds(), autoreset_off=self._holds_autoreset)
                 self._host_seen = seen
         if data is not None:
             self._check_warnings(data)

@@ -104,6 +104,9 @@ class MembraneForces:
             (:func:`msmtn_mj.dynamics.stability.check_timestep`); the model is never changed.
     """
 
+    #: Which backend of :func:`msmtn_mj.install` this is.
+    backend, backend_reason = "python", "MembraneForces"
+
     def __init__(
         self,
         model: mujoco.MjModel,

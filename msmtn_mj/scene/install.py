@@ -94,7 +94,7 @@ def install(
     else:
         from msmtn_mj.native.callback import install_native
 
-        forces = install_native(model, mems, implicit=implicit, implicit_options=implicit_options, checks=guard,
+        forces = install_native(model, mems, implicit=implicit, implicit_options=implicit_options, guard=guard,
                                 check_timestep=check_timestep, **native_options)  # fmt: skip
     forces.backend = chosen
     forces.backend_reason = (
