@@ -107,6 +107,77 @@ def test_seventy_mjdata_under_the_python_implicit_step_step_alike():
     np.testing.assert_array_equal(datas[-1].qpos, datas[0].qpos)
 
 
+def _shaken(dt=0.004):
+    """The hung square on a frame that a stiff servo shakes sideways.
+
+    The frame's acceleration reaches the vertices only through the mass matrix, so the implicit step has it from
+    its history (nothing of it is known at the passive stage).
+    """
+    mesh = Mesh.grid(1.0, 1.0, 4, 4)
+    spec = mujoco.MjSpec()
+    spec.option.timestep = dt
+    frame = spec.worldbody.add_body(name="frame", pos=[0, 0, 1])
+    frame.add_joint(name="shake", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[1, 0, 0])
+    frame.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.1, 0.1, 0.01], mass=2.0, contype=0, conaffinity=0)
+    spec.add_actuator(name="servo", target="shake", trntype=mujoco.mjtTrn.mjTRN_JOINT,
+                      gainprm=[400.0] + [0] * 9, biasprm=[0, -400.0, -40.0] + [0] * 7,
+                      biastype=mujoco.mjtBias.mjBIAS_AFFINE)  # fmt: skip
+    add_membrane(spec, mesh, MATERIAL, name="m", parent="frame", fixed=mesh.boundary_vertices(),
+                 damping=Damping(mass=5.0))  # fmt: skip
+    compiled = spec.compile()
+    return compiled, membranes_from_model(compiled)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("into", ["new", "scratch"])
+def test_an_mj_copydata_copy_continues_the_implicit_history(backend, into):
+    """A copy taken mid-transient (a new MjData, or an old one copied into) steps exactly as the original does.
+
+    The copy's state is the original's next step (positions x + h v at time t + h), so its step continues the
+    original's history instead of starting without one (which put it 4e-5 of the motion off, measured here before
+    the change). It must step before the original steps again: then the original's history has moved on.
+    """
+    compiled, membranes = _shaken()
+    original = mujoco.MjData(compiled)
+    scratch = mujoco.MjData(compiled)
+    with _install(backend, compiled, membranes, implicit=True, check_timestep=False) as forces:
+        for k in range(60):
+            original.ctrl[0] = 0.05 * np.sin(40.0 * original.time)
+            mujoco.mj_step(compiled, original)
+            if into == "scratch" and k < 50:  # the scratch runs ahead (a later time): copying goes back
+                mujoco.mj_step(compiled, scratch)
+        copy = mujoco.MjData(compiled) if into == "new" else scratch
+        mujoco.mj_copyData(copy, compiled, original)
+        for d in (copy, original):  # the copy first, as a rollout from the current state does
+            for _ in range(40):
+                d.ctrl[0] = 0.05 * np.sin(40.0 * d.time)
+                mujoco.mj_step(compiled, d)
+        forces.check(original)
+        forces.check(copy)
+        if backend == "native":
+            assert forces.stats()["continued"] == 1
+    motion = np.abs(original.qpos[1:]).max()
+    assert np.abs(copy.qpos - original.qpos).max() <= 1e-12 * motion
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_state_that_does_not_continue_a_run_starts_its_own_history(backend):
+    """A fresh MjData given the original's state nudged by 1e-6 m is not a copy: it starts cold (and differs)."""
+    compiled, membranes = _shaken()
+    original = mujoco.MjData(compiled)
+    with _install(backend, compiled, membranes, implicit=True, check_timestep=False) as forces:
+        for _ in range(60):
+            original.ctrl[0] = 0.05 * np.sin(40.0 * original.time)
+            mujoco.mj_step(compiled, original)
+        other = mujoco.MjData(compiled)
+        mujoco.mj_copyData(other, compiled, original)
+        other.qpos[5] += 1e-6
+        mujoco.mj_step(compiled, other)
+        forces.check(other)
+        if backend == "native":
+            assert forces.stats()["continued"] == 0
+
+
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_a_context_entered_around_each_step_settles_on_the_static_answer(backend):
     """A Gym-style env.step(): the context entered around every mj_step; it settles where the static solve does."""

@@ -76,6 +76,10 @@ GROSS_ROUNDOFF = 1e-11
 #: (:func:`energy_floor`) has run away (module docstring, "Runaways"): far above round-off, and a physical
 #: elastic energy is never negative.
 NEGATIVE_ENERGY_RTOL = 1e-9
+#: A state continues a step's run where its free positions are ``x_last + h v`` to this (relative, plus an absolute
+#: 1 in the coordinates' unit), as :data:`msmtn_mj.native.passive.CONTINUED_TOL`: above the round-off of MuJoCo's
+#: position update, far below any real jump.
+CONTINUED_TOL = 1e-11
 
 
 def energy_floor(D: np.ndarray, at: np.ndarray) -> float:
@@ -181,6 +185,33 @@ class ImplicitStep:
         out._last, out._last_time, out._last_out = None, None, None
         out.negative_energy_steps, out.held_rows, out.dropped_rows = 0, 0, 0
         out._held = np.zeros(len(self.dofs))
+        return out
+
+    def follows(self, time: float, h: float) -> bool:
+        """Whether ``time`` is this step's last call's time or the next step's (``mj_step`` adds ``h``)."""
+        return self._last_time is not None and time in (self._last_time, self._last_time + h)
+
+    def continued_by(self, x: np.ndarray, v: np.ndarray, time: float, h: float) -> bool:
+        """Whether state ``(x, v)`` at ``time`` is the step after this one's last (an ``mj_copyData`` copy's).
+
+        MuJoCo's Euler and implicitfast move positions with the new velocities, so the next state has
+        ``x = x_last + h v`` on the free dofs at ``time = t_last + h``; within :data:`CONTINUED_TOL`.
+        """
+        if self._last is None or self._last_time is None or time != self._last_time + h:
+            return False
+        x_last = self._last_state[0].ravel()[self.dofs]
+        x_now = np.asarray(x, dtype=np.float64).ravel()[self.dofs]
+        v_now = np.asarray(v, dtype=np.float64).ravel()[self.dofs]
+        return bool(np.all(np.abs(x_now - (x_last + h * v_now)) <= CONTINUED_TOL * (1.0 + np.abs(x_now))))
+
+    def copy(self) -> "ImplicitStep":
+        """This step with its history, for another ``MjData`` that continues its run (counters start at zero)."""
+        out = self.fresh()
+        out._f_pred, out._held = self._f_pred.copy(), self._held.copy()
+        out._last = None if self._last is None else tuple(a.copy() for a in self._last)
+        out._last_time = self._last_time
+        out._last_out = None if self._last_out is None else self._last_out.copy()
+        out._last_state = None if self._last_state is None else tuple(a.copy() for a in self._last_state)
         return out
 
     def reset(self) -> None:

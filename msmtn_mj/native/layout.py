@@ -92,7 +92,7 @@ IMP = record("Implicit", (
 MEMF = record("MembraneFloats", ("beta", ("d", 9), ("center", 3), ("rot", 9), ("centroid", 3), "bound"))
 #: Statistics counters: calls on the model, triangles re-solved, slaves left unconverged, cold starts, calls
 #: without a free slot.
-STAT = record("Stats", ("calls", "repaired", "failed", "cold_starts", "no_slot"))
+STAT = record("Stats", ("calls", "repaired", "failed", "cold_starts", "no_slot", "continued"))
 #: The offence record (int64 words): state (0 none, 1 being written, 2 written), reason (index in
 #: ``callback.REASONS``), membrane index, element (triangle, or vertex for the vertex reasons), offences seen, the
 #: ``mjData`` address, whether ``check()`` raised it (a reset of that ``mjData`` then clears it).

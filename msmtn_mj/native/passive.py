@@ -107,8 +107,12 @@ if START_OFF != AUX_OFF + AUX_SIZE:  # guard.py writes the start record there
     raise ImportError("msmtn_mj.native.guard.START_OFF does not follow the block's AUX floats")
 HOST_OFF = START_OFF + START.size
 #: Statistics counters (:data:`msmtn_mj.native.layout.STAT`): calls on the model, triangles re-solved, slaves
-#: left unconverged, cold starts, calls without a free slot.
+#: left unconverged, cold starts, calls without a free slot, new states that continued another ``mjData``'s run
+#: (:func:`_continued`: an ``mj_copyData`` copy).
 STATS = STAT._fields[:-1]
+#: A new ``mjData`` continues another's run where its positions are that run's next ones to this (relative, plus
+#: an absolute 1 in the coordinates' unit): far above the round-off of ``qpos + h qvel``, far below any real jump.
+CONTINUED_TOL = 1e-11
 
 
 @njit(**nk.NJIT_OPTIONS)
@@ -126,6 +130,60 @@ def _claim_slot(ctx, dptr):
             if old == dptr:  # cannot happen: one mjData is used by one thread at a time
                 return s, False
     return -1, False
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _continued(ctx, mptr, dptr, slot, time):
+    """The slot whose ``mjData`` this new one continues (an ``mj_copyData`` copy taken after a step), or ``-1``.
+
+    A copy's state is the next step's of the ``mjData`` it was copied from: its time is that slot's last time plus
+    the timestep, and every implicit membrane's free positions are its last ones plus ``h`` times the copy's
+    velocities (MuJoCo's Euler and implicitfast move positions with the new velocities). Only implicit membranes
+    keep a history across steps, so a context without one continues nothing.
+    """
+    h = carray(_ptr_f64(mptr + ctx[CTX.timestep]), (1,))[0]
+    if ctx[CTX.rne] == 0 or not h > 0.0 or not time > 0.0:
+        return -1
+    keys = ctx[CTX.keys]
+    blocks = carray(_ptr_i64(ctx[CTX.slotmem]), (ctx[CTX.nslot],))
+    last = carray(_ptr_f64(ctx[CTX.slottime]), (ctx[CTX.nslot],))
+    for s in range(ctx[CTX.nslot]):
+        if s != slot and _word(keys + 8 * s) != 0 and blocks[s] != 0 and last[s] + h == time:
+            if _continues(ctx, dptr, blocks[s], h, time):
+                return s
+    return -1
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _continues(ctx, dptr, block, h, time):
+    """Whether ``mjData`` ``dptr``'s state is the step after the last one of every implicit membrane in ``block``."""
+    qpos = carray(_ptr_f64(_word(dptr + ctx[CTX.qpos])), (ctx[CTX.nq],))
+    qvel = carray(_ptr_f64(_word(dptr + ctx[CTX.qvel])), (ctx[CTX.nv],))
+    mems = carray(_ptr_i64(ctx[CTX.mems]), (ctx[CTX.nmem], MEM.size))
+    for mi in range(ctx[CTX.nmem]):
+        row = mems[mi]
+        if row[MEM.impl] == 0:
+            continue
+        hist = carray(_ptr_f64(block + 8 * row[MEM.ioff]), (HIST.size,))
+        if hist[HIST.out] == 0.0 or hist[HIST.time] + h != time:
+            return False
+        n = row[MEM.n]
+        imp = carray(_ptr_i64(row[MEM.impl]), (IMP.size,))
+        nsys = imp[IMP.nsys]
+        sidx = carray(_ptr_i32(imp[IMP.sidx]), (n,))
+        base = carray(_ptr_f64(row[MEM.base]), (n, 3))
+        qadr = carray(_ptr_i32(row[MEM.qadr]), (n,))
+        target = carray(_ptr_i32(row[MEM.target]), (n,))
+        vecs = carray(_ptr_f64(block + 8 * (row[MEM.ioff] + HIST.size + OPT.size)), (VEC.size, nsys))
+        for i in range(n):
+            if qadr[i] < 0 or sidx[i] < 0:
+                continue
+            for c in range(3):
+                x = base[i, c] + qpos[qadr[i] + c]
+                expect = vecs[VEC.x, sidx[i] + c] + h * qvel[target[i] + c]
+                if abs(x - expect) > CONTINUED_TOL * (1.0 + abs(x)):
+                    return False
+    return True
 
 
 @njit(**nk.NJIT_OPTIONS)
@@ -426,12 +484,20 @@ def passive(mptr, dptr, ctx_addr):
         block = mem[slot]
         if block == 0:
             slot = -1
-        elif new or time < last[slot]:
-            _atomic_add(stats + 8 * STAT.cold_starts, 1)
-            _cold(ctx, ctxf, block)
-            _start(block, carray(_ptr_f64(_word(dptr + ctx[CTX.qpos])), (ctx[CTX.nq],)), time, dptr)
-            if not new:
-                _forget(ctx, dptr)
+        else:
+            h = carray(_ptr_f64(mptr + ctx[CTX.timestep]), (1,))[0]
+            jump = new or time < last[slot]
+            src = _continued(ctx, mptr, dptr, slot, time) if jump or time > last[slot] + h else -1
+            if src >= 0:  # a copy of another mjData's state: its warm starts, history and records go on here
+                _atomic_add(stats + 8 * STAT.continued, 1)
+                carray(_ptr_f64(block), (ctx[CTX.block],))[:] = carray(_ptr_f64(mem[src]), (ctx[CTX.block],))
+                carray(_ptr_f64(block + 8 * START_OFF), (START.size,))[START.data] = float(dptr)
+            elif jump:
+                _atomic_add(stats + 8 * STAT.cold_starts, 1)
+                _cold(ctx, ctxf, block)
+                _start(block, carray(_ptr_f64(_word(dptr + ctx[CTX.qpos])), (ctx[CTX.nq],)), time, dptr)
+                if not new:
+                    _forget(ctx, dptr)
         if slot >= 0:
             last[slot] = time
             _integrator(ctx, mptr, block, time)

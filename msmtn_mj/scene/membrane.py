@@ -368,8 +368,8 @@ class Membrane:
             if self.implicit is not None:
                 x = self.positions(d, frame="membrane") if x is None else x
                 stepper = self._implicit_steps.get(d._address)
-                if stepper is None:  # the implicit history belongs to one MjData
-                    stepper = self._implicit_steps[d._address] = self.implicit.fresh()
+                if stepper is None or not stepper.follows(d.time, m.opt.timestep):
+                    stepper = self._implicit_steps[d._address] = self._continued_step(m, d, x, stepper)
                 negative = stepper.negative_energy_steps
                 rows, dropped = self._constraint_rows(m, d)
                 f_implicit = stepper.effective_forces(x, self.velocities(d), m.opt.timestep, time=d.time, rows=rows,
@@ -393,6 +393,19 @@ class Membrane:
             force, torque, point = wrench
             mujoco.mj_applyFT(m, d, force, torque, np.array(point), self.plan.parent, qfrc)
         self._check_forces(m, d, qfrc)
+
+    def _continued_step(self, m: mujoco.MjModel, d: mujoco.MjData, x: np.ndarray, own):
+        """The implicit step for ``d``, whose time is not its own step's next: a copy of another one's.
+
+        The implicit history belongs to one ``MjData`` (:mod:`msmtn_mj.dynamics.implicit`); where ``d``'s state
+        continues another ``MjData``'s run (``mj_copyData``), that step's history is copied; else ``own`` (which
+        restarts by itself) or a fresh step.
+        """
+        v, h = self.velocities(d), m.opt.timestep
+        for address, step in self._implicit_steps.items():
+            if address != d._address and step.continued_by(x, v, d.time, h):
+                return step.copy()
+        return own if own is not None else self.implicit.fresh()
 
     def _constraint_rows(self, m: mujoco.MjModel, d: mujoco.MjData) -> tuple[np.ndarray, int]:
         """MuJoCo's constraint rows on this membrane this step, and how many were left out.
