@@ -80,17 +80,23 @@ WRINKLING = Case("square_membrane", {"tension_field": "true"}, xfrc=SQUARE.xfrc)
 HELD = Case("held_sheet", {"pressure": 30}, ctrl=0.1)
 
 
-def _mujoco_c(case: Case, **fields) -> np.ndarray:
-    """``(STEPS // RECORD_EVERY, nq)`` qpos on MuJoCo C with the numba callback."""
+def _mujoco_c(case: Case, schedule: dict | None = None, **fields) -> np.ndarray:
+    """``(STEPS // RECORD_EVERY, nq)`` qpos on MuJoCo C with the numba callback.
+
+    ``schedule``: ``{step: pressure}``, the membrane's pressure set (``NativeForces.set_pressure``) before that step.
+    """
     model, membranes = case.load(**fields)
+    name = next(iter(membranes))
     d = mujoco.MjData(model)
     if case.xfrc:
         d.xfrc_applied[case.body(model)] = case.xfrc[1]
     if case.ctrl is not None:
         d.ctrl[:] = case.ctrl
     out = []
-    with msmtn_mj.install_native(model, membranes):
+    with msmtn_mj.install_native(model, membranes) as forces:
         for i in range(STEPS):
+            if schedule and i in schedule:
+                forces.set_pressure(name, schedule[i])
             mujoco.mj_step(model, d)
             if (i + 1) % RECORD_EVERY == 0:
                 out.append(d.qpos.copy())
@@ -263,6 +269,104 @@ def test_graph_replay_equals_eager_stepping():
     np.testing.assert_array_equal(d.qpos.numpy(), d2.qpos.numpy())
 
 
+#: The device-pressure test's policy: per-world actions, a new set written into the source array halfway.
+ACTIONS = (
+    np.array([1.0, 0.5, -1.0, 2.0, 0.25, 1.5, -0.5, 0.75], dtype=np.float32),
+    np.array([-0.5, 1.0, 1.5, -1.0, 2.0, 0.5, 1.0, -2.0], dtype=np.float32),
+)
+#: Pa per unit action (the square's centre load of 0.1 N on its unit area is 0.1 Pa).
+ACTION_GAIN = 0.1
+#: The step at which the second set of actions is written.
+SWITCH = STEPS // 2
+
+
+@wp.kernel
+def _policy(action: wp.array(dtype=float), gain: float, pressure: wp.array(dtype=float)):
+    """A policy's last layer: the pressure each world asks for, computed on the device inside the graph."""
+    w = wp.tid()
+    pressure[w] = gain * action[w]
+
+
+def _policy_batch():
+    """``(d, hook, action, step)``: the square in NWORLD worlds whose ``step()`` runs the policy, then mjw.step."""
+    model, membranes = SQUARE.load()
+    m, d = mjw.put_model(model), mjw.make_data(model, nworld=NWORLD)
+    hook = msmtn_warp.attach(m, model, membranes, nworld=NWORLD)
+    action = wp.zeros(NWORLD, dtype=float, device=d.qpos.device)
+    pressure = wp.zeros_like(action)
+
+    def step():
+        wp.launch(_policy, dim=NWORLD, inputs=[action, ACTION_GAIN], outputs=[pressure], device=d.qpos.device)
+        hook.set_pressure_device(pressure)  # no host copy: the graph reads what the policy wrote
+        mjw.step(m, d)
+
+    return m, d, hook, action, step
+
+
+def _run_policy(d, action, step) -> np.ndarray:
+    """``(STEPS // RECORD_EVERY, nworld, nq)`` qpos, ``step()`` STEPS times, ACTIONS[1] written at SWITCH."""
+    out = []
+    for i in range(STEPS):
+        if i in (0, SWITCH):
+            action.assign(ACTIONS[i // SWITCH])  # the source array, written in place between replays
+        step()
+        if (i + 1) % RECORD_EVERY == 0:
+            out.append(d.qpos.numpy().astype(np.float64))
+    return np.array(out)
+
+
+def test_device_pressure_from_a_policy_in_a_captured_graph():
+    """A captured step whose policy kernel writes the pressures follows new actions on replay.
+
+    Each world follows MuJoCo C with the numba callback at the world's pressures (switched halfway), and the
+    replay equals eager stepping of the same launches.
+    """
+    m, d, hook, action, step = _policy_batch()
+    step()  # compiles (and loads) every kernel before the capture, which records without running
+    mjw.reset_data(m, d)
+    with wp.ScopedCapture(device=d.qpos.device) as capture:
+        step()
+    replayed = _run_policy(d, action, lambda: wp.capture_launch(capture.graph))
+    np.testing.assert_array_equal(hook.pressure("square"), np.float32(ACTION_GAIN) * ACTIONS[1])
+    _, d2, _, action2, step2 = _policy_batch()
+    np.testing.assert_array_equal(replayed, _run_policy(d2, action2, step2))
+    for w in range(NWORLD):
+        schedule = {0: ACTION_GAIN * float(ACTIONS[0][w]), SWITCH: ACTION_GAIN * float(ACTIONS[1][w])}
+        _assert_follows(replayed[:, w], _mujoco_c(dataclasses.replace(SQUARE, xfrc=()), schedule), f"world {w}")
+
+
+def test_bad_device_pressure_is_named():
+    """A host array, another dtype or shape, or a missing name is refused, naming what was wrong."""
+    model, membranes = SQUARE.load()
+    m = mjw.put_model(model)
+    hook = msmtn_warp.attach(m, model, membranes, nworld=3)
+    device = m.qpos0.device
+    with pytest.raises(TypeError, match="must be a warp.array.*got ndarray"):
+        hook.set_pressure_device(np.zeros(3, dtype=np.float32))
+    with pytest.raises(TypeError, match="float32 warp.array, got dtype float64"):
+        hook.set_pressure_device(wp.zeros(3, dtype=wp.float64, device=device))
+    with pytest.raises(ValueError, match=r"shape \(3,\) .* or \(3, 1\) .* got \(4,\)"):
+        hook.set_pressure_device(wp.zeros(4, dtype=float, device=device))
+    with pytest.raises(ValueError, match=r"got \(3, 2\)"):
+        hook.set_pressure_device(wp.zeros((3, 2), dtype=float, device=device))
+    with pytest.raises(ValueError, match="name= goes with a"):
+        hook.set_pressure_device(wp.zeros((3, 1), dtype=float, device=device), name="square")
+    with pytest.raises(ValueError, match="no membrane 'drum'"):
+        hook.set_pressure_device(wp.zeros(3, dtype=float, device=device), name="drum")
+    assert np.all(hook.pressure("square") == 0.0)  # nothing was written
+
+
+@pytest.mark.skipif(wp.get_cuda_device_count() == 0, reason="needs a second Warp device (CUDA)")
+def test_device_pressure_on_another_device_is_named():
+    """A pressure array on another device than the membranes' is refused, naming both devices."""
+    model, membranes = SQUARE.load()
+    m = mjw.put_model(model)
+    hook = msmtn_warp.attach(m, model, membranes, nworld=3)
+    other = "cpu" if m.qpos0.device.is_cuda else "cuda:0"
+    with pytest.raises(ValueError, match=f"on device {other}, the membranes are on {m.qpos0.device}"):
+        hook.set_pressure_device(wp.zeros(3, dtype=float, device=other))
+
+
 def test_stresses_read_back_per_world():
     """Per-world stresses read back from a batch equal the Membrane handle's on MuJoCo C at each world's state."""
     model, membranes = SQUARE.load()
@@ -302,9 +406,10 @@ def test_guard_marks_one_diverging_world_while_the_others_go_on():
         if (i + 1) % RECORD_EVERY == 0:
             out.append(d.qpos.numpy().astype(np.float64))
     marks = hook.marks()
-    assert [w for w, _, _ in marks] == [DIVERGING_WORLD], marks
-    _, when, reason = marks[0]
+    assert [w for w, *_ in marks] == [DIVERGING_WORLD], marks
+    _, when, reason, membrane = marks[0]
     assert reason in msmtn_warp.membranes.REASONS[1:] and 0.0 < when < STEPS * model.opt.timestep
+    assert membrane == "square"
     ref, q = _mujoco_c(SQUARE), np.array(out)
     for w in set(range(NWORLD)) - {DIVERGING_WORLD}:
         _assert_follows(q[:, w], ref, f"world {w} beside the diverging one")

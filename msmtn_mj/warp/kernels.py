@@ -301,13 +301,16 @@ def guard(
     rest_e1: wp.array(dtype=wp.vec3),
     rest_e2: wp.array(dtype=wp.vec3),
     max_stretch2: float,
+    membrane: int,
     marked: wp.array(dtype=int),
     mark_time: wp.array(dtype=float),
+    mark_membrane: wp.array(dtype=int),
 ):
     """Mark world ``w`` where triangle ``t`` has a non-finite corner or an edge beyond ``sqrt(max_stretch2)`` x rest.
 
-    The first mark of a world wins (compare-and-swap); its time is ``d.time`` then. A marked world is skipped by
-    the force kernels until it is reset; the other worlds go on.
+    The first mark of a world wins (compare-and-swap); its time is ``d.time`` then, and ``membrane`` the index of
+    the membrane that tripped it. A marked world is skipped by the force kernels of every membrane until it is
+    reset; the other worlds go on.
 
     Args:
         qpos: ``(nworld, nq)`` ``d.qpos``.
@@ -317,8 +320,10 @@ def guard(
         rest_e1: ``(m,)`` edge ``x_j - x_i`` at ``qpos = 0``.
         rest_e2: ``(m,)`` edge ``x_k - x_i`` at ``qpos = 0``.
         max_stretch2: the squared largest edge stretch.
+        membrane: index of this membrane among the attached ones.
         marked: ``(nworld,)`` ``0`` or the reason (``REASON_*``), set here.
         mark_time: ``(nworld,)`` time of the mark, set here.
+        mark_membrane: ``(nworld,)`` index of the membrane that marked the world, set here.
     """
     w, t = wp.tid()
     if marked[w] != 0:
@@ -342,6 +347,7 @@ def guard(
     if reason != 0:
         if wp.atomic_cas(marked, w, 0, reason) == 0:
             mark_time[w] = time[w]
+            mark_membrane[w] = membrane
 
 
 @wp.kernel
@@ -368,3 +374,28 @@ def mass_damping(
         return
     a = dof[i]
     qfrc[w, a] = qfrc[w, a] - scale[w] * coefficient[i] * qvel[w, a]
+
+
+@wp.kernel
+def copy_world(source: wp.array(dtype=float), out: wp.array(dtype=float)):
+    """``out[w] = source[w]``: a per-world value written on the device (a captured graph copies it on replay).
+
+    Args:
+        source: ``(nworld,)`` the values, e.g. a policy's action computed on the device.
+        out: ``(nworld,)`` a membrane's per-world array (its pressure), set here.
+    """
+    w = wp.tid()
+    out[w] = source[w]
+
+
+@wp.kernel
+def copy_column(source: wp.array2d(dtype=float), column: int, out: wp.array(dtype=float)):
+    """``out[w] = source[w, column]``: :func:`copy_world` from one column of a ``(nworld, nmembrane)`` array.
+
+    Args:
+        source: ``(nworld, nmembrane)`` the values, one column per membrane.
+        column: the membrane's column.
+        out: ``(nworld,)`` the membrane's per-world array, set here.
+    """
+    w = wp.tid()
+    out[w] = source[w, column]

@@ -155,6 +155,7 @@ class WarpMembranes:
         device = mjw_model.qpos0.device
         self._marked = wp.zeros(nworld, dtype=int, device=device)
         self._mark_time = wp.zeros(nworld, dtype=float, device=device)
+        self._mark_membrane = wp.zeros(nworld, dtype=int, device=device)
 
     def __call__(self, m, d) -> None:
         """The passive hook: add every membrane's forces into ``d.qfrc_passive`` in every world."""
@@ -162,12 +163,13 @@ class WarpMembranes:
             self._previous(m, d)
         if d.nworld != self.nworld:
             raise ValueError(f"msmtn_mj.warp was attached for nworld={self.nworld}, the Data has {d.nworld} worlds")
-        for p in self._packed:  # the guard first: a world it marks gets no forces from here on
+        for index, p in enumerate(self._packed):  # the guard first: a world it marks gets no forces from here on
             a = p.arrays
             wp.launch(
                 wk.guard, dim=(d.nworld, p.n_triangles),
-                inputs=[d.qpos, d.time, a["tri"], a["qadr"], a["rest_e1"], a["rest_e2"], MAX_EDGE_STRETCH**2],
-                outputs=[self._marked, self._mark_time],
+                inputs=[d.qpos, d.time, a["tri"], a["qadr"], a["rest_e1"], a["rest_e2"], MAX_EDGE_STRETCH**2,
+                        index],
+                outputs=[self._marked, self._mark_time, self._mark_membrane],
             )  # fmt: skip
         for p in self._packed:
             a = p.arrays
@@ -222,6 +224,53 @@ class WarpMembranes:
         """Follower pressure of membrane ``name``: a number, or ``(nworld,) float`` one per world."""
         self._membrane(name).pressure.assign(self._per_world("pressure", pressure, positive=False))
 
+    def set_pressure_device(self, pressure, *, name: str | None = None) -> None:
+        """Follower pressures copied from a Warp array on the device: one kernel launch per membrane, no host copy.
+
+        For a policy whose action is computed on the device: called inside ``wp.ScopedCapture``, the launch is
+        recorded with ``pressure``'s memory, so each replay copies what that array holds then (written by a kernel
+        of the same graph, or assigned between replays). :meth:`set_pressure` instead copies from the host.
+
+        The values are not checked (that would read them back): a non-finite pressure makes its world's positions
+        non-finite at the next step, and the guard marks the world.
+
+        Args:
+            pressure: ``wp.array`` of float32 on this hook's device, ``(nworld,)`` for membrane ``name`` (or the
+                only membrane), or ``(nworld, nmembrane)`` with a column per membrane in :attr:`names` order.
+            name: the membrane a ``(nworld,)`` array is for; not with ``(nworld, nmembrane)``.
+
+        Raises:
+            TypeError: ``pressure`` is not a Warp array, or not float32.
+            ValueError: another device, another shape, ``name`` with a 2D array, or no such membrane.
+        """
+        if not isinstance(pressure, wp.array):
+            raise TypeError(
+                f"pressure must be a warp.array on the device, got {type(pressure).__name__} "
+                "(set_pressure takes numbers and numpy arrays)"
+            )
+        if pressure.dtype != wp.float32:
+            raise TypeError(f"pressure must be a float32 warp.array, got dtype {wp.types.type_repr(pressure.dtype)}")
+        device = self._marked.device
+        if pressure.device != device:
+            raise ValueError(f"pressure is on device {pressure.device}, the membranes are on {device}")
+        n, k = self.nworld, len(self._packed)
+        if pressure.ndim == 1 and pressure.shape == (n,):
+            if name is None and k != 1:
+                raise ValueError(f"a ({n},) pressure needs name= (one of {self.names}), or pass ({n}, {k})")
+            target = self._membrane(name) if name is not None else self._packed[0]
+            wp.launch(wk.copy_world, dim=n, inputs=[pressure], outputs=[target.pressure], device=device)
+            return
+        if pressure.ndim == 2 and pressure.shape == (n, k):
+            if name is not None:
+                raise ValueError(f"name= goes with a ({n},) pressure; a ({n}, {k}) one has a column per membrane")
+            for column, p in enumerate(self._packed):
+                wp.launch(wk.copy_column, dim=n, inputs=[pressure, column], outputs=[p.pressure], device=device)
+            return
+        raise ValueError(
+            f"pressure must have shape ({n},) (one membrane) or ({n}, {k}) (a column per membrane {self.names}), "
+            f"got {pressure.shape}"
+        )
+
     def set_young_scale(self, name: str, scale) -> None:
         """Young's modulus of membrane ``name`` relative to its own, ``(nworld,) float`` (or one number), > 0.
 
@@ -243,10 +292,14 @@ class WarpMembranes:
         """``(nworld,) bool`` the worlds the guard marked (a non-finite or torn membrane); they get no forces."""
         return self._marked.numpy() != 0
 
-    def marks(self) -> list[tuple[int, float, str]]:
-        """``[(world, time, reason), ...]`` of the marked worlds: the time and reason of each world's first mark."""
-        codes, times = self._marked.numpy(), self._mark_time.numpy()
-        return [(int(w), float(times[w]), REASONS[codes[w]]) for w in np.flatnonzero(codes)]
+    def marks(self) -> list[tuple[int, float, str, str]]:
+        """``[(world, time, reason, membrane), ...]`` of the marked worlds, from each world's first mark.
+
+        ``membrane`` names the membrane that tripped the guard; the whole world is marked (no membrane of it gets
+        forces until :meth:`reset_marked`).
+        """
+        codes, times, which = self._marked.numpy(), self._mark_time.numpy(), self._mark_membrane.numpy()
+        return [(int(w), float(times[w]), REASONS[codes[w]], self.names[which[w]]) for w in np.flatnonzero(codes)]
 
     def reset_marked(self, d) -> np.ndarray:
         """Reset the marked worlds of ``d`` (``mujoco_warp.reset_data`` on them) and clear their marks.
@@ -263,6 +316,7 @@ class WarpMembranes:
             mjw.reset_data(self.mjw_model, d, reset=wp.array(mask, dtype=bool, device=self._marked.device))
             self._marked.zero_()  # marks are per world: cleared only where they were set
             self._mark_time.zero_()
+            self._mark_membrane.zero_()
         return np.flatnonzero(mask)
 
     def positions(self, name: str, d) -> np.ndarray:
