@@ -151,3 +151,16 @@ def test_guard_marks_the_world_of_the_one_diverging_membrane(batch):
     assert hook.marked.sum() == 1 and hook.marked[DIVERGING_WORLD]
     # the other worlds went on: world 0 follows its MuJoCo C run to the end (the others: the test above)
     _assert_follows(got["right"][:, 0], _mujoco_c(0)["right"], "right in world 0 beside the diverging one")
+
+
+def test_device_pressure_for_one_of_two_membranes():
+    """A ``(nworld,)`` device array reaches the membrane named, the other keeps its own; no name is refused."""
+    model, membranes = msmtn_mj.load(_xml(0))
+    m = mjw.put_model(model)
+    hook = msmtn_warp.attach(m, model, membranes, nworld=3)
+    source = wp.array(np.array([0.5, -0.25, 1.0], dtype=np.float32), dtype=float, device=m.qpos0.device)
+    with pytest.raises(ValueError, match=r"a \(3,\) pressure needs name= \(one of \['left', 'right'\]\)"):
+        hook.set_pressure_device(source)
+    hook.set_pressure_device(source, name="right")
+    np.testing.assert_array_equal(hook.pressure("right"), [0.5, -0.25, 1.0])
+    np.testing.assert_array_equal(hook.pressure("left"), np.float32(PRESSURE["left"][0]))  # as declared

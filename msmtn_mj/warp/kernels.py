@@ -378,24 +378,13 @@ def mass_damping(
 
 @wp.kernel
 def copy_world(source: wp.array(dtype=float), out: wp.array(dtype=float)):
-    """``out[w] = source[w]``: a per-world value written on the device (a captured graph copies it on replay).
-
-    Args:
-        source: ``(nworld,)`` the values, e.g. a policy's action computed on the device.
-        out: ``(nworld,)`` a membrane's per-world array (its pressure), set here.
-    """
+    """``out[w] = source[w]``, both ``(nworld,)``: a per-world value set on the device (a graph copies on replay)."""
     w = wp.tid()
     out[w] = source[w]
 
 
 @wp.kernel
 def copy_column(source: wp.array2d(dtype=float), column: int, out: wp.array(dtype=float)):
-    """``out[w] = source[w, column]``: :func:`copy_world` from one column of a ``(nworld, nmembrane)`` array.
-
-    Args:
-        source: ``(nworld, nmembrane)`` the values, one column per membrane.
-        column: the membrane's column.
-        out: ``(nworld,)`` the membrane's per-world array, set here.
-    """
+    """``out[w] = source[w, column]``: :func:`copy_world` from a column of a ``(nworld, nmembrane)`` array."""
     w = wp.tid()
     out[w] = source[w, column]
