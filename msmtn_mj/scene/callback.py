@@ -35,6 +35,7 @@ from msmtn_mj.dynamics import cause as causes
 from msmtn_mj.dynamics import host_settings as host
 from msmtn_mj.dynamics import policy
 from msmtn_mj.dynamics.contact_coupling import check_contact_coupling
+from msmtn_mj.scene.host_forces import HostForces
 from msmtn_mj.scene.membrane import (  # re-exported: their import path since before the split
     ENERGY_CHECK_EVERY,
     Membrane,
@@ -331,8 +332,9 @@ class MembraneForces:
                 self._starts[d._address] = start = [d.time, policy.start_hash(d.qpos), d.time]
             start[2] = d.time
         qfrc = d.qfrc_passive
+        forces = HostForces(m, d)  # once per call: one mj_rne for every membrane that needs it
         for mem in self.membranes:  # their guards first: a bad state is named where it is (as the native guard)
-            mem.step(m, d, qfrc)
+            mem.step(m, d, qfrc, forces)
         if self.guard:
             self._watch(m, d)
 

@@ -42,4 +42,30 @@ def known_forces(m: mujoco.MjModel, d: mujoco.MjData) -> np.ndarray:
 
     Call it inside the passive callback before this package adds its own forces to ``qfrc_passive``.
     """
-    return applied_forces(m, d) + d.qfrc_passive - d.qfrc_damper
+    return HostForces(m, d).known
+
+
+class HostForces:
+    """The host's forces at the passive stage of one callback call, evaluated once for all its membranes.
+
+    ``mj_rne`` is the costly part (:func:`applied_forces`): it runs on first use only, at most once per call however
+    many membranes read it. Build it before this package adds its forces to ``qfrc_passive``.
+    """
+
+    def __init__(self, m: mujoco.MjModel, d: mujoco.MjData):
+        self._m, self._d = m, d
+        self._passive = d.qfrc_passive - d.qfrc_damper  # MuJoCo's passive forces less damping, ours not yet in
+        self._applied = None
+
+    @property
+    def applied(self) -> np.ndarray:
+        """``(nv,) float`` :func:`applied_forces` (read only)."""
+        if self._applied is None:
+            self._applied = applied_forces(self._m, self._d)
+            self._applied.flags.writeable = False
+        return self._applied
+
+    @property
+    def known(self) -> np.ndarray:
+        """``(nv,) float`` :func:`known_forces` as they were when this object was built."""
+        return self.applied + self._passive

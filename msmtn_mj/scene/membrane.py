@@ -35,7 +35,7 @@ from msmtn_mj.loads import pressure_forces
 from msmtn_mj.prestress import build_model
 from msmtn_mj.scene import spec as scene
 from msmtn_mj.scene.contact import ContactReport, membrane_contact
-from msmtn_mj.scene.host_forces import applied_forces, known_forces
+from msmtn_mj.scene.host_forces import HostForces
 
 _DAMPER = int(mujoco.mjtDisableBit.mjDSBL_DAMPER)
 #: The divergence guard evaluates the elastic energy every this many callback calls (it costs a force evaluation).
@@ -279,14 +279,14 @@ class Membrane:
         v[self.plan.free] = np.einsum("fjc,fj->fc", d.xaxis[self.plan.joint], d.qvel[self.plan.dof]) @ rot
         return v
 
-    def known_forces(self, m: mujoco.MjModel, d: mujoco.MjData) -> np.ndarray:
+    def known_forces(self, m: mujoco.MjModel, d: mujoco.MjData, host: HostForces | None = None) -> np.ndarray:
         """``(n, 3) float`` the host's forces on the vertices known at the passive stage, in the membrane frame.
 
         :func:`msmtn_mj.scene.host_forces.known_forces` on the vertices' slide joints (0 at the fixed vertices); inside
-        the passive callback, before this membrane's own forces are added.
+        the passive callback, before this membrane's own forces are added (``host``: this call's, else evaluated).
         """
         _, rot = self.frame(d)
-        q = known_forces(m, d)
+        q = (host or HostForces(m, d)).known
         if not np.all(np.isfinite(q[self.plan.dof])):
             raise RuntimeError("the host's forces on the vertices are not finite (a non-finite state)")
         f = np.zeros_like(self.plan.rest)
@@ -341,8 +341,10 @@ class Membrane:
             raise AttributeError(f"membrane {self.name!r}: model {self.record.model!r} has no spring_forces")
         return fn(self.positions(d, frame="membrane"))
 
-    def step(self, m: mujoco.MjModel, d: mujoco.MjData, qfrc: np.ndarray) -> None:
+    def step(self, m: mujoco.MjModel, d: mujoco.MjData, qfrc: np.ndarray, host: HostForces | None = None) -> None:
         """Add this membrane's passive forces to ``qfrc`` (``(nv,)``, normally ``d.qfrc_passive``).
+
+        ``host``: the host's forces of this callback call, shared by its membranes (built here where not given).
 
         With a :attr:`guard` (installed by :func:`~msmtn_mj.scene.callback.install`), the state is checked first:
         non-finite or collapsed states raise :class:`~msmtn_mj.dynamics.divergence.DivergenceError` before any NaN
@@ -353,6 +355,7 @@ class Membrane:
         forces = None if self.mujoco_flex else self.elastic.forces
         damped = not int(m.opt.disableflags) & _DAMPER  # mjDSBL_DAMPER: no membrane damping (dynamics.host_settings)
         beta = 0.0 if self.mujoco_flex or not damped else self.damping.strain  # native: MuJoCo's own flex damping
+        host = HostForces(m, d) if host is None else host
         x = None
         if self.guard is not None:  # also for "mujoco-flex" membranes, which need no forces from here
             x = self.positions(d, frame="membrane")
@@ -362,7 +365,7 @@ class Membrane:
                 energy = self.kinematics.energy(x) if self.mujoco_flex else self.elastic.energy(x)
             self.guard.check(x, energy, d.time)
         if forces is None and self._pressure == 0.0 and (self.plan.explicit_mass_damping == 0.0 or not damped):
-            self._check_forces(m, d, qfrc)
+            self._check_forces(m, d, qfrc, host)
             return
         try:
             if self.implicit is not None:
@@ -373,7 +376,7 @@ class Membrane:
                 negative = stepper.negative_energy_steps
                 rows, dropped = self._constraint_rows(m, d)
                 f_implicit = stepper.effective_forces(x, self.velocities(d), m.opt.timestep, time=d.time, rows=rows,
-                                                      dropped=dropped, known=self.known_forces(m, d))  # fmt: skip
+                                                      dropped=dropped, known=self.known_forces(m, d, host))  # fmt: skip
                 if self.guard is not None and stepper.negative_energy_steps > negative:
                     raise RuntimeError(
                         "the implicit step ran away: its elastic energy fell below zero (MSMTN's energy has no "
@@ -392,7 +395,7 @@ class Membrane:
         if wrench is not None:
             force, torque, point = wrench
             mujoco.mj_applyFT(m, d, force, torque, np.array(point), self.plan.parent, qfrc)
-        self._check_forces(m, d, qfrc)
+        self._check_forces(m, d, qfrc, host)
 
     def _continued_step(self, m: mujoco.MjModel, d: mujoco.MjData, x: np.ndarray, own):
         """The implicit step for ``d``, whose time is not its own step's next: a copy of another one's.
@@ -420,7 +423,7 @@ class Membrane:
             self._row_dofs[self.plan.dof.ravel()] = (3 * self.plan.free[:, None] + np.arange(3)).ravel()
         return constraint_rows(m, d, self._row_dofs)
 
-    def _check_forces(self, m: mujoco.MjModel, d: mujoco.MjData, qfrc: np.ndarray) -> None:
+    def _check_forces(self, m: mujoco.MjModel, d: mujoco.MjData, qfrc: np.ndarray, host: HostForces) -> None:
         """With a guard, check the passive forces on the vertices before MuJoCo sees them.
 
         A rollout would stop quietly on MuJoCo's own warning; for ``"mujoco-flex"`` MuJoCo's elastic forces are
@@ -429,7 +432,7 @@ class Membrane:
         step balances, net of the host's forces of this step (gravity, applied forces).
         """
         if self.guard is not None:  # net of the constraints' forces of the previous step, that hold them now
-            net = qfrc[self.plan.dof] + d.qfrc_constraint[self.plan.dof] + applied_forces(m, d)[self.plan.dof]
+            net = qfrc[self.plan.dof] + d.qfrc_constraint[self.plan.dof] + host.applied[self.plan.dof]
             move = m.opt.timestep**2 * np.linalg.norm(net / self.plan.dof_mass(m), axis=1)
             self.guard.check_forces(self.plan.free, move, d.time)
 
