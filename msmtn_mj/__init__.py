@@ -36,6 +36,7 @@ from msmtn_mj.scene.simulation import Simulation
 from msmtn_mj.scene.spec import MembraneSpec, add_membrane, read_membranes
 from msmtn_mj.statics import MODELS, ConvergenceError, SolveReport, register_model, solve_static
 from msmtn_mj.volume_control import VolumePath, solve_volume
+from msmtn_mj.volume_law import GasLaw, VolumeTarget
 
 __all__ = [
     "MODELS",
@@ -47,6 +48,7 @@ __all__ = [
     "Damping",
     "DivergenceError",
     "DivergenceGuard",
+    "GasLaw",
     "Gent",
     "HostSettingError",
     "HostSettingWarning",
@@ -68,6 +70,7 @@ __all__ = [
     "StVKFem",
     "UnstableTimestepWarning",
     "VolumePath",
+    "VolumeTarget",
     "add_membrane",
     "advise",
     "advise_membrane",

@@ -91,6 +91,7 @@ from msmtn_mj.elastic.forces import SLAVE_ACCEPT_TOL
 from msmtn_mj.native import constraints as nc
 from msmtn_mj.native import implicit as ni
 from msmtn_mj.native import kernels as nk
+from msmtn_mj.native import volume as nvol
 from msmtn_mj.native.abi import (
     _libc_calloc,
     constraint_offsets,
@@ -437,7 +438,8 @@ def _membranes(ctx, ctxf, mptr, dptr, block, time):
             )
             repaired += rep
             failed += fail
-        _loads(ctx, row, memf[mi], pressure[mi], mptr, dptr, x, v, block)
+        p = nvol.law_pressure(ctx[CTX.volume], mi, x, tri, pressure[mi])  # a volume law's, else the set one
+        _loads(ctx, row, memf[mi], p, mptr, dptr, x, v, block)
         if checks:
             reason, element, value = 0, -1, 0.0
             if fail > 0 and not worst <= ctxf[CTXF.accept]:
@@ -657,6 +659,7 @@ class NativeForces:
             )
         self.steps, self.tol, self.max_iter, self.max_data = int(steps), float(tol), int(max_iter), int(max_data)
         self._pressure = np.array([b.pressure for b in self.bindings], dtype=np.float64)
+        self._laws = np.zeros(len(self.bindings), dtype=np.int64)  # volume-law cell addresses (native.volume)
         self._fail = np.zeros(FAIL.size, dtype=np.int64)
         self._failf = np.zeros(FAILF.size)
         self._installed = False
@@ -751,7 +754,7 @@ class NativeForces:
             enabled=1, floats=self._ctxf.ctypes.data, qvel=off["qvel"], xpos=off["xpos"], xmat=off["xmat"],
             **self._constraint_context(),
             applyft=apply_ft, rne=mujoco_function("mj_rne") if implicit else 0, nbody=self.model.nbody,
-            pressure=self._pressure.ctypes.data, memf=self._memf.ctypes.data,
+            pressure=self._pressure.ctypes.data, memf=self._memf.ctypes.data, volume=self._laws.ctypes.data,
             timestep=self._timestep_offset(), checks=int(self.checks), fail=self._fail.ctypes.data,
             failf=self._failf.ctypes.data, dflags=mjmodel_option_int_offset("disableflags"),
             integ=mjmodel_option_int_offset("integrator") if implicit else -1,
@@ -845,11 +848,13 @@ class NativeForces:
             self._pressure[i] = mem.pressure
             mem._dt_limit = None  # the likely cause's estimate, for this model's settings now
             mem.__dict__.setdefault(PRESSURE_CELLS, []).append(self._pressure[i : i + 1])
+            nvol.attach(self._laws, i, mem)
 
     def _detach(self) -> None:
         for b in self.bindings:
             cells = b.membrane.__dict__.get(PRESSURE_CELLS, []) if b.membrane is not None else []
             cells[:] = [c for c in cells if c.base is not self._pressure]
+            nvol.detach(self._laws, b.membrane)
 
     def __enter__(self) -> "NativeForces":
         if self._installed:
@@ -870,6 +875,7 @@ class NativeForces:
 
                 check_timestep(self.model, handles)
         self._refuse_unwired()
+        nvol.check(self.bindings, self.model.opt.timestep)  # the volume laws, before anything is installed
         self._context()
         self._warned_no_slot, self._watches, self._host_seen = False, {}, None
         t0 = time.perf_counter()

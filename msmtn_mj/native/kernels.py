@@ -142,7 +142,7 @@ CACHED_MODULES = (
     "elastic/tension_field", "elastic/forces", "rubber/laws", "native/hyperelastic", "native/kernels", "native/solve",
     "native/sparse_ldl", "native/linear",
     "native/cg", "native/tangent", "native/layout", "native/intrinsics", "native/constraints", "native/implicit",
-    "native/guard", "native/callback",
+    "native/guard", "volume_law", "native/volume", "native/callback",
 )  # fmt: skip
 
 

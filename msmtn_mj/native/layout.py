@@ -57,13 +57,14 @@ MAX_CONTEXTS = 64
 REG = record("Registry", ("n", "prev", ("ctx", MAX_CONTEXTS)))
 #: A context (int64 words): model, mjData offsets, sizes, membrane table, slot table, options; the guard's
 #: switch (0: off), its offence record (FAIL) and that record's floats (FAILF); the byte offsets of
-#: ``opt.integrator`` and ``opt.disableflags`` in ``mjModel`` (-1: not read).
+#: ``opt.integrator`` and ``opt.disableflags`` in ``mjModel`` (-1: not read); the volume laws' cell addresses
+#: (``(nmem,) int64``, 0: none; :mod:`msmtn_mj.native.volume`).
 CTX = record("Context", (
     "model", "qpos", "qfrc", "time", "nq", "nv", "nmem", "mems", "nslot", "keys", "slotmem", "slottime", "calloc",
     "stats", "block", "steps", "maxiter", "enabled", "floats", "qvel", "xpos", "xmat", "applyft", "pressure", "memf",
     "timestep", "checks", "fail", "failf", "nefc", "nefc64", "efctype", "efcid", "rownnz", "rowadr", "colind",
     "efcj", "efcpos", "efcr", "kbip", "sparse", "qacc", "efcmargin", "qfrcapp", "xfrcapp", "xipos", "qfrcdamp",
-    "nbody", "rne", "integ", "dflags",
+    "nbody", "rne", "integ", "dflags", "volume",
 ))  # fmt: skip
 #: A context's floats: slave tolerance, the (3, 3) slave barycentric coordinates, the guard's limits (squared
 #: collapsed area ratio, squared edge stretch, accepted slave residual).

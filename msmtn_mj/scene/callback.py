@@ -191,6 +191,7 @@ class MembraneForces:
                 mem.guard = DivergenceGuard(mem.name, mem.mesh, material=mem.material, max_stretch=stretch)
                 mem.guard.explain = self._explainer(mem)
             mem._calls, mem._dt_limit = 0, None
+            mem.attach_volume_control(self.model.opt.timestep, self.implicit and not mem.mujoco_flex)
             mem.implicit = None
             if self.implicit and not mem.mujoco_flex:
                 masses = np.zeros(mem.mesh.n_vertices)
@@ -225,6 +226,7 @@ class MembraneForces:
             late = err
         for mem in self.membranes:
             mem.guard, mem.implicit = None, None
+            mem.attach_volume_control(None, False)
         self._installed = False
         _ACTIVE.discard(self._address)
         if self.guard and not self._autoreset_off:

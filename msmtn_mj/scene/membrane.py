@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from msmtn_mj import validation
+from msmtn_mj import validation, volume_law
 from msmtn_mj.damping import StrainKinematics
 from msmtn_mj.elastic import registry, tension_field
 from msmtn_mj.loads import pressure_forces
@@ -40,6 +40,7 @@ from msmtn_mj.scene.host_forces import applied_forces, known_forces
 _DAMPER = int(mujoco.mjtDisableBit.mjDSBL_DAMPER)
 #: The divergence guard evaluates the elastic energy every this many callback calls (it costs a force evaluation).
 ENERGY_CHECK_EVERY = 25
+VOLUME_CELLS = volume_law.VOLUME_CELLS  # the law-cell addresses a native callback reads, written by the setter
 
 
 def elastic_model(name: str, mesh, material, prestress=None):
@@ -180,6 +181,8 @@ class Membrane:
         if self._elastic is None and record.model == scene.CUSTOM_MODEL:
             raise ValueError(f"membrane {record.name!r} uses a custom model instance: pass it as elastic")
         self.pressure = record.pressure
+        self._volume_control = None  # a msmtn_mj.volume_law law, evaluated on every call (volume_control)
+        self._volume_host = None  # (timestep, implicit) while installed: a law set then is checked for them
         self.kinematics = StrainKinematics(
             record.mesh.vertices, record.mesh.triangles, record.material.thickness, record.material.D
         )
@@ -252,6 +255,39 @@ class Membrane:
         self._pressure = value
         for cell in getattr(self, "pressure_cells", ()):  # native callbacks running this membrane read these
             cell[0] = value
+
+    @property
+    def volume_control(self):
+        """A volume law (:class:`~msmtn_mj.volume_law.GasLaw`, :class:`~msmtn_mj.volume_law.VolumeTarget`) or ``None``.
+
+        With a law, both callbacks set the follower pressure from the enclosed volume on every call
+        (:mod:`msmtn_mj.volume_law`); ``law.pressure`` and ``law.volume`` report the last evaluation. Settable while
+        running.
+
+        Raises:
+            ValueError: the mesh is open with free boundary vertices, its rest volume is not positive, or the law
+                cannot run with the installed step (checked at install, and here while installed).
+        """
+        return self._volume_control
+
+    @volume_control.setter
+    def volume_control(self, law) -> None:
+        if law is not None:
+            validation.instance_of("volume_control", law, volume_law._Law, "msmtn_mj.GasLaw or msmtn_mj.VolumeTarget")
+            volume_law.check_mesh(self.mesh, self.plan.free, f"membrane {self.name!r}")
+            if self._volume_host is not None:
+                law.attach(self.mesh, self.plan, self._volume_host[0], implicit=self._volume_host[1],
+                           name=f"membrane {self.name!r}")  # fmt: skip
+        self._volume_control = law
+        for cell in getattr(self, VOLUME_CELLS, ()):  # native callbacks running this membrane read these
+            cell[0] = 0 if law is None else law.cells.ctypes.data
+
+    def attach_volume_control(self, timestep: float | None, implicit: bool) -> None:
+        """Check the law for an install at ``timestep`` (``None``: uninstalled), as the callbacks do on entering."""
+        self._volume_host = None if timestep is None else (float(timestep), bool(implicit))
+        if self._volume_control is not None and timestep is not None:
+            self._volume_control.attach(self.mesh, self.plan, timestep, implicit=implicit,
+                                        name=f"membrane {self.name!r}")  # fmt: skip
 
     def frame(self, d: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
         """World origin ``(3,)`` and axes ``(3, 3)`` (columns) of the membrane frame (after kinematics)."""
@@ -361,6 +397,14 @@ class Membrane:
             if self._calls % ENERGY_CHECK_EVERY == 0 and np.all(np.isfinite(x)):
                 energy = self.kinematics.energy(x) if self.mujoco_flex else self.elastic.energy(x)
             self.guard.check(x, energy, d.time)
+        if self._volume_control is not None:  # the pressure of the volume law, at this state
+            x = self.positions(d, frame="membrane") if x is None else x
+            try:
+                self._pressure = self._volume_control.evaluate(x, self.plan.triangles)
+            except RuntimeError as err:
+                if self.guard is None:
+                    raise
+                self.guard.model_failed(x, d.time, err)
         if forces is None and self._pressure == 0.0 and (self.plan.explicit_mass_damping == 0.0 or not damped):
             self._check_forces(m, d, qfrc)
             return
