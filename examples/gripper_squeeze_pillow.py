@@ -3,10 +3,11 @@
 Runs ``models/parallel_gripper/pillow.xml`` at the robot's 2 ms with the native callback's implicit step: a
 closed lens (radius 35 mm, 20 mm thick at rest, E 1 MPa, t 0.5 mm, no fixed vertex) rests on the open lower
 pad and is inflated at 300 Pa for 0.3 s; then the gripper closes on it over 0.5 s and holds. From the start of
-the squeeze the enclosed gas is isothermal, ``p = p0 V0 / V``: this script sets the membrane's pressure from its
-enclosed volume before every step. Returns the summary of :func:`gripper_pinch_drum.run`, the pillow's
-thickness at its centre (vertex 0 the top face's centre, vertex 1 the bottom's), its volume and pressure at the
-start of the squeeze and at the end.
+the squeeze the enclosed gas is isothermal, ``p = p0 V0 / V``: the membrane gets an :class:`msmtn_mj.GasLaw`
+then, which closes the gas in at its first evaluation and sets the pressure from the enclosed volume inside the
+callback on every step. Returns the summary of :func:`gripper_pinch_drum.run`, the pillow's thickness at its
+centre (vertex 0 the top face's centre, vertex 1 the bottom's), its volume and pressure at the start of the
+squeeze and at the end (the gas law's readout).
 
     python examples/gripper_squeeze_pillow.py [--seconds 2] [--viewer]
 """
@@ -18,6 +19,8 @@ import sys
 from pathlib import Path
 
 import numpy as np
+
+import msmtn_mj as mm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from gripper_pinch_drum import MODELS, run  # noqa: E402  (the shared gripper helpers, next to this file)
@@ -36,10 +39,10 @@ def enclosed_volume(x: np.ndarray, triangles: np.ndarray) -> float:
 
 
 class Gas:
-    """The pillow's gas: the fill pressure until the squeeze starts, then isothermal (``p V`` constant)."""
+    """The pillow's gas: the fill pressure until the squeeze starts, then isothermal (an :class:`mm.GasLaw`)."""
 
     def __init__(self):
-        self.v0, self.thickness0 = None, None
+        self.law, self.v0, self.thickness0 = None, None, None
 
     def state(self, sim) -> tuple[float, float]:
         """``(volume, centre thickness)`` of the pillow now (m^3, m; the thickness between its two surfaces)."""
@@ -47,14 +50,17 @@ class Gas:
         x = mem.positions(sim.data)
         return enclosed_volume(x, mem.mesh.triangles), float(x[0, 2] - x[1, 2])
 
+    def pressure(self, sim) -> float:
+        """The pressure acting now: the gas law's last evaluation once the gas is closed in."""
+        return sim.membranes["pillow"].pressure if self.law is None else self.law.pressure
+
     def __call__(self, sim) -> None:
-        """Before a step: set the pressure."""
-        if sim.data.time < SQUEEZE_START - 1e-9:
+        """Before a step: close the gas in when the squeeze starts (then the callback sets the pressure)."""
+        if self.law is not None or sim.data.time < SQUEEZE_START - 1e-9:
             return
-        volume, thickness = self.state(sim)
-        if self.v0 is None:
-            self.v0, self.thickness0 = volume, thickness
-        sim.membranes["pillow"].pressure = FILL_PRESSURE * self.v0 / volume
+        self.v0, self.thickness0 = self.state(sim)
+        self.law = mm.GasLaw(FILL_PRESSURE)  # v_ref: the volume at its first evaluation, this step's
+        sim.membranes["pillow"].volume_control = self.law
 
 
 def main(seconds: float = 2.0, viewer: bool = False, callback: str = "native", variant: str = "implicit") -> dict:
@@ -70,7 +76,7 @@ def main(seconds: float = 2.0, viewer: bool = False, callback: str = "native", v
 
     def probe(sim) -> dict:
         volume, thickness = gas.state(sim)
-        end.update(volume=volume, thickness=thickness, pressure=sim.membranes["pillow"].pressure)
+        end.update(volume=volume, thickness=thickness, pressure=gas.pressure(sim))
         return {"thickness (mm)": round(1e3 * thickness, 3), "volume (cm^3)": round(1e6 * volume, 3),
                 "pressure (Pa)": round(end["pressure"], 2)}  # fmt: skip
 

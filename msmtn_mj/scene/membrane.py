@@ -17,7 +17,7 @@ arrays on the compiled model. Per step, for every membrane of an installed model
    damping, when MuJoCo cannot apply it (a flex), is added as explicit joint damping ``-alpha m_i qvel`` on
    the slide dofs: like MuJoCo's joint damping it acts between vertex and parent.
 
-**Why one module** (about 410 lines): the handle and its per-step plan share the vertex maps, the frame and the
+**Why one module** (about 500 lines): the handle and its per-step plan share the vertex maps, the frame and the
 elastic model; the handle's queries (positions, strain, stress, contact, wrinkling) are thin views on them.
 """
 
