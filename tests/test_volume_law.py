@@ -30,10 +30,8 @@ RUBBER = Material.rubber(rubber.NeoHookean(MU), thickness=T, density=1100.0)
 #: the breathing mode, ~180 rad/s).
 H, ALPHA = 2e-4, 150.0
 #: A damped run after 0.4 s (a dozen decay times of the breathing mode) against the statics at its volume: what is
-#: left of the transient (seen: 1e-13 on the gas law).
+#: left of the transient (seen: 2e-13 on the gas law and the prescribed volume).
 _SETTLED_RTOL = 1e-6
-#: The issue's bar for the prescribed-volume pressure against the statics' multiplier.
-_TARGET_RTOL = 0.01
 #: Python and native callbacks from the same state: the same formulas, summed in another order.
 _PATHS_RTOL = 1e-9
 #: The icosphere's pressure against the closed form of the smooth sphere (its level-2 discretisation error).
@@ -114,7 +112,7 @@ def test_prescribed_volume_goes_past_the_pressure_maximum_on_the_statics_multipl
     assert abs(v / final - 1.0) < 0.01  # stiff: within a percent of the target
     lam = (v / v0) ** (1.0 / 3.0)
     assert lam > 1.6
-    assert p == pytest.approx(_statics_pressure(mesh, v, fixed, held), rel=_TARGET_RTOL)
+    assert p == pytest.approx(_statics_pressure(mesh, v, fixed, held), rel=_SETTLED_RTOL)  # the issue's bar: 1 %
     assert p == pytest.approx(2.0 * MU * T / R * (1.0 / lam - lam**-7), rel=_CLOSED_FORM_RTOL)
     pressures = np.array([c[1] for c in curve])
     top = int(np.argmax(pressures))
@@ -270,3 +268,28 @@ def test_a_collapsing_gas_is_a_divergence_not_a_nan():
     with pytest.raises(mm.DivergenceError, match="not > 0"):
         with install(model, membranes):
             mujoco.mj_forward(model, data)
+
+
+#: The Python (Newton to 1e-8) and the native (1e-6) implicit steps after 30 steps: their tolerances apart.
+_IMPLICIT_PATHS_RTOL = 1e-6
+
+
+def test_python_and_native_implicit_steps_run_the_gas_law_alike():
+    """30 implicit steps at 2 ms of the gas-law balloon from rest in each callback: the same volume and pressure."""
+    model, membranes, mesh, _, _ = _scene(level=1, implicit_h=2e-3)
+    v0 = enclosed_volume(mesh.vertices, mesh.triangles)
+    out = []
+    for path in ("python", "native"):
+        law = mm.GasLaw(500.0, v_ref=2.0 * v0)
+        membranes["b"].volume_control = law
+        data = mujoco.MjData(model)
+        with (
+            install(model, membranes, implicit=True)
+            if path == "python"
+            else native.install_native(model, membranes, implicit=True)
+        ):
+            for _ in range(30):
+                mujoco.mj_step(model, data)
+        out.append((law.volume, law.pressure))
+    assert out[0][0] > 1.3 * v0
+    np.testing.assert_allclose(out[1], out[0], rtol=_IMPLICIT_PATHS_RTOL)
