@@ -293,3 +293,28 @@ def test_python_and_native_implicit_steps_run_the_gas_law_alike():
         out.append((law.volume, law.pressure))
     assert out[0][0] > 1.3 * v0
     np.testing.assert_allclose(out[1], out[0], rtol=_IMPLICIT_PATHS_RTOL)
+
+
+def test_a_law_set_while_running_reaches_the_native_callback_and_leaves_with_the_context():
+    """volume_control set and cleared between steps of a native run: the cfunc follows; leaving drops its cells."""
+    model, membranes, mesh, _, _ = _scene(level=1, pressure=50.0)
+    mem = membranes["b"]
+    data = mujoco.MjData(model)
+    law = mm.GasLaw(300.0)  # closed in at its first evaluation
+    with native.install_native(model, membranes):
+        mujoco.mj_forward(model, data)
+        fixed_pressure = data.qfrc_passive.copy()
+        mem.volume_control = law
+        mujoco.mj_forward(model, data)
+        assert law.v_ref == pytest.approx(enclosed_volume(mesh.vertices, mesh.triangles), rel=1e-12)
+        assert law.pressure == 300.0
+        scale = 1e-12 * np.abs(fixed_pressure).max()  # round-off of the elastic forces at rest
+        np.testing.assert_allclose(data.qfrc_passive, 6.0 * fixed_pressure, atol=6.0 * scale)  # at rest: pressure only
+        with pytest.raises(ValueError, match="VolumeTarget stiffness .* is above"):  # checked for the running step
+            mem.volume_control = mm.VolumeTarget(law.v_ref, stiffness=1e12)
+        mem.volume_control = None
+        mujoco.mj_forward(model, data)
+        np.testing.assert_allclose(data.qfrc_passive, fixed_pressure, atol=scale)
+        assert mem.__dict__[mm.volume_law.VOLUME_CELLS]
+    assert not mem.__dict__[mm.volume_law.VOLUME_CELLS] and mem._volume_host is None
+    mem.volume_control = mm.VolumeTarget(1.0, stiffness=1e12)  # uninstalled: checked at the next install only

@@ -61,6 +61,9 @@ def _refuse(membrane) -> None:
         raise ValueError(
             f"membrane {rec.name!r}: model {rec.model!r} has no Warp kernel; msmtn_mj.warp runs {SUPPORTED_MODEL!r}"
         )
+    if getattr(membrane, "volume_control", None) is not None:
+        raise ValueError(f"membrane {rec.name!r}: volume control (GasLaw, VolumeTarget) has no Warp kernel; set "
+                         "per-world pressures (WarpMembranes.set_pressure) instead")  # fmt: skip
 
 
 def _warp_addresses(mjw_model, body: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
