@@ -318,3 +318,35 @@ def test_a_law_set_while_running_reaches_the_native_callback_and_leaves_with_the
         assert mem.__dict__[mm.volume_law.VOLUME_CELLS]
     assert not mem.__dict__[mm.volume_law.VOLUME_CELLS] and mem._volume_host is None
     mem.volume_control = mm.VolumeTarget(1.0, stiffness=1e12)  # uninstalled: checked at the next install only
+
+
+def test_a_native_rollout_on_two_threads_steps_the_gas_law_as_sequential_steps():
+    """mujoco.rollout of two balloons, inflated differently, on two threads: each as its own sequential run.
+
+    Bit for bit: the law holds no state per run once its gas is closed in (``v_ref`` given).
+    """
+    from mujoco import rollout
+
+    model, membranes, mesh, _, _ = _scene(level=1)
+    v0 = enclosed_volume(mesh.vertices, mesh.triangles)
+    mem = membranes["b"]
+    mem.volume_control = mm.GasLaw(500.0, v_ref=2.0 * v0)
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    qadr = model.jnt_qposadr[mem.plan.joint]
+    states, finals = [], []
+    for scale in (0.0, 0.2):
+        data = mujoco.MjData(model)
+        data.qpos[qadr] = scale * mesh.vertices[mem.plan.free]
+        states.append(np.zeros(mujoco.mj_stateSize(model, spec)))
+        mujoco.mj_getState(model, data, states[-1], spec)
+        with native.install_native(model, membranes):
+            for _ in range(100):
+                mujoco.mj_step(model, data)
+        finals.append(data.qpos.copy())
+    threads = [mujoco.MjData(model) for _ in range(2)]
+    with native.install_native(model, membranes) as forces:
+        out, _ = rollout.rollout(model, threads, np.array(states), nstep=100)
+        forces.check()
+    qpos = out[:, -1, 1 : 1 + model.nq]  # FULLPHYSICS: time, then qpos
+    assert np.abs(finals[1] - finals[0]).max() > 1e-3  # two different runs
+    np.testing.assert_array_equal(qpos, np.array(finals))
