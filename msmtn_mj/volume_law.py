@@ -16,7 +16,8 @@ forces are then ``p dV/dx`` (:mod:`msmtn_mj.loads`). Two laws:
 Both report the last evaluation (``law.volume``, ``law.pressure``), so a run can log its pressure-volume curve.
 Their numbers live in one float64 array (:data:`LAW`) that the native callback reads and writes on every call:
 parameters changed while running (``law.target = ...``) reach it at its next call. With several ``mjData`` stepped
-at once (``mujoco.rollout``), the reported pair is the last one written.
+at once (``mujoco.rollout``), the reported pair is the last one written, and a gas with ``v_ref=None`` is closed in
+once, by the first evaluation on any of them (give ``v_ref`` for runs that must not depend on each other).
 
 **Stability** (docs/rubber.md, "Volume control in MuJoCo"). The law's stiffness :math:`-dp/dV\, g g^T`
 (:math:`g = dV/dx`) is integrated explicitly in both callbacks, the implicit step included (the pressure is an
