@@ -22,7 +22,7 @@ once, by the first evaluation on any of them (give ``v_ref`` for runs that must 
 **Stability** (docs/rubber.md, "Volume control in MuJoCo"). The law's stiffness :math:`-dp/dV\, g g^T`
 (:math:`g = dV/dx`) is integrated explicitly in both callbacks, the implicit step included (the pressure is an
 explicit load there, lagged into its prediction). Its one mode has :math:`\omega^2 = k_V \sum_i |g_i|^2 / m_i`,
-:math:`k_V = \gamma p / V` for the gas (soft: a warning when :math:`h^2 \omega^2 > 4` at install) and
+:math:`k_V = \gamma p / V` for the gas (a warning when :math:`h^2 \omega^2 > 4` at install, at rest) and
 :math:`K / V^*` for the target: ``stiffness=None`` takes :math:`h^2 \omega^2 =` :data:`PENALTY_H2W2` at the
 target, a given one above :data:`MAX_H2W2` is refused. The implicit step refuses :class:`VolumeTarget`: its exact
 multiplier (a bordered Newton solve) is not built.
