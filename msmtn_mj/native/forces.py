@@ -17,6 +17,7 @@ from msmtn_mj.dynamics import host_settings
 from msmtn_mj.dynamics.contact_coupling import check_contact_coupling
 from msmtn_mj.dynamics.divergence import DivergenceError
 from msmtn_mj.native import kernels as nk
+from msmtn_mj.native import volume as nvol
 from msmtn_mj.native.abi import free_blocks
 from msmtn_mj.native.binding import Binding, _finite
 from msmtn_mj.native.layout import CTX, FAIL, FAILF, OPT, REG
@@ -142,6 +143,7 @@ class NativeForces(ContextPacking, FailureReports):
             )
         self.steps, self.tol, self.max_iter, self.max_data = int(steps), float(tol), int(max_iter), int(max_data)
         self._pressure = np.array([b.pressure for b in self.bindings], dtype=np.float64)
+        self._laws = np.zeros(len(self.bindings), dtype=np.int64)  # volume-law cell addresses (native.volume)
         self._fail = np.zeros(FAIL.size, dtype=np.int64)
         self._failf = np.zeros(FAILF.size)
         self._installed = False
@@ -202,11 +204,13 @@ class NativeForces(ContextPacking, FailureReports):
             self._pressure[i] = mem.pressure
             mem._dt_limit = None  # the likely cause's estimate, for this model's settings now
             mem.__dict__.setdefault(PRESSURE_CELLS, []).append(self._pressure[i : i + 1])
+            nvol.attach(self._laws, i, mem)
 
     def _detach(self) -> None:
         for b in self.bindings:
             cells = b.membrane.__dict__.get(PRESSURE_CELLS, []) if b.membrane is not None else []
             cells[:] = [c for c in cells if c.base is not self._pressure]
+            nvol.detach(self._laws, b.membrane)
 
     def __enter__(self) -> "NativeForces":
         if self._installed:
@@ -227,6 +231,7 @@ class NativeForces(ContextPacking, FailureReports):
 
                 check_timestep(self.model, handles)
         self._refuse_unwired()
+        nvol.check(self.bindings, self.model.opt.timestep)  # the volume laws, before anything is installed
         self._context()
         self._warned_no_slot, self._watches, self._host_seen = False, {}, None
         t0 = time.perf_counter()

@@ -98,7 +98,7 @@ class ContextPacking:
             enabled=1, floats=self._ctxf.ctypes.data, qvel=off["qvel"], xpos=off["xpos"], xmat=off["xmat"],
             **self._constraint_context(),
             applyft=apply_ft, rne=mujoco_function("mj_rne") if implicit else 0, nbody=self.model.nbody,
-            pressure=self._pressure.ctypes.data, memf=self._memf.ctypes.data,
+            pressure=self._pressure.ctypes.data, memf=self._memf.ctypes.data, volume=self._laws.ctypes.data,
             timestep=self._timestep_offset(), checks=int(self.checks), fail=self._fail.ctypes.data,
             failf=self._failf.ctypes.data, dflags=mjmodel_option_int_offset("disableflags"),
             integ=mjmodel_option_int_offset("integrator") if implicit else -1,

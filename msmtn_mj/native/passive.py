@@ -63,6 +63,7 @@ from numba import carray, njit
 from msmtn_mj.native import constraints as nc
 from msmtn_mj.native import implicit as ni
 from msmtn_mj.native import kernels as nk
+from msmtn_mj.native import volume as nvol
 from msmtn_mj.native.guard import (
     R_IMPLICIT,
     R_INTEGRATOR,
@@ -428,7 +429,8 @@ def _membranes(ctx, ctxf, mptr, dptr, block, time):
             )
             repaired += rep
             failed += fail
-        _loads(ctx, row, memf[mi], pressure[mi], mptr, dptr, x, v, block)
+        p = nvol.law_pressure(ctx[CTX.volume], mi, x, tri, pressure[mi])  # a volume law's, else the set one
+        _loads(ctx, row, memf[mi], p, mptr, dptr, x, v, block)
         if checks:
             reason, element, value = 0, -1, 0.0
             if fail > 0 and not worst <= ctxf[CTXF.accept]:
