@@ -33,6 +33,7 @@ from msmtn_mj import Material, Mesh, native
 from msmtn_mj.app import bench
 from msmtn_mj.dynamics.divergence import COLLAPSED_AREA_RATIO
 from msmtn_mj.elastic.forces import SPRING_MODELS, SpringModel
+from msmtn_mj.native import accumulate as na
 from msmtn_mj.native import guard as ng
 from msmtn_mj.native import kernels as nk
 from msmtn_mj.scene.callback import membranes_from_model
@@ -88,7 +89,7 @@ def trajectory(mesh: Mesh, n: int, states: int = 16) -> list[np.ndarray]:
 
 
 def kernel_table(sizes, repeats, min_seconds) -> None:
-    """Table 1: ns per triangle of each kernel (``native.kernels.accumulate`` called directly)."""
+    """Table 1: ns per triangle of each kernel (``native.accumulate.accumulate`` called directly)."""
     cols = list(SPRING_MODELS) + ["numpy msmtn"]
     print("\n1. Kernel alone: ns per triangle, median (min..max); warm started along a smooth motion, one")
     print("   Newton step per call and the callback's tolerance (msmtn); numpy: SpringModel.forces")
@@ -118,7 +119,7 @@ def kernel_table(sizes, repeats, min_seconds) -> None:
                 if model.startswith("numpy"):
                     sm.forces(x)
                     return
-                _, rep, _, _ = nk.accumulate(
+                _, rep, _, _ = na.accumulate(
                     x, nat.triangles, nat.constants, nat.bary, nat.st, nat.kind, 1, native.CALLBACK_TOL,
                     50, nat._target, out, buf,
                 )  # fmt: skip

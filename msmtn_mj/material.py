@@ -3,10 +3,6 @@
 Voigt order is ``(xx, yy, xy)`` with engineering shear strain ``gamma_xy = 2 eps_xy``, so that
 ``sigma = D eps`` and the strain energy density is ``0.5 eps^T D eps``. A rubber material (``Material.rubber``,
 ``Material.fit``) also carries an incompressible hyperelastic law (:mod:`msmtn_mj.rubber`).
-
-**Why one module** (about 480 lines): one class, :class:`Material`, with its constructors (isotropic, orthotropic,
-from a matrix, rubber, fitted), its range checks and the Voigt-frame algebra its per-triangle matrices need; the
-lumped masses are its density on a mesh.
 """
 
 from __future__ import annotations

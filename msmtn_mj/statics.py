@@ -31,9 +31,6 @@ the residual stops doing work along it (the energy minimum on the line for conse
 trust radius. The stress it creates supplies the missing stiffness; when three such steps in a row do not,
 the solve stops with a :class:`ConvergenceError` that says the tangent is singular. A load increment whose
 Newton iterations fail is halved and retried; the increment grows back after easy steps.
-
-**Why one module** (about 470 lines): one solver -- load stepping, the regularised Newton step, its descent fallback
-and step control share the private ``_Problem``; split, the pieces would only import each other.
 """
 
 from __future__ import annotations

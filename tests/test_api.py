@@ -15,27 +15,32 @@ def test_all_spring_models_are_registered_for_the_static_solver():
     assert set(msmtn_mj.SPRING_MODELS) | {"fem", "fem-linear"} <= set(msmtn_mj.MODELS)
 
 
-#: A module longer than this states why it is one module (``Why one module`` in its docstring) or is split.
-_MODULE_LINES = 400
-#: Modules over the limit whose reason their owners have yet to write (remove a name once it has one).
-_REASON_PENDING: set[str] = set()
+#: No module is longer than this: split it by concept instead (issue 22, item 4).
+_MODULE_LINES = 600
+#: Modules over this get a warning: the house aims under 300 lines and splits well before the hard limit.
+_MODULE_LINES_SOFT = 400
 
 
-def test_long_modules_state_why_they_are_one():
-    """Every module over _MODULE_LINES lines says why it is one module; the pending list holds only such modules."""
-    import ast
+def _module_lengths() -> dict[str, int]:
+    """``{path under msmtn_mj/: line count}`` of every module of the package."""
     from pathlib import Path
 
     root = Path(msmtn_mj.__file__).parent
-    long = {}
-    for path in sorted(root.rglob("*.py")):
-        text = path.read_text(encoding="utf-8")
-        if text.count("\n") > _MODULE_LINES:
-            long[path.relative_to(root).as_posix()] = "Why one module" in (ast.get_docstring(ast.parse(text)) or "")
-    missing = sorted(name for name, stated in long.items() if not stated and name not in _REASON_PENDING)
-    assert not missing, f"modules over {_MODULE_LINES} lines without a 'Why one module' paragraph: {missing}"
-    stale = sorted(_REASON_PENDING - {name for name, stated in long.items() if not stated})
-    assert not stale, f"remove from _REASON_PENDING (short now, or stating a reason): {stale}"
+    paths = sorted(root.rglob("*.py"))
+    return {p.relative_to(root).as_posix(): p.read_text(encoding="utf-8").count("\n") for p in paths}
+
+
+def test_no_module_is_over_the_line_limit():
+    """Every module has at most _MODULE_LINES lines (no exception list, no paragraph that excuses it)."""
+    import warnings
+
+    lengths = _module_lengths()
+    assert len(lengths) > 10  # the package was found
+    long = {name: n for name, n in lengths.items() if n > _MODULE_LINES}
+    assert not long, f"modules over {_MODULE_LINES} lines (split them): {long}"
+    soft = {name: n for name, n in lengths.items() if n > _MODULE_LINES_SOFT}
+    if soft:
+        warnings.warn(f"modules over {_MODULE_LINES_SOFT} lines (split before {_MODULE_LINES}): {soft}", stacklevel=1)
 
 
 def test_import_leaves_out_the_app_and_numba():

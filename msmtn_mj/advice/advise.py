@@ -19,10 +19,6 @@ For each membrane of a scene:
 
 :class:`Advice` holds it; :meth:`Advice.record` is the row ``msmtn-mj advise`` prints.
 :func:`advise_membrane` gives the same for a membrane described in Python (a mesh, a material, loads).
-
-**Why one module** (about 440 lines): the configurations, their prediction and the choice are one chain that
-both entry points run (:func:`_advice_for`); the load, the error model, the timing and the list of what is not
-needed live in their own modules.
 """
 
 from __future__ import annotations

@@ -40,10 +40,6 @@ with :class:`InvertedTriangleWarning`.
 
 The limits of 1--3 and 5 are the policy's (:mod:`msmtn_mj.dynamics.policy`), which the native guard
 (:mod:`msmtn_mj.native.guard`) applies too: one verdict and one element for a state in both paths.
-
-**Why one module** (about 520 lines): the guard, its error and MuJoCo's warnings of a bad state
-(:class:`StateWatch`, :func:`warning_error`) make one :class:`DivergenceError` with one message format, which both
-callbacks raise.
 """
 
 from __future__ import annotations

@@ -43,9 +43,6 @@ modes, as at rest):
   (MUJOCO_NOTES.md); MuJoCo 4.0.1 refuses the native flex under ``"implicit"`` and ``"implicitfast"``.
 - ``"rk4"``: every force explicit; stable iff :math:`|R(h\mu)| \le 1` for both mode eigenvalues ``mu``,
   :math:`R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24`; undamped :math:`h < 2\sqrt2/\omega \approx 2.83/\omega`.
-
-**Why one module** (about 440 lines): the frequency bounds, the per-integrator limits and the check of a
-compiled model are one estimate, :class:`TimestepEstimate`; apart they would only import each other.
 """
 
 from __future__ import annotations

@@ -9,10 +9,6 @@ triangle is a constant-strain triangle (CST) measured in its own rest plane
 into each triangle's rest frame (:meth:`msmtn_mj.material.Material.triangle_matrices`), the same convention
 as :mod:`msmtn_mj.elastic.identification`, so FEM and MSMTN stiffnesses agree element by element and an orthotropic
 fibre angle means the same thing on every triangle.
-
-**Why one module** (about 480 lines): the three CST references (linear, StVK with its tension field, neo-Hookean)
-share the assembler, the rest frames and the strain kinematics, and are read side by side as the package's
-reference.
 """
 
 from __future__ import annotations

@@ -27,10 +27,6 @@ next call's starting point (``SpringModel._st``, also what the native kernels st
 :meth:`~SpringModel.slave_positions` and :meth:`~SpringModel.spring_forces` read it but never write it. The
 start only changes where the slave Newton stops inside its tolerance (:data:`SLAVE_NEWTON_TOL`), so results
 depend on the order of calls by no more than :data:`CALL_ORDER_RTOL`, and an ``energy`` call changes no later result.
-
-**Why one module** (about 420 lines): :class:`SpringModel` is the one class every spring model goes through (the
-native packer reads its arrays); the finite-strain model's algebra lives in :mod:`msmtn_mj.elastic.green`, and what
-is left here is the classic models' edge and slave springs, which share their tables.
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ The step minimises the same incremental potential as :class:`msmtn_mj.dynamics.i
     \qquad \hat x = x + h v + h^2 M^{-1} f_{pred},
 
 and returns the same effective force :math:`M (y - \hat x) / h^2`, with the spring model's own energy and
-forces (:func:`msmtn_mj.native.kernels.accumulate`) in :math:`\Phi` and its gradient: the two agree to the
+forces (:func:`msmtn_mj.native.accumulate.accumulate`) in :math:`\Phi` and its gradient: the two agree to the
 Newton tolerance (``tests/test_native_implicit.py``).
 
 **Newton matrix.** :math:`A = M (1/h^2 + \alpha/h) + K(y)` with the spring model's exact tangent
@@ -64,12 +64,6 @@ rest (negative springs), so at very large ``h`` a step can run to a spurious min
 under a point load from flat, 10x the explicit limit settles correctly and 30x does not, for this path and for
 the Python reference alike.
 
-**Why one module** (about 450 lines): the step's Newton loop, its potential, gradient, direction and
-refactorisation share one set of arrays and one set of decisions (when a kept factor earns its keep, which matrix
-to fall back to), and :class:`NativeImplicitStep` is its Python face with the same arguments; the linear solve
-is in :mod:`msmtn_mj.native.solve`, the Newton matrix in :mod:`msmtn_mj.native.tangent`, the constraint rows in
-:mod:`msmtn_mj.native.constraints`.
-
 Arrays are in the *system* numbering: the three dofs of free vertex ``i`` at ``sidx[i] + (0, 1, 2)``; fixed
 vertices (``sidx < 0``) stay where they are.
 """
@@ -83,6 +77,7 @@ from numba import njit
 
 from msmtn_mj.dynamics.implicit import energy_floor
 from msmtn_mj.elastic.forces import SLAVE_ACCEPT_TOL
+from msmtn_mj.native import accumulate as na
 from msmtn_mj.native import constraints as nc
 from msmtn_mj.native import kernels as nk
 from msmtn_mj.native import linear as nl
@@ -131,7 +126,7 @@ def _potential(yf, ypts, xf, xhat, mass, h, alpha, tri, k, bary, st, kind, steps
     inverted triangle).
     """
     f[:] = 0.0
-    energy, _, failed, worst = nk.accumulate(ypts, tri, k, bary, st, kind, steps, tol, max_iter, sidx, f, buf)
+    energy, _, failed, worst = na.accumulate(ypts, tri, k, bary, st, kind, steps, tol, max_iter, sidx, f, buf)
     hist[HIST.unconverged_slaves] += failed
     hist[HIST.energy] = energy
     if failed > 0 and not worst <= SLAVE_ACCEPT_TOL:  # as the reference: a state it cannot place slaves in
@@ -150,7 +145,7 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
     """One backward-Euler step of a membrane: ``vecs[VEC.feff]`` becomes the effective forces (module docstring).
 
     ``x, v (n, 3)``: positions and velocities. ``tri, k, bary, st, kind, steps, tol, max_iter``: the spring
-    model, as for :func:`~msmtn_mj.native.kernels.accumulate`. ``kv, dmat``: rest shape gradients and ``A t``,
+    model, as for :func:`~msmtn_mj.native.accumulate.accumulate`. ``kv, dmat``: rest shape gradients and ``A t``,
     plane-stress matrix (for the CST matrix). ``mass (N,)``: lumped mass of each free dof; ``sidx (n,) int32``:
     system index of each vertex's dofs. ``lin``: the linear solver (:mod:`msmtn_mj.native.linear`), ``pos, diag``
     its assembly maps; ``values (size,)``: the kept factor (rebuilt as needed).
@@ -375,7 +370,7 @@ class NativeImplicitStep:
         alpha: mass-proportional damping, 1/s, integrated implicitly too.
         rtol: gradient tolerance of the Newton iterations (module docstring).
         max_newton: Newton iterations per step.
-        steps, tol, max_iter: slave options of :func:`~msmtn_mj.native.kernels.accumulate`.
+        steps, tol, max_iter: slave options of :func:`~msmtn_mj.native.accumulate.accumulate`.
         solver: ``"auto"``, ``"envelope"`` or ``"sparse-ldl"`` (:mod:`msmtn_mj.native.linear`).
         vertices: ``(n, 3)`` rest positions, for the sparse solver's geometric ordering.
         max_rows: constraint rows a step holds at most (``None``: :func:`row_capacity`); more are left out and

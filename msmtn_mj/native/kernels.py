@@ -13,21 +13,17 @@ and Newton on :math:`(s, t)` (gradient :math:`\sum_b (1 - L_b/l_b)\, G u_b`, Hes
 (``SpringModel.triangle_edge_k``): a shared edge's two springs have one rest length, so they sum to the
 merged spring of :class:`~msmtn_mj.elastic.forces.SpringModel`.
 
-Per call, chunks of :data:`CHUNK` triangles go through four loops: a scalar loop gathers the edge vectors
-into a 1D scratch with rows :data:`CHUNK` apart; the branch-free triangle loops (one Newton step per slave,
-then the forces, energy and slave residuals) vectorise; a scalar loop re-solves the rare slaves whose
-residual is above ``tol`` with the reference Newton of ``exact_slave_positions``; a scalar loop scatters
-the corner forces. What it takes for LLVM to vectorise the triangle loops, from its optimisation remarks:
-unsigned indices (numba's negative-index wraparound is a select per access), rows a constant distance
-apart in the scratch and the warm starts (so LLVM proves the stores do not overlap; the warm starts are
-blocked by chunk for that, see :data:`ST_ROWS`), no indirect loads, no inner loops or helpers taking
-arrays and storing (slaves are written out three times), helpers inlined by numba (``inline="always"``),
-and the ``llvm.sqrt`` intrinsic instead of libm's ``sqrt``. Everything is float64 IEEE arithmetic
-without fastmath, compiled lazily on first call and cached on disk (``cache=True``).
-
-**Why one module** (about 700 lines): the kernels of every kind share the chunk scratch layout, the Gram helpers and
-the constant-table rows (``ROW_*``) that numba inlines into each loop; split, every part would import all of them,
-and numba's on-disk cache, keyed per file, would need more of :func:`drop_stale_caches`'s bookkeeping.
+Per call, :func:`msmtn_mj.native.accumulate.accumulate` takes chunks of :data:`CHUNK` triangles through four loops:
+a scalar loop gathers the edge vectors into a 1D scratch with rows :data:`CHUNK` apart; the branch-free triangle
+loops (one Newton step per slave, then the forces, energy and slave residuals) vectorise; a scalar loop re-solves
+the rare slaves whose residual is above ``tol`` with the reference Newton of ``exact_slave_positions``; a scalar
+loop scatters the corner forces. What it takes for LLVM to vectorise the triangle loops, from its optimisation
+remarks: unsigned indices (numba's negative-index wraparound is a select per access), rows a constant distance apart
+in the scratch and the warm starts (so LLVM proves the stores do not overlap; the warm starts are blocked by chunk
+for that, see :data:`ST_ROWS`), no indirect loads, no inner loops or helpers taking arrays and storing (slaves are
+written out three times), helpers inlined by numba (``inline="always"``), and the ``llvm.sqrt`` intrinsic instead of
+libm's ``sqrt``. Everything is float64 IEEE arithmetic without fastmath, compiled lazily on first call and cached on
+disk (``cache=True``). The loads (pressure, Kelvin–Voigt damping) are :func:`msmtn_mj.native.loads.add_loads`.
 """
 
 from __future__ import annotations
@@ -139,8 +135,8 @@ def unblock_st(st: np.ndarray, m: int) -> np.ndarray:
 #: in the package. numba keys a cached function to its own file only, though its machine code includes what it
 #: uses from the modules before it: :func:`drop_stale_caches`.
 CACHED_MODULES = (
-    "elastic/tension_field", "elastic/forces", "rubber/laws", "native/hyperelastic", "native/kernels", "native/solve",
-    "native/sparse_ldl", "native/linear",
+    "elastic/tension_field", "elastic/forces", "rubber/laws", "native/hyperelastic", "native/kernels",
+    "native/accumulate", "native/loads", "native/solve", "native/sparse_ldl", "native/linear",
     "native/cg", "native/tangent", "native/layout", "native/intrinsics", "native/constraints", "native/implicit",
     "native/guard", "native/passive", "native/registry",
 )  # fmt: skip
@@ -558,216 +554,3 @@ def rubber_chunk(buf, k, lo, n):
         ak, bk = m00 * a10 + m01 * a11, m10 * a10 + m11 * a11
         energy = at * w if w == w else math.inf
         _store(buf, j, energy, 0.0, e1x, e1y, e1z, e2x, e2y, e2z, -aj - ak, -bj - bk, aj, bj, ak, bk)
-
-
-@njit(**NJIT_OPTIONS)
-def gather(x, tri, lo, n, buf):
-    """Edge vectors of triangles ``lo:lo+n`` into scratch columns ``0:n``.
-
-    A separate scalar loop: indirect loads would keep the triangle loop from vectorising.
-    """
-    for j in range(n):
-        i = lo + j
-        a, b, c = tri[0, i], tri[1, i], tri[2, i]
-        for d in range(3):
-            buf[_at(BUF_E + d, j)] = x[b, d] - x[a, d]
-            buf[_at(BUF_E + 3 + d, j)] = x[c, d] - x[a, d]
-            buf[_at(BUF_E + 6 + d, j)] = x[c, d] - x[b, d]
-
-
-@njit(**NJIT_OPTIONS)
-def cold_start(st, bary):
-    """Every warm start at its rest barycentric coordinates (``st`` blocked, see :func:`st_size`)."""
-    for c in range(st.shape[0] // (ST_ROWS * CHUNK)):
-        for sl in range(3):
-            for j in range(CHUNK):
-                st[_at(ST_ROWS * c + 2 * sl, j)] = bary[sl, 1]
-                st[_at(ST_ROWS * c + 2 * sl + 1, j)] = bary[sl, 2]
-
-
-@njit(**NJIT_OPTIONS)
-def _repair(buf, k, st, lo, j, tol, max_iter):
-    """Reference Newton (``exact_slave_positions``) on the active slaves of scratch column ``j``.
-
-    Returns:
-        the number of slaves still above ``tol`` after ``max_iter`` steps, and the largest relative
-        residual among them (that of their last iterate but one, as the reference reports).
-    """
-    _, _, _, _, _, _, g11, g12, g22, _, tmax = _gram(buf, j)
-    i, sb = lo + j, uint64(ST_ROWS * lo)
-    failed, worst = 0, 0.0
-    for sl in range(3):
-        if k[ROW_KC + sl, i] == 0.0:
-            continue
-        l0, l1, l2 = k[ROW_SLAVE_L + 3 * sl, i], k[ROW_SLAVE_L + 3 * sl + 1, i], k[ROW_SLAVE_L + 3 * sl + 2, i]
-        scale = tmax / k[ROW_INV_SCALE + sl, i]
-        s, t = st[sb + _at(2 * sl, j)], st[sb + _at(2 * sl + 1, j)]
-        gr = np.inf
-        for _ in range(max_iter):
-            s1, t1, gr = _newton_step(g11, g12, g22, s, t, l0, l1, l2)
-            if gr <= tol * scale:
-                break
-            s, t = s1, t1
-        if not gr <= tol * scale:
-            failed += 1
-            worst = max(worst, gr / scale)
-        st[sb + _at(2 * sl, j)] = s
-        st[sb + _at(2 * sl + 1, j)] = t
-    return failed, worst
-
-
-@njit(**NJIT_OPTIONS)
-def _count_above(buf, n, tol):
-    """Number of scratch columns ``0:n`` whose residual is above ``tol``."""
-    count = 0
-    for j in range(n):
-        count += 1 if buf[_at(BUF_RES, j)] > tol else 0
-    return count
-
-
-@njit(**NJIT_OPTIONS)
-def accumulate(x, tri, k, bary, st, kind, steps, tol, max_iter, target, out, buf):
-    """Add one membrane's forces to ``out``.
-
-    Returns:
-        energy, number of triangles re-solved, number of slaves left above ``tol``, and the largest relative
-        residual among those.
-
-
-    Args:
-        x: ``(n, 3) float`` positions.
-        tri: ``(3, m) int32`` corners.
-        k: ``(rows, m) float`` constants (``ROW_*``).
-        bary: ``(3, 3) float`` rest barycentric coordinates of the slaves.
-        st: ``(st_size(m),) float`` blocked warm starts of ``msmtn`` (updated in place), empty otherwise.
-        kind: ``KIND_*``.
-        steps: Newton steps every ``msmtn`` slave takes from its warm start (branch-free, vectorised).
-        tol: a slave whose relative residual is then above ``tol`` is re-solved to ``tol`` (by more
-            vectorised steps of its chunk while many are, then alone by the reference Newton).
-        max_iter: step limit of that re-solve.
-        target: ``(n,) int32`` index in ``out`` of each vertex's x component (y, z follow), ``< 0``: dropped.
-        out: ``(N,) float`` accumulator.
-        buf: ``(BUF_ROWS * CHUNK,) float`` scratch.
-    """
-    m = tri.shape[1]
-    energy, worst = 0.0, 0.0
-    repaired = 0
-    failed = 0
-    for lo in range(0, m, CHUNK):
-        n = min(CHUNK, m - lo)
-        gather(x, tri, lo, n, buf)
-        if kind == KIND_CLASSIC:
-            for _ in range(steps):
-                exact_step_chunk(buf, k, st, lo, n)
-            exact_chunk(buf, k, st, lo, 0, n)
-            flagged = _count_above(buf, n, tol)
-            repaired += flagged
-            for _ in range(VECTOR_PASSES):  # many slaves to re-solve: more vectorised steps are cheaper
-                if flagged * VECTOR_PASS_SHARE <= n:
-                    break
-                exact_step_chunk(buf, k, st, lo, n)
-                exact_chunk(buf, k, st, lo, 0, n)
-                flagged = _count_above(buf, n, tol)
-            for j in range(n):
-                if buf[_at(BUF_RES, j)] > tol:
-                    fail, res = _repair(buf, k, st, lo, j, tol, max_iter)
-                    failed += fail
-                    worst = max(worst, res)
-                    exact_chunk(buf, k, st, lo, j, 1)
-        elif kind == KIND_LINEAR:
-            linear_chunk(buf, k, bary, lo, n)
-        elif kind == KIND_GREEN:
-            green_chunk(buf, k, lo, n)
-        elif kind == KIND_GREEN_TF:
-            green_relaxed_chunk(buf, k, lo, n)
-        elif kind == KIND_RUBBER:
-            rubber_chunk(buf, k, lo, n)
-        else:
-            edge_chunk(buf, k, lo, n)
-        for j in range(n):
-            energy += buf[_at(BUF_EN, j)]
-            for c in range(3):
-                o = target[tri[c, lo + j]]
-                if o >= 0:
-                    out[o] += buf[_at(BUF_F + 3 * c, j)]
-                    out[o + 1] += buf[_at(BUF_F + 3 * c + 1, j)]
-                    out[o + 2] += buf[_at(BUF_F + 3 * c + 2, j)]
-    return energy, repaired, failed, worst
-
-
-@njit(**NJIT_OPTIONS)
-def add_loads(x, v, tri, kv, dmat, beta, pressure, center, target, out, wrench):
-    r"""Add the follower pressure and the Kelvin–Voigt strain damping of one membrane to ``out``.
-
-    Per triangle, as :func:`msmtn_mj.loads.pressure_forces` and
-    :meth:`msmtn_mj.damping.StrainKinematics.kelvin_voigt_forces`:
-
-    .. math:: f_a \mathrel{+}= \frac{p}{6}\, e_1 \times e_2 - A t\, F S_v g_a,\qquad
-              S_v = \beta D \operatorname{sym}(F^T \dot F),\quad F = \sum_a x_a g_a^T,\
-              \dot F = \sum_a v_a g_a^T
-
-    A scalar loop: these terms cost a few dozen flops per triangle, next to the slaves' hundreds.
-
-    Args:
-        x: ``(n, 3) float`` positions.
-        v: ``(n, 3) float`` velocities (read only when ``beta > 0``).
-        tri: ``(3, m) int32`` corners.
-        kv: ``(KV_ROWS, m) float`` shape gradients and ``A t`` (read only when ``beta > 0``).
-        dmat: ``(9,) float`` plane-stress matrix ``D``, row-major.
-        beta: Kelvin–Voigt coefficient (s); ``0`` skips the term.
-        pressure: follower pressure; ``0`` skips the term.
-        center: ``(3,) float`` point the torque is taken about.
-        target: ``(n,) int32`` index in ``out`` of each vertex's x component, ``< 0``: dropped.
-        out: ``(N,) float`` accumulator.
-        wrench: ``(6,) float``, gets the pressure forces' sum and torque about ``center`` over all vertices
-            (dropped ones too). The damping forces have neither.
-    """
-    p6 = pressure / 6.0
-    for i in range(tri.shape[1]):
-        ia, ib, ic = tri[0, i], tri[1, i], tri[2, i]
-        ta, tb, tc = target[ia], target[ib], target[ic]
-        if pressure != 0.0:
-            e1x, e1y, e1z = x[ib, 0] - x[ia, 0], x[ib, 1] - x[ia, 1], x[ib, 2] - x[ia, 2]
-            e2x, e2y, e2z = x[ic, 0] - x[ia, 0], x[ic, 1] - x[ia, 1], x[ic, 2] - x[ia, 2]
-            nx, ny, nz = p6 * (e1y * e2z - e1z * e2y), p6 * (e1z * e2x - e1x * e2z), p6 * (e1x * e2y - e1y * e2x)
-            for t in (ta, tb, tc):
-                if t >= 0:
-                    out[t] += nx
-                    out[t + 1] += ny
-                    out[t + 2] += nz
-            sx = x[ia, 0] + x[ib, 0] + x[ic, 0] - 3.0 * center[0]
-            sy = x[ia, 1] + x[ib, 1] + x[ic, 1] - 3.0 * center[1]
-            sz = x[ia, 2] + x[ib, 2] + x[ic, 2] - 3.0 * center[2]
-            wrench[0] += 3.0 * nx
-            wrench[1] += 3.0 * ny
-            wrench[2] += 3.0 * nz
-            wrench[3] += sy * nz - sz * ny
-            wrench[4] += sz * nx - sx * nz
-            wrench[5] += sx * ny - sy * nx
-        if beta > 0.0:
-            gax, gay, gbx, gby = kv[KV_G, i], kv[KV_G + 1, i], kv[KV_G + 2, i], kv[KV_G + 3, i]
-            gcx, gcy, at = kv[KV_G + 4, i], kv[KV_G + 5, i], kv[KV_AT, i]
-            h00 = h01 = h10 = h11 = 0.0  # F^T dF
-            for c in range(3):
-                f0 = x[ia, c] * gax + x[ib, c] * gbx + x[ic, c] * gcx
-                f1 = x[ia, c] * gay + x[ib, c] * gby + x[ic, c] * gcy
-                d0 = v[ia, c] * gax + v[ib, c] * gbx + v[ic, c] * gcx
-                d1 = v[ia, c] * gay + v[ib, c] * gby + v[ic, c] * gcy
-                h00 += f0 * d0
-                h01 += f0 * d1
-                h10 += f1 * d0
-                h11 += f1 * d1
-            r0, r1, r2 = h00, h11, h01 + h10  # strain rate, Voigt (xx, yy, 2 xy)
-            s0 = beta * (dmat[0] * r0 + dmat[1] * r1 + dmat[2] * r2)
-            s1 = beta * (dmat[3] * r0 + dmat[4] * r1 + dmat[5] * r2)
-            s2 = beta * (dmat[6] * r0 + dmat[7] * r1 + dmat[8] * r2)
-            for c in range(3):
-                f0 = x[ia, c] * gax + x[ib, c] * gbx + x[ic, c] * gcx
-                f1 = x[ia, c] * gay + x[ib, c] * gby + x[ic, c] * gcy
-                p0, p1 = f0 * s0 + f1 * s2, f0 * s2 + f1 * s1  # row c of F S_v
-                if ta >= 0:
-                    out[ta + c] -= at * (gax * p0 + gay * p1)
-                if tb >= 0:
-                    out[tb + c] -= at * (gbx * p0 + gby * p1)
-                if tc >= 0:
-                    out[tc + c] -= at * (gcx * p0 + gcy * p1)

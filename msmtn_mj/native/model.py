@@ -12,6 +12,7 @@ from msmtn_mj.elastic.hyperelastic import HyperelasticFem
 from msmtn_mj.elastic.triangle_rest import TriangleRest
 from msmtn_mj.material import isotropic_moduli
 from msmtn_mj.mesh import geometry
+from msmtn_mj.native import accumulate as na
 from msmtn_mj.native import hyperelastic as nh
 from msmtn_mj.native import kernels as nk
 
@@ -34,7 +35,7 @@ def _compile_kernels() -> None:
     for kind, rows in nk.ROWS.items():
         st = np.full(nk.st_size(1) if kind == nk.KIND_CLASSIC else 0, 1.0 / 3.0)
         k = np.ones((rows, 1))
-        nk.accumulate(x, tri, k, identification.SLAVE_BARYCENTRIC, st, kind, 1, 1.0, 1, target, np.zeros(9), buf)
+        na.accumulate(x, tri, k, identification.SLAVE_BARYCENTRIC, st, kind, 1, 1.0, 1, target, np.zeros(9), buf)
     nk.COMPILE_SECONDS["kernels"] = time.perf_counter() - t0
 
 
@@ -178,7 +179,7 @@ class NativeModel:
 
     def reset(self) -> None:
         """Forget the warm start: every slave restarts from its rest barycentric coordinates."""
-        nk.cold_start(self.st, self.bary)
+        na.cold_start(self.st, self.bary)
 
     def add_forces(
         self,
@@ -206,7 +207,7 @@ class NativeModel:
         x = self._check("x", x)
         out = self._check("out", out)
         _compile_kernels()
-        energy, self.last_repaired, self.last_failed, worst = nk.accumulate(
+        energy, self.last_repaired, self.last_failed, worst = na.accumulate(
             x, self.triangles, self.constants, self.bary, self.st, self.kind, int(steps), float(tol), int(max_iter),
             self._target, out.reshape(-1), self._buf,
         )  # fmt: skip

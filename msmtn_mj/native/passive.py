@@ -3,12 +3,9 @@
 :func:`dispatch` is what the process's one cfunc (:mod:`msmtn_mj.native.registry`) runs on every call; it runs
 :func:`passive` for each installed context, whose records :mod:`msmtn_mj.native.packing` packs.
 
-**Why one module** (about 460 lines): the cfunc's body (slots, loads, the implicit glue, the guard's calls) reads one
-block layout of a slot, declared here (``AUX_OFF``, ``HOST_OFF``); its parts change together.
-
 The callback reads the vertex positions from ``qpos`` (``x = base + qpos`` at the three slide joints of a
 free vertex, ``base`` its rest position minus ``qpos0``; fixed vertices stay at rest) in the membrane frame,
-runs :func:`msmtn_mj.native.kernels.accumulate` and adds the forces straight into ``qfrc_passive`` at the
+runs :func:`msmtn_mj.native.accumulate.accumulate` and adds the forces straight into ``qfrc_passive`` at the
 vertex dofs. That needs each vertex's slide joints to lie along the membrane frame's axes, which
 :func:`binding_from_membrane` checks; their generalized forces are then the membrane-frame force
 components, and ``qvel`` at them is the vertex velocity relative to the membrane frame. The forces of the
@@ -16,7 +13,7 @@ spring models are internal (zero net force and torque for any slave coordinates)
 holds the membrane receives no wrench from them: dropping the fixed vertices' forces is exact.
 
 **Loads and damping**, the other terms of :func:`msmtn_mj.scene.callback.membrane_step`: the follower pressure and
-the Kelvin–Voigt strain damping (:func:`msmtn_mj.native.kernels.add_loads`) and the explicit
+the Kelvin–Voigt strain damping (:func:`msmtn_mj.native.loads.add_loads`) and the explicit
 mass-proportional damping ``-alpha m_i qvel`` of a membrane with a flex. The damping forces are internal
 too; the pressure's are not: when the parent body moves, their sum and torque (fixed vertices included) go
 to it through MuJoCo's ``mj_applyFT``, as the Python callback does. The pressure lives in a float64 array
@@ -60,6 +57,7 @@ import mujoco
 import numpy as np
 from numba import carray, njit
 
+from msmtn_mj.native import accumulate as na
 from msmtn_mj.native import constraints as nc
 from msmtn_mj.native import implicit as ni
 from msmtn_mj.native import kernels as nk
@@ -95,6 +93,7 @@ from msmtn_mj.native.intrinsics import (
     _word,
 )
 from msmtn_mj.native.layout import CROW, CTX, CTXF, DEAD, HIST, IMP, MEM, MEMF, OPT, REG, START, STAT, VEC
+from msmtn_mj.native.loads import add_loads
 
 _IMPLICIT_INTEGRATORS = (mujoco.mjtIntegrator.mjINT_EULER, mujoco.mjtIntegrator.mjINT_IMPLICITFAST)
 _EULER, _IMPLICITFAST = (int(i) for i in _IMPLICIT_INTEGRATORS)
@@ -135,7 +134,7 @@ def _cold(ctx, ctxf, block):
     bary = carray(_ptr_f64(ctx[CTX.floats] + 8 * CTXF.bary), (3, 3))
     for mi in range(ctx[CTX.nmem]):
         if mems[mi, MEM.kind] == nk.KIND_CLASSIC:
-            nk.cold_start(carray(_ptr_f64(block + 8 * mems[mi, MEM.stoff]), (mems[mi, MEM.stlen],)), bary)
+            na.cold_start(carray(_ptr_f64(block + 8 * mems[mi, MEM.stoff]), (mems[mi, MEM.stlen],)), bary)
         if mems[mi, MEM.impl] != 0:  # no history, no factor, no output (the counters stay)
             hist = carray(_ptr_f64(block + 8 * mems[mi, MEM.ioff]), (HIST.size,))
             hist[HIST.have] = hist[HIST.dt] = hist[HIST.time] = hist[HIST.out] = 0.0
@@ -212,7 +211,7 @@ def _loads(ctx, mem, memf, pressure, mptr, dptr, x, v, block):
         tri = carray(_ptr_i32(mem[MEM.tri]), (3, m))
         kv = carray(_ptr_f64(mem[MEM.kv]), (nk.KV_ROWS, m))
         dmat, center = memf[MEMF.d : MEMF.d + 9], memf[MEMF.center : MEMF.center + 3]
-        nk.add_loads(x, v, tri, kv, dmat, beta, pressure, center, target, qfrc, aux[:6])
+        add_loads(x, v, tri, kv, dmat, beta, pressure, center, target, qfrc, aux[:6])
         if pressure != 0.0 and mem[MEM.parent] >= 0:
             _parent_wrench(ctx, memf, mptr, dptr, mem[MEM.parent], block + 8 * AUX_OFF)
     if mem[MEM.damp] != 0 and damped:  # joint damping, explicit: between vertex and parent, no wrench
@@ -365,7 +364,7 @@ def _membranes(ctx, ctxf, mptr, dptr, block, time):
             infeasible = hist[HIST.infeasible_starts] - before
             runaway, energy = hist[HIST.negative_energy] - negative, hist[HIST.energy]
         elif kind != nk.KIND_NONE:
-            _, rep, fail, worst = nk.accumulate(
+            _, rep, fail, worst = na.accumulate(
                 x, tri, k, bary, st, kind, ctx[CTX.steps], ctxf[CTXF.tol], ctx[CTX.maxiter], target, qfrc, buf
             )
             repaired += rep

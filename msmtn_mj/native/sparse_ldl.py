@@ -38,10 +38,6 @@ Without pivoting it factors the indefinite matrices of MSMTN's negative springs 
 non-finite pivot) and counts the negative pivots, the negative eigenvalues (Sylvester). The numeric functions are
 numba ``@njit`` (:data:`msmtn_mj.native.kernels.NJIT_OPTIONS`) with array arguments only, callable from other
 njit code and cfuncs without the GIL; the dots are :func:`msmtn_mj.native.solve._dot`'s, in a fixed order.
-
-**Why one module** (about 480 lines): the symbolic analysis, the storage (supernode blocks, ``pos``, the updates'
-relative rows) and the numeric kernels that read it are one convention and change together; the ordering
-(:func:`nested_dissection`, 60 lines) is here because nothing else uses it yet.
 """
 
 from __future__ import annotations

@@ -16,9 +16,6 @@ arrays on the compiled model. Per step, for every membrane of an installed model
    reaction and that part of the free ones. For purely internal forces it nearly cancels. Mass-proportional
    damping, when MuJoCo cannot apply it (a flex), is added as explicit joint damping ``-alpha m_i qvel`` on
    the slide dofs: like MuJoCo's joint damping it acts between vertex and parent.
-
-**Why one module** (about 410 lines): the handle and its per-step plan share the vertex maps, the frame and the
-elastic model; the handle's queries (positions, strain, stress, contact, wrinkling) are thin views on them.
 """
 
 from __future__ import annotations
