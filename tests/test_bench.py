@@ -15,6 +15,7 @@ from msmtn_mj.app import bench_cases as bc
 from msmtn_mj.app import bench_select as bsel
 from msmtn_mj.app.bench_scale import scale_records
 from msmtn_mj.app.cli import build_parser, main
+from msmtn_mj.dynamics.stability import bracket_stable_timestep
 from msmtn_mj.elastic.forces import SpringModel
 from msmtn_mj.mesh import Mesh
 from msmtn_mj.native import install_native
@@ -22,9 +23,6 @@ from msmtn_mj.native.layout import CTX
 from msmtn_mj.scene.spec import lumped_masses
 from msmtn_mj.statics import solve_static
 
-#: Symplectic Euler near its limit keeps the amplitude bounded by 1 / sqrt(1 - (h omega / 2)^2); the probe calls
-#: a growth past bench.GROWTH unstable, which puts the bracket up to 1 - sqrt(1 - 1 / GROWTH^2) = 0.5 % low.
-_GROWTH_SLACK = 1.0 - math.sqrt(1.0 - 1.0 / bench.GROWTH**2) + 1e-9
 #: The MuJoCo probe runs the native callback (one Newton step per call for the slaves) from displacements of
 #: 1e-4 edge lengths: geometric nonlinearity and slave tracking shift the limit far less than this.
 _MUJOCO_LIMIT_RTOL = 0.02
@@ -41,25 +39,6 @@ def _tiny_case() -> bc.Case:
     return bc.square_case(32)  # 4 x 4 cells, 9 free vertices
 
 
-def test_bracket_holds_the_euler_limit_of_one_spring():
-    """The bisection brackets 2 / omega, the symplectic-Euler limit of a single spring and mass."""
-    omega = 50.0
-
-    def is_stable(h, steps=300):
-        x, v = 1.0, 0.0
-        for _ in range(steps):
-            v -= h * omega**2 * x
-            x += h * v
-            if not abs(x) <= bench.GROWTH:
-                return False
-        return True
-
-    limit = 2.0 / omega
-    lo, hi = bench.bracket_stable_dt(is_stable, 0.3 * limit, cap=1.0, rtol=0.01)
-    assert lo <= limit and hi >= limit * (1.0 - _GROWTH_SLACK)
-    assert hi / lo <= 1.01 + 1e-12
-
-
 def test_probe_in_mujoco_brackets_two_over_omega_max():
     """Undamped native msmtn in MuJoCo: the bracket holds 2 / omega_max of a dense eigen solve at rest."""
     case = _tiny_case()
@@ -69,7 +48,8 @@ def test_probe_in_mujoco_brackets_two_over_omega_max():
     k = SpringModel(case.mesh, bc.MATERIAL, "msmtn").tangent(case.mesh.vertices).toarray()[np.ix_(dofs, dofs)]
     m = np.repeat(lumped_masses(case.mesh, bc.MATERIAL)[free], 3)
     limit = 2.0 / math.sqrt(np.linalg.eigvalsh(k / np.sqrt(np.outer(m, m))).max())
-    lo, hi = bench.bracket_stable_dt(lambda dt: bench.probe(sc, dt, 300), 0.7 * limit, cap=bench.DT_CAP, rtol=0.01)
+    lo, hi = bracket_stable_timestep(lambda dt: bench.probe(sc, dt, 300), 0.7 * limit, rtol=0.01,
+                                     floor=bench.DT_FLOOR, cap=bench.DT_CAP)  # fmt: skip
     assert lo <= limit * (1.0 + _MUJOCO_LIMIT_RTOL) and hi >= limit * (1.0 - _MUJOCO_LIMIT_RTOL)
     assert mujoco.get_mjcb_passive() is None
 
@@ -95,7 +75,7 @@ def test_implicit_variant_is_stable_at_two_ms_and_settles_on_the_msmtn_statics()
     settled = bench.settle(sc, bc.DEFAULT_DT, _TINY)
     ref = solve_static(case.mesh, bc.MATERIAL, fixed=case.fixed, loads=case.loads(), model="msmtn")
     assert settled.converged
-    assert np.linalg.norm(settled.u - ref) <= _IMPLICIT_RTOL * np.linalg.norm(ref)
+    assert np.linalg.norm(settled.value - ref) <= _IMPLICIT_RTOL * np.linalg.norm(ref)
     assert mujoco.get_mjcb_passive() is None
 
 

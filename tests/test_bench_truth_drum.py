@@ -176,8 +176,8 @@ def test_case_families_and_bad_names():
     with pytest.raises(ValueError, match="cases must be among.*drum-patch") as info:
         bt.run(cases=["drum-patch", "drum"])
     assert "'drum'" in str(info.value)
-    assert max(bt.IMPLICIT_DTS) >= 0.02 and bt.Settings().implicit_dts == bt.IMPLICIT_DTS
-    assert bt.Settings.quick().implicit_dts == bt.QUICK_IMPLICIT_DTS and 2e-3 in bt.QUICK_IMPLICIT_DTS
+    assert max(bt.IMPLICIT_DTS) >= 0.02 and bt.Settings.truth().implicit_dts == bt.IMPLICIT_DTS
+    assert bt.Settings.truth(quick=True).implicit_dts == bt.QUICK_IMPLICIT_DTS and 2e-3 in bt.QUICK_IMPLICIT_DTS
 
 
 def test_a_ring_down_cut_at_its_wall_budget_says_so():

@@ -114,6 +114,45 @@ def test_bound_holds_at_strained_states_and_for_unknown_models(seed):
     assert est.omega_bound >= _dense_omega(mesh, material, "fem", fixed, x) * (1.0 - _BOUND_SLACK)
 
 
+#: Symplectic Euler near its limit keeps the amplitude bounded by 1 / sqrt(1 - (h omega / 2)^2); a growth past
+#: _SPRING_GROWTH counts as unstable, which puts the bracket up to 1 - sqrt(1 - 1 / _SPRING_GROWTH^2) = 0.5 % low.
+_SPRING_GROWTH = 10.0
+_SPRING_SLACK = 1.0 - math.sqrt(1.0 - 1.0 / _SPRING_GROWTH**2) + 1e-9
+
+
+def _spring_is_stable(h, omega=50.0, steps=300):
+    """Whether ``steps`` symplectic-Euler steps of ``h`` of one spring and mass stay within _SPRING_GROWTH."""
+    x, v = 1.0, 0.0
+    for _ in range(steps):
+        v -= h * omega**2 * x
+        x += h * v
+        if not abs(x) <= _SPRING_GROWTH:
+            return False
+    return True
+
+
+@pytest.mark.parametrize("start", ["below", "above"])
+def test_bracket_holds_the_euler_limit_of_one_spring(start):
+    """The bisection brackets 2 / omega, the symplectic-Euler limit of one spring, from either side, under a cap."""
+    limit = 2.0 / 50.0
+    guess = 0.3 * limit if start == "below" else 3.0 * limit
+    lo, hi = stability.bracket_stable_timestep(_spring_is_stable, guess, rtol=0.01, floor=1e-8, cap=1.0)
+    assert lo <= limit and hi >= limit * (1.0 - _SPRING_SLACK)
+    assert hi / lo <= 1.01 + 1e-12
+
+
+def test_bracket_of_fractions_reports_the_ends_of_its_range():
+    """As the stability table uses it: a bracket about 1; ``(lo, inf)`` past the ceiling, ``(0, hi)`` past the floor."""
+    lo, hi = stability.bracket_stable_timestep(lambda f: f < 1.1, 0.97, 1.03, rtol=0.01, floor=1 / 64, ceiling=16)
+    assert lo <= 1.1 <= hi and hi / lo <= 1.01 + 1e-12
+    lo, hi = stability.bracket_stable_timestep(lambda f: True, 0.97, 1.03, rtol=0.01, floor=1 / 64, ceiling=16)
+    assert hi == math.inf and lo > 16 / 1.25
+    lo, hi = stability.bracket_stable_timestep(lambda f: False, 0.97, 1.03, rtol=0.01, floor=1 / 64, ceiling=16)
+    assert lo == 0.0 and hi < 1.25 / 64
+    with pytest.raises(ValueError, match="floor > 0"):
+        stability.bracket_stable_timestep(lambda f: False, 1.0, rtol=0.01, floor=0.0)
+
+
 def test_eigsh_path_agrees_with_dense(monkeypatch):
     """Lanczos (forced by lowering DENSE_MAX_DOF) gives the dense value and stays below the bound."""
     mesh = _jittered(6)

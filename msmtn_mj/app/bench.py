@@ -2,7 +2,8 @@ r"""The speed–accuracy trade of every membrane model in MuJoCo (``msmtn-mj ben
 
 For each case and variant of :mod:`msmtn_mj.app.bench_cases`:
 
-- ``stable_dt``: the largest stable timestep, bracketed by :func:`bracket_stable_dt` to :attr:`Settings.rtol`
+- ``stable_dt``: the largest stable timestep, bracketed to :attr:`Settings.rtol` by
+  :func:`~msmtn_mj.dynamics.stability.bracket_stable_timestep`
   over runs of :attr:`Settings.probe_steps` steps from the rest state with seeded random displacements of
   :data:`PERTURBATION` mean edge lengths, damping on, gravity off; a run is unstable when the mass-weighted
   displacement norm grows past :data:`GROWTH` times its start (a linear, stable, undamped run never exceeds
@@ -33,7 +34,7 @@ import numpy as np
 from msmtn_mj.app import bench_cases as bc
 from msmtn_mj.app.bench_memory import solver_fields
 from msmtn_mj.app.bench_settings import Quiet, Settings, machine
-from msmtn_mj.dynamics.stability import stable_timestep
+from msmtn_mj.dynamics.stability import bracket_stable_timestep, stable_timestep
 
 #: Start displacements of the stability probes, in mean edge lengths (small strain: the linear regime).
 PERTURBATION = 1e-4
@@ -41,6 +42,8 @@ PERTURBATION = 1e-4
 GROWTH = 10.0
 #: Largest timestep tried, s: about a tenth of the lowest period of the loaded square (2 pi / 36 rad/s).
 DT_CAP = 0.02
+#: Smallest timestep tried, s: a variant unstable even there has ``stable_dt = 0``.
+DT_FLOOR = 1e-8
 #: Steady-state runs use this fraction of the stable limit (the drop strains the membrane beyond the probes').
 SAFETY = 0.8
 #: The drop is timed from its state this far in (s); at least one step.
@@ -53,39 +56,6 @@ _CHUNK_STEPS = 10
 MIN_BATCH_STEPS = 10
 #: Probes check their growth every this many steps.
 _CHECK_EVERY = 10
-
-
-def bracket_stable_dt(is_stable, guess: float, *, cap: float, rtol: float, expand: float = 1.25):
-    """``(largest stable, smallest unstable)`` timestep found, ``hi / lo <= 1 + rtol``.
-
-    Tries ``cap`` first (stable there: ``(cap, inf)``), then ``guess``, widens by ``expand`` until the limit is
-    bracketed and bisects geometrically. ``(0, hi)`` when even ``guess / expand**40`` is unstable.
-
-    Args:
-        is_stable: ``dt -> bool``.
-        guess: a first timestep, e.g. ``2 / omega_max``.
-        cap: largest timestep tried.
-        rtol: relative width of the bracket.
-        expand: widening factor.
-    """
-    if is_stable(cap):
-        return cap, math.inf
-    hi, lo = cap, min(guess, cap / expand)
-    if is_stable(lo):
-        while lo * expand < hi and is_stable(lo * expand):
-            lo *= expand
-        hi = min(hi, lo * expand)
-    else:
-        for _ in range(40):
-            hi, lo = lo, lo / expand
-            if is_stable(lo):
-                break
-        else:
-            return 0.0, hi
-    while hi / lo > 1.0 + rtol:
-        mid = math.sqrt(lo * hi)
-        lo, hi = (mid, hi) if is_stable(mid) else (lo, mid)
-    return lo, hi
 
 
 def probe(sc: bc.Scene, dt: float, steps: int) -> bool:
@@ -116,45 +86,75 @@ def probe(sc: bc.Scene, dt: float, steps: int) -> bool:
 
 @dataclass
 class Settled:
-    """A steady-state run: final displacements, steps, whether it converged, the timing state, wall per step.
+    """A steady-state run (:func:`settle`): the final measured value, steps, whether it converged, the timing state.
 
-    ``stats``: the implicit step's counters summed over the run (empty for the other variants).
+    ``value``: the final ``measure()`` (the displacements ``(n_free, 3)`` by default); ``wall_s``: wall time of the
+    run; ``stats``: the implicit step's counters summed over the run (empty for the other variants).
     """
 
-    u: np.ndarray
+    value: np.ndarray | float
     steps: int
     converged: bool
     snapshot: np.ndarray
-    wall_per_step: float
+    wall_s: float
     stats: dict = field(default_factory=dict)
 
+    @property
+    def wall_per_step(self) -> float:
+        """Wall seconds per step of the run."""
+        return self.wall_s / max(self.steps, 1)
 
-def settle(sc: bc.Scene, dt: float, settings: Settings) -> Settled:
-    """Run ``sc`` from flat under its load at ``dt`` until steady (module docstring) or ``settings.max_time``."""
+
+def settle(sc: bc.Scene, dt: float, settings: Settings, *, measure=None, load=None, ramp_time: float = 0.0,
+           snapshot_time: float = WARM_TIME) -> Settled:  # fmt: skip
+    """Run ``sc`` from rest under its load at ``dt`` until steady, ``settings.max_time`` or ``settings.wall_budget``.
+
+    Steady: ``measure()`` changes by at most ``settings.settle_rtol`` of its norm over two consecutive chunks of
+    :data:`CHUNK_TIME` (at least :data:`_CHUNK_STEPS` steps). Every bench's settling run (``bench``, ``--truth``).
+
+    Args:
+        sc: the scene.
+        dt: timestep, s.
+        settings: tolerance and budgets.
+        measure: ``() -> value`` (an array or a float); default the displacements.
+        load: ``fraction -> None`` applies that fraction of the load; default the case's gravity.
+        ramp_time: the load rises linearly from zero over this time, s (``0``: all of it from the start).
+        snapshot_time: the timing snapshot is the state this far in, s (at least one step).
+    """
     m, d = sc.model, sc.data
+    measure = measure or sc.displacements
+
+    def gravity(fraction):
+        m.opt.gravity[:] = (0.0, 0.0, -fraction * sc.case.gravity)
+
+    load = load or gravity
     m.opt.timestep = dt
-    m.opt.gravity[:] = (0.0, 0.0, -sc.case.gravity)
     mujoco.mj_resetData(m, d)
+    ramp = max(1, round(ramp_time / dt)) if ramp_time > 0.0 else 0
+    load(0.0 if ramp else 1.0)
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
     snapshot = np.zeros(mujoco.mj_stateSize(m, spec))
     mujoco.mj_getState(m, d, snapshot, spec)
-    chunk, warm = max(_CHUNK_STEPS, math.ceil(CHUNK_TIME / dt)), max(1, round(WARM_TIME / dt))
-    prev, steps, calm, converged = sc.displacements(), 0, 0, False
+    chunk, warm = max(_CHUNK_STEPS, math.ceil(CHUNK_TIME / dt)), max(1, round(snapshot_time / dt))
+    prev, steps, calm, converged = None, 0, 0, False
     with sc.forces(), Quiet(), np.errstate(all="ignore"):
         t0 = time.perf_counter()  # the install (a first compile) is not the run's
-        while steps * dt < settings.max_time and not converged:
+        while steps * dt < settings.max_time and time.perf_counter() - t0 < settings.wall_budget and not converged:
             for _ in range(chunk):
+                if steps < ramp:
+                    load((steps + 1) / ramp)
                 mujoco.mj_step(m, d)
                 steps += 1
                 if steps == warm:
                     mujoco.mj_getState(m, d, snapshot, spec)
-            u = sc.displacements()
-            if not np.all(np.isfinite(u)):
+            value = measure()
+            if not np.all(np.isfinite(value)):
                 break
-            calm = calm + 1 if np.linalg.norm(u - prev) <= settings.settle_rtol * np.linalg.norm(u) else 0
-            converged, prev = calm >= 2, u
+            steady = prev is not None and np.linalg.norm(value - prev) <= settings.settle_rtol * np.linalg.norm(value)
+            calm, prev = calm + 1 if steady else 0, value
+            converged = calm >= 2
         wall, stats = time.perf_counter() - t0, _implicit_stats(sc)
-    return Settled(sc.displacements(), steps, converged, snapshot, wall / max(steps, 1), stats)
+    return Settled(measure(), steps, converged, snapshot, wall, stats)
 
 
 def _batch(sc: bc.Scene, snapshot: np.ndarray, dt: float, calls: int) -> tuple[float, float]:
@@ -202,7 +202,8 @@ def case_records(case: bc.Case, variants=bc.VARIANTS, settings: Settings = Setti
                               damping=bc.DAMPING).dt_limit  # fmt: skip
         steps = settings.probe_steps
         guess = 0.9 * est if math.isfinite(est) else bc.DEFAULT_DT  # below the estimate: bisect from both sides
-        lo, hi = bracket_stable_dt(lambda dt: probe(sc, dt, steps), guess, cap=DT_CAP, rtol=settings.rtol)
+        lo, hi = bracket_stable_timestep(lambda dt: probe(sc, dt, steps), guess, rtol=settings.rtol, floor=DT_FLOOR,
+                                         cap=DT_CAP)  # fmt: skip
         base = {"model": v.model, "integrator": v.integrator, "case": case.name, "triangles": case.triangles,
                 "vertices": case.mesh.n_vertices, "callback": v.callback, "stable_dt": lo,
                 "stable_dt_unstable_at": hi if math.isfinite(hi) else None, "stable_dt_capped": math.isinf(hi),
@@ -216,7 +217,7 @@ def case_records(case: bc.Case, variants=bc.VARIANTS, settings: Settings = Setti
                 runs.append((sc, rec | {"note": "unstable at this timestep"}, None))
                 continue
             s = settle(sc, dt, settings)
-            rel, centre = _errors(s.u, ref, case.centre)
+            rel, centre = _errors(s.value, ref, case.centre)
             rec |= {"rel_error": rel, "centre_error": centre, "settle_steps": s.steps, "settled": s.converged}
             runs.append((sc, rec, s))
         log(
@@ -235,7 +236,7 @@ def time_records(runs: list, settings: Settings) -> list[dict]:
         settings: repeats and batch length.
     """
     timed = [(sc, rec, s, max(MIN_BATCH_STEPS, round(settings.min_seconds / max(s.wall_per_step, 1e-9))))
-             for sc, rec, s in runs if s is not None and np.all(np.isfinite(s.u))]  # fmt: skip
+             for sc, rec, s in runs if s is not None and np.all(np.isfinite(s.value))]  # fmt: skip
     times, iterations = [[] for _ in timed], [[] for _ in timed]
     for _ in range(settings.repeats):  # interleaved: every round times every variant
         for k, (sc, rec, s, calls) in enumerate(timed):
@@ -251,7 +252,7 @@ def time_records(runs: list, settings: Settings) -> list[dict]:
         rec |= solver_fields(sc, its, s.stats, s.steps, s.snapshot, rec["dt"])
     out = []
     for sc, rec, s in runs:
-        if s is not None and not np.all(np.isfinite(s.u)):
+        if s is not None and not np.all(np.isfinite(s.value)):
             rec.setdefault("note", "diverged at this timestep")
         for key in ("us_per_step", "rel_error", "cost_per_simulated_s"):
             rec.setdefault(key, None)

@@ -213,7 +213,7 @@ def selected_records(case: str, sizes, variants, timesteps, settings: Settings =
                     runs.append((sc, rec | {"settled": False, "note": f"diverged at this timestep: {exc}"}, None))
                     log(f"{c.name}: {v.label} at {dt:g} s: diverged")
                     continue
-                rel, centre = bench._errors(s.u, ref, c.centre)
+                rel, centre = bench._errors(s.value, ref, c.centre)
                 rec |= {"rel_error": rel, "centre_error": centre, "settle_steps": s.steps, "settled": s.converged,
                         "settle_time": s.steps * dt, "ncon": int(sc.data.ncon)}  # fmt: skip
                 runs.append((sc, rec, s))

@@ -37,13 +37,13 @@ from __future__ import annotations
 import math
 import time
 import warnings
-from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
+from msmtn_mj.app import bench
 from msmtn_mj.app import bench_cases as bc
-from msmtn_mj.app.bench_settings import Quiet, machine
+from msmtn_mj.app.bench_settings import IMPLICIT_DTS, QUICK_IMPLICIT_DTS, Quiet, Settings, machine  # noqa: F401
 from msmtn_mj.app.bench_truth_cases import (
     CASES,
     Level,
@@ -60,15 +60,10 @@ from msmtn_mj.prestress import Prestress, build_model
 
 #: Explicit runs use this fraction of the stable-timestep estimate (the drop strains beyond the loaded state).
 SAFETY = 0.9
-#: Timesteps of the unconditionally stable variants, s (MuJoCo's default first), and those of ``--quick`` (which
-#: keeps under ~5 minutes on 2 shared cores by leaving out the larger ones).
-IMPLICIT_DTS, QUICK_IMPLICIT_DTS = (2e-3, 1e-2, 2e-2), (2e-3,)
 #: The load rises linearly from zero over this time, s: a point load on a flat membrane, which has no transverse
 #: stiffness, would otherwise punch its vertex through (on 48 x 48 cells ``msmtn-linear`` then failed at 70x
 #: stretch within 1.4 ms); a user ramps such a load too.
 RAMP_TIME = 0.05
-#: Steady state: the quantity changes by less than ``settle_rtol`` of itself over two consecutive chunks.
-CHUNK_TIME = 0.02
 #: Halvings of an explicit timestep whose run diverged before the variant is given up.
 MAX_HALVINGS = 2
 #: Variants: the spring models (native, Euler), native backward Euler MSMTN, MuJoCo's flex (Euler, discrete).
@@ -83,32 +78,6 @@ FIELDS = ("case", "model", "integrator", "timestep", "triangles", "value", "trut
           "h_over_patch", "prestress")  # fmt: skip
 
 
-@dataclass(frozen=True)
-class Settings:
-    """Effort of a run: timing batches, settle tolerance and budgets.
-
-    Attributes:
-        repeats: timing rounds (each times one batch of every configuration of a mesh).
-        min_seconds: wall time of one timing batch.
-        settle_rtol: steady-state tolerance on the quantity (module docstring).
-        max_time: longest settling run, simulated s.
-        wall_budget: longest settling run, wall s (then the value comes from ``solve_static``).
-        implicit_dts: timesteps of the unconditionally stable variants, s.
-    """
-
-    repeats: int = 7
-    min_seconds: float = 0.1
-    settle_rtol: float = 1e-7
-    max_time: float = 3.0
-    wall_budget: float = 120.0
-    implicit_dts: tuple = IMPLICIT_DTS
-
-    @classmethod
-    def quick(cls) -> "Settings":
-        """The ``--quick`` effort: three timing rounds, 15 s settling budget, the implicit variants at 2 ms only."""
-        return cls(repeats=3, min_seconds=0.03, wall_budget=15.0, implicit_dts=QUICK_IMPLICIT_DTS)
-
-
 # ---------------------------------------------------------------------------------------------- MuJoCo runs
 
 
@@ -118,38 +87,15 @@ def _apply_load(sc: bc.Scene, level: Level, fraction: float) -> None:
     sc.data.qfrc_applied[sc.dof.ravel()] = fraction * level.point_loads[sc.free].ravel()
 
 
-def settle(sc: bc.Scene, level: Level, dt: float, settings: Settings, measure=centre_deflection) -> Run:
-    """Run ``sc`` from flat under the load at ``dt`` until the quantity is steady (module docstring)."""
-    m, d = sc.model, sc.data
-    m.opt.timestep = dt
-    mujoco.mj_resetData(m, d)
-    _apply_load(sc, level, 0.0)
-    ramp = max(1, round(RAMP_TIME / dt))  # the timing snapshot: the end of the ramp, full load, in motion
-    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-    snapshot = np.zeros(mujoco.mj_stateSize(m, spec))
-    mujoco.mj_getState(m, d, snapshot, spec)
-    chunk = max(10, math.ceil(CHUNK_TIME / dt))
-    prev, steps, calm, settled = math.inf, 0, 0, False
-    with sc.forces(), Quiet(), np.errstate(all="ignore"):
-        t0 = time.perf_counter()
-        while steps * dt < settings.max_time and time.perf_counter() - t0 < settings.wall_budget:
-            for _ in range(chunk):
-                if steps < ramp:
-                    _apply_load(sc, level, (steps + 1) / ramp)
-                mujoco.mj_step(m, d)
-                steps += 1
-                if steps == ramp:
-                    mujoco.mj_getState(m, d, snapshot, spec)
-            value = measure(level, sc.displacements())
-            if not math.isfinite(value):
-                break
-            calm = calm + 1 if abs(value - prev) <= settings.settle_rtol * abs(value) else 0
-            prev = value
-            if calm >= 2:
-                settled = True
-                break
-    value = measure(level, sc.displacements())
-    return Run(value, settled, steps, time.perf_counter() - t0, snapshot)
+def _steady_run(sc: bc.Scene, level: Level, dt: float, settings: Settings, measure=centre_deflection) -> Run:
+    """Run ``sc`` from flat, the load ramped over :data:`RAMP_TIME`, until the quantity is steady (``bench.settle``).
+
+    The timing snapshot is the state at the end of the ramp: full load, in motion.
+    """
+    s = bench.settle(sc, dt, settings, measure=lambda: measure(level, sc.displacements()),
+                     load=lambda fraction: _apply_load(sc, level, fraction), ramp_time=RAMP_TIME,
+                     snapshot_time=RAMP_TIME)  # fmt: skip
+    return Run(s.value, s.converged, s.steps, s.wall_s, s.snapshot)
 
 
 def time_batch(sc: bc.Scene, snapshot: np.ndarray, dt: float, calls: int | None, seconds: float) -> tuple[float, int]:
@@ -251,7 +197,7 @@ def _variant_records(tc, level, sc, base, u_fem, damping, settings, log, pending
     Runs that give a value go into ``pending`` for :func:`time_interleaved`.
     """
     c, v, out = level.case, sc.variant, []
-    run = tc.run or (lambda sc, lv, dt, st: settle(sc, lv, dt, st, tc.measure))
+    run = tc.run or (lambda sc, lv, dt, st: _steady_run(sc, lv, dt, st, tc.measure))
     model, integrator = _label(v)
     if v.unconditional:
         choices, stable = [("implicit", dt) for dt in settings.implicit_dts], None
@@ -298,7 +244,7 @@ def _variant_records(tc, level, sc, base, u_fem, damping, settings, log, pending
 def case_records(tc: TruthCase, *, quick: bool = False, settings: Settings | None = None, levels=None,
                  variants=VARIANTS, log=None) -> list[dict]:  # fmt: skip
     """Records of one case over its meshes (``levels``: use only the first ``levels`` of them)."""
-    settings = settings or (Settings.quick() if quick else Settings())
+    settings = settings or Settings.truth(quick=quick)
     log = log or (lambda msg: None)
     t0 = time.perf_counter()
     reference = tc.truth(quick)

@@ -17,7 +17,13 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse.linalg
 
-from msmtn_mj.dynamics.stability import _MJ_INTEGRATORS, TimestepEstimate, _resolve_elastic, stable_timestep_for_model
+from msmtn_mj.dynamics.stability import (
+    _MJ_INTEGRATORS,
+    TimestepEstimate,
+    _resolve_elastic,
+    bracket_stable_timestep,
+    stable_timestep_for_model,
+)
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
 
@@ -289,27 +295,11 @@ class StabilityProbe:
     def stable_bracket(self, integrator: str, steps: int, tol: float) -> tuple[float, float]:
         """``(largest stable, smallest unstable)`` ``dt / dt_estimate`` found, ``hi / lo <= 1 + tol``.
 
-        Probes :data:`_BRACKET` first, widens it by :data:`_EXPAND` until it brackets the limit (``0`` or ``inf``
-        outside :data:`_FRACTION_RANGE`), then bisects geometrically.
+        :func:`~msmtn_mj.dynamics.stability.bracket_stable_timestep` from the bracket :data:`_BRACKET`, widened by
+        :data:`_EXPAND` (``0`` or ``inf`` outside :data:`_FRACTION_RANGE`).
         """
-        ok = lambda f: self.run(integrator, f, steps)[0]  # noqa: E731
-        lo, hi = _BRACKET
-        if not ok(lo):
-            hi, lo = lo, lo / _EXPAND
-            while not ok(lo):
-                hi, lo = lo, lo / _EXPAND
-                if lo < _FRACTION_RANGE[0]:
-                    return 0.0, hi
-        elif ok(hi):
-            lo, hi = hi, hi * _EXPAND
-            while ok(hi):
-                lo, hi = hi, hi * _EXPAND
-                if hi > _FRACTION_RANGE[1]:
-                    return lo, math.inf
-        while hi / lo > 1.0 + tol:
-            mid = math.sqrt(lo * hi)
-            lo, hi = (mid, hi) if ok(mid) else (lo, mid)
-        return lo, hi
+        (floor, ceiling), probe = _FRACTION_RANGE, lambda f: self.run(integrator, f, steps)[0]
+        return bracket_stable_timestep(probe, *_BRACKET, rtol=tol, floor=floor, expand=_EXPAND, ceiling=ceiling)
 
 
 def _integrator_enum(name: str) -> int:

@@ -436,3 +436,51 @@ def check_timestep(
                 stacklevel=2,
             )
     return out
+
+
+def bracket_stable_timestep(
+    is_stable, lo: float, hi: float | None = None, *, rtol: float, floor: float, expand: float = 1.25,
+    ceiling: float = math.inf, cap: float | None = None,
+) -> tuple[float, float]:  # fmt: skip
+    """``(largest stable, smallest unstable)`` timestep found by probing runs, ``hi / lo <= 1 + rtol``.
+
+    The measured limit that :func:`stable_timestep` estimates, for the benches (``msmtn-mj bench``, ``msmtn-mj
+    stability``): stability is taken to be lost once, at the limit. With ``cap``, it is probed first (stable there:
+    ``(cap, inf)``) and no larger step is tried. Then ``lo`` is probed: unstable, the bracket widens down by
+    ``expand`` until a stable step (``(0, smallest unstable)`` once below ``floor``); stable, ``hi`` (default
+    ``lo * expand``) and the steps above it are probed, widening by ``expand``, until an unstable one
+    (``(largest stable, inf)`` once above ``ceiling``). The bracket is then bisected geometrically.
+
+    Args:
+        is_stable: ``dt -> bool``, ``dt`` a timestep or a fraction of an estimate.
+        lo: the first step probed (at most ``cap / expand``).
+        hi: the second, probed when ``lo`` is stable.
+        rtol: relative width of the bracket.
+        floor: smallest step tried, ``> 0``.
+        expand: widening factor, ``> 1``.
+        ceiling: largest step the upward search goes to.
+        cap: largest step tried, probed first.
+    """
+    if not floor > 0.0 or not expand > 1.0 or not rtol > 0.0:
+        raise ValueError(f"need floor > 0, expand > 1 and rtol > 0; got {floor}, {expand}, {rtol}")
+    if cap is not None:
+        if is_stable(cap):
+            return cap, math.inf
+        lo = min(lo, cap / expand)
+    top = math.inf if cap is None else cap  # no step from here on is tried (unstable, or not probed)
+    hi = min(lo * expand if hi is None else hi, top)
+    if not is_stable(lo):
+        hi, lo = lo, lo / expand
+        while not is_stable(lo):
+            hi, lo = lo, lo / expand
+            if lo < floor:
+                return 0.0, hi
+    else:
+        while hi < top and is_stable(hi):
+            lo, hi = hi, min(hi * expand, top)
+            if hi > ceiling:
+                return lo, math.inf
+    while hi / lo > 1.0 + rtol:
+        mid = math.sqrt(lo * hi)
+        lo, hi = (mid, hi) if is_stable(mid) else (lo, mid)
+    return lo, hi
