@@ -10,10 +10,10 @@ repeats, seconds):
 - ``envelope``: :func:`~msmtn_mj.native.solve.envelope_factor` plus one
   :func:`~msmtn_mj.native.solve.envelope_solve` (RCM envelope, :mod:`msmtn_mj.native.solve`); ``env solve``:
   the solve alone, with a kept factor (the step's modified Newton reuses a factor while it earns its keep);
-- ``pcg cold``: :func:`~msmtn_mj.native.cg.block_jacobi` plus :func:`~msmtn_mj.native.cg.pcg` from zero, to
+- ``pcg cold``: :func:`~block_pcg.block_jacobi` plus :func:`~block_pcg.pcg` from zero, to
   a relative residual of 1e-6; ``pcg warm``: the same from the solution of a right-hand side 1% away (the
   previous Newton iteration or step, roughly); ``cold 1e-2``: from zero to 1e-2, an inexact Newton
-  forcing term (:func:`~msmtn_mj.native.cg.forcing_term`); their iteration counts;
+  forcing term (:func:`~block_pcg.forcing_term`); their iteration counts;
 - memory per ``mjData`` (values and work vectors) of each, in MiB; the patterns (``pos`` maps and indices) are
   shared by all ``mjData`` of a model and listed apart.
 
@@ -33,7 +33,7 @@ and 100,000 triangles at ``h`` = 2 ms, per size (best of the repeats):
   analysis (ordering, tree, supernodes, ``pos``; once per membrane), the assembly (as ``assemble`` above), the
   factor, one solve; ``nnz(L)`` in the
   nested-dissection and (for comparison, symbolic only) reverse Cuthill–McKee orders;
-- ``pcg``: :func:`~msmtn_mj.native.cg.block_jacobi` (its "factor") and :func:`~msmtn_mj.native.cg.pcg` from
+- ``pcg``: :func:`~block_pcg.block_jacobi` (its "factor") and :func:`~block_pcg.pcg` from
   zero to 1e-6, its iterations;
 - memory per ``mjData`` of each (values and work vectors), in MiB; then the fitted exponents.
 
@@ -48,12 +48,12 @@ from __future__ import annotations
 import argparse
 import time
 
+import block_pcg as cg  # benchmarks/block_pcg.py, beside this script
 import numpy as np
 
 from msmtn_mj import Material, Mesh
 from msmtn_mj.app.bench_settings import machine
 from msmtn_mj.damping import StrainKinematics
-from msmtn_mj.native import cg
 from msmtn_mj.native import kernels as nk
 from msmtn_mj.native import tangent as nt
 from msmtn_mj.native.solve import Envelope, envelope_factor, envelope_solve

@@ -137,7 +137,7 @@ def unblock_st(st: np.ndarray, m: int) -> np.ndarray:
 CACHED_MODULES = (
     "elastic/tension_field", "elastic/forces", "rubber/laws", "native/hyperelastic", "native/kernels",
     "native/accumulate", "native/loads", "native/solve", "native/sparse_ldl", "native/linear",
-    "native/cg", "native/tangent", "native/layout", "native/intrinsics", "native/constraints", "native/implicit",
+    "native/tangent", "native/layout", "native/intrinsics", "native/constraints", "native/implicit",
     "native/guard", "native/passive", "native/registry",
 )  # fmt: skip
 

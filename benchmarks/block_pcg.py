@@ -1,5 +1,9 @@
 r"""Block-Jacobi preconditioned conjugate gradient for the Newton matrix of a native implicit step.
 
+Not part of the package: :mod:`msmtn_mj.native.linear` chooses between the direct solvers, and this PCG is only the
+comparison of ``benchmarks/implicit_solvers.py`` (it was ``msmtn_mj/native/cg.py``; issue 24 may want an iterative
+solver). Compiled on every run, not cached: :func:`msmtn_mj.native.kernels.drop_stale_caches` does not look here.
+
 The matrix is that of :mod:`msmtn_mj.native.solve`: a positive mass diagonal plus symmetric ``9 x 9`` triangle
 blocks over the free vertices' dofs (three per vertex, system dof ``index[v] + c``). Here it is held whole
 (both triangles) as a block-sparse row matrix of ``3 x 3`` blocks, one block row per free vertex in the system
@@ -24,8 +28,8 @@ direction with :math:`p^T A p \le 0` (MSMTN's negative springs) stops it with :d
 ``x`` left at the last iterate, and the caller falls back (as on the envelope factor's negative pivots).
 :func:`forcing_term` gives the inexact-Newton tolerance (Eisenstat–Walker) for ``rtol``.
 
-The numeric functions are numba ``@njit`` (:data:`msmtn_mj.native.kernels.NJIT_OPTIONS`: no GIL, cached, no
-fastmath) with array arguments only, callable from other njit code and cfuncs; each call's work vectors are
+The numeric functions are numba ``@njit`` (:data:`msmtn_mj.native.kernels.NJIT_OPTIONS`: no GIL, no fastmath; here
+not cached) with array arguments only, callable from other njit code and cfuncs; each call's work vectors are
 the caller's (per ``mjData``).
 """
 
@@ -36,8 +40,10 @@ import math
 import numpy as np
 from numba import njit
 
-from msmtn_mj.native.kernels import NJIT_OPTIONS
+from msmtn_mj.native.kernels import NJIT_OPTIONS as _PACKAGE_OPTIONS
 from msmtn_mj.native.solve import _dot, _vertex_dofs
+
+NJIT_OPTIONS = dict(_PACKAGE_OPTIONS, cache=False)  # outside the package: no stale-cache check sees this file
 
 #: Outcomes of :func:`pcg`: the residual test met; ``max_iter`` reached first; a direction of non-positive
 #: curvature met (``A`` not positive definite, ``x`` is the last iterate); a non-finite value met.
