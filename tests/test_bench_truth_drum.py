@@ -171,7 +171,8 @@ def test_crossing_frequency_of_a_sampled_cosine():
 
 def test_case_families_and_bad_names():
     """Every case names its family; an unknown case name is refused with the known ones listed."""
-    families = {"hencky-disk": "smooth", "point-square": "point", "drum-patch": "patch", "drum-frequency": "dynamic"}
+    families = {"hencky-disk": "smooth", "point-square": "point", "drum-patch": "patch", "drum-frequency": "dynamic",
+                "rubber-disk-nh": "smooth", "rubber-disk-mr": "smooth"}  # fmt: skip
     assert {name: make().family for name, make in btc.CASES.items()} == families
     with pytest.raises(ValueError, match="cases must be among.*drum-patch") as info:
         bt.run(cases=["drum-patch", "drum"])

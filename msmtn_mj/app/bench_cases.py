@@ -25,10 +25,10 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from msmtn_mj.elastic.forces import SpringModel
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
 from msmtn_mj.native import NativeModel, binding_from_membrane, install_native
+from msmtn_mj.native.kernels import FEM_KINDS
 from msmtn_mj.prestress import Prestress, build_model
 from msmtn_mj.scene.callback import membranes_from_model
 from msmtn_mj.scene.mjcf import compile_spec
@@ -65,6 +65,8 @@ class Case:
         centre: the vertex nearest the centre (its deflection is reported too).
         prestress: in-plane pre-tension of ``mesh`` (the tensioned state; :mod:`msmtn_mj.prestress`), for every
             model alike; ``None``: none.
+        material: the membrane's material (default :data:`MATERIAL`; a ``Material.rubber`` for the rubber cases).
+        pressure: follower pressure, ``p > 0`` along ``+z`` (native variants only: MuJoCo's flex has none).
     """
 
     name: str
@@ -73,6 +75,8 @@ class Case:
     gravity: float
     centre: int
     prestress: object = None
+    material: Material = MATERIAL
+    pressure: float = 0.0
 
     @property
     def triangles(self) -> int:
@@ -82,7 +86,7 @@ class Case:
     def loads(self) -> np.ndarray:
         """``(n, 3) float`` nodal loads: ``-gravity`` times the lumped masses, along z."""
         out = np.zeros((self.mesh.n_vertices, 3))
-        out[:, 2] = -self.gravity * lumped_masses(self.mesh, MATERIAL)
+        out[:, 2] = -self.gravity * lumped_masses(self.mesh, self.material)
         return out
 
 
@@ -112,8 +116,12 @@ def cases(quick: bool) -> list[Case]:
 
 def fem_reference(case: Case) -> np.ndarray:
     """``(n, 3) float`` displacements of the converged StVK FEM static solution (``solve_static(model="fem")``)."""
-    return solve_static(case.mesh, MATERIAL, fixed=case.fixed, loads=case.loads(), model="fem",
-                        prestress=case.prestress)  # fmt: skip
+    return solve_static(case.mesh, case.material, fixed=case.fixed, loads=case.loads(), model="fem",
+                        prestress=case.prestress, pressure=case.pressure)  # fmt: skip
+
+
+#: A variant's model name ending in this runs the native backward-Euler step of the model before it.
+IMPLICIT_SUFFIX = "-implicit"
 
 
 @dataclass(frozen=True)
@@ -121,7 +129,8 @@ class Variant:
     """One model under one integrator.
 
     Attributes:
-        model: a spring model name (native callback), ``"msmtn-implicit"`` or ``"mujoco-flex"``.
+        model: a model with a native kernel (a spring model, ``"fem-rubber"``), the same with ``-implicit``
+            (``"msmtn-implicit"``: backward Euler in the native callback) or ``"mujoco-flex"``.
         integrator: ``"euler"`` or ``"discrete"`` (MuJoCo's ``mjINT_DISCRETE``).
         solver: the implicit step's linear solver (:mod:`msmtn_mj.native.linear`; ``"auto"`` by size).
     """
@@ -138,12 +147,17 @@ class Variant:
     @property
     def implicit(self) -> bool:
         """Whether the native callback integrates the membrane by backward Euler (``msmtn-implicit``)."""
-        return self.model == "msmtn-implicit"
+        return self.model.endswith(IMPLICIT_SUFFIX)
+
+    @property
+    def elastic(self) -> str:
+        """The elastic model's name (``"msmtn"`` for ``"msmtn-implicit"``)."""
+        return self.model.removesuffix(IMPLICIT_SUFFIX)
 
     @property
     def unconditional(self) -> bool:
         """Whether it is expected stable at any timestep (then also measured at :data:`DEFAULT_DT`)."""
-        return self.model == "msmtn-implicit" or (self.model == "mujoco-flex" and self.integrator == "discrete")
+        return self.implicit or (self.model == "mujoco-flex" and self.integrator == "discrete")
 
     @property
     def label(self) -> str:
@@ -221,7 +235,7 @@ class Scene:
 def _compile(case: Case, model: str) -> mujoco.MjModel:
     spec = mujoco.MjSpec()
     spec.memory = ARENA_BYTES
-    add_membrane(spec, case.mesh, MATERIAL, name="m", model=model, fixed=case.fixed, prestress=case.prestress)
+    add_membrane(spec, case.mesh, case.material, name="m", model=model, fixed=case.fixed, prestress=case.prestress)
     with warnings.catch_warnings():
         # MuJoCo's spurious "flex 'm' is not rigid and has no ... passive forces" at zero flex damping.
         warnings.filterwarnings("ignore", message="flex 'm' is not rigid")
@@ -243,13 +257,12 @@ def build_scenes(case: Case, variants=VARIANTS, *, damping: float = DAMPING) -> 
         mem = membranes_from_model(m)["m"]
         plan = mem.plan
         dof_mass = np.repeat(plan.mass[:, None], 3, axis=1)
-        m.dof_damping[plan.dof] = 0.0 if v.model == "msmtn-implicit" else damping * dof_mass
+        m.dof_damping[plan.dof] = 0.0 if v.implicit else damping * dof_mass
         sc = Scene(case, v, m, mujoco.MjData(m), plan.free, m.jnt_qposadr[plan.joint], plan.dof, dof_mass)
         if v.callback == "native":
-            name = "msmtn" if v.implicit else v.model
-            elastic = (SpringModel(case.mesh, MATERIAL, name) if case.prestress is None
-                       else build_model(name, case.mesh, MATERIAL, Prestress.coerce(case.prestress)))  # fmt: skip
-            native = NativeModel.from_spring_model(elastic)
+            elastic = build_model(v.elastic, case.mesh, case.material, Prestress.coerce(case.prestress))
+            native = (NativeModel.from_hyperelastic(elastic) if v.elastic in FEM_KINDS
+                      else NativeModel.from_spring_model(elastic))  # fmt: skip
             options = {"implicit": True, "alpha": damping, "solver": v.solver} if v.implicit else {}
             sc.binding = binding_from_membrane(m, mem, native=native, **options)
         out.append(sc)

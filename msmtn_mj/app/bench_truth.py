@@ -55,6 +55,7 @@ from msmtn_mj.app.bench_truth_cases import (
     static_solution,
 )
 from msmtn_mj.app.bench_truth_ring import Run
+from msmtn_mj.app.bench_truth_rubber import RUBBER_VARIANTS
 from msmtn_mj.dynamics.stability import stable_timestep
 from msmtn_mj.prestress import Prestress, build_model
 
@@ -74,6 +75,16 @@ MAX_HALVINGS = 2
 #: Variants: the spring models (native, Euler), native backward Euler MSMTN, MuJoCo's flex (Euler, discrete).
 VARIANTS = (bc.Variant("msmtn"), bc.Variant("msmtn-linear"), bc.Variant("vangelder"), bc.Variant("lloyd"),
             bc.Variant("msmtn-implicit"), bc.Variant("mujoco-flex"), bc.Variant("mujoco-flex", "discrete"))  # fmt: skip
+
+
+def case_variants(tc: TruthCase) -> tuple:
+    """The variants a case runs: its own (``TruthCase.variants``) or :data:`VARIANTS`.
+
+    The rubber cases run :data:`~msmtn_mj.app.bench_truth_rubber.RUBBER_VARIANTS`.
+    """
+    return VARIANTS if tc.variants is None else tc.variants
+
+
 #: Note of the ``fem`` records.
 FEM_NOTE = "StVK FEM static solve: in MuJoCo this model is mujoco-flex"
 #: Record fields every record carries (the issue's list, then this module's own).
@@ -113,9 +124,16 @@ class Settings:
 
 
 def _apply_load(sc: bc.Scene, level: Level, fraction: float) -> None:
-    """``fraction`` of the load: gravity and the dead loads on the slide joints (membrane frame = world)."""
+    """``fraction`` of the load: gravity, the dead loads on the slide joints (membrane frame = world), the pressure.
+
+    The pressure goes through the membrane's handle, which the native callback reads (also when installed anew).
+    """
     sc.model.opt.gravity[:] = (0.0, 0.0, -fraction * level.case.gravity)
     sc.data.qfrc_applied[sc.dof.ravel()] = fraction * level.point_loads[sc.free].ravel()
+    if level.case.pressure:
+        if sc.binding is None:
+            raise ValueError(f"case {level.case.name!r}: a pressure needs a native variant, not {sc.variant.label}")
+        sc.binding.membrane.pressure = fraction * level.case.pressure
 
 
 def settle(sc: bc.Scene, level: Level, dt: float, settings: Settings, measure=centre_deflection) -> Run:
@@ -204,12 +222,12 @@ def time_interleaved(pending: list, settings: Settings) -> None:
 
 def _static_model(v: bc.Variant) -> str:
     """The elastic model whose static solution a variant's steady state is."""
-    return {"msmtn-implicit": "msmtn", "mujoco-flex": "fem"}.get(v.model, v.model)
+    return "fem" if v.model == "mujoco-flex" else v.elastic
 
 
 def _label(v: bc.Variant) -> tuple[str, str]:
     """``(model, integrator)`` of a record."""
-    return ("msmtn", "native-implicit") if v.implicit else (v.model, v.integrator)
+    return (v.elastic, "native-implicit") if v.implicit else (v.model, v.integrator)
 
 
 def _rel(value, ref) -> float | None:
@@ -223,14 +241,14 @@ def level_records(tc: TruthCase, level: Level, reference: Truth, damping: float,
     """Records of every variant on one mesh of a case (module docstring), plus the static ``fem`` record."""
     log = log or (lambda msg: None)
     c = level.case
-    u_fem = static_solution(level, "fem")
+    u_fem = static_solution(level, tc.fem_model)
     fem = tc.measure(level, u_fem) if tc.same_mesh is None else tc.same_mesh(level)
     h = level.mean_edge
     base = {"case": tc.name, "quantity": tc.quantity, "triangles": c.triangles, "vertices": c.mesh.n_vertices,
             "truth": reference.value, "truth_source": reference.source, "damping": damping, "family": tc.family,
             "h_over_length": h / tc.length, "h_over_patch": None if tc.patch_radius is None else h / tc.patch_radius,
             "prestress": tc.prestress}  # fmt: skip
-    out = [base | {"model": "fem", "integrator": "static", "timestep": None, "dt_choice": None, "value": fem,
+    out = [base | {"model": tc.fem_model, "integrator": "static", "timestep": None, "dt_choice": None, "value": fem,
                    "value_from": "solve_static", "settled": None, "us_per_step": None, "cost_per_simulated_s": None,
                    "stable_dt": None, "note": tc.fem_note or FEM_NOTE}]  # fmt: skip
     with warnings.catch_warnings():
@@ -256,11 +274,11 @@ def _variant_records(tc, level, sc, base, u_fem, damping, settings, log, pending
     if v.unconditional:
         choices, stable = [("implicit", dt) for dt in settings.implicit_dts], None
     else:
-        elastic = v.model if c.prestress is None else build_model(_static_model(v), c.mesh, bc.MATERIAL,
+        elastic = v.model if c.prestress is None else build_model(_static_model(v), c.mesh, c.material,
                                                                   Prestress.coerce(c.prestress))  # fmt: skip
         est = min(
             stable_timestep(
-                c.mesh, bc.MATERIAL, model=elastic, integrator="euler", fixed=c.fixed, x=x, damping=damping
+                c.mesh, c.material, model=elastic, integrator="euler", fixed=c.fixed, x=x, damping=damping
             ).dt_limit
             for x in (None, c.mesh.vertices + u_fem)
         )
@@ -296,8 +314,12 @@ def _variant_records(tc, level, sc, base, u_fem, damping, settings, log, pending
 
 
 def case_records(tc: TruthCase, *, quick: bool = False, settings: Settings | None = None, levels=None,
-                 variants=VARIANTS, log=None) -> list[dict]:  # fmt: skip
-    """Records of one case over its meshes (``levels``: use only the first ``levels`` of them)."""
+                 variants=None, log=None) -> list[dict]:  # fmt: skip
+    """Records of one case over its meshes (``levels``: use only the first ``levels`` of them).
+
+    ``variants``: default the case's own (:attr:`TruthCase.variants`) or :data:`VARIANTS`.
+    """
+    variants = case_variants(tc) if variants is None else variants
     settings = settings or (Settings.quick() if quick else Settings())
     log = log or (lambda msg: None)
     t0 = time.perf_counter()
@@ -307,7 +329,7 @@ def case_records(tc: TruthCase, *, quick: bool = False, settings: Settings | Non
     damping = tc.damping
     if damping is None:  # about critical for the slowest mode: settles fastest
         probe = next((lv for lv in meshes if lv.case.triangles >= 200), meshes[-1])
-        damping = 2.0 * lowest_omega(probe)
+        damping = 2.0 * lowest_omega(probe, tc.fem_model)
     out = []
     for level in meshes:
         out += level_records(tc, level, reference, damping, settings, variants, log)
@@ -327,15 +349,17 @@ def run(
     unknown = [n for n in names if n not in CASES]
     if unknown:
         raise ValueError(f"cases must be among {sorted(CASES)}, got {unknown}")
-    known = {"fem"} | {_label(v)[0] for v in VARIANTS} | {v.model for v in VARIANTS}
+    every = VARIANTS + RUBBER_VARIANTS
+    known = {"fem", "fem-rubber"} | {_label(v)[0] for v in every} | {v.model for v in every}
     if models is not None and not set(models) <= known:
         raise ValueError(f"models must be among {sorted(known)}, got {sorted(set(models) - known)}")
-    variants = VARIANTS if models is None else tuple(v for v in VARIANTS if _label(v)[0] in models
-                                                     or v.model in models)  # fmt: skip
     info, out = machine(), []
     for name in names:
-        out += [r | {"machine": info} for r in case_records(CASES[name](), quick=quick, settings=settings,
-                                                               levels=levels, variants=variants, log=log)]  # fmt: skip
+        tc = CASES[name]()
+        variants = tuple(v for v in case_variants(tc) if models is None or _label(v)[0] in models
+                         or v.model in models)  # fmt: skip
+        out += [r | {"machine": info} for r in case_records(tc, quick=quick, settings=settings, levels=levels,
+                                                               variants=variants, log=log)]  # fmt: skip
     return [{k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in r.items()} for r in out]
 
 

@@ -22,7 +22,11 @@ quantity read from a displacement field (:attr:`TruthCase.measure`) and its refe
   (:func:`~msmtn_mj.app.bench_truth_ring.ring_down`: released from the fundamental mode shape, undamped, zero
   crossings of the centre over :data:`~msmtn_mj.app.bench_truth_ring.RING_PERIODS` periods) against
   :func:`msmtn_mj.truth.disk_frequency`; its ``fem`` record is the lowest eigenfrequency of the same-mesh StVK
-  FEM tangent with lumped masses (:func:`fem_frequency`).
+  FEM tangent with lumped masses (:func:`fem_frequency`);
+* ``rubber-disk-nh``, ``rubber-disk-mr`` (:func:`rubber_disk`, :mod:`~msmtn_mj.app.bench_truth_rubber`): the disk
+  made of neo-Hookean or Mooney-Rivlin rubber inflated by a follower pressure to pole stretch 1.5, pole height
+  against the axisymmetric shooting solution (:mod:`msmtn_mj.rubber.axisymmetric`); variants ``fem-rubber``
+  (explicit, native backward Euler) and the StVK ``msmtn``; the static record is ``fem-rubber``'s.
 
 A new case is one function returning a :class:`TruthCase` (meshes, loads as gravity and nodal dead loads, the
 quantity, the truth, its family and length scale) appended to :data:`CASES`; a dynamic one (e.g. a frequency)
@@ -32,6 +36,7 @@ and its :attr:`TruthCase.same_mesh` value of the FEM.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Callable
@@ -42,10 +47,14 @@ import scipy.sparse.linalg as spla
 
 from msmtn_mj import truth as tr
 from msmtn_mj.app import bench_cases as bc
+from msmtn_mj.app import bench_truth_rubber as btr
 from msmtn_mj.app.bench_truth_patch import patch_loads
 from msmtn_mj.app.bench_truth_ring import RING_AMPLITUDE, RING_PERIODS, ring_down
+from msmtn_mj.loads import pressure_element_tangent
 from msmtn_mj.mesh import Mesh
+from msmtn_mj.mesh.assembly import TriangleAssembler
 from msmtn_mj.prestress import Prestress, build_model
+from msmtn_mj.rubber import axisymmetric as ax
 from msmtn_mj.scene.spec import lumped_masses
 from msmtn_mj.statics import solve_static
 
@@ -78,12 +87,15 @@ class Level:
 
     Attributes:
         case: :class:`~msmtn_mj.app.bench_cases.Case` (its ``gravity`` is the mass-proportional load, its
-            ``prestress`` the pre-tension of every model).
+            ``prestress`` the pre-tension of every model, its ``pressure`` a follower pressure).
         point_loads: ``(n, 3) float`` further dead loads (MuJoCo: ``qfrc_applied`` on the slide joints).
+        static: ``(case, model) -> (n, 3) float`` the level's own static solve (``None``:
+            :func:`~msmtn_mj.statics.solve_static` from flat).
     """
 
     case: bc.Case
     point_loads: np.ndarray
+    static: Callable | None = None
 
     @property
     def prestress(self):
@@ -121,6 +133,9 @@ class TruthCase:
         same_mesh: ``level -> float``, the same-mesh FEM value (``None``: :attr:`measure` of the FEM static
             solution).
         fem_note: note of the ``fem`` records (``None``: the static solve's).
+        fem_model: the same-mesh reference model of the static record (``"fem"``: the StVK CST; the rubber cases:
+            ``"fem-rubber"``).
+        variants: the variants the case runs (``None``: :data:`msmtn_mj.app.bench_truth.VARIANTS`).
     """
 
     name: str
@@ -136,6 +151,8 @@ class TruthCase:
     prestress: float | None = None
     same_mesh: Callable[[Level], float] | None = None
     fem_note: str | None = None
+    fem_model: str = "fem"
+    variants: tuple | None = None
 
     def levels(self, quick: bool = False) -> list[Level]:
         """The meshes of a run (``quick``: fewer, coarser)."""
@@ -300,9 +317,37 @@ def drum_frequency() -> TruthCase:
                      fem_note=FREQUENCY_NOTE)  # fmt: skip
 
 
+def _rubber_level(law, rings: int) -> Level:
+    case = btr.disk_case(law, rings)
+    return Level(case, np.zeros((case.mesh.n_vertices, 3)), btr.static_solution)
+
+
+def rubber_disk(name: str) -> TruthCase:
+    """The clamped rubber disk inflated to pole stretch 1.5 against the axisymmetric shooting solution.
+
+    Args:
+        name: ``"rubber-disk-nh"`` (neo-Hookean) or ``"rubber-disk-mr"`` (Mooney-Rivlin): a key of
+            :data:`msmtn_mj.app.bench_truth_rubber.LAWS`.
+    """
+    law = btr.LAWS[name]
+
+    def truth(quick: bool) -> Truth:
+        ref, mu = btr.reference(law), law.shear_modulus
+        return Truth(ref.pole_height, f"axisymmetric shooting (msmtn_mj.rubber.axisymmetric, ODE rtol "
+                     f"{ax.ODE_RTOL:g}): {law!r}, pole stretch {ref.pole_stretch:g}, p = {ref.pressure:.6g} Pa "
+                     f"(p R / mu t = {ref.pressure * bc.DISK_RADIUS / (mu * bc.MATERIAL.thickness):.4f})")  # fmt: skip
+
+    return TruthCase(name, "pole height", lambda quick: [_rubber_level(law, k) for k in
+                     (btr.QUICK_RUBBER_RINGS if quick else btr.RUBBER_RINGS)],
+                     lambda level, u: btr.pole_height(level.case.centre, u), truth, family="smooth",
+                     length=bc.DISK_RADIUS, fem_model="fem-rubber", variants=btr.RUBBER_VARIANTS,
+                     fem_note=f"fem-rubber ({type(law).__name__}) static solve from the truth's profile")  # fmt: skip
+
+
 #: The cases of a run, by name.
 CASES: dict[str, Callable[[], TruthCase]] = {"hencky-disk": hencky_disk, "point-square": point_square,
-                                             "drum-patch": drum_patch, "drum-frequency": drum_frequency}  # fmt: skip
+                                             "drum-patch": drum_patch, "drum-frequency": drum_frequency,
+                                             **{n: functools.partial(rubber_disk, n) for n in btr.LAWS}}  # fmt: skip
 
 
 # ---------------------------------------------------------------------------------------------- solves
@@ -313,12 +358,14 @@ _STATIC: dict = {}  # (id(level), model) -> displacements; levels are rebuilt pe
 def static_solution(level: Level, model: str) -> np.ndarray:
     """``(n, 3) float`` static displacements of ``model`` on ``level`` (cached per level object)."""
     key = (id(level), model)
+    if key not in _STATIC and level.static is not None:
+        _STATIC[key] = (level, level.static(level.case, model))
     if key not in _STATIC:
         c = level.case
         # a pre-tensioned membrane under a small load is nearly linear: one increment (two Newton iterations)
         steps = 5 if c.prestress is None else 1
-        _STATIC[key] = (level, solve_static(c.mesh, bc.MATERIAL, fixed=c.fixed, loads=level.loads(), model=model,
-                                            prestress=c.prestress, steps=steps))  # fmt: skip
+        _STATIC[key] = (level, solve_static(c.mesh, c.material, fixed=c.fixed, loads=level.loads(), model=model,
+                                            prestress=c.prestress, pressure=c.pressure, steps=steps))  # fmt: skip
     return _STATIC[key][1]
 
 
@@ -327,14 +374,23 @@ def clear_static() -> None:
     _STATIC.clear()
 
 
-def lowest_omega(level: Level) -> float:
-    """Lowest natural frequency (rad/s) of the StVK FEM tangent at its static solution, lumped masses."""
+def lowest_omega(level: Level, model: str = "fem") -> float:
+    """Lowest natural frequency (rad/s) of the FEM tangent at its static solution, lumped masses.
+
+    ``model``: the StVK ``"fem"`` or the rubber cases' ``"fem-rubber"``; a follower pressure adds its load
+    stiffness (symmetric: the rim is held).
+    """
     c = level.case
-    x = c.mesh.vertices + static_solution(level, "fem")
+    x = c.mesh.vertices + static_solution(level, model)
     free = np.setdiff1d(np.arange(c.mesh.n_vertices), c.fixed)
     dofs = (3 * free[:, None] + np.arange(3)).ravel()
-    scale = sp.diags(1.0 / np.sqrt(np.repeat(lumped_masses(c.mesh, bc.MATERIAL), 3)[dofs]))
-    fem = build_model("fem", c.mesh, bc.MATERIAL, Prestress.coerce(c.prestress))
-    k = fem.tangent(x).tocsr()[dofs][:, dofs]
+    scale = sp.diags(1.0 / np.sqrt(np.repeat(lumped_masses(c.mesh, c.material), 3)[dofs]))
+    fem = build_model(model, c.mesh, c.material, Prestress.coerce(c.prestress))
+    k = fem.tangent(x)
+    if c.pressure:
+        k = k + TriangleAssembler(c.mesh.triangles, c.mesh.n_vertices).matrix(
+            pressure_element_tangent(x, c.mesh.triangles, c.pressure)
+        )
+    k = sp.csr_matrix(k)[dofs][:, dofs]
     w2 = spla.eigsh((scale @ k @ scale).tocsc(), k=1, sigma=0.0, which="LM", return_eigenvectors=False)
     return math.sqrt(max(float(w2[0]), 0.0))
