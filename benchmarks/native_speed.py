@@ -12,9 +12,17 @@ Prints two tables (median over repeats, spread = min..max of the repeats):
 3. the cost of the native callback's guard (``NativeForces(checks=...)``): microseconds per ``mj_step`` on the
    2,048-triangle square with the checks on and off, interleaved in one run, and their ratio.
 
-Material: E = 80000, nu = 0.4, t = 0.001 on the unit square, total mass 0.01.
+4. (``--rubber``, alone) the rubber laws' native kernels (``fem-rubber``: neo-Hookean, Mooney-Rivlin, Gent,
+   3-term Ogden) against ``msmtn`` on the same mesh and state (the square stretched by 1.3 x 1.1, curved, moving
+   along a smooth path), interleaved in one run: ns per triangle of the forces (``native.kernels.accumulate``)
+   and of the Newton matrix the implicit step assembles (the exact tangent: ``native.tangent.add_rubber_tangent``,
+   ``msmtn``'s StVK CST ``add_cst_tangent``), each with its ratio to ``msmtn``.
 
-Usage: ``python benchmarks/native_speed.py [--quick] [--checks]`` (``--checks``: table 3 only).
+Material: E = 80000, nu = 0.4, t = 0.001 on the unit square, total mass 0.01 (the rubber: ``Material.rubber`` of
+the same small-strain stiffness, E = 3 mu_0 = 80000).
+
+Usage: ``python benchmarks/native_speed.py [--quick] [--checks] [--rubber]`` (``--checks``: table 3 only,
+``--rubber``: table 4 only).
 """
 
 # ruff: noqa: T201  (a benchmark script: printing its tables is its job)
@@ -29,11 +37,14 @@ import mujoco
 import numpy as np
 from numba import njit
 
-from msmtn_mj import Material, Mesh, native
+from msmtn_mj import Material, Mesh, native, rubber
 from msmtn_mj.app import bench
+from msmtn_mj.damping import StrainKinematics
 from msmtn_mj.elastic.forces import SPRING_MODELS, SpringModel
+from msmtn_mj.elastic.hyperelastic import HyperelasticFem
 from msmtn_mj.native import callback as ncb
 from msmtn_mj.native import kernels as nk
+from msmtn_mj.native import tangent as nt
 from msmtn_mj.scene.callback import membranes_from_model
 from msmtn_mj.scene.spec import add_membrane
 
@@ -260,16 +271,109 @@ def checks_table(size, repeats, min_seconds) -> None:
           f"{(alone_on - alone_off) / low['checks off']:.3f} of the step without checks (minimum)")  # fmt: skip
 
 
+#: The rubber laws of table 4, all of the bench material's small-strain stiffness (mu_0 = E / 3); Gent's jm and the
+#: Ogden ratios are natural rubber's (Gent 1996; Ogden 1972 on Treloar's data).
+RUBBER_MU = MATERIAL.young / 3.0
+_OGDEN_1972 = rubber.Ogden((0.63, 0.0012, -0.01), (1.3, 5.0, -2.0))  # MPa
+RUBBER_LAWS = {
+    "neo-Hookean": rubber.NeoHookean(RUBBER_MU),
+    "Mooney-Rivlin": rubber.MooneyRivlin(RUBBER_MU / 2.2, 0.1 * RUBBER_MU / 2.2),
+    "Gent": rubber.Gent(RUBBER_MU, 97.2),
+    "Ogden (3 terms)": rubber.Ogden(
+        tuple(RUBBER_MU / _OGDEN_1972.shear_modulus * np.array(_OGDEN_1972.mu)), _OGDEN_1972.alpha
+    ),
+}
+RUBBER_SIZES = (2_048, 20_000)
+
+
+def rubber_state(mesh: Mesh, n: int) -> list[np.ndarray]:
+    """Positions along a smooth motion about the square stretched by 1.3 x 1.1 and curved (finite strain)."""
+    base = mesh.vertices * np.array([1.3, 1.1, 1.0])
+    base[:, 2] = 0.1 * (base[:, 0] ** 2 - base[:, 1] ** 2)
+    return [base + (x - mesh.vertices) for x in trajectory(mesh, n)]
+
+
+def rubber_models(mesh: Mesh) -> dict:
+    """``{name: (NativeModel, tangent(x, pos, values))}``: ``msmtn`` on the rubber, then each of :data:`RUBBER_LAWS`."""
+    mat = Material.rubber(RUBBER_LAWS["neo-Hookean"], thickness=MATERIAL.thickness, density=MATERIAL.density)
+    kin = StrainKinematics(mesh.vertices, mesh.triangles, mat.thickness, mat.D)
+    kv, dmat = nk.kv_table(kin), np.ascontiguousarray(kin.D, dtype=np.float64).ravel()
+    msmtn = native.NativeModel.from_spring_model(SpringModel(mesh, mat, "msmtn"))
+    out = {"msmtn": (msmtn, lambda x, pos, values: nt.add_cst_tangent(x, msmtn.triangles, kv, dmat, pos, values,
+                                                                       False))}  # fmt: skip
+    for name, law in RUBBER_LAWS.items():
+        nat = native.NativeModel.from_hyperelastic(HyperelasticFem(mesh, Material.rubber(law, MATERIAL.thickness)))
+        out[name] = (nat, lambda x, pos, values, nat=nat: nt.add_rubber_tangent(x, nat.triangles, nat.constants, pos,
+                                                                                 values, False))  # fmt: skip
+    return out
+
+
+def rubber_table(sizes, repeats, min_seconds) -> list[dict]:
+    """Table 4: ns per triangle of the rubber kernels and ``msmtn``'s, forces and tangent, interleaved.
+
+    Returns:
+        one ``{"triangles", "forces": {name: ns}, "tangent": {name: ns}}`` per size (medians).
+    """
+    print("\n4. Rubber laws (fem-rubber) against msmtn: ns per triangle, median (min..max), and the ratio of the")
+    print("   medians to msmtn's, timed interleaved on the same mesh and state (stretch 1.3 x 1.1, curved, moving);")
+    print("   forces: native.kernels.accumulate; tangent: the implicit step's exact element matrices")
+    rows = []
+    for size in sizes:
+        n = cells_for(size)
+        mesh = Mesh.grid(1.0, 1.0, n, n)
+        m = mesh.n_triangles
+        xs = rubber_state(mesh, n)
+        models = rubber_models(mesh)
+        out, buf = np.zeros(mesh.vertices.size), np.zeros(nk.BUF_ROWS * nk.CHUNK)
+        pos = np.arange(81 * m, dtype=np.int64).reshape(m, 9, 9)  # each element's own block: no assembly
+        values = np.zeros(81 * m)
+        calls = {}
+        for name, (nat, tangent) in models.items():
+            nat.forces(xs[0])
+            state = {"k": 0}
+
+            def force(nat=nat, state=state):
+                state["k"] += 1
+                nk.accumulate(xs[state["k"] % len(xs)], nat.triangles, nat.constants, nat.bary, nat.st, nat.kind, 1,
+                              native.CALLBACK_TOL, 50, nat._target, out, buf)  # fmt: skip
+
+            def matrix(tangent=tangent, state=state):
+                state["k"] += 1
+                tangent(xs[state["k"] % len(xs)], pos, values)
+
+            calls[name] = {"forces": force, "tangent": matrix}
+        runs = {(name, part): [] for name in models for part in ("forces", "tangent")}
+        for _ in range(repeats):  # interleaved: every repeat times every kernel
+            for (name, part), ts in runs.items():
+                ts.append(1e9 * repeat(calls[name][part], 1, min_seconds)[0] / m)
+        row = {"triangles": m}
+        for part in ("forces", "tangent"):
+            med = {name: float(np.median(runs[(name, part)])) for name in models}
+            row[part] = med
+            cells = [f"{med[k]:.1f} ({min(runs[(k, part)]):.1f}..{max(runs[(k, part)]):.1f}), "
+                     f"{med[k] / med['msmtn']:.2f}x" for k in models]  # fmt: skip
+            if part == "forces":
+                print("| triangles | part | " + " | ".join(models) + " |")
+                print("|---|---|" + "---|" * len(models))
+            print(f"| {m:,} | {part} | " + " | ".join(cells) + " |")
+        rows.append(row)
+    return rows
+
+
 def main() -> None:
-    """Run both tables."""
+    """Run the tables (``--checks``: table 3 only, ``--rubber``: table 4 only)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="smaller sizes and shorter timings")
     parser.add_argument("--checks", action="store_true", help="only the cost of the guard's checks (table 3)")
+    parser.add_argument("--rubber", action="store_true", help="only the rubber laws against msmtn (table 4)")
     args = parser.parse_args()
     repeats, min_seconds = (3, 0.05) if args.quick else (7, 0.2)
     print(f"Machine: {machine()}")
     if args.checks:
         checks_table(2_048, 3 * repeats, min_seconds)
+        return
+    if args.rubber:
+        rubber_table(RUBBER_SIZES[:1] if args.quick else RUBBER_SIZES, repeats, min_seconds)
         return
     t0 = time.perf_counter()
     native.NativeModel.from_spring_model(SpringModel(Mesh.grid(1, 1, 1, 1), MATERIAL)).forces(
