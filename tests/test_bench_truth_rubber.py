@@ -82,7 +82,7 @@ def test_static_from_the_profile_is_the_static_from_flat():
     """Newton started from the truth's profile lands on solve_static's equilibrium (from flat, load increments)."""
     case = btr.disk_case(rubber.NeoHookean(_MU), 3)
     u = btr.static_solution(case, "fem-rubber")
-    mat = Material.rubber(rubber.NeoHookean(_MU), thickness=_T, density=10.0)
+    mat = Material.rubber(rubber.NeoHookean(_MU), thickness=_T, density=1100.0)
     mesh = Mesh.disk(_R, _R / 3)
     flat = solve_static(mesh, mat, fixed=mesh.boundary_vertices(), pressure=_truth(mat.law).pressure,
                         model="fem-rubber")  # fmt: skip

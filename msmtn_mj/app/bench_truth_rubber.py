@@ -2,9 +2,9 @@ r"""The inflated rubber disks of ``msmtn-mj bench --truth``: material, meshes, t
 
 ``rubber-disk-nh`` and ``rubber-disk-mr`` (:func:`msmtn_mj.app.bench_truth_cases.rubber_disk`): the bench disk
 (radius 0.5, clamped rim) made of an incompressible rubber of the small-strain stiffness of the other cases
-(``E = 3 mu_0`` = 80 kPa, a soft silicone; thickness 1 mm, density 10), neo-Hookean or Mooney-Rivlin
-(:data:`LAWS`), inflated by the follower pressure that stretches its pole by :data:`POLE_STRETCH` (50 %
-equibiaxial: the StVK ``msmtn`` is far too stiff there). The quantity is the pole's height, the truth the
+(``E = 3 mu_0`` = 80 kPa, a soft silicone; thickness 1 mm, density :data:`RUBBER_DENSITY`), neo-Hookean or
+Mooney-Rivlin (:data:`LAWS`), inflated by the follower pressure that stretches its pole by :data:`POLE_STRETCH`
+(50 % equibiaxial: the StVK ``msmtn`` is far too stiff there). The quantity is the pole's height, the truth the
 axisymmetric shooting solution of :mod:`msmtn_mj.rubber.axisymmetric` (no mesh). The variants
 (:data:`RUBBER_VARIANTS`) are ``fem-rubber`` (explicit and native backward Euler) and ``msmtn``, which identifies
 its springs from ``Material.rubber``'s ``young`` and ``poisson``: its record is the error of using the StVK
@@ -34,6 +34,10 @@ from msmtn_mj.statics import _newton, _Problem, solve_static  # the solver's New
 
 #: Initial shear modulus, Pa: ``E = 3 mu_0`` is the bench material's Young's modulus.
 RUBBER_MU = bc.MATERIAL.young / 3.0
+#: Density of the rubber, kg/m^3 (silicone). The bench material's 10 would make the sheet 110 times lighter, and the
+#: follower pressure's load stiffness, which the native implicit step leaves explicit, then destabilises it at 2 ms
+#: from 600 triangles on (its frequency ``sqrt(p / (rho t h))``, ``h`` the edge, passes ``2 / dt``).
+RUBBER_DENSITY = 1100.0
 #: Mooney-Rivlin's second constant over its first (a typical rubber's, from uniaxial tests), same ``mu_0``.
 MOONEY_RATIO = 0.1
 #: The laws, by case name.
@@ -54,8 +58,8 @@ NEWTON_ITERATIONS, NEWTON_TOL = 40, 1e-8
 
 
 def material(law: rubber.Law) -> Material:
-    """The rubber of the cases: ``Material.rubber(law)`` 1 mm thick, density 10 (the bench material's)."""
-    return Material.rubber(law, thickness=bc.MATERIAL.thickness, density=bc.MATERIAL.density)
+    """The rubber of the cases: ``Material.rubber(law)`` 1 mm thick, density :data:`RUBBER_DENSITY`."""
+    return Material.rubber(law, thickness=bc.MATERIAL.thickness, density=RUBBER_DENSITY)
 
 
 @functools.lru_cache(maxsize=None)
