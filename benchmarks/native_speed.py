@@ -352,7 +352,7 @@ def rubber_table(sizes, repeats, min_seconds) -> list[dict]:
             row[part] = med
             cells = [f"{med[k]:.1f} ({min(runs[(k, part)]):.1f}..{max(runs[(k, part)]):.1f}), "
                      f"{med[k] / med['msmtn']:.2f}x" for k in models]  # fmt: skip
-            if part == "forces":
+            if part == "forces" and not rows:
                 print("| triangles | part | " + " | ".join(models) + " |")
                 print("|---|---|" + "---|" * len(models))
             print(f"| {m:,} | {part} | " + " | ".join(cells) + " |")
