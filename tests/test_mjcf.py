@@ -444,6 +444,8 @@ spec = mujoco.MjSpec()
 mesh = msmtn_mj.Mesh.grid(1.0, 1.0, 40, 40)
 msmtn_mj.add_membrane(spec, mesh, msmtn_mj.Material(1e5, 0.3, 0.001, 1000.0), name="big",
                       fixed=mesh.boundary_vertices())
+if sys.argv[1] == "guess":  # MuJoCo's own guess back (add_membrane sized it: scene/arena.py)
+    spec.memory = -1
 if sys.argv[1] == "set":
     spec.memory = 64 << 20
 try:
@@ -456,11 +458,16 @@ except ValueError as exc:
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the address-space limit is Linux's")
 def test_arena_too_large_to_allocate_suggests_spec_memory():
-    """MuJoCo's arena guess failing to allocate ("Could not allocate memory") is explained with spec.memory."""
+    """MuJoCo's arena guess failing to allocate ("Could not allocate memory") is explained with spec.memory.
+
+    ``add_membrane`` sizes the arena of such a scene itself ("sized"); the guess comes back only where the user
+    sets ``spec.memory = -1`` again.
+    """
     runs = {
         how: subprocess.run([sys.executable, "-c", _ARENA_SCRIPT, how], capture_output=True, text=True, timeout=300)
-        for how in ("guess", "set")
+        for how in ("guess", "set", "sized")
     }
+    assert runs["sized"].stdout.strip() == "loaded", runs["sized"]
     assert "could not allocate mjData's arena" in runs["guess"].stdout, runs["guess"]
     assert "spec.memory = 2**29" in runs["guess"].stdout and "1521 of them membrane vertices" in runs["guess"].stdout
     assert runs["set"].stdout.strip() == "loaded", runs["set"]

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from msmtn_mj.app import cli, stability_table
+from msmtn_mj.app import bench_settings, cli, stability_table
 from msmtn_mj.app.stability_table import Extreme, StabilityProbe
 from msmtn_mj.damping import Damping
 from msmtn_mj.dynamics import stability
@@ -325,7 +325,7 @@ def _guarded_run(probe, est, fraction, gravity, steps=1000):
         with (
             MembraneForces(m, mems),
             np.errstate(all="ignore"),
-            stability_table._quiet_mujoco(),
+            bench_settings.Quiet(),
             warnings.catch_warnings(),
         ):
             warnings.simplefilter("ignore", InvertedTriangleWarning)  # a diverging run inverts triangles

@@ -76,11 +76,15 @@ def machine() -> dict:
 
 
 class Quiet:
-    """Context in which MuJoCo's warnings (a diverging run or probe) are dropped instead of printed."""
+    """Context in which MuJoCo's warnings (a diverging run or probe) are collected in :attr:`messages`, not printed.
 
-    def __enter__(self):
-        self.previous = mujoco.get_mju_user_warning()
-        mujoco.set_mju_user_warning(lambda msg: None)
+    The one quiet-MuJoCo context of the benches and tables; the handler installed before is restored on leaving.
+    """
+
+    def __enter__(self) -> "Quiet":
+        self.previous, self.messages = mujoco.get_mju_user_warning(), []
+        mujoco.set_mju_user_warning(self.messages.append)
+        return self
 
     def __exit__(self, *exc):
         mujoco.set_mju_user_warning(self.previous)

@@ -17,6 +17,7 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse.linalg
 
+from msmtn_mj.app.bench_settings import Quiet
 from msmtn_mj.dynamics.stability import (
     _MJ_INTEGRATORS,
     TimestepEstimate,
@@ -121,18 +122,6 @@ def extremes() -> list[Extreme]:
     cases += [Extreme(f"strain {round(100 * (s - 1))} %", grid, m0, s) for s in (1.05, 1.25, 2.0)]
     cases += [Extreme("nu=1/3+1e-7 equilateral", equilateral_patch(), mat(poisson=1.0 / 3.0 + 1e-7))]
     return cases
-
-
-class _quiet_mujoco:
-    """Collect MuJoCo's warnings (instability reports) instead of printing them; restore the handler."""
-
-    def __enter__(self):
-        self.previous, self.messages = mujoco.get_mju_user_warning(), []
-        mujoco.set_mju_user_warning(self.messages.append)
-        return self
-
-    def __exit__(self, *exc):
-        mujoco.set_mju_user_warning(self.previous)
 
 
 class StabilityProbe:
@@ -276,7 +265,7 @@ class StabilityProbe:
         e_max = e = 1.0
         from msmtn_mj.scene.callback import MembraneForces
 
-        with MembraneForces(self.m, mems), np.errstate(all="ignore"), _quiet_mujoco():
+        with MembraneForces(self.m, mems), np.errstate(all="ignore"), Quiet():
             for i in range(steps):
                 try:
                     mujoco.mj_step(self.m, self.d)
