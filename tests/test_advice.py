@@ -338,6 +338,7 @@ def test_applied_sets_model_integrator_and_timestep(square_advice):
     assert math.isclose(kwargs["timestep"], c.timestep)
 
 
+@pytest.mark.slow
 def test_advise_membrane_in_python():
     """A mesh, a material and a pressure: the smooth family, within the tolerance; a bad family named."""
     mesh = Mesh.grid(1.0, 1.0, 6, 6)
@@ -385,6 +386,7 @@ def test_cli_bad_tolerance_is_one_line(tmp_path):
     assert res.stderr.count("\n") == 1 and "tolerance" in res.stderr
 
 
+@pytest.mark.slow
 def test_contact_nothing_touches_is_reported(tmp_path):
     """The trampoline without its ball: contact on, nothing to touch."""
     xml = (ROOT / "models" / "trampoline" / "scene.xml").read_text()
@@ -453,6 +455,7 @@ def test_advise_on_a_scene_without_membranes_says_so(argv, tmp_path, capsys):
     assert "has no membranes, so there is nothing to advise" in err and "msmtn:NAME" in err
 
 
+@pytest.mark.slow
 def test_a_flat_pad_scene_is_advised_the_implicit_step_at_its_own_timestep(tmp_path):
     """The box press at the robot's 2 ms: explicit steps are not advised (they cannot hold a flat pad), implicit is.
 

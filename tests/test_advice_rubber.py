@@ -3,6 +3,7 @@
 import importlib
 
 import numpy as np
+import pytest
 
 from msmtn_mj import Material, Mesh, rubber
 from msmtn_mj.advice import error as err
@@ -25,6 +26,7 @@ def test_the_truth_of_a_rubber_material_is_fem_rubber():
     assert "fem-rubber" in adv.RUBBER_MODELS and adv._settings(0.05, None, False, ("msmtn", "fem-rubber"))
 
 
+@pytest.mark.slow
 def test_model_errors_of_a_rubber_drum_are_measured_from_fem_rubber():
     """A pressed silicone drum: the StVK models' errors are their deflections against fem-rubber's, computed here.
 

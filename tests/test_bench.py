@@ -137,6 +137,7 @@ def test_memory_bytes_is_the_callback_slot_of_the_implicit_step():
     assert step.memory_bytes() + 8 * sc.model.nv == _implicit_slot_bytes(50) > step.envelope.nbytes
 
 
+@pytest.mark.slow
 def test_selective_cli_run_from_another_folder(tmp_path):
     """``msmtn-mj bench --case ... --json`` from another folder: the selected rows only, every field, as asked."""
     requested, dts = 60, (0.002, 0.004)

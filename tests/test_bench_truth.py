@@ -178,9 +178,9 @@ def test_cli_truth_quick_json_from_another_folder(tmp_path):
 
 
 @pytest.mark.parametrize(("option", "value"), [("--cases", "nope"), ("--models", "nope"), ("--levels", "0")])
-def test_cli_bad_options_end_with_one_line(tmp_path, option, value):
-    """A bad case, model or level count ends with status 2 and one line naming it, before any run."""
-    result = _cli(option, value, cwd=tmp_path)
+def test_cli_bad_options_end_with_one_line(tmp_path, cli, option, value):
+    """A bad case, model or level count ends with status 2 and one line naming it, before any run (in process)."""
+    result = cli("bench", "--truth", option, value, cwd=tmp_path)
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and option.strip("-") in lines[0], result.stderr

@@ -78,6 +78,7 @@ def test_fem_rubber_is_far_closer_than_the_stvk_membrane(records):
             assert rec["value"] < rec["truth"]  # StVK stiffens with stretch: it rises less
 
 
+@pytest.mark.slow
 def test_static_from_the_profile_is_the_static_from_flat():
     """Newton started from the truth's profile lands on solve_static's equilibrium (from flat, load increments)."""
     case = btr.disk_case(rubber.NeoHookean(_MU), 3)

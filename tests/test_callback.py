@@ -685,6 +685,7 @@ def test_damped_relaxation_reaches_the_static_solution(model_name):
     assert np.abs(data.qvel).max() < 1e-2 * scale  # at rest: under 1 % of the deflection per second
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("contact", [True, False])
 def test_contact_flex_catches_a_ball(contact):
     """With contact=True a dropped ball bounces off the drum; without, it falls through."""
@@ -777,6 +778,7 @@ def test_implicit_option_refuses_rk4():
     assert mujoco.get_mjcb_passive() is None
 
 
+@pytest.mark.slow
 def test_implicit_is_unchanged_by_mj_forward_between_steps_and_keeps_one_history_per_data():
     """An extra mj_forward at the same time reuses the step's forces; a second MjData has its own history."""
     _, _, m, d, mems, centre = _stiff_square_scene(0.002)

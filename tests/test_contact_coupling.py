@@ -105,6 +105,7 @@ def test_the_warnings_name_what_holds_instead():
     assert "elliptic" in problem and "pyramidal" in problem
 
 
+@pytest.mark.slow
 def test_the_warned_explicit_press_does_diverge_and_raises():
     """The warning is not idle: explicit at 1e-4 s the press diverges within 0.1 s, and the context raises."""
     with pytest.raises(mm.DivergenceError, match="membrane 'drum'") as caught:
@@ -143,6 +144,7 @@ def test_the_implicit_step_holds_a_box_pad_at_a_tenth_of_a_millisecond(slide):
     assert abs(force - reference) <= 0.05 * reference, (force, reference)
 
 
+@pytest.mark.slow
 def test_the_python_reference_step_presses_as_the_native_one():
     """The Python callback's implicit step on the same press at 2 ms: the same force to 1e-3 (its Newton tolerance)."""
     native, _, _ = _press(0.002, 0.008, 0.0)

@@ -65,6 +65,7 @@ def test_the_limits_are_the_policy_s_in_both_guards():
     assert guard.MAX_EDGE_STRETCH_SMALL_STRAIN == policy.max_edge_stretch(False)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_a_free_sheet_falling_a_thousand_diameters_is_not_an_explosion(backend):
     """A free 5 cm sheet falls 1,000 of its diameters (70 m): a rigid drift, no DivergenceError in either path."""

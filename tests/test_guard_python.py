@@ -412,14 +412,15 @@ def assert_one_line_error(result, *needles):
 
 
 @pytest.mark.parametrize("timestep", ["0", "-0.001"])
-def test_a_scene_with_a_non_positive_timestep_is_refused(tmp_path, timestep):
+def test_a_scene_with_a_non_positive_timestep_is_refused(tmp_path, cli, timestep):
     """Simulation raises before stepping; ``msmtn-mj run`` says so in one line from another folder."""
     path = scene_with_timestep(tmp_path, timestep)
     with pytest.raises(RunError, match="timestep"):
         Simulation(path, callback="python")
-    assert_one_line_error(msmtn_mj("run", path.name, "--quiet", "--callback", "python", cwd=tmp_path), "timestep")
+    assert_one_line_error(cli("run", path.name, "--quiet", "--callback", "python", cwd=tmp_path), "timestep")
 
 
+@pytest.mark.slow
 def test_a_diverging_scene_raises_in_simulation_and_fails_the_command(tmp_path):
     """The square at 25x its timestep (10x+ its estimate): DivergenceError, and exit non-zero with one line."""
     path = scene_with_timestep(tmp_path, "0.01", steps=WITHIN)
@@ -431,6 +432,7 @@ def test_a_diverging_scene_raises_in_simulation_and_fails_the_command(tmp_path):
     assert_one_line_error(msmtn_mj("run", path.name, "--quiet", "--callback", "python", cwd=tmp_path), "diverged")
 
 
+@pytest.mark.slow
 def test_a_diverging_scene_fails_the_command_with_the_default_callback(tmp_path):
     """The same with the callback ``auto`` picks (the native one where available): never a summary."""
     path = scene_with_timestep(tmp_path, "0.01", steps=WITHIN)
@@ -450,17 +452,17 @@ def test_a_diverging_scene_fails_the_command_with_the_default_callback(tmp_path)
         (["run", "scene.xml", "--bogus"], "--bogus"),
     ],
 )
-def test_bad_input_is_a_one_line_error(tmp_path, args, needle):
-    """Bad options and files exit non-zero with one ``error:`` line naming what was wrong."""
+def test_bad_input_is_a_one_line_error(tmp_path, cli, args, needle):
+    """Bad options and files exit non-zero with one ``error:`` line naming what was wrong (in process)."""
     scene_with_timestep(tmp_path, "0.0004")
-    assert_one_line_error(msmtn_mj(*args, cwd=tmp_path), needle)
+    assert_one_line_error(cli(*args, cwd=tmp_path), needle)
 
 
-def test_a_bad_directive_is_a_one_line_error(tmp_path):
+def test_a_bad_directive_is_a_one_line_error(tmp_path, cli):
     """An unknown run directive in the scene: one line naming it."""
     path = scene_with_timestep(tmp_path, "0.0004")
     path.write_text(path.read_text().replace("steps=3000", "steps=3 wobble=1"))
-    assert_one_line_error(msmtn_mj("run", path.name, "--quiet", "--callback", "python", cwd=tmp_path), "wobble")
+    assert_one_line_error(cli("run", path.name, "--quiet", "--callback", "python", cwd=tmp_path), "wobble")
 
 
 def test_a_healthy_run_raises_nothing_and_reports_what_ran():
@@ -503,6 +505,7 @@ def test_after_a_rollout_failure_is_raised_the_membranes_act_again(tmp_path):
     assert result.stdout.count("acting: True") == 2 and "acting: False" not in result.stdout
 
 
+@pytest.mark.slow
 def test_a_free_sheet_falling_far_is_not_an_explosion():
     """A sheet with no fixed vertex falls 70 of its diameters under gravity: a rigid drift, no DivergenceError."""
     mesh = Mesh.grid(0.05, 0.05, 3, 3)

@@ -95,6 +95,7 @@ def test_more_mjdata_than_slots_is_said_with_the_fix():
             assert forces.stats()["no_slot"] == 1
 
 
+@pytest.mark.slow
 def test_seventy_mjdata_under_the_python_implicit_step_step_alike():
     """The same under the Python implicit step (fewer steps: its cost): the 70th equals the first, bit for bit."""
     compiled, membranes, _ = _hung()

@@ -125,6 +125,7 @@ def test_the_point_loaded_square_does_not_overshoot_at_large_steps(callback, fac
     assert np.abs(final - static).max() <= 0.01 * np.abs(static).max()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("callback", ["python", "native"])
 def test_the_square_under_its_own_weight_swings_no_further_than_it_physically_does(callback):
     """Gravity switched on at rest, 30x the limit: no further than the resolved motion, then the static sag.

@@ -163,6 +163,7 @@ def test_implicit_mass_damping_with_dampers_off_is_refused(backend):
             pass
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_sleep_keeps_the_membrane_awake_and_is_restored(backend):
     """mjENBL_SLEEP: the vertex trees are kept awake while installed; later loads move the sheet."""

@@ -1,6 +1,7 @@
 """Tests for implicit.py."""
 
 import numpy as np
+import pytest
 
 from msmtn_mj import Material, Mesh, SpringModel, solve_static
 from msmtn_mj.dynamics.implicit import ImplicitStep, simulate
@@ -35,6 +36,7 @@ def _explicit_limit(model, masses, free, x):
     return 2.0 / np.sqrt(omega2)
 
 
+@pytest.mark.slow
 def test_implicit_is_stable_far_beyond_the_explicit_limit_and_returns_to_the_static_solution():
     """At 10x the explicit Euler limit the implicit step stays bounded and settles on solve_static's answer."""
     mesh, free, sm, masses, f_ext, centre, u_static = _loaded_square()
@@ -53,6 +55,7 @@ def test_implicit_is_stable_far_beyond_the_explicit_limit_and_returns_to_the_sta
     assert np.abs(v).max() < 1e-3
 
 
+@pytest.mark.slow
 def test_implicit_from_flat_reaches_the_static_solution_at_three_times_the_limit():
     """Loaded from flat at 3x the explicit limit (about MuJoCo's 2 ms here) the implicit run settles correctly."""
     mesh, free, sm, masses, f_ext, centre, u_static = _loaded_square()

@@ -207,6 +207,7 @@ def _classic(xml: str) -> str:
     return xml.replace("model=msmtn ", "model=msmtn-classic ")
 
 
+@pytest.mark.slow
 def test_a_hand_gripping_the_drum_hard_follows_the_reference_at_2ms():
     """Three fingers closing on the drum: ``msmtn`` (energy bounded below) follows the explicit reference at 2 ms.
 
@@ -222,6 +223,7 @@ def test_a_hand_gripping_the_drum_hard_follows_the_reference_at_2ms():
         assert abs(rows[:, 3].max() - ref[:, 3].max()) < 0.1 * ref[:, 3].max()
 
 
+@pytest.mark.slow
 def test_a_hand_gripping_the_classic_drum_follows_the_reference_at_2ms_with_the_constraints_in_the_step():
     """``msmtn-classic``: with the contact lagged the step ran away at 2 ms (0.36 s); held in the step, it follows.
 
@@ -347,6 +349,7 @@ def test_the_step_lands_the_membrane_where_mujocos_constraint_solve_puts_it():
     assert held < 1e-4 and held < 0.2 * lagged
 
 
+@pytest.mark.slow
 def test_python_and_native_steps_count_the_same_runaways():
     """The paper's square from flat under a point load, 5 steps: none at 3x the explicit limit, equal counts at 30x.
 

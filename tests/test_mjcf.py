@@ -456,6 +456,7 @@ except ValueError as exc:
 """
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the address-space limit is Linux's")
 def test_arena_too_large_to_allocate_suggests_spec_memory():
     """MuJoCo's arena guess failing to allocate ("Could not allocate memory") is explained with spec.memory.

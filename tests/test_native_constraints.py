@@ -382,6 +382,7 @@ def _plate_to_rest(dt: float, implicit: bool, cone: str, condim: int):
     return float(d.qfrc_constraint[mem.plan.dof][:, 2].sum()), float(mem.displacements(d)[:, 2].min())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "cone, condim",
     [

@@ -71,6 +71,7 @@ def test_at_thirty_times_the_limit_msmtn_settles_on_the_static_solution():
         assert nat.energy(x) >= 0.0
 
 
+@pytest.mark.slow
 def test_at_thirty_times_the_limit_classic_runs_off_and_its_counters_show_it():
     """The measured limit of ``msmtn-classic``: at 30x the Euler limit, from flat, the run leaves the static solution.
 

@@ -90,6 +90,7 @@ def test_pinched_drum_stops_the_pads_at_its_squeezed_thickness(capsys):
     assert "squeezed thickness" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_python_reference_step_matches_the_native_one_on_the_drum():
     """The same pinch, 0.3 s (into the squeeze), under the Python reference step and the native one."""
     drum = example("gripper_pinch_drum")

@@ -49,6 +49,7 @@ def test_stretch_derivatives_match_finite_differences(law):
             assert got == pytest.approx(want, rel=_FD_RTOL, abs=_FD_RTOL * abs(w11))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("law", "hand"), [(rubber.NeoHookean(1.0), _neo_hookean(1.0)),
                                            (rubber.MooneyRivlin(0.49, 0.0098), _mooney_rivlin(0.49, 0.0098))],
                          ids=["neo-hookean", "mooney-rivlin"])  # fmt: skip
@@ -76,6 +77,7 @@ def test_small_pressure_limit_is_henckys_membrane():
     assert all(d < 2.0 * r**2 for d, r in zip(diffs, ratios)), (diffs, ratios)  # about 1.0 (w/a)^2 seen
 
 
+@pytest.mark.slow
 def test_inflate_inverts_pressure_at_stretch_on_the_rising_branch_only():
     """inflate(p(l)) returns l below the maximum; past it the same pressure gives the rising branch's stretch."""
     law = rubber.NeoHookean(1.0)

@@ -146,6 +146,7 @@ def test_missing_scene_is_a_clean_error(capsys):
     assert "no/such/scene.xml" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_command_runs_a_bundled_scene():
     """``msmtn-mj run`` on the square for a few steps: exit status 0 and the summary on stdout."""
     result = msmtn_mj_run(SQUARE, "--steps", 5)
@@ -184,6 +185,7 @@ def test_video_headless(tmp_path):
     assert apng_frame_count(out) == 3 and "(3 frames)" in result.stdout
 
 
+@pytest.mark.slow
 def test_video_with_an_unusable_backend_is_a_clean_error(tmp_path):
     """MUJOCO_GL=glfw without a display cannot render: exit status 2, the remedy named, no traceback."""
     if not sys.platform.startswith("linux"):
@@ -497,6 +499,7 @@ def test_ctrl_c_before_the_steps_is_one_line_and_130(monkeypatch, capsys):
     assert out == "" and err == "msmtn-mj run: interrupted (Ctrl-C) before it finished\n"
 
 
+@pytest.mark.slow
 def test_sigint_to_a_running_command_prints_the_summary_and_exits_130():
     """A real SIGINT to ``msmtn-mj run`` mid-run (native callback, progress bar): summary, one line, status 130."""
     import signal

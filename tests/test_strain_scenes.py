@@ -130,6 +130,7 @@ def test_the_implicit_press_at_2ms_ends_where_the_explicit_one_does():
     assert got[2] == pytest.approx(ref[2], rel=0.01) and got[3] == pytest.approx(ref[3], rel=0.01)
 
 
+@pytest.mark.slow
 def test_the_python_reference_holds_the_finger_as_the_native_step_does():
     """The press's first 0.2 s at 2 ms (first contact at 0.06 s) through the Python callback and the native one.
 

@@ -49,6 +49,7 @@ def _off_boundaries(E, D, margin=1e-3):
     return (np.abs(e1) > margin * scale) & (np.abs(e2 + nu * e1) > margin * scale)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("nu", POISSONS)
 def test_relaxed_energy_is_the_minimum_over_psd_wrinkling_strains(nu):
     """W_rel equals a numerical minimisation of the StVK energy over every PSD wrinkling strain P."""

@@ -132,6 +132,7 @@ def _check_disk(law, w, volumes, compare, meshes):
     return np.array(errors)
 
 
+@pytest.mark.slow
 def test_clamped_disk_neo_hookean_through_the_pressure_maximum_converges_at_second_order():
     """Neo-Hookean clamped disk: pressure vs pole stretch within 1 % past the maximum, error O(h^2) on three meshes."""
     volumes = np.linspace(0.5, 4.0, 8)  # the maximum (p a / mu t = 1.87) is near V = 2.9
@@ -141,6 +142,7 @@ def test_clamped_disk_neo_hookean_through_the_pressure_maximum_converges_at_seco
     assert abs(order - 2.0) < _ORDER_SLACK, f"observed order {order:.2f}, errors {errors}"
 
 
+@pytest.mark.slow
 def test_clamped_disk_mooney_rivlin_through_the_pressure_maximum():
     """Mooney-Rivlin (c2 = c1 / 50) clamped disk: pressure vs pole stretch within 1 % before, at and past the max."""
     c1 = 0.5 / 1.02
