@@ -8,8 +8,11 @@ either callback (:mod:`msmtn_mj.scene.callback`, :mod:`msmtn_mj.native.callback`
 at the current state, in the membrane frame (``V_c`` a rigid cavity's volume, ``cavity``); the pressure's nodal
 forces are then ``p dV/dx`` (:mod:`msmtn_mj.loads`). Two laws:
 
-- :class:`GasLaw`: an enclosed gas, :math:`p = p_{ref} (V_{ref} / V)^\gamma` (isothermal ``gamma = 1``, adiabatic
-  1.4); ``v_ref=None`` closes the gas in at the first evaluation (the volume then, at ``p_ref``).
+- :class:`GasLaw`: an enclosed gas, :math:`p + p_a = (p_{ref} + p_a) (V_{ref} / V)^\gamma` in gauge pressures
+  (the polytropic law holds for the absolute pressure; ``p_a`` the ambient one, ``ambient=``; isothermal
+  ``gamma = 1``, adiabatic 1.4); ``v_ref=None`` closes the gas in at the first evaluation (the volume then, at
+  ``p_ref``). The default ``ambient=0`` is a gas with vacuum outside (``p_ref`` absolute); air at sea level is
+  ``ambient=101325``, a gas about ``(p_ref + p_a) / p_ref`` times stiffer.
 - :class:`VolumeTarget`: a prescribed volume ``V*``, held by the stiff penalty :math:`p = K (V^* - V) / V^*` (the
   pressure as its multiplier; at rest the state is an equilibrium at the pressure and volume it reports).
 
@@ -22,7 +25,7 @@ once, by the first evaluation on any of them (give ``v_ref`` for runs that must 
 **Stability** (docs/rubber.md, "Volume control in MuJoCo"). The law's stiffness :math:`-dp/dV\, g g^T`
 (:math:`g = dV/dx`) is integrated explicitly in both callbacks, the implicit step included (the pressure is an
 explicit load there, lagged into its prediction). Its one mode has :math:`\omega^2 = k_V \sum_i |g_i|^2 / m_i`,
-:math:`k_V = \gamma p / V` for the gas (a warning when :math:`h^2 \omega^2 > 4` at install, at rest) and
+:math:`k_V = \gamma (p + p_a) / V` for the gas (a warning when :math:`h^2 \omega^2 > 4` at install, at rest) and
 :math:`K / V^*` for the target: ``stiffness=None`` takes :math:`h^2 \omega^2 =` :data:`PENALTY_H2W2` at the
 target, a given one above :data:`MAX_H2W2` is refused. The implicit step refuses :class:`VolumeTarget`: its exact
 multiplier (a bordered Newton solve) is not built.
@@ -47,7 +50,7 @@ VOLUME_CELLS = "volume_cells"
 #: The law's float64 cells: kind (:data:`KIND_GAS`, :data:`KIND_TARGET`), the gas' ``p_ref``, ``v_ref`` (0: close
 #: it in at the first evaluation), ``gamma``; the target volume and the penalty stiffness; the cavity volume; the last
 #: evaluation's volume and pressure.
-LAW = namedtuple("Law", "kind p_ref v_ref gamma target stiffness cavity volume pressure size")(*range(10))
+LAW = namedtuple("Law", "kind p_ref v_ref gamma target stiffness cavity volume pressure ambient size")(*range(11))
 KIND_GAS, KIND_TARGET = 1.0, 2.0
 #: ``stiffness=None``: the penalty mode's :math:`h^2 \omega^2` at the target volume (its explicit limit is 4).
 PENALTY_H2W2 = 1.0
@@ -162,23 +165,33 @@ def _gradient(x, triangles) -> np.ndarray:
 
 
 class GasLaw(_Law):
-    r"""An enclosed gas: :math:`p = p_{ref} (V_{ref} / V)^\gamma` (module docstring).
+    r"""An enclosed gas: :math:`p + p_a = (p_{ref} + p_a) (V_{ref} / V)^\gamma` (module docstring).
 
     Args:
         p_ref: the pressure at ``v_ref`` (Pa, gauge: the load on the membrane).
+        ambient: the ambient pressure ``p_a`` outside (Pa, ``>= 0``): 0, the default, is vacuum (``p_ref`` then
+            absolute); 101325 is air at sea level.
         v_ref: the volume at ``p_ref`` (m^3, cavity included); ``None``: the volume at the first evaluation.
         gamma: the polytropic exponent (1 isothermal, 1.4 adiabatic air), ``> 0``.
         cavity: a rigid cavity's volume added to the membrane's swept volume (m^3, ``>= 0``).
 
     Raises:
-        ValueError: ``p_ref`` not finite, ``v_ref <= 0``, ``gamma <= 0`` or ``cavity < 0`` (named).
+        ValueError: ``p_ref`` not finite, ``v_ref <= 0``, ``gamma <= 0``, ``ambient < 0``, ``p_ref + ambient <= 0``
+            or ``cavity < 0`` (named).
     """
 
     kind = KIND_GAS
 
-    def __init__(self, p_ref: float, *, v_ref: float | None = None, gamma: float = 1.0, cavity: float = 0.0):
+    def __init__(self, p_ref: float, *, v_ref: float | None = None, gamma: float = 1.0, cavity: float = 0.0,
+                 ambient: float = 0.0):  # fmt: skip
         super().__init__(cavity)
         self.cells[LAW.p_ref] = validation.finite_number("p_ref", p_ref)
+        ambient = validation.finite_number("ambient", ambient)
+        if not ambient >= 0.0:
+            raise ValueError(f"ambient must be a pressure >= 0 (Pa; 101325: air at sea level), got {ambient!r}")
+        if ambient > 0.0 and not p_ref + ambient > 0.0:
+            raise ValueError(f"p_ref + ambient must be > 0 (an absolute gas pressure), got {p_ref!r} + {ambient!r}")
+        self.cells[LAW.ambient] = ambient
         if v_ref is not None:
             v_ref = validation.finite_number("v_ref", v_ref)
             if not v_ref > 0.0:
@@ -196,13 +209,15 @@ class GasLaw(_Law):
         return v if v > 0.0 else None
 
     def pressure_at(self, volume: float) -> float:
-        r""":math:`p_{ref} (V_{ref} / V)^\gamma`."""
+        r""":math:`(p_{ref} + p_a) (V_{ref} / V)^\gamma - p_a`."""
         v_ref = self.cells[LAW.v_ref] if self.cells[LAW.v_ref] > 0.0 else volume
-        return float(self.cells[LAW.p_ref] * (v_ref / volume) ** self.cells[LAW.gamma])
+        pa = self.cells[LAW.ambient]
+        return float((self.cells[LAW.p_ref] + pa) * (v_ref / volume) ** self.cells[LAW.gamma] - pa)
 
     def _check_mode(self, share, rest, h, implicit, name) -> None:
         v_ref = self.v_ref or rest
-        p = abs(self.cells[LAW.p_ref]) * max(1.0, (v_ref / rest) ** self.cells[LAW.gamma])
+        pa = self.cells[LAW.ambient]  # the stiffness is the absolute pressure's
+        p = (abs(self.cells[LAW.p_ref]) + pa) * max(1.0, (v_ref / rest) ** self.cells[LAW.gamma])
         h2w2 = h * h * self.cells[LAW.gamma] * p / rest * share
         if h2w2 > 4.0:
             warnings.warn(

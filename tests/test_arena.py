@@ -53,9 +53,11 @@ def test_a_second_membrane_grows_the_arena_this_module_set():
     assert spec.memory == arena.arena_bytes(len(spec.bodies) + 1) > first
 
 
-@pytest.mark.parametrize("setting", [{"memory": 64 * 2**20}, {"njmax": 5000}, {"nstack": 10**6}], ids=str)
+@pytest.mark.parametrize(
+    "setting", [{"memory": 64 * 2**20}, {"njmax": 5000}, {"nstack": 10**6}, {"nconmax": 10**5}], ids=str
+)
 def test_a_size_the_user_set_is_kept(setting):
-    """spec.memory, njmax or nstack set by the user: left as set (MuJoCo refuses memory beside the legacy two)."""
+    """spec.memory, njmax, nstack or nconmax set by the user: left as set (each enters MuJoCo's own sizing)."""
     spec, _ = _spec(40, **setting)
     for key, value in setting.items():
         assert getattr(spec, key) == value
@@ -83,3 +85,14 @@ def test_a_fifty_thousand_triangle_membrane_compiles_with_spec_compile():
     mujoco.mj_step(model, data)
     assert spec.memory <= data.narena < spec.memory + 2**20
     assert data.narena < 2 * 2**30  # MuJoCo's guess would be about 400 bytes per body pair: 240 GB
+
+
+def test_a_membrane_declared_in_mjcf_gets_the_arena_too():
+    """A flexcomp declared with an msmtn: text (no add_membrane) and loaded by mm.load: the same sizing."""
+    xml = """<mujoco><worldbody><flexcomp name="sq" type="grid" count="41 41 1" spacing="0.025 0.025 0.025" dim="2"
+      radius="0.001"><pin id="0 40 1640 1680"/></flexcomp></worldbody>
+      <custom><text name="msmtn:sq" data="young=100000 poisson=0.3 thickness=0.001 density=100"/></custom></mujoco>"""
+    model, _ = mm.load(xml)
+    data = mujoco.MjData(model)
+    assert data.narena < 2**30  # MuJoCo's guess would be about 400 bytes per body pair: 1 GB here
+    assert data.narena >= arena.arena_bytes(model.nbody) - 2 * (2 * model.nbody + 1)

@@ -157,8 +157,39 @@ def test_an_mj_copydata_copy_continues_the_implicit_history(backend, into):
         forces.check(copy)
         if backend == "native":
             assert forces.stats()["continued"] == 1
+            scratch_steps = 50 if into == "scratch" else 0  # the scratch's own steps before the copy
+            assert forces.implicit_stats()["steps"] == 100 + 40 + scratch_steps  # each MjData counts its own
     motion = np.abs(original.qpos[1:]).max()
     assert np.abs(copy.qpos - original.qpos).max() <= 1e-12 * motion
+
+
+def test_a_continued_copy_names_its_own_start_and_forgets_a_raised_record():
+    """A continued copy is its own run: a divergence there names its start (a rollout member), not the original's.
+
+    And copying a healthy state into an MjData whose divergence was raised lets its membranes act with a clean
+    record, as a reset does.
+    """
+    compiled, membranes = _shaken()
+    original = mujoco.MjData(compiled)
+    with native.install_native(compiled, membranes, implicit=True, check_timestep=False) as forces:
+        for _ in range(60):
+            mujoco.mj_step(compiled, original)
+        start = np.zeros(mujoco.mj_stateSize(compiled, mujoco.mjtState.mjSTATE_FULLPHYSICS))
+        mujoco.mj_getState(compiled, original, start, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        copy = mujoco.MjData(compiled)
+        mujoco.mj_copyData(copy, compiled, original)
+        mujoco.mj_step(compiled, copy)
+        assert forces.stats()["continued"] == 1
+        copy.qpos[5] = np.nan
+        mujoco.mj_step(compiled, copy)
+        with pytest.raises(DivergenceError) as caught:
+            forces.check(initial_state=start[None])
+        assert caught.value.batch == 0
+        mujoco.mj_copyData(copy, compiled, original)  # healthy again: the original's next step
+        mujoco.mj_step(compiled, copy)
+        forces.check()  # the raised record is forgotten, as after mj_resetData
+        mujoco.mj_step(compiled, original)
+        forces.check(original)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)

@@ -1,7 +1,7 @@
 """Tests for dynamics/host_settings.py: MuJoCo settings that switch membranes off are refused, checked or undone.
 
-Every case runs on both callbacks (``backend``): the Python one (:func:`msmtn_mj.scene.callback.install`) and the
-native one (:func:`msmtn_mj.native.install_native`).
+Every case runs on both callbacks (``backend``): the Python one (:class:`msmtn_mj.scene.callback.MembraneForces`)
+and the native one (:func:`msmtn_mj.native.install_native`).
 """
 
 import warnings

@@ -130,3 +130,44 @@ def test_install_native_takes_guard_as_install_does():
     assert mm.install_native(m, mems, guard=False).checks is False
     with pytest.raises(TypeError, match="guard= and checks="):
         mm.install_native(m, mems, guard=False, checks=True)
+
+
+def test_python_and_native_guarded_contexts_on_one_model_share_the_autoreset_hold():
+    """A native and a Python guarded context on one model, left in either order: one autoreset hold.
+
+    Autoreset stays off until the last leaves, then the user's setting is back (no false "switched back on" from
+    the other one's exit).
+    """
+    mesh = mm.Mesh.grid(0.2, 0.2, 4, 4)
+    spec = mujoco.MjSpec()
+    spec.option.timestep = 2e-4
+    for name, z in (("a", 0.0), ("b", 1.0)):
+        mm.add_membrane(spec, mesh, MATERIAL, name=name, fixed=mesh.boundary_vertices(), pos=(0, 0, z))
+    m = spec.compile()
+    mems = mm.membranes_from_model(m)
+    bit = int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+    d = mujoco.MjData(m)
+    for first_out in ("native", "python"):
+        native = mm.install(m, mems["a"], backend="native", check_timestep=False).__enter__()
+        python = mm.install(m, mems["b"], backend="python", check_timestep=False).__enter__()
+        order = (native, python) if first_out == "native" else (python, native)
+        order[0].__exit__()
+        assert m.opt.disableflags & bit
+        mujoco.mj_step(m, d)
+        order[1].check(d)
+        order[1].__exit__()
+        assert not m.opt.disableflags & bit
+
+
+def test_auto_takes_the_python_backend_over_a_python_passive_callback_it_can_chain():
+    """Another library's Python passive callback is installed: auto takes the Python backend, which chains it."""
+    m, mems = _drum()
+    calls = []
+    mujoco.set_mjcb_passive(lambda model, data: calls.append(1))
+    try:
+        with mm.install(m, mems, check_timestep=False) as forces:
+            mujoco.mj_step(m, mujoco.MjData(m))
+        assert forces.backend == "python" and "Python passive callback" in forces.backend_reason
+        assert calls  # chained
+    finally:
+        mujoco.set_mjcb_passive(None)

@@ -153,9 +153,13 @@ def test_gas_law_in_the_native_implicit_step_at_2ms_settles_on_the_statics():
     assert law.pressure == pytest.approx(_statics_pressure(mesh, law.volume, fixed, held), rel=_SETTLED_RTOL)
 
 
-@pytest.mark.parametrize("kind", ["gas", "target"])
+@pytest.mark.parametrize("kind", ["gas", "gas-in-air", "target"])
 def test_python_and_native_callbacks_agree_from_the_same_state(kind):
-    """An inflated, jittered balloon: qfrc_passive and the law's readout equal in both callbacks (1e-9)."""
+    """An inflated, jittered balloon: qfrc_passive and the law's readout equal in both callbacks (1e-9).
+
+    In air (``ambient``) the polytropic law holds for the absolute pressure: the gauge pressure is
+    ``(p_ref + p_a) (V_ref / V)^gamma - p_a``, computed here.
+    """
     model, membranes, mesh, fixed, held = _scene(level=1)
     v0 = enclosed_volume(mesh.vertices, mesh.triangles)
     mem = membranes["b"]
@@ -165,7 +169,9 @@ def test_python_and_native_callbacks_agree_from_the_same_state(kind):
     state[qadr] = 0.3 * mesh.vertices[mem.plan.free] + 2e-3 * rng.standard_normal(qadr.shape)
     results = []
     for path in ("python", "native"):
-        law = mm.GasLaw(500.0, v_ref=2.0 * v0, gamma=1.4) if kind == "gas" else mm.VolumeTarget(3.0 * v0)
+        law = {"gas": lambda: mm.GasLaw(500.0, v_ref=2.0 * v0, gamma=1.4),
+               "gas-in-air": lambda: mm.GasLaw(500.0, v_ref=2.0 * v0, gamma=1.4, ambient=101325.0),
+               "target": lambda: mm.VolumeTarget(3.0 * v0)}[kind]()  # fmt: skip
         mem.volume_control = law
         data = mujoco.MjData(model)
         data.qpos[:] = state
@@ -176,6 +182,8 @@ def test_python_and_native_callbacks_agree_from_the_same_state(kind):
     assert vp == pytest.approx(enclosed_volume(mem.positions(data, frame="membrane"), mesh.triangles), rel=1e-14)
     assert abs(pp) > 100.0 and vn == pytest.approx(vp, rel=_PATHS_RTOL) and pn == pytest.approx(pp, rel=_PATHS_RTOL)
     assert np.abs(qn - qp).max() <= _PATHS_RTOL * np.abs(qp).max()
+    if kind == "gas-in-air":
+        assert pn == pytest.approx((500.0 + 101325.0) * (2.0 * v0 / vn) ** 1.4 - 101325.0, rel=1e-12)
     # and the pressure's share of the forces is p dV/dx: with p = 0 the elastic forces alone remain
     mem.volume_control = mm.GasLaw(0.0, v_ref=v0)
     data = mujoco.MjData(model)
@@ -209,6 +217,10 @@ def test_bad_input_is_refused_by_name():
     """
     with pytest.raises(ValueError, match="gamma must be > 0"):
         mm.GasLaw(100.0, gamma=0.0)
+    with pytest.raises(ValueError, match="ambient must be a pressure >= 0"):
+        mm.GasLaw(100.0, ambient=-1.0)
+    with pytest.raises(ValueError, match="p_ref \\+ ambient must be > 0"):
+        mm.GasLaw(-2e5, ambient=101325.0)
     with pytest.raises(ValueError, match="v_ref must be a volume > 0"):
         mm.GasLaw(100.0, v_ref=-1.0)
     with pytest.raises(ValueError, match="p_ref"):

@@ -186,3 +186,30 @@ def replaced_message(current, what: str) -> str:
         "the membranes add no force since; install the other library's callback before entering the membrane "
         "context (which chains it), or leave the context first"
     )
+
+
+_AUTORESET_HOLDS: dict[int, list[int]] = {}  # model address -> [guarded contexts holding it off, the user's bit]
+
+
+def hold_autoreset_off(model: mujoco.MjModel) -> None:
+    """Set ``mjDSBL_AUTORESET`` on ``model`` for a guarded context of either backend (counted per model).
+
+    The first hold remembers the user's setting; :func:`release_autoreset` by the last one restores it, in whatever
+    order Python and native contexts on one model leave.
+    """
+    entry = _AUTORESET_HOLDS.setdefault(model._address, [0, 0])
+    if entry[0] == 0:
+        entry[1] = int(model.opt.disableflags) & _AUTORESET
+    entry[0] += 1
+    model.opt.disableflags |= _AUTORESET
+
+
+def release_autoreset(model: mujoco.MjModel) -> None:
+    """Undo one :func:`hold_autoreset_off`; the last one restores the user's setting."""
+    entry = _AUTORESET_HOLDS.get(model._address)
+    if entry is None:
+        return
+    entry[0] -= 1
+    if entry[0] <= 0:
+        model.opt.disableflags = (int(model.opt.disableflags) & ~_AUTORESET) | entry[1]
+        del _AUTORESET_HOLDS[model._address]

@@ -205,7 +205,7 @@ class ImplicitStep:
         return bool(np.all(np.abs(x_now - (x_last + h * v_now)) <= CONTINUED_TOL * (1.0 + np.abs(x_now))))
 
     def copy(self) -> "ImplicitStep":
-        """This step with its history, for another ``MjData`` that continues its run (counters start at zero)."""
+        """This step with its history, for another ``MjData`` that continues its run (its counters at zero)."""
         out = self.fresh()
         out._f_pred, out._held = self._f_pred.copy(), self._held.copy()
         out._last = None if self._last is None else tuple(a.copy() for a in self._last)

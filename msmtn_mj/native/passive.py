@@ -46,7 +46,7 @@ step that runs away shows in the next call's positions). The first offence is wr
 (compare-and-swap, first wins across threads, :data:`REASONS`); the membrane then adds nothing on that
 ``mjData`` (a non-finite or failed call's additions are undone) until it restarts cold.
 :meth:`NativeForces.check` raises the record as a :class:`~msmtn_mj.dynamics.divergence.DivergenceError` in the calling
-thread, also after ``mujoco.rollout``; leaving the context does too. While a context is entered, MuJoCo's
+thread, also after ``mujoco.rollout``; leaving the context does too. While a guarded context is entered, MuJoCo's
 automatic reset is disabled on its model (``mjDSBL_AUTORESET``), so that a blow-up leaves non-finite positions
 for the guard instead of a silent reset to ``qpos0``.
 """
@@ -113,6 +113,11 @@ STATS = STAT._fields[:-1]
 #: A new ``mjData`` continues another's run where its positions are that run's next ones to this (relative, plus
 #: an absolute 1 in the coordinates' unit): far above the round-off of ``qpos + h qvel``, far below any real jump.
 CONTINUED_TOL = 1e-11
+# The implicit history's counters (a continued copy keeps its own; the state fields and the energy are copied).
+_HIST_COUNTERS = tuple(getattr(HIST, f) for f in (
+    "steps", "iterations", "factorisations", "failed_factorisations", "stalls", "unconverged_slaves",
+    "cst_factorisations", "infeasible_starts", "negative_energy", "contacts", "constrained", "dropped_rows",
+))  # fmt: skip
 
 
 @njit(**nk.NJIT_OPTIONS)
@@ -181,9 +186,30 @@ def _continues(ctx, dptr, block, h, time):
             for c in range(3):
                 x = base[i, c] + qpos[qadr[i] + c]
                 expect = vecs[VEC.x, sidx[i] + c] + h * qvel[target[i] + c]
-                if abs(x - expect) > CONTINUED_TOL * (1.0 + abs(x)):
+                if not abs(x - expect) <= CONTINUED_TOL * (1.0 + abs(x)):  # a NaN never matches
                     return False
     return True
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _continue_block(ctx, block, src):
+    """Copy slot block ``src`` (warm starts, implicit history, records) into ``block``, keeping ``block``'s counters.
+
+    The implicit steps' counters count each ``mjData``'s own steps, as across a cold start.
+    """
+    mems = carray(_ptr_i64(ctx[CTX.mems]), (ctx[CTX.nmem], MEM.size))
+    kept = np.zeros((ctx[CTX.nmem], len(_HIST_COUNTERS)))
+    for mi in range(ctx[CTX.nmem]):
+        if mems[mi, MEM.impl] != 0:
+            hist = carray(_ptr_f64(block + 8 * mems[mi, MEM.ioff]), (HIST.size,))
+            for j, field in enumerate(_HIST_COUNTERS):
+                kept[mi, j] = hist[field]
+    carray(_ptr_f64(block), (ctx[CTX.block],))[:] = carray(_ptr_f64(src), (ctx[CTX.block],))
+    for mi in range(ctx[CTX.nmem]):
+        if mems[mi, MEM.impl] != 0:
+            hist = carray(_ptr_f64(block + 8 * mems[mi, MEM.ioff]), (HIST.size,))
+            for j, field in enumerate(_HIST_COUNTERS):
+                hist[field] = kept[mi, j]
 
 
 @njit(**nk.NJIT_OPTIONS)
@@ -491,8 +517,10 @@ def passive(mptr, dptr, ctx_addr):
             src = _continued(ctx, mptr, dptr, slot, time) if jump or time > last[slot] + h else -1
             if src >= 0:  # a copy of another mjData's state: its warm starts, history and records go on here
                 _atomic_add(stats + 8 * STAT.continued, 1)
-                carray(_ptr_f64(block), (ctx[CTX.block],))[:] = carray(_ptr_f64(mem[src]), (ctx[CTX.block],))
-                carray(_ptr_f64(block + 8 * START_OFF), (START.size,))[START.data] = float(dptr)
+                _continue_block(ctx, block, mem[src])
+                _start(block, carray(_ptr_f64(_word(dptr + ctx[CTX.qpos])), (ctx[CTX.nq],)), time, dptr)
+                if not new:
+                    _forget(ctx, dptr)
             elif jump:
                 _atomic_add(stats + 8 * STAT.cold_starts, 1)
                 _cold(ctx, ctxf, block)

@@ -9,8 +9,9 @@ GIL, so installing over one is refused (the reverse works: :mod:`msmtn_mj.scene.
 Contexts are entered and left from one thread while no step runs, in any order (each takes only its own
 membranes out); the same membranes cannot be entered twice at once.
 
-While a context is entered, MuJoCo's automatic reset is disabled on its model (``mjDSBL_AUTORESET``,
-:func:`_disable_autoreset`); the last context on that model to leave restores it.
+While a guarded context is entered, MuJoCo's automatic reset is disabled on its model (``mjDSBL_AUTORESET``,
+:func:`_disable_autoreset`, one count per model shared with the Python backend); the last guarded context of either
+backend on that model to leave restores the user's setting.
 """
 
 from __future__ import annotations
@@ -18,12 +19,12 @@ from __future__ import annotations
 import functools
 
 import llvmlite.binding as llb
-import mujoco
 import numpy as np
 from llvmlite import ir
 from numba import cfunc, types
 from numba.extending import intrinsic
 
+from msmtn_mj.dynamics import host_settings
 from msmtn_mj.native import kernels as nk
 from msmtn_mj.native.intrinsics import _address
 from msmtn_mj.native.layout import REG
@@ -67,26 +68,8 @@ def make_callback():
     return callback
 
 
-def _disable_autoreset(model: mujoco.MjModel) -> None:
-    """Set ``mjDSBL_AUTORESET`` on ``model``, remembering its state for the last context on it to restore."""
-    entry = _STATE.setdefault("autoreset", {}).setdefault(model._address, [0, 0])
-    if entry[0] == 0:
-        entry[1] = int(model.opt.disableflags) & int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
-    entry[0] += 1
-    model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
-
-
-def _restore_autoreset(model: mujoco.MjModel) -> None:
-    """Undo :func:`_disable_autoreset` when the last context on ``model`` leaves."""
-    table = _STATE.setdefault("autoreset", {})
-    entry = table.get(model._address)
-    if entry is None:
-        return
-    entry[0] -= 1
-    if entry[0] <= 0:
-        bit = int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
-        model.opt.disableflags = (int(model.opt.disableflags) & ~bit) | entry[1]
-        del table[model._address]
+#: The guarded contexts' autoreset hold, shared with the Python backend (:mod:`msmtn_mj.dynamics.host_settings`).
+_disable_autoreset, _restore_autoreset = host_settings.hold_autoreset_off, host_settings.release_autoreset
 
 
 def installed_contexts() -> tuple:

@@ -49,7 +49,8 @@ def law_pressure(table_addr, mi, x, tri, pressure):
         else:
             if cells[LAW.v_ref] <= 0.0:
                 cells[LAW.v_ref] = volume  # closed in now
-            p = cells[LAW.p_ref] * (cells[LAW.v_ref] / volume) ** cells[LAW.gamma]
+            pa = cells[LAW.ambient]  # the polytropic law holds for the absolute pressure
+            p = (cells[LAW.p_ref] + pa) * (cells[LAW.v_ref] / volume) ** cells[LAW.gamma] - pa
     else:
         p = cells[LAW.stiffness] * (cells[LAW.target] - volume) / cells[LAW.target]
     cells[LAW.volume] = volume

@@ -9,8 +9,8 @@ bodies) plus its contacts and constraints. Every ``mjData`` allocates the whole 
 :func:`size_arena` (called by :func:`~msmtn_mj.scene.spec.add_membrane`) therefore sets ``spec.memory`` for scenes of
 more than :data:`SIZED_FROM_BODIES` bodies to :data:`COLLISION_BYTES_PER_BODY_PAIR` per pair plus
 :data:`HEADROOM`, and grows it as membranes are added. A size the user set (``spec.memory``, or the legacy
-``njmax`` / ``nstack``) is kept. A scene whose contacts need more raises MuJoCo's own "stack overflow" at the step
-(the guard reports it); set ``spec.memory`` larger then.
+``njmax`` / ``nstack`` / ``nconmax``) is kept. A scene whose contacts need more raises MuJoCo's own "stack
+overflow" at the step (the guard reports it); set ``spec.memory`` larger then.
 """
 
 from __future__ import annotations
@@ -35,11 +35,12 @@ def arena_bytes(nbody: int) -> int:
 def size_arena(spec: mujoco.MjSpec) -> int | None:
     """Set ``spec.memory`` for a scene of more than :data:`SIZED_FROM_BODIES` bodies; the size set, or ``None``.
 
-    Only where MuJoCo would guess (``memory``, ``njmax`` and ``nstack`` all ``-1``) or where this function set the
-    present value (a membrane added since).
+    Only where MuJoCo would guess (``memory``, ``njmax``, ``nstack`` and ``nconmax`` all ``-1``; ``nconmax`` enters
+    the guess) or where this function set the present value (a membrane added since). Also for membranes declared
+    in MJCF (:func:`msmtn_mj.scene.mjcf.prepare`).
     """
     ours = _SET.get(id(spec))
-    guessed = spec.memory == -1 and spec.njmax == -1 and spec.nstack == -1
+    guessed = spec.memory == -1 and spec.njmax == -1 and spec.nstack == -1 and spec.nconmax == -1
     if not (guessed or (ours is not None and spec.memory == ours)):
         return None
     nbody = len(spec.bodies) + 1  # the world body too, as MjModel.nbody counts it

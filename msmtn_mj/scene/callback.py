@@ -136,7 +136,6 @@ class MembraneForces:
         self._watches = {}  # MjData address -> StateWatch
         self._starts = {}  # MjData address -> [start time, policy.start_hash of its qpos, last time]
         self._host_seen = None  # (disableflags, integrator) at the last host check
-        self._autoreset_off = False  # whether autoreset was already disabled before entering
         self._asleep = {}  # tree id -> sleep policy before entering (host.keep_awake)
 
     def __enter__(self) -> "MembraneForces":
@@ -152,10 +151,8 @@ class MembraneForces:
         self._previous = mujoco.get_mjcb_passive()
         self._failure, self._failed, self._watches = None, set(), {}
         self._thread = threading.get_ident()
-        if self.guard:  # MuJoCo's automatic reset would hide a blow-up: off while guarded
-            bit = int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
-            self._autoreset_off = bool(self.model.opt.disableflags & bit)
-            self.model.opt.disableflags |= bit
+        if self.guard:  # MuJoCo's automatic reset would hide a blow-up: off while guarded (one hold per model)
+            host.hold_autoreset_off(self.model)
         self._host_seen = None
         self._asleep = host.keep_awake(self.model, np.concatenate([m.plan.body for m in self.membranes] or [[]]))
         mujoco.set_mjcb_passive(self)
@@ -236,8 +233,8 @@ class MembraneForces:
             mem.attach_volume_control(None, False)
         self._installed = False
         _ACTIVE.discard(self._address)
-        if self.guard and not self._autoreset_off:
-            self.model.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+        if self.guard:
+            host.release_autoreset(self.model)
         host.restore_sleep(self.model, self._asleep)
         failure, self._failure, self._failed, self._watches, self._data = self._failure, None, set(), {}, None
         self._starts = {}

@@ -19,7 +19,7 @@ import mujoco
 
 from msmtn_mj import validation
 from msmtn_mj.scene.callback import MembraneForces
-from msmtn_mj.scene.membrane import _as_list
+from msmtn_mj.scene.membrane import Membrane, _as_list
 
 #: The values of ``install(..., backend=)``.
 BACKENDS = ("auto", "native", "python")
@@ -32,14 +32,25 @@ def native_refusal(model: mujoco.MjModel, membranes, implicit: bool = False) -> 
     models without a native kernel (the FEM ones but ``fem-rubber``, registered custom models), slide joints off
     the membrane axes; ``implicit`` adds the implicit step's own refusals (shared with the Python backend).
     """
+    return _pack(model, _as_list(membranes), implicit, {})[1]
+
+
+def _pack(model, mems, implicit, implicit_options) -> tuple[list | None, str | None]:
+    """``(bindings, None)`` where the native backend runs every membrane, else ``(None, why not)``."""
     from msmtn_mj.native import binding_from_membrane  # numba: loaded only where the native backend is considered
 
-    for mem in _as_list(membranes):
-        try:
-            binding_from_membrane(model, mem, implicit=implicit)
-        except ValueError as exc:
-            return str(exc)
-    return None
+    try:
+        return [binding_from_membrane(model, m, implicit=implicit, **implicit_options) for m in mems], None
+    except ValueError as exc:
+        return None, str(exc)
+
+
+def _python_callback_installed() -> bool:
+    """Whether MuJoCo's passive callback is a Python callable (the native one cannot call it without the GIL)."""
+    import ctypes
+
+    current = mujoco.get_mjcb_passive()
+    return current is not None and not isinstance(current, ctypes._CFuncPtr)
 
 
 def install(
@@ -83,7 +94,12 @@ def install(
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     mems = _as_list(membranes)
-    refusal = native_refusal(model, mems, implicit) if backend == "auto" else None
+    bindings, refusal = None, None
+    if backend == "auto" and all(isinstance(m, Membrane) for m in mems):
+        if _python_callback_installed():
+            refusal = "a Python passive callback is installed, which only the Python backend can chain"
+        else:
+            bindings, refusal = _pack(model, mems, implicit, dict(implicit_options or {}) if implicit else {})
     chosen = "python" if backend == "python" or refusal else "native"
     if chosen == "python":
         extra = sorted(native_options) + (["implicit_options"] if implicit_options else [])
@@ -94,8 +110,8 @@ def install(
     else:
         from msmtn_mj.native.callback import install_native
 
-        forces = install_native(model, mems, implicit=implicit, implicit_options=implicit_options, guard=guard,
-                                check_timestep=check_timestep, **native_options)  # fmt: skip
+        forces = install_native(model, bindings or mems, implicit=implicit, implicit_options=implicit_options,
+                                guard=guard, check_timestep=check_timestep, **native_options)  # fmt: skip
     forces.backend = chosen
     forces.backend_reason = (
         (refusal or "the native backend runs every membrane") if backend == "auto" else (f"backend={backend!r}")

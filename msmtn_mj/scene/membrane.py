@@ -379,7 +379,7 @@ class Membrane:
 
         ``host``: the host's forces of this callback call, shared by its membranes (built here where not given).
 
-        With a :attr:`guard` (installed by :func:`~msmtn_mj.scene.callback.install`), the state is checked first:
+        With a :attr:`guard` (installed by :func:`~msmtn_mj.scene.install.install`), the state is checked first:
         non-finite or collapsed states raise :class:`~msmtn_mj.dynamics.divergence.DivergenceError` before any NaN
         reaches MuJoCo, and the energy is checked every :data:`ENERGY_CHECK_EVERY` calls. With an
         :attr:`implicit` step, the elastic forces are replaced by the effective forces of a backward-Euler step
@@ -446,9 +446,13 @@ class Membrane:
         restarts by itself) or a fresh step.
         """
         v, h = self.velocities(d), m.opt.timestep
-        for address, step in self._implicit_steps.items():
+        for address, step in list(self._implicit_steps.items()):  # rollout threads add entries meanwhile
             if address != d._address and step.continued_by(x, v, d.time, h):
-                return step.copy()
+                out = step.copy()  # each MjData counts its own steps, as the native slots do
+                if own is not None:
+                    out.negative_energy_steps, out.held_rows = own.negative_energy_steps, own.held_rows
+                    out.dropped_rows = own.dropped_rows
+                return out
         return own if own is not None else self.implicit.fresh()
 
     def _constraint_rows(self, m: mujoco.MjModel, d: mujoco.MjData) -> tuple[np.ndarray, int]:

@@ -33,6 +33,7 @@ import numpy as np
 from msmtn_mj.scene import mjcf_checks as checks
 from msmtn_mj.scene import rim
 from msmtn_mj.scene import spec as scene
+from msmtn_mj.scene.arena import size_arena
 from msmtn_mj.scene.declaration import (
     DECLARATION_KEYS,
     DECLARATION_PREFIX,
@@ -166,6 +167,8 @@ def prepare(spec: mujoco.MjSpec, *, model: str | None = None) -> dict[str, scene
     records = refresh(spec)
     if model is not None:
         records = {name: set_model(spec, name, model) for name in records}
+    if records:
+        size_arena(spec)  # declared membranes too: MuJoCo's guess grows as the square of the bodies (scene/arena.py)
     return records
 
 
