@@ -444,8 +444,8 @@ spec = mujoco.MjSpec()
 mesh = msmtn_mj.Mesh.grid(1.0, 1.0, 40, 40)
 msmtn_mj.add_membrane(spec, mesh, msmtn_mj.Material(1e5, 0.3, 0.001, 1000.0), name="big",
                       fixed=mesh.boundary_vertices())
-if sys.argv[1] == "guess":  # MuJoCo's own guess back (add_membrane sized it: scene/arena.py)
-    spec.memory = -1
+if sys.argv[1] == "guess":  # MuJoCo's own guess: a legacy size given leaves it to MuJoCo (scene/arena.py)
+    spec.memory, spec.nconmax = -1, 100
 if sys.argv[1] == "set":
     spec.memory = 64 << 20
 try:
@@ -461,8 +461,8 @@ except ValueError as exc:
 def test_arena_too_large_to_allocate_suggests_spec_memory():
     """MuJoCo's arena guess failing to allocate ("Could not allocate memory") is explained with spec.memory.
 
-    ``add_membrane`` sizes the arena of such a scene itself ("sized"); the guess comes back only where the user
-    sets ``spec.memory = -1`` again.
+    ``add_membrane`` sizes the arena of such a scene itself ("sized"); MuJoCo guesses where the user gave a legacy
+    size (``nconmax`` here) and left ``memory`` unset.
     """
     runs = {
         how: subprocess.run([sys.executable, "-c", _ARENA_SCRIPT, how], capture_output=True, text=True, timeout=300)
