@@ -146,8 +146,10 @@ def _continued(ctx, mptr, dptr, slot, time):
     velocities (MuJoCo's Euler and implicitfast move positions with the new velocities). Only implicit membranes
     keep a history across steps, so a context without one continues nothing.
     """
+    if ctx[CTX.rne] == 0 or not time > 0.0:  # no implicit membrane (and the timestep's offset is not set then)
+        return -1
     h = carray(_ptr_f64(mptr + ctx[CTX.timestep]), (1,))[0]
-    if ctx[CTX.rne] == 0 or not h > 0.0 or not time > 0.0:
+    if not h > 0.0:
         return -1
     keys = ctx[CTX.keys]
     blocks = carray(_ptr_i64(ctx[CTX.slotmem]), (ctx[CTX.nslot],))
@@ -512,9 +514,11 @@ def passive(mptr, dptr, ctx_addr):
         if block == 0:
             slot = -1
         else:
-            h = carray(_ptr_f64(mptr + ctx[CTX.timestep]), (1,))[0]
             jump = new or time < last[slot]
-            src = _continued(ctx, mptr, dptr, slot, time) if jump or time > last[slot] + h else -1
+            ahead = False  # a state set ahead of this slot's next step (implicit membranes only keep a history)
+            if ctx[CTX.rne] != 0:
+                ahead = time > last[slot] + carray(_ptr_f64(mptr + ctx[CTX.timestep]), (1,))[0]
+            src = _continued(ctx, mptr, dptr, slot, time) if jump or ahead else -1
             if src >= 0:  # a copy of another mjData's state: its warm starts, history and records go on here
                 _atomic_add(stats + 8 * STAT.continued, 1)
                 _continue_block(ctx, block, mem[src])
