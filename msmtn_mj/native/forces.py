@@ -26,8 +26,6 @@ from msmtn_mj.native.passive import _IMPLICIT_INTEGRATORS
 from msmtn_mj.native.registry import (
     _REGISTRY,
     _STATE,
-    _disable_autoreset,
-    _restore_autoreset,
     _sync_registry,
     make_callback,
 )
@@ -251,7 +249,7 @@ class NativeForces(ContextPacking, FailureReports):
         self._attach()
         self._holds_autoreset = self.checks  # only a guarded context holds it off, as in the Python backend
         if self._holds_autoreset:
-            _disable_autoreset(self.model)
+            host_settings.hold_autoreset_off(self.model)
         bodies = [self.model.dof_bodyid[b.dofadr[b.dofadr >= 0]] for b in self.bindings]
         self._asleep = host_settings.keep_awake(self.model, np.concatenate(bodies or [np.zeros(0, dtype=int)]))
         _STATE["contexts"].append(self)
@@ -304,7 +302,7 @@ class NativeForces(ContextPacking, FailureReports):
         self._slotmem[:] = 0
         self._installed = False
         if self._holds_autoreset:
-            _restore_autoreset(self.model)
+            host_settings.release_autoreset(self.model)
         host_settings.restore_sleep(self.model, self._asleep)
         if not _STATE["contexts"] and mujoco.get_mjcb_passive() is make_callback().ctypes:
             mujoco.set_mjcb_passive(_STATE["previous"])

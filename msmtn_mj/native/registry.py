@@ -1,4 +1,4 @@
-"""The process's one native passive callback, the registry of installed contexts it reads, MuJoCo's autoreset.
+"""The process's one native passive callback and the registry of installed contexts it reads.
 
 **One cfunc.** The process has one native callback (:func:`make_callback`, cached on disk). It reads a
 registry of installed contexts through a linker symbol, so installing needs no compilation and contexts
@@ -9,9 +9,8 @@ GIL, so installing over one is refused (the reverse works: :mod:`msmtn_mj.scene.
 Contexts are entered and left from one thread while no step runs, in any order (each takes only its own
 membranes out); the same membranes cannot be entered twice at once.
 
-While a guarded context is entered, MuJoCo's automatic reset is disabled on its model (``mjDSBL_AUTORESET``,
-:func:`_disable_autoreset`, one count per model shared with the Python backend); the last guarded context of either
-backend on that model to leave restores the user's setting.
+A guarded context holds MuJoCo's automatic reset off on its model while entered
+(:func:`msmtn_mj.dynamics.host_settings.hold_autoreset_off`, one count per model shared with the Python backend).
 """
 
 from __future__ import annotations
@@ -24,7 +23,6 @@ from llvmlite import ir
 from numba import cfunc, types
 from numba.extending import intrinsic
 
-from msmtn_mj.dynamics import host_settings
 from msmtn_mj.native import kernels as nk
 from msmtn_mj.native.intrinsics import _address
 from msmtn_mj.native.layout import REG
@@ -66,10 +64,6 @@ def make_callback():
         dispatch(_address(m), _address(d), _registry())
 
     return callback
-
-
-#: The guarded contexts' autoreset hold, shared with the Python backend (:mod:`msmtn_mj.dynamics.host_settings`).
-_disable_autoreset, _restore_autoreset = host_settings.hold_autoreset_off, host_settings.release_autoreset
 
 
 def installed_contexts() -> tuple:

@@ -25,24 +25,32 @@ from msmtn_mj.scene.membrane import Membrane, _as_list
 BACKENDS = ("auto", "native", "python")
 
 
-def native_refusal(model: mujoco.MjModel, membranes, implicit: bool = False) -> str | None:
-    """Why the native backend cannot run ``membranes`` on ``model`` (``None``: it can), by packing each one.
+def choose_backend(model: mujoco.MjModel, membranes, backend: str = "auto", implicit: bool = False,
+                   implicit_options: dict | None = None) -> tuple[str, list | None, str | None]:  # fmt: skip
+    """``(backend, bindings, why)``: the backend that runs ``membranes``, packed once for the native one.
 
-    The packing (:func:`msmtn_mj.native.binding_from_membrane`) refuses what the native callback lacks: elastic
-    models without a native kernel (the FEM ones but ``fem-rubber``, registered custom models), slide joints off
-    the membrane axes; ``implicit`` adds the implicit step's own refusals (shared with the Python backend).
+    ``"auto"`` takes the native backend where every membrane packs (:func:`msmtn_mj.native.binding_from_membrane`
+    refuses what the native callback lacks: elastic models without a native kernel, slide joints off the membrane
+    axes, and with ``implicit`` the implicit step's own refusals) and no Python passive callback is installed
+    (only the Python backend can chain one); else the Python one, ``why`` saying why. ``"native"`` raises the
+    packing's ``ValueError``. ``bindings`` is ``None`` where the native backend packs them itself (or none run).
     """
-    return _pack(model, _as_list(membranes), implicit, {})[1]
-
-
-def _pack(model, mems, implicit, implicit_options) -> tuple[list | None, str | None]:
-    """``(bindings, None)`` where the native backend runs every membrane, else ``(None, why not)``."""
+    mems = _as_list(membranes)
+    if backend == "python":
+        return "python", None, None
+    if not all(isinstance(m, Membrane) for m in mems):  # bindings packed already: the native backend's
+        return "native", None, None
+    if backend == "auto" and _python_callback_installed():
+        return "python", None, "a Python passive callback is installed, which only the Python backend can chain"
     from msmtn_mj.native import binding_from_membrane  # numba: loaded only where the native backend is considered
 
+    options = dict(implicit_options or {}) if implicit else {}
     try:
-        return [binding_from_membrane(model, m, implicit=implicit, **implicit_options) for m in mems], None
+        return "native", [binding_from_membrane(model, m, implicit=implicit, **options) for m in mems], None
     except ValueError as exc:
-        return None, str(exc)
+        if backend == "native":
+            raise
+        return "python", None, str(exc)
 
 
 def _python_callback_installed() -> bool:
@@ -88,19 +96,13 @@ def install(
     Raises:
         TypeError: ``model`` not a compiled ``MjModel``, or options the chosen backend does not take.
         ValueError: an unknown ``backend``; with ``"native"``, a membrane the native backend cannot run (the
-            reason named: :func:`native_refusal`).
+            reason named: :func:`choose_backend`).
     """
     validation.instance_of("model", model, mujoco.MjModel, "compiled mujoco.MjModel")
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     mems = _as_list(membranes)
-    bindings, refusal = None, None
-    if backend == "auto" and all(isinstance(m, Membrane) for m in mems):
-        if _python_callback_installed():
-            refusal = "a Python passive callback is installed, which only the Python backend can chain"
-        else:
-            bindings, refusal = _pack(model, mems, implicit, dict(implicit_options or {}) if implicit else {})
-    chosen = "python" if backend == "python" or refusal else "native"
+    chosen, bindings, refusal = choose_backend(model, mems, backend, implicit, implicit_options)
     if chosen == "python":
         extra = sorted(native_options) + (["implicit_options"] if implicit_options else [])
         if extra:

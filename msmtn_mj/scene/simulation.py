@@ -21,7 +21,7 @@ import mujoco
 import numpy as np
 
 from msmtn_mj.scene.directives import RUN_TEXT, RunError, read_directives
-from msmtn_mj.scene.install import install, native_refusal
+from msmtn_mj.scene.install import choose_backend, install
 from msmtn_mj.scene.mjcf import describe, load
 
 #: With a native callback that has no ``check`` of its own, the divergence guard (non-finite or collapsed
@@ -30,18 +30,25 @@ NATIVE_GUARD_EVERY = 10
 
 
 def _installer(kind: str, model: mujoco.MjModel, membranes: dict, implicit: bool = False) -> tuple:
-    """``(install function, label, note)``: ``"auto"`` takes the native callback where it can run the scene."""
+    """``(install function, label, note)``: ``"auto"`` takes the native callback where it can run the scene.
+
+    The backend's choice is :func:`msmtn_mj.scene.install.choose_backend`'s (one rule with ``mm.install``); the
+    native one's membranes are packed there once.
+    """
     if kind not in ("auto", "python", "native"):
         raise ValueError(f"callback must be 'auto', 'python' or 'native', got {kind!r}")
-    python = functools.partial(install, backend="python", implicit=implicit)
-    if kind == "python":
-        return python, "python", ""
-    refusal = native_refusal(model, membranes, implicit)
-    if refusal is None:
-        return functools.partial(install, backend="native", implicit=implicit), "native", ""
-    if kind == "native":
-        raise RunError(f"the native callback cannot run this scene: {refusal}")
-    return python, "python", f"native refused: {refusal}"
+    try:
+        chosen, bindings, refusal = choose_backend(model, membranes, kind, implicit)
+    except ValueError as exc:  # kind == "native"
+        raise RunError(f"the native callback cannot run this scene: {exc}") from exc
+    if chosen == "python":
+        note = f"native refused: {refusal}" if refusal else ""
+        return functools.partial(install, backend="python", implicit=implicit), "python", note
+
+    def native(m: mujoco.MjModel, _membranes: dict):  # the bindings packed for these membranes
+        return install(m, bindings, backend="native", implicit=implicit)
+
+    return native, "native", ""
 
 
 class Simulation:
