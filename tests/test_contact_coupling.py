@@ -95,14 +95,14 @@ def test_an_explicit_step_against_a_flat_pad_is_warned_at_install(install):
 
 
 def test_the_warnings_name_what_holds_instead():
-    """MuJoCo's flex holds a pad under ``discrete`` only; the implicit step does not hold an elliptic cone."""
+    """MuJoCo's flex holds a pad under ``discrete`` only; the implicit step holds either cone."""
     m, mems = _press_scene(0.002, model="mujoco-flex")
     assert "discrete" in contact_coupling_problems(m, mems["drum"], implicit=False)[0]
     m, mems = _press_scene(0.002, model="mujoco-flex", integrator="discrete")
     assert contact_coupling_problems(m, mems["drum"], implicit=False) == []
     m, mems = _press_scene(0.002, cone="elliptic")
-    (problem,) = contact_coupling_problems(m, mems["drum"], implicit=True)
-    assert "elliptic" in problem and "pyramidal" in problem
+    assert contact_coupling_problems(m, mems["drum"], implicit=True) == []
+    assert "implicit=True" in contact_coupling_problems(m, mems["drum"], implicit=False)[0]
 
 
 @pytest.mark.slow
@@ -113,10 +113,18 @@ def test_the_warned_explicit_press_does_diverge_and_raises():
     assert caught.value.time < 0.1
 
 
-def test_an_elliptic_cone_under_the_implicit_step_diverges_as_its_warning_says():
-    """The cone the warning names: the same press at 2 ms with an elliptic cone raises."""
-    with pytest.raises(mm.DivergenceError, match="membrane 'drum'"):
-        _press(0.002, 0.008, 0.0, cone="elliptic")
+@pytest.mark.parametrize("slide", [0.0, 0.1])
+def test_the_implicit_step_holds_a_box_pad_under_an_elliptic_cone(slide):
+    """The 8 mm press at 2 ms with an elliptic cone, pressed straight or slid: MuJoCo's flex force within 5 %.
+
+    Before the step held the cone (its friction rows lagged) this press diverged at 0.15 s.
+    """
+    force, deepest, ncon = _press(0.002, 0.008, slide, cone="elliptic")
+    reference, ref_deepest, _ = _press(0.002, 0.008, slide, implicit=False, model="mujoco-flex",
+                                       integrator="discrete", cone="elliptic")  # fmt: skip
+    assert ncon > 0 and (deepest < 5e-4 or slide > 0)
+    assert abs(force - reference) <= 0.05 * reference, (force, reference)
+    assert abs(deepest - ref_deepest) <= 0.05 * ref_deepest, (deepest, ref_deepest)
 
 
 @pytest.mark.parametrize("depth", [0.002, 0.008])
@@ -145,10 +153,11 @@ def test_the_implicit_step_holds_a_box_pad_at_a_tenth_of_a_millisecond(slide):
 
 
 @pytest.mark.slow
-def test_the_python_reference_step_presses_as_the_native_one():
+@pytest.mark.parametrize("cone", ["pyramidal", "elliptic"])
+def test_the_python_reference_step_presses_as_the_native_one(cone):
     """The Python callback's implicit step on the same press at 2 ms: the same force to 1e-3 (its Newton tolerance)."""
-    native, _, _ = _press(0.002, 0.008, 0.0)
-    python, _, _ = _press(0.002, 0.008, 0.0, callback="python")
+    native, _, _ = _press(0.002, 0.008, 0.0, cone=cone)
+    python, _, _ = _press(0.002, 0.008, 0.0, callback="python", cone=cone)
     assert abs(native - python) <= 1e-3 * native
 
 

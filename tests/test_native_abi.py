@@ -68,9 +68,14 @@ def test_constraint_offsets_hold_a_scene_with_contact_rows():
     off = native_abi.constraint_offsets()
     dense = not mujoco.mj_isSparse(model)
     for field in native_abi.CONSTRAINT_FIELDS:
-        if dense and field.startswith("efc_J_"):
-            continue  # a dense Jacobian leaves the sparse arrays empty
+        if dense and field.startswith("efc_J_") or field == "contact":
+            continue  # a dense Jacobian leaves the sparse arrays empty; the contacts are structs (below)
         assert _word(data._address + off[field]) == getattr(data, field).ctypes.data, field
+    for i in range(data.ncon):  # each contact's mu and friction where the offsets say
+        at = _word(data._address + off["contact"]) + i * off["contact_size"]
+        assert ctypes.c_double.from_address(at + off["contact_mu"]).value == data.contact.mu[i]
+        read = [ctypes.c_double.from_address(at + off["contact_friction"] + 8 * j).value for j in range(5)]
+        assert read == list(data.contact.friction[i])
     width = ctypes.c_int32 if off["nefc_bytes"] == 4 else ctypes.c_int64
     assert width.from_address(data._address + off["nefc"]).value == data.nefc
 

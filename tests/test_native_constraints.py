@@ -88,7 +88,8 @@ def _native_rows(model, data, system, capacity: int = 256):
     ctx[CTX.nv] = model.nv
     fields = {CTX.nefc: "nefc", CTX.efctype: "efc_type", CTX.efcid: "efc_id", CTX.rownnz: "efc_J_rownnz",
               CTX.rowadr: "efc_J_rowadr", CTX.colind: "efc_J_colind", CTX.efcj: "efc_J", CTX.efcpos: "efc_pos",
-              CTX.efcr: "efc_R", CTX.kbip: "efc_KBIP", CTX.efcmargin: "efc_margin"}  # fmt: skip
+              CTX.efcr: "efc_R", CTX.kbip: "efc_KBIP", CTX.efcmargin: "efc_margin", CTX.contact: "contact",
+              CTX.consize: "contact_size", CTX.conmu: "contact_mu", CTX.confric: "contact_friction"}  # fmt: skip
     for at, field in fields.items():
         ctx[at] = off[field]
     ctx[CTX.nefc64] = int(off["nefc_bytes"] == 8)
@@ -132,15 +133,15 @@ def test_native_rows_are_the_python_rows_dense_and_sparse(case, jacobian):
 
     With ``jacobian="auto"`` this scene (28 dofs) is dense, as every scene below 60 dofs is; the pressed drum of
     the other tests is sparse. Independent of both: each contact's rows are MuJoCo's (``efc_address``, ``dim``),
-    one-sided; an elliptic contact's friction rows left out (its first row, the normal, held).
+    one-sided; an elliptic contact's rows held together, its first row carrying the contact's ``mu`` and ``dim``,
+    the others its friction coefficients (MuJoCo's ``mjContact``).
     """
     m, d, mem = _pressed_state(jacobian=jacobian, **CASES[case])
     assert mujoco.mj_isSparse(m) == (jacobian == "sparse")
     system = _system(m, mem)
     rows, left_py = constraint_rows(m, d, system)
     native, left_native = _native_rows(m, d, system)
-    friction = d.nefc - d.ncon if case == "elliptic" else 0  # an elliptic contact's friction rows: left out
-    assert len(rows) > 0 and left_py == left_native == friction
+    assert len(rows) > 0 and left_py == left_native == 0
     np.testing.assert_allclose(native, rows, rtol=1e-12, atol=1e-12 * np.abs(rows).max())
     sided = rows[:, CROW.sided]
     if case == "connect":
@@ -149,9 +150,69 @@ def test_native_rows_are_the_python_rows_dense_and_sparse(case, jacobian):
         return
     assert d.ncon > 0
     per_contact = d.contact.dim[: d.ncon] if case != "pyramidal" else 2 * (d.contact.dim[: d.ncon] - 1)
-    assert len(rows) + friction == per_contact.sum()
-    assert len(rows) + friction == d.nefc  # every row here is a contact of the tip with the drum
-    assert np.all(sided == 1.0)  # contacts: one-sided (an elliptic contact's normal only)
+    assert len(rows) == per_contact.sum() == d.nefc  # every row here is a contact of the tip with the drum
+    if case != "elliptic":
+        assert np.all(sided == 1.0) and np.all(rows[:, CROW.dim] == 0.0)  # contacts: one-sided
+        return
+    first = d.contact.efc_address[: d.ncon]
+    np.testing.assert_array_equal(rows[first, CROW.dim], d.contact.dim[: d.ncon])
+    np.testing.assert_array_equal(rows[first, CROW.cone], d.contact.mu[: d.ncon])
+    np.testing.assert_array_equal(rows[first + 1, CROW.cone], d.contact.friction[: d.ncon, 0])
+    np.testing.assert_array_equal(sided, np.isin(np.arange(len(rows)), first).astype(float))
+
+
+def _cone_state():
+    """The elliptic pressed drum's rows, its free positions and velocities and the step, for a penalty check."""
+    m, d, mem = _pressed_state(**CASES["elliptic"])
+    system = _system(m, mem)
+    rows, _ = constraint_rows(m, d, system)
+    assert len(rows) == d.nefc
+    xf = d.qpos[m.jnt_qposadr[m.dof_jntid[mem.plan.dof.ravel()]]].copy()
+    vel = d.qvel[mem.plan.dof.ravel()].copy()
+    return m, d, rows, xf, vel, m.opt.timestep
+
+
+def test_the_elliptic_cone_penalty_is_mujocos_cost_in_every_zone():
+    """The rows' penalty at trial positions against MuJoCo's own ``mj_constraintUpdate`` of the same ``jar``.
+
+    The penalty is ``h^2`` times MuJoCo's primal cost (``jar = gap / h^2``) and its gradient ``-J^T efc_force``,
+    natively and in the Python reference; random trial positions put the contacts in all three zones
+    (separating, on the cone's surface, inside it), each checked. The Hessians (native blocks, Python matrix)
+    against central differences of the gradient.
+    """
+    from msmtn_mj.dynamics.implicit import _Held
+    from msmtn_mj.native.constraints import hold_rows, penalty, row_gap
+
+    m, d, rows, xf, vel, h = _cone_state()
+    rng = np.random.default_rng(3)
+    hold_rows(rows, len(rows), h, True)
+    states = set()
+    held = _Held.of(rows, np.arange(len(xf)), xf, vel, h)
+    for scale in np.repeat([1e-5, 1e-4, 1e-3], 4):
+        y = xf + h * vel + scale * rng.standard_normal(len(xf))
+        grad = np.zeros(len(xf))
+        energy = penalty(rows, len(rows), y, xf, vel, h, grad, True)
+        jar = np.array([row_gap(r, y, xf, vel, h) for r in rows]) / h**2
+        cost = np.zeros(1)
+        mujoco.mj_constraintUpdate(m, d, jar, cost)
+        states |= set(d.efc_state[: d.nefc].tolist())
+        expected = np.zeros(len(xf))
+        for r, row in enumerate(rows):
+            for j in range(9):
+                if row[CROW.dof + j] >= 0:
+                    expected[int(row[CROW.dof + j])] -= d.efc_force[r] * row[CROW.jac + j]
+        assert energy == pytest.approx(h**2 * cost[0], rel=1e-9, abs=1e-300)
+        np.testing.assert_allclose(grad, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max() + 1e-300)
+        assert held.energy(y) == pytest.approx(energy, rel=1e-12, abs=1e-300)
+        np.testing.assert_allclose(held.gradient(y), grad, rtol=1e-10, atol=1e-10 * np.abs(grad).max() + 1e-300)
+        step = 1e-7 * scale
+        numeric = np.array([(held.gradient(y + step * e) - held.gradient(y - step * e)) / (2 * step)
+                            for e in np.eye(len(y))])  # fmt: skip
+        np.testing.assert_allclose(held.hessian(y).toarray(), numeric, rtol=1e-5, atol=1e-5 * np.abs(numeric).max())
+    satisfied, quadratic, cone = (int(mujoco.mjtConstraintState.mjCNSTRSTATE_SATISFIED),
+                                  int(mujoco.mjtConstraintState.mjCNSTRSTATE_QUADRATIC),
+                                  int(mujoco.mjtConstraintState.mjCNSTRSTATE_CONE))  # fmt: skip
+    assert {satisfied, quadratic, cone} <= states, states
 
 
 def test_a_small_buffer_leaves_rows_out_and_counts_them():
@@ -163,6 +224,17 @@ def test_a_small_buffer_leaves_rows_out_and_counts_them():
     native, left_out = _native_rows(m, d, system, capacity=2)
     assert len(native) == 2 and left_out == len(rows) - 2
     np.testing.assert_allclose(native, rows[:2], rtol=1e-12, atol=1e-12 * np.abs(rows).max())
+
+
+def test_a_buffer_that_cannot_hold_an_elliptic_contact_leaves_all_its_rows_out():
+    """Four rows of room, elliptic contacts of three: the first contact read, every row of the others left out."""
+    m, d, mem = _pressed_state(**CASES["elliptic"])
+    system = _system(m, mem)
+    rows, _ = constraint_rows(m, d, system)
+    assert d.ncon >= 2 and np.all(d.contact.dim[: d.ncon] == 3)
+    native, left_out = _native_rows(m, d, system, capacity=4)
+    assert len(native) == 3 and left_out == len(rows) - 3
+    np.testing.assert_allclose(native, rows[:3], rtol=1e-12, atol=1e-12 * np.abs(rows).max())
 
 
 def _tendon_drum() -> str:
@@ -383,25 +455,20 @@ def _plate_to_rest(dt: float, implicit: bool, cone: str, condim: int):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    "cone, condim",
-    [
-        ("pyramidal", 3),
-        ("pyramidal", 6),
-        pytest.param("elliptic", 3, marks=pytest.mark.xfail(strict=True, reason="elliptic friction lagged: runs away")),
-    ],
-)
-def test_a_plate_pressed_into_the_drum_rests_where_the_explicit_run_does(cone, condim):
+@pytest.mark.parametrize("cone, condim, dt", [("pyramidal", 3, 2e-3), ("pyramidal", 6, 2e-3), ("elliptic", 3, 1e-3)])
+def test_a_plate_pressed_into_the_drum_rests_where_the_explicit_run_does(cone, condim, dt):
     """A plate on about 100 triangles at 2 ms against explicit at 0.1 ms: force within 5 %, depth within 2 %.
 
     Measured at 2 ms on MuJoCo 4.1: pyramidal condim 3 (404 rows) to four digits; on 4.2 (fewer contacts, a
     different sticking state) 4 % at 2 ms and 2e-5 at 0.5 ms. Condim 6 (1,010 rows) with ``max_rows`` above
     that, as the Python reference (no buffer), to four digits. Elliptic: its friction rows held two-sided (as
-    sticking) ran away at the first contact (0.03 s); left out, and so lagged in the step's estimate of the other
-    forces, at 0.19 s (open: an elliptic cone in the step).
+    sticking) ran away at the first contact (0.03 s), left out (lagged) at 0.19 s; held as the cone's one cost
+    (``native.constraints``, "Elliptic cones") it rests as the explicit run does at 1 ms (2e-4). At 2 ms the 50 g
+    plate's side of the contacts, which the step takes from the last step's acceleration, makes the force
+    alternate step by step (-2.9, -8.7, ... N about a mean 1.5 % off); a 0.5 kg plate rests (0.6 %, measured).
     """
     ref_force, ref_depth = _plate_to_rest(1e-4, False, cone, condim)
-    force, depth = _plate_to_rest(2e-3, True, cone, condim)
+    force, depth = _plate_to_rest(dt, True, cone, condim)
     assert force == pytest.approx(ref_force, rel=0.05)  # MuJoCo 4.2 (44-46 contacts, sticking): 3-4 % at 2 ms
     assert depth == pytest.approx(ref_depth, rel=0.02)
     force, depth = _plate_to_rest(5e-4, True, cone, condim)  # and it converges on the explicit answer

@@ -10,9 +10,8 @@ step (``implicit=True``, which holds the contact rows) or MuJoCo's own flex unde
 :func:`check_contact_coupling` finds, for each membrane, the flat geoms that can touch it (by ``contype`` /
 ``conaffinity``): those on moving bodies other than the one holding it (pads, fingers), and for a membrane with
 no fixed vertex also the static ones (the floor or table it will lie on); it warns once
-(:class:`ContactCouplingWarning`) where they meet an explicit step; for an implicit step it warns where the
-cone is elliptic and the membrane has friction, whose rows the step leaves lagged
-(:mod:`msmtn_mj.native.constraints`, "Which rows").
+(:class:`ContactCouplingWarning`) where they meet an explicit step. The implicit step holds frictionless,
+pyramidal and elliptic contacts (:mod:`msmtn_mj.native.constraints`).
 """
 
 from __future__ import annotations
@@ -53,12 +52,6 @@ def flat_contacts(model: mujoco.MjModel, membrane) -> list[str]:
     return [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, int(g)) or f"geom {int(g)}" for g in found]
 
 
-def _frictional(model: mujoco.MjModel, membrane) -> bool:
-    flex = getattr(membrane.record, "flex", None)
-    fid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_FLEX, flex) if flex else -1
-    return fid >= 0 and int(model.flex_condim[fid]) > 1
-
-
 def contact_coupling_problems(model: mujoco.MjModel, membrane, *, implicit: bool) -> list[str]:
     """What ``membrane``'s step cannot hold in ``model`` (one sentence each; ``[]`` when nothing)."""
     out = []
@@ -76,10 +69,6 @@ def contact_coupling_problems(model: mujoco.MjModel, membrane, *, implicit: bool
         out.append(f"membrane {membrane.name!r} can touch flat geoms {shown}: with explicit membrane forces a "
                    "flat, hard face pumps energy into the membrane until it diverges (a smaller timestep only "
                    "delays it); install with implicit=True, whose step holds the contact rows")  # fmt: skip
-    elif implicit and model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC and _frictional(model, membrane):
-        out.append(f"membrane {membrane.name!r} can touch flat geoms {shown} under an elliptic friction cone: the "
-                   "implicit step holds the contacts' normals but not their elliptic friction (lagged one step), "
-                   "and a flat pad pressed in so diverges; use cone=\"pyramidal\" (its rows are held)")  # fmt: skip
     return out
 
 

@@ -337,11 +337,16 @@ class _Held:
         target: ``(R,)`` ``J (x + h v) + h^2 a_ref`` on those dofs: where the row would take them without force.
         pen: ``(R,)`` ``1 / (h^2 R)``.
         sided: ``(R,) bool`` one-sided rows (a penalty only where they push).
+        cones: ``[(first row, dim, (dim,) scales)]`` the elliptic contacts, whose rows are one cost, their cone's
+            (:mod:`msmtn_mj.native.constraints`, "Elliptic cones"); scales ``(mu, friction...)``.
     """
 
-    def __init__(self, jac, target, pen, sided):
-        self.jac, self.target, self.pen, self.sided = jac, target, pen, sided
+    def __init__(self, jac, target, pen, sided, cones=()):
+        self.jac, self.target, self.pen, self.sided, self.cones = jac, target, pen, sided, list(cones)
         self.count = len(pen)
+        self._plain = np.ones(len(pen), dtype=bool)  # rows not in a cone
+        for first, dim, _ in self.cones:
+            self._plain[first : first + dim] = False
 
     @classmethod
     def of(cls, rows, dofs, x_free, v_free, h) -> "_Held | None":
@@ -364,25 +369,62 @@ class _Held:
         keep = comp > 0.0
         target = jac @ (x_free + h * v_free) + h**2 * rows[:, CROW.aref]
         pen = np.where(keep, 1.0 / (h**2 * np.where(keep, comp, 1.0)), 0.0)
-        return cls(jac, target, pen, rows[:, CROW.sided] != 0.0)
+        cones = [(r, int(rows[r, CROW.dim]), rows[r : r + int(rows[r, CROW.dim]), CROW.cone].copy())
+                 for r in np.flatnonzero(rows[:, CROW.dim] > 1)]  # fmt: skip
+        return cls(jac, target, pen, rows[:, CROW.sided] != 0.0, cones)
 
     def _gap(self, yf):
         gap = self.jac @ yf - self.target
-        return np.where(self.sided, np.minimum(gap, 0.0), gap)
+        return np.where(self.sided, np.minimum(gap, 0.0), gap) * self._plain
+
+    def _cone(self, first, dim, scale, gaps):
+        """``(cost, (dim,) gradient, (dim, dim) Hessian)`` of one elliptic contact in its rows' gaps.
+
+        With ``u = scale g``: nothing where ``u_0 >= mu |u_t|``, each row's quadratic where
+        ``mu u_0 + |u_t| <= 0``, else ``pen_0 (u_0 - mu |u_t|)^2 / (2 mu^2 (1 + mu^2))``, differentiated here.
+        """
+        pen, mu = self.pen[first : first + dim], scale[0]
+        g = gaps[first : first + dim]
+        u = scale * g
+        n, t = u[0], float(np.linalg.norm(u[1:]))
+        zero = (0.0, np.zeros(dim), np.zeros((dim, dim)))
+        if pen[0] <= 0.0 or n >= mu * t or (t <= 0.0 and n >= 0.0):
+            return zero
+        if mu * n + t <= 0.0 or (t <= 0.0 and n < 0.0):
+            return 0.5 * float(pen @ g**2), pen * g, np.diag(pen)
+        dm = pen[0] / (mu**2 * (1.0 + mu**2))
+        c = n - mu * t  # the cost is dm c^2 / 2, c(u) = u_0 - mu |u_t|
+        dc = np.concatenate([[1.0], -mu * u[1:] / t])
+        d2c = np.zeros((dim, dim))
+        d2c[1:, 1:] = -mu * (np.eye(dim - 1) / t - np.outer(u[1:], u[1:]) / t**3)
+        hess_u = dm * (np.outer(dc, dc) + c * d2c)
+        return 0.5 * dm * c * c, scale * dm * c * dc, scale[:, None] * hess_u * scale[None, :]
+
+    def _cones(self, yf):
+        gaps = self.jac @ yf - self.target
+        return [(first, dim, *self._cone(first, dim, scale, gaps)) for first, dim, scale in self.cones]
 
     def energy(self, yf) -> float:
         """The penalty at ``yf``."""
         gap = self._gap(yf)
-        return 0.5 * float(np.sum(self.pen * gap * gap))
+        return 0.5 * float(np.sum(self.pen * gap * gap)) + sum(c[2] for c in self._cones(yf))
 
     def gradient(self, yf) -> np.ndarray:
         """Its gradient at ``yf``."""
-        return self.jac.T @ (self.pen * self._gap(yf))
+        dg = self.pen * self._gap(yf)
+        for first, dim, _, grad, _ in self._cones(yf):
+            dg[first : first + dim] = grad
+        return self.jac.T @ dg
 
     def hessian(self, yf):
-        """Its Hessian at ``yf``: ``J^T diag(pen) J`` over the rows that hold there."""
-        active = (~self.sided) | (self.jac @ yf - self.target < 0.0)
-        return (self.jac.T @ sp.diags(self.pen * active) @ self.jac).tocsr()
+        """Its Hessian at ``yf``: ``J^T diag(pen) J`` over the rows that hold there, and the cones' ``J^T H J``."""
+        active = ((~self.sided) | (self.jac @ yf - self.target < 0.0)) & self._plain
+        out = self.jac.T @ sp.diags(self.pen * active) @ self.jac
+        for first, dim, _, _, hess in self._cones(yf):
+            if np.any(hess):
+                block = self.jac[first : first + dim]
+                out = out + block.T @ sp.csr_matrix(hess) @ block
+        return out.tocsr()
 
 
 def simulate(step_forces, x0: np.ndarray, v0: np.ndarray, masses: np.ndarray, free: np.ndarray, h: float,

@@ -243,19 +243,24 @@ def mjdata_offsets() -> dict[str, int]:
 #: The arrays an implicit step reads: for MuJoCo's constraints (``native.constraints``), the previous step's
 #: accelerations and the constraint rows, pointers into ``mjData``'s arena set anew every step (``nefc``, the rows'
 #: count, is an integer field); for the host's known forces (``scene.host_forces``), the applied forces, the bodies'
-#: centres of mass and MuJoCo's damping forces.
+#: centres of mass and MuJoCo's damping forces; the contacts (an elliptic cone's ``mu`` and ``friction``).
 CONSTRAINT_FIELDS = ("qacc", "efc_type", "efc_id", "efc_J_rownnz", "efc_J_rowadr", "efc_J_colind", "efc_J", "efc_pos",
                      "efc_margin", "efc_R", "efc_KBIP",
-                     "qfrc_applied", "xfrc_applied", "xipos", "qfrc_damper")  # fmt: skip
+                     "qfrc_applied", "xfrc_applied", "xipos", "qfrc_damper", "contact")  # fmt: skip
 #: The ones a dense Jacobian leaves empty.
 _SPARSE_ONLY = ("efc_J_rownnz", "efc_J_rowadr", "efc_J_colind")
 
 
 def _constraint_probe(jacobian: str) -> mujoco.MjData:
-    """A sphere resting on a plane, with a ``dense`` or ``sparse`` Jacobian, after ``mj_forward`` (rows > 0)."""
+    """Two spheres resting on a plane, with a ``dense`` or ``sparse`` Jacobian, after ``mj_forward`` (rows > 0).
+
+    The second sphere's friction differs from the first's (the contacts' fields are told apart).
+    """
     model = _compile(
         f'<mujoco><option jacobian="{jacobian}"/><worldbody><geom type="plane" size="1 1 .1"/>'
-        '<body pos="0 0 .09"><freejoint/><geom size=".1" mass="1"/></body></worldbody></mujoco>'
+        '<body pos="0 0 .09"><freejoint/><geom size=".1" mass="1"/></body>'
+        '<body pos=".5 0 .09"><freejoint/><geom size=".1" mass="1" friction=".7 .02 .003"/></body>'
+        "</worldbody></mujoco>"
     )
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
@@ -264,7 +269,9 @@ def _constraint_probe(jacobian: str) -> mujoco.MjData:
 
 @functools.lru_cache(maxsize=1)
 def constraint_offsets() -> dict[str, int]:
-    """Byte offsets of :data:`CONSTRAINT_FIELDS` and of ``nefc`` in ``mjData``, and ``nefc``'s size in bytes.
+    """Byte offsets of :data:`CONSTRAINT_FIELDS`, ``nefc`` and ``mjContact``'s fields; ``nefc``'s size in bytes.
+
+    ``contact_size``, ``contact_mu``, ``contact_friction``: ``sizeof(mjContact)`` and its fields' offsets.
 
     From the shipped declarations only (the arrays are empty until a step makes rows, so there is nothing to scan
     for), checked on a dense and a sparse probe with contact rows.
@@ -277,16 +284,24 @@ def constraint_offsets() -> dict[str, int]:
         layout = header_struct("mjData")
         off = {f: getattr(layout, f).offset for f in CONSTRAINT_FIELDS + ("nefc",)}
         off["nefc_bytes"] = getattr(layout, "nefc").size
+        contact = header_struct("mjContact")
+        off |= {"contact_size": ctypes.sizeof(contact), "contact_mu": contact.mu.offset,
+                "contact_friction": contact.friction.offset}  # fmt: skip
     except (_LayoutError, AttributeError) as err:
         raise RuntimeError(f"cannot find mjData's constraint arrays for the implicit step: {err}") from None
     word = ctypes.c_int64.from_address
     count = ctypes.c_int32 if off["nefc_bytes"] == 4 else ctypes.c_int64
     for jacobian in ("dense", "sparse"):  # also the checks of the fields the scan cannot tell apart (qacc)
         d = _constraint_probe(jacobian)
-        fields = [f for f in CONSTRAINT_FIELDS if jacobian == "sparse" or f not in _SPARSE_ONLY]
+        fields = [f for f in CONSTRAINT_FIELDS if (jacobian == "sparse" or f not in _SPARSE_ONLY) and f != "contact"]
         bad = [f for f in fields if word(d._address + off[f]).value != getattr(d, f).ctypes.data]
         if count.from_address(d._address + off["nefc"]).value != d.nefc or d.nefc == 0:
             bad.append("nefc")
+        last = word(d._address + off["contact"]).value + (d.ncon - 1) * off["contact_size"]
+        held = [ctypes.c_double.from_address(last + off["contact_mu"]).value]
+        held += [ctypes.c_double.from_address(last + off["contact_friction"] + 8 * j).value for j in range(5)]
+        if d.ncon == 0 or held != [d.contact.mu[-1], *d.contact.friction[-1]]:
+            bad.append("contact")  # its pointer and the fields read in it
         if bad:
             raise RuntimeError(f"mjData fields {bad} are not where this MuJoCo's declarations put them")
     return off

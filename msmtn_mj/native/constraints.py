@@ -19,10 +19,20 @@ the row must then reach ``a_ref - J_other a_other``.
 
 **Which rows.** Every row with a nonzero Jacobian entry on a membrane dof, at most :data:`MAX_ROW_DOFS` of them
 (a triangle's three vertices). One-sided: frictionless and pyramidal contacts (a pyramid's edges are its friction
-too), an elliptic contact's normal, joint and tendon limits; two-sided: equality constraints. Left out, and
-counted: rows that move more dofs, friction-loss rows (a box, not a penalty) and an elliptic contact's friction
-rows (its cone is not a penalty either: held as sticking, a plate pressed into the drum ran away). A row left out
-stays in the step's lagged estimate of the other forces (:mod:`msmtn_mj.native.implicit`, "Constraints").
+too), joint and tendon limits; two-sided: equality constraints; an elliptic contact's rows held together (below).
+Left out, and counted: rows that move more dofs (an elliptic contact's whole group with its first row) and
+friction-loss rows (a box, not a penalty). A row left out stays in the step's lagged estimate of the other forces
+(:mod:`msmtn_mj.native.implicit`, "Constraints").
+
+**Elliptic cones.** An elliptic contact's ``dim`` rows (normal first, then friction) are one cost, MuJoCo's
+primal cost of the cone (its Newton solver's, ``mj_constraintUpdate``): with ``g`` the rows' gaps
+(:func:`row_gap`, ``h^2`` times MuJoCo's ``jar``), ``U_0 = mu g_0``, ``U_j = f_j g_j`` (``mu`` and the friction
+coefficients ``f`` the contact's), ``N = U_0`` and ``T = |U_{1..}|``: nothing where ``N >= mu T`` (separating, or
+inside the cone's dual: sticking costs nothing more), every row's quadratic ``pen_j g_j^2 / 2`` where
+``mu N + T <= 0`` (the force inside the friction cone), and in between ``pen_0 (N - mu T)^2 / (2 mu^2 (1 + mu^2))``
+(the force on the cone's surface: sliding). Its Hessian there (positive semidefinite) is MuJoCo's cone Hessian.
+Held row by row, as sticking, the friction rows of a plate pressed into a drum ran away at the first contact; held
+as this one cost, the press rests where MuJoCo's explicit run does (``tests/test_native_constraints.py``).
 """
 
 from __future__ import annotations
@@ -71,17 +81,22 @@ def constraint_rows(model: mujoco.MjModel, data: mujoco.MjData, system: np.ndarr
     """
     system = np.asarray(system)
     jac = dense_jacobian(model, data)
-    rows, left_out = [], 0
+    rows, left_out, group = [], 0, False  # group: the elliptic contact of the last first row is held
     for i in range(data.nefc):
         cols = np.flatnonzero((jac[i] != 0.0) & (system >= 0))
-        if cols.size == 0:
-            continue
         kind = int(data.efc_type[i])
-        normal = kind == _T.mjCNSTR_CONTACT_ELLIPTIC and data.contact.efc_address[data.efc_id[i]] == i
-        friction = kind == _T.mjCNSTR_CONTACT_ELLIPTIC and not normal
-        if kind in LEFT_OUT or friction or cols.size > MAX_ROW_DOFS:
-            left_out += 1
+        elliptic = kind == _T.mjCNSTR_CONTACT_ELLIPTIC
+        first = elliptic and data.contact.efc_address[data.efc_id[i]] == i
+        if elliptic and not first:  # a friction row: held with its contact's first row, or left out with it
+            if not group:
+                left_out += cols.size > 0
+                continue
+        elif cols.size == 0 or kind in LEFT_OUT or cols.size > MAX_ROW_DOFS:
+            left_out += cols.size > 0
+            group = False
             continue
+        else:
+            group = first
         row = np.zeros(CROW.size)
         row[CROW.dof : CROW.dof + MAX_ROW_DOFS] = -1.0
         row[CROW.dof : CROW.dof + cols.size] = system[cols]
@@ -91,7 +106,12 @@ def constraint_rows(model: mujoco.MjModel, data: mujoco.MjData, system: np.ndarr
         other = np.where(system >= 0, 0.0, jac[i])  # the row's other side: its acceleration of the last step
         violation = data.efc_pos[i] - data.efc_margin[i]  # a contact's reference pushes to its margin
         row[CROW.aref] = -b * float(jac[i] @ data.qvel) - k * imp * violation - float(other @ data.qacc)
-        row[CROW.sided] = 1.0 if kind in ONE_SIDED or normal else 0.0
+        row[CROW.sided] = 1.0 if kind in ONE_SIDED or first else 0.0
+        if elliptic:
+            con, j = data.contact[int(data.efc_id[i])], i - int(data.contact.efc_address[data.efc_id[i]])
+            row[CROW.cone] = con.mu if j == 0 else con.friction[j - 1]
+            row[CROW.dim] = con.dim if j == 0 else 0.0
+            row[CROW.sided] = 0.0 if j else 1.0
         rows.append(row)
     return np.array(rows).reshape(-1, CROW.size), left_out
 
@@ -126,7 +146,8 @@ def read_rows(ctx, dptr, qvel, qacc, sysmap, crow):
     rownnz = carray(_ptr_i32(_word(dptr + ctx[CTX.rownnz])), (nefc,)) if sparse else carray(_ptr_i32(0), (0,))
     rowadr = carray(_ptr_i32(_word(dptr + ctx[CTX.rowadr])), (nefc,)) if sparse else carray(_ptr_i32(0), (0,))
     colind_at = _word(dptr + ctx[CTX.colind]) if sparse else 0
-    count, left_out = 0, 0
+    contacts = _word(dptr + ctx[CTX.contact])
+    count, left_out, group, dim, start_of = 0, 0, False, 1, 0  # group: the last first row's contact is held
     for i in range(nefc):
         start, nnz = (rowadr[i], rownnz[i]) if sparse else (i * nv, nv)
         vals = carray(_ptr_f64(jac_at + 8 * start), (nnz,))
@@ -143,19 +164,36 @@ def read_rows(ctx, dptr, qvel, qacc, sysmap, crow):
                     row[CROW.dof + taken], row[CROW.jac + taken] = s, vals[t]
                 taken += 1
         kind = kinds[i]
-        if taken == 0:
-            continue
-        normal = kind == _ELLIPTIC and (i == 0 or kinds[i - 1] != _ELLIPTIC or ids[i - 1] != ids[i])
-        lagged = kind == _FRICTION_DOF or kind == _FRICTION_TENDON or (kind == _ELLIPTIC and not normal)
-        if taken > 9 or count >= crow.shape[0] or lagged:
-            left_out += 1
-            continue
+        first = kind == _ELLIPTIC and (i == 0 or kinds[i - 1] != _ELLIPTIC or ids[i - 1] != ids[i])
+        if kind == _ELLIPTIC and not first:  # a friction row: held with its contact's first row, or left out
+            if not group:
+                left_out += 1 if taken > 0 else 0
+                continue
+        else:
+            dim = 1
+            while first and i + dim < nefc and kinds[i + dim] == _ELLIPTIC and ids[i + dim] == ids[i]:
+                dim += 1
+            group = False
+            if taken == 0:
+                continue
+            if taken > 9 or count + dim > crow.shape[0] or kind == _FRICTION_DOF or kind == _FRICTION_TENDON:
+                left_out += 1
+                continue
+            group = first
         for j in range(taken, 9):
             row[CROW.dof + j], row[CROW.jac + j] = -1.0, 0.0
         row[CROW.comp] = comp[i]
         row[CROW.aref] = -kbip[i, 1] * jv - kbip[i, 0] * kbip[i, 2] * (pos[i] - margin[i]) - other
         row[CROW.sided] = 0.0 if kind == _EQUALITY else 1.0
-        row[CROW.pen] = 0.0
+        row[CROW.pen], row[CROW.cone], row[CROW.dim] = 0.0, 0.0, 0.0
+        if kind == _ELLIPTIC:  # the contact's mu (first row) or friction coefficient, read in its mjContact
+            con = contacts + ids[i] * ctx[CTX.consize]
+            j = 0 if first else int(i - start_of)
+            at = con + ctx[CTX.conmu] if first else con + ctx[CTX.confric] + 8 * (j - 1)
+            row[CROW.cone] = carray(_ptr_f64(at), (1,))[0]
+            row[CROW.dim] = dim if first else 0.0
+            row[CROW.sided] = 1.0 if first else 0.0
+        start_of = i if first else start_of
         count += 1
     return count, left_out
 
@@ -197,14 +235,78 @@ def active_gap(row, yf, xf, vel, h):
 
 
 @njit(**NJIT_OPTIONS)
+def cone(crow, r, yf, xf, vel, h, dg, hess, want):
+    """The elliptic contact whose rows start at ``crow[r]``: its cost at ``yf`` (module docstring, "Elliptic cones").
+
+    Fills ``dg (6,)`` with the cost's gradient in the rows' gaps and, with ``want``, ``hess (6, 6)`` with its
+    Hessian there (MuJoCo's cone Hessian in the middle zone); entries past the contact's ``dim`` are left alone.
+    """
+    dim, mu, pen0 = int(crow[r, CROW.dim]), crow[r, CROW.cone], crow[r, CROW.pen]
+    gap = np.empty(6)
+    t2 = 0.0
+    for j in range(dim):
+        gap[j] = row_gap(crow[r + j], yf, xf, vel, h)
+        dg[j] = 0.0
+        if want:
+            for k in range(dim):
+                hess[j, k] = 0.0
+        if j > 0:
+            t2 += (crow[r + j, CROW.cone] * gap[j]) ** 2
+    n, t = mu * gap[0], np.sqrt(t2)
+    if pen0 <= 0.0 or n >= mu * t or (t <= 0.0 and n >= 0.0):  # separating, or sticking inside the dual cone
+        return 0.0
+    if mu * n + t <= 0.0 or (t <= 0.0 and n < 0.0):  # inside the friction cone: every row's quadratic
+        energy = 0.0
+        for j in range(dim):
+            pen = crow[r + j, CROW.pen]
+            energy += 0.5 * pen * gap[j] * gap[j]
+            dg[j] = pen * gap[j]
+            if want:
+                hess[j, j] = pen
+        return energy
+    dm = pen0 / (mu * mu * (1.0 + mu * mu))  # on the cone's surface: sliding
+    nmt = n - mu * t
+    dg[0] = dm * nmt * mu
+    for j in range(1, dim):
+        f = crow[r + j, CROW.cone]
+        dg[j] = -dm * nmt * mu * f * gap[j] * f / t
+    if want:  # MuJoCo's cone Hessian in U = diag(mu, f) g, then scaled back to the gaps
+        hess[0, 0] = 1.0
+        for j in range(1, dim):
+            uj = crow[r + j, CROW.cone] * gap[j]
+            hess[0, j] = hess[j, 0] = -mu * uj / t
+            for k in range(1, dim):
+                uk = crow[r + k, CROW.cone] * gap[k]
+                hess[j, k] = mu * n / (t * t * t) * uj * uk + ((mu * mu - mu * n / t) if j == k else 0.0)
+        for j in range(dim):
+            sj = mu if j == 0 else crow[r + j, CROW.cone]
+            for k in range(dim):
+                hess[j, k] *= dm * sj * (mu if k == 0 else crow[r + k, CROW.cone])
+    return 0.5 * dm * nmt * nmt
+
+
+@njit(**NJIT_OPTIONS)
 def penalty(crow, ncrow, yf, xf, vel, h, g, gradient):
     """The constraint rows' penalty energy at ``yf``; with ``gradient``, its gradient added into ``g (N,)``.
 
-    ``pen / 2`` times the active gap squared: MuJoCo's primal cost of the row (one-sided rows: half a quadratic).
+    ``pen / 2`` times the active gap squared: MuJoCo's primal cost of the row (one-sided rows: half a quadratic);
+    an elliptic contact's rows together, its cone's cost (:func:`cone`).
     """
     energy = 0.0
-    for r in range(ncrow):
+    dg, hess = np.empty(6), np.empty((6, 6))
+    r = 0
+    while r < ncrow:
         row = crow[r]
+        dim = int(row[CROW.dim])
+        if dim > 1:
+            energy += cone(crow, r, yf, xf, vel, h, dg, hess, False)
+            for a in range(dim if gradient else 0):
+                for j in range(9):
+                    s = int(crow[r + a, CROW.dof + j])
+                    if s >= 0:
+                        g[s] += dg[a] * crow[r + a, CROW.jac + j]
+            r += dim
+            continue
         gap = active_gap(row, yf, xf, vel, h)
         if gap != 0.0:
             energy += 0.5 * row[CROW.pen] * gap * gap
@@ -213,6 +315,7 @@ def penalty(crow, ncrow, yf, xf, vel, h, g, gradient):
                     s = int(row[CROW.dof + j])
                     if s >= 0:
                         g[s] += row[CROW.pen] * gap * row[CROW.jac + j]
+        r += 1
     return energy
 
 
@@ -231,11 +334,21 @@ def rows_signature(crow, ncrow):
 def add_row_blocks(values, lin, crow, ncrow, yf, xf, vel, h):
     """Add ``pen J^T J`` of each row active at ``yf`` to the Newton matrix ``values`` (entries its solver stores).
 
-    ``lin``: the solver (:mod:`msmtn_mj.native.linear`). An entry outside the stored pattern (two dofs of one row
-    that share no triangle) is left out: the matrix of the Newton step only, not the potential.
+    An elliptic contact's rows add ``J^T H J``, ``H`` its cone's Hessian in their gaps (:func:`cone`). ``lin``: the
+    solver (:mod:`msmtn_mj.native.linear`). An entry outside the stored pattern (two dofs of one row that share no
+    triangle) is left out: the matrix of the Newton step only, not the potential.
     """
-    for r in range(ncrow):
+    dg, hess = np.empty(6), np.empty((6, 6))
+    r = 0
+    while r < ncrow:
         row = crow[r]
+        dim = int(row[CROW.dim])
+        if dim > 1:
+            if cone(crow, r, yf, xf, vel, h, dg, hess, True) > 0.0:
+                _add_group_blocks(values, lin, crow, r, dim, hess)
+            r += dim
+            continue
+        r += 1
         if row[CROW.pen] <= 0.0 or (row[CROW.sided] != 0.0 and row_gap(row, yf, xf, vel, h) >= 0.0):
             continue
         for j in range(9):
@@ -249,3 +362,21 @@ def add_row_blocks(values, lin, crow, ncrow, yf, xf, vel, h):
                 p = linear_entry(lin, sj, sk)
                 if p >= 0:
                     values[p] += row[CROW.pen] * row[CROW.jac + j] * row[CROW.jac + k]
+
+
+@njit(**NJIT_OPTIONS)
+def _add_group_blocks(values, lin, crow, r, dim, hess):
+    """Add ``J^T H J`` of the ``dim`` rows from ``crow[r]`` (``H``: ``hess``), each stored entry once."""
+    for a in range(dim):
+        for j in range(9):
+            sj = int(crow[r + a, CROW.dof + j])
+            if sj < 0:
+                continue
+            for b in range(dim):
+                for k in range(9):
+                    sk = int(crow[r + b, CROW.dof + k])
+                    if sk < 0 or sk > sj:  # the entry (sj, sk) once: from its lower half and the diagonal
+                        continue
+                    p = linear_entry(lin, sj, sk)
+                    if p >= 0:
+                        values[p] += hess[a, b] * crow[r + a, CROW.jac + j] * crow[r + b, CROW.jac + k]

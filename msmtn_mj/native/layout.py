@@ -64,7 +64,7 @@ CTX = record("Context", (
     "stats", "block", "steps", "maxiter", "enabled", "floats", "qvel", "xpos", "xmat", "applyft", "pressure", "memf",
     "timestep", "checks", "fail", "failf", "nefc", "nefc64", "efctype", "efcid", "rownnz", "rowadr", "colind",
     "efcj", "efcpos", "efcr", "kbip", "sparse", "qacc", "efcmargin", "qfrcapp", "xfrcapp", "xipos", "qfrcdamp",
-    "nbody", "rne", "integ", "dflags", "volume",
+    "nbody", "rne", "integ", "dflags", "volume", "contact", "consize", "conmu", "confric",
 ))  # fmt: skip
 #: A context's floats: slave tolerance, the (3, 3) slave barycentric coordinates, the guard's limits (squared
 #: collapsed area ratio, squared edge stretch, accepted slave residual).
@@ -138,5 +138,7 @@ VEC = record("Vectors", (
 #: A constraint row of an implicit step (``native.implicit``, "Constraints"), one of MuJoCo's ``efc`` rows that
 #: moves the membrane: the system indices of the membrane dofs it moves (-1: none) and its Jacobian there, MuJoCo's
 #: compliance ``R`` (``R f = a_ref - J a``) and reference acceleration ``a_ref`` now, whether it is one-sided
-#: (contacts, limits: 1) or not (equality: 0), and the penalty the step gives it.
-CROW = record("ConstraintRow", (("dof", 9), ("jac", 9), "comp", "aref", "sided", "pen"))
+#: (contacts, limits: 1) or not (equality: 0), the penalty the step gives it, and for an elliptic contact's rows
+#: (held together, ``native.constraints``, "Elliptic cones") the scale of its cone (``mu`` on the first row, the
+#: friction coefficient on the others; 0 on any other row) and, on the first row, the contact's ``dim`` (else 0).
+CROW = record("ConstraintRow", (("dof", 9), ("jac", 9), "comp", "aref", "sided", "pen", "cone", "dim"))

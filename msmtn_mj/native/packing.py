@@ -121,7 +121,8 @@ class ContextPacking:
         names = {"qacc": "qacc", "efcmargin": "efc_margin", "nefc": "nefc", "efctype": "efc_type",
                  "efcid": "efc_id", "rownnz": "efc_J_rownnz", "rowadr": "efc_J_rowadr", "colind": "efc_J_colind",
                  "efcj": "efc_J", "efcpos": "efc_pos", "efcr": "efc_R", "kbip": "efc_KBIP", "qfrcapp": "qfrc_applied",
-                 "xfrcapp": "xfrc_applied", "xipos": "xipos", "qfrcdamp": "qfrc_damper"}  # fmt: skip
+                 "xfrcapp": "xfrc_applied", "xipos": "xipos", "qfrcdamp": "qfrc_damper", "contact": "contact",
+                 "consize": "contact_size", "conmu": "contact_mu", "confric": "contact_friction"}  # fmt: skip
         if not any(b.implicit is not None for b in self.bindings):
             return dict.fromkeys([*names, "nefc64", "sparse"], 0)
         off = constraint_offsets()
