@@ -1,18 +1,19 @@
 r"""Block-Jacobi preconditioned conjugate gradient for the Newton matrix of a native implicit step.
 
-Not part of the package: :mod:`msmtn_mj.native.linear` chooses between the direct solvers, and this PCG is only the
-comparison of ``benchmarks/implicit_solvers.py`` (it was ``msmtn_mj/native/cg.py``; issue 24 may want an iterative
-solver). Compiled on every run, not cached: :func:`msmtn_mj.native.kernels.drop_stale_caches` does not look here.
+Not part of the package: :mod:`msmtn_mj.runtime.native.linear` chooses between the direct solvers, and this PCG is only
+the comparison of ``benchmarks/implicit_solvers.py`` (it was ``msmtn_mj/runtime/native/cg.py``; issue 24 may want an
+iterative solver). Compiled on every run, not cached: :func:`msmtn_mj.runtime.native.kernels.drop_stale_caches` does not
+look here.
 
-The matrix is that of :mod:`msmtn_mj.native.solve`: a positive mass diagonal plus symmetric ``9 x 9`` triangle
+The matrix is that of :mod:`msmtn_mj.runtime.native.solve`: a positive mass diagonal plus symmetric ``9 x 9`` triangle
 blocks over the free vertices' dofs (three per vertex, system dof ``index[v] + c``). Here it is held whole
 (both triangles) as a block-sparse row matrix of ``3 x 3`` blocks, one block row per free vertex in the system
 order, the block columns of a row sorted: row ``s`` (dofs ``3 s .. 3 s + 2``) has the blocks
 ``k = indptr[s] .. indptr[s + 1] - 1``, block column ``indices[k]``, entry ``(c, d)`` at ``values[9 k + 3 c + d]``.
 Storage grows like the mesh: on a grid, 7 blocks per vertex, 504 bytes of values per free vertex.
 
-:class:`BlockCSR` has the ``pos`` and ``diag`` maps of :class:`msmtn_mj.native.solve.Envelope`, so
-:func:`msmtn_mj.native.tangent.assemble` (and ``add_cst_tangent``, ``add_spring_tangent``) fill it unchanged;
+:class:`BlockCSR` has the ``pos`` and ``diag`` maps of :class:`msmtn_mj.runtime.native.solve.Envelope`, so
+:func:`msmtn_mj.runtime.native.tangent.assemble` (and ``add_cst_tangent``, ``add_spring_tangent``) fill it unchanged;
 every one of an element's 81 entries has a slot (full storage), so a symmetric element block adds each matrix
 entry once.
 
@@ -28,8 +29,8 @@ direction with :math:`p^T A p \le 0` (MSMTN's negative springs) stops it with :d
 ``x`` left at the last iterate, and the caller falls back (as on the envelope factor's negative pivots).
 :func:`forcing_term` gives the inexact-Newton tolerance (Eisenstat–Walker) for ``rtol``.
 
-The numeric functions are numba ``@njit`` (:data:`msmtn_mj.native.kernels.NJIT_OPTIONS`: no GIL, no fastmath; here
-not cached) with array arguments only, callable from other njit code and cfuncs; each call's work vectors are
+The numeric functions are numba ``@njit`` (:data:`msmtn_mj.runtime.native.kernels.NJIT_OPTIONS`: no GIL, no fastmath;
+here not cached) with array arguments only, callable from other njit code and cfuncs; each call's work vectors are
 the caller's (per ``mjData``).
 """
 
@@ -40,8 +41,8 @@ import math
 import numpy as np
 from numba import njit
 
-from msmtn_mj.native.kernels import NJIT_OPTIONS as _PACKAGE_OPTIONS
-from msmtn_mj.native.solve import _dot, _vertex_dofs
+from msmtn_mj.runtime.native.kernels import NJIT_OPTIONS as _PACKAGE_OPTIONS
+from msmtn_mj.runtime.native.solve import _dot, _vertex_dofs
 
 NJIT_OPTIONS = dict(_PACKAGE_OPTIONS, cache=False)  # outside the package: no stale-cache check sees this file
 

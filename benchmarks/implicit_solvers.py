@@ -2,14 +2,14 @@
 
 For square grids (boundary held) of about 2,000, 8,000, 20,000 and 100,000 triangles, the Newton matrix
 ``M / h^2 + K`` (lumped masses; ``K`` the CST tangent with compression dropped,
-:func:`msmtn_mj.native.tangent.add_cst_tangent`) at a stretched, wrinkled state (``x`` scaled by
+:func:`msmtn_mj.runtime.native.tangent.add_cst_tangent`) at a stretched, wrinkled state (``x`` scaled by
 ``(1.03, 1.02, 1)``, out-of-plane noise of 1 cm), at ``h`` = 2 ms and 20 ms. Per size and ``h`` (best of the
 repeats, seconds):
 
 - ``assemble``: zeroing the values, the mass diagonal and the tangent, into each structure;
-- ``envelope``: :func:`~msmtn_mj.native.solve.envelope_factor` plus one
-  :func:`~msmtn_mj.native.solve.envelope_solve` (RCM envelope, :mod:`msmtn_mj.native.solve`); ``env solve``:
-  the solve alone, with a kept factor (the step's modified Newton reuses a factor while it earns its keep);
+- ``envelope``: :func:`~msmtn_mj.runtime.native.solve.envelope_factor` plus one
+  :func:`~msmtn_mj.runtime.native.solve.envelope_solve` (RCM envelope, :mod:`msmtn_mj.runtime.native.solve`); ``env
+  solve``: the solve alone, with a kept factor (the step's modified Newton reuses a factor while it earns its keep);
 - ``pcg cold``: :func:`~block_pcg.block_jacobi` plus :func:`~block_pcg.pcg` from zero, to
   a relative residual of 1e-6; ``pcg warm``: the same from the solution of a right-hand side 1% away (the
   previous Newton iteration or step, roughly); ``cold 1e-2``: from zero to 1e-2, an inexact Newton
@@ -26,10 +26,10 @@ Material: E = 80000, nu = 0.4, t = 0.001, density 10 on the unit square (total m
 With ``--scaling``, instead: the scaling table of the three solvers on squares of 2,000, 8,000, 20,000, 50,000
 and 100,000 triangles at ``h`` = 2 ms, per size (best of the repeats):
 
-- ``envelope``: the assembly, :func:`~msmtn_mj.native.solve.envelope_factor` and one
-  :func:`~msmtn_mj.native.solve.envelope_solve`, apart; skipped above :data:`ENVELOPE_MAX_TRIANGLES` (at 100,000
+- ``envelope``: the assembly, :func:`~msmtn_mj.runtime.native.solve.envelope_factor` and one
+  :func:`~msmtn_mj.runtime.native.solve.envelope_solve`, apart; skipped above :data:`ENVELOPE_MAX_TRIANGLES` (at 100,000
   triangles its factor takes about 10 s and holds about 0.5 GiB, extrapolated with its exponents);
-- ``sparse``: the supernodal nested-dissection ``L D L^T`` (:mod:`msmtn_mj.native.sparse_ldl`): the symbolic
+- ``sparse``: the supernodal nested-dissection ``L D L^T`` (:mod:`msmtn_mj.runtime.native.sparse_ldl`): the symbolic
   analysis (ordering, tree, supernodes, ``pos``; once per membrane), the assembly (as ``assemble`` above), the
   factor, one solve; ``nnz(L)`` in the
   nested-dissection and (for comparison, symbolic only) reverse Cuthill–McKee orders;
@@ -54,10 +54,10 @@ import numpy as np
 from msmtn_mj import Material, Mesh
 from msmtn_mj.app.bench_settings import machine
 from msmtn_mj.damping import StrainKinematics
-from msmtn_mj.native import kernels as nk
-from msmtn_mj.native import tangent as nt
-from msmtn_mj.native.solve import Envelope, envelope_factor, envelope_solve
-from msmtn_mj.native.sparse_ldl import SparseLDL, sparse_ldl_factor, sparse_ldl_solve
+from msmtn_mj.runtime.native import kernels as nk
+from msmtn_mj.runtime.native import tangent as nt
+from msmtn_mj.runtime.native.solve import Envelope, envelope_factor, envelope_solve
+from msmtn_mj.runtime.native.sparse_ldl import SparseLDL, sparse_ldl_factor, sparse_ldl_solve
 from msmtn_mj.scene.spec import lumped_masses
 
 MATERIAL = Material(80000.0, 0.4, 0.001, 10.0)

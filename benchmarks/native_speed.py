@@ -14,9 +14,10 @@ Prints two tables (median over repeats, spread = min..max of the repeats):
 
 4. (``--rubber``, alone) the rubber laws' native kernels (``fem-rubber``: neo-Hookean, Mooney-Rivlin, Gent,
    3-term Ogden) against ``msmtn`` on the same mesh and state (the square stretched by 1.3 x 1.1, curved, moving
-   along a smooth path), interleaved in one run: ns per triangle of the forces (``native.kernels.accumulate``)
-   and of the Newton matrix the implicit step assembles (the exact tangent: ``native.tangent.add_rubber_tangent``,
-   ``msmtn``'s StVK CST ``add_cst_tangent``), each with its ratio to ``msmtn``.
+   along a smooth path), interleaved in one run: ns per triangle of the forces (``runtime.native.kernels.accumulate``)
+   and of the Newton matrix the implicit step assembles (the exact tangent:
+   ``runtime.native.tangent.add_rubber_tangent``, ``msmtn``'s StVK CST ``add_cst_tangent``), each with its ratio to
+   ``msmtn``.
 
 Material: E = 80000, nu = 0.4, t = 0.001 on the unit square, total mass 0.01 (the rubber: ``Material.rubber`` of
 the same small-strain stiffness, E = 3 mu_0 = 80000).
@@ -37,17 +38,18 @@ import mujoco
 import numpy as np
 from numba import njit
 
-from msmtn_mj import Material, Mesh, native, rubber
+from msmtn_mj import Material, Mesh, rubber
 from msmtn_mj.app import bench
 from msmtn_mj.damping import StrainKinematics
-from msmtn_mj.dynamics.divergence import COLLAPSED_AREA_RATIO
 from msmtn_mj.elastic.forces import SPRING_MODELS, SpringModel
 from msmtn_mj.elastic.hyperelastic import HyperelasticFem
-from msmtn_mj.native import accumulate as na
-from msmtn_mj.native import guard as ng
-from msmtn_mj.native import kernels as nk
-from msmtn_mj.native import tangent as nt
-from msmtn_mj.scene.callback import membranes_from_model
+from msmtn_mj.runtime import native
+from msmtn_mj.runtime.divergence import COLLAPSED_AREA_RATIO
+from msmtn_mj.runtime.membrane import membranes_from_model
+from msmtn_mj.runtime.native import accumulate as na
+from msmtn_mj.runtime.native import guard as ng
+from msmtn_mj.runtime.native import kernels as nk
+from msmtn_mj.runtime.native import tangent as nt
 from msmtn_mj.scene.spec import add_membrane
 
 MATERIAL = Material(80000.0, 0.4, 0.001, 10.0)
@@ -100,7 +102,7 @@ def trajectory(mesh: Mesh, n: int, states: int = 16) -> list[np.ndarray]:
 
 
 def kernel_table(sizes, repeats, min_seconds) -> None:
-    """Table 1: ns per triangle of each kernel (``native.accumulate.accumulate`` called directly)."""
+    """Table 1: ns per triangle of each kernel (``runtime.native.accumulate.accumulate`` called directly)."""
     cols = list(SPRING_MODELS) + ["numpy msmtn"]
     print("\n1. Kernel alone: ns per triangle, median (min..max); warm started along a smooth motion, one")
     print("   Newton step per call and the callback's tolerance (msmtn); numpy: SpringModel.forces")
@@ -318,7 +320,7 @@ def rubber_table(sizes, repeats, min_seconds) -> list[dict]:
     """
     print("\n4. Rubber laws (fem-rubber) against msmtn: ns per triangle, median (min..max), and the ratio of the")
     print("   medians to msmtn's, timed interleaved on the same mesh and state (stretch 1.3 x 1.1, curved, moving);")
-    print("   forces: native.kernels.accumulate; tangent: the implicit step's exact element matrices")
+    print("   forces: runtime.native.kernels.accumulate; tangent: the implicit step's exact element matrices")
     rows = []
     for size in sizes:
         n = cells_for(size)

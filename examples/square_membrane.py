@@ -3,7 +3,7 @@
 Runs ``models/square_membrane/scene.xml`` (MSMTN, Python or native callback) and compares the final
 displacements with :func:`msmtn_mj.statics.solve_static` for the same mesh, material, fixed vertices and load.
 With ``--implicit --timestep 0.002`` it runs at MuJoCo's default timestep, 2.7x the scene's explicit limit, by
-the native backward-Euler step (:mod:`msmtn_mj.native.implicit`).
+the native backward-Euler step (:mod:`msmtn_mj.runtime.native.implicit`).
 
     python examples/square_membrane.py [--steps 3000] [--viewer] [--implicit] [--timestep 0.002]
 """

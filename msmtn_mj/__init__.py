@@ -10,16 +10,6 @@ check_mujoco_version()  # before anything reads MuJoCo's structs: a clear Import
 
 from msmtn_mj.advice import advise, advise_membrane
 from msmtn_mj.damping import Damping
-from msmtn_mj.dynamics.contact_coupling import ContactCouplingWarning
-from msmtn_mj.dynamics.divergence import DivergenceError, DivergenceGuard
-from msmtn_mj.dynamics.host_settings import CallbackReplacedError, HostSettingError, HostSettingWarning
-from msmtn_mj.dynamics.implicit import ImplicitStep
-from msmtn_mj.dynamics.stability import (
-    UnstableTimestepWarning,
-    check_timestep,
-    stable_timestep,
-    stable_timestep_for_model,
-)
 from msmtn_mj.elastic.fem import LinearFem, StVKFem, cst_stiffness
 from msmtn_mj.elastic.forces import SPRING_MODELS, SpringModel
 from msmtn_mj.elastic.hyperelastic import HyperelasticFem
@@ -29,11 +19,23 @@ from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
 from msmtn_mj.prestress import Prestress
 from msmtn_mj.rubber import Gent, MooneyRivlin, NeoHookean, Ogden
-from msmtn_mj.scene.callback import Membrane, MembraneForces, membranes_from_model
+from msmtn_mj.runtime.contact_coupling import ContactCouplingWarning
+from msmtn_mj.runtime.divergence import DivergenceError, DivergenceGuard
+from msmtn_mj.runtime.host_settings import CallbackReplacedError, HostSettingError, HostSettingWarning
+from msmtn_mj.runtime.install import install
+from msmtn_mj.runtime.loading import load
+from msmtn_mj.runtime.membrane import Membrane, membranes_from_model
+from msmtn_mj.runtime.python.callback import MembraneForces
+from msmtn_mj.runtime.python.implicit import ImplicitStep
+from msmtn_mj.runtime.simulation import Simulation
+from msmtn_mj.runtime.stability import (
+    UnstableTimestepWarning,
+    check_timestep,
+    stable_timestep,
+    stable_timestep_for_model,
+)
 from msmtn_mj.scene.contact import Contact
-from msmtn_mj.scene.install import install
-from msmtn_mj.scene.mjcf import compile_spec, load
-from msmtn_mj.scene.simulation import Simulation
+from msmtn_mj.scene.mjcf import compile_spec
 from msmtn_mj.scene.spec import MembraneSpec, add_membrane, read_membranes
 from msmtn_mj.statics import MODELS, ConvergenceError, SolveReport, register_model, solve_static
 from msmtn_mj.volume_control import VolumePath, solve_volume
@@ -104,7 +106,7 @@ def __getattr__(name: str):
     :mod:`msmtn_mj.warp`, membranes in MuJoCo Warp's batched worlds (the optional ``[warp]`` extra).
     """
     if name == "install_native":
-        from msmtn_mj.native import install_native
+        from msmtn_mj.runtime.native import install_native
 
         return install_native
     if name == "run_scene":

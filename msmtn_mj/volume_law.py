@@ -1,7 +1,8 @@
 r"""Volume laws for MuJoCo runs: the pressure of an enclosed gas, or of a prescribed volume, from the current state.
 
 A membrane given a volume law (``membrane.volume_control = law``) has its follower pressure set, on every call of
-either callback (:mod:`msmtn_mj.scene.callback`, :mod:`msmtn_mj.native.callback`), from its enclosed volume
+either callback (:mod:`msmtn_mj.runtime.python.callback`, :mod:`msmtn_mj.runtime.native.callback`), from its enclosed
+volume
 
 .. math:: V(x) = V_c + \tfrac16 \sum_e x_i \cdot (x_j \times x_k)
 
@@ -137,7 +138,7 @@ class _Law:
     def attach(self, mesh, plan, timestep: float, *, implicit: bool, name: str = "membrane") -> None:
         """Check the law on a membrane stepped at ``timestep``: its mesh, the implicit step, its mode's stability.
 
-        ``plan``: the membrane's :class:`~msmtn_mj.scene.membrane.Plan` (rest positions, free vertices, masses).
+        ``plan``: the membrane's :class:`~msmtn_mj.runtime.membrane.Plan` (rest positions, free vertices, masses).
         """
         check_mesh(mesh, plan.free, name)
         rest = self.cells[LAW.cavity] + enclosed_volume(plan.rest, mesh.triangles)

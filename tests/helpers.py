@@ -51,8 +51,8 @@ def implicit_square(model="msmtn", material=None, cells=6, **options):
     """
     from msmtn_mj import Material, Mesh, SpringModel
     from msmtn_mj.damping import StrainKinematics
-    from msmtn_mj.native import NativeModel
-    from msmtn_mj.native.implicit import NativeImplicitStep
+    from msmtn_mj.runtime.native import NativeModel
+    from msmtn_mj.runtime.native.implicit import NativeImplicitStep
     from msmtn_mj.scene.spec import lumped_masses
 
     material = material or Material(80000.0, 0.4, 0.001, 10.0)

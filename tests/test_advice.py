@@ -67,7 +67,7 @@ def test_refined_mesh_flexcomp_keeps_its_placement(tmp_path):
     The rest mesh holds the flexcomp's placement already; writing it back under the same scale and pos placed the
     refined sheet at half its size and shifted.
     """
-    from msmtn_mj.scene.mjcf import load
+    from msmtn_mj.runtime.loading import load
     from msmtn_mj.scene.remesh import refined_scene
 
     (tmp_path / "scene").mkdir()
@@ -90,7 +90,7 @@ def test_refined_grid_scene_holds_the_same_points_given_by_index(tmp_path):
 
     Held here: two corners and a boundary edge, whose midpoint the refinement holds too (positions by hand).
     """
-    from msmtn_mj.scene.mjcf import load
+    from msmtn_mj.runtime.loading import load
     from msmtn_mj.scene.remesh import refined_scene
 
     (tmp_path / "scene").mkdir()
@@ -404,7 +404,7 @@ def test_contact_is_kept_where_the_probe_stopped_short():
     """A probe cut short by its budget saw no contact in part of the run only: contact stays on (not "contact:")."""
     from msmtn_mj.advice.probe import MembraneProbe, Probe
     from msmtn_mj.advice.unneeded import unneeded
-    from msmtn_mj.scene.simulation import Simulation
+    from msmtn_mj.runtime.simulation import Simulation
 
     sim = Simulation(str(ROOT / "models" / "trampoline" / "scene.xml"))
     (name,) = sim.membranes

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from msmtn_mj.damping import Damping
-from msmtn_mj.dynamics.divergence import DivergenceGuard
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
+from msmtn_mj.runtime.divergence import DivergenceGuard
 from msmtn_mj.scene.spec import add_membrane
 from msmtn_mj.statics import solve_static
 

@@ -15,11 +15,11 @@ from msmtn_mj.app import bench_cases as bc
 from msmtn_mj.app import bench_select as bsel
 from msmtn_mj.app.bench_scale import scale_records
 from msmtn_mj.app.cli import build_parser, main
-from msmtn_mj.dynamics.stability import bracket_stable_timestep
 from msmtn_mj.elastic.forces import SpringModel
 from msmtn_mj.mesh import Mesh
-from msmtn_mj.native import install_native
-from msmtn_mj.native.layout import CTX
+from msmtn_mj.runtime.native import install_native
+from msmtn_mj.runtime.native.layout import CTX
+from msmtn_mj.runtime.stability import bracket_stable_timestep
 from msmtn_mj.scene.spec import lumped_masses
 from msmtn_mj.statics import solve_static
 
@@ -167,7 +167,7 @@ def test_selective_cli_run_from_another_folder(tmp_path):
             assert r["solver"] == "mujoco" and r["newton_iterations_per_step"] is None and "memory_note" in r
 
 
-@pytest.mark.filterwarnings("ignore::msmtn_mj.dynamics.stability.UnstableTimestepWarning")
+@pytest.mark.filterwarnings("ignore::msmtn_mj.runtime.stability.UnstableTimestepWarning")
 def test_selection_past_the_stable_limit_is_recorded_not_timed():
     """An explicit variant selected beyond its limit diverges: its record says so and carries no timing."""
     records = bsel.selected_records("square", [32], bsel.parse_variants("msmtn,mujoco-flex"), [0.02], _TINY)
@@ -213,7 +213,7 @@ def test_bad_selection_is_a_one_line_error(argv, named, capsys, tmp_path):
 def test_the_implicit_step_is_selectable_with_each_linear_solver():
     """``msmtn-implicit:envelope`` and ``msmtn-implicit:sparse-ldl`` parse to the implicit step with that solver."""
     from msmtn_mj.app import bench_select as bsel
-    from msmtn_mj.native.linear import SOLVERS
+    from msmtn_mj.runtime.native.linear import SOLVERS
 
     got = bsel.parse_variants(",".join(f"msmtn-implicit:{s}" for s in SOLVERS) + ",msmtn-implicit")
     assert [(v.model, v.solver) for v in got] == [("msmtn-implicit", s) for s in SOLVERS] + [("msmtn-implicit", "auto")]

@@ -10,7 +10,8 @@ import pytest
 from msmtn_mj.damping import Damping, StrainKinematics
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh, geometry
-from msmtn_mj.scene.callback import Membrane, MembraneForces, membranes_from_model
+from msmtn_mj.runtime.membrane import Membrane, membranes_from_model
+from msmtn_mj.runtime.python.callback import MembraneForces
 from msmtn_mj.scene.spec import FLEX_MODEL, add_membrane
 
 _MAP_RTOL = 1e-10  # a Jacobian product against the same forces mapped another way: round-off only
@@ -740,8 +741,8 @@ def test_implicit_membrane_runs_at_2ms_where_explicit_diverges():
     import warnings as _warnings
 
     from msmtn_mj import solve_static
-    from msmtn_mj.dynamics.divergence import DivergenceError
-    from msmtn_mj.dynamics.stability import UnstableTimestepWarning, stable_timestep
+    from msmtn_mj.runtime.divergence import DivergenceError
+    from msmtn_mj.runtime.stability import UnstableTimestepWarning, stable_timestep
 
     mesh, mat, m, d, mems, centre = _stiff_square_scene(0.002)
     limit = stable_timestep(mesh, mat, model="msmtn", fixed=mesh.boundary_vertices()).dt_limit

@@ -7,9 +7,11 @@ import numpy as np
 import pytest
 
 from msmtn_mj import Material, Mesh, add_membrane
+from msmtn_mj.runtime import loading
+from msmtn_mj.runtime.membrane import membranes_from_model
+from msmtn_mj.runtime.python.callback import MembraneForces
 from msmtn_mj.scene import contact as ct
 from msmtn_mj.scene import mjcf
-from msmtn_mj.scene.callback import MembraneForces, membranes_from_model
 
 TIMESTEP = 2e-4  # the drum's Euler limit is 0.33 ms
 BALL_MASS = 0.02
@@ -149,7 +151,7 @@ _SCENE = """
 
 
 def _declared(contact: str, fields: str) -> mujoco.MjModel:
-    model, _ = mjcf.load_string(textwrap.dedent(_SCENE.format(contact=contact, fields=fields)))
+    model, _ = loading.load_string(textwrap.dedent(_SCENE.format(contact=contact, fields=fields)))
     return model
 
 

@@ -1,4 +1,4 @@
-"""Tests for dynamics/contact_coupling.py, and the flat box pad pressed into a drum (issue 20's box press).
+"""Tests for runtime/contact_coupling.py, and the flat box pad pressed into a drum (issue 20's box press).
 
 The press: a pre-tensioned drum (r 35 mm, mesh 5 mm, E 1 MPa, nu 0.45, t 0.5 mm, rho 1100, 20 kPa, rim held)
 and a 1 kg box pad (22 x 37.5 x 8 mm) on stiff position servos (kp 1e4, kv 200) lowered at 0.2 m/s, optionally
@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import msmtn_mj as mm
-from msmtn_mj.dynamics.contact_coupling import ContactCouplingWarning, contact_coupling_problems, flat_contacts
+from msmtn_mj.runtime.contact_coupling import ContactCouplingWarning, contact_coupling_problems, flat_contacts
 from msmtn_mj.scene.mjcf import compile_spec
 
 _PAD = (0.011, 0.01875, 0.004)  # half sizes, m

@@ -14,7 +14,7 @@ from helpers import fd_gradient, fd_jacobian
 from msmtn_mj import Material, Mesh
 from msmtn_mj.elastic import fem, identification
 from msmtn_mj.elastic.forces import SpringModel
-from msmtn_mj.native.model import NativeModel
+from msmtn_mj.runtime.native.model import NativeModel
 
 MATERIALS = {
     "iso": Material(1000.0, 0.3, 0.01, 1.0),
@@ -206,7 +206,7 @@ def test_tension_field_equals_the_relaxed_stvk_fem_in_python_and_native(stretch,
     kernel (``KIND_GREEN_TF``) equals the Python springs.
     """
     from msmtn_mj.elastic.tension_field import SLACK, TAUT, WRINKLED
-    from msmtn_mj.native import kernels as nk
+    from msmtn_mj.runtime.native import kernels as nk
 
     mesh, rng = _jittered_grid(9)
     mat = Material(2.0, 0.3, 0.01, tension_field=True)
@@ -250,8 +250,8 @@ def test_implicit_step_with_a_tension_field_reaches_the_python_reference():
     """
     from helpers import assert_close, implicit_square
 
-    from msmtn_mj.dynamics.implicit import ImplicitStep
     from msmtn_mj.elastic.tension_field import WRINKLED
+    from msmtn_mj.runtime.python.implicit import ImplicitStep
 
     mat = Material(80000.0, 0.4, 0.001, 10.0, tension_field=True)
     mesh, fixed, free, masses, kin, nat, step = implicit_square("msmtn", mat, alpha=20.0, rtol=1e-11, max_newton=200)

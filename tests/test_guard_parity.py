@@ -1,15 +1,15 @@
-"""Tests for dynamics/policy.py: both guards (Python and native) give one verdict and one element for a state."""
+"""Tests for runtime/policy.py: both guards (Python and native) give one verdict and one element for a state."""
 
 import mujoco
 import numpy as np
 import pytest
 
-from msmtn_mj import native
-from msmtn_mj.dynamics import policy
-from msmtn_mj.dynamics.divergence import DivergenceError
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
-from msmtn_mj.scene.callback import MembraneForces, membranes_from_model
+from msmtn_mj.runtime import native, policy
+from msmtn_mj.runtime.divergence import DivergenceError
+from msmtn_mj.runtime.membrane import membranes_from_model
+from msmtn_mj.runtime.python.callback import MembraneForces
 from msmtn_mj.scene.spec import add_membrane
 
 MATERIAL = Material(80000.0, 0.4, 0.001, 10.0)
@@ -56,8 +56,8 @@ def _verdict(backend, model, membranes, data) -> DivergenceError | None:
 
 def test_the_limits_are_the_policy_s_in_both_guards():
     """One set of limits: the native guard and the Python guard read the policy's constants."""
-    from msmtn_mj.dynamics import divergence
-    from msmtn_mj.native import guard
+    from msmtn_mj.runtime import divergence
+    from msmtn_mj.runtime.native import guard
 
     assert divergence.EXPLODED_DIAMETERS == guard.EXPLODE_DIAMETERS == policy.EXPLODED_DIAMETERS
     assert divergence.COLLAPSED_AREA_RATIO == policy.COLLAPSED_AREA_RATIO

@@ -1,6 +1,6 @@
 """No silent failure on the Python path: callback.py's guard, simulation.py's checks, ``msmtn-mj run``'s exit.
 
-Every divergence case must raise :class:`~msmtn_mj.dynamics.divergence.DivergenceError` (or make the command exit
+Every divergence case must raise :class:`~msmtn_mj.runtime.divergence.DivergenceError` (or make the command exit
 non-zero with a one-line ``error:``) within :data:`WITHIN` steps of going wrong; MuJoCo's automatic reset, which
 puts a blown-up state back to ``qpos0`` at time 0, must not hide one; a healthy run raises nothing.
 """
@@ -17,9 +17,10 @@ import pytest
 
 from msmtn_mj import Material, Mesh
 from msmtn_mj.app.runner import RunError, Simulation, run_scene
-from msmtn_mj.dynamics.divergence import DivergenceError, StateWatch
-from msmtn_mj.dynamics.stability import UnstableTimestepWarning, stable_timestep_for_model
-from msmtn_mj.scene.callback import MembraneForces, membranes_from_model
+from msmtn_mj.runtime.divergence import DivergenceError, StateWatch
+from msmtn_mj.runtime.membrane import membranes_from_model
+from msmtn_mj.runtime.python.callback import MembraneForces
+from msmtn_mj.runtime.stability import UnstableTimestepWarning, stable_timestep_for_model
 from msmtn_mj.scene.spec import add_membrane
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -339,8 +340,8 @@ _ROLLOUT_SETUP = textwrap.dedent(
     import mujoco, numpy as np
     from mujoco import rollout
     from msmtn_mj import Material, Mesh
-    from msmtn_mj.scene.callback import MembraneForces, membranes_from_model
-    from msmtn_mj.dynamics.divergence import DivergenceError
+    from msmtn_mj.runtime.python.callback import MembraneForces, membranes_from_model
+    from msmtn_mj.runtime.divergence import DivergenceError
     from msmtn_mj.scene.spec import add_membrane
 
     warnings.simplefilter("ignore")

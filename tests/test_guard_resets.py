@@ -1,4 +1,4 @@
-"""Tests for the state the callbacks keep per ``mjData`` (native/guard.py, native/callback.py, scene/callback.py).
+"""Tests for the state the callbacks keep per ``mjData`` (runtime/native/guard.py, runtime/native/callback.py, runtime/python/callback.py).
 
 The implicit step's history per ``mjData`` (any number of them, contexts re-entered), the guard's record across
 ``mj_resetData``, rollouts (the batch member named) and a MuJoCo failure after a divergence.
@@ -13,13 +13,14 @@ import numpy as np
 import pytest
 from mujoco import rollout
 
-from msmtn_mj import native
 from msmtn_mj.damping import Damping
-from msmtn_mj.dynamics.divergence import DivergenceError
-from msmtn_mj.dynamics.stability import stable_timestep_for_model
 from msmtn_mj.material import Material, lumped_masses
 from msmtn_mj.mesh import Mesh
-from msmtn_mj.scene.callback import MembraneForces, membranes_from_model
+from msmtn_mj.runtime import native
+from msmtn_mj.runtime.divergence import DivergenceError
+from msmtn_mj.runtime.membrane import membranes_from_model
+from msmtn_mj.runtime.python.callback import MembraneForces
+from msmtn_mj.runtime.stability import stable_timestep_for_model
 from msmtn_mj.scene.spec import add_membrane
 from msmtn_mj.statics import solve_static
 
@@ -294,8 +295,8 @@ _PY_ROLLOUT = textwrap.dedent(
     import mujoco, numpy as np
     from mujoco import rollout
     from msmtn_mj import Material, Mesh
-    from msmtn_mj.scene.callback import MembraneForces, membranes_from_model
-    from msmtn_mj.dynamics.divergence import DivergenceError
+    from msmtn_mj.runtime.python.callback import MembraneForces, membranes_from_model
+    from msmtn_mj.runtime.divergence import DivergenceError
     from msmtn_mj.scene.spec import add_membrane
 
     warnings.simplefilter("ignore")
@@ -363,7 +364,7 @@ def test_a_fresh_mjdata_per_episode_is_let_go(backend):
     import gc
     import weakref
 
-    from msmtn_mj.dynamics.divergence import MAX_WATCHES
+    from msmtn_mj.runtime.divergence import MAX_WATCHES
 
     compiled, membranes, _, _ = _sheet()
     refs = []

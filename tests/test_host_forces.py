@@ -1,4 +1,4 @@
-"""Tests for scene/host_forces.py: the host's forces at the passive stage, and the implicit step taking them now."""
+"""Tests for runtime/python/host_forces.py: the host's forces at the passive stage, and the implicit step taking them now."""
 
 from pathlib import Path
 
@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from helpers import assert_close
 
-from msmtn_mj.dynamics.stability import stable_timestep_for_model
-from msmtn_mj.scene.host_forces import applied_forces, known_forces
-from msmtn_mj.scene.simulation import Simulation
+from msmtn_mj.runtime.python.host_forces import applied_forces, known_forces
+from msmtn_mj.runtime.simulation import Simulation
+from msmtn_mj.runtime.stability import stable_timestep_for_model
 from msmtn_mj.statics import solve_static
 
 SQUARE = Path(__file__).resolve().parents[1] / "models" / "square_membrane" / "scene.xml"
@@ -148,8 +148,8 @@ def test_native_and_python_steps_take_the_same_host_forces():
     Python Newton tolerance, far below the effect of any one of these forces.
     """
     from msmtn_mj import Damping, Material, Mesh, add_membrane, membranes_from_model
-    from msmtn_mj.native import install_native
-    from msmtn_mj.scene.callback import MembraneForces as python_install
+    from msmtn_mj.runtime.native import install_native
+    from msmtn_mj.runtime.python.callback import MembraneForces as python_install
 
     mesh = Mesh.grid(0.2, 0.2, 4, 4)
     spec = mujoco.MjSpec()

@@ -1,7 +1,8 @@
-"""Tests for dynamics/host_settings.py: MuJoCo settings that switch membranes off are refused, checked or undone.
+"""Tests for runtime/host_settings.py: MuJoCo settings that switch membranes off are refused, checked or undone.
 
-Every case runs on both callbacks (``backend``): the Python one (:class:`msmtn_mj.scene.callback.MembraneForces`)
-and the native one (:func:`msmtn_mj.native.install_native`).
+Every case runs on both callbacks (``backend``): the Python one
+(:class:`msmtn_mj.runtime.python.callback.MembraneForces`) and the native one
+(:func:`msmtn_mj.runtime.native.install_native`).
 """
 
 import warnings
@@ -10,13 +11,14 @@ import mujoco
 import numpy as np
 import pytest
 
-from msmtn_mj import native
 from msmtn_mj.damping import Damping
-from msmtn_mj.dynamics import host_settings as host
-from msmtn_mj.dynamics.stability import stable_timestep_for_model
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
-from msmtn_mj.scene.callback import MembraneForces, membranes_from_model
+from msmtn_mj.runtime import host_settings as host
+from msmtn_mj.runtime import native
+from msmtn_mj.runtime.membrane import membranes_from_model
+from msmtn_mj.runtime.python.callback import MembraneForces
+from msmtn_mj.runtime.stability import stable_timestep_for_model
 from msmtn_mj.scene.spec import add_membrane
 
 MATERIAL = Material(80000.0, 0.4, 0.001, 10.0)
@@ -85,7 +87,7 @@ def test_springs_and_dampers_off_is_refused(backend):
 
 def test_springs_and_dampers_off_in_mjcf_is_refused():
     """The same from MJCF, ``<flag spring="disable" damper="disable"/>``."""
-    from msmtn_mj.scene.mjcf import load
+    from msmtn_mj.runtime.loading import load
 
     xml = """<mujoco><option><flag spring="disable" damper="disable"/></option><worldbody>
       <flexcomp name="m" type="grid" count="4 4 1" spacing="0.25 0.25 1" dim="2" radius="0.01"/></worldbody>

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from msmtn_mj import Material, Mesh, SpringModel, solve_static
-from msmtn_mj.dynamics.implicit import ImplicitStep, simulate
+from msmtn_mj.runtime.python.implicit import ImplicitStep, simulate
 from msmtn_mj.scene.spec import lumped_masses
 
 

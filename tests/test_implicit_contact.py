@@ -1,7 +1,7 @@
 """Tests for the implicit step with contact (implicit.py "Contact", native_implicit.py): rigid bodies on membranes.
 
 Each case runs the native implicit step at 1–2 ms and compares with an explicit run at a fraction of the
-explicit stability limit (``msmtn_mj.dynamics.stability``), the reference.
+explicit stability limit (``msmtn_mj.runtime.stability``), the reference.
 """
 
 import re
@@ -15,14 +15,14 @@ from helpers import implicit_square
 from test_native_implicit import MATERIAL
 
 from msmtn_mj import DivergenceError, Material, SpringModel
-from msmtn_mj.dynamics.implicit import ImplicitStep, simulate
-from msmtn_mj.dynamics.stability import stable_timestep_for_model
-from msmtn_mj.native import install_native
-from msmtn_mj.native.binding import binding_from_membrane
-from msmtn_mj.native.constraints import constraint_rows
-from msmtn_mj.native.layout import VEC
-from msmtn_mj.scene.mjcf import load_string
-from msmtn_mj.scene.simulation import Simulation
+from msmtn_mj.runtime.loading import load_string
+from msmtn_mj.runtime.native import install_native
+from msmtn_mj.runtime.native.binding import binding_from_membrane
+from msmtn_mj.runtime.native.constraints import constraint_rows
+from msmtn_mj.runtime.native.layout import VEC
+from msmtn_mj.runtime.python.implicit import ImplicitStep, simulate
+from msmtn_mj.runtime.simulation import Simulation
+from msmtn_mj.runtime.stability import stable_timestep_for_model
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 #: The drum of ``models/gripper_drum``: 0.2 m square rubber sheet on 9 x 9 vertices, edges clamped.
@@ -240,13 +240,13 @@ def test_a_hand_gripping_the_classic_drum_follows_the_reference_at_2ms_with_the_
 def test_a_runaway_implicit_step_raises_through_the_native_callback():
     """``msmtn-classic`` on the point-loaded square at 30x the explicit limit runs off (no minimum near the state).
 
-    The load enters the first step itself (``scene.host_forces``), which finds the energy falling below zero; the
-    native guard stops adding the membrane's forces there (or at the first triangle stretched to twice its rest
+    The load enters the first step itself (``runtime.python.host_forces``), which finds the energy falling below zero;
+    the native guard stops adding the membrane's forces there (or at the first triangle stretched to twice its rest
     length) and the context raises on closing: the run does not end quietly with a wrecked membrane.
     """
     from test_native_implicit import _scene
 
-    from msmtn_mj.dynamics.stability import stable_timestep
+    from msmtn_mj.runtime.stability import stable_timestep
 
     mesh, m, d, mems, _ = _scene(model="msmtn-classic")
     limit = stable_timestep(mesh, MATERIAL, model="msmtn-classic", fixed=mesh.boundary_vertices()).dt_limit
@@ -262,7 +262,7 @@ def _drum_rows_and_step(dt: float):
     """The pressed drum of ``_pressed_drum`` with a Python passive callback around the native step's Python twin.
 
     Returns ``(model, data, membrane, step, system, record)``; the callback builds the rows with
-    :func:`msmtn_mj.native.constraints.constraint_rows` and records the rows, the state and the step's ``y``.
+    :func:`msmtn_mj.runtime.native.constraints.constraint_rows` and records the rows, the state and the step's ``y``.
     """
     m, mems = load_string(_pressed_drum(dt))
     d, mem = mujoco.MjData(m), mems["drum"]

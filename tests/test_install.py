@@ -1,12 +1,12 @@
-"""Tests for scene/install.py: one ``mm.install`` over both backends, one rule for what each runs and how it fails."""
+"""Tests for runtime/install.py: one ``mm.install`` over both backends, one rule for what each runs and how it fails."""
 
 import mujoco
 import numpy as np
 import pytest
 
 import msmtn_mj as mm
-from msmtn_mj.native.callback import NativeForces
-from msmtn_mj.scene.callback import MembraneForces
+from msmtn_mj.runtime.native.callback import NativeForces
+from msmtn_mj.runtime.python.callback import MembraneForces
 
 MATERIAL = mm.Material(2e5, 0.3, 5e-4, 1000.0)
 BACKENDS = ["python", "native"]

@@ -13,8 +13,10 @@ import numpy as np
 import pytest
 
 from msmtn_mj import Material, Mesh, add_membrane
+from msmtn_mj.runtime import loading
+from msmtn_mj.runtime.membrane import membranes_from_model
+from msmtn_mj.runtime.python.callback import MembraneForces
 from msmtn_mj.scene import mjcf
-from msmtn_mj.scene.callback import MembraneForces, membranes_from_model
 
 #: Defaults of a hand model this package did not write, every physics attribute the membrane must not inherit.
 HOSTILE_DEFAULTS = """
@@ -124,8 +126,8 @@ def test_mjcf_include_of_hostile_robot_bit_identical(tmp_path):
     """A scene that <include>s a robot with hostile defaults steps its declared membrane like the scene without."""
     _write(tmp_path, "robot.xml", f"<mujoco>{HOSTILE_DEFAULTS}<worldbody>{ROBOT_BODIES}</worldbody></mujoco>")
     scene = f"<mujoco><option timestep='{TIMESTEP}'/>{{include}}<worldbody>{_DRUM}</worldbody>{_DECLARATION}</mujoco>"
-    alone, _ = mjcf.load(_write(tmp_path, "alone.xml", scene.format(include="")))
-    hosted, _ = mjcf.load(_write(tmp_path, "hosted.xml", scene.format(include="<include file='robot.xml'/>")))
+    alone, _ = loading.load(_write(tmp_path, "alone.xml", scene.format(include="")))
+    hosted, _ = loading.load(_write(tmp_path, "hosted.xml", scene.format(include="<include file='robot.xml'/>")))
     j = [i for i in range(hosted.njnt) if (mujoco.mj_id2name(hosted, mujoco.mjtObj.mjOBJ_JOINT, i) or "")
          .startswith("drum_")]  # fmt: skip
     assert len(j) == 27 and not hosted.jnt_limited[j].any()  # 9 free vertices x 3, isolated from the include
@@ -138,9 +140,9 @@ def test_mjcf_attach_membrane_into_hostile_robot_bit_identical(tmp_path):
     host = (f"<mujoco>{HOSTILE_DEFAULTS}<option timestep='{TIMESTEP}'/><asset><model name='drum' file='{drum.name}'/>"
             f"</asset><worldbody>{ROBOT_BODIES}<attach model='drum' body='drum_frame' prefix='d_'/></worldbody>"
             "</mujoco>")  # fmt: skip
-    hosted, membranes = mjcf.load(_write(tmp_path, "host.xml", host))
+    hosted, membranes = loading.load(_write(tmp_path, "host.xml", host))
     assert list(membranes) == ["d_drum"]
-    alone, _ = mjcf.load(_write(tmp_path, "alone.xml", f"<mujoco><option timestep='{TIMESTEP}'/><worldbody>{_DRUM}"
+    alone, _ = loading.load(_write(tmp_path, "alone.xml", f"<mujoco><option timestep='{TIMESTEP}'/><worldbody>{_DRUM}"
                                                       f"</worldbody>{_DECLARATION}</mujoco>"))  # fmt: skip
     np.testing.assert_array_equal(_trajectory(alone, "drum"), _trajectory(hosted, "d_drum"))
 

@@ -21,12 +21,7 @@ PACKAGE = ROOT / "msmtn_mj"
 ARCHITECTURE = ROOT / "docs" / "architecture.md"
 
 #: Upward imports allowed, each with its reason; (importing module, imported module).
-ALLOWED_UPWARD = {
-    # The constraint-row record CROW is declared once, in native/layout.py, for both implicit steps (the Python
-    # reference reads MuJoCo's rows in the native layout); it moves when both backends share one runtime
-    # subpackage (issue 22, item 3). Function-level import: dynamics does not load numba.
-    ("msmtn_mj.dynamics.implicit", "msmtn_mj.native.layout"),
-}
+ALLOWED_UPWARD: set[tuple[str, str]] = set()
 
 
 def layer_table(text: str) -> list[tuple[str, set[str]]]:
@@ -180,7 +175,7 @@ def test_every_module_file_is_named_in_its_layer():
         for unit in units:
             folder = PACKAGE / unit
             if folder.is_dir():
-                files = [p for p in sorted(folder.glob("*.py")) if p.name != "__init__.py"]
+                files = [p for p in sorted(folder.rglob("*.py")) if p.name != "__init__.py"]
                 missing += [f"{unit}/{p.name}" for p in files if f"`{p.name}`" not in rows[layer]]
     assert not missing, f"architecture.md's layer table omits: {missing}"
 

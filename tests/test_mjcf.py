@@ -12,8 +12,10 @@ import pytest
 from msmtn_mj.damping import Damping
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
+from msmtn_mj.runtime import loading
+from msmtn_mj.runtime.membrane import membranes_from_model
+from msmtn_mj.runtime.python.callback import MembraneForces
 from msmtn_mj.scene import mjcf
-from msmtn_mj.scene.callback import MembraneForces, membranes_from_model
 from msmtn_mj.scene.spec import add_membrane
 
 #: MuJoCo computes grid points as spacing * (i - (count - 1) / 2), Mesh.grid with linspace: for spacing 0.1 they
@@ -91,7 +93,7 @@ def trajectory(model, membranes, steps=200):
 
 def test_declared_membrane_steps_bitwise_like_the_python_built_one():
     """Dyadic grid spacing: MuJoCo's points equal Mesh.grid's, both routes build the same model, bit for bit."""
-    declared_model, declared = mjcf.load_string(declared_xml())
+    declared_model, declared = loading.load_string(declared_xml())
     spec = python_built()
     built_model = mjcf.compile_spec(spec)
     a = trajectory(declared_model, declared)
@@ -102,7 +104,7 @@ def test_declared_membrane_steps_bitwise_like_the_python_built_one():
 
 def test_non_dyadic_spacing_agrees_to_round_off():
     """Spacing 0.1: MuJoCo's grid points and linspace differ by an ulp; the runs agree to 1e-10."""
-    declared_model, declared = mjcf.load_string(declared_xml(count=11, spacing="0.1"))
+    declared_model, declared = loading.load_string(declared_xml(count=11, spacing="0.1"))
     built_model = mjcf.compile_spec(python_built(count=11))
     a = trajectory(declared_model, declared)
     b = trajectory(built_model, membranes_from_model(built_model))
@@ -111,7 +113,7 @@ def test_non_dyadic_spacing_agrees_to_round_off():
 
 def test_declaration_sets_the_layout():
     """Lumped masses, fixed vertices without bodies, pins on the parent, joints named, elasticity off."""
-    model, membranes = mjcf.load_string(declared_xml())
+    model, membranes = loading.load_string(declared_xml())
     rec = membranes["sheet"].record
     mesh = Mesh.grid(1.0, 1.0, 8, 8)
     assert rec.parent == "frame" and rec.model == "msmtn" and rec.contact and rec.flex == "sheet"
@@ -131,7 +133,7 @@ def test_declaration_sets_the_layout():
 @pytest.mark.parametrize("option", ["", "fixed_mass=true", "fixed_mass=1", "fixed_mass=false", "fixed_mass=0"])
 def test_declared_fixed_vertices_mass_goes_to_the_frame(option):
     """The frame carries the fixed vertices: total mass = frame + ball + density t A, unless fixed_mass=false."""
-    model, membranes = mjcf.load_string(declared_xml(declaration=f"{DECLARATION} {option}"))
+    model, membranes = loading.load_string(declared_xml(declaration=f"{DECLARATION} {option}"))
     rec = membranes["sheet"].record
     mesh = Mesh.grid(1.0, 1.0, 8, 8)
     cell_share = MATERIAL.density * MATERIAL.thickness * 0.125**2 / 2 / 3  # a third of one grid triangle
@@ -155,7 +157,7 @@ def test_flexcomp_elasticity_supplies_the_material_and_is_switched_off():
         '<edge damping="1e-5"/><elasticity young="50000" poisson="0.3" thickness="0.002" damping="0.001" '
         'elastic2d="stretch"/>',
     )
-    model, membranes = mjcf.load_string(xml)
+    model, membranes = loading.load_string(xml)
     rec = membranes["sheet"].record
     assert (rec.material.young, rec.material.poisson, rec.material.thickness) == (50000.0, 0.3, 0.002)
     assert rec.damping.strain == 0.001 and rec.damping.edge == 1e-5
@@ -167,8 +169,8 @@ def test_flexcomp_elasticity_supplies_the_material_and_is_switched_off():
 
 def test_model_override_switches_to_mujocos_membrane():
     """load(..., model="mujoco-flex") turns MuJoCo's StVK on; its forces match the fem model's."""
-    flex_model, flex_membranes = mjcf.load_string(declared_xml(), model="mujoco-flex")
-    fem_model, fem_membranes = mjcf.load_string(declared_xml(), model="fem")
+    flex_model, flex_membranes = loading.load_string(declared_xml(), model="mujoco-flex")
+    fem_model, fem_membranes = loading.load_string(declared_xml(), model="fem")
     assert flex_membranes["sheet"].record.model == "mujoco-flex"
     qpos = np.random.default_rng(2).normal(scale=0.005, size=flex_model.nq)
     qpos[3:7] = [1, 0, 0, 0]
@@ -184,7 +186,7 @@ def test_model_override_switches_to_mujocos_membrane():
 
 
 def test_to_xml_round_trip_steps_bitwise(tmp_path):
-    """A Python-built spec saved with to_xml and loaded with mjcf.load runs the same trajectory, bit for bit.
+    """A Python-built spec saved with to_xml and loaded with loading.load runs the same trajectory, bit for bit.
 
     The rest of the scene uses numbers that 6 digits write exactly; the membrane's own numbers are restored
     from its JSON record (refresh). Without refresh the reloaded scene starts prestrained by about 1e-6.
@@ -207,7 +209,7 @@ def test_to_xml_round_trip_steps_bitwise(tmp_path):
     original = mjcf.compile_spec(spec)
     path = tmp_path / "scene.xml"
     path.write_text(spec.to_xml())
-    loaded, membranes = mjcf.load(path)
+    loaded, membranes = loading.load(path)
     assert membranes["m"].pressure == 3.0
     a = trajectory(original, membranes_from_model(original))
     b = trajectory(loaded, membranes)
@@ -219,7 +221,7 @@ def test_to_xml_round_trip_steps_bitwise(tmp_path):
 
 def test_mesh_flexcomp_reads_the_asset_exactly():
     """soft_bubble's float32-exact OBJ gives the loader and Mesh.load the same vertices and triangles."""
-    _, membranes = mjcf.load(ROOT / "models" / "soft_bubble" / "scene.xml")
+    _, membranes = loading.load(ROOT / "models" / "soft_bubble" / "scene.xml")
     rec = membranes["bubble"].record
     mesh = Mesh.load(ROOT / "models" / "soft_bubble" / "assets" / "disk.obj")
     np.testing.assert_array_equal(rec.mesh.vertices, mesh.vertices)
@@ -232,7 +234,7 @@ def test_spurious_flex_warning_is_silenced_only_for_membranes():
     xml = declared_xml().replace('<edge damping="1e-5"/>', "")
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        mjcf.load_string(xml)
+        loading.load_string(xml)
         spec = mujoco.MjSpec.from_string(xml.replace("msmtn:sheet", "other"))
         mjcf.prepare(spec)
     with pytest.warns(UserWarning, match="no equality constraints or passive forces"):
@@ -259,25 +261,25 @@ def test_spurious_flex_warning_is_silenced_only_for_membranes():
 def test_bad_declarations_name_the_text(declaration, match):
     """Every malformed declaration raises ValueError naming the custom text and the problem."""
     with pytest.raises(ValueError, match="msmtn:sheet") as info:
-        mjcf.load_string(declared_xml(declaration=declaration))
+        loading.load_string(declared_xml(declaration=declaration))
     assert info.match(match)
 
 
 def test_declarations_the_layout_cannot_take():
     """No such flex, an edge equality constraint, every vertex fixed, the rim's name taken: each refused, saying why."""
     with pytest.raises(ValueError, match="no flex 'sheet'"):
-        mjcf.load_string(declared_xml().replace('name="sheet"', 'name="cloth"'))
+        loading.load_string(declared_xml().replace('name="sheet"', 'name="cloth"'))
     with pytest.raises(ValueError, match="equality"):
-        mjcf.load_string(declared_xml().replace('<edge damping="1e-5"/>', '<edge equality="true"/>'))
+        loading.load_string(declared_xml().replace('<edge damping="1e-5"/>', '<edge equality="true"/>'))
     with pytest.raises(ValueError, match="every point is pinned"):
-        mjcf.load_string(declared_xml(pins="<pin gridrange='0 0 8 8'/>"))
+        loading.load_string(declared_xml(pins="<pin gridrange='0 0 8 8'/>"))
     with pytest.raises(ValueError, match="a body 'sheet/rim' already exists"):
-        mjcf.load_string(declared_xml().replace('<body name="ball"', '<body name="sheet/rim"/><body name="ball"'))
+        loading.load_string(declared_xml().replace('<body name="ball"', '<body name="sheet/rim"/><body name="ball"'))
 
 
 def test_declared_membrane_relaxes_like_the_python_one_on_a_moving_parent():
     """Pinned points belong to the flexcomp's parent: the membrane frame follows the hinged frame."""
-    model, membranes = mjcf.load_string(declared_xml())
+    model, membranes = loading.load_string(declared_xml())
     data = mujoco.MjData(model)
     data.qpos[0] = 0.3  # turn the frame
     mujoco.mj_forward(model, data)
@@ -297,7 +299,7 @@ def test_prepared_declaration_saves_and_reloads_bitwise(tmp_path):
     saved.write_text(spec.to_xml())
     assert "msmtn:sheet" not in saved.read_text()
     first = mjcf.compile_spec(spec)
-    again, membranes = mjcf.load(saved)
+    again, membranes = loading.load(saved)
     np.testing.assert_array_equal(
         trajectory(first, membranes_from_model(first), steps=100), trajectory(again, membranes, steps=100)
     )
@@ -309,22 +311,22 @@ def test_load_takes_a_path_a_string_a_spec_and_a_model(tmp_path):
     path = tmp_path / "scene.xml"
     path.write_text(xml)
     spec = mujoco.MjSpec.from_string(xml)
-    compiled, _ = mjcf.load(path)
-    models = [mjcf.load(source)[0] for source in (path, str(path), xml, spec, compiled)]
+    compiled, _ = loading.load(path)
+    models = [loading.load(source)[0] for source in (path, str(path), xml, spec, compiled)]
     for m in models:
         assert m.nq == compiled.nq and np.array_equal(m.body_mass, compiled.body_mass)
-        assert list(mjcf.load(m)[1]) == ["sheet"]
+        assert list(loading.load(m)[1]) == ["sheet"]
     with pytest.raises(ValueError, match="cannot switch the membranes of a compiled MjModel"):
-        mjcf.load(compiled, model="fem")
+        loading.load(compiled, model="fem")
     with pytest.raises(TypeError, match="source must be a path"):
-        mjcf.load(3)
+        loading.load(3)
     assert [mjcf.describe(s) for s in (path, xml, spec, compiled)] == [str(path), "<MJCF string>", "<MjSpec>",
                                                                        "<MjModel>"]  # fmt: skip
 
 
 def test_simulation_takes_a_spec_and_a_string():
     """Simulation runs a scene given as an MjSpec or an MJCF string as it runs the file (same trajectory)."""
-    from msmtn_mj.scene.simulation import Simulation
+    from msmtn_mj.runtime.simulation import Simulation
 
     runs = []
     for source in (declared_xml(), mujoco.MjSpec.from_string(declared_xml())):
@@ -344,13 +346,13 @@ def test_misspelt_declaration_prefix_names_the_right_spelling(text, right):
     """A text one or two edits from ``msmtn:`` is refused with the right spelling, not run without the membrane."""
     xml = declared_xml().replace('name="msmtn:sheet"', f'name="{text}"')
     with pytest.raises(ValueError, match=f"custom text '{text}' looks like a misspelt.*write '{right}'"):
-        mjcf.load_string(xml)
+        loading.load_string(xml)
 
 
 def test_texts_far_from_the_prefix_are_left_alone():
     """Other custom texts (``note:...``, ``mesh:...``) are not taken for declarations: the scene loads."""
     xml = declared_xml().replace("<custom>", '<custom><text name="note:sheet" data="x"/><text name="mesh:a" data="y"/>')
-    _, membranes = mjcf.load_string(xml)
+    _, membranes = loading.load_string(xml)
     assert list(membranes) == ["sheet"]
 
 
@@ -368,8 +370,8 @@ def test_non_unit_flexcomp_quat_is_normalised(quat):
     q = np.array(quat.split(), dtype=float)
     unit = " ".join(repr(float(v)) for v in q / np.linalg.norm(q))
     extra = 'pos="0.1 -0.2 0.05" quat="{}"'
-    _, given = mjcf.load_string(declared_xml(flexcomp_extra=extra.format(quat)))
-    _, normal = mjcf.load_string(declared_xml(flexcomp_extra=extra.format(unit)))
+    _, given = loading.load_string(declared_xml(flexcomp_extra=extra.format(quat)))
+    _, normal = loading.load_string(declared_xml(flexcomp_extra=extra.format(unit)))
     assert _area(given["sheet"].mesh) == pytest.approx(1.0, rel=1e-12)
     np.testing.assert_allclose(given["sheet"].mesh.vertices, normal["sheet"].mesh.vertices, atol=1e-12)
     np.testing.assert_allclose(given["sheet"].record.masses, normal["sheet"].record.masses, rtol=1e-12)
@@ -378,7 +380,7 @@ def test_non_unit_flexcomp_quat_is_normalised(quat):
 def test_singular_flexcomp_quat_is_refused():
     """A non-unit quat whose map collapses the points (``0 0.7071 0 0``: w = 0, |u|^2 = 1/2) is refused."""
     with pytest.raises(ValueError, match="flexcomp 'sheet': quat .* singular.*give a unit quat"):
-        mjcf.load_string(declared_xml(flexcomp_extra='quat="0 0.7071067811865476 0 0"'))
+        loading.load_string(declared_xml(flexcomp_extra='quat="0 0.7071067811865476 0 0"'))
 
 
 @pytest.mark.parametrize(("name", "content", "match"), [
@@ -390,7 +392,7 @@ def test_a_file_that_is_not_an_mjcf_scene_says_so(tmp_path, name, content, match
     """A non-.xml file is refused with what it is, not MuJoCo's 'could not find decoder for resource'."""
     (tmp_path / name).write_text(content)
     with pytest.raises(ValueError, match=match):
-        mjcf.load(tmp_path / name)
+        loading.load(tmp_path / name)
 
 
 def test_declared_patch_too_light_for_mujoco_names_the_flexcomp_radius():
@@ -402,9 +404,9 @@ def test_declared_patch_too_light_for_mujoco_names_the_flexcomp_radius():
     </body></worldbody><custom><text name="msmtn:pad"
       data="young=1e6 poisson=0.45 thickness=0.0002 density=1000 fixed=boundary"/></custom></mujoco>"""
     with pytest.raises(ValueError, match="custom text 'msmtn:pad': membrane 'pad': vertex body") as info:
-        mjcf.load_string(patch.format(r="0.00002"))
+        loading.load_string(patch.format(r="0.00002"))
     radius = re.search(r"pass the flexcomp's radius=(\S+) or more", str(info.value)).group(1)
-    _, membranes = mjcf.load_string(patch.format(r=radius))
+    _, membranes = loading.load_string(patch.format(r=radius))
     assert membranes["pad"].mesh.n_vertices == 441
 
 
@@ -429,9 +431,9 @@ def _soup_xml(*, welded: bool) -> str:
 def test_triangle_soup_is_reported_as_such():
     """Unwelded duplicate points are named a triangle soup with the fix, not 'every vertex is fixed'."""
     with pytest.raises(ValueError, match="flex .soup. is a triangle soup: 15 of its 24 points .* 8 unconnected") as e:
-        mjcf.load_string(_soup_xml(welded=False))
+        loading.load_string(_soup_xml(welded=False))
     assert "every vertex is fixed" not in str(e.value)
-    _, membranes = mjcf.load_string(_soup_xml(welded=True))
+    _, membranes = loading.load_string(_soup_xml(welded=True))
     assert membranes["soup"].mesh.n_vertices == 9
 
 
@@ -439,6 +441,7 @@ _ARENA_SCRIPT = """
 import resource, sys
 import mujoco, msmtn_mj
 from msmtn_mj.scene import mjcf
+from msmtn_mj.runtime import loading
 resource.setrlimit(resource.RLIMIT_AS, (900 << 20, resource.RLIM_INFINITY))  # MuJoCo's guess here: about 1 GB
 spec = mujoco.MjSpec()
 mesh = msmtn_mj.Mesh.grid(1.0, 1.0, 40, 40)
@@ -449,7 +452,7 @@ if sys.argv[1] == "guess":  # MuJoCo's own guess: a legacy size given leaves it 
 if sys.argv[1] == "set":
     spec.memory = 64 << 20
 try:
-    mjcf.load(spec)
+    loading.load(spec)
     print("loaded")
 except ValueError as exc:
     print(exc)

@@ -10,8 +10,9 @@ import pytest
 import scipy.sparse as sp
 
 from msmtn_mj.app.runner import Simulation
+from msmtn_mj.runtime import loading
+from msmtn_mj.runtime.python.callback import MembraneForces
 from msmtn_mj.scene import mjcf
-from msmtn_mj.scene.callback import MembraneForces
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = sorted((ROOT / "models").glob("*/scene.xml"))
@@ -67,7 +68,7 @@ def euler_limit(membrane) -> float:
 @pytest.mark.parametrize("scene", SCENES, ids=lambda p: p.parent.name)
 def test_timestep_is_below_the_euler_limit(scene):
     """Each scene's timestep leaves a margin below explicit Euler's limit, and explicit damping is stable."""
-    model, membranes = mjcf.load(scene)
+    model, membranes = loading.load(scene)
     assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
     for membrane in membranes.values():
         assert model.opt.timestep <= _EULER_MARGIN * euler_limit(membrane), membrane.name
@@ -99,7 +100,7 @@ def test_square_membrane_is_the_papers():
 
 def test_held_sheet_is_fixed_to_the_moving_body():
     """The sheet's fixed vertices are points of the slide-jointed carriage; lifting it carries them along."""
-    model, membranes = mjcf.load(ROOT / "models" / "held_sheet" / "scene.xml")
+    model, membranes = loading.load(ROOT / "models" / "held_sheet" / "scene.xml")
     sheet = membranes["sheet"]
     assert sheet.record.parent == "carriage" and sheet.plan.parent_moves
     data = mujoco.MjData(model)
@@ -111,7 +112,7 @@ def test_held_sheet_is_fixed_to_the_moving_body():
 
 def test_soft_bubble_pressure_is_settable_while_running():
     """Raising the bubble's pressure between steps lifts its centre (the callback reads it every call)."""
-    model, membranes = mjcf.load(ROOT / "models" / "soft_bubble" / "scene.xml")
+    model, membranes = loading.load(ROOT / "models" / "soft_bubble" / "scene.xml")
     data = mujoco.MjData(model)
     bubble = membranes["bubble"]
     with MembraneForces(model, membranes):

@@ -1,4 +1,4 @@
-"""Tests for native/__init__.py (its kernels live in native/kernels.py, its callback in native/callback.py)."""
+"""Tests for runtime/native/__init__.py (its kernels live in runtime/native/kernels.py, its callback in runtime/native/callback.py)."""
 
 import ctypes
 import zlib
@@ -9,19 +9,19 @@ import pytest
 from helpers import jittered_states, sequential_states
 from mujoco import rollout
 
-from msmtn_mj import native
 from msmtn_mj.damping import Damping
 from msmtn_mj.elastic import forces
 from msmtn_mj.elastic.forces import SPRING_MODELS, SpringModel
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
-from msmtn_mj.native import kernels as nk
-from msmtn_mj.scene.callback import MembraneForces as python_install
-from msmtn_mj.scene.callback import membranes_from_model
+from msmtn_mj.runtime import native
+from msmtn_mj.runtime.membrane import membranes_from_model
+from msmtn_mj.runtime.native import kernels as nk
+from msmtn_mj.runtime.python.callback import MembraneForces as python_install
 from msmtn_mj.scene.spec import add_membrane
 
 #: Kernel against the numpy reference, both converged: the kernels work in the Gram form (2D, see
-#: native/kernels.py), so they round differently; at 1 % strain the forces, which are differences of
+#: runtime/native/kernels.py), so they round differently; at 1 % strain the forces, which are differences of
 #: lengths, keep about 14 of 16 digits.
 _REF_RTOL = 1e-12
 #: Slave tolerance of the reference in the comparisons. The forces are first order in a slave's residual:
@@ -44,7 +44,7 @@ MATERIAL = Material(80000.0, 0.4, 0.001, 10.0)
 
 # The scenes here compare forces at given states and short runs, not stability: the timestep check of
 # install_native (tested in test_native_guard.py) would only warn about their default 2 ms.
-pytestmark = pytest.mark.filterwarnings("ignore::msmtn_mj.dynamics.stability.UnstableTimestepWarning")
+pytestmark = pytest.mark.filterwarnings("ignore::msmtn_mj.runtime.stability.UnstableTimestepWarning")
 
 
 def assert_forces_close(actual, expected, rtol=_REF_RTOL):
@@ -371,7 +371,7 @@ def test_loads_match_the_python_callback(terms, model, contact, parent, tight_re
 
 
 def test_pressure_set_while_running_takes_effect(tight_reference):
-    """membrane.pressure and native.set_pressure reach the running callback; the handle is restored after."""
+    """membrane.pressure and runtime.native.set_pressure reach the running callback; the handle is restored after."""
     model, membranes = _loaded_scene(("pressure",), parent=True)
     mem = membranes["m0"]
     data = mujoco.MjData(model)
@@ -398,7 +398,7 @@ def test_pressure_set_while_running_takes_effect(tight_reference):
 
 def test_a_handle_setter_that_writes_the_cells_is_used_as_it_is():
     """A handle class whose setter writes PRESSURE_CELLS (the wiring for callback.py) is not relayed."""
-    from msmtn_mj.scene.callback import Membrane
+    from msmtn_mj.runtime.membrane import Membrane
 
     def fset(self, value):
         Membrane.pressure.fset(self, value)
@@ -506,7 +506,7 @@ def test_stale_numba_caches_of_dependent_modules_are_dropped():
 
 def test_a_handle_setter_that_does_not_write_the_cells_is_refused():
     """A handle class overriding the pressure setter without writing PRESSURE_CELLS: refused, its class unchanged."""
-    from msmtn_mj.scene.callback import Membrane
+    from msmtn_mj.runtime.membrane import Membrane
 
     def fset(self, value):
         self._pressure = float(value)  # forgets the cells: the cfunc would never see the change

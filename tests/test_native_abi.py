@@ -1,4 +1,4 @@
-"""Tests for native/abi.py: struct offsets from the shipped declarations, checked, and a quiet install."""
+"""Tests for runtime/native/abi.py: struct offsets from the shipped declarations, checked, and a quiet install."""
 
 import ctypes
 import subprocess
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from mujoco.introspect import ast_nodes, structs
 
-from msmtn_mj.native import abi as native_abi
+from msmtn_mj.runtime.native import abi as native_abi
 
 #: A model the probes are not: a free body, a hinge, an actuator (other sizes, other buffer layout).
 _XML = """
@@ -159,7 +159,7 @@ _QUIET_SCRIPT = textwrap.dedent(
                           fixed=mesh.boundary_vertices())
     model = spec.compile()
     data = mujoco.MjData(model)
-    with native.install_native(model, msmtn_mj.membranes_from_model(model)):
+    with runtime.native.install_native(model, msmtn_mj.membranes_from_model(model)):
         for _ in range(20):
             mujoco.mj_step(model, data)
     assert abs(data.qpos).max() > 0.0
@@ -195,7 +195,7 @@ _SAVE_LAST_SCRIPT = textwrap.dedent(
                           fixed=mesh.boundary_vertices())
     model = spec.compile()
     data = mujoco.MjData(model)
-    with native.install_native(model, msmtn_mj.membranes_from_model(model)):  # the first: the probes run
+    with runtime.native.install_native(model, msmtn_mj.membranes_from_model(model)):  # the first: the probes run
         mujoco.mj_step(model, data)
     mujoco.mj_saveLastXML("saved.xml", user)
     again = mujoco.MjModel.from_xml_path("saved.xml")

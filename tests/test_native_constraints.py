@@ -1,9 +1,9 @@
-"""Tests for the constraint rows of the implicit step (``msmtn_mj.native.constraints``) beyond the pressed drum.
+"""Tests for the constraint rows of the implicit step (``msmtn_mj.runtime.native.constraints``) beyond the pressed drum.
 
 ``tests/test_implicit_contact.py`` ties the native rows to the Python ones on the 9 x 9 drum, whose 160-odd dofs
 make MuJoCo use a sparse Jacobian. Here a small drum (fewer than 60 dofs: MuJoCo's ``jacobian="auto"`` is dense)
-is read both ways (:func:`~msmtn_mj.native.constraints.read_rows` from memory against
-:func:`~msmtn_mj.native.constraints.constraint_rows`) with frictionless, pyramidal and elliptic contacts and an
+is read both ways (:func:`~msmtn_mj.runtime.native.constraints.read_rows` from memory against
+:func:`~msmtn_mj.runtime.native.constraints.constraint_rows`) with frictionless, pyramidal and elliptic contacts and an
 equality constraint on a vertex, and the rows' reference acceleration is checked against MuJoCo's own
 ``efc_aref``; then the native step with the rows runs through the things a host does to an ``mjData`` (several
 of them, ``mj_forward`` between steps, a reset), an equality constraint and a tilted drum, against independent
@@ -14,12 +14,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from msmtn_mj.native import install_native
-from msmtn_mj.native.abi import constraint_offsets
-from msmtn_mj.native.binding import binding_from_membrane
-from msmtn_mj.native.constraints import constraint_rows, read_rows
-from msmtn_mj.native.layout import CROW, CTX
-from msmtn_mj.scene.mjcf import load_string
+from msmtn_mj.runtime.loading import load_string
+from msmtn_mj.runtime.native import install_native
+from msmtn_mj.runtime.native.abi import constraint_offsets
+from msmtn_mj.runtime.native.binding import binding_from_membrane
+from msmtn_mj.runtime.native.constraints import constraint_rows, read_rows
+from msmtn_mj.runtime.native.layout import CROW, CTX
 
 #: The drum's material: rubber, as in ``tests/test_implicit_contact.py``.
 DRUM_TEXT = ('<custom><text name="msmtn:drum" data="model=msmtn young=1000000 poisson=0.45 thickness=0.0005 '

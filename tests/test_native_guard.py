@@ -1,4 +1,4 @@
-"""Tests for the guard of native/callback.py: divergence raised, never hidden, and install misuse refused."""
+"""Tests for the guard of runtime/native/callback.py: divergence raised, never hidden, and install misuse refused."""
 
 import ctypes
 import warnings
@@ -8,12 +8,13 @@ import numpy as np
 import pytest
 from mujoco import rollout
 
-from msmtn_mj import native
-from msmtn_mj.dynamics.divergence import COLLAPSED_AREA_RATIO, DivergenceError
-from msmtn_mj.dynamics.stability import UnstableTimestepWarning, stable_timestep_for_model
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
-from msmtn_mj.scene.callback import MembraneForces, membranes_from_model
+from msmtn_mj.runtime import native
+from msmtn_mj.runtime.divergence import COLLAPSED_AREA_RATIO, DivergenceError
+from msmtn_mj.runtime.membrane import membranes_from_model
+from msmtn_mj.runtime.python.callback import MembraneForces
+from msmtn_mj.runtime.stability import UnstableTimestepWarning, stable_timestep_for_model
 from msmtn_mj.scene.spec import add_membrane
 
 MATERIAL = Material(80000.0, 0.4, 0.001, 10.0)
@@ -156,7 +157,8 @@ def test_a_huge_pressure_raises():
 def test_the_implicit_step_at_a_hundred_times_the_euler_limit_raises():
     """``msmtn-classic``'s implicit step at 100x the explicit limit, pressed at the centre, runs off: raised.
 
-    (Under its own weight alone it now settles there: the weight enters the step at once, ``scene.host_forces``.)
+    (Under its own weight alone it now settles there: the weight enters the step at once,
+    ``runtime.python.host_forces``.)
     """
     compiled, membranes, mesh, limit = _sheet("msmtn-classic")
     compiled.opt.timestep = 100.0 * limit

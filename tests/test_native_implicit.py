@@ -1,4 +1,4 @@
-"""Tests for native/implicit.py (and the implicit option of the native callback)."""
+"""Tests for runtime/native/implicit.py (and the implicit option of the native callback)."""
 
 import warnings
 
@@ -9,10 +9,10 @@ from helpers import assert_close, implicit_square, jittered_states, sequential_s
 from mujoco import rollout
 
 from msmtn_mj import Damping, Material, Mesh, SpringModel, add_membrane, membranes_from_model, solve_static
-from msmtn_mj.dynamics.implicit import ImplicitStep, simulate
-from msmtn_mj.native import implicit as ni
-from msmtn_mj.native import install_native
-from msmtn_mj.native.layout import CROW
+from msmtn_mj.runtime.native import implicit as ni
+from msmtn_mj.runtime.native import install_native
+from msmtn_mj.runtime.native.layout import CROW
+from msmtn_mj.runtime.python.implicit import ImplicitStep, simulate
 
 MATERIAL = Material(80000.0, 0.4, 0.001, 10.0)  # the paper's square: total mass 0.01
 
@@ -177,7 +177,7 @@ def _scene(dt=0.002, cells=6, alpha=20.0, model="msmtn", damping=None):
 
 def test_native_implicit_runs_at_2ms_and_settles_on_the_static_solution():
     """In mj_step at MuJoCo's 2 ms (about 2x the Euler limit) it settles on solve_static's answer."""
-    from msmtn_mj.dynamics.stability import stable_timestep
+    from msmtn_mj.runtime.stability import stable_timestep
 
     mesh, m, d, mems, centre = _scene()
     assert 0.002 > 1.5 * stable_timestep(mesh, MATERIAL, model="msmtn", fixed=mesh.boundary_vertices()).dt_limit
@@ -217,8 +217,8 @@ def test_native_implicit_is_refused_where_it_cannot_work():
     RK4 (four callback calls per step), MuJoCo's own flex (no spring model), Kelvin-Voigt damping (explicit, it
     would limit the timestep), masses the step does not know (armature), unknown options.
     """
-    from msmtn_mj.native import Binding, binding_from_membrane
-    from msmtn_mj.scene.callback import MembraneForces as python_install
+    from msmtn_mj.runtime.native import Binding, binding_from_membrane
+    from msmtn_mj.runtime.python.callback import MembraneForces as python_install
 
     mesh, m, d, mems, centre = _scene()
     m.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
@@ -258,7 +258,7 @@ def test_other_spring_models_at_2ms_settle_where_their_explicit_runs_do(model):
 
     The explicit runs at a tenth of their Euler limit; both for 1.6 s (damped to about 1e-7).
     """
-    from msmtn_mj.dynamics.stability import stable_timestep
+    from msmtn_mj.runtime.stability import stable_timestep
 
     mesh, m, d, mems, centre = _scene(model=model)
     with install_native(m, mems, implicit=True) as installed:
@@ -281,7 +281,7 @@ def test_a_history_goes_on_only_at_the_next_step():
     After a reset to new positions (native and Python callbacks), and in a one-thread rollout over states at
     the same or at later times, each step equals a fresh MjData's from that state.
     """
-    from msmtn_mj.scene.callback import MembraneForces as python_install
+    from msmtn_mj.runtime.python.callback import MembraneForces as python_install
 
     mesh, m, d, mems, centre = _scene()
     rng = np.random.default_rng(7)
@@ -327,8 +327,8 @@ def test_pressure_on_a_moving_frame_matches_the_explicit_run():
     Native and Python implicit at 2 ms against the explicit run at a tenth of the limit: the pressure's wrench
     reaches the frame, the effective forces' does not.
     """
-    from msmtn_mj.dynamics.stability import stable_timestep
-    from msmtn_mj.scene.callback import MembraneForces as python_install
+    from msmtn_mj.runtime.python.callback import MembraneForces as python_install
+    from msmtn_mj.runtime.stability import stable_timestep
 
     def frame_z(dt, install, implicit):
         mesh = Mesh.grid(0.2, 0.2, 4, 4)
@@ -443,7 +443,7 @@ def test_a_prestressed_drum_under_its_weight_converges_as_newton_does():
     not the given, tensioned mesh: about the given mesh the pre-stress's geometric stiffness (all of a flat drum's
     transverse stiffness) was missing, and every step ran to ``max_newton``.
     """
-    from msmtn_mj.scene.callback import MembraneForces as python_install
+    from msmtn_mj.runtime.python.callback import MembraneForces as python_install
 
     mesh, m = _prestressed_drum()
     m.opt.gravity[:] = [0.0, 0.0, -9.81]
@@ -464,8 +464,8 @@ def test_a_prestressed_drum_under_its_weight_converges_as_newton_does():
 
 def test_the_steps_tangent_of_a_prestressed_drum_is_its_models():
     """The native step's CST tangent (``msmtn``'s exact one) equals the pre-stressed model's tangent, off rest."""
-    from msmtn_mj.native import tangent as nt
-    from msmtn_mj.native.binding import binding_from_membrane
+    from msmtn_mj.runtime.native import tangent as nt
+    from msmtn_mj.runtime.native.binding import binding_from_membrane
 
     mesh, m = _prestressed_drum()
     mem = membranes_from_model(m)["d"]

@@ -1,9 +1,9 @@
-"""Tests for native/layout.py: records declared once, packed by name."""
+"""Tests for runtime/native/layout.py: records declared once, packed by name."""
 
 import numpy as np
 import pytest
 
-from msmtn_mj.native import layout
+from msmtn_mj.runtime.native import layout
 
 
 def test_offsets_follow_the_widths():
@@ -52,7 +52,7 @@ def test_the_implicit_records_are_one_word_per_field(rec):
 
 def test_the_implicit_counters_are_history_fields():
     """Every counter the implicit step reports is a history field, read from its own word."""
-    from msmtn_mj.native import implicit
+    from msmtn_mj.runtime.native import implicit
 
     hist = np.arange(layout.HIST.size, dtype=np.float64) * 10.0  # each word holds 10x its offset
     stats = implicit.stats_of(hist)

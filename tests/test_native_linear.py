@@ -1,4 +1,4 @@
-"""Tests for msmtn_mj/native/linear.py: the implicit step's two linear solvers give one trajectory."""
+"""Tests for msmtn_mj/runtime/native/linear.py: the implicit step's two linear solvers give one trajectory."""
 
 import mujoco
 import numpy as np
@@ -7,12 +7,12 @@ from helpers import implicit_square
 from test_implicit_contact import _press, _pressed_drum
 from test_native_implicit import MATERIAL, _scene
 
-from msmtn_mj.dynamics.implicit import simulate
 from msmtn_mj.mesh import Mesh
-from msmtn_mj.native import install_native
-from msmtn_mj.native import linear as nl
-from msmtn_mj.native.implicit import NativeImplicitStep
-from msmtn_mj.scene.mjcf import load_string
+from msmtn_mj.runtime.loading import load_string
+from msmtn_mj.runtime.native import install_native
+from msmtn_mj.runtime.native import linear as nl
+from msmtn_mj.runtime.native.implicit import NativeImplicitStep
+from msmtn_mj.runtime.python.implicit import simulate
 
 
 def test_auto_takes_the_envelope_for_small_membranes_and_the_sparse_factor_for_large_ones():

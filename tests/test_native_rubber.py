@@ -1,19 +1,20 @@
-"""Tests for native/hyperelastic.py: the native ``fem-rubber`` kernel (``KIND_RUBBER``), its tangent and callback."""
+"""Tests for runtime/native/hyperelastic.py: the native ``fem-rubber`` kernel (``KIND_RUBBER``), its tangent and callback."""
 
 import mujoco
 import numpy as np
 import pytest
 
-from msmtn_mj import native, rubber
+from msmtn_mj import rubber
 from msmtn_mj.elastic.hyperelastic import HyperelasticFem
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
-from msmtn_mj.native import hyperelastic as nh
-from msmtn_mj.native import kernels as nk
-from msmtn_mj.native import tangent as nt
-from msmtn_mj.native.model import NativeModel
-from msmtn_mj.scene.callback import MembraneForces as python_install
-from msmtn_mj.scene.callback import membranes_from_model
+from msmtn_mj.runtime import native
+from msmtn_mj.runtime.membrane import membranes_from_model
+from msmtn_mj.runtime.native import hyperelastic as nh
+from msmtn_mj.runtime.native import kernels as nk
+from msmtn_mj.runtime.native import tangent as nt
+from msmtn_mj.runtime.native.model import NativeModel
+from msmtn_mj.runtime.python.callback import MembraneForces as python_install
 from msmtn_mj.scene.spec import add_membrane
 
 #: Native against the numpy reference: the kernel forms C = A^T G A from the Gram matrix, the reference from F; both
@@ -151,7 +152,7 @@ def test_law_round_trips_through_a_dictionary():
         rubber.law_from_dict({"type": "Yeoh", "c1": 1.0})
 
 
-@pytest.mark.filterwarnings("ignore::msmtn_mj.dynamics.stability.UnstableTimestepWarning")
+@pytest.mark.filterwarnings("ignore::msmtn_mj.runtime.stability.UnstableTimestepWarning")
 @pytest.mark.parametrize("law", ["mooney-rivlin", "ogden"])
 def test_callback_adds_the_python_callbacks_forces(law):
     """A rotated ``fem-rubber`` membrane with pressure and damping: native qfrc_passive is the Python callback's."""
@@ -190,8 +191,8 @@ _SETTLED_RTOL = 1e-5
 def test_native_implicit_step_reaches_the_python_reference_minimiser():
     """From a jittered, moving state the native and the Python backward-Euler steps give equal effective forces."""
     from msmtn_mj.damping import StrainKinematics
-    from msmtn_mj.dynamics.implicit import ImplicitStep
-    from msmtn_mj.native.implicit import NativeImplicitStep
+    from msmtn_mj.runtime.native.implicit import NativeImplicitStep
+    from msmtn_mj.runtime.python.implicit import ImplicitStep
     from msmtn_mj.scene.spec import lumped_masses
 
     mesh = Mesh.grid(0.1, 0.1, 6, 6)
@@ -214,14 +215,14 @@ def test_native_implicit_step_reaches_the_python_reference_minimiser():
     assert step.stats["failed_factorisations"] == 0
 
 
-@pytest.mark.filterwarnings("ignore::msmtn_mj.dynamics.stability.UnstableTimestepWarning")
+@pytest.mark.filterwarnings("ignore::msmtn_mj.runtime.stability.UnstableTimestepWarning")
 def test_rubber_drum_pressed_by_a_finger_at_2ms_settles_on_the_static_solution():
     """A silicone drum pressed on its centre, native implicit at 2 ms (3.5x the Euler limit), settles on the statics.
 
     0.5 N on the centre of a clamped disk, radius 50 mm: the centre deflection is a third of the radius.
     """
     from msmtn_mj import Damping, solve_static
-    from msmtn_mj.dynamics.stability import stable_timestep
+    from msmtn_mj.runtime.stability import stable_timestep
 
     mesh = Mesh.disk(0.05, 0.01)
     fixed = mesh.boundary_vertices()
@@ -247,13 +248,13 @@ def test_rubber_drum_pressed_by_a_finger_at_2ms_settles_on_the_static_solution()
     assert stats["steps"] == 500 and stats["failed_factorisations"] == 0
 
 
-@pytest.mark.filterwarnings("ignore::msmtn_mj.dynamics.stability.UnstableTimestepWarning")
+@pytest.mark.filterwarnings("ignore::msmtn_mj.runtime.stability.UnstableTimestepWarning")
 def test_the_guard_lets_rubber_stretch_to_its_finite_strain_limit_and_names_the_offence_beyond():
     """A free rubber sheet at 2.5x its size runs on; at 3x the native guard refuses a "stretched triangle" at t = 0.
 
     The small-strain models stop at 2x; 3x is the limit of the finite-strain kinds (``msmtn``, ``fem-rubber``).
     """
-    from msmtn_mj.dynamics.divergence import DivergenceError
+    from msmtn_mj.runtime.divergence import DivergenceError
 
     mesh = Mesh.grid(1.0, 1.0, 4, 4)
     for factor, refused in ((2.5, False), (3.0, True)):

@@ -1,4 +1,4 @@
-"""Tests for native/solve.py: envelope layout, assembly through ``pos``, Cholesky factor and solve.
+"""Tests for runtime/native/solve.py: envelope layout, assembly through ``pos``, Cholesky factor and solve.
 
 The references are assembled independently (scipy.sparse from the triangles and ``index``, dense numpy);
 the envelope is read back into a dense lower triangle from ``first`` and ``rowptr``.
@@ -9,7 +9,7 @@ import pytest
 import scipy.sparse as sp
 
 from msmtn_mj.mesh import Mesh
-from msmtn_mj.native.solve import Envelope, add_blocks, envelope_factor, envelope_solve
+from msmtn_mj.runtime.native.solve import Envelope, add_blocks, envelope_factor, envelope_solve
 
 #: L L^T against A: a Cholesky factor reproduces A to a few ulps times the row width.
 _FACTOR_RTOL = 1e-12

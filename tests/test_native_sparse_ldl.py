@@ -1,8 +1,8 @@
-"""Tests for native/sparse_ldl.py: nested-dissection order, supernodal pattern, assembly, factor and solve.
+"""Tests for runtime/native/sparse_ldl.py: nested-dissection order, supernodal pattern, assembly, factor and solve.
 
 The references are independent: the matrix assembled by scipy.sparse from the triangles and ``index``, dense
 numpy solves and eigenvalues, a dense ``L D L^T`` written out below (its nonzeros counted for ``nnz``), and the
-envelope solver of native/solve.py.
+envelope solver of runtime/native/solve.py.
 """
 
 from concurrent.futures import ThreadPoolExecutor
@@ -15,16 +15,16 @@ from test_native_solve import _index, _shuffled_grid
 from msmtn_mj import Material
 from msmtn_mj.damping import StrainKinematics
 from msmtn_mj.mesh import Mesh
-from msmtn_mj.native import kernels as nk
-from msmtn_mj.native.solve import Envelope, add_blocks, envelope_factor, envelope_solve
-from msmtn_mj.native.sparse_ldl import (
+from msmtn_mj.runtime.native import kernels as nk
+from msmtn_mj.runtime.native.solve import Envelope, add_blocks, envelope_factor, envelope_solve
+from msmtn_mj.runtime.native.sparse_ldl import (
     ORDERINGS,
     SparseLDL,
     nested_dissection,
     sparse_ldl_factor,
     sparse_ldl_solve,
 )
-from msmtn_mj.native.tangent import add_cst_tangent
+from msmtn_mj.runtime.native.tangent import add_cst_tangent
 
 #: L D L^T against A, relative to |L| |D| |L|^T (the backward error bound of a factor without pivoting, about
 #: the dot length, a few hundred, times the unit round-off, 1.1e-16).

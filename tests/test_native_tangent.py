@@ -1,4 +1,4 @@
-"""Tests for native/tangent.py: the Newton matrices of the native implicit step against independent tangents."""
+"""Tests for runtime/native/tangent.py: the Newton matrices of the native implicit step against independent tangents."""
 
 import numpy as np
 import pytest
@@ -6,7 +6,7 @@ from helpers import assert_close, dense_envelope, implicit_square
 
 from msmtn_mj import Material, SpringModel
 from msmtn_mj.elastic.fem import StVKFem
-from msmtn_mj.native import tangent as nt
+from msmtn_mj.runtime.native import tangent as nt
 
 MATERIAL = Material(80000.0, 0.4, 0.001, 10.0)  # the paper's square: total mass 0.01
 

@@ -7,15 +7,17 @@ import numpy as np
 import pytest
 from helpers import assert_close, fd_jacobian
 
-from msmtn_mj import native, prestress
+from msmtn_mj import prestress
 from msmtn_mj.elastic import registry
 from msmtn_mj.elastic.fem import StVKFem
 from msmtn_mj.elastic.forces import SPRING_MODELS
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
 from msmtn_mj.prestress import Prestress, TriangleRest
-from msmtn_mj.scene.callback import membranes_from_model
-from msmtn_mj.scene.mjcf import compile_spec, load_string
+from msmtn_mj.runtime import native
+from msmtn_mj.runtime.loading import load_string
+from msmtn_mj.runtime.membrane import membranes_from_model
+from msmtn_mj.scene.mjcf import compile_spec
 from msmtn_mj.scene.spec import add_membrane
 from msmtn_mj.statics import solve_static
 from msmtn_mj.truth import square_frequency, tensioned_disk_deflection

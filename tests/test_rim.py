@@ -6,8 +6,10 @@ import pytest
 
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
+from msmtn_mj.runtime import loading
+from msmtn_mj.runtime.membrane import membranes_from_model
+from msmtn_mj.runtime.python.callback import MembraneForces
 from msmtn_mj.scene import mjcf
-from msmtn_mj.scene.callback import MembraneForces, membranes_from_model
 from msmtn_mj.scene.rim import SPHERE_INERTIA, rim_inertial
 from msmtn_mj.scene.spec import add_membrane, check_compiled
 
@@ -217,7 +219,7 @@ def test_the_rim_survives_fusestatic_and_an_xml_round_trip():
     spec.compiler.fusestatic = True
     rec = add_membrane(spec, mesh, MATERIAL, name="drum", fixed=mesh.boundary_vertices(), parent="fore", quat=DISK_QUAT)
     built = mjcf.compile_spec(spec)
-    loaded, membranes = mjcf.load_string(spec.to_xml())
+    loaded, membranes = loading.load_string(spec.to_xml())
     assert membranes["drum"].record.rim == rec.rim
     a, b = built.body(rec.rim), loaded.body(rec.rim)
     assert a.parentid[0] == built.body("fore").id

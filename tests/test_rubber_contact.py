@@ -13,10 +13,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from msmtn_mj import Damping, Material, Mesh, SpringModel, native, rubber, solve_static
-from msmtn_mj.dynamics.stability import stable_timestep_for_model
+from msmtn_mj import Damping, Material, Mesh, SpringModel, rubber, solve_static
 from msmtn_mj.elastic.hyperelastic import HyperelasticFem
-from msmtn_mj.scene.callback import membranes_from_model
+from msmtn_mj.runtime import native
+from msmtn_mj.runtime.membrane import membranes_from_model
+from msmtn_mj.runtime.stability import stable_timestep_for_model
 from msmtn_mj.scene.contact import total_contact_force, vertex_contact_forces
 from msmtn_mj.scene.spec import add_membrane
 

@@ -388,9 +388,9 @@ def test_auto_takes_the_native_callback_where_it_can(tmp_path):
     The native callback takes one warm-started Newton step per slave and call and re-solves slaves above its
     tolerance, so it agrees with the Python reference to that tolerance, not bitwise.
     """
-    native = pytest.importorskip("msmtn_mj.native")
+    native = pytest.importorskip("msmtn_mj.runtime.native")
     if not hasattr(native, "install_native"):
-        pytest.skip("msmtn_mj.native has no install_native")
+        pytest.skip("msmtn_mj.runtime.native has no install_native")
     from msmtn_mj.material import Material
     from msmtn_mj.mesh import Mesh
     from msmtn_mj.scene.spec import add_membrane
@@ -414,7 +414,7 @@ def test_auto_takes_the_native_callback_where_it_can(tmp_path):
 
 def test_viewer_opens_once_per_simulation(monkeypatch):
     """Simulation.run(viewer=True) opens one viewer for all calls, syncs every step, closes it on exit."""
-    import msmtn_mj.scene.simulation as simulation
+    import msmtn_mj.runtime.simulation as simulation
 
     class FakeViewer:
         opened = 0

@@ -12,25 +12,26 @@ import scipy.linalg
 from msmtn_mj.app import bench_settings, cli, stability_table
 from msmtn_mj.app.stability_table import Extreme, StabilityProbe
 from msmtn_mj.damping import Damping
-from msmtn_mj.dynamics import stability
-from msmtn_mj.dynamics.divergence import (
+from msmtn_mj.elastic.fem import StVKFem
+from msmtn_mj.material import Material
+from msmtn_mj.mesh import Mesh
+from msmtn_mj.runtime import stability
+from msmtn_mj.runtime.divergence import (
     DivergenceError,
     DivergenceGuard,
     InvertedTriangleWarning,
     energy_scale,
     triangle_health,
 )
-from msmtn_mj.dynamics.stability import (
+from msmtn_mj.runtime.membrane import membranes_from_model
+from msmtn_mj.runtime.python.callback import MembraneForces
+from msmtn_mj.runtime.stability import (
     UnstableTimestepWarning,
     check_timestep,
     stable_timestep,
     stable_timestep_for_model,
     timestep_limit,
 )
-from msmtn_mj.elastic.fem import StVKFem
-from msmtn_mj.material import Material
-from msmtn_mj.mesh import Mesh
-from msmtn_mj.scene.callback import MembraneForces, membranes_from_model
 from msmtn_mj.scene.spec import add_membrane, lumped_masses
 
 _EIGEN_RTOL = 1e-9  # dense eigvalsh of the same matrix, round-off only

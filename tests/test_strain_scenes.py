@@ -2,7 +2,7 @@
 
 Issue 11, item 4: the trampoline with the ball dropped from three times the scene's height (explicit and implicit),
 and a drum pressed by a rigid finger to 30 % area strain under it (explicit, and implicit at MuJoCo's 2 ms, 10x the
-explicit limit: the step holds the finger's contact rows itself, ``msmtn_mj.native.implicit``, "Constraints").
+explicit limit: the step holds the finger's contact rows itself, ``msmtn_mj.runtime.native.implicit``, "Constraints").
 Native callback, guard on: a divergence raises. Bounds are physical, not recorded: the elastic energy is never
 negative and never exceeds the work gravity and the finger did (energy balance of a damped system), the membrane's
 peak area strain is measured from the vertex positions, and the run ends at rest.
@@ -137,7 +137,7 @@ def test_the_python_reference_holds_the_finger_as_the_native_step_does():
     Both steps hold MuJoCo's contact rows (the Python one with ``constraint_rows``); with the contact lagged, both
     ran away within this window. Same displacements to 1e-6 of the finger's travel (the Newton tolerances differ).
     """
-    from msmtn_mj.scene.callback import MembraneForces
+    from msmtn_mj.runtime.python.callback import MembraneForces
 
     finals = []
     for installer in (MembraneForces, install_native):

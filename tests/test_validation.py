@@ -15,14 +15,14 @@ import pytest
 
 from msmtn_mj import validation
 from msmtn_mj.damping import Damping
-from msmtn_mj.dynamics.divergence import DivergenceGuard
-from msmtn_mj.dynamics.stability import stable_timestep
 from msmtn_mj.elastic import registry
 from msmtn_mj.elastic.fem import StVKFem
 from msmtn_mj.elastic.forces import SPRING_MODELS, SpringModel
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
-from msmtn_mj.scene.callback import membranes_from_model
+from msmtn_mj.runtime.divergence import DivergenceGuard
+from msmtn_mj.runtime.membrane import membranes_from_model
+from msmtn_mj.runtime.stability import stable_timestep
 from msmtn_mj.scene.spec import add_membrane
 from msmtn_mj.statics import solve_static
 
@@ -182,8 +182,8 @@ def test_every_function_takes_the_same_damping(damping):
 @pytest.mark.parametrize("function", ["install", "membranes_from_model", "stable_timestep_for_model", "check_timestep"])
 def test_every_function_taking_a_compiled_model_refuses_anything_else_with_a_type_error(function, bad):
     """A compiled MjModel is an object argument: anything else (an MjSpec included) is a TypeError naming MjModel."""
-    from msmtn_mj.dynamics import stability
-    from msmtn_mj.scene import callback
+    from msmtn_mj.runtime import stability
+    from msmtn_mj.runtime.python import callback
 
     bad = mujoco.MjSpec() if bad == "spec" else bad
     calls = {
@@ -265,7 +265,7 @@ def test_validators_return_clean_copies():
 
 def test_mjcf_fixed_refuses_what_add_membrane_refuses():
     """A declaration's fixed= goes through the same index check (its message names the custom text)."""
-    from msmtn_mj.scene.mjcf import load_string
+    from msmtn_mj.runtime.loading import load_string
 
     xml = """<mujoco><worldbody><body name="frame">
       <flexcomp name="sheet" type="grid" dim="2" count="3 3 1" spacing="0.5 0.5 1" radius="0.01"><pin id="0"/>
@@ -293,7 +293,7 @@ def test_every_model_list_derives_from_the_registry():
 
 def test_native_kernel_kinds_cover_exactly_the_spring_models():
     """Every spring model has a native kernel, and no kernel serves a model the registry does not know."""
-    from msmtn_mj.native import kernels
+    from msmtn_mj.runtime.native import kernels
 
     assert set(kernels.KINDS) == set(SPRING_MODELS)
 
@@ -339,10 +339,10 @@ def test_mujoco_flex_cannot_be_registered():
 
 def test_native_constants_are_the_reference_ones():
     """The native kernels and implicit step use the Python reference's slave Newton and implicit-step settings."""
-    from msmtn_mj.dynamics import implicit as python_implicit
     from msmtn_mj.elastic import forces
-    from msmtn_mj.native import NativeModel, kernels
-    from msmtn_mj.native import implicit as native_implicit
+    from msmtn_mj.runtime.native import NativeModel, kernels
+    from msmtn_mj.runtime.native import implicit as native_implicit
+    from msmtn_mj.runtime.python import implicit as python_implicit
 
     assert kernels.MAX_STEP == forces.SLAVE_MAX_STEP
     defaults = inspect.signature(native_implicit.NativeImplicitStep).parameters

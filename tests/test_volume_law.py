@@ -1,4 +1,4 @@
-"""Tests for volume_law.py and native/volume.py: balloons in MuJoCo under a gas law or a prescribed volume.
+"""Tests for volume_law.py and runtime/native/volume.py: balloons in MuJoCo under a gas law or a prescribed volume.
 
 The settled MuJoCo states are checked against :func:`msmtn_mj.volume_control.solve_volume` (the statics, a
 bordered Newton solve at the settled volume, nothing of the callbacks), the neo-Hookean balloon also against its
@@ -13,8 +13,10 @@ import numpy as np
 import pytest
 
 import msmtn_mj as mm
-from msmtn_mj import Damping, Material, Mesh, native, rubber
-from msmtn_mj.scene.callback import MembraneForces, membranes_from_model
+from msmtn_mj import Damping, Material, Mesh, rubber
+from msmtn_mj.runtime import native
+from msmtn_mj.runtime.membrane import membranes_from_model
+from msmtn_mj.runtime.python.callback import MembraneForces
 from msmtn_mj.scene.spec import add_membrane
 from msmtn_mj.volume_control import solve_volume
 from msmtn_mj.volume_law import enclosed_volume
@@ -142,7 +144,7 @@ def test_a_membrane_on_a_rigid_cavity_under_a_gas_law_settles_on_the_statics():
     assert law.pressure == pytest.approx(statics, rel=_SETTLED_RTOL)
 
 
-@pytest.mark.filterwarnings("ignore::msmtn_mj.dynamics.stability.UnstableTimestepWarning")
+@pytest.mark.filterwarnings("ignore::msmtn_mj.runtime.stability.UnstableTimestepWarning")
 def test_gas_law_in_the_native_implicit_step_at_2ms_settles_on_the_statics():
     """The gas-law balloon under the native implicit step at 2 ms (twice its explicit limit): the same equilibrium."""
     model, membranes, mesh, fixed, held = _scene(implicit_h=2e-3)

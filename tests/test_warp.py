@@ -19,7 +19,7 @@ import mujoco  # noqa: E402
 
 import msmtn_mj  # noqa: E402
 from msmtn_mj import warp as msmtn_warp  # noqa: E402
-from msmtn_mj.scene import mjcf  # noqa: E402
+from msmtn_mj.runtime import loading  # noqa: E402
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 NWORLD = 8
@@ -63,7 +63,7 @@ class Case:
         changes = {**self.fields, **fields}
         kept = [f for f in text.data.split() if f.split("=", 1)[0] not in changes]
         text.data = " ".join(kept + [f"{k}={v}" for k, v in changes.items()])
-        return mjcf.load(spec)
+        return loading.load(spec)
 
     def body(self, model) -> int:
         """Id of the body the ``xfrc`` load is on."""

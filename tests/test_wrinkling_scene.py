@@ -19,7 +19,7 @@ from msmtn_mj import (
 )
 from msmtn_mj.elastic import tension_field
 from msmtn_mj.elastic.fem import StVKFem
-from msmtn_mj.native import kernels as nk
+from msmtn_mj.runtime.native import kernels as nk
 
 SQUARE = """<mujoco>
   <option timestep="0.0004" gravity="0 0 0"/>

@@ -35,10 +35,10 @@ from msmtn_mj.advice import cost as _cost
 from msmtn_mj.advice import error as _error
 from msmtn_mj.advice.probe import Probe, probe, representative_load
 from msmtn_mj.advice.unneeded import unneeded
-from msmtn_mj.dynamics.contact_coupling import flat_contacts
-from msmtn_mj.dynamics.divergence import DivergenceError
-from msmtn_mj.dynamics.stability import UnstableTimestepWarning
-from msmtn_mj.scene.simulation import Simulation
+from msmtn_mj.runtime.contact_coupling import flat_contacts
+from msmtn_mj.runtime.divergence import DivergenceError
+from msmtn_mj.runtime.simulation import Simulation
+from msmtn_mj.runtime.stability import UnstableTimestepWarning
 
 #: Models a configuration may take (every membrane of the scene; ``mujoco-flex`` is MuJoCo's StVK flex).
 ADVISED_MODELS = ("msmtn", "msmtn-linear", "vangelder", "lloyd", "mujoco-flex")
@@ -321,7 +321,7 @@ def _advice_for(source, name: str, rec, load: _error.Load, current: Config, sett
     """The advice for one membrane of ``source`` under ``load`` (steps 2 to 4 of the module docstring).
 
     ``explicit_problem``: why an explicit step cannot hold the scene's contact
-    (:func:`~msmtn_mj.dynamics.contact_coupling.contact_coupling_problems`): its configurations are then not timed
+    (:func:`~msmtn_mj.runtime.contact_coupling.contact_coupling_problems`): its configurations are then not timed
     and not advised.
     """
     tol, cal, dynamic, models = settings["tol"], settings["cal"], settings["dynamic"], settings["models"]

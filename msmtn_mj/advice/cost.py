@@ -23,9 +23,9 @@ from dataclasses import dataclass
 
 import mujoco
 
-from msmtn_mj.dynamics.divergence import DivergenceError
-from msmtn_mj.dynamics.stability import stable_timestep_for_model
-from msmtn_mj.scene.simulation import Simulation
+from msmtn_mj.runtime.divergence import DivergenceError
+from msmtn_mj.runtime.simulation import Simulation
+from msmtn_mj.runtime.stability import stable_timestep_for_model
 
 #: Untimed steps before timing.
 WARM_STEPS = 20

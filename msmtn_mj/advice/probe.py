@@ -1,6 +1,6 @@
 r"""A probe run of a scene as it is given: what its membranes go through, and what a step costs.
 
-:func:`probe` runs the scene with its run directives (:class:`~msmtn_mj.scene.simulation.Simulation`, as
+:func:`probe` runs the scene with its run directives (:class:`~msmtn_mj.runtime.simulation.Simulation`, as
 ``msmtn-mj run`` does) for its ``steps=`` (or :data:`DEFAULT_STEPS`), at most :data:`WALL_BUDGET` CPU
 seconds, and records for each membrane (:class:`MembraneProbe`): the peak deflection and the state there,
 each vertex's largest displacement, the peak principal Green strain, and the contact forces on its vertices at
@@ -21,8 +21,8 @@ import mujoco
 import numpy as np
 
 from msmtn_mj.advice import error as _error
-from msmtn_mj.dynamics.divergence import DivergenceError
-from msmtn_mj.scene.simulation import Simulation
+from msmtn_mj.runtime.divergence import DivergenceError
+from msmtn_mj.runtime.simulation import Simulation
 
 #: Steps of a probe when the scene does not say.
 DEFAULT_STEPS = 1000

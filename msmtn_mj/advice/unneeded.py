@@ -13,8 +13,8 @@ from __future__ import annotations
 import numpy as np
 
 from msmtn_mj.advice.probe import Probe
-from msmtn_mj.dynamics.stability import stable_timestep
-from msmtn_mj.scene.simulation import Simulation
+from msmtn_mj.runtime.simulation import Simulation
+from msmtn_mj.runtime.stability import stable_timestep
 
 #: A free vertex that moved less than this fraction of the peak deflection in the probe "never moves".
 STILL_FRACTION = 1e-3

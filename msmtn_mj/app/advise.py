@@ -25,7 +25,7 @@ from msmtn_mj import truth as _truth
 from msmtn_mj.advice import Advice, advise
 from msmtn_mj.advice import cost as _cost
 from msmtn_mj.advice import error as _error
-from msmtn_mj.scene.mjcf import load
+from msmtn_mj.runtime.loading import load
 from msmtn_mj.scene.remesh import RemeshError, refined_scene
 
 #: Largest mesh of the check's truth sequence, triangles.

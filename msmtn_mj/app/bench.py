@@ -3,7 +3,7 @@ r"""The speed–accuracy trade of every membrane model in MuJoCo (``msmtn-mj ben
 For each case and variant of :mod:`msmtn_mj.app.bench_cases`:
 
 - ``stable_dt``: the largest stable timestep, bracketed to :attr:`Settings.rtol` by
-  :func:`~msmtn_mj.dynamics.stability.bracket_stable_timestep`
+  :func:`~msmtn_mj.runtime.stability.bracket_stable_timestep`
   over runs of :attr:`Settings.probe_steps` steps from the rest state with seeded random displacements of
   :data:`PERTURBATION` mean edge lengths, damping on, gravity off; a run is unstable when the mass-weighted
   displacement norm grows past :data:`GROWTH` times its start (a linear, stable, undamped run never exceeds
@@ -34,7 +34,7 @@ import numpy as np
 from msmtn_mj.app import bench_cases as bc
 from msmtn_mj.app.bench_memory import solver_fields
 from msmtn_mj.app.bench_settings import Quiet, Settings, machine
-from msmtn_mj.dynamics.stability import bracket_stable_timestep, stable_timestep
+from msmtn_mj.runtime.stability import bracket_stable_timestep, stable_timestep
 
 #: Start displacements of the stability probes, in mean edge lengths (small strain: the linear regime).
 PERTURBATION = 1e-4

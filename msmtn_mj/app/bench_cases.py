@@ -7,8 +7,8 @@ disk (:meth:`~msmtn_mj.mesh.Mesh.disk`) under the nodal loads of a uniform press
 ``rho t A / 3`` gravity *is* that nodal load, for every model alike (MuJoCo's flex has no pressure load).
 
 A **variant** is one model with one integrator: the spring models through the native callback
-(:func:`msmtn_mj.native.install_native`), ``msmtn-implicit`` (MSMTN with the backward-Euler effective forces of
-:mod:`msmtn_mj.native.implicit`, in the same native callback), and MuJoCo's own flex membrane under ``euler``
+(:func:`msmtn_mj.runtime.native.install_native`), ``msmtn-implicit`` (MSMTN with the backward-Euler effective forces of
+:mod:`msmtn_mj.runtime.native.implicit`, in the same native callback), and MuJoCo's own flex membrane under ``euler``
 and ``discrete``. Every variant gets the same mass-proportional damping
 :data:`DAMPING`: joint damping, which MuJoCo's Euler and ``discrete`` integrate implicitly (set on the compiled
 model: MuJoCo refuses it on flex vertex bodies at compile time, not at run time), and for ``msmtn-implicit``
@@ -27,10 +27,10 @@ import numpy as np
 
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
-from msmtn_mj.native import NativeModel, binding_from_membrane, install_native
-from msmtn_mj.native.kernels import FEM_KINDS
 from msmtn_mj.prestress import Prestress, build_model
-from msmtn_mj.scene.callback import membranes_from_model
+from msmtn_mj.runtime.membrane import membranes_from_model
+from msmtn_mj.runtime.native import NativeModel, binding_from_membrane, install_native
+from msmtn_mj.runtime.native.kernels import FEM_KINDS
 from msmtn_mj.scene.mjcf import compile_spec
 from msmtn_mj.scene.spec import add_membrane, lumped_masses
 from msmtn_mj.statics import solve_static
@@ -132,7 +132,7 @@ class Variant:
         model: a model with a native kernel (a spring model, ``"fem-rubber"``), the same with ``-implicit``
             (``"msmtn-implicit"``: backward Euler in the native callback) or ``"mujoco-flex"``.
         integrator: ``"euler"`` or ``"discrete"`` (MuJoCo's ``mjINT_DISCRETE``).
-        solver: the implicit step's linear solver (:mod:`msmtn_mj.native.linear`; ``"auto"`` by size).
+        solver: the implicit step's linear solver (:mod:`msmtn_mj.runtime.native.linear`; ``"auto"`` by size).
     """
 
     model: str
@@ -202,7 +202,7 @@ class Scene:
         dof: ``(f, 3) int`` their dof addresses.
         dof_mass: ``(f, 3) float`` their masses.
         binding: the native callback's binding (native variants), else ``None``.
-        installed: the :class:`~msmtn_mj.native.NativeForces` of the last :meth:`forces` (native variants).
+        installed: the :class:`~msmtn_mj.runtime.native.NativeForces` of the last :meth:`forces` (native variants).
     """
 
     case: Case

@@ -1,9 +1,9 @@
 """What an implicit step costs besides time in ``msmtn-mj bench``: its solver, memory and iterations per step.
 
 - ``msmtn-implicit``: ``memory_mb`` is the native callback's slot for the step per ``mjData``
-  (:meth:`msmtn_mj.native.implicit.NativeImplicitStep.memory_bytes`: history, options, vectors, scratch, the
+  (:meth:`msmtn_mj.runtime.native.implicit.NativeImplicitStep.memory_bytes`: history, options, vectors, scratch, the
   factor's values, the constraint rows); ``solver`` the step's ``solver`` (``"envelope"`` where it names none);
-  Newton, CG and factorisation counts per step from :meth:`~msmtn_mj.native.NativeForces.implicit_stats`.
+  Newton, CG and factorisation counts per step from :meth:`~msmtn_mj.runtime.native.NativeForces.implicit_stats`.
 - ``mujoco-flex`` under ``discrete``: ``memory_mb`` is what :data:`MEMORY_STEPS` steps from the timing state
   leave allocated in the arena (``mjData.parena``: ``discrete`` keeps its solve's arrays there) plus their stack
   peak (``maxuse_stack``), less the same under Euler on the same model: what MuJoCo's implicit flex solve

@@ -1,7 +1,7 @@
 """How native MSMTN scales (``msmtn-mj bench``'s scale section): cost per triangle, memory, threads.
 
 :func:`scale_records` steps a square grid of 200 to 200,000 triangles (:func:`scale_scene`) with the native
-callback (:func:`msmtn_mj.native.install_native`) and without any callback, both from the same state of a sag
+callback (:func:`msmtn_mj.runtime.native.install_native`) and without any callback, both from the same state of a sag
 under gravity, and runs ``mujoco.rollout`` on 1 and on 2 threads with the native callback.
 """
 
@@ -22,7 +22,7 @@ from msmtn_mj.app.bench_cases import ARENA_BYTES, MATERIAL, cells_for, passive_c
 from msmtn_mj.app.bench_settings import Settings, machine
 from msmtn_mj.elastic.forces import SpringModel
 from msmtn_mj.mesh import Mesh
-from msmtn_mj.native import CALLBACK_TOL, Binding, NativeModel, install_native
+from msmtn_mj.runtime.native import CALLBACK_TOL, Binding, NativeModel, install_native
 
 #: Damping that pins the boundary vertices of :func:`scale_scene` (1/s: implicit, so any size is stable).
 PIN_DAMPING = 1e12
@@ -39,7 +39,7 @@ class ScaleScene:
         mesh: the grid.
         model: the compiled model.
         data: its data.
-        binding: the native callback's :class:`~msmtn_mj.native.Binding`.
+        binding: the native callback's :class:`~msmtn_mj.runtime.native.Binding`.
     """
 
     mesh: Mesh
@@ -51,7 +51,7 @@ class ScaleScene:
     def forces(self):
         """Context manager stepping with the native MSMTN callback (and no other callback).
 
-        While entered, :attr:`installed` is the :class:`~msmtn_mj.native.NativeForces` (its ``stats()``).
+        While entered, :attr:`installed` is the :class:`~msmtn_mj.runtime.native.NativeForces` (its ``stats()``).
         """
         stack = contextlib.ExitStack()
         stack.enter_context(passive_callback(None))
@@ -239,7 +239,7 @@ def scale_records(
 
     ``us_per_step_bare`` is the same model and state stepped with no callback, so ``ns_per_triangle_membrane``
     is the membrane's own share; ``kernel_ns_per_triangle`` times the callback's kernel alone
-    (:meth:`~msmtn_mj.native.NativeModel.add_forces`, one Newton step per call), also beyond MuJoCo's limit of
+    (:meth:`~msmtn_mj.runtime.native.NativeModel.add_forces`, one Newton step per call), also beyond MuJoCo's limit of
     :data:`MAX_BODIES` bodies (one per vertex). Memory: ``model_mb`` and ``data_mb`` (MuJoCo's buffers),
     ``arena_peak_mb`` (the most of the MjData arena a step used), ``native_mb`` (the callback's per-triangle
     arrays); ``python_peak_mb``: peak of the Python-side allocations while building (``tracemalloc``: numpy

@@ -41,8 +41,8 @@ from msmtn_mj.app import bench
 from msmtn_mj.app import bench_cases as bc
 from msmtn_mj.app.bench_scale import MAX_BODIES
 from msmtn_mj.app.bench_settings import Settings, machine
-from msmtn_mj.dynamics.divergence import DivergenceError
-from msmtn_mj.native.linear import SOLVERS
+from msmtn_mj.runtime.divergence import DivergenceError
+from msmtn_mj.runtime.native.linear import SOLVERS
 
 #: The cases a selection can name.
 CASES = ("square", "disk")

@@ -10,7 +10,7 @@ are in :mod:`msmtn_mj.app.bench_truth_cases`.
 For every case, level and :data:`VARIANTS` entry (:func:`case_records`), from flat under the load:
 
 * the explicit variants run MuJoCo's Euler at :data:`SAFETY` times ``stable_dt``, the estimate of
-  :func:`msmtn_mj.dynamics.stability.stable_timestep` for that model at the loaded state (the FEM static solution
+  :func:`msmtn_mj.runtime.stability.stable_timestep` for that model at the loaded state (the FEM static solution
   on the same mesh; a pre-tensioned case's model carries its pre-stress), with the case's mass-proportional
   damping as joint damping; the implicit ones (native backward Euler ``msmtn-implicit``, MuJoCo's ``discrete``
   flex) at each of :data:`IMPLICIT_DTS` (``--quick``: :data:`QUICK_IMPLICIT_DTS`);
@@ -56,8 +56,8 @@ from msmtn_mj.app.bench_truth_cases import (
 )
 from msmtn_mj.app.bench_truth_ring import Run
 from msmtn_mj.app.bench_truth_rubber import RUBBER_VARIANTS
-from msmtn_mj.dynamics.stability import stable_timestep
 from msmtn_mj.prestress import Prestress, build_model
+from msmtn_mj.runtime.stability import stable_timestep
 
 #: Explicit runs use this fraction of the stable-timestep estimate (the drop strains beyond the loaded state).
 SAFETY = 0.9

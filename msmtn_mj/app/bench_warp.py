@@ -21,7 +21,7 @@ import mujoco
 import numpy as np
 
 from msmtn_mj.app.bench_settings import machine
-from msmtn_mj.dynamics.stability import stable_timestep_for_model
+from msmtn_mj.runtime.stability import stable_timestep_for_model
 
 #: Replayed steps per row, and MuJoCo C steps of its row.
 STEPS = 200
@@ -77,7 +77,7 @@ def _warp_row(model, membranes, nworld: int, device, steps: int) -> dict:
 
 
 def _c_row(model, membranes, steps: int) -> dict:
-    from msmtn_mj.native import install_native
+    from msmtn_mj.runtime.native import install_native
 
     d = mujoco.MjData(model)
     with install_native(model, membranes):
@@ -104,15 +104,15 @@ def run(scene: str = "square_membrane", nworlds=(1, 64, 1024), *, device=None, s
             :data:`FLEX_TIMESTEP` (``mujoco-warp-flex``).
         log: ``log(str)`` progress, optional.
     """
-    from msmtn_mj.scene import mjcf
+    from msmtn_mj.runtime import loading
 
     nworlds = [int(n) for n in nworlds]
     if not nworlds or min(nworlds) < 1:
         raise ValueError(f"--nworld: positive integers, got {nworlds}")
-    model, membranes = mjcf.load(_scene_path(scene))
+    model, membranes = loading.load(_scene_path(scene))
     common = {"scene": scene, "timestep": float(model.opt.timestep), "stable_dt": _stable_dt(model, membranes),
               "machine": machine()}  # fmt: skip
-    flex, _ = mjcf.load(_scene_path(scene), model="mujoco-flex")
+    flex, _ = loading.load(_scene_path(scene), model="mujoco-flex")
     flex.opt.timestep, flex.opt.integrator = FLEX_TIMESTEP, mujoco.mjtIntegrator.mjINT_DISCRETE
     rows = [_c_row(model, membranes, 10 * steps)]
     for n in nworlds:

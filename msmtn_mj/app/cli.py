@@ -128,7 +128,7 @@ def _stability(args) -> int:
         cols,
         args.json,
         "Largest stable timestep in MuJoCo (Python callback, 4 x 4 cells, boundary "
-        "held, no damping) as a fraction of msmtn_mj.dynamics.stability.stable_timestep; E: motion energy of an "
+        "held, no damping) as a fraction of msmtn_mj.runtime.stability.stable_timestep; E: motion energy of an "
         "undamped run at half the estimate, relative to its start.",
     )
     return 0
@@ -148,7 +148,7 @@ def _strain_study(args) -> int:
 def _run(args) -> int:
     from msmtn_mj.app.runner import RunError, format_summary, run_scene
     from msmtn_mj.app.video import check_video_path
-    from msmtn_mj.dynamics.divergence import DivergenceError
+    from msmtn_mj.runtime.divergence import DivergenceError
 
     kwargs, changes = {}, []
     try:
@@ -181,7 +181,7 @@ def _advised(args) -> tuple[dict, list[str]]:
     """``run --advise TOL``: the run's keyword arguments from the advice, and what they change."""
     from msmtn_mj.advice import advise
     from msmtn_mj.app.advise import applied, describe_changes, require_membranes
-    from msmtn_mj.scene.mjcf import load
+    from msmtn_mj.runtime.loading import load
 
     if args.model is not None or args.implicit:
         raise ValueError("--advise chooses the model and the integrator: leave out --model and --implicit")
@@ -196,7 +196,7 @@ def _advised(args) -> tuple[dict, list[str]]:
 
 def _advise(args) -> int:
     from msmtn_mj.app.advise import advise_records, calibrate, format_records
-    from msmtn_mj.dynamics.divergence import DivergenceError
+    from msmtn_mj.runtime.divergence import DivergenceError
 
     if args.calibrate is not None:
         try:

@@ -1,8 +1,8 @@
 r"""Run an MJCF scene with membranes: :func:`run_scene`, the ``msmtn-mj run`` command.
 
-It loads the scene with :func:`msmtn_mj.scene.mjcf.load`, applies its run directives (:mod:`msmtn_mj.scene.directives`:
-forces, pressure and control schedules, a sampled table), steps it under the membrane forces
-(:class:`msmtn_mj.scene.simulation.Simulation`: the native callback where available, else the Python one),
+It loads the scene with :func:`msmtn_mj.runtime.loading.load`, applies its run directives
+(:mod:`msmtn_mj.scene.directives`: forces, pressure and control schedules, a sampled table), steps it under the membrane
+forces (:class:`msmtn_mj.runtime.simulation.Simulation`: the native callback where available, else the Python one),
 optionally in MuJoCo's viewer or into a video (:mod:`msmtn_mj.app.video`), and returns a summary.
 """
 
@@ -25,8 +25,8 @@ from msmtn_mj.app.video import (
     display_available,
     offscreen_renderer,
 )
+from msmtn_mj.runtime.simulation import Simulation, open_viewer
 from msmtn_mj.scene.directives import RUN_TEXT, RunError, Schedule, read_directives
-from msmtn_mj.scene.simulation import Simulation, open_viewer
 
 __all__ = [
     "RUN_TEXT",
@@ -50,7 +50,7 @@ VIDEO_FPS = 30.0
 
 def native_callback_ready() -> bool:
     """Whether this process has its native callback already (else entering a native run builds or loads it)."""
-    from msmtn_mj.native.callback import make_callback
+    from msmtn_mj.runtime.native.callback import make_callback
 
     return make_callback.cache_info().currsize > 0
 
@@ -129,7 +129,7 @@ def run_scene(
     contact_off=(),
     force: bool = False,
 ) -> dict:
-    """Load ``path`` with :func:`msmtn_mj.scene.mjcf.load`, apply its directives, run it, return a summary.
+    """Load ``path`` with :func:`msmtn_mj.runtime.loading.load`, apply its directives, run it, return a summary.
 
     Args:
         path: the MJCF scene.
@@ -284,7 +284,7 @@ def run_scene(
 
 def _timestep_limits(sim) -> dict:
     """``{membrane: largest stable timestep}`` for the scene's integrator (warns once where it is exceeded)."""
-    from msmtn_mj.dynamics.stability import check_timestep, stable_timestep_for_model
+    from msmtn_mj.runtime.stability import check_timestep, stable_timestep_for_model
 
     check_timestep(sim.model, sim.membranes)
     try:

@@ -3,7 +3,7 @@
 For each extreme (nearly incompressible and auxetic materials, slivers, an obtuse triangle, stiff and soft
 materials, large pre-strain, near-zero slave springs), each model and MuJoCo integrator, a bisection on the
 timestep finds the largest one that stays stable over a long run, as a fraction of the estimate of
-:func:`msmtn_mj.dynamics.stability.stable_timestep`, and whether energy stays bounded without damping.
+:func:`msmtn_mj.runtime.stability.stable_timestep`, and whether energy stays bounded without damping.
 """
 
 from __future__ import annotations
@@ -18,15 +18,15 @@ import scipy.linalg
 import scipy.sparse.linalg
 
 from msmtn_mj.app.bench_settings import Quiet
-from msmtn_mj.dynamics.stability import (
+from msmtn_mj.material import Material
+from msmtn_mj.mesh import Mesh
+from msmtn_mj.runtime.stability import (
     _MJ_INTEGRATORS,
     TimestepEstimate,
     _resolve_elastic,
     bracket_stable_timestep,
     stable_timestep_for_model,
 )
-from msmtn_mj.material import Material
-from msmtn_mj.mesh import Mesh
 
 # ------------------------------------------------------------------------------------------ stability table
 #: Models and MuJoCo integrators of the stability table.
@@ -217,7 +217,7 @@ class StabilityProbe:
         return float(lam[0] / lam[-1])
 
     def _membranes(self):
-        from msmtn_mj.scene.callback import membranes_from_model
+        from msmtn_mj.runtime.membrane import membranes_from_model
 
         return membranes_from_model(self.m, models={"m": self._factory()} if self._factory else None)
 
@@ -263,7 +263,7 @@ class StabilityProbe:
         base = mem.energy(self.d)
         e0 = 0.5 * float(np.sum(self._mass * v0**2))
         e_max = e = 1.0
-        from msmtn_mj.scene.callback import MembraneForces
+        from msmtn_mj.runtime.python.callback import MembraneForces
 
         with MembraneForces(self.m, mems), np.errstate(all="ignore"), Quiet():
             for i in range(steps):
@@ -284,7 +284,7 @@ class StabilityProbe:
     def stable_bracket(self, integrator: str, steps: int, tol: float) -> tuple[float, float]:
         """``(largest stable, smallest unstable)`` ``dt / dt_estimate`` found, ``hi / lo <= 1 + tol``.
 
-        :func:`~msmtn_mj.dynamics.stability.bracket_stable_timestep` from the bracket :data:`_BRACKET`, widened by
+        :func:`~msmtn_mj.runtime.stability.bracket_stable_timestep` from the bracket :data:`_BRACKET`, widened by
         :data:`_EXPAND` (``0`` or ``inf`` outside :data:`_FRACTION_RANGE`).
         """
         (floor, ceiling), probe = _FRACTION_RANGE, lambda f: self.run(integrator, f, steps)[0]

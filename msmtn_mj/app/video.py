@@ -19,7 +19,7 @@ import numpy as np
 
 from msmtn_mj.app.apng import APNGWriter
 from msmtn_mj.app.outputs import check_output
-from msmtn_mj.scene.simulation import display_available  # the viewer's check, in the layer that opens it
+from msmtn_mj.runtime.simulation import display_available  # the viewer's check, in the layer that opens it
 
 #: Suffixes written as animated PNG (:class:`~msmtn_mj.app.apng.APNGWriter`, no extra package).
 APNG_SUFFIXES = (".png", ".apng")

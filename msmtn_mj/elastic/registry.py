@@ -9,7 +9,7 @@
 
 Lists elsewhere are derived from these (``msmtn_mj.statics.MODELS`` is :data:`MODELS`,
 ``msmtn_mj.scene.spec.MODEL_NAMES`` is :data:`BUILTIN_MODELS`) or tied to them by a test
-(``tests/test_validation.py``: ``native.kernels.KINDS``, the ``msmtn-mj`` tables' model lists).
+(``tests/test_validation.py``: ``runtime.native.kernels.KINDS``, the ``msmtn-mj`` tables' model lists).
 """
 
 from __future__ import annotations

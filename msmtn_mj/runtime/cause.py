@@ -1,8 +1,8 @@
 """The likely cause of a divergence, in the words both guards' errors quote.
 
-Composed from the policy's phrases (:mod:`msmtn_mj.dynamics.policy`) and the membrane's state; the Python callback
-(:func:`msmtn_mj.scene.callback.likely_cause`) and the native one (:meth:`msmtn_mj.native.NativeForces.check`) both
-call :func:`likely_cause`.
+Composed from the policy's phrases (:mod:`msmtn_mj.runtime.policy`) and the membrane's state; the Python callback
+(:func:`msmtn_mj.runtime.python.callback.likely_cause`) and the native one
+(:meth:`msmtn_mj.runtime.native.NativeForces.check`) both call :func:`likely_cause`.
 """
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ import math
 
 import numpy as np
 
-from msmtn_mj.dynamics.divergence import triangle_strain
-from msmtn_mj.dynamics.policy import contact_cause, timestep_cause
+from msmtn_mj.runtime.divergence import triangle_strain
+from msmtn_mj.runtime.policy import contact_cause, timestep_cause
 
 #: The likely cause names strain from this largest principal Green strain on (50 %: no membrane load of a stable
 #: run goes there; a 100 % pre-stretch, a vertex pushed through or a crushed triangle, 0.5, do).
@@ -26,14 +26,14 @@ def likely_cause(model, membrane, x=None, data=None, *, implicit: bool = False) 
     """The likely cause of a divergence of ``membrane``, in words: what both guards' errors quote.
 
     Names, where they apply: the timestep against the membrane's stable estimate
-    (:func:`msmtn_mj.dynamics.stability.stable_timestep_for_model`; for an implicit step, how far past it), a
+    (:func:`msmtn_mj.runtime.stability.stable_timestep_for_model`; for an implicit step, how far past it), a
     largest Green strain above :data:`CAUSE_STRAIN` in ``x`` (a stretched or crushed start, a large load, a vertex
     pushed through), a pressure above :data:`CAUSE_PRESSURE` times the membrane's stiffness scale, and contacts on
     its flex in ``data``; else the timestep is said not to be it.
 
     Args:
         model: the compiled ``mujoco.MjModel``.
-        membrane: its runtime handle (:class:`msmtn_mj.scene.membrane.Membrane`: ``name``, ``mesh``, ``material``,
+        membrane: its runtime handle (:class:`msmtn_mj.runtime.membrane.Membrane`: ``name``, ``mesh``, ``material``,
             ``pressure``, ``record.flex``; the estimate is cached on it).
         x: ``(n, 3) float`` positions in the membrane frame (the last healthy ones), or ``None``.
         data: the ``mujoco.MjData`` (for contacts), or ``None``.
@@ -45,7 +45,7 @@ def likely_cause(model, membrane, x=None, data=None, *, implicit: bool = False) 
     dt = float(model.opt.timestep)
     limit = getattr(membrane, "_dt_limit", None)
     if limit is None:
-        from msmtn_mj.dynamics.stability import stable_timestep_for_model
+        from msmtn_mj.runtime.stability import stable_timestep_for_model
 
         try:
             limit = float(stable_timestep_for_model(model, [membrane])[membrane.name].dt_limit)

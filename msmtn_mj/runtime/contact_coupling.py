@@ -12,7 +12,7 @@ step (``implicit=True``, which holds the contact rows) or MuJoCo's own flex unde
 no fixed vertex also the static ones (the floor or table it will lie on); it warns once
 (:class:`ContactCouplingWarning`) where they meet an explicit step; for an implicit step it warns where the
 cone is elliptic and the membrane has friction, whose rows the step leaves lagged
-(:mod:`msmtn_mj.native.constraints`, "Which rows").
+(:mod:`msmtn_mj.runtime.native.constraints`, "Which rows").
 """
 
 from __future__ import annotations

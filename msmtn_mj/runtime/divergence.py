@@ -36,10 +36,10 @@ with most of its neighbours). The guard keeps the mask in :attr:`DivergenceGuard
 with :class:`InvertedTriangleWarning`.
 
 5. an edge is at ``max_stretch`` times its rest length or more (the triangle: the most stretched one), the
-   limit of :func:`msmtn_mj.dynamics.policy.max_edge_stretch` for the membrane's model.
+   limit of :func:`msmtn_mj.runtime.policy.max_edge_stretch` for the membrane's model.
 
-The limits of 1--3 and 5 are the policy's (:mod:`msmtn_mj.dynamics.policy`), which the native guard
-(:mod:`msmtn_mj.native.guard`) applies too: one verdict and one element for a state in both paths.
+The limits of 1--3 and 5 are the policy's (:mod:`msmtn_mj.runtime.policy`), which the native guard
+(:mod:`msmtn_mj.runtime.native.guard`) applies too: one verdict and one element for a state in both paths.
 """
 
 from __future__ import annotations
@@ -50,9 +50,9 @@ import warnings
 import numpy as np
 
 from msmtn_mj import validation
-from msmtn_mj.dynamics import policy
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh, geometry
+from msmtn_mj.runtime import policy
 
 #: A triangle whose area falls below this fraction of its rest area has collapsed (the policy's).
 COLLAPSED_AREA_RATIO = policy.COLLAPSED_AREA_RATIO
@@ -63,7 +63,7 @@ ENERGY_SCALE_STRAIN = 1e-3
 #: Largest growth of the reference energy per check.
 REFERENCE_GROWTH = 2.0
 #: A vertex farther than this many mesh diameters from its rest position (membrane frame, less the membrane's mean
-#: displacement) has exploded (the policy's, :data:`msmtn_mj.dynamics.policy.EXPLODED_DIAMETERS`).
+#: displacement) has exploded (the policy's, :data:`msmtn_mj.runtime.policy.EXPLODED_DIAMETERS`).
 EXPLODED_DIAMETERS = policy.EXPLODED_DIAMETERS
 #: Forces that would move a vertex by more than this many mesh diameters in one step (``h^2 |f| / m``) explode.
 #: Checked before MuJoCo sees them, so that ``mujoco.rollout`` (which stops a trajectory quietly on MuJoCo's
@@ -81,7 +81,7 @@ class DivergenceError(RuntimeError):
         reason: the Python guard's ``"non-finite position"``, ``"exploded position"``, ``"exploding force"``,
             ``"non-finite energy"``, ``"collapsed triangle"``, ``"energy"``, ``"elastic model failed"`` or
             ``"MuJoCo warning mjWARN_..."`` (see :data:`STATE_WARNINGS`); the native callback's
-            (:data:`msmtn_mj.native.guard.REASONS`) ``"stretched triangle"``,
+            (:data:`msmtn_mj.runtime.native.guard.REASONS`) ``"stretched triangle"``,
             ``"non-finite force"``, ``"slave placement failed"``, ``"implicit step failed"``, ``"mujoco warning"``.
         vertex: index of the vertex where it started, ``None`` if unknown.
         cause: the likely cause in words (timestep against its stable estimate, strain, contact, pressure),
@@ -209,7 +209,7 @@ class DivergenceGuard:
         growth: reference growth ``g`` per check.
         collapse_ratio: area ratio of a collapsed triangle.
         max_stretch: edge stretch (current over rest length) at which a triangle counts as stretched
-            (:func:`msmtn_mj.dynamics.policy.max_edge_stretch`); ``None``: not checked.
+            (:func:`msmtn_mj.runtime.policy.max_edge_stretch`); ``None``: not checked.
 
     Attributes:
         reference: the running reference energy ``R`` (``None`` before the first check).
@@ -408,7 +408,7 @@ def make_error(
     because = f" Likely cause: {cause}." if cause else ""
     return DivergenceError(
         f"membrane {name!r} diverged at t = {time:.6g} s: {reason}{where}; {detail}.{because} Reduce the "
-        "timestep (msmtn_mj.dynamics.stability.stable_timestep), add damping, or soften/coarsen the membrane.",
+        "timestep (msmtn_mj.runtime.stability.stable_timestep), add damping, or soften/coarsen the membrane.",
         membrane=name,
         element=element,
         time=time,
@@ -504,7 +504,7 @@ def warning_error(model, membranes, event: tuple[str, int, float, bool], explain
 
     Args:
         model: the ``MjModel``.
-        membranes: the runtime handles (:class:`msmtn_mj.scene.callback.Membrane`), at least one.
+        membranes: the runtime handles (:class:`msmtn_mj.runtime.membrane.Membrane`), at least one.
         event: from :meth:`StateWatch.check`.
         explain: ``explain(membrane, x) -> str`` the likely cause, ``x`` ``(n, 3)`` or ``None``.
 

@@ -1,7 +1,7 @@
 """MuJoCo settings that switch installed membranes off or change what they do: refused, checked, warned.
 
-Both callbacks (:mod:`msmtn_mj.scene.callback`, :mod:`msmtn_mj.native.callback`) call :func:`refuse` when a
-context is entered and :func:`check` in their ``check()`` and on leaving (the flags may change after install):
+Both callbacks (:mod:`msmtn_mj.runtime.python.callback`, :mod:`msmtn_mj.runtime.native.callback`) call :func:`refuse`
+when a context is entered and :func:`check` in their ``check()`` and on leaving (the flags may change after install):
 
 - ``mjDSBL_SPRING | mjDSBL_DAMPER`` (``<flag spring="disable" damper="disable"/>``): MuJoCo then skips the whole
   passive stage and never calls ``mjcb_passive``, so the membranes would free-fall with no guard running.

@@ -1,8 +1,9 @@
 """Membrane handles on a compiled model: positions, energy, strain and the passive forces of one membrane.
 
 :class:`Membrane` is the runtime handle of one membrane (from :func:`membranes_from_model`); :class:`Plan` its index
-arrays on the compiled model. Per step, for every membrane of an installed model (:mod:`msmtn_mj.scene.callback`),
-:func:`membrane_step` (one function on arrays, the part a native kernel replaces):
+arrays on the compiled model. Per step, for every membrane of an installed model
+(:mod:`msmtn_mj.runtime.python.callback`), :func:`membrane_step` (one function on arrays, the part a native kernel
+replaces):
 
 1. takes the membrane frame from its parent body (``xpos``, ``xmat``) and the placement, and the free vertex
    positions from ``xpos`` of their bodies, and expresses all vertices in the membrane frame (fixed ones are
@@ -30,9 +31,9 @@ from msmtn_mj.damping import StrainKinematics
 from msmtn_mj.elastic import registry, tension_field
 from msmtn_mj.loads import pressure_forces
 from msmtn_mj.prestress import build_model
+from msmtn_mj.runtime.python.host_forces import HostForces
 from msmtn_mj.scene import spec as scene
 from msmtn_mj.scene.contact import ContactReport, membrane_contact
-from msmtn_mj.scene.host_forces import HostForces
 
 _DAMPER = int(mujoco.mjtDisableBit.mjDSBL_DAMPER)
 #: The divergence guard evaluates the elastic energy every this many callback calls (it costs a force evaluation).
@@ -315,8 +316,9 @@ class Membrane:
     def known_forces(self, m: mujoco.MjModel, d: mujoco.MjData, host: HostForces | None = None) -> np.ndarray:
         """``(n, 3) float`` the host's forces on the vertices known at the passive stage, in the membrane frame.
 
-        :func:`msmtn_mj.scene.host_forces.known_forces` on the vertices' slide joints (0 at the fixed vertices); inside
-        the passive callback, before this membrane's own forces are added (``host``: this call's, else evaluated).
+        :func:`msmtn_mj.runtime.python.host_forces.known_forces` on the vertices' slide joints (0 at the fixed
+        vertices); inside the passive callback, before this membrane's own forces are added (``host``: this call's, else
+        evaluated).
         """
         _, rot = self.frame(d)
         q = (host or HostForces(m, d)).known
@@ -379,14 +381,14 @@ class Membrane:
 
         ``host``: the host's forces of this callback call, shared by its membranes (built here where not given).
 
-        With a :attr:`guard` (installed by :func:`~msmtn_mj.scene.install.install`), the state is checked first:
-        non-finite or collapsed states raise :class:`~msmtn_mj.dynamics.divergence.DivergenceError` before any NaN
+        With a :attr:`guard` (installed by :func:`~msmtn_mj.runtime.install.install`), the state is checked first:
+        non-finite or collapsed states raise :class:`~msmtn_mj.runtime.divergence.DivergenceError` before any NaN
         reaches MuJoCo, and the energy is checked every :data:`ENERGY_CHECK_EVERY` calls. With an
         :attr:`implicit` step, the elastic forces are replaced by the effective forces of a backward-Euler step
-        (:mod:`msmtn_mj.dynamics.implicit`).
+        (:mod:`msmtn_mj.runtime.python.implicit`).
         """
         forces = None if self.mujoco_flex else self.elastic.forces
-        damped = not int(m.opt.disableflags) & _DAMPER  # mjDSBL_DAMPER: no membrane damping (dynamics.host_settings)
+        damped = not int(m.opt.disableflags) & _DAMPER  # mjDSBL_DAMPER: no membrane damping (runtime.host_settings)
         beta = 0.0 if self.mujoco_flex or not damped else self.damping.strain  # native: MuJoCo's own flex damping
         host = HostForces(m, d) if host is None else host
         x = None
@@ -441,7 +443,7 @@ class Membrane:
     def _continued_step(self, m: mujoco.MjModel, d: mujoco.MjData, x: np.ndarray, own):
         """The implicit step for ``d``, whose time is not its own step's next: a copy of another one's.
 
-        The implicit history belongs to one ``MjData`` (:mod:`msmtn_mj.dynamics.implicit`); where ``d``'s state
+        The implicit history belongs to one ``MjData`` (:mod:`msmtn_mj.runtime.python.implicit`); where ``d``'s state
         continues another ``MjData``'s run (``mj_copyData``), that step's history is copied; else ``own`` (which
         restarts by itself) or a fresh step.
         """
@@ -458,10 +460,10 @@ class Membrane:
     def _constraint_rows(self, m: mujoco.MjModel, d: mujoco.MjData) -> tuple[np.ndarray, int]:
         """MuJoCo's constraint rows on this membrane this step, and how many were left out.
 
-        For the implicit step (:mod:`msmtn_mj.dynamics.implicit`, "Constraints"); the rows' dofs index the
+        For the implicit step (:mod:`msmtn_mj.runtime.python.implicit`, "Constraints"); the rows' dofs index the
         vertices' ``x.ravel()`` in the membrane frame, whose axes the slide joints follow.
         """
-        from msmtn_mj.native.constraints import constraint_rows
+        from msmtn_mj.runtime.native.constraints import constraint_rows
 
         if self._row_dofs is None or len(self._row_dofs) != m.nv:  # once per model
             self._row_dofs = np.full(m.nv, -1)

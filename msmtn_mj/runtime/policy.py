@@ -1,7 +1,7 @@
 r"""The divergence policy: the limits both guards apply and the words of the likely cause both quote.
 
-The Python guard (:class:`msmtn_mj.dynamics.divergence.DivergenceGuard`) and the native one
-(:mod:`msmtn_mj.native.guard`) read their limits from here, so a state gets one verdict and one element index
+The Python guard (:class:`msmtn_mj.runtime.divergence.DivergenceGuard`) and the native one
+(:mod:`msmtn_mj.runtime.native.guard`) read their limits from here, so a state gets one verdict and one element index
 in both paths (``tests/test_guard_parity.py``):
 
 - a coordinate that is not finite (the vertex);
@@ -16,7 +16,7 @@ in both paths (``tests/test_guard_parity.py``):
   strain range the model is made for, a state its forces no longer describe.
 
 The Python guard adds the checks it can afford with the elastic model at hand (energy jumps, forces that
-would throw a vertex away in one step, :mod:`msmtn_mj.dynamics.divergence`).
+would throw a vertex away in one step, :mod:`msmtn_mj.runtime.divergence`).
 """
 
 from __future__ import annotations
@@ -59,7 +59,7 @@ def timestep_cause(h: float, limit: float, *, implicit: bool) -> str:
                 f"{limit:.3g} s (backward Euler of MSMTN's non-convex energy holds to ~10 x)")  # fmt: skip
     if h > limit:
         return (f"the timestep {h:.3g} s exceeds the stable estimate {limit:.3g} s ({h / limit:.3g} x, "
-                "msmtn_mj.dynamics.stability.stable_timestep_for_model): reduce it")  # fmt: skip
+                "msmtn_mj.runtime.stability.stable_timestep_for_model): reduce it")  # fmt: skip
     return f"not the timestep ({h:.3g} s is within the stable estimate {limit:.3g} s)"
 
 

@@ -2,8 +2,8 @@
 
 No step of a run that diverged is reported as if it had run: after every step the context's ``check(data)``
 raises what its callback recorded, and MuJoCo's warnings of a bad state (the ones its automatic reset hides)
-are watched in both callbacks (:class:`~msmtn_mj.dynamics.divergence.StateWatch`), each a
-:class:`~msmtn_mj.dynamics.divergence.DivergenceError`.
+are watched in both callbacks (:class:`~msmtn_mj.runtime.divergence.StateWatch`), each a
+:class:`~msmtn_mj.runtime.divergence.DivergenceError`.
 
 Deflection is the largest vertex displacement from the rest mesh (membrane frame); contact force is the sum
 of the normal forces of the contacts on the membrane's flex; indentation is the depth of an ``indent:``
@@ -20,9 +20,10 @@ import time
 import mujoco
 import numpy as np
 
+from msmtn_mj.runtime.install import choose_backend, install
+from msmtn_mj.runtime.loading import load
 from msmtn_mj.scene.directives import RUN_TEXT, RunError, read_directives
-from msmtn_mj.scene.install import choose_backend, install
-from msmtn_mj.scene.mjcf import describe, load
+from msmtn_mj.scene.mjcf import describe
 
 #: With a native callback that has no ``check`` of its own, the divergence guard (non-finite or collapsed
 #: states) runs every this many steps.
@@ -32,7 +33,7 @@ NATIVE_GUARD_EVERY = 10
 def _installer(kind: str, model: mujoco.MjModel, membranes: dict, implicit: bool = False) -> tuple:
     """``(install function, label, note)``: ``"auto"`` takes the native callback where it can run the scene.
 
-    The backend's choice is :func:`msmtn_mj.scene.install.choose_backend`'s (one rule with ``mm.install``); the
+    The backend's choice is :func:`msmtn_mj.runtime.install.choose_backend`'s (one rule with ``mm.install``); the
     native one's membranes are packed there once.
     """
     if kind not in ("auto", "python", "native"):
@@ -55,12 +56,14 @@ class Simulation:
     """A loaded scene with its directives applied: step it inside ``with`` (the membrane forces act there).
 
     Args:
-        path: the scene, as :func:`msmtn_mj.scene.mjcf.load` takes it: a file, an MJCF string, an MjSpec or an MjModel.
+        path: the scene, as :func:`msmtn_mj.runtime.loading.load` takes it: a file, an MJCF string, an MjSpec or an
+            MjModel.
         model: override every membrane's elastic model.
-        callback: ``"auto"`` (:mod:`msmtn_mj.native`'s callback where it can run every membrane of the scene,
+        callback: ``"auto"`` (:mod:`msmtn_mj.runtime.native`'s callback where it can run every membrane of the scene,
             else the Python one), ``"python"`` or ``"native"``.
-        implicit: integrate the membranes by backward Euler inside the callback (:mod:`msmtn_mj.native.implicit`,
-            or :mod:`msmtn_mj.dynamics.implicit` in the Python one), for timesteps beyond the explicit limit.
+        implicit: integrate the membranes by backward Euler inside the callback
+            (:mod:`msmtn_mj.runtime.native.implicit`, or :mod:`msmtn_mj.runtime.python.implicit` in the Python one), for
+            timesteps beyond the explicit limit.
 
     Attributes:
         model: the ``MjModel``.
@@ -115,7 +118,7 @@ class Simulation:
         self.apply_schedules()
 
     def __enter__(self) -> "Simulation":
-        from msmtn_mj.dynamics.divergence import DivergenceGuard, StateWatch
+        from msmtn_mj.runtime.divergence import DivergenceGuard, StateWatch
 
         context = self._install(self.model, self.membranes)
         context.__enter__()
@@ -160,7 +163,7 @@ class Simulation:
         The callback's own ``check(data)`` where it has one, else the guard every :data:`NATIVE_GUARD_EVERY`
         steps; and MuJoCo's warnings of a bad state, also where the callback did not see them.
         """
-        from msmtn_mj.dynamics.divergence import warning_error
+        from msmtn_mj.runtime.divergence import warning_error
 
         if self._check is not None:
             self._check(self.data)
@@ -169,7 +172,7 @@ class Simulation:
                 guard.check(self.membranes[name].positions(self.data, frame="membrane"), None, self.data.time)
         event = self._watch.check(self.data)
         if event is not None:
-            from msmtn_mj.scene.callback import likely_cause
+            from msmtn_mj.runtime.python.callback import likely_cause
 
             explain = lambda mem, x: likely_cause(self.model, mem, x, self.data, implicit=self.implicit)  # noqa: E731
             raise warning_error(self.model, list(self.membranes.values()), event, explain=explain)

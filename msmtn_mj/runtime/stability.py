@@ -381,8 +381,8 @@ def stable_timestep_for_model(
 
     Args:
         mj_model: the compiled model.
-        membranes: a :class:`~msmtn_mj.scene.callback.Membrane`, a list, or the dict of
-            :func:`~msmtn_mj.scene.callback.membranes_from_model`.
+        membranes: a :class:`~msmtn_mj.runtime.membrane.Membrane`, a list, or the dict of
+            :func:`~msmtn_mj.runtime.membrane.membranes_from_model`.
         data: take the tangent at this state (default: the rest state).
         method: ``"auto"`` or ``"bound"``.
 

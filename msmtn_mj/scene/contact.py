@@ -262,7 +262,7 @@ def vertex_contact_forces(model: mujoco.MjModel, data: mujoco.MjData, flex_id: i
 
 
 def membrane_contact(model: mujoco.MjModel, data: mujoco.MjData, membrane) -> ContactReport:
-    """Contact forces on a :class:`msmtn_mj.scene.callback.Membrane` after ``mj_step``/``mj_forward``.
+    """Contact forces on a :class:`msmtn_mj.runtime.membrane.Membrane` after ``mj_step``/``mj_forward``.
 
     Zero for a membrane without a colliding flex.
     """

@@ -74,7 +74,7 @@ damping, ``radius`` and ``visual=True`` (or ``contact=True``), declared at the s
 MuJoCo computes grid points as ``spacing * (i - (count - 1) / 2)`` (:meth:`Mesh.grid` uses ``linspace``: equal
 for dyadic spacings, within 1 ulp otherwise) and reads mesh files in single precision (write them with
 float32-exact coordinates to get the same vertices). MuJoCo does not normalise a flexcomp's ``quat`` (a non-unit
-one distorts the points); :func:`msmtn_mj.scene.mjcf.load` normalises it on declared membranes, as MuJoCo does a
+one distorts the points); :func:`msmtn_mj.runtime.loading.load` normalises it on declared membranes, as MuJoCo does a
 body's (:func:`msmtn_mj.scene.mjcf_checks.normalise_flexcomp_quats`). A flex whose points repeat instead of being
 shared (a triangle soup) is refused.
 """

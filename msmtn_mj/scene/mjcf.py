@@ -1,4 +1,4 @@
-"""Load MJCF scenes that hold membranes: :func:`load` returns a compiled model and its membrane handles.
+"""Load MJCF scenes that hold membranes: :func:`load_model` returns the compiled model.
 
 Two kinds of membranes are found in a parsed spec, and :func:`prepare` makes both ready:
 
@@ -44,8 +44,8 @@ from msmtn_mj.scene.declaration import (
 from msmtn_mj.scene.directives import RUN_TEXT
 
 __all__ = [
-    "DECLARATION_KEYS", "DECLARATION_PREFIX", "compile_spec", "declare", "load", "load_spec", "load_string",
-    "parse_fields", "parse_floats", "prepare", "refresh", "set_model", "spec_membranes",
+    "DECLARATION_KEYS", "DECLARATION_PREFIX", "compile_spec", "declare", "load_model", "load_model_string",
+    "load_spec", "parse_fields", "parse_floats", "prepare", "refresh", "set_model", "spec_membranes",
 ]  # fmt: skip
 
 
@@ -242,41 +242,35 @@ def load_spec(path, *, model: str | None = None) -> tuple[mujoco.MjSpec, dict[st
     return spec, prepare(spec, model=model)
 
 
-def load(source, *, model: str | None = None):
-    """Compile an MJCF scene with membranes: ``(mj_model, {name: Membrane})``, ready for ``install``.
+def load_model(source, *, model: str | None = None) -> mujoco.MjModel:
+    """Compile an MJCF scene with membranes: the ``MjModel`` (:func:`msmtn_mj.runtime.loading.load` adds the handles).
 
     Membranes are those declared with ``msmtn:NAME`` texts (:mod:`msmtn_mj.scene.declaration`) and those recorded by
-    :func:`~msmtn_mj.scene.spec.add_membrane` in a spec (or a spec written with ``to_xml``).
+    :func:`~msmtn_mj.scene.spec.add_membrane` in a spec (or a spec written with ``to_xml``); their records are
+    :func:`~msmtn_mj.scene.spec.read_membranes` of the model.
 
     Args:
         source: the scene: a file path, an MJCF string (its first non-blank character is ``<``), an ``MjSpec``
-            (prepared in place, then compiled) or a compiled ``MjModel`` with membranes.
+            (prepared in place, then compiled) or a compiled ``MjModel`` with membranes (returned as it is).
         model: override every membrane's elastic model (e.g. ``"mujoco-flex"``); not for an ``MjModel``.
-
-    Returns:
-        ``(mujoco.MjModel, dict[str, msmtn_mj.scene.callback.Membrane])``.
 
     Raises:
         TypeError: ``source`` is none of these.
         ValueError: ``model`` given with an ``MjModel`` (its membranes are compiled already).
     """
-    from msmtn_mj.scene.callback import membranes_from_model
-
     if isinstance(source, mujoco.MjModel):
         if model is not None:
             raise ValueError("model= cannot switch the membranes of a compiled MjModel: pass its spec or file")
-        return source, membranes_from_model(source)
+        return source
     if isinstance(source, mujoco.MjSpec):
         prepare(source, model=model)
-        mj_model = compile_spec(source)
-        return mj_model, membranes_from_model(mj_model)
+        return compile_spec(source)
     if isinstance(source, str) and source.lstrip().startswith("<"):
-        return load_string(source, model=model)
+        return load_model_string(source, model=model)
     if not isinstance(source, (str, os.PathLike)):
         raise TypeError(f"source must be a path, an MJCF string, an MjSpec or an MjModel, got {type(source).__name__}")
     spec, _ = load_spec(source, model=model)
-    mj_model = compile_spec(spec)
-    return mj_model, membranes_from_model(mj_model)
+    return compile_spec(spec)
 
 
 def describe(source) -> str:
@@ -290,12 +284,9 @@ def describe(source) -> str:
     return str(source)
 
 
-def load_string(xml: str, *, model: str | None = None, assets: dict | None = None):
-    """:func:`load` for an MJCF string (file assets are resolved against the working directory)."""
-    from msmtn_mj.scene.callback import membranes_from_model
-
+def load_model_string(xml: str, *, model: str | None = None, assets: dict | None = None) -> mujoco.MjModel:
+    """:func:`load_model` for an MJCF string (file assets are resolved against the working directory)."""
     spec = mujoco.MjSpec.from_string(xml, assets=assets or {})
     checks.normalise_flexcomp_quats(spec, checks.flexcomp_quats(xml, Path.cwd()), DECLARATION_PREFIX)
     prepare(spec, model=model)
-    mj_model = compile_spec(spec)
-    return mj_model, membranes_from_model(mj_model)
+    return compile_spec(spec)

@@ -138,17 +138,15 @@ def refined_scene(path, membrane: str, levels: int, *, folder=None, record=None)
     Raises:
         RemeshError: no ``flexcomp`` of that name, or one that cannot be refined.
     """
-    from msmtn_mj.scene.mjcf import load
-
     src = Path(path).resolve()
     folder = Path(tempfile.mkdtemp(prefix="msmtn_refined_")) if folder is None else Path(folder)
     dest = folder / src.parent.name
     shutil.copytree(src.parent, dest, dirs_exist_ok=True)
     if record is None:
-        _, membranes = load(str(src))
-        if membrane not in membranes:
-            raise RemeshError(f"scene {src}: no membrane {membrane!r} (has {', '.join(membranes) or 'none'})")
-        record = membranes[membrane].record
+        records = _records(src)
+        if membrane not in records:
+            raise RemeshError(f"scene {src}: no membrane {membrane!r} (has {', '.join(records) or 'none'})")
+        record = records[membrane]
     rec = record
     found = False
     for xml in _xml_files(dest / src.name):
@@ -167,10 +165,17 @@ def refined_scene(path, membrane: str, levels: int, *, folder=None, record=None)
     return dest / src.name
 
 
+def _records(path: Path) -> dict:
+    """``{name: MembraneSpec}`` of the scene file at ``path``, read back from its compiled model."""
+    from msmtn_mj.scene.mjcf import load_model
+    from msmtn_mj.scene.spec import read_membranes
+
+    return read_membranes(load_model(str(path)))
+
+
 def _rewrite_fixed(path: Path, old, levels: int) -> None:
     """Give the declaration's ``fixed=`` indices the refined mesh's held vertices (``fixed=boundary`` stays)."""
     from msmtn_mj.scene.declaration import DECLARATION_PREFIX
-    from msmtn_mj.scene.mjcf import load
 
     for xml in _xml_files(path):
         tree = ET.parse(xml)
@@ -181,8 +186,7 @@ def _rewrite_fixed(path: Path, old, levels: int) -> None:
             at = [i for i, f in enumerate(fields) if f.startswith("fixed=")]
             if not at or fields[at[0]] == "fixed=boundary":
                 return
-            _, membranes = load(str(path))  # the refined mesh's vertex order
-            new = membranes[old.name].record
+            new = _records(path)[old.name]  # the refined mesh's vertex order
             fine, held = subdivided(old.mesh, old.fixed, levels)
             fields[at[0]] = "fixed=" + ",".join(
                 str(j) for j in sorted({new.mesh.vertex_nearest(p) for p in fine.vertices[held]})
@@ -194,14 +198,11 @@ def _rewrite_fixed(path: Path, old, levels: int) -> None:
 
 def _move_vertex_directives(path: Path, old) -> None:
     """Point ``xfrc:NAME_k`` directives at the refined mesh's vertex at the rest position of old vertex ``k``."""
-    from msmtn_mj.scene.mjcf import load
-
     tree = ET.parse(path)
     texts = [t for t in tree.getroot().iter("text") if t.get("name") == RUN_TEXT]
     if not any(body in old.bodies for t in texts for body in re.findall(r"xfrc:(\S+?)=", t.get("data"))):
         return
-    _, membranes = load(str(path))
-    new = membranes[old.name].record
+    new = _records(path)[old.name]
     for text in texts:
         data = text.get("data")
         for body in re.findall(r"xfrc:(\S+?)=", data):

@@ -14,9 +14,9 @@ Layout of a membrane called ``name`` (all names prefixed by it):
   mass is the host's plus the membrane's ``density t A``; none under the world, none with ``fixed_mass=False``.
 - a ``flex`` (dim 2) over the vertex bodies (fixed vertices are flex vertices of the parent) when
   ``contact`` or ``visual`` is asked for, with MuJoCo's elasticity and edge constraints off, so MuJoCo collides
-  and draws the membrane while the elasticity comes from :mod:`msmtn_mj.scene.callback`. ``model="mujoco-flex"``
-  instead switches on MuJoCo's own Saint Venant–Kirchhoff membrane on that flex. Its contact parameters are
-  a :class:`~msmtn_mj.scene.contact.Contact` (defaults tuned for light membrane vertices, see
+  and draws the membrane while the elasticity comes from :mod:`msmtn_mj.runtime.python.callback`.
+  ``model="mujoco-flex"`` instead switches on MuJoCo's own Saint Venant–Kirchhoff membrane on that flex. Its contact
+  parameters are a :class:`~msmtn_mj.scene.contact.Contact` (defaults tuned for light membrane vertices, see
   :mod:`msmtn_mj.scene.contact`).
 - **isolation from the host**: every physics attribute of what is added is set explicitly (slide joints:
   no limits, range, armature, friction loss, stiffness, spring reference, margin, actuator gravity
@@ -239,7 +239,7 @@ def add_membrane(
         name: unique membrane name, prefix of its elements (no whitespace).
         model: elastic model name (:func:`known_models`), ``"mujoco-flex"`` for MuJoCo's native membrane, or
             an instance with ``forces(x)`` (then pass it again to
-            :func:`msmtn_mj.scene.callback.membranes_from_model`).
+            :func:`msmtn_mj.runtime.membrane.membranes_from_model`).
         fixed: ``(k,) int`` indices of vertices held by ``parent`` (an integer array: floats and masks are refused).
         parent: name of the body that holds the fixed vertices and the membrane frame; ``None``: the world.
         pos: ``(3,)`` membrane frame origin in the parent frame.
@@ -263,7 +263,7 @@ def add_membrane(
             mesh in its xy plane), or a :class:`~msmtn_mj.prestress.Prestress` (``Prestress.stretch(1.01)`` for
             a pre-stretch). Flat meshes and model names only; tension only (principal stresses >= 0). For
             ``"mujoco-flex"`` the flex's rest shape is set when :func:`msmtn_mj.scene.mjcf.compile_spec` (or
-            :func:`msmtn_mj.scene.mjcf.load`) compiles the spec (:func:`apply_flex_prestress`); a plain
+            :func:`msmtn_mj.runtime.loading.load`) compiles the spec (:func:`apply_flex_prestress`); a plain
             ``spec.compile()`` leaves it unstressed, and :func:`check_compiled` refuses that model.
         fixed_mass: ``True``: the fixed vertices' lumped masses are carried by ``parent``, as its welded child body
             ``{name}/rim`` (:mod:`msmtn_mj.scene.rim`); ``False``: left out of the model (a robot whose own masses

@@ -1,10 +1,10 @@
 r"""Warp kernels of the membrane forces: one thread per (world, triangle), float32, atomic adds into ``qfrc_passive``.
 
 The finite-strain ``msmtn`` (:mod:`msmtn_mj.elastic.green`) as the numba kernel ``green_chunk``
-(:mod:`msmtn_mj.native.kernels`) evaluates it: with :math:`e_1 = x_j - x_i`, :math:`e_2 = x_k - x_i` and
+(:mod:`msmtn_mj.runtime.native.kernels`) evaluates it: with :math:`e_1 = x_j - x_i`, :math:`e_2 = x_k - x_i` and
 :math:`d = (G_{11} - G^0_{11}, G_{22} - G^0_{22}, G_{12} - G^0_{12})` the change of their Gram matrix, the
 condensed springs' energy is :math:`\tfrac12 d^T Q d` (the slaves condensed into ``Q``,
-:func:`msmtn_mj.native.model.green_table`), so with :math:`s = Q d`
+:func:`msmtn_mj.runtime.native.model.green_table`), so with :math:`s = Q d`
 
 .. math:: f_j = -(2 s_0 e_1 + s_2 e_2),\qquad f_k = -(s_2 e_1 + 2 s_1 e_2),\qquad f_i = -f_j - f_k ,
 

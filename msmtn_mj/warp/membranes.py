@@ -3,7 +3,7 @@
 MuJoCo Warp calls ``Model.callback.passive(m, d)`` at the end of its passive stage, where MuJoCo C calls
 ``mjcb_passive``; the hook here launches :mod:`msmtn_mj.warp.kernels` for every membrane, adding into
 ``d.qfrc_passive`` ``(nworld, nv)`` in every world, and reads nothing back to the host (so a captured graph
-replays it). A membrane is ported from its :class:`msmtn_mj.native.binding.Binding` (the numba callback's packed
+replays it). A membrane is ported from its :class:`msmtn_mj.runtime.native.binding.Binding` (the numba callback's packed
 membrane: the ``msmtn`` table, the slide-joint addresses, the explicit mass damping), so both backends read one
 policy; its addresses are then taken again through MuJoCo Warp's own body and joint maps (``body_jntadr``,
 ``jnt_qposadr``, ``jnt_dofadr`` of ``mujoco_warp.Model``) and must agree.
@@ -26,10 +26,10 @@ try:
 except ImportError as exc:  # pragma: no cover - exercised without the extra (tests/test_warp_extra.py)
     raise ImportError(f"msmtn_mj.warp needs the [warp] extra: pip install 'msmtn_mj[warp]' ({exc})") from exc
 
-from msmtn_mj.native import kernels as nk
-from msmtn_mj.native.binding import binding_from_membrane
-from msmtn_mj.native.guard import MAX_EDGE_STRETCH
-from msmtn_mj.scene.membrane import _as_list
+from msmtn_mj.runtime.membrane import _as_list
+from msmtn_mj.runtime.native import kernels as nk
+from msmtn_mj.runtime.native.binding import binding_from_membrane
+from msmtn_mj.runtime.native.guard import MAX_EDGE_STRETCH
 from msmtn_mj.warp import kernels as wk
 
 #: The only elastic model with a Warp kernel.
@@ -336,7 +336,7 @@ class WarpMembranes:
     def stress(self, name: str, d) -> np.ndarray:
         """``(nworld, m, 3) float`` second Piola–Kirchhoff stress per world and triangle, Voigt ``(xx, yy, xy)``.
 
-        As :meth:`msmtn_mj.scene.membrane.Membrane.stress` (``D`` times the Green strain, membrane-aligned triangle
+        As :meth:`msmtn_mj.runtime.membrane.Membrane.stress` (``D`` times the Green strain, membrane-aligned triangle
         frames), from the positions read back by :meth:`positions`, in float64.
         """
         kin = self._membrane(name).host[0].kinematics
@@ -357,7 +357,7 @@ def attach(mjw_model, model: mujoco.MjModel, membranes, *, nworld: int) -> WarpM
     Args:
         mjw_model: ``mujoco_warp.Model`` put from ``model`` (``mujoco_warp.put_model``).
         model: the compiled ``MjModel`` the membranes were loaded with (:func:`msmtn_mj.load`).
-        membranes: :class:`~msmtn_mj.scene.membrane.Membrane` handles: one, a list, or the dict ``load`` returns.
+        membranes: :class:`~msmtn_mj.runtime.membrane.Membrane` handles: one, a list, or the dict ``load`` returns.
         nworld: number of worlds of the ``mujoco_warp.Data`` that will be stepped (the per-world arrays' length).
 
     Returns:

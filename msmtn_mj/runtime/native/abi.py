@@ -240,10 +240,10 @@ def mjdata_offsets() -> dict[str, int]:
     return off
 
 
-#: The arrays an implicit step reads: for MuJoCo's constraints (``native.constraints``), the previous step's
+#: The arrays an implicit step reads: for MuJoCo's constraints (``runtime.native.constraints``), the previous step's
 #: accelerations and the constraint rows, pointers into ``mjData``'s arena set anew every step (``nefc``, the rows'
-#: count, is an integer field); for the host's known forces (``scene.host_forces``), the applied forces, the bodies'
-#: centres of mass and MuJoCo's damping forces.
+#: count, is an integer field); for the host's known forces (``runtime.python.host_forces``), the applied forces, the
+# bodies' : centres of mass and MuJoCo's damping forces.
 CONSTRAINT_FIELDS = ("qacc", "efc_type", "efc_id", "efc_J_rownnz", "efc_J_rowadr", "efc_J_colind", "efc_J", "efc_pos",
                      "efc_margin", "efc_R", "efc_KBIP",
                      "qfrc_applied", "xfrc_applied", "xipos", "qfrc_damper")  # fmt: skip

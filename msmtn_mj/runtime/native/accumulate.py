@@ -1,8 +1,9 @@
-"""One membrane's elastic forces from the chunk kernels of :mod:`msmtn_mj.native.kernels`: gather, slaves, scatter.
+"""One membrane's elastic forces from the chunk kernels of :mod:`msmtn_mj.runtime.native.kernels`: gather, slaves, scatter.
 
 Chunk by chunk: gather the edge vectors (:func:`gather`), run the kind's chunk kernel (for ``msmtn-classic``:
 warm-started vectorised Newton steps, then the reference Newton on the rare slaves left above ``tol``,
-:func:`_repair`), scatter the corner forces into ``out``. Why the loops are cut so: :mod:`msmtn_mj.native.kernels`.
+:func:`_repair`), scatter the corner forces into ``out``. Why the loops are cut so:
+:mod:`msmtn_mj.runtime.native.kernels`.
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, uint64
 
-from msmtn_mj.native.kernels import (
+from msmtn_mj.runtime.native.kernels import (
     BUF_E,
     BUF_EN,
     BUF_F,

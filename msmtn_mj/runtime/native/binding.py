@@ -6,19 +6,19 @@ import mujoco
 import numpy as np
 
 from msmtn_mj.damping import StrainKinematics
-from msmtn_mj.dynamics.implicit import kelvin_voigt_refusal, refuse_unsupported
 from msmtn_mj.elastic.triangle_rest import TriangleRest
-from msmtn_mj.native import implicit as ni
-from msmtn_mj.native import kernels as nk
-from msmtn_mj.native.model import NativeModel
 from msmtn_mj.prestress import build_model
+from msmtn_mj.runtime.native import implicit as ni
+from msmtn_mj.runtime.native import kernels as nk
+from msmtn_mj.runtime.native.model import NativeModel
+from msmtn_mj.runtime.python.implicit import kelvin_voigt_refusal, refuse_unsupported
 
 
 class Binding:
     """A membrane placed on a compiled MuJoCo model, for the callback.
 
     Args:
-        native: the :class:`~msmtn_mj.native.NativeModel` (positions in the membrane frame); ``None``: no
+        native: the :class:`~msmtn_mj.runtime.native.NativeModel` (positions in the membrane frame); ``None``: no
             elastic forces (``"mujoco-flex"``, MuJoCo computes them), only the loads below.
         base: ``(n, 3) float`` vertex positions at ``qpos = 0``: rest positions minus ``qpos0`` for free
             vertices (their slide joints along the membrane axes), rest positions for fixed ones.
@@ -35,8 +35,8 @@ class Binding:
         parent: body id that takes the pressure's wrench; ``-1``: none (the parent does not move).
         rotation: ``(3, 3) float`` membrane axes in the parent frame (columns), for that wrench.
         center: ``(3,) float`` parent origin in the membrane frame, for that wrench.
-        membrane: the :class:`msmtn_mj.scene.callback.Membrane` handle whose ``pressure`` drives this binding.
-        implicit: a :class:`msmtn_mj.native.implicit.NativeImplicitStep` of ``native`` (its pattern, masses and
+        membrane: the :class:`msmtn_mj.runtime.membrane.Membrane` handle whose ``pressure`` drives this binding.
+        implicit: a :class:`msmtn_mj.runtime.native.implicit.NativeImplicitStep` of ``native`` (its pattern, masses and
             options; each ``mjData`` gets its own history): the elastic forces and the mass damping are then
             integrated by backward Euler (``mass_damping`` must be ``None``); ``None``: explicit.
     """
@@ -124,20 +124,20 @@ def rest_kinematics(membrane) -> StrainKinematics:
 
 def binding_from_membrane(model: mujoco.MjModel, membrane, *, native=None, implicit: bool = False,
                           **implicit_options) -> Binding:  # fmt: skip
-    """The :class:`Binding` of a :class:`msmtn_mj.scene.callback.Membrane` (its ``Plan`` gives the dof mapping).
+    """The :class:`Binding` of a :class:`msmtn_mj.runtime.membrane.Membrane` (its ``Plan`` gives the dof mapping).
 
-    Every term of :func:`msmtn_mj.scene.callback.membrane_step` is bound: the elastic forces (spring models; none
+    Every term of :func:`msmtn_mj.runtime.membrane.membrane_step` is bound: the elastic forces (spring models; none
     for ``"mujoco-flex"``), the pressure (its current value, then driven by the handle), the Kelvin–Voigt
     damping and the explicit mass damping of a membrane with a flex.
 
     Args:
         model: the compiled model.
-        membrane: the handle (built by :mod:`msmtn_mj.scene.callback` for ``model``).
+        membrane: the handle (built by :mod:`msmtn_mj.runtime.python.callback` for ``model``).
         native: the packed model; default from the record's spring model (its pre-stressed rest shape included).
         implicit: integrate the elastic forces and the mass damping by backward Euler
-            (:mod:`msmtn_mj.native.implicit`); spring models only.
+            (:mod:`msmtn_mj.runtime.native.implicit`); spring models only.
         **implicit_options: ``alpha`` (default: the membrane's mass damping), ``rtol``, ``max_newton`` of
-            :class:`~msmtn_mj.native.implicit.NativeImplicitStep`.
+            :class:`~msmtn_mj.runtime.native.implicit.NativeImplicitStep`.
 
     Raises:
         ValueError: for elastic models without a native kernel (the FEM ones, custom instances), or slide

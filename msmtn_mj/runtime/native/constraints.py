@@ -1,6 +1,6 @@
 r"""The constraint rows of an implicit step: read from MuJoCo's constraint data, and held as a penalty.
 
-An implicit membrane step (:mod:`msmtn_mj.native.implicit`, "Constraints") holds MuJoCo's constraint rows that
+An implicit membrane step (:mod:`msmtn_mj.runtime.native.implicit`, "Constraints") holds MuJoCo's constraint rows that
 move the membrane (contacts, equality constraints, limits) inside its own solve: each row's Jacobian on the
 membrane dofs, its compliance ``R`` and its reference acceleration ``a_ref`` (MuJoCo's soft constraint,
 ``R f = a_ref - J a``), and whether it is one-sided. :func:`constraint_rows` builds those rows with MuJoCo's
@@ -22,7 +22,7 @@ the row must then reach ``a_ref - J_other a_other``.
 too), an elliptic contact's normal, joint and tendon limits; two-sided: equality constraints. Left out, and
 counted: rows that move more dofs, friction-loss rows (a box, not a penalty) and an elliptic contact's friction
 rows (its cone is not a penalty either: held as sticking, a plate pressed into the drum ran away). A row left out
-stays in the step's lagged estimate of the other forces (:mod:`msmtn_mj.native.implicit`, "Constraints").
+stays in the step's lagged estimate of the other forces (:mod:`msmtn_mj.runtime.native.implicit`, "Constraints").
 """
 
 from __future__ import annotations
@@ -31,10 +31,10 @@ import mujoco
 import numpy as np
 from numba import carray, njit
 
-from msmtn_mj.native.intrinsics import _ptr_f64, _ptr_i32, _word
-from msmtn_mj.native.kernels import NJIT_OPTIONS
-from msmtn_mj.native.layout import CROW, CTX
-from msmtn_mj.native.linear import entry as linear_entry
+from msmtn_mj.runtime.native.intrinsics import _ptr_f64, _ptr_i32, _word
+from msmtn_mj.runtime.native.kernels import NJIT_OPTIONS
+from msmtn_mj.runtime.native.layout import CROW, CTX
+from msmtn_mj.runtime.native.linear import entry as linear_entry
 
 #: Largest number of membrane dofs one row may move (a triangle contact moves nine).
 MAX_ROW_DOFS = 9
@@ -108,8 +108,8 @@ def read_rows(ctx, dptr, qvel, qacc, sysmap, crow):
     """Fill ``crow`` with MuJoCo's constraint rows on one membrane this step; ``(rows, left out)``.
 
     The native :func:`constraint_rows` (its docstring says which rows, and what
-    each field holds), from ``mjData``'s arrays at the offsets of :func:`msmtn_mj.native.abi.constraint_offsets`;
-    rows beyond ``crow``'s length are left out too.
+    each field holds), from ``mjData``'s arrays at the offsets of
+    :func:`msmtn_mj.runtime.native.abi.constraint_offsets`; rows beyond ``crow``'s length are left out too.
     """
     nv = ctx[CTX.nv]
     nefc = _word(dptr + ctx[CTX.nefc]) if ctx[CTX.nefc64] != 0 else carray(_ptr_i32(dptr + ctx[CTX.nefc]), (1,))[0]
@@ -231,8 +231,8 @@ def rows_signature(crow, ncrow):
 def add_row_blocks(values, lin, crow, ncrow, yf, xf, vel, h):
     """Add ``pen J^T J`` of each row active at ``yf`` to the Newton matrix ``values`` (entries its solver stores).
 
-    ``lin``: the solver (:mod:`msmtn_mj.native.linear`). An entry outside the stored pattern (two dofs of one row
-    that share no triangle) is left out: the matrix of the Newton step only, not the potential.
+    ``lin``: the solver (:mod:`msmtn_mj.runtime.native.linear`). An entry outside the stored pattern (two dofs of one
+    row that share no triangle) is left out: the matrix of the Newton step only, not the potential.
     """
     for r in range(ncrow):
         row = crow[r]

@@ -1,7 +1,7 @@
 """The :class:`NativeForces` context: it installs the native passive callback for a set of membrane bindings.
 
-It packs their records (:mod:`msmtn_mj.native.packing`), registers them with the process's one cfunc
-(:mod:`msmtn_mj.native.registry`) and reports what the guard recorded (:mod:`msmtn_mj.native.report`).
+It packs their records (:mod:`msmtn_mj.runtime.native.packing`), registers them with the process's one cfunc
+(:mod:`msmtn_mj.runtime.native.registry`) and reports what the guard recorded (:mod:`msmtn_mj.runtime.native.report`).
 """
 
 from __future__ import annotations
@@ -13,23 +13,23 @@ import mujoco
 import numpy as np
 
 from msmtn_mj import validation
-from msmtn_mj.dynamics import host_settings
-from msmtn_mj.dynamics.contact_coupling import check_contact_coupling
-from msmtn_mj.dynamics.divergence import DivergenceError
-from msmtn_mj.native import kernels as nk
-from msmtn_mj.native import volume as nvol
-from msmtn_mj.native.abi import free_blocks
-from msmtn_mj.native.binding import Binding, _finite
-from msmtn_mj.native.layout import CTX, FAIL, FAILF, OPT, REG
-from msmtn_mj.native.packing import ContextPacking
-from msmtn_mj.native.passive import _IMPLICIT_INTEGRATORS
-from msmtn_mj.native.registry import (
+from msmtn_mj.runtime import host_settings
+from msmtn_mj.runtime.contact_coupling import check_contact_coupling
+from msmtn_mj.runtime.divergence import DivergenceError
+from msmtn_mj.runtime.native import kernels as nk
+from msmtn_mj.runtime.native import volume as nvol
+from msmtn_mj.runtime.native.abi import free_blocks
+from msmtn_mj.runtime.native.binding import Binding, _finite
+from msmtn_mj.runtime.native.layout import CTX, FAIL, FAILF, OPT, REG
+from msmtn_mj.runtime.native.packing import ContextPacking
+from msmtn_mj.runtime.native.passive import _IMPLICIT_INTEGRATORS
+from msmtn_mj.runtime.native.registry import (
     _REGISTRY,
     _STATE,
     _sync_registry,
     make_callback,
 )
-from msmtn_mj.native.report import FailureReports
+from msmtn_mj.runtime.native.report import FailureReports
 
 #: Relative slave residual above which the callback re-solves a slave after its Newton steps. One step from
 #: the previous call's solution leaves about (strain change per call)^2.
@@ -38,9 +38,9 @@ CALLBACK_TOL = 1e-9
 #: slower, and an implicit step then loses the history that corrects its lagged forces, which check() warns of).
 #: A slot costs 3 words until its MjData first calls (its block is allocated then).
 MAX_DATA = 1024
-#: Attribute of a :class:`msmtn_mj.scene.callback.Membrane` handle while native contexts run it: a list of ``(1,)``
+#: Attribute of a :class:`msmtn_mj.runtime.membrane.Membrane` handle while native contexts run it: a list of ``(1,)``
 #: float64 arrays (one per context, the cell its callback reads) that the handle's ``pressure`` setter writes,
-#: ``for cell in getattr(self, PRESSURE_CELLS, ()): cell[0] = value``, as :class:`msmtn_mj.scene.callback.Membrane`
+#: ``for cell in getattr(self, PRESSURE_CELLS, ()): cell[0] = value``, as :class:`msmtn_mj.runtime.membrane.Membrane`
 #: does; a handle whose setter does not is refused at install (its pressure changes would not reach the cfunc).
 PRESSURE_CELLS = "pressure_cells"
 
@@ -68,23 +68,23 @@ class NativeForces(ContextPacking, FailureReports):
 
     **Guard.** With ``guard`` (the default; ``checks`` is its older name) the callback checks every membrane on
     every call (cost: see
-    ``benchmarks/native_speed.py --checks``), with the policy's limits (:mod:`msmtn_mj.dynamics.policy`):
+    ``benchmarks/native_speed.py --checks``), with the policy's limits (:mod:`msmtn_mj.runtime.policy`):
     non-finite coordinates or a vertex deformed by more than :data:`EXPLODE_DIAMETERS` mesh diameters about the
     membrane's centroid, collapsed triangles (area below
-    :data:`msmtn_mj.dynamics.divergence.COLLAPSED_AREA_RATIO` of the rest area), edges stretched to the model's
-    :func:`~msmtn_mj.dynamics.policy.max_edge_stretch` times their rest length, non-finite forces, slaves that
+    :data:`msmtn_mj.runtime.divergence.COLLAPSED_AREA_RATIO` of the rest area), edges stretched to the model's
+    :func:`~msmtn_mj.runtime.policy.max_edge_stretch` times their rest length, non-finite forces, slaves that
     cannot be placed (the
     kernel's failed count, residual above ``SLAVE_ACCEPT_TOL``) and implicit steps that start where the potential
     cannot be evaluated. The first offence is recorded (first wins, also across ``mujoco.rollout`` threads); the
     membrane then adds nothing on that ``mjData`` (what it added in that call is undone) until it restarts cold
     (a new ``mjData`` or ``d.time`` going backwards). :meth:`check` raises it as a
-    :class:`~msmtn_mj.dynamics.divergence.DivergenceError`, and so does leaving the ``with`` block without another
+    :class:`~msmtn_mj.runtime.divergence.DivergenceError`, and so does leaving the ``with`` block without another
     exception.
 
     **Autoreset.** While a guarded context is entered, MuJoCo's automatic reset is disabled on its model
     (``mjDSBL_AUTORESET`` set in ``model.opt.disableflags``; restored when the last context on that model
     leaves), so that a blow-up leaves non-finite positions for the guard to see instead of a silent reset to
-    ``qpos0``; without the guard the user's setting stands (the rule of :mod:`msmtn_mj.dynamics.policy`, the
+    ``qpos0``; without the guard the user's setting stands (the rule of :mod:`msmtn_mj.runtime.policy`, the
     Python backend's too). :meth:`check` with ``data`` also reports MuJoCo's own instability warnings.
 
     The pressures are read by the callback on every call, from an array this object owns: set them with
@@ -101,7 +101,7 @@ class NativeForces(ContextPacking, FailureReports):
             MuJoCo's reset is wanted).
         checks: ``guard``'s older name; giving both with different values is a ``TypeError``.
         check_timestep: on entering, warn about explicit membranes whose stable timestep the model's exceeds,
-            as the Python backend does (:func:`msmtn_mj.dynamics.stability.check_timestep`).
+            as the Python backend does (:func:`msmtn_mj.runtime.stability.check_timestep`).
     """
 
     #: Which backend of :func:`msmtn_mj.install` this is.
@@ -141,7 +141,7 @@ class NativeForces(ContextPacking, FailureReports):
             )
         self.steps, self.tol, self.max_iter, self.max_data = int(steps), float(tol), int(max_iter), int(max_data)
         self._pressure = np.array([b.pressure for b in self.bindings], dtype=np.float64)
-        self._laws = np.zeros(len(self.bindings), dtype=np.int64)  # volume-law cell addresses (native.volume)
+        self._laws = np.zeros(len(self.bindings), dtype=np.int64)  # volume-law cell addresses (runtime.native.volume)
         self._fail = np.zeros(FAIL.size, dtype=np.int64)
         self._failf = np.zeros(FAILF.size)
         self._installed = False
@@ -150,7 +150,7 @@ class NativeForces(ContextPacking, FailureReports):
         self._watches = {}  # MjData address -> StateWatch of check(data)
 
     def _host_kinds(self) -> dict:
-        """What :mod:`msmtn_mj.dynamics.host_settings` checks of these membranes."""
+        """What :mod:`msmtn_mj.runtime.host_settings` checks of these membranes."""
         imp = [b for b in self.bindings if b.implicit is not None]
         return {"flex": [b.name for b in self.bindings if b.kind == nk.KIND_NONE],
                 "implicit_damped": [b.name for b in imp if float(b.implicit.opts[OPT.alpha]) > 0.0],
@@ -190,7 +190,7 @@ class NativeForces(ContextPacking, FailureReports):
                     raise ValueError(
                         f"membrane {b.name!r}: the pressure setter of its handle class {type(mem).__name__} does not "
                         f"write {PRESSURE_CELLS!r}, so pressure changes would not reach the native callback; keep "
-                        "msmtn_mj.scene.callback.Membrane's setter (call it from an override)"
+                        "msmtn_mj.runtime.membrane.Membrane's setter (call it from an override)"
                     )
 
     def _attach(self) -> None:
@@ -225,7 +225,7 @@ class NativeForces(ContextPacking, FailureReports):
                     check_contact_coupling(self.model, [b.membrane], implicit=b.implicit is not None)
             handles = [b.membrane for b in self.bindings if b.membrane is not None and b.implicit is None]
             if handles:
-                from msmtn_mj.dynamics.stability import check_timestep
+                from msmtn_mj.runtime.stability import check_timestep
 
                 check_timestep(self.model, handles)
         self._refuse_unwired()
@@ -279,7 +279,7 @@ class NativeForces(ContextPacking, FailureReports):
 
         Raises:
             ValueError: the context is not entered (left twice, or never entered).
-            msmtn_mj.dynamics.divergence.DivergenceError: the callback recorded an offence.
+            msmtn_mj.runtime.divergence.DivergenceError: the callback recorded an offence.
         """
         if not self._installed or self not in _STATE["contexts"]:
             raise ValueError("this NativeForces is not installed: it was left already (or never entered)")

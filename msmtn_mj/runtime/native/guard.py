@@ -1,14 +1,14 @@
 """The native callback's guard: per call and membrane, checks that find a diverging state, and their record.
 
-Called from :func:`msmtn_mj.native.passive._membranes` without the GIL. The limits are the policy's
-(:mod:`msmtn_mj.dynamics.policy`, the same the Python guard applies). A membrane's positions are checked once read
+Called from :func:`msmtn_mj.runtime.native.passive._membranes` without the GIL. The limits are the policy's
+(:mod:`msmtn_mj.runtime.policy`, the same the Python guard applies). A membrane's positions are checked once read
 (:func:`_positions`: non-finite, or a vertex deformed by more than ``EXPLODED_DIAMETERS`` mesh diameters about the
 membrane's own centroid, so that a falling sheet is fine), its triangles against the rest table of
 :func:`_guard_table` (collapsed below ``COLLAPSED_AREA_RATIO`` of the rest area, an edge at the model's
 ``max_edge_stretch`` times its rest length), its forces after they were added (:func:`_nonfinite_force`, undone
 with :func:`_restore`). The first offence is recorded by
-:func:`_offend` in the context's ``FAIL`` record (:mod:`msmtn_mj.native.layout`), first wins across threads;
-:meth:`msmtn_mj.native.forces.NativeForces.check` raises it in Python.
+:func:`_offend` in the context's ``FAIL`` record (:mod:`msmtn_mj.runtime.native.layout`), first wins across threads;
+:meth:`msmtn_mj.runtime.native.forces.NativeForces.check` raises it in Python.
 """
 
 from __future__ import annotations
@@ -19,12 +19,12 @@ import mujoco
 import numpy as np
 from numba import carray, njit
 
-from msmtn_mj.dynamics import policy
-from msmtn_mj.native import kernels as nk
-from msmtn_mj.native.intrinsics import _atomic_add, _cas, _ptr_f64, _ptr_i64
-from msmtn_mj.native.layout import CTX, DEAD, FAIL, FAILF, MEM, MEMF, START
+from msmtn_mj.runtime import policy
+from msmtn_mj.runtime.native import kernels as nk
+from msmtn_mj.runtime.native.intrinsics import _atomic_add, _cas, _ptr_f64, _ptr_i64
+from msmtn_mj.runtime.native.layout import CTX, DEAD, FAIL, FAILF, MEM, MEMF, START
 
-#: Offences the callback records, by code: (reason of the :class:`~msmtn_mj.dynamics.divergence.DivergenceError`,
+#: Offences the callback records, by code: (reason of the :class:`~msmtn_mj.runtime.divergence.DivergenceError`,
 #: whether the element is a vertex, what the value says).
 REASONS = (
     ("", False, ""),
@@ -46,10 +46,10 @@ REASONS = (
      "back, or install without implicit"),
 )  # fmt: skip
 R_NAN_X, R_FAR_X, R_COLLAPSED, R_STRETCHED, R_NAN_F, R_SLAVES, R_IMPLICIT, R_RUNAWAY, R_INTEGRATOR = range(1, 10)
-#: Offset (floats) of a slot block's :data:`~msmtn_mj.native.layout.START` record: after the kernel scratch and
+#: Offset (floats) of a slot block's :data:`~msmtn_mj.runtime.native.layout.START` record: after the kernel scratch and
 #: the 12 floats of the parent wrench.
 START_OFF = nk.BUF_ROWS * nk.CHUNK + 12
-#: The policy's limits (:mod:`msmtn_mj.dynamics.policy`), under the names this module has exported.
+#: The policy's limits (:mod:`msmtn_mj.runtime.policy`), under the names this module has exported.
 EXPLODE_DIAMETERS = policy.EXPLODED_DIAMETERS
 MAX_EDGE_STRETCH = policy.MAX_EDGE_STRETCH
 MAX_EDGE_STRETCH_SMALL_STRAIN = policy.MAX_EDGE_STRETCH_SMALL_STRAIN
@@ -63,7 +63,7 @@ _STRETCH_SLACK = policy.STRETCH_SLACK
 def _offend(ctx, block, mem, mi, reason, element, time, value):
     """Record an offence of membrane ``mi`` (row ``mem``): it adds nothing more on this ``mjData``.
 
-    The slot's own record (:data:`~msmtn_mj.native.layout.DEAD`) keeps it for this ``mjData``; every offence is
+    The slot's own record (:data:`~msmtn_mj.runtime.native.layout.DEAD`) keeps it for this ``mjData``; every offence is
     counted; the context's record keeps the first (compare-and-swap: one writer wins, also across the threads of
     ``mujoco.rollout``), with the ``mjData`` and the fingerprint of the state it started from.
     """
@@ -84,9 +84,9 @@ def _offend(ctx, block, mem, mi, reason, element, time, value):
 
 @njit(**nk.NJIT_OPTIONS)
 def _start(block, qpos, time, dptr):
-    """Write the slot's start record (:data:`~msmtn_mj.native.layout.START`): time, qpos hash, ``mjData``.
+    """Write the slot's start record (:data:`~msmtn_mj.runtime.native.layout.START`): time, qpos hash, ``mjData``.
 
-    The hash is :func:`msmtn_mj.dynamics.policy.start_hash`'s (the same sums in the same order).
+    The hash is :func:`msmtn_mj.runtime.policy.start_hash`'s (the same sums in the same order).
     """
     start = carray(_ptr_f64(block + 8 * START_OFF), (START.size,))
     total = 0.0
@@ -99,8 +99,8 @@ def _start(block, qpos, time, dptr):
 def _forget(ctx, dptr):
     """``mjData`` ``dptr`` restarted (a reset): clear the context's record if it is ``dptr``'s and was raised.
 
-    Its membranes act again after the reset (:func:`~msmtn_mj.native.passive._cold`), so a later ``check()`` must
-    pass; a record not raised yet stays for ``check()`` to raise.
+    Its membranes act again after the reset (:func:`~msmtn_mj.runtime.native.passive._cold`), so a later ``check()``
+    must pass; a record not raised yet stays for ``check()`` to raise.
     """
     rec = ctx[CTX.fail]
     words = carray(_ptr_i64(rec), (FAIL.size,))

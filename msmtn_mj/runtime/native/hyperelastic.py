@@ -2,9 +2,9 @@ r"""Native (numba) rubber laws of :mod:`msmtn_mj.rubber`: ``w(T, D)`` and its de
 
 The scalar twins of :meth:`msmtn_mj.rubber.Law.derivatives` (``T = tr C``, ``D = det C`` of the in-plane right
 Cauchy-Green tensor, the thickness stretch :math:`\lambda_3 = D^{-1/2}` in closed form), for the kernel kind
-``KIND_RUBBER`` of :mod:`msmtn_mj.native.kernels` and the implicit step's tangent
-(:func:`msmtn_mj.native.tangent.add_rubber_tangent`). A membrane's law is packed into :data:`LAW_ROWS` rows of the
-per-triangle constant table by :func:`law_row`: a code (:data:`LAW_CODES`) and up to :data:`LAW_PARAMS` constants.
+``KIND_RUBBER`` of :mod:`msmtn_mj.runtime.native.kernels` and the implicit step's tangent
+(:func:`msmtn_mj.runtime.native.tangent.add_rubber_tangent`). A membrane's law is packed into :data:`LAW_ROWS` rows of
+the per-triangle constant table by :func:`law_row`: a code (:data:`LAW_CODES`) and up to :data:`LAW_PARAMS` constants.
 Ogden's power sums use the same divided differences and, near equal stretches, the same Taylor series as
 :func:`msmtn_mj.rubber.laws.power_sum` (:data:`~msmtn_mj.rubber.laws._SERIES_RATIO`, ``_SERIES_TERMS``).
 """
@@ -18,7 +18,7 @@ from numba import njit
 
 from msmtn_mj.rubber import laws
 
-#: Options of every kernel here (as :data:`msmtn_mj.native.kernels.NJIT_OPTIONS`, which imports this module).
+#: Options of every kernel here (as :data:`msmtn_mj.runtime.native.kernels.NJIT_OPTIONS`, which imports this module).
 _NJIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 #: Law codes in the constant table.
 LAW_NEO_HOOKEAN, LAW_MOONEY_RIVLIN, LAW_GENT, LAW_OGDEN = 1, 2, 3, 4

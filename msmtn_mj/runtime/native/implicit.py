@@ -1,33 +1,33 @@
-r"""Native (numba) backward-Euler step of a membrane: the fast path of :mod:`msmtn_mj.dynamics.implicit`.
+r"""Native (numba) backward-Euler step of a membrane: the fast path of :mod:`msmtn_mj.runtime.python.implicit`.
 
-The step minimises the same incremental potential as :class:`msmtn_mj.dynamics.implicit.ImplicitStep`,
+The step minimises the same incremental potential as :class:`msmtn_mj.runtime.python.implicit.ImplicitStep`,
 
 .. math::
     \Phi(y) = \frac{1}{2h^2}\|y - \hat x\|_M^2 + \frac{\alpha}{2h}\|y - x\|_M^2 + E(y),
     \qquad \hat x = x + h v + h^2 M^{-1} f_{pred},
 
 and returns the same effective force :math:`M (y - \hat x) / h^2`, with the spring model's own energy and
-forces (:func:`msmtn_mj.native.accumulate.accumulate`) in :math:`\Phi` and its gradient: the two agree to the
+forces (:func:`msmtn_mj.runtime.native.accumulate.accumulate`) in :math:`\Phi` and its gradient: the two agree to the
 Newton tolerance (``tests/test_native_implicit.py``).
 
 **Newton matrix.** :math:`A = M (1/h^2 + \alpha/h) + K(y)` with the spring model's exact tangent
-(:func:`msmtn_mj.native.tangent.add_spring_tangent`: edge springs and ``msmtn``'s condensed slaves, as
+(:func:`msmtn_mj.runtime.native.tangent.add_spring_tangent`: edge springs and ``msmtn``'s condensed slaves, as
 :meth:`msmtn_mj.elastic.forces.SpringModel.tangent`). MSMTN's negative springs can make it indefinite; where its
 Newton step then goes uphill, or for ``msmtn-linear`` (no native exact tangent), :math:`K` is the Saint
 Venant–Kirchhoff constant-strain-triangle tangent of the same material with the compressive part of each
-element's stress dropped from its geometric term (:func:`~msmtn_mj.native.tangent.add_cst_tangent`), positive
+element's stress dropped from its geometric term (:func:`~msmtn_mj.runtime.native.tangent.add_cst_tangent`), positive
 semidefinite at any state
 and equal to MSMTN's condensed stiffness at rest (that is how its springs are identified).
 
 **Solve.** :math:`A` is factored as :math:`L D L^T` on its envelope in reverse Cuthill–McKee order
-(:mod:`msmtn_mj.native.solve`), and the factor is kept across iterations and steps (a modified Newton method)
+(:mod:`msmtn_mj.runtime.native.solve`), and the factor is kept across iterations and steps (a modified Newton method)
 while it earns its keep: a step taken with a kept factor must reduce the gradient norm by
 :data:`REFACTOR_RATIO`, else it is discarded and the matrix rebuilt at the current iterate; also when ``h``
 changes. Each iteration takes the step :math:`-A^{-1}\nabla\Phi` (mass-scaled steepest descent without a
 factor), capped at ``max_move`` per coordinate, and halves it until :math:`\Phi` decreases (Armijo), so every
 iteration decreases :math:`\Phi`; iterations stop when :math:`|\nabla\Phi| \le` ``rtol``
 :math:`(|M(\hat x - x)|/h^2 + |f|)` :math:`+` :data:`GROSS_ROUNDOFF` :math:`2 E / L`, as in
-:mod:`msmtn_mj.dynamics.implicit`: :math:`E` the elastic energy, :math:`L` the median rest edge. The last term is
+:mod:`msmtn_mj.runtime.python.implicit`: :math:`E` the elastic energy, :math:`L` the median rest edge. The last term is
 a round-off floor at the scale of the membrane's gross forces: a pre-stressed membrane at rest has
 :math:`|f| \approx 0` and a gradient that is the round-off of large balanced forces, which the relative test
 alone chased to ``max_newton`` (14 iterations and factorisations a step on a drum at rest). Trial states
@@ -35,16 +35,16 @@ whose slaves cannot be placed (collapsed or inverted triangles) have :math:`\Phi
 
 **Warm start.** A step starts from the lower of :math:`\Phi(\hat x + d_{prev})`, with :math:`d = y - \hat x`
 the previous step's correction (at a steady state that *is* the answer: the step costs two force
-evaluations), and :math:`\Phi(x)`. The other forces of a step are, as in :mod:`msmtn_mj.dynamics.implicit`, the
-host's forces known at the passive stage (``vecs[VEC.known]``, :mod:`msmtn_mj.scene.host_forces`: gravity, applied
-forces, MuJoCo's passive forces but damping) at this step, plus the rest estimated from the previous step's
+evaluations), and :math:`\Phi(x)`. The other forces of a step are, as in :mod:`msmtn_mj.runtime.python.implicit`, the
+host's forces known at the passive stage (``vecs[VEC.known]``, :mod:`msmtn_mj.runtime.python.host_forces`: gravity,
+applied forces, MuJoCo's passive forces but damping) at this step, plus the rest estimated from the previous step's
 velocity change.
 
 **Constraints.** MuJoCo's constraint solver runs after the callback and sees the vertices' masses only, so a
 constraint force lagged into :math:`\hat x` couples the membrane's stiffness to the constraint explicitly: a
 1 cm fingertip pressing a rubber drum ran away at its first contact even at 2.6x the explicit limit. So the step
 holds MuJoCo's constraint rows on the membrane itself (contacts, equality constraints, limits;
-:mod:`msmtn_mj.native.constraints`). MuJoCo's soft constraint is :math:`R f = a_{ref} - J a` row by row, and on
+:mod:`msmtn_mj.runtime.native.constraints`). MuJoCo's soft constraint is :math:`R f = a_{ref} - J a` row by row, and on
 the step's positions, :math:`y = x + h v + h^2 a`, its force is that of the penalty
 
 .. math:: P(y) = \sum_r \frac{1}{2 h^2 R_r}\, g_r(y)^2, \qquad g_r = J_r (y - x - h v) - h^2 a_{ref,r},
@@ -75,21 +75,22 @@ import math
 import numpy as np
 from numba import njit
 
-from msmtn_mj.dynamics.implicit import energy_floor
 from msmtn_mj.elastic.forces import SLAVE_ACCEPT_TOL
-from msmtn_mj.native import accumulate as na
-from msmtn_mj.native import constraints as nc
-from msmtn_mj.native import kernels as nk
-from msmtn_mj.native import linear as nl
-from msmtn_mj.native import tangent as nt
-from msmtn_mj.native.layout import CROW, HIST, OPT, VEC, pack
+from msmtn_mj.runtime.native import accumulate as na
+from msmtn_mj.runtime.native import constraints as nc
+from msmtn_mj.runtime.native import kernels as nk
+from msmtn_mj.runtime.native import linear as nl
+from msmtn_mj.runtime.native import tangent as nt
+from msmtn_mj.runtime.native.layout import CROW, HIST, OPT, VEC, pack
+from msmtn_mj.runtime.python.implicit import energy_floor
 
 # The fields of a step's history ``hist``, options ``opts`` and vector rows ``vecs``: the records
-# :data:`~msmtn_mj.native.layout.HIST`, :data:`~msmtn_mj.native.layout.OPT`, :data:`~msmtn_mj.native.layout.VEC`.
-#: Default gradient tolerance (relative): a millionth of the forces, far below the O(h) error of the step itself
-#: (:data:`msmtn_mj.dynamics.implicit.NEWTON_RTOL`, the Python reference, uses 1e-8).
+# :data:`~msmtn_mj.runtime.native.layout.HIST`, :data:`~msmtn_mj.runtime.native.layout.OPT`,
+# :data:`~msmtn_mj.runtime.native.layout.VEC`. : Default gradient tolerance (relative): a millionth of the forces, far
+# below the O(h) error of the step itself : (:data:`msmtn_mj.runtime.python.implicit.NEWTON_RTOL`, the Python reference,
+# uses 1e-8).
 RTOL = 1e-6
-#: Default Newton iterations per step (as :data:`msmtn_mj.dynamics.implicit.NEWTON_MAX_ITER`).
+#: Default Newton iterations per step (as :data:`msmtn_mj.runtime.python.implicit.NEWTON_MAX_ITER`).
 MAX_NEWTON = 20
 #: A kept factor is rebuilt (and its step discarded) when its step reduces the gradient norm by less than this.
 REFACTOR_RATIO = 0.5
@@ -145,10 +146,10 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
     """One backward-Euler step of a membrane: ``vecs[VEC.feff]`` becomes the effective forces (module docstring).
 
     ``x, v (n, 3)``: positions and velocities. ``tri, k, bary, st, kind, steps, tol, max_iter``: the spring
-    model, as for :func:`~msmtn_mj.native.accumulate.accumulate`. ``kv, dmat``: rest shape gradients and ``A t``,
-    plane-stress matrix (for the CST matrix). ``mass (N,)``: lumped mass of each free dof; ``sidx (n,) int32``:
-    system index of each vertex's dofs. ``lin``: the linear solver (:mod:`msmtn_mj.native.linear`), ``pos, diag``
-    its assembly maps; ``values (size,)``: the kept factor (rebuilt as needed).
+    model, as for :func:`~msmtn_mj.runtime.native.accumulate.accumulate`. ``kv, dmat``: rest shape gradients and ``A
+    t``, plane-stress matrix (for the CST matrix). ``mass (N,)``: lumped mass of each free dof; ``sidx (n,) int32``:
+    system index of each vertex's dofs. ``lin``: the linear solver (:mod:`msmtn_mj.runtime.native.linear`), ``pos,
+    diag`` its assembly maps; ``values (size,)``: the kept factor (rebuilt as needed).
     ``vecs (VEC.size, N)``: history and scratch; ``pts (2, n, 3)``: scratch positions; ``buf``: kernel scratch
     (``kernels.BUF_ROWS * CHUNK``).
     ``hist (HIST.size,)``: history scalars and counters; ``opts (OPT.size,)``: options. ``crow (R, CROW.size)``:
@@ -189,7 +190,7 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
     args = (mass, h, alpha, tri, k, bary, st, kind, steps, tol, max_iter, sidx, cons)
     phi = _potential(yf, y, xf, xhat, *args, f, buf, hist)
     energy = hist[HIST.energy]  # of the current iterate
-    # as in msmtn_mj.dynamics.implicit: start from x where that is lower (the prediction of a stiff membrane
+    # as in msmtn_mj.runtime.python.implicit: start from x where that is lower (the prediction of a stiff membrane
     # overshoots, and MSMTN's negative springs make far-off states treacherous for Newton)
     phi_x = _potential(xf, x, xf, xhat, *args, ftrial, buf, hist)
     if phi_x < phi:
@@ -205,7 +206,7 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
     iterations = 0
     for _ in range(int(opts[OPT.max_newton])):
         gnorm, fnorm = _gradient(yf, xf, xhat, f, mass, h, alpha, g, cons)
-        # as msmtn_mj.dynamics.implicit: |M (x_hat - x)| / h^2 + |f| at the iterate, and a round-off floor: the
+        # as msmtn_mj.runtime.python.implicit: |M (x_hat - x)| / h^2 + |f| at the iterate, and a round-off floor: the
         # gross force scale 2 E / L (a pre-stressed membrane at rest has |f| ~ 0 and a gradient of round-off)
         tol_g = rtol * (scale + fnorm) + GROSS_ROUNDOFF * 2.0 * abs(energy) / opts[OPT.max_move]
         if gnorm <= tol_g:
@@ -342,7 +343,7 @@ def _refactor(y, yf, model, cons, cst):
     return True
 
 
-#: Counters of a step's history (fields of :data:`~msmtn_mj.native.layout.HIST`): steps, Newton iterations,
+#: Counters of a step's history (fields of :data:`~msmtn_mj.runtime.native.layout.HIST`): steps, Newton iterations,
 #: factorisations (those that fell back to the CST tangent, those that failed), line searches that found no
 #: decrease, slaves left unconverged (in any evaluation, rejected trials included), steps that started in a state
 #: the model cannot evaluate, steps that ended below the energy floor, constraint rows held and left out
@@ -359,19 +360,19 @@ def stats_of(hist: np.ndarray) -> dict[str, int]:
 class NativeImplicitStep:
     """The native backward-Euler step of one membrane, from Python (the callback runs :func:`step` itself).
 
-    The counterpart of :class:`msmtn_mj.dynamics.implicit.ImplicitStep`, with its ``effective_forces`` (the host's
+    The counterpart of :class:`msmtn_mj.runtime.python.implicit.ImplicitStep`, with its ``effective_forces`` (the host's
     forces known at the passive stage taken at this step, the rest estimated from the previous one).
 
     Args:
-        native: a :class:`msmtn_mj.native.NativeModel` (its warm starts are used and updated).
+        native: a :class:`msmtn_mj.runtime.native.NativeModel` (its warm starts are used and updated).
         kinematics: the mesh's :class:`msmtn_mj.damping.StrainKinematics` (rest shape gradients, ``A t``, ``D``).
         masses: ``(n,) float`` lumped vertex masses (positive at the free vertices).
         free: ``(k,) int`` free vertices.
         alpha: mass-proportional damping, 1/s, integrated implicitly too.
         rtol: gradient tolerance of the Newton iterations (module docstring).
         max_newton: Newton iterations per step.
-        steps, tol, max_iter: slave options of :func:`~msmtn_mj.native.accumulate.accumulate`.
-        solver: ``"auto"``, ``"envelope"`` or ``"sparse-ldl"`` (:mod:`msmtn_mj.native.linear`).
+        steps, tol, max_iter: slave options of :func:`~msmtn_mj.runtime.native.accumulate.accumulate`.
+        solver: ``"auto"``, ``"envelope"`` or ``"sparse-ldl"`` (:mod:`msmtn_mj.runtime.native.linear`).
         vertices: ``(n, 3)`` rest positions, for the sparse solver's geometric ordering.
         max_rows: constraint rows a step holds at most (``None``: :func:`row_capacity`); more are left out and
             counted (``dropped_rows``).
@@ -393,7 +394,7 @@ class NativeImplicitStep:
         self.sidx = np.full(n, -1, dtype=np.int32)
         self.sidx[free] = 3 * np.arange(len(free))
         self.mass = np.repeat(masses[free], 3)
-        #: the linear solver's name (:data:`msmtn_mj.native.linear.SOLVERS`), chosen by size for ``"auto"``
+        #: the linear solver's name (:data:`msmtn_mj.runtime.native.linear.SOLVERS`), chosen by size for ``"auto"``
         self.solver = nl.choose(solver, len(self.mass))
         if vertices is None and self.solver != "envelope":
             raise ValueError(f"vertices (rest positions) are needed by the {self.solver!r} solver's geometric ordering")
@@ -441,10 +442,10 @@ class NativeImplicitStep:
             v: ``(n, 3)`` velocities.
             h: the timestep.
             rows: ``(R, CROW.size)`` MuJoCo's constraint rows on the membrane this step (module docstring,
-                "Constraints"; :func:`msmtn_mj.native.constraints.constraint_rows` builds them); their ``pen``
+                "Constraints"; :func:`msmtn_mj.runtime.native.constraints.constraint_rows` builds them); their ``pen``
                 is the step's. ``None``: none.
             known: ``(n, 3)`` the host's forces known at the passive stage, in the frame of ``x``
-                (:func:`msmtn_mj.scene.host_forces.known_forces`); ``None``: none known (all lagged).
+                (:func:`msmtn_mj.runtime.python.host_forces.known_forces`); ``None``: none known (all lagged).
         """
         nat, env = self.native, self.envelope
         x = np.ascontiguousarray(x, dtype=np.float64)
@@ -491,9 +492,9 @@ def row_capacity(triangles: np.ndarray) -> int:
 def max_move(native) -> float:
     """Largest move of a coordinate in one Newton iteration.
 
-    :data:`msmtn_mj.dynamics.implicit.TRUST_EDGES` median rest edges.
+    :data:`msmtn_mj.runtime.python.implicit.TRUST_EDGES` median rest edges.
     """
-    from msmtn_mj.dynamics.implicit import TRUST_EDGES
+    from msmtn_mj.runtime.python.implicit import TRUST_EDGES
 
     if not native.median_edge > 0.0:
         raise ValueError("native model has no median rest edge (build it with NativeModel.from_spring_model)")

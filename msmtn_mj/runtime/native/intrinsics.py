@@ -11,7 +11,7 @@ from llvmlite import ir
 from numba import carray, njit, types
 from numba.extending import intrinsic
 
-from msmtn_mj.native import kernels as nk
+from msmtn_mj.runtime.native import kernels as nk
 
 
 @intrinsic

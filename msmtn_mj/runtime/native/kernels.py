@@ -13,8 +13,8 @@ and Newton on :math:`(s, t)` (gradient :math:`\sum_b (1 - L_b/l_b)\, G u_b`, Hes
 (``SpringModel.triangle_edge_k``): a shared edge's two springs have one rest length, so they sum to the
 merged spring of :class:`~msmtn_mj.elastic.forces.SpringModel`.
 
-Per call, :func:`msmtn_mj.native.accumulate.accumulate` takes chunks of :data:`CHUNK` triangles through four loops:
-a scalar loop gathers the edge vectors into a 1D scratch with rows :data:`CHUNK` apart; the branch-free triangle
+Per call, :func:`msmtn_mj.runtime.native.accumulate.accumulate` takes chunks of :data:`CHUNK` triangles through four
+loops: a scalar loop gathers the edge vectors into a 1D scratch with rows :data:`CHUNK` apart; the branch-free triangle
 loops (one Newton step per slave, then the forces, energy and slave residuals) vectorise; a scalar loop re-solves
 the rare slaves whose residual is above ``tol`` with the reference Newton of ``exact_slave_positions``; a scalar
 loop scatters the corner forces. What it takes for LLVM to vectorise the triangle loops, from its optimisation
@@ -23,7 +23,7 @@ in the scratch and the warm starts (so LLVM proves the stores do not overlap; th
 for that, see :data:`ST_ROWS`), no indirect loads, no inner loops or helpers taking arrays and storing (slaves are
 written out three times), helpers inlined by numba (``inline="always"``), and the ``llvm.sqrt`` intrinsic instead of
 libm's ``sqrt``. Everything is float64 IEEE arithmetic without fastmath, compiled lazily on first call and cached on
-disk (``cache=True``). The loads (pressure, Kelvin–Voigt damping) are :func:`msmtn_mj.native.loads.add_loads`.
+disk (``cache=True``). The loads (pressure, Kelvin–Voigt damping) are :func:`msmtn_mj.runtime.native.loads.add_loads`.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ from numba.extending import intrinsic
 
 from msmtn_mj.elastic.forces import SLAVE_MAX_STEP
 from msmtn_mj.elastic.tension_field import STRAIN_ROUNDOFF
-from msmtn_mj.native import hyperelastic as nh
+from msmtn_mj.runtime.native import hyperelastic as nh
 
 #: numba options of every kernel: float64 IEEE arithmetic (no fastmath, so no FMA contraction either), no
 #: Python division checks (``error_model="numpy"``, needed for vectorisation), GIL released, disk cache.
@@ -68,7 +68,7 @@ ROW_GA = 9  # 4 rows: A = T0^-1 (rest 2D edge matrix inverse, row-major), so tha
 ROW_GT = 13  # 4 rows: T0 (row-major)
 ROW_GNU = 17  # 1 row: the Poisson ratio of the tension field (isotropic)
 #: Rows of ``fem-rubber``: the rest shape gradients ``A = [g_j; g_k]`` (row-major), so that ``F = [e_1 e_2] A``,
-#: area times thickness, then the law (:func:`msmtn_mj.native.hyperelastic.law_row`).
+#: area times thickness, then the law (:func:`msmtn_mj.runtime.native.hyperelastic.law_row`).
 ROW_RA, ROW_RAT, ROW_RLAW = 0, 4, 5
 ROWS = {KIND_EDGES: 6, KIND_CLASSIC: 21, KIND_LINEAR: 43, KIND_GREEN: 18, KIND_GREEN_TF: 18,
         KIND_RUBBER: ROW_RLAW + nh.LAW_ROWS}  # fmt: skip
@@ -90,9 +90,9 @@ def kv_table(kinematics) -> np.ndarray:
 #: Kernel kind of each spring model of :mod:`msmtn_mj.elastic.forces`.
 KINDS = {"msmtn": KIND_GREEN, "msmtn-classic": KIND_CLASSIC, "msmtn-linear": KIND_LINEAR, "vangelder": KIND_EDGES,
          "lloyd": KIND_EDGES}  # fmt: skip
-#: Kernel kind of the FEM models that have one (:class:`msmtn_mj.native.model.NativeModel.from_hyperelastic`).
+#: Kernel kind of the FEM models that have one (:class:`msmtn_mj.runtime.native.model.NativeModel.from_hyperelastic`).
 FEM_KINDS = {"fem-rubber": KIND_RUBBER}
-#: Seconds spent compiling or loading kernels and callbacks (see :func:`msmtn_mj.native.compile_seconds`).
+#: Seconds spent compiling or loading kernels and callbacks (see :func:`msmtn_mj.runtime.native.compile_seconds`).
 COMPILE_SECONDS: dict[str, float] = {}
 #: Rows of the chunk scratch: edge vectors e1, e2, e3 (9), corner forces (9), energy, residual.
 BUF_E, BUF_F, BUF_EN, BUF_RES, BUF_ROWS = 0, 9, 18, 19, 20
@@ -135,10 +135,11 @@ def unblock_st(st: np.ndarray, m: int) -> np.ndarray:
 #: in the package. numba keys a cached function to its own file only, though its machine code includes what it
 #: uses from the modules before it: :func:`drop_stale_caches`.
 CACHED_MODULES = (
-    "elastic/tension_field", "elastic/forces", "rubber/laws", "native/hyperelastic", "native/kernels",
-    "native/accumulate", "native/loads", "native/solve", "native/sparse_ldl", "native/linear",
-    "native/tangent", "native/layout", "native/intrinsics", "native/constraints", "native/implicit",
-    "native/guard", "volume_law", "native/volume", "native/passive", "native/registry",
+    "elastic/tension_field", "elastic/forces", "rubber/laws", "runtime/native/hyperelastic", "runtime/native/kernels",
+    "runtime/native/accumulate", "runtime/native/loads", "runtime/native/solve", "runtime/native/sparse_ldl",
+    "runtime/native/linear", "runtime/native/tangent", "runtime/native/layout", "runtime/native/intrinsics",
+    "runtime/native/constraints", "runtime/native/implicit", "runtime/native/guard", "volume_law",
+    "runtime/native/volume", "runtime/native/passive", "runtime/native/registry",
 )  # fmt: skip
 
 
@@ -147,10 +148,10 @@ def drop_stale_caches() -> tuple[str, ...]:
     """Delete the numba cache files of a native module older than the source of a module it calls (once).
 
     Called before the first compilation (never at import); returns the names of the files removed. numba
-    then recompiles them: an edited ``native/kernels.py`` reaches the cached callback too. Only numba's default
+    then recompiles them: an edited ``runtime/native/kernels.py`` reaches the cached callback too. Only numba's default
     cache folder (``__pycache__`` beside each source) is looked at.
     """
-    root = Path(__file__).resolve().parent.parent  # the msmtn_mj package
+    root = Path(__file__).resolve().parents[2]  # the msmtn_mj package
     removed, newest = [], 0.0
     for name in CACHED_MODULES:
         source = root / f"{name}.py"

@@ -58,7 +58,7 @@ REG = record("Registry", ("n", "prev", ("ctx", MAX_CONTEXTS)))
 #: A context (int64 words): model, mjData offsets, sizes, membrane table, slot table, options; the guard's
 #: switch (0: off), its offence record (FAIL) and that record's floats (FAILF); the byte offsets of
 #: ``opt.integrator`` and ``opt.disableflags`` in ``mjModel`` (-1: not read); the volume laws' cell addresses
-#: (``(nmem,) int64``, 0: none; :mod:`msmtn_mj.native.volume`).
+#: (``(nmem,) int64``, 0: none; :mod:`msmtn_mj.runtime.native.volume`).
 CTX = record("Context", (
     "model", "qpos", "qfrc", "time", "nq", "nv", "nmem", "mems", "nslot", "keys", "slotmem", "slottime", "calloc",
     "stats", "block", "steps", "maxiter", "enabled", "floats", "qvel", "xpos", "xmat", "applyft", "pressure", "memf",
@@ -78,10 +78,10 @@ MEM = record("Membrane", (
     "tri", "m", "k", "rows", "kind", "n", "base", "qadr", "target", "xoff", "stoff", "stlen", "damp", "kv", "parent",
     "voff", "impl", "ioff", "guard", "save", "dead", "rest",
 ))  # fmt: skip
-#: An implicit membrane's row (int64 words): addresses of its arrays (``native.implicit.step``), system size,
+#: An implicit membrane's row (int64 words): addresses of its arrays (``runtime.native.implicit.step``), system size,
 #: the size of its factor's values (envelope or sparse), the membrane system index of each MuJoCo dof
 #: (``(nv,) int32``, -1: not the membrane's) and the constraint rows a slot holds; its linear solver
-#: (``native.linear``: 0 envelope, 1 sparse), its arrays and their lengths; its slot state is hist, opts, vecs,
+#: (``runtime.native.linear``: 0 envelope, 1 sparse), its arrays and their lengths; its slot state is hist, opts, vecs,
 #: pts, values, rows (in that order).
 IMP = record("Implicit", (
     "mass", "sidx", "pos", "diag", "opts", "kv", "dmat", "nsys", "envelope", "sysmap", "rowcap", "solver", "perm",
@@ -108,7 +108,7 @@ START = record("Start", ("time", "hash", "data"))
 #: ``0``: none, the membrane acts), element, ``d.time``, value.
 DEAD = record("Dead", ("reason", "element", "time", "value"))
 
-# The implicit step's slot state (``native.implicit.step``; float64 words). Its counters are named as
+# The implicit step's slot state (``runtime.native.implicit.step``; float64 words). Its counters are named as
 # ``implicit.STAT_NAMES`` reports them.
 #: History scalars: history present (0/1), timestep of the current factor (0: none), time of the last output,
 #: output present, then counters (steps, Newton iterations, factorisations, failed factorisations, line searches
@@ -117,25 +117,25 @@ DEAD = record("Dead", ("reason", "element", "time", "value"))
 #: evaluated (slaves that cannot be placed: a wrecked state), the elastic energy of the last evaluation (scratch)
 #: and a counter of steps that ended below the energy floor (a runaway); a signature of the set of vertices
 #: constrained in the kept factor, counters of constraint rows taken and of those left out (beyond the buffer,
-#: or moving too many membrane dofs) (``native.implicit``, "Constraints").
+#: or moving too many membrane dofs) (``runtime.native.implicit``, "Constraints").
 HIST = record("History", (
     "have", "dt", "time", "out", "steps", "iterations", "factorisations", "failed_factorisations", "stalls",
     "unconverged_slaves", "cst_factorisations", "indefinite", "infeasible_starts", "energy", "negative_energy",
     "contacts", "constrained", "dropped_rows",
 ))  # fmt: skip
 #: Options: gradient tolerance, Newton iterations per step, largest move of a coordinate in one iteration,
-#: timestep, mass damping alpha, energy floor (``dynamics.implicit.energy_floor``).
+#: timestep, mass damping alpha, energy floor (``runtime.python.implicit.energy_floor``).
 OPT = record("Options", ("rtol", "max_newton", "max_move", "dt", "alpha", "energy_floor"))
 #: Rows of the per-step vectors ``(VEC.size, N)``: previous velocity, effective force and correction (the
 #: history), then scratch: positions, prediction, velocities, iterate, trial iterate, forces there and at the
 #: trial, gradient, step, solve work, mass diagonal of the Newton matrix, the force of the constraint rows the
-#: previous step held (history), the host's forces known at this step (input: ``scene.host_forces.known_forces``) and at
-#: the previous one (history).
+#: previous step held (history), the host's forces known at this step (input:
+# ``runtime.python.host_forces.known_forces``) and at : the previous one (history).
 VEC = record("Vectors", (
     "prev", "feff", "dprev", "x", "xhat", "vel", "y", "ytrial", "f", "ftrial", "g", "step", "work", "mdiag", "fheld",
     "known", "kprev",
 ))  # fmt: skip
-#: A constraint row of an implicit step (``native.implicit``, "Constraints"), one of MuJoCo's ``efc`` rows that
+#: A constraint row of an implicit step (``runtime.native.implicit``, "Constraints"), one of MuJoCo's ``efc`` rows that
 #: moves the membrane: the system indices of the membrane dofs it moves (-1: none) and its Jacobian there, MuJoCo's
 #: compliance ``R`` (``R f = a_ref - J a``) and reference acceleration ``a_ref`` now, whether it is one-sided
 #: (contacts, limits: 1) or not (equality: 0), and the penalty the step gives it.

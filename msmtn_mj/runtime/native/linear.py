@@ -1,8 +1,8 @@
 r"""The linear solver of a native implicit step: the envelope or the sparse nested-dissection ``L D L^T``.
 
 Both factor the same Newton matrix, assembled through the same ``pos``/``diag`` maps into their own storage
-(:class:`msmtn_mj.native.solve.Envelope`: the envelope in reverse Cuthill–McKee order;
-:class:`msmtn_mj.native.sparse_ldl.SparseLDL`: supernodal blocks in nested-dissection order), without pivoting,
+(:class:`msmtn_mj.runtime.native.solve.Envelope`: the envelope in reverse Cuthill–McKee order;
+:class:`msmtn_mj.runtime.native.sparse_ldl.SparseLDL`: supernodal blocks in nested-dissection order), without pivoting,
 and count the same negative pivots; a step takes the same Newton iterations with either, to round-off
 (``tests/test_native_linear.py``). They differ in cost: on a grid the envelope's factor grows as about
 :math:`n^{1.8}` and its memory as :math:`n^{1.5}`, the sparse factor's as :math:`n^{1.5}` and :math:`n^{1.2}`
@@ -18,9 +18,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from msmtn_mj.native.kernels import NJIT_OPTIONS
-from msmtn_mj.native.solve import Envelope, envelope_factor, envelope_solve
-from msmtn_mj.native.sparse_ldl import SparseLDL, sparse_ldl_factor, sparse_ldl_solve
+from msmtn_mj.runtime.native.kernels import NJIT_OPTIONS
+from msmtn_mj.runtime.native.solve import Envelope, envelope_factor, envelope_solve
+from msmtn_mj.runtime.native.sparse_ldl import SparseLDL, sparse_ldl_factor, sparse_ldl_solve
 
 #: The solvers a step can take, by name; ``"auto"`` chooses by size (:func:`choose`).
 SOLVERS = ("envelope", "sparse-ldl")
@@ -65,7 +65,7 @@ def pattern(solver: str, triangles: np.ndarray, index: np.ndarray, vertices: np.
 
 @njit(**NJIT_OPTIONS)
 def factor(values, lin, work):
-    """Factor the assembled ``values`` in place; ``(row, negatives)`` as :func:`~msmtn_mj.native.solve.envelope_factor`.
+    """Factor the assembled ``values`` in place; ``(row, negatives)`` as :func:`~msmtn_mj.runtime.native.solve.envelope_factor`.
 
     ``work (N,)``: scratch.
     """

@@ -2,14 +2,14 @@
 
 The Python references are :func:`msmtn_mj.loads.pressure_forces` and
 :meth:`msmtn_mj.damping.StrainKinematics.kelvin_voigt_forces`;
-the table ``kv`` is :func:`msmtn_mj.native.kernels.kv_table`'s.
+the table ``kv`` is :func:`msmtn_mj.runtime.native.kernels.kv_table`'s.
 """
 
 from __future__ import annotations
 
 from numba import njit
 
-from msmtn_mj.native.kernels import KV_AT, KV_G, NJIT_OPTIONS
+from msmtn_mj.runtime.native.kernels import KV_AT, KV_G, NJIT_OPTIONS
 
 
 @njit(**NJIT_OPTIONS)

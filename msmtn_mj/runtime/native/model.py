@@ -12,9 +12,9 @@ from msmtn_mj.elastic.hyperelastic import HyperelasticFem
 from msmtn_mj.elastic.triangle_rest import TriangleRest
 from msmtn_mj.material import isotropic_moduli
 from msmtn_mj.mesh import geometry
-from msmtn_mj.native import accumulate as na
-from msmtn_mj.native import hyperelastic as nh
-from msmtn_mj.native import kernels as nk
+from msmtn_mj.runtime.native import accumulate as na
+from msmtn_mj.runtime.native import hyperelastic as nh
+from msmtn_mj.runtime.native import kernels as nk
 
 
 def compile_seconds() -> dict[str, float]:
@@ -149,7 +149,7 @@ class NativeModel:
 
         Raises:
             ValueError: not a ``HyperelasticFem`` (a pre-stressed rest shape is not packed), or a law without a
-                native kernel (:func:`msmtn_mj.native.hyperelastic.law_row`).
+                native kernel (:func:`msmtn_mj.runtime.native.hyperelastic.law_row`).
         """
         if not isinstance(hf, HyperelasticFem):
             raise ValueError(f"hf must be a msmtn_mj.elastic.hyperelastic.HyperelasticFem, got {type(hf).__name__}")

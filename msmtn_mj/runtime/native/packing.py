@@ -1,9 +1,9 @@
-"""The records the native cfunc reads, packed from a :class:`~msmtn_mj.native.forces.NativeForces`' bindings.
+"""The records the native cfunc reads, packed from a :class:`~msmtn_mj.runtime.native.forces.NativeForces`' bindings.
 
-The fields are declared once, in :mod:`msmtn_mj.native.layout`; the block layout of a slot is
-:mod:`msmtn_mj.native.passive`'s.
+The fields are declared once, in :mod:`msmtn_mj.runtime.native.layout`; the block layout of a slot is
+:mod:`msmtn_mj.runtime.native.passive`'s.
 
-**Offsets.** The pointer fields of ``mjData`` move between MuJoCo versions. :mod:`msmtn_mj.native.abi` lays
+**Offsets.** The pointer fields of ``mjData`` move between MuJoCo versions. :mod:`msmtn_mj.runtime.native.abi` lays
 out ``mjData``/``mjModel`` from the declarations that ``mujoco.introspect`` ships (generated from MuJoCo's
 headers) and checks ``qpos``, ``qfrc_passive``, ``time`` (and ``m.opt.timestep``) against ``d.qpos.ctypes.data``,
 probe values and friends on two quiet probe models; a scan of the structs' words is only the checked fallback.
@@ -16,11 +16,11 @@ import ctypes
 import mujoco
 import numpy as np
 
-from msmtn_mj.dynamics.divergence import COLLAPSED_AREA_RATIO
 from msmtn_mj.elastic.forces import SLAVE_ACCEPT_TOL
-from msmtn_mj.native import implicit as ni
-from msmtn_mj.native import kernels as nk
-from msmtn_mj.native.abi import (
+from msmtn_mj.runtime.divergence import COLLAPSED_AREA_RATIO
+from msmtn_mj.runtime.native import implicit as ni
+from msmtn_mj.runtime.native import kernels as nk
+from msmtn_mj.runtime.native.abi import (
     _libc_calloc,
     constraint_offsets,
     mjdata_offsets,
@@ -28,20 +28,20 @@ from msmtn_mj.native.abi import (
     mjmodel_timestep_offset,
     mujoco_function,
 )
-from msmtn_mj.native.binding import Binding
-from msmtn_mj.native.guard import (
+from msmtn_mj.runtime.native.binding import Binding
+from msmtn_mj.runtime.native.guard import (
     _STRETCH_SLACK,
     EXPLODE_DIAMETERS,
     MAX_EDGE_STRETCH,
     MAX_EDGE_STRETCH_SMALL_STRAIN,
     _guard_table,
 )
-from msmtn_mj.native.layout import CROW, CTX, CTXF, DEAD, HIST, IMP, MEM, MEMF, OPT, VEC, pack
-from msmtn_mj.native.passive import HOST_OFF, STATS
+from msmtn_mj.runtime.native.layout import CROW, CTX, CTXF, DEAD, HIST, IMP, MEM, MEMF, OPT, VEC, pack
+from msmtn_mj.runtime.native.passive import HOST_OFF, STATS
 
 
 class ContextPacking:
-    """The record packing of :class:`~msmtn_mj.native.forces.NativeForces` (a mixin: it sets the context's arrays)."""
+    """The record packing of :class:`~msmtn_mj.runtime.native.forces.NativeForces` (a mixin: it sets the context's arrays)."""
 
     def _context(self) -> None:
         off = mjdata_offsets()
@@ -114,7 +114,7 @@ class ContextPacking:
         return off
 
     def _constraint_context(self) -> dict[str, int]:
-        """The CTX fields of MuJoCo's constraint arrays (:func:`msmtn_mj.native.abi.constraint_offsets`).
+        """The CTX fields of MuJoCo's constraint arrays (:func:`msmtn_mj.runtime.native.abi.constraint_offsets`).
 
         All 0 without an implicit membrane (nothing reads them then).
         """
@@ -129,7 +129,7 @@ class ContextPacking:
         return out | {"nefc64": int(off["nefc_bytes"] == 8), "sparse": int(mujoco.mj_isSparse(self.model))}
 
     def _implicit_row(self, b: Binding) -> np.ndarray | None:
-        """The :data:`~msmtn_mj.native.layout.IMP` row of an implicit binding (kept alive by this context).
+        """The :data:`~msmtn_mj.runtime.native.layout.IMP` row of an implicit binding (kept alive by this context).
 
         ``None`` for an explicit one.
         """
@@ -153,10 +153,10 @@ class ContextPacking:
         return row
 
     def implicit_stats(self) -> dict:
-        """The implicit steps' counters (:data:`msmtn_mj.native.implicit.STAT_NAMES`), summed; and per membrane.
+        """The implicit steps' counters (:data:`msmtn_mj.runtime.native.implicit.STAT_NAMES`), summed; and per membrane.
 
         Over every ``mjData`` slot and implicit membrane, while installed (the slots are freed on exit). Also
-        ``"solver"``: ``{membrane: its linear solver}`` (:mod:`msmtn_mj.native.linear`) and ``"memory_mb"``:
+        ``"solver"``: ``{membrane: its linear solver}`` (:mod:`msmtn_mj.runtime.native.linear`) and ``"memory_mb"``:
         ``{membrane: its step's state per mjData, MiB}``.
         """
         total = dict.fromkeys(ni.STAT_NAMES, 0)

@@ -1,26 +1,26 @@
 """The body of the native passive callback: numba kernels that add membrane forces without Python per step.
 
-:func:`dispatch` is what the process's one cfunc (:mod:`msmtn_mj.native.registry`) runs on every call; it runs
-:func:`passive` for each installed context, whose records :mod:`msmtn_mj.native.packing` packs.
+:func:`dispatch` is what the process's one cfunc (:mod:`msmtn_mj.runtime.native.registry`) runs on every call; it runs
+:func:`passive` for each installed context, whose records :mod:`msmtn_mj.runtime.native.packing` packs.
 
 The callback reads the vertex positions from ``qpos`` (``x = base + qpos`` at the three slide joints of a
 free vertex, ``base`` its rest position minus ``qpos0``; fixed vertices stay at rest) in the membrane frame,
-runs :func:`msmtn_mj.native.accumulate.accumulate` and adds the forces straight into ``qfrc_passive`` at the
+runs :func:`msmtn_mj.runtime.native.accumulate.accumulate` and adds the forces straight into ``qfrc_passive`` at the
 vertex dofs. That needs each vertex's slide joints to lie along the membrane frame's axes, which
 :func:`binding_from_membrane` checks; their generalized forces are then the membrane-frame force
 components, and ``qvel`` at them is the vertex velocity relative to the membrane frame. The forces of the
 spring models are internal (zero net force and torque for any slave coordinates), so the parent body that
 holds the membrane receives no wrench from them: dropping the fixed vertices' forces is exact.
 
-**Loads and damping**, the other terms of :func:`msmtn_mj.scene.callback.membrane_step`: the follower pressure and
-the Kelvin–Voigt strain damping (:func:`msmtn_mj.native.loads.add_loads`) and the explicit
+**Loads and damping**, the other terms of :func:`msmtn_mj.runtime.membrane.membrane_step`: the follower pressure and
+the Kelvin–Voigt strain damping (:func:`msmtn_mj.runtime.native.loads.add_loads`) and the explicit
 mass-proportional damping ``-alpha m_i qvel`` of a membrane with a flex. The damping forces are internal
 too; the pressure's are not: when the parent body moves, their sum and torque (fixed vertices included) go
 to it through MuJoCo's ``mj_applyFT``, as the Python callback does. The pressure lives in a float64 array
 the callback reads on every call (:meth:`NativeForces.set_pressure`, or the handle's ``pressure`` setter,
 see :data:`PRESSURE_CELLS`). ``"mujoco-flex"`` membranes get these terms only (kind ``KIND_NONE``).
 
-**Implicit membranes** (:mod:`msmtn_mj.native.implicit`) keep their history, factor and scratch in the same
+**Implicit membranes** (:mod:`msmtn_mj.runtime.native.implicit`) keep their history, factor and scratch in the same
 slots; the integrator is checked when the context is installed.
 
 **Threads.** Warm starts and scratch live in per-``mjData`` slots: a table of ``max_data`` keys (the
@@ -35,17 +35,17 @@ address may be reused by a new one: it then starts from a stale warm start, whic
 catches).
 
 **Guard.** On every call the callback checks each membrane, for a few nanoseconds per triangle
-(``benchmarks/native_speed.py --checks``), with the limits of :mod:`msmtn_mj.dynamics.policy` (the Python guard's):
+(``benchmarks/native_speed.py --checks``), with the limits of :mod:`msmtn_mj.runtime.policy` (the Python guard's):
 coordinates non-finite or a vertex deformed by more than :data:`EXPLODE_DIAMETERS` mesh diameters about the
 membrane's centroid (a falling sheet is fine), triangles collapsed below
-:data:`msmtn_mj.dynamics.divergence.COLLAPSED_AREA_RATIO` of their rest area or with an edge at the model's
-:func:`~msmtn_mj.dynamics.policy.max_edge_stretch` times its rest length, non-finite forces, slaves that cannot be
+:data:`msmtn_mj.runtime.divergence.COLLAPSED_AREA_RATIO` of their rest area or with an edge at the model's
+:func:`~msmtn_mj.runtime.policy.max_edge_stretch` times its rest length, non-finite forces, slaves that cannot be
 placed, and implicit steps that start where their
-potential cannot be evaluated (the ``infeasible_starts`` counter of :mod:`msmtn_mj.native.implicit`; an implicit
+potential cannot be evaluated (the ``infeasible_starts`` counter of :mod:`msmtn_mj.runtime.native.implicit`; an implicit
 step that runs away shows in the next call's positions). The first offence is written into the context's record
 (compare-and-swap, first wins across threads, :data:`REASONS`); the membrane then adds nothing on that
 ``mjData`` (a non-finite or failed call's additions are undone) until it restarts cold.
-:meth:`NativeForces.check` raises the record as a :class:`~msmtn_mj.dynamics.divergence.DivergenceError` in the calling
+:meth:`NativeForces.check` raises the record as a :class:`~msmtn_mj.runtime.divergence.DivergenceError` in the calling
 thread, also after ``mujoco.rollout``; leaving the context does too. While a guarded context is entered, MuJoCo's
 automatic reset is disabled on its model (``mjDSBL_AUTORESET``), so that a blow-up leaves non-finite positions
 for the guard instead of a silent reset to ``qpos0``.
@@ -57,12 +57,12 @@ import mujoco
 import numpy as np
 from numba import carray, njit
 
-from msmtn_mj.native import accumulate as na
-from msmtn_mj.native import constraints as nc
-from msmtn_mj.native import implicit as ni
-from msmtn_mj.native import kernels as nk
-from msmtn_mj.native import volume as nvol
-from msmtn_mj.native.guard import (
+from msmtn_mj.runtime.native import accumulate as na
+from msmtn_mj.runtime.native import constraints as nc
+from msmtn_mj.runtime.native import implicit as ni
+from msmtn_mj.runtime.native import kernels as nk
+from msmtn_mj.runtime.native import volume as nvol
+from msmtn_mj.runtime.native.guard import (
     R_IMPLICIT,
     R_INTEGRATOR,
     R_NAN_F,
@@ -81,7 +81,7 @@ from msmtn_mj.native.guard import (
     _start,
     _worst_triangle,
 )
-from msmtn_mj.native.intrinsics import (
+from msmtn_mj.runtime.native.intrinsics import (
     _atomic_add,
     _call_apply_ft,
     _call_passive,
@@ -93,8 +93,8 @@ from msmtn_mj.native.intrinsics import (
     _ptr_i64,
     _word,
 )
-from msmtn_mj.native.layout import CROW, CTX, CTXF, DEAD, HIST, IMP, MEM, MEMF, OPT, REG, START, STAT, VEC
-from msmtn_mj.native.loads import add_loads
+from msmtn_mj.runtime.native.layout import CROW, CTX, CTXF, DEAD, HIST, IMP, MEM, MEMF, OPT, REG, START, STAT, VEC
+from msmtn_mj.runtime.native.loads import add_loads
 
 _IMPLICIT_INTEGRATORS = (mujoco.mjtIntegrator.mjINT_EULER, mujoco.mjtIntegrator.mjINT_IMPLICITFAST)
 _EULER, _IMPLICITFAST = (int(i) for i in _IMPLICIT_INTEGRATORS)
@@ -104,9 +104,9 @@ _DAMPER = int(mujoco.mjtDisableBit.mjDSBL_DAMPER)
 # (nv floats, :func:`_host_forces`) at HOST_OFF.
 AUX_OFF, AUX_SIZE = nk.BUF_ROWS * nk.CHUNK, 12
 if START_OFF != AUX_OFF + AUX_SIZE:  # guard.py writes the start record there
-    raise ImportError("msmtn_mj.native.guard.START_OFF does not follow the block's AUX floats")
+    raise ImportError("msmtn_mj.runtime.native.guard.START_OFF does not follow the block's AUX floats")
 HOST_OFF = START_OFF + START.size
-#: Statistics counters (:data:`msmtn_mj.native.layout.STAT`): calls on the model, triangles re-solved, slaves
+#: Statistics counters (:data:`msmtn_mj.runtime.native.layout.STAT`): calls on the model, triangles re-solved, slaves
 #: left unconverged, cold starts, calls without a free slot, new states that continued another ``mjData``'s run
 #: (:func:`_continued`: an ``mj_copyData`` copy).
 STATS = STAT._fields[:-1]
@@ -248,7 +248,7 @@ def _parent_wrench(ctx, memf, mptr, dptr, parent, aux_addr):
 
 @njit(**nk.NJIT_OPTIONS)
 def _host_forces(ctx, mptr, dptr, out):
-    """``out (nv,)`` := the host's forces known at the passive stage (:func:`msmtn_mj.scene.host_forces.known_forces`).
+    """``out (nv,)`` := the host's forces known at the passive stage (:func:`msmtn_mj.runtime.python.host_forces.known_forces`).
 
     ``-mj_rne(flg_acc=0) + qfrc_applied + J^T xfrc_applied + qfrc_passive - qfrc_damper``; call it before any
     membrane adds to ``qfrc_passive``.
@@ -289,7 +289,7 @@ def _loads(ctx, mem, memf, pressure, mptr, dptr, x, v, block):
     n, m = mem[MEM.n], mem[MEM.m]
     target = carray(_ptr_i32(mem[MEM.target]), (n,))
     damped = ctx[CTX.dflags] < 0 or (carray(_ptr_i32(mptr + ctx[CTX.dflags]), (1,))[0] & _DAMPER) == 0
-    beta = memf[MEMF.beta] if damped else 0.0  # mjDSBL_DAMPER: no membrane damping (dynamics.host_settings)
+    beta = memf[MEMF.beta] if damped else 0.0  # mjDSBL_DAMPER: no membrane damping (runtime.host_settings)
     if pressure != 0.0 or beta > 0.0:
         if beta > 0.0:
             _gather_velocities(qvel, target, v)
@@ -318,7 +318,7 @@ def _vec(addr, n):
 
 @njit(**nk.NJIT_OPTIONS)
 def _lin(imp):
-    """The step's linear solver tuple (:mod:`msmtn_mj.native.linear`) from its IMP row."""
+    """The step's linear solver tuple (:mod:`msmtn_mj.runtime.native.linear`) from its IMP row."""
     nsys, ns, envelope = imp[IMP.nsys], imp[IMP.nsuper], imp[IMP.solver] == 0
     return (imp[IMP.solver], _vec(imp[IMP.perm], nsys), _vec(imp[IMP.first], nsys if envelope else 0),
             _vec(imp[IMP.rowptr], nsys + 1 if envelope else 0), _vec(imp[IMP.sfirst], ns + 1 if ns else 0),
@@ -329,7 +329,7 @@ def _lin(imp):
 
 @njit(**nk.NJIT_OPTIONS)
 def _implicit(ctx, ctxf, mem, mptr, dptr, x, v, tri, k, bary, st, block):
-    """Add one membrane's backward-Euler effective forces (:func:`msmtn_mj.native.implicit.step`).
+    """Add one membrane's backward-Euler effective forces (:func:`msmtn_mj.runtime.native.implicit.step`).
 
     A second call at the same ``d.time`` and state (``mj_forward`` before ``mj_step``) adds the same forces
     again and leaves the history alone. The history goes on only at the next step's time (``d.time`` plus

@@ -5,12 +5,12 @@ registry of installed contexts through a linker symbol, so installing needs no c
 (for several models, or several membrane sets) nest: each adds its membranes when MuJoCo calls it with its
 model. A previously installed native callback (a ctypes function pointer) is chained: called first, and
 reinstalled when the last context leaves. A Python callback cannot be called from a thread without the
-GIL, so installing over one is refused (the reverse works: :mod:`msmtn_mj.scene.callback` chains a native one).
+GIL, so installing over one is refused (the reverse works: :mod:`msmtn_mj.runtime.python.callback` chains a native one).
 Contexts are entered and left from one thread while no step runs, in any order (each takes only its own
 membranes out); the same membranes cannot be entered twice at once.
 
 A guarded context holds MuJoCo's automatic reset off on its model while entered
-(:func:`msmtn_mj.dynamics.host_settings.hold_autoreset_off`, one count per model shared with the Python backend).
+(:func:`msmtn_mj.runtime.host_settings.hold_autoreset_off`, one count per model shared with the Python backend).
 """
 
 from __future__ import annotations
@@ -23,12 +23,12 @@ from llvmlite import ir
 from numba import cfunc, types
 from numba.extending import intrinsic
 
-from msmtn_mj.native import kernels as nk
-from msmtn_mj.native.intrinsics import _address
-from msmtn_mj.native.layout import REG
-from msmtn_mj.native.passive import dispatch
+from msmtn_mj.runtime.native import kernels as nk
+from msmtn_mj.runtime.native.intrinsics import _address
+from msmtn_mj.runtime.native.layout import REG
+from msmtn_mj.runtime.native.passive import dispatch
 
-#: Linker symbol holding the registry's address (:data:`msmtn_mj.native.layout.REG`).
+#: Linker symbol holding the registry's address (:data:`msmtn_mj.runtime.native.layout.REG`).
 SYMBOL = "msmtn_mj_native_registry"
 _REGISTRY = np.zeros(REG.size, dtype=np.int64)
 _CELL = np.array([_REGISTRY.ctypes.data], dtype=np.int64)
@@ -67,7 +67,7 @@ def make_callback():
 
 
 def installed_contexts() -> tuple:
-    """The entered :class:`~msmtn_mj.native.forces.NativeForces` contexts, innermost last."""
+    """The entered :class:`~msmtn_mj.runtime.native.forces.NativeForces` contexts, innermost last."""
     return tuple(_STATE["contexts"])
 
 

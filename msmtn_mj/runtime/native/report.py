@@ -1,8 +1,8 @@
-"""What a :class:`~msmtn_mj.native.forces.NativeForces` reports: the guard's first offence, MuJoCo's warnings.
+"""What a :class:`~msmtn_mj.runtime.native.forces.NativeForces` reports: the guard's first offence, MuJoCo's warnings.
 
-The offence the cfunc recorded (:mod:`msmtn_mj.native.guard`) is raised as a
-:class:`~msmtn_mj.dynamics.divergence.DivergenceError` naming the membrane, the time, the element, the rollout member
-and the likely cause (:mod:`msmtn_mj.dynamics.cause`); MuJoCo's warnings of a bad state are raised as the Python
+The offence the cfunc recorded (:mod:`msmtn_mj.runtime.native.guard`) is raised as a
+:class:`~msmtn_mj.runtime.divergence.DivergenceError` naming the membrane, the time, the element, the rollout member
+and the likely cause (:mod:`msmtn_mj.runtime.cause`); MuJoCo's warnings of a bad state are raised as the Python
 callback raises them.
 """
 
@@ -15,24 +15,24 @@ import warnings
 import mujoco
 import numpy as np
 
-from msmtn_mj.dynamics import cause as causes
-from msmtn_mj.dynamics import host_settings, policy
-from msmtn_mj.dynamics.divergence import DivergenceError, warning_error, watch_of
-from msmtn_mj.native.binding import Binding
-from msmtn_mj.native.guard import R_INTEGRATOR, REASONS
-from msmtn_mj.native.layout import DEAD, FAIL, FAILF, MEM, STAT
-from msmtn_mj.native.passive import STATS
+from msmtn_mj.runtime import cause as causes
+from msmtn_mj.runtime import host_settings, policy
+from msmtn_mj.runtime.divergence import DivergenceError, warning_error, watch_of
+from msmtn_mj.runtime.native.binding import Binding
+from msmtn_mj.runtime.native.guard import R_INTEGRATOR, REASONS
+from msmtn_mj.runtime.native.layout import DEAD, FAIL, FAILF, MEM, STAT
+from msmtn_mj.runtime.native.passive import STATS
 
 
 class FailureReports:
-    """The reporting half of :class:`~msmtn_mj.native.forces.NativeForces` (a mixin)."""
+    """The reporting half of :class:`~msmtn_mj.runtime.native.forces.NativeForces` (a mixin)."""
 
     def failure(self) -> dict | None:
         """The first offence the callback recorded, ``None`` if none.
 
         Returns:
             ``{"reason", "membrane", "triangle", "vertex", "time", "value", "count"}``: the
-            :class:`~msmtn_mj.dynamics.divergence.DivergenceError` reason, the membrane's name, the triangle (for a
+            :class:`~msmtn_mj.runtime.divergence.DivergenceError` reason, the membrane's name, the triangle (for a
             vertex offence, the first one holding the vertex) and the vertex (``None`` for a triangle offence),
             ``d.time``, the value :data:`REASONS` describes, and the number of offences recorded so far (all membranes,
             all ``mjData``).
@@ -69,7 +69,7 @@ class FailureReports:
         offence is forgotten when the ``mjData`` it happened on restarts (``mj_resetData`` or ``d.time`` set back,
         the next rollout: its membranes act again there), or by :meth:`clear_failure`; until then it is raised
         again. While installed it also raises what a change of MuJoCo's settings or passive
-        callback since entering broke (:mod:`msmtn_mj.dynamics.host_settings`).
+        callback since entering broke (:mod:`msmtn_mj.runtime.host_settings`).
 
         Args:
             data: also report MuJoCo's instability warnings on it (``mjWARN_BADQACC``, ``mjWARN_BADQVEL``,
@@ -79,10 +79,10 @@ class FailureReports:
                 ``qpos``, named by ``state_spec``); the error then names the batch member that diverged.
 
         Raises:
-            msmtn_mj.dynamics.divergence.DivergenceError: naming the membrane, the time, the triangle or vertex, the
+            msmtn_mj.runtime.divergence.DivergenceError: naming the membrane, the time, the triangle or vertex, the
                 value, the ``mjData`` (the rollout member) and the likely cause (timestep, loads, contact).
-            msmtn_mj.dynamics.host_settings.HostSettingError: a setting changed while installed.
-            msmtn_mj.dynamics.host_settings.CallbackReplacedError: another passive callback replaced this one.
+            msmtn_mj.runtime.host_settings.HostSettingError: a setting changed while installed.
+            msmtn_mj.runtime.host_settings.CallbackReplacedError: another passive callback replaced this one.
         """
         rec = self.failure()
         if rec is not None and int(self._fail[FAIL.reason]) == R_INTEGRATOR:  # a setting, not a divergence
@@ -158,7 +158,7 @@ class FailureReports:
     def _check_warnings(self, data: mujoco.MjData) -> None:
         """MuJoCo's warnings of a bad state on ``data`` since the last look (the first look: since it was made).
 
-        Raised as the Python callback raises them (:func:`msmtn_mj.dynamics.divergence.warning_error`: the same
+        Raised as the Python callback raises them (:func:`msmtn_mj.runtime.divergence.warning_error`: the same
         reason, vertex and triangle) when every binding has its handle; bare bindings get a shorter error.
         """
         watch, new = watch_of(self._watches, data)
@@ -204,7 +204,7 @@ class FailureReports:
             )  # fmt: skip
 
     def _cause(self, b: Binding, data) -> str:
-        """The likely cause of binding ``b``'s divergence (:func:`msmtn_mj.dynamics.cause.likely_cause`)."""
+        """The likely cause of binding ``b``'s divergence (:func:`msmtn_mj.runtime.cause.likely_cause`)."""
         implicit = b.implicit is not None
         mem = b.membrane
         if mem is None:  # a bare binding: only the timestep is known

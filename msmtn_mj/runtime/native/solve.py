@@ -36,7 +36,7 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 
-from msmtn_mj.native.kernels import NJIT_OPTIONS
+from msmtn_mj.runtime.native.kernels import NJIT_OPTIONS
 
 
 def _vertex_dofs(triangles, index) -> tuple[np.ndarray, np.ndarray, int]:

@@ -1,6 +1,6 @@
 r"""Sparse ``L D L^T`` in a nested-dissection order for the symmetric systems of a native implicit step.
 
-The system is that of :mod:`msmtn_mj.native.solve`: three dofs per free vertex (system dof ``index[v] + c``), a
+The system is that of :mod:`msmtn_mj.runtime.native.solve`: three dofs per free vertex (system dof ``index[v] + c``), a
 positive mass diagonal plus symmetric ``9 x 9`` triangle blocks. The envelope there costs :math:`O(n^2)` on a
 grid; here the free vertices are ordered by geometric nested dissection (:func:`nested_dissection`) and only the
 nonzeros of ``L`` are stored, which on a planar mesh holds :math:`O(n \log n)` entries and costs
@@ -28,7 +28,7 @@ same array through ``pos`` (zero where ``L`` has fill) and factored in place, ex
 :math:`A_{ij} \mathrel{-}= \sum_k L_{ik} D_k L_{jk}` of each earlier supernode ``d`` whose rows meet ``t``'s
 columns (``relrow``: where ``d``'s rows lie among ``t``'s), each a dot of a row of ``d``'s block with another
 scaled by ``D`` (a chunk of those scaled once in the work vector), then its dense block is factored by bordering
-(:func:`msmtn_mj.native.solve.envelope_factor`): for each row ``r`` and column ``c < \min(r, w)``, with
+(:func:`msmtn_mj.runtime.native.solve.envelope_factor`): for each row ``r`` and column ``c < \min(r, w)``, with
 :math:`u_{rc} = L_{rc} D_c`,
 
 .. math:: u_{rc} = A_{rc} - \sum_{k < c} u_{rk} L_{ck},\qquad L_{rc} = u_{rc} / D_c,\qquad
@@ -36,8 +36,8 @@ scaled by ``D`` (a chunk of those scaled once in the work vector), then its dens
 
 Without pivoting it factors the indefinite matrices of MSMTN's negative springs too (failing only on a zero or
 non-finite pivot) and counts the negative pivots, the negative eigenvalues (Sylvester). The numeric functions are
-numba ``@njit`` (:data:`msmtn_mj.native.kernels.NJIT_OPTIONS`) with array arguments only, callable from other
-njit code and cfuncs without the GIL; the dots are :func:`msmtn_mj.native.solve._dot`'s, in a fixed order.
+numba ``@njit`` (:data:`msmtn_mj.runtime.native.kernels.NJIT_OPTIONS`) with array arguments only, callable from other
+njit code and cfuncs without the GIL; the dots are :func:`msmtn_mj.runtime.native.solve._dot`'s, in a fixed order.
 """
 
 from __future__ import annotations
@@ -49,8 +49,8 @@ import scipy.sparse as sp
 from numba import njit
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 
-from msmtn_mj.native.kernels import NJIT_OPTIONS
-from msmtn_mj.native.solve import _dot, _vertex_dofs
+from msmtn_mj.runtime.native.kernels import NJIT_OPTIONS
+from msmtn_mj.runtime.native.solve import _dot, _vertex_dofs
 
 #: Parts of the nested dissection with at most this many vertices are not split further (their 3 x 32 dofs
 #: are a dense enough block that more separators would only cost bookkeeping).
@@ -404,7 +404,7 @@ def sparse_ldl_factor(values, sfirst, superptr, superrows, soff, updptr, upd, re
     Returns:
         ``(row, negatives)``: ``row`` -1 on success, else the permuted row whose pivot was zero or not finite
         (``values`` is then undefined); ``negatives`` the number of negative pivots, the number of negative
-        eigenvalues of ``A`` (as :func:`msmtn_mj.native.solve.envelope_factor`).
+        eigenvalues of ``A`` (as :func:`msmtn_mj.runtime.native.solve.envelope_factor`).
     """
     negatives = 0
     for t in range(len(sfirst) - 1):

@@ -5,7 +5,7 @@ by the Schur complement of their in-plane coordinates), as :meth:`msmtn_mj.elast
 :func:`add_cst_tangent` the Saint Venant–Kirchhoff CST tangent of :class:`msmtn_mj.elastic.fem.StVKFem` with the
 compressive part of each element's stress dropped from its geometric term (positive semidefinite at any
 state); :func:`assemble` puts either, plus a mass diagonal, into the envelope of
-:class:`msmtn_mj.native.solve.Envelope` through its ``pos`` map. Scalar loops over triangles, one 9x9 element
+:class:`msmtn_mj.runtime.native.solve.Envelope` through its ``pos`` map. Scalar loops over triangles, one 9x9 element
 matrix at a time.
 """
 
@@ -16,7 +16,7 @@ import math
 import numpy as np
 from numba import njit
 
-from msmtn_mj.native import kernels as nk
+from msmtn_mj.runtime.native import kernels as nk
 
 
 @njit(**nk.NJIT_OPTIONS)
@@ -123,8 +123,8 @@ def add_rubber_tangent(x, tri, k, pos, values, clamp):
     .. math:: K_{ab} = A t\,\big(B_a^T \mathbb{C} B_b + (g_a^T S g_b)\, I_3\big)
 
     as :meth:`msmtn_mj.elastic.hyperelastic.HyperelasticFem.tangent` (:func:`rubber_material_tangent`,
-    ``S`` from :func:`msmtn_mj.native.kernels.rubber_stress`); ``clamp`` drops the compressive part of ``S`` from
-    the geometric term (the implicit step's fallback when the exact matrix does not factor). A triangle outside
+    ``S`` from :func:`msmtn_mj.runtime.native.kernels.rubber_stress`); ``clamp`` drops the compressive part of ``S``
+    from the geometric term (the implicit step's fallback when the exact matrix does not factor). A triangle outside
     its law's domain adds NaN.
     """
     g = np.empty((3, 2))

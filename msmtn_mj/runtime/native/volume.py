@@ -2,7 +2,7 @@
 
 The cfunc calls :func:`law_pressure` for every membrane before its loads: where the membrane has a law (a nonzero
 law-cell address in the context's ``volume`` table, one int64 per membrane, written by the ``volume_control``
-setter of its handle through :data:`msmtn_mj.scene.membrane.VOLUME_CELLS`), the pressure is the law's at the
+setter of its handle through :data:`msmtn_mj.runtime.membrane.VOLUME_CELLS`), the pressure is the law's at the
 enclosed volume of ``x``, and the volume and pressure are written back to the law's cells (its readout); else the
 membrane's own pressure. A gas whose volume is not positive gets a non-finite pressure, which the guard reports as
 non-finite forces (and undoes).
@@ -13,8 +13,8 @@ from __future__ import annotations
 import numpy as np
 from numba import carray, njit
 
-from msmtn_mj.native import kernels as nk
-from msmtn_mj.native.intrinsics import _ptr_f64, _ptr_i64
+from msmtn_mj.runtime.native import kernels as nk
+from msmtn_mj.runtime.native.intrinsics import _ptr_f64, _ptr_i64
 from msmtn_mj.volume_law import KIND_GAS, LAW, VOLUME_CELLS
 
 __all__ = ["attach", "check", "detach", "law_pressure", "swept_volume"]

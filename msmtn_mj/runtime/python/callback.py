@@ -1,19 +1,19 @@
 """Runtime: the Python passive-force callback that drives the membranes of installed models.
 
-The Python backend of :func:`msmtn_mj.scene.install.install`: :class:`MembraneForces` (a context manager)
+The Python backend of :func:`msmtn_mj.runtime.install.install`: :class:`MembraneForces` (a context manager)
 calls, per step, each membrane's
-:meth:`~msmtn_mj.scene.membrane.Membrane.step` (:func:`~msmtn_mj.scene.membrane.membrane_step`: the handles
-and the forces of one membrane live in :mod:`msmtn_mj.scene.membrane`, re-exported here).
+:meth:`~msmtn_mj.runtime.membrane.Membrane.step` (:func:`~msmtn_mj.runtime.membrane.membrane_step`: the handles
+and the forces of one membrane live in :mod:`msmtn_mj.runtime.membrane`, re-exported here).
 
 The callback chains whatever passive callback was installed before, ignores models it was not given (keyed
 by the ``mjModel`` address), and is removed, restoring the previous one, on leaving the context, also on
 error.
 
 **No silent failure.** With ``guard=True`` every membrane (MuJoCo's own ``"mujoco-flex"`` ones too) is checked
-on every call (:class:`~msmtn_mj.dynamics.divergence.DivergenceGuard`), MuJoCo's automatic reset is switched off on the
+on every call (:class:`~msmtn_mj.runtime.divergence.DivergenceGuard`), MuJoCo's automatic reset is switched off on the
 model while installed (``mjDSBL_AUTORESET``; it would put a blown-up state back to ``qpos0`` at time 0 and
-hide it), and MuJoCo's warnings of a bad state are watched (:class:`~msmtn_mj.dynamics.divergence.StateWatch`): each
-is a :class:`~msmtn_mj.dynamics.divergence.DivergenceError` naming the membrane, time, triangle, vertex and the likely
+hide it), and MuJoCo's warnings of a bad state are watched (:class:`~msmtn_mj.runtime.divergence.StateWatch`): each
+is a :class:`~msmtn_mj.runtime.divergence.DivergenceError` naming the membrane, time, triangle, vertex and the likely
 cause (:func:`likely_cause`). An exception raised in a thread other than the one that entered the context
 (``mujoco.rollout``'s pool: there it would end the process) is recorded instead, that data's membranes stop
 acting, and it is raised in the entering thread at the next opportunity: its next call, :meth:`MembraneForces.check`
@@ -31,12 +31,11 @@ import mujoco
 import numpy as np
 
 from msmtn_mj import validation
-from msmtn_mj.dynamics import cause as causes
-from msmtn_mj.dynamics import host_settings as host
-from msmtn_mj.dynamics import policy
-from msmtn_mj.dynamics.contact_coupling import check_contact_coupling
-from msmtn_mj.scene.host_forces import HostForces
-from msmtn_mj.scene.membrane import (  # re-exported: their import path since before the split
+from msmtn_mj.runtime import cause as causes
+from msmtn_mj.runtime import host_settings as host
+from msmtn_mj.runtime import policy
+from msmtn_mj.runtime.contact_coupling import check_contact_coupling
+from msmtn_mj.runtime.membrane import (  # re-exported: their import path since before the split
     ENERGY_CHECK_EVERY,
     Membrane,
     Plan,
@@ -46,6 +45,7 @@ from msmtn_mj.scene.membrane import (  # re-exported: their import path since be
     membrane_step,
     membranes_from_model,
 )
+from msmtn_mj.runtime.python.host_forces import HostForces
 
 __all__ = [
     "CAUSE_PRESSURE", "CAUSE_STRAIN", "ENERGY_CHECK_EVERY", "Membrane", "MembraneForces", "Plan", "elastic_model",
@@ -54,7 +54,7 @@ __all__ = [
 
 _ACTIVE: set[int] = set()  # addresses of models with an installed MembraneForces
 
-#: The policy's criteria of the likely cause (:func:`msmtn_mj.dynamics.cause.likely_cause`).
+#: The policy's criteria of the likely cause (:func:`msmtn_mj.runtime.cause.likely_cause`).
 CAUSE_STRAIN, CAUSE_PRESSURE = causes.CAUSE_STRAIN, causes.CAUSE_PRESSURE
 
 
@@ -66,7 +66,7 @@ def likely_cause(
     *,
     implicit: bool = False,
 ) -> str:
-    """The likely cause of a divergence of ``membrane``, in words: :func:`msmtn_mj.dynamics.cause.likely_cause`."""
+    """The likely cause of a divergence of ``membrane``, in words: :func:`msmtn_mj.runtime.cause.likely_cause`."""
     return causes.likely_cause(model, membrane, x, data, implicit=implicit)
 
 
@@ -99,10 +99,10 @@ class MembraneForces:
         model: the compiled model the membranes belong to.
         membranes: a :class:`Membrane`, a list of them, or the dict of :func:`membranes_from_model`.
         implicit: backward Euler of each membrane's stiffness and mass damping inside the callback
-            (:class:`msmtn_mj.dynamics.implicit.ImplicitStep`); Euler or implicitfast only.
+            (:class:`msmtn_mj.runtime.python.implicit.ImplicitStep`); Euler or implicitfast only.
         guard: divergence checks (module docstring); also switches MuJoCo's automatic reset off while installed.
         check_timestep: warn once per membrane whose stable timestep the model's exceeds
-            (:func:`msmtn_mj.dynamics.stability.check_timestep`); the model is never changed.
+            (:func:`msmtn_mj.runtime.stability.check_timestep`); the model is never changed.
     """
 
     #: Which backend of :func:`msmtn_mj.install` this is.
@@ -161,7 +161,7 @@ class MembraneForces:
         return self
 
     def _host_kinds(self) -> dict:
-        """What :mod:`msmtn_mj.dynamics.host_settings` checks of these membranes."""
+        """What :mod:`msmtn_mj.runtime.host_settings` checks of these membranes."""
         damped = [m.name for m in self.membranes
                   if self.implicit and not m.mujoco_flex and m.plan.explicit_mass_damping > 0]  # fmt: skip
         return {"flex": [m.name for m in self.membranes if m.mujoco_flex], "implicit_damped": damped,
@@ -178,8 +178,8 @@ class MembraneForces:
 
     def _attach(self) -> None:
         """Give every membrane its guard and implicit step; check the timestep (warns, never changes it)."""
-        from msmtn_mj.dynamics.divergence import DivergenceGuard
-        from msmtn_mj.dynamics.implicit import ImplicitStep, refuse_unsupported
+        from msmtn_mj.runtime.divergence import DivergenceGuard
+        from msmtn_mj.runtime.python.implicit import ImplicitStep, refuse_unsupported
 
         if self.implicit:
             bad = mujoco.mjtIntegrator(self.model.opt.integrator).name
@@ -208,7 +208,7 @@ class MembraneForces:
         if self.check_timestep:
             check_contact_coupling(self.model, self.membranes, implicit=self.implicit)
         if self.check_timestep and not self.implicit:
-            from msmtn_mj.dynamics.stability import check_timestep
+            from msmtn_mj.runtime.stability import check_timestep
 
             for name, est in check_timestep(self.model, self.membranes).items():
                 for mem in self.membranes:
@@ -255,9 +255,9 @@ class MembraneForces:
         """Raise what went wrong since the last look, in the calling thread.
 
         The first exception recorded in another thread (a ``mujoco.rollout``), and, given ``data``, MuJoCo's
-        warnings of a bad state in it (:class:`~msmtn_mj.dynamics.divergence.StateWatch`) as a
-        :class:`~msmtn_mj.dynamics.divergence.DivergenceError`; while installed, what a change of MuJoCo's
-        settings or passive callback broke (:mod:`msmtn_mj.dynamics.host_settings`). ``Simulation`` calls it after
+        warnings of a bad state in it (:class:`~msmtn_mj.runtime.divergence.StateWatch`) as a
+        :class:`~msmtn_mj.runtime.divergence.DivergenceError`; while installed, what a change of MuJoCo's
+        settings or passive callback broke (:mod:`msmtn_mj.runtime.host_settings`). ``Simulation`` calls it after
         every step.
 
         Args:
@@ -283,7 +283,7 @@ class MembraneForces:
             self._watch(self.model, data)
 
     def _watch(self, m: mujoco.MjModel, d: mujoco.MjData) -> None:
-        from msmtn_mj.dynamics.divergence import warning_error, watch_of
+        from msmtn_mj.runtime.divergence import warning_error, watch_of
 
         watch, new = watch_of(self._watches, d)
         if new:
@@ -345,7 +345,7 @@ def _damped(mem: Membrane) -> bool:
 
 def _refuse_natively_installed(model: mujoco.MjModel, membranes: list) -> None:
     """Refuse membranes that an entered native context already runs on ``model`` (their forces would double)."""
-    native = sys.modules.get("msmtn_mj.native.callback")  # not imported: no native context can be installed
+    native = sys.modules.get("msmtn_mj.runtime.native.callback")  # not imported: no native context can be installed
     if native is None:
         return
     names = {mem.name for mem in membranes}

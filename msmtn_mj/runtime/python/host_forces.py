@@ -9,11 +9,11 @@ computed here from it, as MuJoCo will compute them:
 - ``qfrc_applied`` and ``xfrc_applied`` (each body's wrench at its centre of mass, ``mj_applyFT``);
 - MuJoCo's passive forces except damping, ``qfrc_passive - qfrc_damper`` (springs, gravity compensation, fluid
   forces, a callback chained before this package's); damping is velocity-implicit in MuJoCo's integrators and stays
-  in the lagged estimate (:mod:`msmtn_mj.dynamics.implicit`).
+  in the lagged estimate (:mod:`msmtn_mj.runtime.python.implicit`).
 
 What still lags (measured from the previous step's velocity change): actuator and tendon forces, the parent's
 acceleration (the vertices are its children), damping, and constraint rows the step does not hold.
-:func:`msmtn_mj.native.callback` computes the same natively (``tests/test_host_forces.py`` ties them).
+:func:`msmtn_mj.runtime.native.callback` computes the same natively (``tests/test_host_forces.py`` ties them).
 """
 
 from __future__ import annotations

@@ -25,24 +25,25 @@ load switched on moves the membrane the way backward Euler would (from rest, tow
 overshooting it), the prediction includes the other forces of the step,
 :math:`\hat x = x + h v + h^2 M^{-1} f_{pred}`, and the effective force subtracts them again. What the host has
 computed by the passive stage enters at the current step (``known``: gravity and the bias forces, ``qfrc_applied``,
-``xfrc_applied``, MuJoCo's other passive forces except damping; :func:`msmtn_mj.scene.host_forces.known_forces`); the
-rest (actuators, tendons, the parent's acceleration, damping, constraint rows the step does not hold) is measured
-from the velocity change of the previous step, less what was known then (a lagged, exact-at-steady-state estimate):
-:math:`f_{pred} = f_{known} + [M (v - v_{prev}) / h - f_{eff,prev} - f_{known,prev}]`.
+``xfrc_applied``, MuJoCo's other passive forces except damping;
+:func:`msmtn_mj.runtime.python.host_forces.known_forces`); the rest (actuators, tendons, the parent's acceleration,
+damping, constraint rows the step does not hold) is measured from the velocity change of the previous step, less what
+was known then (a lagged, exact-at-steady-state estimate): :math:`f_{pred} = f_{known} + [M (v - v_{prev}) / h -
+f_{eff,prev} - f_{known,prev}]`.
 
 **Constraints.** MuJoCo's constraint solver runs after the callback and sees the lumped vertex masses only. A
 constraint force lagged into the prediction (as the estimate of the other forces has it) couples the membrane's
 stiffness to the contact explicitly: a small, stiff fingertip pressing a drum ran away at its first contact even at
 2.6x the explicit limit, and on ``msmtn-classic`` (negative springs) a hand gripping a drum at 2 ms pushed the step
 to where its energy has no minimum. So, given MuJoCo's constraint rows of the step (``rows``:
-:func:`msmtn_mj.native.constraints.constraint_rows`), the step holds them itself: MuJoCo's soft constraint
+:func:`msmtn_mj.runtime.native.constraints.constraint_rows`), the step holds them itself: MuJoCo's soft constraint
 :math:`R f = a_{ref} - J a` is, on the step's positions :math:`y = x + h v + h^2 a`, the force of the penalty
 :math:`\sum_r g_r^2 / (2 h^2 R_r)`, :math:`g_r = J_r (y - x - h v) - h^2 a_{ref,r}` (one-sided rows only where
 :math:`g_r < 0`), added to :math:`\Phi`, and the previous step's held rows' force (the penalty's) leaves the
 estimate; rows left out stay in it, lagged. The step returns the membrane's own force at :math:`y`; MuJoCo's
 solve, given it, then puts the membrane at :math:`y` up to what the step cannot know (the other side's change of
 acceleration: 64 µm against 0.5 mm with the contact lagged, ``tests/test_implicit_contact.py``), and the contact
-force MuJoCo reports is the penalty's. :mod:`msmtn_mj.native.implicit` does the same natively, reading the rows
+force MuJoCo reports is the penalty's. :mod:`msmtn_mj.runtime.native.implicit` does the same natively, reading the rows
 from ``mjData``.
 
 **Runaways.** Where the incremental potential has no minimum close by (``msmtn-classic`` far from rest, very
@@ -69,7 +70,7 @@ TRUST_EDGES = 1.0
 #: Halvings of the line search on the incremental potential.
 _LINE_SEARCH_HALVINGS = 20
 #: The gradient test's round-off floor, times the gross force scale ``2 E / L`` (elastic energy over the trust
-#: length, the median rest edge), as :data:`msmtn_mj.native.implicit.GROSS_ROUNDOFF`: a pre-stressed membrane at
+#: length, the median rest edge), as :data:`msmtn_mj.runtime.native.implicit.GROSS_ROUNDOFF`: a pre-stressed membrane at
 #: rest has ``|f| ~ 0`` and a gradient of round-off.
 GROSS_ROUNDOFF = 1e-11
 #: A step that ends with an elastic energy below this fraction of the membrane's energy scale
@@ -77,8 +78,8 @@ GROSS_ROUNDOFF = 1e-11
 #: elastic energy is never negative.
 NEGATIVE_ENERGY_RTOL = 1e-9
 #: A state continues a step's run where its free positions are ``x_last + h v`` to this (relative, plus an absolute
-#: 1 in the coordinates' unit), as :data:`msmtn_mj.native.passive.CONTINUED_TOL`: above the round-off of MuJoCo's
-#: position update, far below any real jump.
+#: 1 in the coordinates' unit), as :data:`msmtn_mj.runtime.native.passive.CONTINUED_TOL`: above the round-off of
+# MuJoCo's : position update, far below any real jump.
 CONTINUED_TOL = 1e-11
 
 
@@ -232,8 +233,8 @@ class ImplicitStep:
             external: ``(n, 3) float`` all the other forces the host will add this step, where the caller knows
                 them; ``None`` takes ``known`` and estimates the rest from the previous step (module docstring).
             known: ``(n, 3) float`` the other forces the host has computed by the passive stage
-                (:func:`msmtn_mj.scene.host_forces.known_forces`, in the frame of ``x``); ``None``: none known, all
-                lagged.
+                (:func:`msmtn_mj.runtime.python.host_forces.known_forces`, in the frame of ``x``); ``None``: none known,
+                all lagged.
             time: the host's simulated time; a second call at the same time and state (``mj_forward``
                 between steps) returns the same forces and leaves the history alone. The history goes on only
                 at the previous call's time plus ``h`` (as ``mj_step`` advances it); any other time, or another
@@ -346,7 +347,7 @@ class _Held:
     @classmethod
     def of(cls, rows, dofs, x_free, v_free, h) -> "_Held | None":
         """The rows of ``rows (R, CROW.size)`` (``dof`` fields: indices into the vertices' ``x.ravel()``)."""
-        from msmtn_mj.native.layout import CROW
+        from msmtn_mj.runtime.native.layout import CROW
 
         if rows is None or len(rows) == 0:
             return None
