@@ -1,4 +1,4 @@
-"""Tests for the state the callbacks keep per ``mjData`` (runtime/native/guard.py, runtime/native/callback.py, runtime/python/callback.py).
+"""Tests for the state both callbacks keep per ``mjData`` (runtime/native/guard.py and the two callback.py).
 
 The implicit step's history per ``mjData`` (any number of them, contexts re-entered), the guard's record across
 ``mj_resetData``, rollouts (the batch member named) and a MuJoCo failure after a divergence.

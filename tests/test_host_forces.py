@@ -1,4 +1,4 @@
-"""Tests for runtime/python/host_forces.py: the host's forces at the passive stage, and the implicit step taking them now."""
+"""Tests for runtime/python/host_forces.py: the host's forces at the passive stage, taken by the implicit step."""
 
 from pathlib import Path
 

@@ -1,4 +1,4 @@
-"""Tests for runtime/native/hyperelastic.py: the native ``fem-rubber`` kernel (``KIND_RUBBER``), its tangent and callback."""
+"""Tests for runtime/native/hyperelastic.py: the native ``fem-rubber`` kernel (``KIND_RUBBER``), tangent, callback."""
 
 import mujoco
 import numpy as np

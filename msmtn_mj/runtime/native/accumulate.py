@@ -1,4 +1,4 @@
-"""One membrane's elastic forces from the chunk kernels of :mod:`msmtn_mj.runtime.native.kernels`: gather, slaves, scatter.
+"""One membrane's elastic forces from the chunk kernels of :mod:`.kernels`: gather, slaves, scatter.
 
 Chunk by chunk: gather the edge vectors (:func:`gather`), run the kind's chunk kernel (for ``msmtn-classic``:
 warm-started vectorised Newton steps, then the reference Newton on the rare slaves left above ``tol``,

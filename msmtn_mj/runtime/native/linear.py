@@ -65,7 +65,7 @@ def pattern(solver: str, triangles: np.ndarray, index: np.ndarray, vertices: np.
 
 @njit(**NJIT_OPTIONS)
 def factor(values, lin, work):
-    """Factor the assembled ``values`` in place; ``(row, negatives)`` as :func:`~msmtn_mj.runtime.native.solve.envelope_factor`.
+    """Factor the assembled ``values`` in place; ``(row, negatives)`` as :func:`~.solve.envelope_factor`.
 
     ``work (N,)``: scratch.
     """

@@ -41,7 +41,7 @@ from msmtn_mj.runtime.native.passive import HOST_OFF, STATS
 
 
 class ContextPacking:
-    """The record packing of :class:`~msmtn_mj.runtime.native.forces.NativeForces` (a mixin: it sets the context's arrays)."""
+    """The record packing of :class:`~.forces.NativeForces` (a mixin: it sets the context's arrays)."""
 
     def _context(self) -> None:
         off = mjdata_offsets()

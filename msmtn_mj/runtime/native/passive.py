@@ -248,7 +248,7 @@ def _parent_wrench(ctx, memf, mptr, dptr, parent, aux_addr):
 
 @njit(**nk.NJIT_OPTIONS)
 def _host_forces(ctx, mptr, dptr, out):
-    """``out (nv,)`` := the host's forces known at the passive stage (:func:`msmtn_mj.runtime.python.host_forces.known_forces`).
+    """``out (nv,)`` := the host's forces known at the passive stage (``runtime.python.host_forces.known_forces``).
 
     ``-mj_rne(flg_acc=0) + qfrc_applied + J^T xfrc_applied + qfrc_passive - qfrc_damper``; call it before any
     membrane adds to ``qfrc_passive``.
