@@ -1,4 +1,4 @@
-"""Tests for runtime/native/__init__.py (its kernels in native/kernels.py, its callback in native/callback.py)."""
+"""Tests for runtime/native/__init__.py: its kernels (runtime/native/kernels.py) and its callback (callback.py)."""
 
 import ctypes
 import zlib
