@@ -52,7 +52,7 @@ import block_pcg as cg  # benchmarks/block_pcg.py, beside this script
 import numpy as np
 
 from msmtn_mj import Material, Mesh
-from msmtn_mj.app.bench_settings import machine
+from msmtn_mj.bench.settings import machine
 from msmtn_mj.damping import StrainKinematics
 from msmtn_mj.runtime.native import kernels as nk
 from msmtn_mj.runtime.native import tangent as nt

@@ -39,7 +39,7 @@ import numpy as np
 from numba import njit
 
 from msmtn_mj import Material, Mesh, rubber
-from msmtn_mj.app import bench
+from msmtn_mj.bench import trade as bench
 from msmtn_mj.damping import StrainKinematics
 from msmtn_mj.elastic.forces import SPRING_MODELS, SpringModel
 from msmtn_mj.elastic.hyperelastic import HyperelasticFem
@@ -70,7 +70,7 @@ def cells_for(triangles: int) -> int:
 
 
 def machine() -> str:
-    """One line naming the CPU, cores, load and versions (:func:`msmtn_mj.app.bench.machine`)."""
+    """One line naming the CPU, cores, load and versions (:func:`msmtn_mj.bench.trade.machine`)."""
     info = bench.machine()
     load = "" if info["load"] is None else ", load average " + " ".join(f"{x:.2f}" for x in info["load"])
     return (f"{info['cpu']}, {info['cores']} cores{load}; mujoco {info['mujoco']}, numba {info['numba']}, "

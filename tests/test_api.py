@@ -44,12 +44,13 @@ def test_no_module_is_over_the_line_limit():
 
 
 def test_import_leaves_out_the_app_and_numba():
-    """``import msmtn_mj`` loads neither :mod:`msmtn_mj.app` (command line, benches) nor numba, in a fresh process."""
+    """``import msmtn_mj`` loads neither :mod:`msmtn_mj.app` (command line), :mod:`msmtn_mj.bench` nor numba."""
     import subprocess
     import sys
     from pathlib import Path
 
-    code = "import msmtn_mj, sys; print(sorted(m for m in sys.modules if m.startswith(('msmtn_mj.app', 'numba'))))"
+    left_out = "('msmtn_mj.app', 'msmtn_mj.bench', 'numba')"
+    code = f"import msmtn_mj, sys; print(sorted(m for m in sys.modules if m.startswith({left_out})))"
     root = Path(msmtn_mj.__file__).resolve().parents[1]
     out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]", out.stdout

@@ -10,11 +10,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from msmtn_mj.app import bench
-from msmtn_mj.app import bench_cases as bc
-from msmtn_mj.app import bench_select as bsel
-from msmtn_mj.app.bench_scale import scale_records
 from msmtn_mj.app.cli import build_parser, main
+from msmtn_mj.bench import cases as bc
+from msmtn_mj.bench import rows as bsel
+from msmtn_mj.bench import trade as bench
+from msmtn_mj.bench.scale import scale_records
 from msmtn_mj.elastic.forces import SpringModel
 from msmtn_mj.mesh import Mesh
 from msmtn_mj.runtime.native import install_native
@@ -212,7 +212,7 @@ def test_bad_selection_is_a_one_line_error(argv, named, capsys, tmp_path):
 
 def test_the_implicit_step_is_selectable_with_each_linear_solver():
     """``msmtn-implicit:envelope`` and ``msmtn-implicit:sparse-ldl`` parse to the implicit step with that solver."""
-    from msmtn_mj.app import bench_select as bsel
+    from msmtn_mj.bench import rows as bsel
     from msmtn_mj.runtime.native.linear import SOLVERS
 
     got = bsel.parse_variants(",".join(f"msmtn-implicit:{s}" for s in SOLVERS) + ",msmtn-implicit")
@@ -229,7 +229,7 @@ def test_the_implicit_step_is_selectable_with_each_linear_solver():
 )  # fmt: skip
 def test_bench_out_onto_a_file_fails_before_the_run(argv, match, monkeypatch, capsys, tmp_path):
     """--out onto an existing file (or a bad --plot): exit status 2 at once with one line, nothing runs."""
-    import msmtn_mj.app.bench_truth as bench_truth
+    import msmtn_mj.bench.truth as bench_truth
 
     (tmp_path / "records").write_text("keep")
     monkeypatch.setattr(bench, "run", lambda **k: pytest.fail("the bench ran"))

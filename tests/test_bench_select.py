@@ -8,10 +8,10 @@ import math
 import mujoco
 import pytest
 
-from msmtn_mj.app import bench
-from msmtn_mj.app import bench_cases as bc
-from msmtn_mj.app import bench_select as bsel
 from msmtn_mj.app.cli import main
+from msmtn_mj.bench import cases as bc
+from msmtn_mj.bench import rows as bsel
+from msmtn_mj.bench import trade as bench
 
 #: A few repeats of short batches: the records' fields are checked, not their timings.
 _TINY = bench.Settings(repeats=2, min_seconds=0.005, settle_rtol=1e-7, max_time=3.0)

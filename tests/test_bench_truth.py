@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from msmtn_mj import truth
-from msmtn_mj.app import bench_cases as bc
-from msmtn_mj.app import bench_truth as bt
-from msmtn_mj.app import bench_truth_cases as btc
-from msmtn_mj.app import bench_truth_report as btr
+from msmtn_mj.bench import cases as bc
+from msmtn_mj.bench import truth as bt
+from msmtn_mj.bench import truth_cases as btc
+from msmtn_mj.bench import truth_report as btr
 from msmtn_mj.mesh import Mesh
 from msmtn_mj.statics import solve_static
 

@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from msmtn_mj.app import bench_cases as bc
-from msmtn_mj.app import bench_truth as bt
-from msmtn_mj.app import bench_truth_cases as btc
-from msmtn_mj.app.bench_truth_patch import patch_loads, wedge_moments
-from msmtn_mj.app.bench_truth_ring import crossing_frequency
+from msmtn_mj.bench import cases as bc
+from msmtn_mj.bench import truth as bt
+from msmtn_mj.bench import truth_cases as btc
+from msmtn_mj.bench.truth_patch import patch_loads, wedge_moments
+from msmtn_mj.bench.truth_ring import crossing_frequency
 from msmtn_mj.mesh import Mesh
 from msmtn_mj.statics import solve_static
 

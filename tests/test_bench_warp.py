@@ -6,8 +6,8 @@ import pytest
 
 pytest.importorskip("mujoco_warp")
 
-from msmtn_mj.app import bench_warp  # noqa: E402
 from msmtn_mj.app.cli import main  # noqa: E402
+from msmtn_mj.bench import warp as bench_warp  # noqa: E402
 
 
 def test_bench_warp_writes_one_row_per_batch_beside_mujoco_c(tmp_path, capsys):

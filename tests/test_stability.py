@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from msmtn_mj.app import bench_settings, cli, stability_table
+from msmtn_mj.app import cli, stability_table
 from msmtn_mj.app.stability_table import Extreme, StabilityProbe
+from msmtn_mj.bench import settings as bench_settings
 from msmtn_mj.damping import Damping
 from msmtn_mj.elastic.fem import StVKFem
 from msmtn_mj.material import Material

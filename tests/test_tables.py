@@ -1,8 +1,8 @@
-"""Tests for app/tables.py: plain-text tables for the command line."""
+"""Tests for bench/tables.py: plain-text tables for the command line."""
 
 import math
 
-from msmtn_mj.app.tables import format_table
+from msmtn_mj.bench.tables import format_table
 
 
 def test_columns_align_and_missing_keys_print_as_dash():

@@ -300,7 +300,8 @@ def test_native_kernel_kinds_cover_exactly_the_spring_models():
 
 def test_app_model_lists_are_registered_models():
     """The tables of msmtn-mj validate / stability / bench name registered models only, and cover the built-ins."""
-    from msmtn_mj.app import bench_cases, large_strain, stability_table, validate
+    from msmtn_mj.app import large_strain, stability_table, validate
+    from msmtn_mj.bench import cases as bench_cases
 
     scene = set(registry.scene_models())
     # validate measures against StVK on the paper's cases; the neo-Hookean material is compared in large-strain

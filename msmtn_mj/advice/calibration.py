@@ -1,6 +1,6 @@
 r"""The measured trade the advice extrapolates with: mesh-error orders and cost exponents, from ``bench --truth``.
 
-:func:`fit` reads the records of ``msmtn-mj bench --truth`` (:mod:`msmtn_mj.app.bench_truth`) and returns a
+:func:`fit` reads the records of ``msmtn-mj bench --truth`` (:mod:`msmtn_mj.bench.truth`) and returns a
 :class:`Calibration`:
 
 * ``order[family]``: the observed order ``p`` of the StVK FEM's error against the truth,

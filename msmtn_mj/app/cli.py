@@ -17,7 +17,7 @@ import json
 import math
 import sys
 
-from msmtn_mj.app.tables import format_table
+from msmtn_mj.bench.tables import format_table
 
 #: Exit status after Ctrl-C (128 + SIGINT, as shells report it).
 INTERRUPTED = 130
@@ -218,12 +218,12 @@ def _advise(args) -> int:
 
 
 def _bench_selection(args) -> dict:
-    """The checked arguments of :func:`~msmtn_mj.app.bench_select.selected_records` (``ValueError`` if bad).
+    """The checked arguments of :func:`~msmtn_mj.bench.rows.selected_records` (``ValueError`` if bad).
 
     ``bench --case/--triangles/--variants/--timestep/--no-contact/--max-time``; what is not given takes its default.
     """
-    from msmtn_mj.app import bench_select as bsel
-    from msmtn_mj.app.bench_settings import Settings
+    from msmtn_mj.bench import rows as bsel
+    from msmtn_mj.bench.settings import Settings
 
     if args.scale:
         raise ValueError("--scale does not combine with --case, --triangles, --variants, --timestep, --no-contact "
@@ -243,20 +243,20 @@ def _bench_selection(args) -> dict:
 def _bench(args) -> int:
     import time
 
-    from msmtn_mj.app.bench import format_report, plot, run
-    from msmtn_mj.app.bench_select import selected_records
     from msmtn_mj.app.outputs import bench_outputs, bench_selective, bench_stem
+    from msmtn_mj.bench.rows import selected_records
+    from msmtn_mj.bench.trade import format_report, plot, run
 
     try:
         out = bench_outputs(args)
     except ValueError as exc:
         return _fail("bench", exc)
     if args.backend == "warp":
-        from msmtn_mj.app.bench_warp import main as bench_warp
+        from msmtn_mj.bench.warp import main as bench_warp
 
         return bench_warp(args, out, _fail)
     if args.truth:
-        from msmtn_mj.app.bench_truth import main
+        from msmtn_mj.bench.truth import main
 
         try:
             return main(args)

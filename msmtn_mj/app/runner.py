@@ -330,7 +330,7 @@ def format_summary(summary: dict) -> str:
     if s.get("interrupted"):
         lines.append(f"interrupted      by Ctrl-C after {s['steps']} of {s['steps_asked']} steps (the figures above)")
     if s["table"]:
-        from msmtn_mj.app.tables import format_table
+        from msmtn_mj.bench.tables import format_table
 
         lines += ["", format_table(s["table"], list(s["table"][0]))]
     return "\n".join(lines)

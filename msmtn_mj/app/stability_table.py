@@ -17,7 +17,7 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse.linalg
 
-from msmtn_mj.app.bench_settings import Quiet
+from msmtn_mj.bench.settings import Quiet
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
 from msmtn_mj.runtime.stability import (

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from msmtn_mj.app.tables import format_table
+from msmtn_mj.bench.tables import format_table
 from msmtn_mj.elastic.strain_study import LEVELS
 
 

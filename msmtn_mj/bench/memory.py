@@ -16,7 +16,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from msmtn_mj.app import bench_cases as bc
+from msmtn_mj.bench import cases as bc
 
 #: Steps of each arena measurement of MuJoCo's ``discrete`` (its allocations have the same size every step).
 MEMORY_STEPS = 3
@@ -73,7 +73,7 @@ def solver_fields(sc: bc.Scene, per_step: list[dict], whole_run: dict, steps: in
         per_step: the implicit counters per step of each timing batch (empty dicts for the other variants).
         whole_run: the implicit counters summed over the whole steady-state run (empty for the others).
         steps: steps of that run.
-        snapshot: the timing state (:class:`~msmtn_mj.app.bench.Settled`).
+        snapshot: the timing state (:class:`~msmtn_mj.bench.trade.Settled`).
         dt: the timestep, s.
     """
     v = sc.variant

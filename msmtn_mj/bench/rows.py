@@ -2,14 +2,14 @@
 
 ``msmtn-mj bench --case square --triangles 20000 --variants msmtn-implicit,mujoco-flex:discrete --timestep 0.002``
 runs each selected variant at each selected timestep on the case at each size, exactly as the full bench runs
-its rows (:func:`msmtn_mj.app.bench.settle`, then :func:`msmtn_mj.app.bench.time_records`): the damped steady
+its rows (:func:`msmtn_mj.bench.trade.settle`, then :func:`msmtn_mj.bench.trade.time_records`): the damped steady
 state from flat against the StVK FEM, µs per step in the drop window (``us_per_step``,
 ``cost_per_simulated_s``) and over the whole run (``settle_cost_per_simulated_s``), with the solver, memory and
-iteration fields of :mod:`msmtn_mj.app.bench_memory`. No stable timestep is bracketed (``stable_dt`` is
+iteration fields of :mod:`msmtn_mj.bench.memory`. No stable timestep is bracketed (``stable_dt`` is
 ``None``, ``dt_choice`` is ``"selected"``), so the cost is per the selected timestep.
 
 Sizes: the square of ``T`` triangles is the grid of ``c = round(sqrt(T / 2))`` cells a side, ``2 c^2``
-triangles (:func:`~msmtn_mj.app.bench_cases.cells_for`: 20,000 is exact, 2,000 gives 32 cells and 2,048); the
+triangles (:func:`~msmtn_mj.bench.cases.cells_for`: 20,000 is exact, 2,000 gives 32 cells and 2,048); the
 disk's edge length is ``r sqrt(6 / T)`` (``T`` to within the mesher's rings). ``triangles`` in a record is the
 mesh's count, ``triangles_requested`` the selection's.
 
@@ -18,11 +18,11 @@ Big rows (``msmtn-mj bench ... --no-contact --max-time T``):
 - ``contact=False`` (``--no-contact``) sets MuJoCo's ``mjDSBL_CONTACT`` on every variant's model: no collision
   stage at all. Nothing in the bench's cases collides anyway (no floor; the membrane's flex has ``contype`` and
   ``conaffinity`` 0, the vertex bodies have no geoms), but MuJoCo's collision stage still takes arena memory
-  about quadratic in the body count (:mod:`msmtn_mj.app.bench_scale`), which a square of 100,000 triangles
+  about quadratic in the body count (:mod:`msmtn_mj.bench.scale`), which a square of 100,000 triangles
   (50,625 vertex bodies) does not fit. Records carry ``contact_disabled`` and ``ncon`` (the contacts at the end
   of the whole run: 0 either way in these cases).
 - ``max_time`` (``--max-time T``, simulated s) ends the whole run at ``T`` if it has not come to rest before
-  (:attr:`~msmtn_mj.app.bench_settings.Settings.max_time`, 3 s by default), the same ``T`` for every variant and
+  (:attr:`~msmtn_mj.bench.settings.Settings.max_time`, 3 s by default), the same ``T`` for every variant and
   timestep of the selection; the record carries ``max_time`` and ``settle_time`` (simulated s run, in whole
   chunks of at least 10 steps, so at 20 ms it can pass ``T`` by up to a chunk). A run stopped there has
   ``settled`` false, its ``rel_error`` is the state's at ``T``, and ``settle_cost_per_simulated_s`` is the cost of
@@ -37,10 +37,10 @@ import time
 
 import mujoco
 
-from msmtn_mj.app import bench
-from msmtn_mj.app import bench_cases as bc
-from msmtn_mj.app.bench_scale import MAX_BODIES
-from msmtn_mj.app.bench_settings import Settings, machine
+from msmtn_mj.bench import cases as bc
+from msmtn_mj.bench import trade as bench
+from msmtn_mj.bench.scale import MAX_BODIES
+from msmtn_mj.bench.settings import Settings, machine
 from msmtn_mj.runtime.divergence import DivergenceError
 from msmtn_mj.runtime.native.linear import SOLVERS
 
@@ -50,7 +50,7 @@ CASES = ("square", "disk")
 MIN_TRIANGLES = 8
 #: Bytes of arena MuJoCo's collision stage asks per ordered pair of bodies, even where nothing collides
 #: (``2 nbody (nbody - 1)``: 4,946,046,340 bytes at 49,730 bodies, mujoco 4.1.0): a case whose pairs alone pass
-#: the scenes' arena (:data:`~msmtn_mj.app.bench_cases.ARENA_BYTES`) needs ``contact=False``.
+#: the scenes' arena (:data:`~msmtn_mj.bench.cases.ARENA_BYTES`) needs ``contact=False``.
 COLLISION_BYTES_PER_PAIR = 2
 
 
@@ -168,12 +168,12 @@ def selected_records(case: str, sizes, variants, timesteps, settings: Settings =
     """The records of a selection: every variant at every timestep on the case at every size.
 
     Every case is built (and checked) before any run. The variants and timesteps of one size are timed together
-    (interleaved repeats, :func:`msmtn_mj.app.bench.time_records`). Non-finite numbers become ``None``.
+    (interleaved repeats, :func:`msmtn_mj.bench.trade.time_records`). Non-finite numbers become ``None``.
 
     Args:
         case: a name of :data:`CASES`.
         sizes: triangle counts (:func:`parse_sizes`).
-        variants: :class:`~msmtn_mj.app.bench_cases.Variant` list (:func:`parse_variants`).
+        variants: :class:`~msmtn_mj.bench.cases.Variant` list (:func:`parse_variants`).
         timesteps: timesteps, s (:func:`parse_timesteps`).
         settings: the effort of each run.
         log: ``str -> None`` progress messages.

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from msmtn_mj.app.bench_cases import ARENA_BYTES, MATERIAL, cells_for, passive_callback
-from msmtn_mj.app.bench_settings import Settings, machine
+from msmtn_mj.bench.cases import ARENA_BYTES, MATERIAL, cells_for, passive_callback
+from msmtn_mj.bench.settings import Settings, machine
 from msmtn_mj.elastic.forces import SpringModel
 from msmtn_mj.mesh import Mesh
 from msmtn_mj.runtime.native import CALLBACK_TOL, Binding, NativeModel, install_native

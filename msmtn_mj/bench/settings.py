@@ -1,7 +1,7 @@
 """What a benchmark run is set to (:class:`Settings`) and the machine it runs on (:func:`machine`).
 
-One settings class for every bench: ``msmtn-mj bench`` (:mod:`msmtn_mj.app.bench`, :mod:`msmtn_mj.app.bench_scale`,
-:mod:`msmtn_mj.app.bench_select`) and ``msmtn-mj bench --truth`` (:mod:`msmtn_mj.app.bench_truth`,
+One settings class for every bench: ``msmtn-mj bench`` (:mod:`msmtn_mj.bench.trade`, :mod:`msmtn_mj.bench.scale`,
+:mod:`msmtn_mj.bench.rows`) and ``msmtn-mj bench --truth`` (:mod:`msmtn_mj.bench.truth`,
 :meth:`Settings.truth`).
 """
 
@@ -31,7 +31,7 @@ class Settings:
         min_seconds: wall time of one timing batch.
         probe_steps: steps of a stability probe.
         rtol: relative width of the stable-timestep bracket.
-        settle_rtol: steady-state tolerance (:func:`msmtn_mj.app.bench.settle`).
+        settle_rtol: steady-state tolerance (:func:`msmtn_mj.bench.trade.settle`).
         max_time: longest steady-state run, simulated s.
         wall_budget: longest steady-state run, wall s (``--truth``: then the value comes from ``solve_static``).
         implicit_dts: timesteps of the unconditionally stable variants, s (``--truth``).

@@ -1,6 +1,6 @@
 r"""The speed–accuracy trade of every membrane model in MuJoCo (``msmtn-mj bench``), and how MSMTN scales.
 
-For each case and variant of :mod:`msmtn_mj.app.bench_cases`:
+For each case and variant of :mod:`msmtn_mj.bench.cases`:
 
 - ``stable_dt``: the largest stable timestep, bracketed to :attr:`Settings.rtol` by
   :func:`~msmtn_mj.runtime.stability.bracket_stable_timestep`
@@ -10,7 +10,7 @@ For each case and variant of :mod:`msmtn_mj.app.bench_cases`:
   1) or a model cannot evaluate the state. Variants stable at :data:`DT_CAP` (a tenth of the lowest period
   of the loaded square) report that cap (``stable_dt_capped``).
 - ``rel_error``: the damped steady state of a run from flat under the load, at :data:`SAFETY` times
-  ``stable_dt`` (and at :data:`~msmtn_mj.app.bench_cases.DEFAULT_DT` for the unconditionally stable variants),
+  ``stable_dt`` (and at :data:`~msmtn_mj.bench.cases.DEFAULT_DT` for the unconditionally stable variants),
   against the converged StVK FEM static solution on the same mesh:
   :math:`\|u - u_{FEM}\| / \|u_{FEM}\|` over all vertices (``centre_error``: the same at the centre).
 - ``us_per_step``: µs per ``mj_step`` during the drop, from a saved state :data:`WARM_TIME` s into it, median
@@ -31,9 +31,9 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from msmtn_mj.app import bench_cases as bc
-from msmtn_mj.app.bench_memory import solver_fields
-from msmtn_mj.app.bench_settings import Quiet, Settings, machine
+from msmtn_mj.bench import cases as bc
+from msmtn_mj.bench.memory import solver_fields
+from msmtn_mj.bench.settings import Quiet, Settings, machine
 from msmtn_mj.runtime.stability import bracket_stable_timestep, stable_timestep
 
 #: Start displacements of the stability probes, in mean edge lengths (small strain: the linear regime).
@@ -262,7 +262,7 @@ def time_records(runs: list, settings: Settings) -> list[dict]:
 
 def trade_records(cases=None, variants=bc.VARIANTS, settings: Settings = Settings(), log=None, *,
                   quick: bool = False) -> list[dict]:  # fmt: skip
-    """Records of every case (default :func:`~msmtn_mj.app.bench_cases.cases`), each with ``machine`` info."""
+    """Records of every case (default :func:`~msmtn_mj.bench.cases.cases`), each with ``machine`` info."""
     info = machine()
     out = []
     for case in cases if cases is not None else bc.cases(quick):
@@ -283,7 +283,7 @@ SCALE_COLUMNS = ["triangles", "us_per_step", "us_per_step_bare", "ns_per_triangl
 
 def format_report(records: list[dict]) -> str:
     """The tables of a run: the trade (per case and variant) and the scale section, machine named."""
-    from msmtn_mj.app.tables import format_table
+    from msmtn_mj.bench.tables import format_table
 
     parts = []
     if records:
@@ -365,10 +365,10 @@ def run(*, quick: bool = False, scale_only: bool = False, log=None) -> list[dict
 
     Non-finite numbers (a diverged run) become ``None``, so the records are strict JSON.
 
-    ``quick``: :data:`~msmtn_mj.app.bench_cases.QUICK_SQUARES` and the small disk, :meth:`Settings.quick`, scale up to
+    ``quick``: :data:`~msmtn_mj.bench.cases.QUICK_SQUARES` and the small disk, :meth:`Settings.quick`, scale up to
     20,000 triangles; else the full sizes and scale up to 200,000 triangles.
     """
-    from msmtn_mj.app import bench_scale as bs
+    from msmtn_mj.bench import scale as bs
 
     settings = Settings.quick() if quick else Settings()
     records = [] if scale_only else trade_records(settings=settings, log=log, quick=quick)

@@ -4,8 +4,8 @@ r"""The speed–accuracy trade against the truth (``msmtn-mj bench --truth``), a
 measured against a reference that is not a same-mesh discretisation (:mod:`msmtn_mj.truth`), so mesh
 resolution, model and integrator trade against the physical answer.
 
-The cases (:class:`~msmtn_mj.app.bench_truth_cases.TruthCase`, :data:`~msmtn_mj.app.bench_truth_cases.CASES`)
-are in :mod:`msmtn_mj.app.bench_truth_cases`.
+The cases (:class:`~msmtn_mj.bench.truth_cases.TruthCase`, :data:`~msmtn_mj.bench.truth_cases.CASES`)
+are in :mod:`msmtn_mj.bench.truth_cases`.
 
 For every case, level and :data:`VARIANTS` entry (:func:`case_records`), from flat under the load:
 
@@ -17,7 +17,7 @@ For every case, level and :data:`VARIANTS` entry (:func:`case_records`), from fl
 * ``value``: the quantity at the damped steady state of that run (``value_from = "mujoco"``); a run that does
   not settle within its wall budget takes the value of :func:`~msmtn_mj.statics.solve_static` of the same model
   (``value_from = "solve_static"``: it is the same equilibrium) and says so; a dynamic case (``drum-frequency``)
-  measures its quantity from its own run (:attr:`~msmtn_mj.app.bench_truth_cases.TruthCase.run`);
+  measures its quantity from its own run (:attr:`~msmtn_mj.bench.truth_cases.TruthCase.run`);
 * ``us_per_step``: µs per ``mj_step``, the fastest of timed batches from the state at the end of the load ramp
   (the least disturbed on a shared machine; ``us_per_step_median`` too);
   ``cost_per_simulated_s = us_per_step * 1e-6 / timestep``: wall seconds per simulated second;
@@ -28,7 +28,7 @@ For every case, level and :data:`VARIANTS` entry (:func:`case_records`), from fl
   length scale: disk radius, square side) and, for a patch load, ``h_over_patch`` (mean edge / patch radius):
   what an error model per family is fitted on; ``prestress`` the case's pre-tension (Pa) or ``None``.
 
-:func:`msmtn_mj.app.bench_truth_report.pareto_front` keeps, per case, the cheapest configuration at each error
+:func:`msmtn_mj.bench.truth_report.pareto_front` keeps, per case, the cheapest configuration at each error
 level; the tables and the plot are drawn there too.
 """
 
@@ -41,10 +41,10 @@ import warnings
 import mujoco
 import numpy as np
 
-from msmtn_mj.app import bench
-from msmtn_mj.app import bench_cases as bc
-from msmtn_mj.app.bench_settings import IMPLICIT_DTS, QUICK_IMPLICIT_DTS, Quiet, Settings, machine  # noqa: F401
-from msmtn_mj.app.bench_truth_cases import (
+from msmtn_mj.bench import cases as bc
+from msmtn_mj.bench import trade as bench
+from msmtn_mj.bench.settings import IMPLICIT_DTS, QUICK_IMPLICIT_DTS, Quiet, Settings, machine  # noqa: F401
+from msmtn_mj.bench.truth_cases import (
     CASES,
     Level,
     Truth,
@@ -54,8 +54,8 @@ from msmtn_mj.app.bench_truth_cases import (
     lowest_omega,
     static_solution,
 )
-from msmtn_mj.app.bench_truth_ring import Run
-from msmtn_mj.app.bench_truth_rubber import RUBBER_VARIANTS
+from msmtn_mj.bench.truth_ring import Run
+from msmtn_mj.bench.truth_rubber import RUBBER_VARIANTS
 from msmtn_mj.prestress import Prestress, build_model
 from msmtn_mj.runtime.stability import stable_timestep
 
@@ -75,7 +75,7 @@ VARIANTS = (bc.Variant("msmtn"), bc.Variant("msmtn-linear"), bc.Variant("vangeld
 def case_variants(tc: TruthCase) -> tuple:
     """The variants a case runs: its own (``TruthCase.variants``) or :data:`VARIANTS`.
 
-    The rubber cases run :data:`~msmtn_mj.app.bench_truth_rubber.RUBBER_VARIANTS`.
+    The rubber cases run :data:`~msmtn_mj.bench.truth_rubber.RUBBER_VARIANTS`.
     """
     return VARIANTS if tc.variants is None else tc.variants
 
@@ -320,7 +320,7 @@ def main(args) -> int:
     import sys
     from pathlib import Path
 
-    from msmtn_mj.app.bench_truth_report import format_report, plot
+    from msmtn_mj.bench.truth_report import format_report, plot
 
     split = lambda text: None if text is None else [s.strip() for s in text.split(",") if s.strip()]  # noqa: E731
     if args.levels is not None and args.levels < 1:

@@ -1,10 +1,10 @@
-r"""The cases of ``msmtn-mj bench --truth`` (:mod:`msmtn_mj.app.bench_truth`): meshes, loads, quantity, truth.
+r"""The cases of ``msmtn-mj bench --truth`` (:mod:`msmtn_mj.bench.truth`): meshes, loads, quantity, truth.
 
 A :class:`TruthCase` is a family of meshes of one problem (:meth:`TruthCase.levels`, coarsest first), the
 quantity read from a displacement field (:attr:`TruthCase.measure`) and its reference (:attr:`TruthCase.truth`).
 :data:`CASES` holds the static cases:
 
-* ``hencky-disk``: the clamped disk of :mod:`~msmtn_mj.app.bench_cases` (radius 0.5, the paper's material) under
+* ``hencky-disk``: the clamped disk of :mod:`~msmtn_mj.bench.cases` (radius 0.5, the paper's material) under
   the uniform vertical load 0.2 Pa, centre deflection against Hencky's series
   (:func:`msmtn_mj.truth.hencky_deflection`);
 * ``point-square``: the paper's clamped unit square under ``F = 0.1`` at its centre, centre deflection. The point
@@ -15,15 +15,15 @@ quantity read from a displacement field (:attr:`TruthCase.measure`) and its refe
 * ``drum-patch``: the same disk pre-tensioned to :data:`DRUM_PRESTRESS` (isotropic, through the ``prestress``
   input of every model: the mesh is the tensioned state) under :data:`DRUM_PATCH_LOAD` on the central patch of
   radius :data:`DRUM_PATCH_RADIUS` (a contact-like tactile load; consistent nodal loads, exact where the patch
-  edge cuts a triangle: :mod:`msmtn_mj.app.bench_truth_patch`), centre deflection against the small-deflection
+  edge cuts a triangle: :mod:`msmtn_mj.bench.truth_patch`), centre deflection against the small-deflection
   closed form (:func:`msmtn_mj.truth.tensioned_disk_deflection`). The load is small enough that the linear
   theory holds: the nonlinearity, measured from the FEM at ten times the load, is stated in ``truth_source``;
 * ``drum-frequency``: the same pre-tensioned drum unloaded, its fundamental frequency measured from a MuJoCo run
-  (:func:`~msmtn_mj.app.bench_truth_ring.ring_down`: released from the fundamental mode shape, undamped, zero
-  crossings of the centre over :data:`~msmtn_mj.app.bench_truth_ring.RING_PERIODS` periods) against
+  (:func:`~msmtn_mj.bench.truth_ring.ring_down`: released from the fundamental mode shape, undamped, zero
+  crossings of the centre over :data:`~msmtn_mj.bench.truth_ring.RING_PERIODS` periods) against
   :func:`msmtn_mj.truth.disk_frequency`; its ``fem`` record is the lowest eigenfrequency of the same-mesh StVK
   FEM tangent with lumped masses (:func:`fem_frequency`);
-* ``rubber-disk-nh``, ``rubber-disk-mr`` (:func:`rubber_disk`, :mod:`~msmtn_mj.app.bench_truth_rubber`): the disk
+* ``rubber-disk-nh``, ``rubber-disk-mr`` (:func:`rubber_disk`, :mod:`~msmtn_mj.bench.truth_rubber`): the disk
   made of neo-Hookean or Mooney-Rivlin rubber inflated by a follower pressure to pole stretch 1.5, pole height
   against the axisymmetric shooting solution (:mod:`msmtn_mj.rubber.axisymmetric`); variants ``fem-rubber``
   (explicit, native backward Euler) and the StVK ``msmtn``; the static record is ``fem-rubber``'s.
@@ -46,10 +46,10 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from msmtn_mj import truth as tr
-from msmtn_mj.app import bench_cases as bc
-from msmtn_mj.app import bench_truth_rubber as btr
-from msmtn_mj.app.bench_truth_patch import patch_loads
-from msmtn_mj.app.bench_truth_ring import RING_AMPLITUDE, RING_PERIODS, ring_down
+from msmtn_mj.bench import cases as bc
+from msmtn_mj.bench import truth_rubber as btr
+from msmtn_mj.bench.truth_patch import patch_loads
+from msmtn_mj.bench.truth_ring import RING_AMPLITUDE, RING_PERIODS, ring_down
 from msmtn_mj.loads import pressure_element_tangent
 from msmtn_mj.mesh import Mesh
 from msmtn_mj.mesh.assembly import TriangleAssembler
@@ -86,7 +86,7 @@ class Level:
     """One mesh of a case: the bench case (mesh, held vertices, gravity load) plus nodal dead loads.
 
     Attributes:
-        case: :class:`~msmtn_mj.app.bench_cases.Case` (its ``gravity`` is the mass-proportional load, its
+        case: :class:`~msmtn_mj.bench.cases.Case` (its ``gravity`` is the mass-proportional load, its
             ``prestress`` the pre-tension of every model, its ``pressure`` a follower pressure).
         point_loads: ``(n, 3) float`` further dead loads (MuJoCo: ``qfrc_applied`` on the slide joints).
         static: ``(case, model) -> (n, 3) float`` the level's own static solve (``None``:
@@ -135,7 +135,7 @@ class TruthCase:
         fem_note: note of the ``fem`` records (``None``: the static solve's).
         fem_model: the same-mesh reference model of the static record (``"fem"``: the StVK CST; the rubber cases:
             ``"fem-rubber"``).
-        variants: the variants the case runs (``None``: :data:`msmtn_mj.app.bench_truth.VARIANTS`).
+        variants: the variants the case runs (``None``: :data:`msmtn_mj.bench.truth.VARIANTS`).
     """
 
     name: str
@@ -297,7 +297,7 @@ def fem_frequency(level: Level) -> float:
 
 
 def _drum_ring_down(sc: bc.Scene, level: Level, dt: float, settings) -> object:
-    """The drum's ring-down (:func:`msmtn_mj.app.bench_truth_ring.ring_down`), run as long as its closed form says."""
+    """The drum's ring-down (:func:`msmtn_mj.bench.truth_ring.ring_down`), run as long as its closed form says."""
     return ring_down(sc, level, dt, settings, radius=bc.DISK_RADIUS, frequency=drum_frequency_truth())
 
 
@@ -327,7 +327,7 @@ def rubber_disk(name: str) -> TruthCase:
 
     Args:
         name: ``"rubber-disk-nh"`` (neo-Hookean) or ``"rubber-disk-mr"`` (Mooney-Rivlin): a key of
-            :data:`msmtn_mj.app.bench_truth_rubber.LAWS`.
+            :data:`msmtn_mj.bench.truth_rubber.LAWS`.
     """
     law = btr.LAWS[name]
 

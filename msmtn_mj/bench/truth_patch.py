@@ -1,6 +1,6 @@
 r"""A uniform load on a central circular patch as consistent nodal loads: exact on triangles the patch edge cuts.
 
-The ``drum-patch`` case of :mod:`msmtn_mj.app.bench_truth_cases` loads a disk of radius ``a`` (centred at the
+The ``drum-patch`` case of :mod:`msmtn_mj.bench.truth_cases` loads a disk of radius ``a`` (centred at the
 origin of the xy plane) with ``p`` per area. Its nodal loads are the consistent ones of linear triangles,
 
 .. math:: f_i = p \int_{T \cap D_a} N_i \, dA = p\,\big(\alpha_i\,|T \cap D_a| + \beta_i \cdot M(T \cap D_a)\big),

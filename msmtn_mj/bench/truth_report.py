@@ -1,4 +1,4 @@
-"""The report of ``msmtn-mj bench --truth`` (:mod:`msmtn_mj.app.bench_truth`): Pareto front, tables, plot."""
+"""The report of ``msmtn-mj bench --truth`` (:mod:`msmtn_mj.bench.truth`): Pareto front, tables, plot."""
 
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ COLUMNS = ["model", "integrator", "triangles", "timestep", "value", "rel_error_v
 
 def format_report(records: list[dict]) -> str:
     """Per case: the truth and its source, the Pareto front, then every record."""
-    from msmtn_mj.app.tables import format_table
+    from msmtn_mj.bench.tables import format_table
 
     parts = []
     if records:
@@ -60,7 +60,7 @@ def plot(records: list[dict], path) -> str:
     Returns:
         a one-line message: where the plot went, or why there is none (matplotlib missing).
     """
-    from msmtn_mj.app.bench import NO_MATPLOTLIB, pyplot, saved
+    from msmtn_mj.bench.trade import NO_MATPLOTLIB, pyplot, saved
 
     plt = pyplot()
     if plt is None:

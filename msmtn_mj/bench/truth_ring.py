@@ -1,4 +1,4 @@
-r"""The ring-down of ``drum-frequency`` (:mod:`msmtn_mj.app.bench_truth_cases`): a frequency from a MuJoCo run.
+r"""The ring-down of ``drum-frequency`` (:mod:`msmtn_mj.bench.truth_cases`): a frequency from a MuJoCo run.
 
 Every model starts from the continuum fundamental mode of a clamped disk, ``A R J0(j01 r / R)``, at rest and
 undamped; the centre's zero crossings over :data:`RING_PERIODS` periods give the frequency
@@ -15,8 +15,8 @@ import mujoco
 import numpy as np
 from scipy.special import j0, jn_zeros
 
-from msmtn_mj.app import bench_cases as bc
-from msmtn_mj.app.bench_settings import Quiet
+from msmtn_mj.bench import cases as bc
+from msmtn_mj.bench.settings import Quiet
 
 #: The ring-down: initial amplitude / radius (its own stretching shifts the frequency by ~E (A / R)^2 / sigma,
 #: 1e-6), and the periods its zero crossings span.
@@ -59,7 +59,7 @@ def ring_down(sc: bc.Scene, level, dt: float, settings, *, radius: float, freque
     """A :class:`Run` of a disk drum's ring-down: released from its mode shape, the centre's zero crossings.
 
     The free vertices start at ``A R J0(j01 r / R)`` (:data:`RING_AMPLITUDE`, ``R = radius``, the disk centred at
-    the origin), at rest, no load (``level``: a :class:`~msmtn_mj.app.bench_truth_cases.Level`); the run stops
+    the origin), at rest, no load (``level``: a :class:`~msmtn_mj.bench.truth_cases.Level`); the run stops
     after ``2 RING_PERIODS + 1`` zero crossings of the centre (``RING_PERIODS`` periods), after
     :data:`RING_MAX_PERIODS` periods of the expected ``frequency`` (Hz), or at ``settings.wall_budget`` s of wall
     time (then the value is that of the crossings found, if at least three, ``settled`` is false and ``note``

@@ -1,6 +1,6 @@
 r"""The inflated rubber disks of ``msmtn-mj bench --truth``: material, meshes, truth and their static solutions.
 
-``rubber-disk-nh`` and ``rubber-disk-mr`` (:func:`msmtn_mj.app.bench_truth_cases.rubber_disk`): the bench disk
+``rubber-disk-nh`` and ``rubber-disk-mr`` (:func:`msmtn_mj.bench.truth_cases.rubber_disk`): the bench disk
 (radius 0.5, clamped rim) made of an incompressible rubber of the small-strain stiffness of the other cases
 (``E = 3 mu_0`` = 80 kPa, a soft silicone; thickness 1 mm, density :data:`RUBBER_DENSITY`), neo-Hookean or
 Mooney-Rivlin (:data:`LAWS`), inflated by the follower pressure that stretches its pole by :data:`POLE_STRETCH`
@@ -25,7 +25,7 @@ import math
 import numpy as np
 
 from msmtn_mj import rubber
-from msmtn_mj.app import bench_cases as bc
+from msmtn_mj.bench import cases as bc
 from msmtn_mj.material import Material
 from msmtn_mj.mesh import Mesh
 from msmtn_mj.prestress import build_model

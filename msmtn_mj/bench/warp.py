@@ -20,7 +20,7 @@ import time
 import mujoco
 import numpy as np
 
-from msmtn_mj.app.bench_settings import machine
+from msmtn_mj.bench.settings import machine
 from msmtn_mj.runtime.stability import stable_timestep_for_model
 
 #: Replayed steps per row, and MuJoCo C steps of its row.
