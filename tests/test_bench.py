@@ -1,4 +1,4 @@
-"""Tests for bench.py and its helpers bench_cases, bench_scale, bench_select, bench_memory (tiny runs, no timing)."""
+"""Tests for bench/trade.py and its helpers cases, scale, rows, memory (tiny runs, no timing)."""
 
 import json
 import math

@@ -375,7 +375,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-contact", action="store_true", help="selective run: MuJoCo's collision stage off (big rows)")
     p.add_argument("--max-time", default=None, help="selective run: end each whole run at this simulated time, s "
                    "(default 3, or at rest before)")  # fmt: skip
-    p.add_argument("--truth", action="store_true", help="the trade against closed forms / Richardson (bench_truth)")
+    p.add_argument("--truth", action="store_true", help="the trade against closed forms / Richardson (bench/truth.py)")
     p.add_argument("--cases", default=None, help="--truth: comma-separated case names (default all)")
     p.add_argument("--models", default=None, help="--truth: comma-separated model names (default all)")
     p.add_argument("--levels", type=int, default=None, help="--truth: only the first N meshes of each case")
