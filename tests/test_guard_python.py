@@ -340,7 +340,8 @@ _ROLLOUT_SETUP = textwrap.dedent(
     import mujoco, numpy as np
     from mujoco import rollout
     from msmtn_mj import Material, Mesh
-    from msmtn_mj.runtime.python.callback import MembraneForces, membranes_from_model
+    from msmtn_mj.runtime.python.callback import MembraneForces
+    from msmtn_mj.runtime.membrane import membranes_from_model
     from msmtn_mj.runtime.divergence import DivergenceError
     from msmtn_mj.scene.spec import add_membrane
 

@@ -151,7 +151,7 @@ _QUIET_SCRIPT = textwrap.dedent(
     """
     import mujoco
     import msmtn_mj
-    from msmtn_mj import native
+    from msmtn_mj.runtime import native
 
     spec = mujoco.MjSpec()
     mesh = msmtn_mj.Mesh.grid(0.2, 0.2, 3, 3)
@@ -159,7 +159,7 @@ _QUIET_SCRIPT = textwrap.dedent(
                           fixed=mesh.boundary_vertices())
     model = spec.compile()
     data = mujoco.MjData(model)
-    with runtime.native.install_native(model, msmtn_mj.membranes_from_model(model)):
+    with native.install_native(model, msmtn_mj.membranes_from_model(model)):
         for _ in range(20):
             mujoco.mj_step(model, data)
     assert abs(data.qpos).max() > 0.0
@@ -186,7 +186,7 @@ _SAVE_LAST_SCRIPT = textwrap.dedent(
     import sys
     import mujoco
     import msmtn_mj
-    from msmtn_mj import native
+    from msmtn_mj.runtime import native
 
     user = mujoco.MjModel.from_xml_string(sys.argv[1])  # the user's model A, the last one MuJoCo loaded
     spec = mujoco.MjSpec()
@@ -195,7 +195,7 @@ _SAVE_LAST_SCRIPT = textwrap.dedent(
                           fixed=mesh.boundary_vertices())
     model = spec.compile()
     data = mujoco.MjData(model)
-    with runtime.native.install_native(model, msmtn_mj.membranes_from_model(model)):  # the first: the probes run
+    with native.install_native(model, msmtn_mj.membranes_from_model(model)):  # the first: the probes run
         mujoco.mj_step(model, data)
     mujoco.mj_saveLastXML("saved.xml", user)
     again = mujoco.MjModel.from_xml_path("saved.xml")
