@@ -182,13 +182,13 @@ def test_every_function_takes_the_same_damping(damping):
 @pytest.mark.parametrize("function", ["install", "membranes_from_model", "stable_timestep_for_model", "check_timestep"])
 def test_every_function_taking_a_compiled_model_refuses_anything_else_with_a_type_error(function, bad):
     """A compiled MjModel is an object argument: anything else (an MjSpec included) is a TypeError naming MjModel."""
-    from msmtn_mj.runtime import stability
+    from msmtn_mj.runtime import membrane, stability
     from msmtn_mj.runtime.python import callback
 
     bad = mujoco.MjSpec() if bad == "spec" else bad
     calls = {
         "install": lambda: callback.MembraneForces(bad, {}),
-        "membranes_from_model": lambda: callback.membranes_from_model(bad),
+        "membranes_from_model": lambda: membrane.membranes_from_model(bad),
         "stable_timestep_for_model": lambda: stability.stable_timestep_for_model(bad, []),
         "check_timestep": lambda: stability.check_timestep(bad, []),
     }

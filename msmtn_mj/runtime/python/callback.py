@@ -3,7 +3,7 @@
 The Python backend of :func:`msmtn_mj.runtime.install.install`: :class:`MembraneForces` (a context manager)
 calls, per step, each membrane's
 :meth:`~msmtn_mj.runtime.membrane.Membrane.step` (:func:`~msmtn_mj.runtime.membrane.membrane_step`: the handles
-and the forces of one membrane live in :mod:`msmtn_mj.runtime.membrane`, re-exported here).
+and the forces of one membrane live in :mod:`msmtn_mj.runtime.membrane`).
 
 The callback chains whatever passive callback was installed before, ignores models it was not given (keyed
 by the ``mjModel`` address), and is removed, restoring the previous one, on leaving the context, also on
@@ -35,22 +35,10 @@ from msmtn_mj.runtime import cause as causes
 from msmtn_mj.runtime import host_settings as host
 from msmtn_mj.runtime import policy
 from msmtn_mj.runtime.contact_coupling import check_contact_coupling
-from msmtn_mj.runtime.membrane import (  # re-exported: their import path since before the split
-    ENERGY_CHECK_EVERY,
-    Membrane,
-    Plan,
-    _as_list,
-    elastic_model,
-    membrane_frame,
-    membrane_step,
-    membranes_from_model,
-)
+from msmtn_mj.runtime.membrane import Membrane, _as_list
 from msmtn_mj.runtime.python.host_forces import HostForces
 
-__all__ = [
-    "CAUSE_PRESSURE", "CAUSE_STRAIN", "ENERGY_CHECK_EVERY", "Membrane", "MembraneForces", "Plan", "elastic_model",
-    "likely_cause", "membrane_frame", "membrane_step", "membranes_from_model",
-]  # fmt: skip
+__all__ = ["CAUSE_PRESSURE", "CAUSE_STRAIN", "MembraneForces", "likely_cause"]
 
 _ACTIVE: set[int] = set()  # addresses of models with an installed MembraneForces
 
