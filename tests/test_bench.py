@@ -1,4 +1,4 @@
-"""Tests for bench.py and its helpers bench_cases, bench_scale, bench_select, bench_memory (tiny runs, no timing)."""
+"""Tests for bench/trade.py and its helpers cases, scale, rows, memory (tiny runs, no timing)."""
 
 import json
 import math
@@ -10,16 +10,16 @@ import mujoco
 import numpy as np
 import pytest
 
-from msmtn_mj.app import bench
-from msmtn_mj.app import bench_cases as bc
-from msmtn_mj.app import bench_select as bsel
-from msmtn_mj.app.bench_scale import scale_records
 from msmtn_mj.app.cli import build_parser, main
-from msmtn_mj.dynamics.stability import bracket_stable_timestep
+from msmtn_mj.bench import cases as bc
+from msmtn_mj.bench import rows as bsel
+from msmtn_mj.bench import trade as bench
+from msmtn_mj.bench.scale import scale_records
 from msmtn_mj.elastic.forces import SpringModel
 from msmtn_mj.mesh import Mesh
-from msmtn_mj.native import install_native
-from msmtn_mj.native.layout import CTX
+from msmtn_mj.runtime.native import install_native
+from msmtn_mj.runtime.native.layout import CTX
+from msmtn_mj.runtime.stability import bracket_stable_timestep
 from msmtn_mj.scene.spec import lumped_masses
 from msmtn_mj.statics import solve_static
 
@@ -167,7 +167,7 @@ def test_selective_cli_run_from_another_folder(tmp_path):
             assert r["solver"] == "mujoco" and r["newton_iterations_per_step"] is None and "memory_note" in r
 
 
-@pytest.mark.filterwarnings("ignore::msmtn_mj.dynamics.stability.UnstableTimestepWarning")
+@pytest.mark.filterwarnings("ignore::msmtn_mj.runtime.stability.UnstableTimestepWarning")
 def test_selection_past_the_stable_limit_is_recorded_not_timed():
     """An explicit variant selected beyond its limit diverges: its record says so and carries no timing."""
     records = bsel.selected_records("square", [32], bsel.parse_variants("msmtn,mujoco-flex"), [0.02], _TINY)
@@ -212,8 +212,8 @@ def test_bad_selection_is_a_one_line_error(argv, named, capsys, tmp_path):
 
 def test_the_implicit_step_is_selectable_with_each_linear_solver():
     """``msmtn-implicit:envelope`` and ``msmtn-implicit:sparse-ldl`` parse to the implicit step with that solver."""
-    from msmtn_mj.app import bench_select as bsel
-    from msmtn_mj.native.linear import SOLVERS
+    from msmtn_mj.bench import rows as bsel
+    from msmtn_mj.runtime.native.linear import SOLVERS
 
     got = bsel.parse_variants(",".join(f"msmtn-implicit:{s}" for s in SOLVERS) + ",msmtn-implicit")
     assert [(v.model, v.solver) for v in got] == [("msmtn-implicit", s) for s in SOLVERS] + [("msmtn-implicit", "auto")]
@@ -229,7 +229,7 @@ def test_the_implicit_step_is_selectable_with_each_linear_solver():
 )  # fmt: skip
 def test_bench_out_onto_a_file_fails_before_the_run(argv, match, monkeypatch, capsys, tmp_path):
     """--out onto an existing file (or a bad --plot): exit status 2 at once with one line, nothing runs."""
-    import msmtn_mj.app.bench_truth as bench_truth
+    import msmtn_mj.bench.truth as bench_truth
 
     (tmp_path / "records").write_text("keep")
     monkeypatch.setattr(bench, "run", lambda **k: pytest.fail("the bench ran"))

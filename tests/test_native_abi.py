@@ -1,4 +1,4 @@
-"""Tests for native/abi.py: struct offsets from the shipped declarations, checked, and a quiet install."""
+"""Tests for runtime/native/abi.py: struct offsets from the shipped declarations, checked, and a quiet install."""
 
 import ctypes
 import subprocess
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from mujoco.introspect import ast_nodes, structs
 
-from msmtn_mj.native import abi as native_abi
+from msmtn_mj.runtime.native import abi as native_abi
 
 #: A model the probes are not: a free body, a hinge, an actuator (other sizes, other buffer layout).
 _XML = """
@@ -156,7 +156,7 @@ _QUIET_SCRIPT = textwrap.dedent(
     """
     import mujoco
     import msmtn_mj
-    from msmtn_mj import native
+    from msmtn_mj.runtime import native
 
     spec = mujoco.MjSpec()
     mesh = msmtn_mj.Mesh.grid(0.2, 0.2, 3, 3)
@@ -191,7 +191,7 @@ _SAVE_LAST_SCRIPT = textwrap.dedent(
     import sys
     import mujoco
     import msmtn_mj
-    from msmtn_mj import native
+    from msmtn_mj.runtime import native
 
     user = mujoco.MjModel.from_xml_string(sys.argv[1])  # the user's model A, the last one MuJoCo loaded
     spec = mujoco.MjSpec()

@@ -1,9 +1,9 @@
-"""Tests for the constraint rows of the implicit step (``msmtn_mj.native.constraints``) beyond the pressed drum.
+"""Tests for the constraint rows of the implicit step (``msmtn_mj.runtime.native.constraints``) beyond the pressed drum.
 
 ``tests/test_implicit_contact.py`` ties the native rows to the Python ones on the 9 x 9 drum, whose 160-odd dofs
 make MuJoCo use a sparse Jacobian. Here a small drum (fewer than 60 dofs: MuJoCo's ``jacobian="auto"`` is dense)
-is read both ways (:func:`~msmtn_mj.native.constraints.read_rows` from memory against
-:func:`~msmtn_mj.native.constraints.constraint_rows`) with frictionless, pyramidal and elliptic contacts and an
+is read both ways (:func:`~msmtn_mj.runtime.native.constraints.read_rows` from memory against
+:func:`~msmtn_mj.runtime.native.constraints.constraint_rows`) with frictionless, pyramidal and elliptic contacts and an
 equality constraint on a vertex, and the rows' reference acceleration is checked against MuJoCo's own
 ``efc_aref``; then the native step with the rows runs through the things a host does to an ``mjData`` (several
 of them, ``mj_forward`` between steps, a reset), an equality constraint and a tilted drum, against independent
@@ -14,12 +14,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from msmtn_mj.native import install_native
-from msmtn_mj.native.abi import constraint_offsets
-from msmtn_mj.native.binding import binding_from_membrane
-from msmtn_mj.native.constraints import constraint_rows, read_rows
-from msmtn_mj.native.layout import CROW, CTX
-from msmtn_mj.scene.mjcf import load_string
+from msmtn_mj.runtime.loading import load_string
+from msmtn_mj.runtime.native import install_native
+from msmtn_mj.runtime.native.abi import constraint_offsets
+from msmtn_mj.runtime.native.binding import binding_from_membrane
+from msmtn_mj.runtime.native.constraints import constraint_rows, read_rows
+from msmtn_mj.runtime.native.layout import CROW, CTX
 
 #: The drum's material: rubber, as in ``tests/test_implicit_contact.py``.
 DRUM_TEXT = ('<custom><text name="msmtn:drum" data="model=msmtn young=1000000 poisson=0.45 thickness=0.0005 '
@@ -180,8 +180,8 @@ def test_the_elliptic_cone_penalty_is_mujocos_cost_in_every_zone():
     (separating, on the cone's surface, inside it), each checked. The Hessians (native blocks, Python matrix)
     against central differences of the gradient.
     """
-    from msmtn_mj.dynamics.implicit import _Held
-    from msmtn_mj.native.constraints import hold_rows, penalty, row_gap
+    from msmtn_mj.runtime.native.constraints import hold_rows, penalty, row_gap
+    from msmtn_mj.runtime.python.implicit import _Held
 
     m, d, rows, xf, vel, h = _cone_state()
     rng = np.random.default_rng(3)
@@ -463,8 +463,8 @@ def test_a_plate_pressed_into_the_drum_rests_where_the_explicit_run_does(cone, c
     different sticking state) 4 % at 2 ms and 2e-5 at 0.5 ms. Condim 6 (1,010 rows) with ``max_rows`` above
     that, as the Python reference (no buffer), to four digits. Elliptic: its friction rows held two-sided (as
     sticking) ran away at the first contact (0.03 s), left out (lagged) at 0.19 s; held as the cone's one cost
-    (``native.constraints``, "Elliptic cones") it rests as the explicit run does at 1 ms (2e-4). At 2 ms the 50 g
-    plate's side of the contacts, which the step takes from the last step's acceleration, makes the force
+    (``runtime.native.constraints``, "Elliptic cones") it rests as the explicit run does at 1 ms (2e-4). At 2 ms the 50
+    g plate's side of the contacts, which the step takes from the last step's acceleration, makes the force
     alternate step by step (-2.9, -8.7, ... N about a mean 1.5 % off); a 0.5 kg plate rests (0.6 %, measured).
     """
     ref_force, ref_depth = _plate_to_rest(1e-4, False, cone, condim)

@@ -17,7 +17,7 @@ import json
 import math
 import sys
 
-from msmtn_mj.app.tables import format_table
+from msmtn_mj.bench.tables import format_table
 
 #: Exit status after Ctrl-C (128 + SIGINT, as shells report it).
 INTERRUPTED = 130
@@ -128,7 +128,7 @@ def _stability(args) -> int:
         cols,
         args.json,
         "Largest stable timestep in MuJoCo (Python callback, 4 x 4 cells, boundary "
-        "held, no damping) as a fraction of msmtn_mj.dynamics.stability.stable_timestep; E: motion energy of an "
+        "held, no damping) as a fraction of msmtn_mj.runtime.stability.stable_timestep; E: motion energy of an "
         "undamped run at half the estimate, relative to its start.",
     )
     return 0
@@ -148,7 +148,7 @@ def _strain_study(args) -> int:
 def _run(args) -> int:
     from msmtn_mj.app.runner import RunError, format_summary, run_scene
     from msmtn_mj.app.video import check_video_path
-    from msmtn_mj.dynamics.divergence import DivergenceError
+    from msmtn_mj.runtime.divergence import DivergenceError
 
     kwargs, changes = {}, []
     try:
@@ -181,7 +181,7 @@ def _advised(args) -> tuple[dict, list[str]]:
     """``run --advise TOL``: the run's keyword arguments from the advice, and what they change."""
     from msmtn_mj.advice import advise
     from msmtn_mj.app.advise import applied, describe_changes, require_membranes
-    from msmtn_mj.scene.mjcf import load
+    from msmtn_mj.runtime.loading import load
 
     if args.model is not None or args.implicit:
         raise ValueError("--advise chooses the model and the integrator: leave out --model and --implicit")
@@ -196,7 +196,7 @@ def _advised(args) -> tuple[dict, list[str]]:
 
 def _advise(args) -> int:
     from msmtn_mj.app.advise import advise_records, calibrate, format_records
-    from msmtn_mj.dynamics.divergence import DivergenceError
+    from msmtn_mj.runtime.divergence import DivergenceError
 
     if args.calibrate is not None:
         try:
@@ -218,12 +218,12 @@ def _advise(args) -> int:
 
 
 def _bench_selection(args) -> dict:
-    """The checked arguments of :func:`~msmtn_mj.app.bench_select.selected_records` (``ValueError`` if bad).
+    """The checked arguments of :func:`~msmtn_mj.bench.rows.selected_records` (``ValueError`` if bad).
 
     ``bench --case/--triangles/--variants/--timestep/--no-contact/--max-time``; what is not given takes its default.
     """
-    from msmtn_mj.app import bench_select as bsel
-    from msmtn_mj.app.bench_settings import Settings
+    from msmtn_mj.bench import rows as bsel
+    from msmtn_mj.bench.settings import Settings
 
     if args.scale:
         raise ValueError("--scale does not combine with --case, --triangles, --variants, --timestep, --no-contact "
@@ -243,20 +243,20 @@ def _bench_selection(args) -> dict:
 def _bench(args) -> int:
     import time
 
-    from msmtn_mj.app.bench import format_report, plot, run
-    from msmtn_mj.app.bench_select import selected_records
     from msmtn_mj.app.outputs import bench_outputs, bench_selective, bench_stem
+    from msmtn_mj.bench.rows import selected_records
+    from msmtn_mj.bench.trade import format_report, plot, run
 
     try:
         out = bench_outputs(args)
     except ValueError as exc:
         return _fail("bench", exc)
     if args.backend == "warp":
-        from msmtn_mj.app.bench_warp import main as bench_warp
+        from msmtn_mj.bench.warp import main as bench_warp
 
         return bench_warp(args, out, _fail)
     if args.truth:
-        from msmtn_mj.app.bench_truth import main
+        from msmtn_mj.bench.truth import main
 
         try:
             return main(args)
@@ -375,7 +375,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-contact", action="store_true", help="selective run: MuJoCo's collision stage off (big rows)")
     p.add_argument("--max-time", default=None, help="selective run: end each whole run at this simulated time, s "
                    "(default 3, or at rest before)")  # fmt: skip
-    p.add_argument("--truth", action="store_true", help="the trade against closed forms / Richardson (bench_truth)")
+    p.add_argument("--truth", action="store_true", help="the trade against closed forms / Richardson (bench/truth.py)")
     p.add_argument("--cases", default=None, help="--truth: comma-separated case names (default all)")
     p.add_argument("--models", default=None, help="--truth: comma-separated model names (default all)")
     p.add_argument("--levels", type=int, default=None, help="--truth: only the first N meshes of each case")
