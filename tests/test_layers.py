@@ -242,6 +242,39 @@ def describe() -> str:
     return "\n".join(lines)
 
 
+def sizes(root: Path = PACKAGE) -> dict:
+    """Modules, code and docstring lines, and the largest module (physical lines) of the package under ``root``.
+
+    Code lines: non-blank lines outside docstrings that are not only a comment; docstring lines: the lines of
+    every module, class and function docstring.
+    """
+    modules, code, docs, largest = 0, 0, 0, ("", 0)
+    for path in sorted(root.rglob("*.py")):
+        text = path.read_text()
+        lines = text.splitlines()
+        in_doc = set()
+        for node in ast.walk(ast.parse(text)):
+            body = getattr(node, "body", None)
+            if isinstance(body, list) and body and isinstance(body[0], ast.Expr):
+                value = body[0].value
+                if isinstance(value, ast.Constant) and isinstance(value.value, str):
+                    in_doc.update(range(body[0].lineno, body[0].end_lineno + 1))
+        modules += 1
+        docs += len(in_doc)
+        code += sum(1 for i, line in enumerate(lines, 1) if i not in in_doc and line.strip()
+                    and not line.strip().startswith("#"))  # fmt: skip
+        if len(lines) > largest[1]:
+            largest = (str(path.relative_to(root)), len(lines))
+    return {"modules": modules, "code": code, "docstrings": docs, "largest": largest}
+
+
+def test_sizes_count_this_file_s_own_package():
+    """The counts are positive and the largest module is one of the package's files, under the 600-line bound."""
+    out = sizes()
+    assert out["modules"] > 50 and out["code"] > out["docstrings"] > 0
+    assert (PACKAGE / out["largest"][0]).is_file() and out["largest"][1] <= 600
+
+
 def test_describe_names_every_layer():
     """The printed graph lists every layer in order."""
     text = describe()
@@ -252,3 +285,7 @@ if __name__ == "__main__":
     import sys
 
     sys.stdout.write(describe() + "\n")
+    root = Path(sys.argv[1]) if len(sys.argv) > 1 else PACKAGE
+    size = sizes(root)
+    sys.stdout.write(f"{size['modules']} modules, {size['code']:,} code lines, {size['docstrings']:,} docstring lines, "
+                     f"largest {size['largest'][0]} ({size['largest'][1]:,} lines)\n")  # fmt: skip
