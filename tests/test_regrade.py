@@ -9,7 +9,7 @@ import pytest
 
 from msmtn_mj.mesh.graded import graded_mesh
 from msmtn_mj.scene.mjcf import load
-from msmtn_mj.scene.regrade import graded_scene
+from msmtn_mj.scene.regrade import graded_scene, regradable
 from msmtn_mj.scene.remesh import RemeshError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -42,6 +42,8 @@ def test_square_on_a_graded_mesh(tmp_path):
     np.testing.assert_allclose(new.mesh.vertices[vertex], 0.0, atol=_FLOAT32_ATOL)  # the load's vertex, (0, 0, 0)
     np.testing.assert_allclose(wrench[:3], [0.0, 0.0, -0.1])
     assert "fixed=boundary" in path.read_text()
+    assert regradable(SQUARE, rec) and regradable(path, new)
+    assert not regradable(tmp_path / "missing.xml", rec)
 
 
 def test_partly_held_grid_lists_its_held_vertices(tmp_path):

@@ -15,7 +15,9 @@ For each membrane of a scene:
 4. the cheapest configuration whose predicted error ``|mesh error| + |model error| (+ |frequency error|)`` is
    within the tolerance after the fewest midpoint subdivisions (at most :data:`MAX_REFINEMENTS`, and no more
    vertices than MuJoCo holds as bodies), the reason, and what the scene pays for that it may not need
-   (:func:`msmtn_mj.advice.unneeded.unneeded`).
+   (:func:`msmtn_mj.advice.unneeded.unneeded`);
+5. where that needs a finer mesh of a flat membrane, a mesh graded by the ZZ error estimate
+   (:mod:`msmtn_mj.advice.grade`), its configurations timed on the scene with it: the advice where cheaper.
 
 :class:`Advice` holds it; :meth:`Advice.record` is the row ``msmtn-mj advise`` prints.
 :func:`advise_membrane` gives the same for a membrane described in Python (a mesh, a material, loads).
@@ -114,6 +116,8 @@ class Advice:
         reason: why, in words.
         unneeded: what the scene pays for that it may not need.
         probe: the probe run.
+        graded: the graded alternative (:class:`~msmtn_mj.advice.grade.GradedChoice`) where one was sought;
+            ``chosen`` is its configuration where it is the cheapest (:attr:`is_graded`).
     """
 
     membrane: str
@@ -129,6 +133,28 @@ class Advice:
     reason: str
     unneeded: list = field(default_factory=list)
     probe: Probe | None = field(default=None, repr=False)
+    graded: object = field(default=None, repr=False)
+
+    @property
+    def is_graded(self) -> bool:
+        """Whether the advice is the graded mesh."""
+        return self.graded is not None and self.chosen is not None and self.chosen is self.graded.chosen
+
+    def _graded_record(self) -> dict | None:
+        g = self.graded
+        if g is None:
+            return None
+        c = g.chosen
+        return {"triangles": g.triangles, "mesh_error": g.mesh_error.error, "mesh_levels": list(g.mesh_error.levels),
+                "zz_error": g.zz_error, "chosen": None if c is None else c.label(),
+                "predicted_cost_per_simulated_s": None if c is None else c.predicted_cost}  # fmt: skip
+
+    @property
+    def triangles_advised(self) -> int | None:
+        """Triangles of the advised mesh (graded, or the scene's subdivided)."""
+        if self.chosen is None:
+            return None
+        return self.graded.triangles if self.is_graded else self.triangles * 4 ** (self.chosen.refinements or 0)
 
     def record(self) -> dict:
         """The row of ``msmtn-mj advise``: the issue's fields first, then the detail behind them.
@@ -152,7 +178,9 @@ class Advice:
             "tolerance": self.tolerance,
             "triangles": self.triangles,
             "refinements": None if c is None else c.refinements,
-            "triangles_advised": None if c is None else self.triangles * 4 ** (c.refinements or 0),
+            "triangles_advised": self.triangles_advised,
+            "mesh_kind": None if c is None else "graded" if self.is_graded else "uniform",
+            "graded": self._graded_record(),
             "family": self.load.family,
             "load": "; ".join(self.load.parts),
             "mesh_error": self.mesh.error,
@@ -362,20 +390,34 @@ def _advice_for(source, name: str, rec, load: _error.Load, current: Config, sett
     m = rec.mesh.n_triangles
     needed = _needed(mesh_err, tol - abs(chosen.model_error), m) if chosen else None
     reason = _reason(chosen, current, mesh_err, load, m, needed, tol, configs)
+    graded = None
+    if chosen is not None and chosen.refinements and settings.get("graded", True):
+        from msmtn_mj.advice.grade import grade
+
+        graded = grade(source, name, rec, load, configs, tol, cal.order_of(load.family), time_config=_time, u=u_fem,
+                       limit=m * 4**chosen.refinements)  # fmt: skip
+        if graded is not None and graded.chosen is not None and graded.chosen.predicted_cost < chosen.predicted_cost:
+            uniform, chosen = chosen, graded.chosen
+            reason += (f"; a mesh graded by the ZZ estimate reaches it on {graded.triangles} triangles (mesh error "
+                       f"{abs(graded.mesh_error.error):.2g}, Richardson on its subdivisions) for "
+                       f"{chosen.predicted_cost / uniform.predicted_cost:.2g}x the cost of "
+                       f"{m * 4**uniform.refinements} uniform ({uniform.label()}): advised "
+                       f"{chosen.label()} on it")  # fmt: skip
     extra = [] if sim is None else unneeded(sim, name, rp, run, configs, tol)
-    return Advice(name, tol, chosen, current, configs, m, needed, mesh_err, load, omega, reason, extra, run)
+    return Advice(name, tol, chosen, current, configs, m, needed, mesh_err, load, omega, reason, extra, run, graded)
 
 
-def _settings(tolerance, calibration, dynamic, models) -> dict:
+def _settings(tolerance, calibration, dynamic, models, graded: bool = True) -> dict:
     unknown = sorted(set(models) - set(ADVISED_MODELS) - set(RUBBER_MODELS))
     if unknown:
         raise ValueError(f"models: unknown {unknown}; choose from {', '.join(ADVISED_MODELS + RUBBER_MODELS)}")
     cal = _calibration.stored() if calibration is None else calibration
-    return {"tol": _check_tolerance(tolerance), "cal": cal, "dynamic": bool(dynamic), "models": tuple(models)}
+    return {"tol": _check_tolerance(tolerance), "cal": cal, "dynamic": bool(dynamic), "models": tuple(models),
+            "graded": bool(graded)}  # fmt: skip
 
 
 def advise(path, tolerance, *, dynamic: bool = False, calibration=None, models=ADVISED_MODELS,
-           probe_steps: int | None = None) -> list[Advice]:  # fmt: skip
+           probe_steps: int | None = None, graded: bool = True) -> list[Advice]:  # fmt: skip
     """The :class:`Advice` for every membrane of scene ``path`` at relative ``tolerance`` (module docstring).
 
     Args:
@@ -385,12 +427,14 @@ def advise(path, tolerance, *, dynamic: bool = False, calibration=None, models=A
         calibration: a :class:`~msmtn_mj.advice.calibration.Calibration` (default: the stored one).
         models: models to consider (of :data:`ADVISED_MODELS`).
         probe_steps: steps of the probe run (default: the scene's).
+        graded: where the advice needs a finer mesh, also seek a mesh graded by the ZZ estimate
+            (:mod:`msmtn_mj.advice.grade`) and advise it where it is cheaper.
 
     Raises:
         ValueError: a tolerance outside (0, 1), an unknown model.
         DivergenceError: the scene diverges as given, explicit and implicit.
     """
-    settings = _settings(tolerance, calibration, dynamic, models)
+    settings = _settings(tolerance, calibration, dynamic, models, graded)
     run = given = probe(path, steps=probe_steps)
     first = run.diverged
     if first:

@@ -75,6 +75,7 @@ def fit(records: list[dict], source: str) -> Calibration:
     Raises:
         ValueError: no case of :data:`CASE_FAMILY` with at least two FEM levels, or no cost records.
     """
+    records = [r for r in records if r.get("mesh", "uniform") == "uniform"]  # graded rows follow another law
     order = {}
     for case, family in CASE_FAMILY.items():
         fem = sorted((r for r in records if r.get("case") == case and r.get("model") == "fem"

@@ -8,7 +8,10 @@ r"""``msmtn-mj advise SCENE --tolerance TOL [--json] [--dynamic] [--check]`` and
   of the advised mesh and its subdivisions 1, 2 and 3 times (as many as stay within
   :data:`MAX_TRUTH_TRIANGLES`; at least two, else the check says so); the measured error is the advised model's
   static answer on the advised mesh against it (a run's steady state is that equilibrium);
-* **cost**: the scene refined as advised (:func:`msmtn_mj.scene.remesh.refined_scene`), run with the advised
+* a graded advice (:mod:`msmtn_mj.advice.grade`) is checked the same way on the graded mesh and its
+  subdivisions;
+* **cost**: the scene refined as advised (:func:`msmtn_mj.scene.remesh.refined_scene`; a graded mesh:
+  :func:`msmtn_mj.scene.regrade.graded_scene`), run with the advised
   model, integrator and timestep (:func:`msmtn_mj.advice.cost.time_config`): wall s per simulated s.
 
 :func:`applied` turns advice into what ``msmtn-mj run --advise TOL`` changes mechanically: the model (when every
@@ -53,6 +56,9 @@ def check(path, advice: Advice, *, max_truth_triangles: int = MAX_TRUTH_TRIANGLE
     rec = membranes[advice.membrane].record
     k = c.refinements or 0
     mesh, fixed, load_k = rec.mesh, rec.fixed, advice.load
+    if advice.is_graded:  # the graded mesh the advice chose (msmtn_mj.advice.grade), its load carried
+        g = advice.graded.graded
+        mesh, fixed, load_k, k = g.mesh, g.fixed, g.load, 0
     for _ in range(k):
         mesh, fixed, load_k = _error.refine_load(mesh, fixed, load_k)
     model = "fem" if c.model == "mujoco-flex" else c.model
@@ -64,7 +70,8 @@ def check(path, advice: Advice, *, max_truth_triangles: int = MAX_TRUTH_TRIANGLE
         m_, f_, l_ = _error.refine_load(m_, f_, l_)
         values.append(_error.peak_deflection(m_, rec.material, f_, l_, "fem", rec.prestress))
     out = {"membrane": advice.membrane, "model": c.model, "integrator": c.integrator,
-           "triangles": mesh.n_triangles, "predicted_error": c.predicted_error,
+           "triangles": mesh.n_triangles, "mesh_kind": "graded" if advice.is_graded else "uniform",
+           "predicted_error": c.predicted_error,
            "predicted_cost_per_simulated_s": c.predicted_cost}  # fmt: skip
     if len(values) >= 3:
         r = _truth.richardson(values[-3:], ratio=2.0)
@@ -84,13 +91,19 @@ def _measured_cost(path, advice: Advice, rec) -> dict:
     c = advice.chosen
     k = c.refinements or 0
     scene, folder = path, None
-    if k:
+    if advice.is_graded:
+        from msmtn_mj.scene.regrade import graded_scene
+
+        g = advice.graded.graded
+        scene = graded_scene(path, advice.membrane, g.mesh, g.fixed, record=rec)
+        folder, k = scene.parent.parent, 0
+    elif k:
         try:
             scene = refined_scene(path, advice.membrane, k, record=rec)
             folder = scene.parent.parent
         except (RemeshError, OSError, ValueError) as exc:  # not a flexcomp, an include above the scene's folder
             return {"cost_note": f"not measured: {type(exc).__name__}: {exc}"}
-    dt = c.timestep if c.implicit else c.timestep * 2.0**-k
+    dt = c.timestep if c.implicit or advice.is_graded else c.timestep * 2.0**-k
     try:
         timing = _cost.time_config(str(scene), c.model, c.implicit, dt, budget=CHECK_BUDGET)
     finally:
@@ -122,7 +135,10 @@ def applied(advices: list[Advice]) -> tuple[dict, list[str]]:
         kwargs["contact_off"] = tuple(off)
     for a in advices:
         c = a.chosen
-        if c is not None and c.refinements:
+        if c is not None and a.is_graded:
+            changes.append(f"{a.membrane}: mesh not changed; the advice is a graded mesh of {a.triangles_advised} "
+                           f"triangles, this run keeps {a.triangles}")  # fmt: skip
+        elif c is not None and c.refinements:
             changes.append(f"{a.membrane}: mesh not changed; the advice is {a.triangles * 4**c.refinements} triangles "
                            f"({c.refinements} subdivisions), this run keeps {a.triangles}")  # fmt: skip
     return kwargs, changes
@@ -202,10 +218,11 @@ def format_records(records: list[dict]) -> str:
         if r["model"] is None:
             lines.append(f"  no configuration reaches {r['tolerance']:g}: {r['reason']}")
         else:
+            how = ("graded by the ZZ estimate" if r.get("mesh_kind") == "graded" else
+                   f"{r['refinements']} subdivisions; about {r['triangles_needed']} needed")  # fmt: skip
             lines += [
                 f"  advice          {r['model']}, {r['integrator']} at {r['timestep']:.3g} s on "
-                f"{r['triangles_advised']} triangles ({r['refinements']} subdivisions; about "
-                f"{r['triangles_needed']} needed)",
+                f"{r['triangles_advised']} triangles ({how})",
                 f"  predicted       error {r['predicted_error']:.2g} (tolerance {r['tolerance']:g}), "
                 f"{r['predicted_cost_per_simulated_s']:.3g} wall s per simulated s",
                 f"  reason          {r['reason']}",

@@ -26,7 +26,8 @@ For every case, level and :data:`VARIANTS` entry (:func:`case_records`), from fl
   ``mujoco-flex``; for the frequency, the lowest eigenfrequency of the same-mesh FEM);
 * ``family`` (``smooth``, ``point``, ``patch``, ``dynamic``), ``h_over_length`` (mean edge length / the case's
   length scale: disk radius, square side) and, for a patch load, ``h_over_patch`` (mean edge / patch radius):
-  what an error model per family is fitted on; ``prestress`` the case's pre-tension (Pa) or ``None``.
+  what an error model per family is fitted on; ``prestress`` the case's pre-tension (Pa) or ``None``; ``mesh``
+  ``"uniform"`` or ``"graded"`` (``point-square``'s graded levels, :mod:`msmtn_mj.app.bench_truth_graded`).
 
 :func:`msmtn_mj.app.bench_truth_report.pareto_front` keeps, per case, the cheapest configuration at each error
 level; the tables and the plot are drawn there too.
@@ -86,7 +87,7 @@ FEM_NOTE = "StVK FEM static solve: in MuJoCo this model is mujoco-flex"
 FIELDS = ("case", "model", "integrator", "timestep", "triangles", "value", "truth", "truth_source",
           "rel_error_vs_truth", "rel_error_vs_same_mesh_fem", "us_per_step", "cost_per_simulated_s", "stable_dt",
           "value_from", "settled", "dt_choice", "quantity", "vertices", "damping", "note", "family", "h_over_length",
-          "h_over_patch", "prestress")  # fmt: skip
+          "h_over_patch", "prestress", "mesh")  # fmt: skip
 
 
 # ---------------------------------------------------------------------------------------------- MuJoCo runs
@@ -193,7 +194,7 @@ def level_records(tc: TruthCase, level: Level, reference: Truth, damping: float,
     base = {"case": tc.name, "quantity": tc.quantity, "triangles": c.triangles, "vertices": c.mesh.n_vertices,
             "truth": reference.value, "truth_source": reference.source, "damping": damping, "family": tc.family,
             "h_over_length": h / tc.length, "h_over_patch": None if tc.patch_radius is None else h / tc.patch_radius,
-            "prestress": tc.prestress}  # fmt: skip
+            "prestress": tc.prestress, "mesh": level.kind}  # fmt: skip
     out = [base | {"model": tc.fem_model, "integrator": "static", "timestep": None, "dt_choice": None, "value": fem,
                    "value_from": "solve_static", "settled": None, "us_per_step": None, "cost_per_simulated_s": None,
                    "stable_dt": None, "note": tc.fem_note or FEM_NOTE}]  # fmt: skip

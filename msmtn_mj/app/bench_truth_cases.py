@@ -7,7 +7,8 @@ quantity read from a displacement field (:attr:`TruthCase.measure`) and its refe
 * ``hencky-disk``: the clamped disk of :mod:`~msmtn_mj.app.bench_cases` (radius 0.5, the paper's material) under
   the uniform vertical load 0.2 Pa, centre deflection against Hencky's series
   (:func:`msmtn_mj.truth.hencky_deflection`);
-* ``point-square``: the paper's clamped unit square under ``F = 0.1`` at its centre, centre deflection. The point
+* ``point-square``: the paper's clamped unit square under ``F = 0.1`` at its centre, centre deflection, on uniform
+  grids and on meshes graded by the ZZ estimate (:mod:`~msmtn_mj.app.bench_truth_graded`). The point
   load is singular (no closed form, the FEM converges at order below 1): the truth is the Richardson
   extrapolation (:func:`msmtn_mj.truth.richardson`) of the StVK FEM on meshes of :data:`SQUARE_TRUTH_CELLS`,
   its observed order and error estimate in ``truth_source``.
@@ -48,6 +49,7 @@ import scipy.sparse.linalg as spla
 from msmtn_mj import truth as tr
 from msmtn_mj.app import bench_cases as bc
 from msmtn_mj.app import bench_truth_rubber as btr
+from msmtn_mj.app.bench_truth_graded import graded_square_cases
 from msmtn_mj.app.bench_truth_patch import patch_loads
 from msmtn_mj.app.bench_truth_ring import RING_AMPLITUDE, RING_PERIODS, ring_down
 from msmtn_mj.loads import pressure_element_tangent
@@ -91,11 +93,13 @@ class Level:
         point_loads: ``(n, 3) float`` further dead loads (MuJoCo: ``qfrc_applied`` on the slide joints).
         static: ``(case, model) -> (n, 3) float`` the level's own static solve (``None``:
             :func:`~msmtn_mj.statics.solve_static` from flat).
+        kind: ``"uniform"`` or ``"graded"`` (:mod:`~msmtn_mj.app.bench_truth_graded`), the records' ``mesh``.
     """
 
     case: bc.Case
     point_loads: np.ndarray
     static: Callable | None = None
+    kind: str = "uniform"
 
     @property
     def prestress(self):
@@ -223,10 +227,16 @@ def square_truth(cells=SQUARE_TRUTH_CELLS) -> Truth:
     return Truth(r["value"], src, r["order"], r["error"])
 
 
+def graded_square_levels(quick: bool) -> list[Level]:
+    """The point-loaded square on meshes graded by the ZZ estimate (:mod:`~msmtn_mj.app.bench_truth_graded`)."""
+    return [Level(case, loads, kind="graded") for case, loads in graded_square_cases(quick, SQUARE_FORCE)]
+
+
 def point_square() -> TruthCase:
     """The point-loaded square against the Richardson-extrapolated FEM sequence."""
     return TruthCase("point-square", "centre deflection", lambda quick: [square_level(n) for n in
-                     (QUICK_SQUARE_CELLS if quick else SQUARE_CELLS)], centre_deflection,
+                     (QUICK_SQUARE_CELLS if quick else SQUARE_CELLS)] + graded_square_levels(quick),
+                     centre_deflection,
                      lambda quick: square_truth(QUICK_SQUARE_TRUTH_CELLS if quick else SQUARE_TRUTH_CELLS),
                      family="point", length=1.0)  # fmt: skip
 

@@ -33,7 +33,7 @@ def pareto_front(records: list[dict], *, cost: str = "cost_per_simulated_s", err
 
 
 #: Columns of the printed tables.
-COLUMNS = ["model", "integrator", "triangles", "timestep", "value", "rel_error_vs_truth",
+COLUMNS = ["model", "integrator", "mesh", "triangles", "timestep", "value", "rel_error_vs_truth",
            "rel_error_vs_same_mesh_fem", "us_per_step", "cost_per_simulated_s", "value_from"]  # fmt: skip
 
 

@@ -35,6 +35,16 @@ def _write_obj(path: Path, mesh: Mesh, rec) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
+def regradable(path, rec) -> bool:
+    """Whether :func:`graded_scene` can write scene ``path``'s membrane of record ``rec`` (a grid or mesh flexcomp)."""
+    try:
+        files = _xml_files(Path(path).resolve())
+        return any(node.get("name") == rec.flex and node.get("type") in ("grid", "mesh")
+                   for xml in files for node in ET.parse(xml).getroot().iter("flexcomp"))  # fmt: skip
+    except (OSError, ET.ParseError, TypeError):
+        return False
+
+
 def graded_scene(path, membrane: str, mesh: Mesh, fixed, *, folder=None, record=None, tag: str = "graded") -> Path:
     """A copy of scene ``path`` with membrane ``membrane`` on ``mesh`` (module docstring).
 

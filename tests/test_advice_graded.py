@@ -1,0 +1,92 @@
+"""msmtn_mj.advice with graded meshes (advice/grade.py): the square membrane's advice is graded, and checked.
+
+The truth is independent of the grading: Richardson's extrapolation (:func:`msmtn_mj.truth.richardson`) of the StVK
+FEM centre deflection on uniform grids of 10, 20 and 40 cells.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from msmtn_mj import Material, Mesh
+from msmtn_mj import truth as tr
+from msmtn_mj.advice import advise, grade
+from msmtn_mj.advice import error as err
+from msmtn_mj.app.advise import check
+
+ROOT = Path(__file__).resolve().parents[1]
+SQUARE = ROOT / "models" / "square_membrane" / "scene.xml"
+MATERIAL = Material(young=80000.0, poisson=0.4, thickness=0.001, density=10.0)
+TOLERANCE = 0.05
+#: The issue's bound: at most half the uniform advice's 1,678 triangles.
+MAX_GRADED_TRIANGLES = 800
+
+
+def _point_square(cells: int):
+    mesh = Mesh.grid(1.0, 1.0, cells, cells)
+    load = err.Load(np.zeros((mesh.n_vertices, 3)), {mesh.vertex_nearest((0, 0)): np.array([0, 0, -0.1])}, 0.0,
+                    "point", [])  # fmt: skip
+    return mesh, mesh.boundary_vertices(), load
+
+
+@functools.lru_cache(maxsize=None)
+def _uniform_truth() -> float:
+    values = []
+    for cells in (10, 20, 40):
+        mesh, fixed, load = _point_square(cells)
+        values.append(err.peak_deflection(mesh, MATERIAL, fixed, load))
+    return tr.richardson(values, ratio=2.0)["value"]
+
+
+@pytest.mark.slow
+def test_choose_count_reaches_the_budget_against_the_uniform_truth():
+    """The graded mesh chosen for a 4 % budget is within 5 % of the uniform grids' truth, on fewer than 800."""
+    mesh, fixed, load = _point_square(10)
+    g, mesh_err = grade.choose_count(mesh, MATERIAL, fixed, load, 0.04, order=0.69, limit=3200)
+    w = float(np.linalg.norm(g.u, axis=1).max())
+    truth = _uniform_truth()
+    assert abs(w - truth) / truth <= TOLERANCE
+    assert g.triangles <= MAX_GRADED_TRIANGLES
+    assert abs(mesh_err.error) <= 0.04
+
+
+@pytest.mark.slow
+def test_square_advice_is_graded_and_checked(cli, tmp_path):
+    """``msmtn-mj advise SQUARE --tolerance 0.05 --check``: graded, at most 800 triangles, measured error <= 5 %.
+
+    And the advised mesh's FEM is within the tolerance of the uniform grids' truth (not the check's own).
+    """
+    res = cli("advise", SQUARE, "--tolerance", TOLERANCE, "--check", "--json", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    (rec,) = json.loads(res.stdout)
+    assert rec["mesh_kind"] == "graded", rec["reason"]
+    assert rec["triangles_advised"] <= MAX_GRADED_TRIANGLES
+    assert rec["check"]["mesh_kind"] == "graded"
+    assert rec["check"]["triangles"] == rec["triangles_advised"]
+    assert rec["check"]["measured_error"] <= TOLERANCE
+    assert abs(rec["graded"]["mesh_levels"][0] - _uniform_truth()) / _uniform_truth() <= TOLERANCE
+
+
+def test_uniform_advice_when_grading_is_off():
+    """``graded=False`` gives the uniform advice; a graded mesh needs a flat membrane."""
+    assert not grade.flat(Mesh(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]]), [[0, 1, 2], [0, 2, 3]]))
+    assert grade.flat(Mesh.grid(1.0, 1.0, 2, 2))
+    with pytest.raises(ValueError, match="tolerance"):
+        advise(SQUARE, 0.0, graded=False)
+
+
+@pytest.mark.slow
+def test_api_check_of_graded_advice():
+    """The API: ``advise`` then ``check`` agree with the CLI's fields (graded mesh, its load on the kept vertex)."""
+    (a,) = advise(SQUARE, TOLERANCE)
+    assert a.is_graded and a.triangles_advised <= MAX_GRADED_TRIANGLES
+    g = a.graded.graded
+    ((v, f),) = g.load.point.items()
+    np.testing.assert_allclose(g.mesh.vertices[v], 0.0, atol=1e-15)
+    out = check(SQUARE, a, cost=False)
+    assert out["measured_error"] <= TOLERANCE
