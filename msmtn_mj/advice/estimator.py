@@ -30,6 +30,8 @@ from msmtn_mj.mesh.graded import EQUILATERAL, plane_frame
 #: Local order of the indicator in the edge length, ``eta_T ~ h^q`` (CST stress error ``O(h)`` times the
 #: square root of the area ``O(h)``).
 ORDER = 2.0
+#: Green strains below this are the round-off of ``F^T F`` (unit-sized terms), not strain.
+STRAIN_ROUNDOFF = 1e-13
 #: One pass of :func:`size_field` changes an edge length by at most this factor either way.
 MAX_CHANGE = 8.0
 
@@ -75,6 +77,7 @@ def triangle_stress(mesh: Mesh, material, u: np.ndarray) -> np.ndarray:
     C = np.einsum("mki,mkj->mij", F, F)
     E = 0.5 * (C - np.eye(2))
     voigt = np.stack([E[:, 0, 0], E[:, 1, 1], 2.0 * E[:, 0, 1]], axis=1)
+    voigt[np.abs(voigt) < STRAIN_ROUNDOFF] = 0.0  # the round-off of F^T F at rest is no strain
     return voigt @ np.asarray(material.D, dtype=np.float64).T
 
 
