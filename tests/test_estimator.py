@@ -115,6 +115,19 @@ def test_size_field_hits_the_count_and_equidistributes():
     np.testing.assert_allclose(predicted, predicted[0], rtol=1e-9)
 
 
+def test_min_size_is_a_floor():
+    """``min_size``: no edge length below it; where it does not bind the field is the free one."""
+    mesh, u, _ = _uniform(10)
+    e = est.estimate(mesh, MATERIAL, u)
+    free = est.size_field(mesh, e, count=500)
+    floor = 0.5 * (free.min() + np.median(free))
+    held = est.size_field(mesh, e, count=500, min_size=floor)
+    assert held.min() == floor
+    np.testing.assert_array_equal(held[free > floor], free[free > floor])
+    with pytest.raises(ValueError, match="min_size"):
+        est.size_field(mesh, e, count=500, min_size=-1.0)
+
+
 def test_load_follows_the_graded_mesh():
     """The point load moves to the graded mesh's vertex at the same position; a linear pressure field stays linear."""
     mesh, fixed, load = _point_square(4)

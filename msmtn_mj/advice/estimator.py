@@ -112,16 +112,22 @@ def edge_lengths(mesh: Mesh) -> np.ndarray:
 
 
 def size_field(mesh: Mesh, est: Estimate, *, relative: float | None = None, count: int | None = None,
-               order: float = ORDER, max_change: float = MAX_CHANGE) -> np.ndarray:  # fmt: skip
+               order: float = ORDER, max_change: float = MAX_CHANGE, min_size: float = 0.0) -> np.ndarray:  # fmt: skip
     r"""``(m,) float`` new edge lengths that equidistribute ``est``'s indicators (module docstring).
 
     Give one of ``relative`` (the relative energy-norm error :math:`\eta` to reach) or ``count`` (about how many
     triangles). With :math:`h' = h (\tau/\eta_T)^{1/q}` the new mesh has about
     :math:`N(\tau) = \sum_T (\eta_T / \tau)^{2/q}` triangles and the squared error :math:`N \tau^2`.
 
+    ``min_size``: no edge below it (an explicit step's limit falls with the smallest triangle); the count is then
+    met before the floor is applied, so a floor adds triangles nowhere and removes them where it binds.
+
     Raises:
-        ValueError: neither or both targets, a target that is not positive, an estimate with no error.
+        ValueError: neither or both targets, a target that is not positive, an estimate with no error, a negative
+            ``min_size``.
     """
+    if not (np.isfinite(min_size) and min_size >= 0):
+        raise ValueError(f"min_size must be a length >= 0, got {min_size!r}")
     if (relative is None) == (count is None):
         raise ValueError("give exactly one of relative= (an error to reach) and count= (triangles)")
     if not order > 0:
@@ -146,7 +152,7 @@ def size_field(mesh: Mesh, est: Estimate, *, relative: float | None = None, coun
             raise ValueError("order 1 gives no relative target (the count is free): pass count=")
     h = edge_lengths(mesh)
     ratio = np.clip((tau / eta) ** (1.0 / order), 1.0 / max_change, max_change)
-    return h * ratio
+    return np.maximum(h * ratio, min_size)
 
 
 def vertex_sizes(mesh: Mesh, h_triangle: np.ndarray) -> np.ndarray:

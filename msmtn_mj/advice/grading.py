@@ -105,7 +105,7 @@ def _at_count(g: Graded, material, h: np.ndarray, count: int, prestress=None) ->
 
 
 def adapt(mesh: Mesh, material, fixed, load: _error.Load, count: int, *, iterations: int = ITERATIONS,
-          prestress=None, start: Graded | None = None) -> Graded:  # fmt: skip
+          prestress=None, start: Graded | None = None, min_size: float = 0.0) -> Graded:  # fmt: skip
     """A mesh of about ``count`` triangles graded by the ZZ estimate under ``load`` (module docstring).
 
     Args:
@@ -117,6 +117,7 @@ def adapt(mesh: Mesh, material, fixed, load: _error.Load, count: int, *, iterati
         iterations: solve-estimate-remesh passes (>= 1).
         prestress: as :func:`~msmtn_mj.statics.solve_static`'s.
         start: an already solved :class:`Graded` to start from instead of ``mesh``.
+        min_size: the smallest edge the size field asks for (:func:`~msmtn_mj.advice.estimator.size_field`).
 
     Returns:
         the last :class:`Graded`, solved.
@@ -127,6 +128,6 @@ def adapt(mesh: Mesh, material, fixed, load: _error.Load, count: int, *, iterati
         raise ValueError(f"iterations must be a whole number >= 1, got {iterations!r}")
     g = start or solve(Graded(mesh, np.asarray(fixed, dtype=np.int64), load), material, prestress)
     for _ in range(int(iterations)):
-        h = _est.size_field(g.mesh, g.estimate, count=int(count))
+        h = _est.size_field(g.mesh, g.estimate, count=int(count), min_size=min_size)
         g = solve(_at_count(g, material, h, int(count), prestress), material, prestress)
     return g

@@ -27,7 +27,8 @@ For every case, level and :data:`VARIANTS` entry (:func:`case_records`), from fl
 * ``family`` (``smooth``, ``point``, ``patch``, ``dynamic``), ``h_over_length`` (mean edge length / the case's
   length scale: disk radius, square side) and, for a patch load, ``h_over_patch`` (mean edge / patch radius):
   what an error model per family is fitted on; ``prestress`` the case's pre-tension (Pa) or ``None``; ``mesh``
-  ``"uniform"`` or ``"graded"`` (``point-square``'s graded levels, :mod:`msmtn_mj.app.bench_truth_graded`).
+  ``"uniform"`` or ``"graded"`` (and ``"graded, min edge H"``: ``point-square``'s graded levels,
+  :mod:`msmtn_mj.app.bench_truth_graded`).
 
 :func:`msmtn_mj.app.bench_truth_report.pareto_front` keeps, per case, the cheapest configuration at each error
 level; the tables and the plot are drawn there too.

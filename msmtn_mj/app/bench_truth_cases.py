@@ -93,7 +93,8 @@ class Level:
         point_loads: ``(n, 3) float`` further dead loads (MuJoCo: ``qfrc_applied`` on the slide joints).
         static: ``(case, model) -> (n, 3) float`` the level's own static solve (``None``:
             :func:`~msmtn_mj.statics.solve_static` from flat).
-        kind: ``"uniform"`` or ``"graded"`` (:mod:`~msmtn_mj.app.bench_truth_graded`), the records' ``mesh``.
+        kind: ``"uniform"`` or ``"graded"`` (:mod:`~msmtn_mj.app.bench_truth_graded`; ``"graded, min edge H"``
+            with a floor), the records' ``mesh``.
     """
 
     case: bc.Case
@@ -229,7 +230,7 @@ def square_truth(cells=SQUARE_TRUTH_CELLS) -> Truth:
 
 def graded_square_levels(quick: bool) -> list[Level]:
     """The point-loaded square on meshes graded by the ZZ estimate (:mod:`~msmtn_mj.app.bench_truth_graded`)."""
-    return [Level(case, loads, kind="graded") for case, loads in graded_square_cases(quick, SQUARE_FORCE)]
+    return [Level(case, loads, kind=kind) for case, loads, kind in graded_square_cases(quick, SQUARE_FORCE)]
 
 
 def point_square() -> TruthCase:
