@@ -69,3 +69,25 @@ def test_unknown_membrane_is_named(tmp_path):
     g, held, _ = _graded(rec, rec.fixed)
     with pytest.raises(RemeshError, match="no membrane 'drum'"):
         graded_scene(SQUARE, "drum", g, held, folder=tmp_path)
+
+
+def test_pinned_vertex_stays_held(tmp_path):
+    """A ``<pin>`` inside the grid: the graded scene holds the vertex at its position through ``fixed=``."""
+    src = tmp_path / "src" / "square_membrane"
+    src.mkdir(parents=True)
+    text = SQUARE.read_text().replace('<contact contype="0" conaffinity="0"/>',
+                                      '<contact contype="0" conaffinity="0"/><pin id="38"/>')  # fmt: skip
+    (src / "scene.xml").write_text(text)
+    _, membranes = load(str(src / "scene.xml"))
+    rec = membranes["square"].record
+    pin = rec.mesh.vertices[38]
+    assert 38 in rec.fixed and 38 not in rec.mesh.boundary_vertices()
+    g, held, _ = _graded(rec, rec.fixed)
+    path = graded_scene(src / "scene.xml", "square", g, held, folder=tmp_path / "out")
+    assert "<pin" not in path.read_text()
+    _, membranes = load(str(path))
+    new = membranes["square"].record
+    j = int(np.linalg.norm(new.mesh.vertices - pin, axis=1).argmin())
+    np.testing.assert_allclose(new.mesh.vertices[j], pin, atol=_FLOAT32_ATOL)
+    assert j in new.fixed
+    np.testing.assert_array_equal(np.sort(new.fixed), held)
