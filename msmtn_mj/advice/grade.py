@@ -127,7 +127,14 @@ def grade(source, name: str, rec, load, configs, tol: float, order: float, *, li
 
     if not flat(rec.mesh) or not regradable(source, rec):
         return None
-    usable = [c for c in configs if math.isfinite(c.model_error) and abs(c.model_error) < tol]
+    usable = [
+        c
+        for c in configs
+        if math.isfinite(c.model_error)
+        and abs(c.model_error) < tol
+        and c.timing is not None
+        and c.timing.us_per_step is not None
+    ]  # not advised, or failed: not here
     if not usable:
         return None
     budget = tol - min(abs(c.model_error) for c in usable)
