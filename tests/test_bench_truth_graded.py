@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from msmtn_mj.app import bench_truth_cases as btc
-from msmtn_mj.app.bench_truth_graded import graded_square_case
+from msmtn_mj.app.bench_truth_graded import graded_square_case, kind
 from msmtn_mj.app.bench_truth_report import COLUMNS, format_report
 
 
+@pytest.mark.slow
 def test_graded_level_is_the_point_loaded_square():
     """Unit area, the rim held, the whole force on the centre vertex, which sits at the origin."""
     case, loads = graded_square_case(200, btc.SQUARE_FORCE)
@@ -21,8 +23,9 @@ def test_graded_level_is_the_point_loaded_square():
 
 def test_records_and_front_name_the_mesh_kind():
     """The level's kind goes into its records' ``mesh`` and the report's columns."""
-    level = btc.Level(*graded_square_case(200, btc.SQUARE_FORCE), kind="graded")
-    assert level.kind == "graded" and btc.square_level(4).kind == "uniform"
+    uniform = btc.square_level(4)
+    level = btc.Level(uniform.case, uniform.point_loads, kind=kind(0.01))
+    assert level.kind == "graded, min edge 0.01" and kind(0.0) == "graded" and uniform.kind == "uniform"
     assert "mesh" in COLUMNS
     rec = {"case": "point-square", "quantity": "centre deflection", "truth": 1.0, "truth_source": "x", "damping": 1.0,
            "model": "msmtn", "integrator": "euler", "mesh": "graded", "triangles": 200, "timestep": 1e-4,
