@@ -122,6 +122,7 @@ CASES = {
     "frictionless": dict(condim=1),
     "pyramidal": dict(condim=3),
     "elliptic": dict(condim=3, cone="elliptic"),
+    "elliptic6": dict(condim=6, cone="elliptic"),  # torsional and rolling friction: five friction rows a contact
     "connect": dict(tip="ghost", connect=True),
 }
 
@@ -151,19 +152,21 @@ def test_native_rows_are_the_python_rows_dense_and_sparse(case, jacobian):
     assert d.ncon > 0
     per_contact = d.contact.dim[: d.ncon] if case != "pyramidal" else 2 * (d.contact.dim[: d.ncon] - 1)
     assert len(rows) == per_contact.sum() == d.nefc  # every row here is a contact of the tip with the drum
-    if case != "elliptic":
+    if not case.startswith("elliptic"):
         assert np.all(sided == 1.0) and np.all(rows[:, CROW.dim] == 0.0)  # contacts: one-sided
         return
     first = d.contact.efc_address[: d.ncon]
     np.testing.assert_array_equal(rows[first, CROW.dim], d.contact.dim[: d.ncon])
     np.testing.assert_array_equal(rows[first, CROW.cone], d.contact.mu[: d.ncon])
-    np.testing.assert_array_equal(rows[first + 1, CROW.cone], d.contact.friction[: d.ncon, 0])
+    assert np.all(d.contact.dim[: d.ncon] == CASES[case]["condim"])
+    for j in range(1, CASES[case]["condim"]):  # friction row j: the contact's friction coefficient j - 1
+        np.testing.assert_array_equal(rows[first + j, CROW.cone], d.contact.friction[: d.ncon, j - 1])
     np.testing.assert_array_equal(sided, np.isin(np.arange(len(rows)), first).astype(float))
 
 
-def _cone_state():
+def _cone_state(case: str = "elliptic"):
     """The elliptic pressed drum's rows, its free positions and velocities and the step, for a penalty check."""
-    m, d, mem = _pressed_state(**CASES["elliptic"])
+    m, d, mem = _pressed_state(**CASES[case])
     system = _system(m, mem)
     rows, _ = constraint_rows(m, d, system)
     assert len(rows) == d.nefc
@@ -172,7 +175,8 @@ def _cone_state():
     return m, d, rows, xf, vel, m.opt.timestep
 
 
-def test_the_elliptic_cone_penalty_is_mujocos_cost_in_every_zone():
+@pytest.mark.parametrize("case", ["elliptic", "elliptic6"])
+def test_the_elliptic_cone_penalty_is_mujocos_cost_in_every_zone(case):
     """The rows' penalty at trial positions against MuJoCo's own ``mj_constraintUpdate`` of the same ``jar``.
 
     The penalty is ``h^2`` times MuJoCo's primal cost (``jar = gap / h^2``) and its gradient ``-J^T efc_force``,
@@ -183,7 +187,7 @@ def test_the_elliptic_cone_penalty_is_mujocos_cost_in_every_zone():
     from msmtn_mj.runtime.native.constraints import hold_rows, penalty, row_gap
     from msmtn_mj.runtime.python.implicit import _Held
 
-    m, d, rows, xf, vel, h = _cone_state()
+    m, d, rows, xf, vel, h = _cone_state(case)
     rng = np.random.default_rng(3)
     hold_rows(rows, len(rows), h, True)
     states = set()
@@ -213,6 +217,42 @@ def test_the_elliptic_cone_penalty_is_mujocos_cost_in_every_zone():
                                   int(mujoco.mjtConstraintState.mjCNSTRSTATE_QUADRATIC),
                                   int(mujoco.mjtConstraintState.mjCNSTRSTATE_CONE))  # fmt: skip
     assert {satisfied, quadratic, cone} <= states, states
+
+
+@pytest.mark.parametrize("case", ["elliptic", "elliptic6"])
+def test_the_native_cone_blocks_are_the_penalty_hessian_each_entry_once(case):
+    """:func:`add_row_blocks` into a full lower-triangle pattern: the central differences of the native gradient.
+
+    Every (row, dof) pair of a contact's rows meets every other once, so an entry counted twice (or a half left
+    out) shows as a factor 2 (or 1/2) off the differences; trial positions put the contacts in all three zones.
+    """
+    from msmtn_mj.runtime.native.constraints import add_row_blocks, hold_rows, penalty
+
+    m, d, rows, xf, vel, h = _cone_state(case)
+    hold_rows(rows, len(rows), h, True)
+    n = len(xf)
+    empty = np.zeros(0, dtype=np.int64)
+    rowptr = np.arange(n + 1, dtype=np.int64) * np.arange(1, n + 2, dtype=np.int64) // 2  # row r at r (r + 1) / 2
+    lin = (0, np.arange(n, dtype=np.int64), np.zeros(n, dtype=np.int64), rowptr, empty, empty, empty, empty, empty,
+           np.zeros((0, 4), np.int64), empty)  # fmt: skip
+    low = np.tril_indices(n)  # row-major (r, c <= r): the order of the rows above
+    rng = np.random.default_rng(5)
+    for scale in np.repeat([1e-5, 1e-4, 1e-3], 3):
+        y = xf + h * vel + scale * rng.standard_normal(n)
+        values = np.zeros(n * (n + 1) // 2)
+        add_row_blocks(values, lin, rows, len(rows), y, xf, vel, h)
+        native = np.zeros((n, n))
+        native[low] = values
+        native = native + np.tril(native, -1).T
+
+        def grad(at):
+            g = np.zeros(n)
+            penalty(rows, len(rows), at, xf, vel, h, g, True)
+            return g
+
+        step = 1e-7 * scale
+        numeric = np.array([(grad(y + step * e) - grad(y - step * e)) / (2 * step) for e in np.eye(n)])
+        np.testing.assert_allclose(native, numeric, rtol=1e-5, atol=1e-5 * np.abs(numeric).max() + 1e-300)
 
 
 def test_a_small_buffer_leaves_rows_out_and_counts_them():
