@@ -1,7 +1,7 @@
 r"""Block-Jacobi preconditioned conjugate gradient for the Newton matrix of a native implicit step.
 
 Not part of the package: :mod:`msmtn_mj.runtime.native.linear` chooses between the direct solvers, and this PCG is only
-the comparison of ``benchmarks/implicit_solvers.py`` (it was ``msmtn_mj/runtime/native/cg.py``; issue 24 may want an
+the comparison of ``benchmarks/implicit_solvers.py`` (it was ``msmtn_mj/native/cg.py``, 96e9123; issue 24 may want an
 iterative solver). Compiled on every run, not cached: :func:`msmtn_mj.runtime.native.kernels.drop_stale_caches` does not
 look here.
 
