@@ -277,6 +277,27 @@ def test_a_buffer_that_cannot_hold_an_elliptic_contact_leaves_all_its_rows_out()
     np.testing.assert_allclose(native, rows[:3], rtol=1e-12, atol=1e-12 * np.abs(rows).max())
 
 
+def test_an_elliptic_contact_with_a_friction_row_on_more_than_nine_membrane_dofs_is_left_out_whole():
+    """A friction row moving ten membrane dofs (its normal row nine or fewer): the contact's rows all left out.
+
+    The Jacobian is edited in place (a self-contact of a membrane whose slide axes are not the contact frame's
+    can do it: a normal along one slide axis, a tangent across two): both readers leave out the contact's
+    ``dim`` rows, count each, and read the other contacts' rows as before.
+    """
+    m, d, mem = _pressed_state(jacobian="dense", **CASES["elliptic"])
+    system = _system(m, mem)
+    before, _ = constraint_rows(m, d, system)
+    first, dim = int(d.contact.efc_address[0]), int(d.contact.dim[0])
+    assert d.ncon >= 2 and dim == 3 and first == 0 and len(before) == d.nefc
+    cols = np.flatnonzero(system >= 0)[:10]
+    d.efc_J[(first + 1) * m.nv + cols] = 0.01  # the first friction row now moves ten membrane dofs
+    rows, left_py = constraint_rows(m, d, system)
+    native, left_native = _native_rows(m, d, system)
+    assert left_py == left_native == dim
+    np.testing.assert_array_equal(rows, before[dim:])
+    np.testing.assert_allclose(native, rows, rtol=1e-12, atol=1e-12 * np.abs(rows).max())
+
+
 def _tendon_drum() -> str:
     """The small drum (6 x 6: 16 free vertices) with a fixed tendon over ten vertices' z slides, its limit violated."""
     m, _ = load_string(_drum(count=6, tip="ghost"))

@@ -20,7 +20,7 @@ the row must then reach ``a_ref - J_other a_other``.
 **Which rows.** Every row with a nonzero Jacobian entry on a membrane dof, at most :data:`MAX_ROW_DOFS` of them
 (a triangle's three vertices). One-sided: frictionless and pyramidal contacts (a pyramid's edges are its friction
 too), joint and tendon limits; two-sided: equality constraints; an elliptic contact's rows held together (below).
-Left out, and counted: rows that move more dofs (an elliptic contact's whole group with its first row) and
+Left out, and counted: rows that move more dofs (an elliptic contact's whole group where one of its rows does) and
 friction-loss rows (a box, not a penalty). A row left out stays in the step's lagged estimate of the other forces
 (:mod:`msmtn_mj.runtime.native.implicit`, "Constraints").
 
@@ -87,11 +87,14 @@ def constraint_rows(model: mujoco.MjModel, data: mujoco.MjData, system: np.ndarr
         kind = int(data.efc_type[i])
         elliptic = kind == _T.mjCNSTR_CONTACT_ELLIPTIC
         first = elliptic and data.contact.efc_address[data.efc_id[i]] == i
+        if first:  # the contact is held whole or not at all: each of its rows on at most MAX_ROW_DOFS dofs
+            dim = int(data.contact.dim[data.efc_id[i]])
+            wide = max(np.count_nonzero((jac[i + j] != 0.0) & (system >= 0)) for j in range(dim)) > MAX_ROW_DOFS
         if elliptic and not first:  # a friction row: held with its contact's first row, or left out with it
             if not group:
                 left_out += cols.size > 0
                 continue
-        elif cols.size == 0 or kind in LEFT_OUT or cols.size > MAX_ROW_DOFS:
+        elif cols.size == 0 or kind in LEFT_OUT or cols.size > MAX_ROW_DOFS or (first and wide):
             left_out += cols.size > 0
             group = False
             continue
@@ -176,7 +179,10 @@ def read_rows(ctx, dptr, qvel, qacc, sysmap, crow):
             group = False
             if taken == 0:
                 continue
-            if taken > 9 or count + dim > crow.shape[0] or kind == _FRICTION_DOF or kind == _FRICTION_TENDON:
+            wide = taken > 9
+            for j in range(1, dim):  # the contact is held whole or not at all: each of its rows on at most 9 dofs
+                wide = wide or _membrane_dofs(i + j, sparse, nv, rowadr, rownnz, jac_at, colind_at, sysmap) > 9
+            if wide or count + dim > crow.shape[0] or kind == _FRICTION_DOF or kind == _FRICTION_TENDON:
                 left_out += 1
                 continue
             group = first
@@ -196,6 +202,19 @@ def read_rows(ctx, dptr, qvel, qacc, sysmap, crow):
         start_of = i if first else start_of
         count += 1
     return count, left_out
+
+
+@njit(**NJIT_OPTIONS)
+def _membrane_dofs(i, sparse, nv, rowadr, rownnz, jac_at, colind_at, sysmap):
+    """The number of membrane dofs row ``i`` of ``efc_J`` moves (nonzero entries on them)."""
+    start, nnz = (rowadr[i], rownnz[i]) if sparse else (i * nv, nv)
+    vals = carray(_ptr_f64(jac_at + 8 * start), (nnz,))
+    cols = carray(_ptr_i32(colind_at + 4 * start), (nnz,)) if sparse else carray(_ptr_i32(0), (0,))
+    taken = 0
+    for t in range(nnz):
+        if sysmap[cols[t] if sparse else t] >= 0 and vals[t] != 0.0:
+            taken += 1
+    return taken
 
 
 @njit(**NJIT_OPTIONS)
