@@ -122,6 +122,7 @@ CASES = {
     "frictionless": dict(condim=1),
     "pyramidal": dict(condim=3),
     "elliptic": dict(condim=3, cone="elliptic"),
+    "elliptic6": dict(condim=6, cone="elliptic"),  # torsional and rolling friction: five friction rows a contact
     "connect": dict(tip="ghost", connect=True),
 }
 
@@ -151,19 +152,21 @@ def test_native_rows_are_the_python_rows_dense_and_sparse(case, jacobian):
     assert d.ncon > 0
     per_contact = d.contact.dim[: d.ncon] if case != "pyramidal" else 2 * (d.contact.dim[: d.ncon] - 1)
     assert len(rows) == per_contact.sum() == d.nefc  # every row here is a contact of the tip with the drum
-    if case != "elliptic":
+    if not case.startswith("elliptic"):
         assert np.all(sided == 1.0) and np.all(rows[:, CROW.dim] == 0.0)  # contacts: one-sided
         return
     first = d.contact.efc_address[: d.ncon]
     np.testing.assert_array_equal(rows[first, CROW.dim], d.contact.dim[: d.ncon])
     np.testing.assert_array_equal(rows[first, CROW.cone], d.contact.mu[: d.ncon])
-    np.testing.assert_array_equal(rows[first + 1, CROW.cone], d.contact.friction[: d.ncon, 0])
+    assert np.all(d.contact.dim[: d.ncon] == CASES[case]["condim"])
+    for j in range(1, CASES[case]["condim"]):  # friction row j: the contact's friction coefficient j - 1
+        np.testing.assert_array_equal(rows[first + j, CROW.cone], d.contact.friction[: d.ncon, j - 1])
     np.testing.assert_array_equal(sided, np.isin(np.arange(len(rows)), first).astype(float))
 
 
-def _cone_state():
+def _cone_state(case: str = "elliptic"):
     """The elliptic pressed drum's rows, its free positions and velocities and the step, for a penalty check."""
-    m, d, mem = _pressed_state(**CASES["elliptic"])
+    m, d, mem = _pressed_state(**CASES[case])
     system = _system(m, mem)
     rows, _ = constraint_rows(m, d, system)
     assert len(rows) == d.nefc
@@ -172,7 +175,8 @@ def _cone_state():
     return m, d, rows, xf, vel, m.opt.timestep
 
 
-def test_the_elliptic_cone_penalty_is_mujocos_cost_in_every_zone():
+@pytest.mark.parametrize("case", ["elliptic", "elliptic6"])
+def test_the_elliptic_cone_penalty_is_mujocos_cost_in_every_zone(case):
     """The rows' penalty at trial positions against MuJoCo's own ``mj_constraintUpdate`` of the same ``jar``.
 
     The penalty is ``h^2`` times MuJoCo's primal cost (``jar = gap / h^2``) and its gradient ``-J^T efc_force``,
@@ -183,7 +187,7 @@ def test_the_elliptic_cone_penalty_is_mujocos_cost_in_every_zone():
     from msmtn_mj.runtime.native.constraints import hold_rows, penalty, row_gap
     from msmtn_mj.runtime.python.implicit import _Held
 
-    m, d, rows, xf, vel, h = _cone_state()
+    m, d, rows, xf, vel, h = _cone_state(case)
     rng = np.random.default_rng(3)
     hold_rows(rows, len(rows), h, True)
     states = set()
@@ -215,6 +219,42 @@ def test_the_elliptic_cone_penalty_is_mujocos_cost_in_every_zone():
     assert {satisfied, quadratic, cone} <= states, states
 
 
+@pytest.mark.parametrize("case", ["elliptic", "elliptic6"])
+def test_the_native_cone_blocks_are_the_penalty_hessian_each_entry_once(case):
+    """:func:`add_row_blocks` into a full lower-triangle pattern: the central differences of the native gradient.
+
+    Every (row, dof) pair of a contact's rows meets every other once, so an entry counted twice (or a half left
+    out) shows as a factor 2 (or 1/2) off the differences; trial positions put the contacts in all three zones.
+    """
+    from msmtn_mj.runtime.native.constraints import add_row_blocks, hold_rows, penalty
+
+    m, d, rows, xf, vel, h = _cone_state(case)
+    hold_rows(rows, len(rows), h, True)
+    n = len(xf)
+    empty = np.zeros(0, dtype=np.int64)
+    rowptr = np.arange(n + 1, dtype=np.int64) * np.arange(1, n + 2, dtype=np.int64) // 2  # row r at r (r + 1) / 2
+    lin = (0, np.arange(n, dtype=np.int64), np.zeros(n, dtype=np.int64), rowptr, empty, empty, empty, empty, empty,
+           np.zeros((0, 4), np.int64), empty)  # fmt: skip
+    low = np.tril_indices(n)  # row-major (r, c <= r): the order of the rows above
+    rng = np.random.default_rng(5)
+    for scale in np.repeat([1e-5, 1e-4, 1e-3], 3):
+        y = xf + h * vel + scale * rng.standard_normal(n)
+        values = np.zeros(n * (n + 1) // 2)
+        add_row_blocks(values, lin, rows, len(rows), y, xf, vel, h)
+        native = np.zeros((n, n))
+        native[low] = values
+        native = native + np.tril(native, -1).T
+
+        def grad(at):
+            g = np.zeros(n)
+            penalty(rows, len(rows), at, xf, vel, h, g, True)
+            return g
+
+        step = 1e-7 * scale
+        numeric = np.array([(grad(y + step * e) - grad(y - step * e)) / (2 * step) for e in np.eye(n)])
+        np.testing.assert_allclose(native, numeric, rtol=1e-5, atol=1e-5 * np.abs(numeric).max() + 1e-300)
+
+
 def test_a_small_buffer_leaves_rows_out_and_counts_them():
     """A buffer of two rows on a state with more: two read, the others counted as left out, nothing written past."""
     m, d, mem = _pressed_state(condim=3)
@@ -235,6 +275,27 @@ def test_a_buffer_that_cannot_hold_an_elliptic_contact_leaves_all_its_rows_out()
     native, left_out = _native_rows(m, d, system, capacity=4)
     assert len(native) == 3 and left_out == len(rows) - 3
     np.testing.assert_allclose(native, rows[:3], rtol=1e-12, atol=1e-12 * np.abs(rows).max())
+
+
+def test_an_elliptic_contact_with_a_friction_row_on_more_than_nine_membrane_dofs_is_left_out_whole():
+    """A friction row moving ten membrane dofs (its normal row nine or fewer): the contact's rows all left out.
+
+    The Jacobian is edited in place (a self-contact of a membrane whose slide axes are not the contact frame's
+    can do it: a normal along one slide axis, a tangent across two): both readers leave out the contact's
+    ``dim`` rows, count each, and read the other contacts' rows as before.
+    """
+    m, d, mem = _pressed_state(jacobian="dense", **CASES["elliptic"])
+    system = _system(m, mem)
+    before, _ = constraint_rows(m, d, system)
+    first, dim = int(d.contact.efc_address[0]), int(d.contact.dim[0])
+    assert d.ncon >= 2 and dim == 3 and first == 0 and len(before) == d.nefc
+    cols = np.flatnonzero(system >= 0)[:10]
+    d.efc_J[(first + 1) * m.nv + cols] = 0.01  # the first friction row now moves ten membrane dofs
+    rows, left_py = constraint_rows(m, d, system)
+    native, left_native = _native_rows(m, d, system)
+    assert left_py == left_native == dim
+    np.testing.assert_array_equal(rows, before[dim:])
+    np.testing.assert_allclose(native, rows, rtol=1e-12, atol=1e-12 * np.abs(rows).max())
 
 
 def _tendon_drum() -> str:
