@@ -42,7 +42,7 @@
       <!-- 9 x 9 points 0.025 m apart; vertex (ix, iy) is number 9 ix + iy, the centre 40. -->
       <flexcomp name="drum" type="grid" dim="2" count="9 9 1" spacing="0.025 0.025 1" radius="0.002"
                 rgba="0.2 0.6 0.3 1">
-        <!-- frictionless; the rest of the contact is the membrane default (msmtn_mj.contact), made for light vertices -->
+        <!-- frictionless; the rest of the contact is the membrane default (msmtn_mj.scene.contact), made for light vertices -->
         <contact selfcollide="none" condim="1"/>
         <edge damping="1e-6"/>
       </flexcomp>

@@ -267,6 +267,13 @@ def _constraint_probe(jacobian: str) -> mujoco.MjData:
     return data
 
 
+def _contact_fields(d: mujoco.MjData, off: dict[str, int]) -> list[float]:
+    """``[mu, *friction]`` of ``d``'s last contact, read at the offsets ``off`` (``d.ncon > 0``)."""
+    last = ctypes.c_int64.from_address(d._address + off["contact"]).value + (d.ncon - 1) * off["contact_size"]
+    read = [ctypes.c_double.from_address(last + off["contact_mu"]).value]
+    return read + [ctypes.c_double.from_address(last + off["contact_friction"] + 8 * j).value for j in range(5)]
+
+
 @functools.lru_cache(maxsize=1)
 def constraint_offsets() -> dict[str, int]:
     """Byte offsets of :data:`CONSTRAINT_FIELDS`, ``nefc`` and ``mjContact``'s fields; ``nefc``'s size in bytes.
@@ -297,10 +304,7 @@ def constraint_offsets() -> dict[str, int]:
         bad = [f for f in fields if word(d._address + off[f]).value != getattr(d, f).ctypes.data]
         if count.from_address(d._address + off["nefc"]).value != d.nefc or d.nefc == 0:
             bad.append("nefc")
-        last = word(d._address + off["contact"]).value + (d.ncon - 1) * off["contact_size"]
-        held = [ctypes.c_double.from_address(last + off["contact_mu"]).value]
-        held += [ctypes.c_double.from_address(last + off["contact_friction"] + 8 * j).value for j in range(5)]
-        if d.ncon == 0 or held != [d.contact.mu[-1], *d.contact.friction[-1]]:
+        if d.ncon == 0 or _contact_fields(d, off) != [d.contact.mu[-1], *d.contact.friction[-1]]:
             bad.append("contact")  # its pointer and the fields read in it
         if bad:
             raise RuntimeError(f"mjData fields {bad} are not where this MuJoCo's declarations put them")
