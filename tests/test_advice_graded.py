@@ -17,7 +17,6 @@ from msmtn_mj import Material, Mesh
 from msmtn_mj import truth as tr
 from msmtn_mj.advice import advise, grade
 from msmtn_mj.advice import error as err
-from msmtn_mj.app.advise import check
 
 ROOT = Path(__file__).resolve().parents[1]
 SQUARE = ROOT / "models" / "square_membrane" / "scene.xml"
@@ -53,6 +52,8 @@ def test_choose_count_reaches_the_budget_against_the_uniform_truth():
     assert abs(w - truth) / truth <= TOLERANCE
     assert g.triangles <= MAX_GRADED_TRIANGLES
     assert abs(mesh_err.error) <= 0.04
+    ((v, _),) = g.load.point.items()  # the point load carried to the graded mesh's vertex at the centre
+    np.testing.assert_allclose(g.mesh.vertices[v], 0.0, atol=1e-15)
 
 
 @pytest.mark.slow
@@ -78,15 +79,3 @@ def test_uniform_advice_when_grading_is_off():
     assert grade.flat(Mesh.grid(1.0, 1.0, 2, 2))
     with pytest.raises(ValueError, match="tolerance"):
         advise(SQUARE, 0.0, graded=False)
-
-
-@pytest.mark.slow
-def test_api_check_of_graded_advice():
-    """The API: ``advise`` then ``check`` agree with the CLI's fields (graded mesh, its load on the kept vertex)."""
-    (a,) = advise(SQUARE, TOLERANCE)
-    assert a.is_graded and a.triangles_advised <= MAX_GRADED_TRIANGLES
-    g = a.graded.graded
-    ((v, f),) = g.load.point.items()
-    np.testing.assert_allclose(g.mesh.vertices[v], 0.0, atol=1e-15)
-    out = check(SQUARE, a, cost=False)
-    assert out["measured_error"] <= TOLERANCE

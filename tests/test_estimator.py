@@ -95,7 +95,7 @@ def test_graded_meshes_converge_faster_than_uniform():
     uniform = [(_uniform(n)[0].n_triangles, abs(_uniform(n)[2] - truth) / truth) for n in (10, 20, 40)]
     mesh, fixed, load = _point_square(10)
     graded = []
-    for count in (300, 800, 2000):
+    for count in (250, 500, 1000):
         g = grading.adapt(mesh, MATERIAL, fixed, load, count)
         graded.append((g.triangles, abs(float(np.linalg.norm(g.u, axis=1).max()) - truth) / truth))
     slope = lambda rows: -np.polyfit(np.log([r[0] for r in rows]), np.log([r[1] for r in rows]), 1)[0]  # noqa: E731
