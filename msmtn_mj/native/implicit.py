@@ -20,12 +20,16 @@ semidefinite at any state
 and equal to MSMTN's condensed stiffness at rest (that is how its springs are identified).
 
 **Solve.** :math:`A` is factored as :math:`L D L^T` on its envelope in reverse Cuthill–McKee order
-(:mod:`msmtn_mj.native.solve`), and the factor is kept across iterations and steps (a modified Newton method)
-while it earns its keep: a step taken with a kept factor must reduce the gradient norm by
-:data:`REFACTOR_RATIO`, else it is discarded and the matrix rebuilt at the current iterate; also when ``h``
-changes. Each iteration takes the step :math:`-A^{-1}\nabla\Phi` (mass-scaled steepest descent without a
-factor), capped at ``max_move`` per coordinate, and halves it until :math:`\Phi` decreases (Armijo), so every
-iteration decreases :math:`\Phi`; iterations stop when :math:`|\nabla\Phi| \le` ``rtol``
+(:mod:`msmtn_mj.native.solve`), and the factor is kept across iterations and steps while it earns its keep. A
+kept factor (positive definite) preconditions conjugate gradients on the current Newton matrix (:func:`_pcg`, its
+products forward differences of :math:`\nabla\Phi`: an inexact Newton step, to :data:`CG_RTOL` of the gradient);
+when they do not converge in :data:`CG_MAX` iterations the matrix is rebuilt at the next iterate. (Before, a step of
+the kept factor alone had to reduce the gradient norm by :data:`REFACTOR_RATIO`, else it was discarded and the
+matrix rebuilt: 6.8 factorisations a step at 20 ms on 20,000 triangles; that test still holds for an indefinite
+kept factor.) The matrix is also rebuilt when ``h`` changes. A fresh factor takes the step
+:math:`-A^{-1}\nabla\Phi` (mass-scaled steepest descent without a factor). Each step is capped at ``max_move``
+per coordinate and halved until :math:`\Phi` decreases (Armijo), so every iteration decreases :math:`\Phi`;
+iterations stop when :math:`|\nabla\Phi| \le` ``rtol``
 :math:`(|M(\hat x - x)|/h^2 + |f|)` :math:`+` :data:`GROSS_ROUNDOFF` :math:`2 E / L`, as in
 :mod:`msmtn_mj.dynamics.implicit`: :math:`E` the elastic energy, :math:`L` the median rest edge. The last term is
 a round-off floor at the scale of the membrane's gross forces: a pre-stressed membrane at rest has
@@ -105,6 +109,20 @@ GROSS_ROUNDOFF = 1e-11
 #: Changes of the potential below this fraction of it are round-off: a trial there is accepted when it
 #: reduces the gradient norm instead.
 ROUNDOFF = 1e-13
+#: The conjugate gradients on the current Newton matrix, preconditioned by a kept factor, stop once their residual
+#: is this fraction of the gradient's norm (an inexact Newton step: Dembo, Eisenstat & Steihaug 1982), or
+#: :data:`CG_FLOOR` of the gradient tolerance.
+CG_RTOL = 0.3
+#: ... the last iteration of a step lands this far below the tolerance (at half of it the paper's square settled
+#: 1.4e-6 off the static solution, at a gradient tolerance of 1e-6).
+CG_FLOOR = 0.1
+#: ... or after this many iterations; the factor is then rebuilt at the next iterate. One factorisation costs about
+#: 8 (5,000 triangles) to 12 (20,000) solves with it.
+CG_MAX = 3
+#: The conjugate gradients' Hessian products are forward differences of the gradient over a move of this fraction
+#: of ``max_move`` at the largest coordinate: a relative error of about that size from the curvature, and 1e-16
+#: over it from round-off.
+FD_MOVE = 1e-6
 
 
 @njit(**nk.NJIT_OPTIONS)
@@ -126,6 +144,7 @@ def _potential(yf, ypts, xf, xhat, mass, h, alpha, tri, k, bary, st, kind, steps
     inverted triangle).
     """
     f[:] = 0.0
+    hist[HIST.evaluations] += 1
     energy, _, failed, worst = na.accumulate(ypts, tri, k, bary, st, kind, steps, tol, max_iter, sidx, f, buf)
     hist[HIST.unconverged_slaves] += failed
     hist[HIST.energy] = energy
@@ -216,7 +235,17 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
         accepted = False
         for _attempt in range(3):  # the kept factor; if its step fails, a fresh one; if uphill, the CST one
             factored, indefinite = hist[HIST.dt] == h, hist[HIST.indefinite] != 0
-            slope = _direction(values, lin, g, dy, work, mdiag, factored, indefinite)
+            krylov = factored and not indefinite and not fresh and opts[OPT.cg_max] > 0
+            converged = True
+            if krylov:  # the kept factor preconditions conjugate gradients on the current Newton matrix
+                target = max(opts[OPT.cg_rtol] * gnorm, CG_FLOOR * tol_g)
+                slope, ncg, converged = _pcg(values, lin, g, target, dy, vecs, work, yf, trial_f, x, sidx, trial, xf,
+                                             xhat, args, ftrial, buf, hist, opts[OPT.max_move],
+                                             int(opts[OPT.cg_max]))  # fmt: skip
+                hist[HIST.cg_iterations] += ncg
+                krylov = slope < math.inf
+            if not krylov:
+                slope = _direction(values, lin, g, dy, work, mdiag, factored, indefinite)
             if slope == math.inf:
                 fresh = _refactor(y, yf, model, cons, True)
                 continue
@@ -234,7 +263,7 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
                 # a state that can be evaluated, and Armijo, or for a change below round-off a smaller gradient
                 decrease = phi_t <= phi + ARMIJO * t * slope
                 accepted = phi_t < math.inf and (decrease or (phi_t <= phi + ROUNDOFF * abs(phi) and gt < gnorm))
-                if accepted and not fresh and gt > REFACTOR_RATIO * gnorm and gt > tol_g:
+                if accepted and not fresh and not krylov and gt > REFACTOR_RATIO * gnorm and gt > tol_g:
                     accepted = False  # a kept factor must earn its keep: a fresh one instead
                     break
                 if accepted:
@@ -253,6 +282,8 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
         phi, energy = phi_t, energy_t
         iterations += 1
         fresh = False
+        if not converged:  # the kept factor is too far off to precondition: a fresh one at the next iterate
+            hist[HIST.dt] = 0.0
     for i in range(nsys):  # the membrane's own force at y: MuJoCo applies the constraints' (the penalty's)
         vecs[VEC.dprev, i] = yf[i] - xhat[i]
         vecs[VEC.feff, i] = mass[i] * (yf[i] - xhat[i]) / (h * h)
@@ -284,6 +315,81 @@ def _gradient(yf, xf, xhat, f, mass, h, alpha, g, cons):
     for i in range(yf.shape[0]):
         gnorm += g[i] * g[i]
     return math.sqrt(gnorm), math.sqrt(fnorm)
+
+
+@njit(**nk.NJIT_OPTIONS)
+def _pcg(values, lin, g, target, dy, vecs, work, yf, trial_f, x, sidx, trial, xf, xhat, args, ftrial, buf, hist,
+         move, cg_max):  # fmt: skip
+    r"""``dy`` := conjugate gradients on :math:`A(y)\,dy = -g`, preconditioned by the kept factor in ``values``.
+
+    The products :math:`A p` are forward differences of :math:`\nabla\Phi` (:data:`FD_MOVE`; one evaluation each,
+    positions ``trial_f``/``trial``, forces ``ftrial``), so :math:`A` is the exact Hessian of the current iterate
+    whatever the kept factor's tangent was. Stops at a residual ``target``, after :data:`CG_MAX` iterations, at
+    negative curvature (Steihaug 1983: the iterate so far, or the preconditioned gradient at the first) or where
+    the potential cannot be evaluated. Scratch rows ``cgr, cgz, cgp, cgq`` of ``vecs``.
+
+    Returns:
+        ``(slope, iterations, converged)``: the slope ``dy . g`` (``inf`` when the preconditioner is not positive
+        on the gradient: the caller then takes the factor's own step), iterations, whether ``target`` was reached.
+    """
+    r, z, p, q = vecs[VEC.cgr], vecs[VEC.cgz], vecs[VEC.cgp], vecs[VEC.cgq]
+    mass, h, alpha, cons = args[0], args[1], args[2], args[-1]
+    n = g.shape[0]
+    for i in range(n):
+        r[i], dy[i] = -g[i], 0.0
+    nl.solve(values, lin, r, z, work)
+    rz = 0.0
+    for i in range(n):
+        rz += r[i] * z[i]
+        p[i] = z[i]
+    if not rz > 0.0:
+        return math.inf, 0, False
+    iterations, moved, converged = 0, False, False
+    for _ in range(cg_max):
+        big = 0.0
+        for i in range(n):
+            big = max(big, abs(p[i]))
+        delta = FD_MOVE * move / max(big, 1e-300)
+        for i in range(n):
+            trial_f[i] = yf[i] + delta * p[i]
+        _place(trial_f, x, sidx, trial)
+        if _potential(trial_f, trial, xf, xhat, *args, ftrial, buf, hist) == math.inf:
+            break
+        _gradient(trial_f, xf, xhat, ftrial, mass, h, alpha, q, cons)
+        iterations += 1
+        pq = 0.0
+        for i in range(n):
+            q[i] = (q[i] - g[i]) / delta
+            pq += p[i] * q[i]
+        if not pq > 0.0:  # negative curvature (or NaN)
+            break
+        a = rz / pq
+        rnorm = 0.0
+        for i in range(n):
+            dy[i] += a * p[i]
+            r[i] -= a * q[i]
+            rnorm += r[i] * r[i]
+        moved = True
+        if math.sqrt(rnorm) <= target:
+            converged = True
+            break
+        nl.solve(values, lin, r, z, work)
+        rz_new = 0.0
+        for i in range(n):
+            rz_new += r[i] * z[i]
+        if not rz_new > 0.0:
+            break
+        beta, rz = rz_new / rz, rz_new
+        for i in range(n):
+            p[i] = z[i] + beta * p[i]
+    if not moved:  # the preconditioned gradient: the kept factor's own step
+        nl.solve(values, lin, g, dy, work)
+        for i in range(n):
+            dy[i] = -dy[i]
+    slope = 0.0
+    for i in range(n):
+        slope += dy[i] * g[i]
+    return (slope if slope < 0.0 else math.inf), iterations, converged
 
 
 @njit(**nk.NJIT_OPTIONS)
@@ -346,9 +452,10 @@ def _refactor(y, yf, model, cons, cst):
 #: factorisations (those that fell back to the CST tangent, those that failed), line searches that found no
 #: decrease, slaves left unconverged (in any evaluation, rejected trials included), steps that started in a state
 #: the model cannot evaluate, steps that ended below the energy floor, constraint rows held and left out
-#: ("Constraints").
+#: ("Constraints"), conjugate-gradient iterations and evaluations of the potential ("Solve").
 STAT_NAMES = ("steps", "iterations", "factorisations", "cst_factorisations", "failed_factorisations", "stalls",
-              "unconverged_slaves", "infeasible_starts", "negative_energy", "constrained", "dropped_rows")  # fmt: skip
+              "unconverged_slaves", "infeasible_starts", "negative_energy", "constrained", "dropped_rows",
+              "cg_iterations", "evaluations")  # fmt: skip
 
 
 def stats_of(hist: np.ndarray) -> dict[str, int]:
@@ -409,7 +516,8 @@ class NativeImplicitStep:
         # native callback keeps its own per mjData and uses this object as a template only)
         self.hist = np.zeros(HIST.size)
         self.opts = pack(OPT, np.float64, rtol=rtol, max_newton=max_newton, max_move=max_move(native), dt=0.0,
-                         alpha=alpha, energy_floor=energy_floor(kinematics.D, kinematics.at))  # fmt: skip
+                         alpha=alpha, energy_floor=energy_floor(kinematics.D, kinematics.at), cg_rtol=CG_RTOL,
+                         cg_max=CG_MAX)  # fmt: skip
         self.slave = (int(steps), float(tol), int(max_iter))
         self.iterations = 0
 

@@ -117,23 +117,27 @@ DEAD = record("Dead", ("reason", "element", "time", "value"))
 #: evaluated (slaves that cannot be placed: a wrecked state), the elastic energy of the last evaluation (scratch)
 #: and a counter of steps that ended below the energy floor (a runaway); a signature of the set of vertices
 #: constrained in the kept factor, counters of constraint rows taken and of those left out (beyond the buffer,
-#: or moving too many membrane dofs) (``native.implicit``, "Constraints").
+#: or moving too many membrane dofs) (``native.implicit``, "Constraints"); counters of the conjugate-gradient
+#: iterations preconditioned by a kept factor and of the potential's evaluations (line-search trials and the
+#: conjugate gradients' Hessian products included) (``native.implicit``, "Solve").
 HIST = record("History", (
     "have", "dt", "time", "out", "steps", "iterations", "factorisations", "failed_factorisations", "stalls",
     "unconverged_slaves", "cst_factorisations", "indefinite", "infeasible_starts", "energy", "negative_energy",
-    "contacts", "constrained", "dropped_rows",
+    "contacts", "constrained", "dropped_rows", "cg_iterations", "evaluations",
 ))  # fmt: skip
 #: Options: gradient tolerance, Newton iterations per step, largest move of a coordinate in one iteration,
-#: timestep, mass damping alpha, energy floor (``dynamics.implicit.energy_floor``).
-OPT = record("Options", ("rtol", "max_newton", "max_move", "dt", "alpha", "energy_floor"))
+#: timestep, mass damping alpha, energy floor (``dynamics.implicit.energy_floor``), the conjugate gradients'
+#: relative residual and iterations (``native.implicit.CG_RTOL``, ``CG_MAX``; 0 iterations: none).
+OPT = record("Options", ("rtol", "max_newton", "max_move", "dt", "alpha", "energy_floor", "cg_rtol", "cg_max"))
 #: Rows of the per-step vectors ``(VEC.size, N)``: previous velocity, effective force and correction (the
 #: history), then scratch: positions, prediction, velocities, iterate, trial iterate, forces there and at the
 #: trial, gradient, step, solve work, mass diagonal of the Newton matrix, the force of the constraint rows the
 #: previous step held (history), the host's forces known at this step (input: ``scene.host_forces.known_forces``) and at
-#: the previous one (history).
+#: the previous one (history); the conjugate gradients' residual, preconditioned residual, direction and Hessian
+#: product (scratch).
 VEC = record("Vectors", (
     "prev", "feff", "dprev", "x", "xhat", "vel", "y", "ytrial", "f", "ftrial", "g", "step", "work", "mdiag", "fheld",
-    "known", "kprev",
+    "known", "kprev", "cgr", "cgz", "cgp", "cgq",
 ))  # fmt: skip
 #: A constraint row of an implicit step (``native.implicit``, "Constraints"), one of MuJoCo's ``efc`` rows that
 #: moves the membrane: the system indices of the membrane dofs it moves (-1: none) and its Jacobian there, MuJoCo's
