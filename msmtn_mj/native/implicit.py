@@ -220,6 +220,9 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
     if phi == math.inf:  # neither start can be evaluated: the line search accepts only states that can
         hist[HIST.infeasible_starts] += 1
     model = (kind, tri, k, st, kv, dmat, pos, diag, mdiag, values, lin, hist, h, work)
+    # conjugate gradients want a positive definite preconditioner; msmtn-classic keeps its exact indefinite factor
+    # as before (not measured with the CST one in its place)
+    definite = opts[OPT.cg_max] > 0 and kind != nk.KIND_CLASSIC
     fresh = False  # whether the factor was built at the current iterate
     iterations = 0
     for _ in range(int(opts[OPT.max_newton])):
@@ -231,7 +234,7 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
             break
         if not fresh and hist[HIST.dt] != h:
             _potential(yf, y, xf, xhat, *args, work, buf, hist)  # the slaves at y
-            fresh = _refactor(y, yf, model, cons, False)
+            fresh = _refactor(y, yf, model, cons, False, definite)
         accepted = False
         for _attempt in range(3):  # the kept factor; if its step fails, a fresh one; if uphill, the CST one
             factored, indefinite = hist[HIST.dt] == h, hist[HIST.indefinite] != 0
@@ -247,7 +250,7 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
             if not krylov:
                 slope = _direction(values, lin, g, dy, work, mdiag, factored, indefinite)
             if slope == math.inf:
-                fresh = _refactor(y, yf, model, cons, True)
+                fresh = _refactor(y, yf, model, cons, True, definite)
                 continue
             big = 0.0
             for i in range(nsys):
@@ -272,7 +275,7 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
             if accepted or fresh:
                 break
             _potential(yf, y, xf, xhat, *args, work, buf, hist)
-            fresh = _refactor(y, yf, model, cons, False)
+            fresh = _refactor(y, yf, model, cons, False, definite)
         if not accepted:
             hist[HIST.stalls] += 1
             break
@@ -416,7 +419,7 @@ def _direction(values, lin, g, dy, work, mdiag, factored, indefinite):
 
 
 @njit(**nk.NJIT_OPTIONS)
-def _refactor(y, yf, model, cons, cst):
+def _refactor(y, yf, model, cons, cst, definite):
     """Assemble and factor (``L D L^T``) the Newton matrix at ``y`` (``yf``); ``hist[HIST.dt]`` becomes ``h``.
 
     ``model``: ``(kind, tri, k, st, kv, dmat, pos, diag, mdiag, values, lin, hist, h, work)``; ``cons``:
@@ -424,7 +427,9 @@ def _refactor(y, yf, model, cons, cst):
     model's exact tangent (``st`` must hold the slaves at ``y``), unless ``cst``, for ``msmtn-linear`` and
     ``msmtn`` with a tension field (no exact tangent here) or when its factorisation fails: then the CST tangent
     without compression, positive definite. ``hist[HIST.indefinite]`` records whether the factor has negative
-    pivots; ``hist[HIST.dt]`` is 0 if even that factorisation failed.
+    pivots; ``hist[HIST.dt]`` is 0 if even that factorisation failed. With ``definite``, an exact tangent with
+    negative pivots is replaced by the CST one too: it preconditions conjugate gradients on the exact Newton
+    matrix (:func:`_pcg`), which need a positive definite preconditioner.
     """
     kind, tri, k, st, kv, dmat, pos, diag, mdiag, values, lin, hist, h, work = model
     crow, ncrow, xf, vel, _ = cons
@@ -433,7 +438,7 @@ def _refactor(y, yf, model, cons, cst):
         nt.assemble(y, tri, k, st, kind, kv, dmat, pos, diag, mdiag, values, False)
         nc.add_row_blocks(values, lin, crow, ncrow, yf, xf, vel, h)
         row, negatives = nl.factor(values, lin, work)
-        if row < 0:
+        if row < 0 and not (definite and negatives > 0):
             hist[HIST.dt], hist[HIST.indefinite] = h, 1.0 if negatives > 0 else 0.0
             return True
     hist[HIST.cst_factorisations] += 1
