@@ -20,15 +20,13 @@ semidefinite at any state
 and equal to MSMTN's condensed stiffness at rest (that is how its springs are identified).
 
 **Solve.** :math:`A` is factored as :math:`L D L^T` on its envelope in reverse Cuthill–McKee order
-(:mod:`msmtn_mj.native.solve`), and the factor is kept across iterations and steps while it earns its keep: a
-step taken with a kept factor must reduce the gradient norm by :data:`REFACTOR_RATIO`, else it is discarded. The
-first time in a step, the matrix is then rebuilt at the current iterate; after that, the kept factor (positive
-definite) first preconditions conjugate gradients on the current Newton matrix (:func:`_pcg`, its products forward
-differences of :math:`\nabla\Phi`: an inexact Newton step, to :data:`CG_RTOL` of the gradient), and only when
-these do not converge in :data:`CG_MAX` iterations is the matrix rebuilt (at the next iterate). At 2 ms a step
-rarely needs one fresh factor and the kept factor's own steps are the cheapest; at 20 ms on 20,000 triangles it
-took 6.8 fresh factors a step before the conjugate gradients, 1.7 with them. The matrix is also rebuilt when ``h``
-changes. A fresh factor takes the step
+(:mod:`msmtn_mj.native.solve`), and the factor is kept across iterations and steps while it earns its keep. A
+kept factor (positive definite) preconditions conjugate gradients on the current Newton matrix (:func:`_pcg`, its
+products forward differences of :math:`\nabla\Phi`: an inexact Newton step, to :data:`CG_RTOL` of the gradient);
+when they do not converge in :data:`CG_MAX` iterations the matrix is rebuilt at the next iterate. (Before, a step of
+the kept factor alone had to reduce the gradient norm by :data:`REFACTOR_RATIO`, else it was discarded and the
+matrix rebuilt: 6.8 factorisations a step at 20 ms on 20,000 triangles; that test still holds for an indefinite
+kept factor.) The matrix is also rebuilt when ``h`` changes. A fresh factor takes the step
 :math:`-A^{-1}\nabla\Phi` (mass-scaled steepest descent without a factor). Each step is capped at ``max_move``
 per coordinate and halved until :math:`\Phi` decreases (Armijo), so every iteration decreases :math:`\Phi`;
 iterations stop when :math:`|\nabla\Phi| \le` ``rtol``
@@ -226,7 +224,6 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
     # as before (not measured with the CST one in its place)
     definite = opts[OPT.cg_max] > 0 and kind != nk.KIND_CLASSIC
     fresh = False  # whether the factor was built at the current iterate
-    start = hist[HIST.factorisations]
     iterations = 0
     for _ in range(int(opts[OPT.max_newton])):
         gnorm, fnorm = _gradient(yf, xf, xhat, f, mass, h, alpha, g, cons)
@@ -238,10 +235,10 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
         if not fresh and hist[HIST.dt] != h:
             _potential(yf, y, xf, xhat, *args, work, buf, hist)  # the slaves at y
             fresh = _refactor(y, yf, model, cons, False, definite)
-        accepted, krylov, tried = False, False, False
-        for _attempt in range(4):  # the kept factor's step; if it fails, conjugate gradients, then a fresh factor
+        accepted = False
+        for _attempt in range(3):  # the kept factor; if its step fails, a fresh one; if uphill, the CST one
             factored, indefinite = hist[HIST.dt] == h, hist[HIST.indefinite] != 0
-            krylov = krylov and factored and not indefinite and not fresh
+            krylov = factored and not indefinite and not fresh and opts[OPT.cg_max] > 0
             converged = True
             if krylov:  # the kept factor preconditions conjugate gradients on the current Newton matrix
                 target = max(opts[OPT.cg_rtol] * gnorm, CG_FLOOR * tol_g)
@@ -270,17 +267,13 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
                 decrease = phi_t <= phi + ARMIJO * t * slope
                 accepted = phi_t < math.inf and (decrease or (phi_t <= phi + ROUNDOFF * abs(phi) and gt < gnorm))
                 if accepted and not fresh and not krylov and gt > REFACTOR_RATIO * gnorm and gt > tol_g:
-                    accepted = False  # a kept factor must earn its keep: conjugate gradients or a fresh one instead
+                    accepted = False  # a kept factor must earn its keep: a fresh one instead
                     break
                 if accepted:
                     break
                 t *= 0.5
             if accepted or fresh:
                 break
-            if not tried and factored and not indefinite and opts[OPT.cg_max] > 0 and refactored(hist, start):
-                krylov = tried = True  # after this step's first fresh factor, it preconditions before another
-                continue
-            krylov = False
             _potential(yf, y, xf, xhat, *args, work, buf, hist)
             fresh = _refactor(y, yf, model, cons, False, definite)
         if not accepted:
@@ -325,12 +318,6 @@ def _gradient(yf, xf, xhat, f, mass, h, alpha, g, cons):
     for i in range(yf.shape[0]):
         gnorm += g[i] * g[i]
     return math.sqrt(gnorm), math.sqrt(fnorm)
-
-
-@njit(**nk.NJIT_OPTIONS)
-def refactored(hist, start):
-    """Whether the step has factored since the counter of factorisations was ``start``."""
-    return hist[HIST.factorisations] > start
 
 
 @njit(**nk.NJIT_OPTIONS)
