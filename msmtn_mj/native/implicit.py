@@ -118,7 +118,7 @@ CG_RTOL = 0.3
 CG_FLOOR = 0.1
 #: ... or after this many iterations; the factor is then rebuilt at the next iterate. One factorisation costs about
 #: 8 (5,000 triangles) to 12 (20,000) solves with it.
-CG_MAX = 3
+CG_MAX = 2
 #: The conjugate gradients' Hessian products are forward differences of the gradient over a move of this fraction
 #: of ``max_move`` at the largest coordinate: a relative error of about that size from the curvature, and 1e-16
 #: over it from round-off.
