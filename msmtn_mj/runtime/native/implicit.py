@@ -20,12 +20,16 @@ semidefinite at any state
 and equal to MSMTN's condensed stiffness at rest (that is how its springs are identified).
 
 **Solve.** :math:`A` is factored as :math:`L D L^T` on its envelope in reverse Cuthill–McKee order
-(:mod:`msmtn_mj.runtime.native.solve`), and the factor is kept across iterations and steps (a modified Newton method)
-while it earns its keep: a step taken with a kept factor must reduce the gradient norm by
-:data:`REFACTOR_RATIO`, else it is discarded and the matrix rebuilt at the current iterate; also when ``h``
-changes. Each iteration takes the step :math:`-A^{-1}\nabla\Phi` (mass-scaled steepest descent without a
-factor), capped at ``max_move`` per coordinate, and halves it until :math:`\Phi` decreases (Armijo), so every
-iteration decreases :math:`\Phi`; iterations stop when :math:`|\nabla\Phi| \le` ``rtol``
+(:mod:`msmtn_mj.runtime.native.solve`), and the factor is kept across iterations and steps while it earns its keep. A
+kept factor (positive definite) preconditions conjugate gradients on the current Newton matrix (:func:`~msmtn_mj.runtime.native.potential.pcg`, its
+products forward differences of :math:`\nabla\Phi`: an inexact Newton step, to :data:`CG_RTOL` of the gradient);
+when they do not converge in :data:`CG_MAX` iterations the matrix is rebuilt at the next iterate. (Before, a step of
+the kept factor alone had to reduce the gradient norm by :data:`REFACTOR_RATIO`, else it was discarded and the
+matrix rebuilt: 6.8 factorisations a step at 20 ms on 20,000 triangles; that test still holds for an indefinite
+kept factor.) The matrix is also rebuilt when ``h`` changes. A fresh factor takes the step
+:math:`-A^{-1}\nabla\Phi` (mass-scaled steepest descent without a factor). Each step is capped at ``max_move``
+per coordinate and halved until :math:`\Phi` decreases (Armijo), so every iteration decreases :math:`\Phi`;
+iterations stop when :math:`|\nabla\Phi| \le` ``rtol``
 :math:`(|M(\hat x - x)|/h^2 + |f|)` :math:`+` :data:`GROSS_ROUNDOFF` :math:`2 E / L`, as in
 :mod:`msmtn_mj.runtime.python.implicit`: :math:`E` the elastic energy, :math:`L` the median rest edge. The last term is
 a round-off floor at the scale of the membrane's gross forces: a pre-stressed membrane at rest has
@@ -75,20 +79,22 @@ import math
 import numpy as np
 from numba import njit
 
-from msmtn_mj.elastic.forces import SLAVE_ACCEPT_TOL
-from msmtn_mj.runtime.native import accumulate as na
 from msmtn_mj.runtime.native import constraints as nc
 from msmtn_mj.runtime.native import kernels as nk
 from msmtn_mj.runtime.native import linear as nl
 from msmtn_mj.runtime.native import tangent as nt
 from msmtn_mj.runtime.native.layout import CROW, HIST, OPT, VEC, pack
+from msmtn_mj.runtime.native.potential import gradient as _gradient
+from msmtn_mj.runtime.native.potential import pcg as _pcg
+from msmtn_mj.runtime.native.potential import place as _place
+from msmtn_mj.runtime.native.potential import potential as _potential
 from msmtn_mj.runtime.python.implicit import energy_floor
 
 # The fields of a step's history ``hist``, options ``opts`` and vector rows ``vecs``: the records
 # :data:`~msmtn_mj.runtime.native.layout.HIST`, :data:`~msmtn_mj.runtime.native.layout.OPT`,
-# :data:`~msmtn_mj.runtime.native.layout.VEC`. : Default gradient tolerance (relative): a millionth of the forces, far
-# below the O(h) error of the step itself : (:data:`msmtn_mj.runtime.python.implicit.NEWTON_RTOL`, the Python reference,
-# uses 1e-8).
+# :data:`~msmtn_mj.runtime.native.layout.VEC`.
+#: Default gradient tolerance (relative): a millionth of the forces, far below the O(h) error of the step itself
+#: (:data:`msmtn_mj.runtime.python.implicit.NEWTON_RTOL`, the Python reference, uses 1e-8).
 RTOL = 1e-6
 #: Default Newton iterations per step (as :data:`msmtn_mj.runtime.python.implicit.NEWTON_MAX_ITER`).
 MAX_NEWTON = 20
@@ -106,38 +112,16 @@ GROSS_ROUNDOFF = 1e-11
 #: Changes of the potential below this fraction of it are round-off: a trial there is accepted when it
 #: reduces the gradient norm instead.
 ROUNDOFF = 1e-13
-
-
-@njit(**nk.NJIT_OPTIONS)
-def _place(yf, x, sidx, out):
-    """``out (n, 3)``: free vertices from the system vector ``yf``, fixed ones from ``x``."""
-    for i in range(x.shape[0]):
-        s = sidx[i]
-        for c in range(3):
-            out[i, c] = yf[s + c] if s >= 0 else x[i, c]
-
-
-@njit(**nk.NJIT_OPTIONS)
-def _potential(yf, ypts, xf, xhat, mass, h, alpha, tri, k, bary, st, kind, steps, tol, max_iter, sidx, cons, f, buf,
-               hist):  # fmt: skip
-    r""":math:`\Phi` at ``yf`` (positions ``ypts``), the spring forces there into ``f``.
-
-    The constraint rows' penalty included (``cons``: ``(crow, ncrow, xf, vel, perm)``, :func:`_penalty`).
-    ``inf`` if not finite or if slaves stayed above :data:`msmtn_mj.elastic.forces.SLAVE_ACCEPT_TOL` (a collapsed or
-    inverted triangle).
-    """
-    f[:] = 0.0
-    energy, _, failed, worst = na.accumulate(ypts, tri, k, bary, st, kind, steps, tol, max_iter, sidx, f, buf)
-    hist[HIST.unconverged_slaves] += failed
-    hist[HIST.energy] = energy
-    if failed > 0 and not worst <= SLAVE_ACCEPT_TOL:  # as the reference: a state it cannot place slaves in
-        return math.inf
-    kin = 0.0
-    for i in range(yf.shape[0]):
-        dy, dx = yf[i] - xhat[i], yf[i] - xf[i]
-        kin += mass[i] * (dy * dy / (h * h) + alpha * dx * dx / h)
-    phi = 0.5 * kin + energy + nc.penalty(cons[0], cons[1], yf, xf, cons[3], h, f, False)
-    return phi if math.isfinite(phi) else math.inf
+#: The conjugate gradients on the current Newton matrix, preconditioned by a kept factor, stop once their residual
+#: is this fraction of the gradient's norm (an inexact Newton step: Dembo, Eisenstat & Steihaug 1982), or
+#: :data:`CG_FLOOR` of the gradient tolerance.
+CG_RTOL = 0.3
+#: ... the last iteration of a step lands this far below the tolerance (at half of it the paper's square settled
+#: 1.4e-6 off the static solution, at a gradient tolerance of 1e-6).
+CG_FLOOR = 0.1
+#: ... or after this many iterations; the factor is then rebuilt at the next iterate. One factorisation costs about
+#: 8 (5,000 triangles) to 12 (20,000) solves with it.
+CG_MAX = 2
 
 
 @njit(**nk.NJIT_OPTIONS)
@@ -202,6 +186,9 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
     if phi == math.inf:  # neither start can be evaluated: the line search accepts only states that can
         hist[HIST.infeasible_starts] += 1
     model = (kind, tri, k, st, kv, dmat, pos, diag, mdiag, values, lin, hist, h, work)
+    # conjugate gradients want a positive definite preconditioner; msmtn-classic keeps its exact indefinite factor
+    # as before (not measured with the CST one in its place)
+    definite = opts[OPT.cg_max] > 0 and kind != nk.KIND_CLASSIC
     fresh = False  # whether the factor was built at the current iterate
     iterations = 0
     for _ in range(int(opts[OPT.max_newton])):
@@ -213,13 +200,23 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
             break
         if not fresh and hist[HIST.dt] != h:
             _potential(yf, y, xf, xhat, *args, work, buf, hist)  # the slaves at y
-            fresh = _refactor(y, yf, model, cons, False)
+            fresh = _refactor(y, yf, model, cons, False, definite)
         accepted = False
         for _attempt in range(3):  # the kept factor; if its step fails, a fresh one; if uphill, the CST one
             factored, indefinite = hist[HIST.dt] == h, hist[HIST.indefinite] != 0
-            slope = _direction(values, lin, g, dy, work, mdiag, factored, indefinite)
+            krylov = factored and not indefinite and not fresh and opts[OPT.cg_max] > 0
+            converged = True
+            if krylov:  # the kept factor preconditions conjugate gradients on the current Newton matrix
+                target = max(opts[OPT.cg_rtol] * gnorm, CG_FLOOR * tol_g)
+                slope, ncg, converged = _pcg(values, lin, g, target, dy, vecs, work, yf, trial_f, x, sidx, trial, xf,
+                                             xhat, args, ftrial, buf, hist, opts[OPT.max_move],
+                                             int(opts[OPT.cg_max]))  # fmt: skip
+                hist[HIST.cg_iterations] += ncg
+                krylov = slope < math.inf
+            if not krylov:
+                slope = _direction(values, lin, g, dy, work, mdiag, factored, indefinite)
             if slope == math.inf:
-                fresh = _refactor(y, yf, model, cons, True)
+                fresh = _refactor(y, yf, model, cons, True, definite)
                 continue
             big = 0.0
             for i in range(nsys):
@@ -235,7 +232,7 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
                 # a state that can be evaluated, and Armijo, or for a change below round-off a smaller gradient
                 decrease = phi_t <= phi + ARMIJO * t * slope
                 accepted = phi_t < math.inf and (decrease or (phi_t <= phi + ROUNDOFF * abs(phi) and gt < gnorm))
-                if accepted and not fresh and gt > REFACTOR_RATIO * gnorm and gt > tol_g:
+                if accepted and not fresh and not krylov and gt > REFACTOR_RATIO * gnorm and gt > tol_g:
                     accepted = False  # a kept factor must earn its keep: a fresh one instead
                     break
                 if accepted:
@@ -244,7 +241,7 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
             if accepted or fresh:
                 break
             _potential(yf, y, xf, xhat, *args, work, buf, hist)
-            fresh = _refactor(y, yf, model, cons, False)
+            fresh = _refactor(y, yf, model, cons, False, definite)
         if not accepted:
             hist[HIST.stalls] += 1
             break
@@ -254,6 +251,8 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
         phi, energy = phi_t, energy_t
         iterations += 1
         fresh = False
+        if not converged:  # the kept factor is too far off to precondition: a fresh one at the next iterate
+            hist[HIST.dt] = 0.0
     for i in range(nsys):  # the membrane's own force at y: MuJoCo applies the constraints' (the penalty's)
         vecs[VEC.dprev, i] = yf[i] - xhat[i]
         vecs[VEC.feff, i] = mass[i] * (yf[i] - xhat[i]) / (h * h)
@@ -270,21 +269,6 @@ def step(x, v, tri, k, bary, st, kind, steps, tol, max_iter, kv, dmat, mass, sid
         hist[HIST.negative_energy] += 1
     hist[HIST.iterations] += iterations
     return iterations
-
-
-@njit(**nk.NJIT_OPTIONS)
-def _gradient(yf, xf, xhat, f, mass, h, alpha, g, cons):
-    r"""``g`` := :math:`\nabla\Phi` at ``yf`` (spring forces ``f`` there, rows of ``cons``); ``(|g|, |f|)``."""
-    crow, ncrow, _, vel, _ = cons
-    fnorm = 0.0
-    for i in range(yf.shape[0]):
-        g[i] = mass[i] * ((yf[i] - xhat[i]) / (h * h) + alpha * (yf[i] - xf[i]) / h) - f[i]
-        fnorm += f[i] * f[i]
-    nc.penalty(crow, ncrow, yf, xf, vel, h, g, True)
-    gnorm = 0.0
-    for i in range(yf.shape[0]):
-        gnorm += g[i] * g[i]
-    return math.sqrt(gnorm), math.sqrt(fnorm)
 
 
 @njit(**nk.NJIT_OPTIONS)
@@ -311,7 +295,7 @@ def _direction(values, lin, g, dy, work, mdiag, factored, indefinite):
 
 
 @njit(**nk.NJIT_OPTIONS)
-def _refactor(y, yf, model, cons, cst):
+def _refactor(y, yf, model, cons, cst, definite):
     """Assemble and factor (``L D L^T``) the Newton matrix at ``y`` (``yf``); ``hist[HIST.dt]`` becomes ``h``.
 
     ``model``: ``(kind, tri, k, st, kv, dmat, pos, diag, mdiag, values, lin, hist, h, work)``; ``cons``:
@@ -319,7 +303,9 @@ def _refactor(y, yf, model, cons, cst):
     model's exact tangent (``st`` must hold the slaves at ``y``), unless ``cst``, for ``msmtn-linear`` and
     ``msmtn`` with a tension field (no exact tangent here) or when its factorisation fails: then the CST tangent
     without compression, positive definite. ``hist[HIST.indefinite]`` records whether the factor has negative
-    pivots; ``hist[HIST.dt]`` is 0 if even that factorisation failed.
+    pivots; ``hist[HIST.dt]`` is 0 if even that factorisation failed. With ``definite``, an exact tangent with
+    negative pivots is replaced by the CST one too: it preconditions conjugate gradients on the exact Newton
+    matrix (:func:`~msmtn_mj.runtime.native.potential.pcg`), which need a positive definite preconditioner.
     """
     kind, tri, k, st, kv, dmat, pos, diag, mdiag, values, lin, hist, h, work = model
     crow, ncrow, xf, vel, _ = cons
@@ -328,7 +314,7 @@ def _refactor(y, yf, model, cons, cst):
         nt.assemble(y, tri, k, st, kind, kv, dmat, pos, diag, mdiag, values, False)
         nc.add_row_blocks(values, lin, crow, ncrow, yf, xf, vel, h)
         row, negatives = nl.factor(values, lin, work)
-        if row < 0:
+        if row < 0 and not (definite and negatives > 0):
             hist[HIST.dt], hist[HIST.indefinite] = h, 1.0 if negatives > 0 else 0.0
             return True
     hist[HIST.cst_factorisations] += 1
@@ -347,9 +333,10 @@ def _refactor(y, yf, model, cons, cst):
 #: factorisations (those that fell back to the CST tangent, those that failed), line searches that found no
 #: decrease, slaves left unconverged (in any evaluation, rejected trials included), steps that started in a state
 #: the model cannot evaluate, steps that ended below the energy floor, constraint rows held and left out
-#: ("Constraints").
+#: ("Constraints"), conjugate-gradient iterations and evaluations of the potential ("Solve").
 STAT_NAMES = ("steps", "iterations", "factorisations", "cst_factorisations", "failed_factorisations", "stalls",
-              "unconverged_slaves", "infeasible_starts", "negative_energy", "constrained", "dropped_rows")  # fmt: skip
+              "unconverged_slaves", "infeasible_starts", "negative_energy", "constrained", "dropped_rows",
+              "cg_iterations", "evaluations")  # fmt: skip
 
 
 def stats_of(hist: np.ndarray) -> dict[str, int]:
@@ -410,7 +397,8 @@ class NativeImplicitStep:
         # native callback keeps its own per mjData and uses this object as a template only)
         self.hist = np.zeros(HIST.size)
         self.opts = pack(OPT, np.float64, rtol=rtol, max_newton=max_newton, max_move=max_move(native), dt=0.0,
-                         alpha=alpha, energy_floor=energy_floor(kinematics.D, kinematics.at))  # fmt: skip
+                         alpha=alpha, energy_floor=energy_floor(kinematics.D, kinematics.at), cg_rtol=CG_RTOL,
+                         cg_max=CG_MAX)  # fmt: skip
         self.slave = (int(steps), float(tol), int(max_iter))
         self.iterations = 0
 

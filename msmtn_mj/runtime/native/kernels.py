@@ -138,8 +138,8 @@ CACHED_MODULES = (
     "elastic/tension_field", "elastic/forces", "rubber/laws", "runtime/native/hyperelastic", "runtime/native/kernels",
     "runtime/native/accumulate", "runtime/native/loads", "runtime/native/solve", "runtime/native/sparse_ldl",
     "runtime/native/linear", "runtime/native/tangent", "runtime/native/layout", "runtime/native/intrinsics",
-    "runtime/native/constraints", "runtime/native/implicit", "runtime/native/guard", "volume_law",
-    "runtime/native/volume", "runtime/native/passive", "runtime/native/registry",
+    "runtime/native/constraints", "runtime/native/potential", "runtime/native/implicit", "runtime/native/guard",
+    "volume_law", "runtime/native/volume", "runtime/native/passive", "runtime/native/registry",
 )  # fmt: skip
 
 

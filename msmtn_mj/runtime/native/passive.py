@@ -117,6 +117,7 @@ CONTINUED_TOL = 1e-11
 _HIST_COUNTERS = tuple(getattr(HIST, f) for f in (
     "steps", "iterations", "factorisations", "failed_factorisations", "stalls", "unconverged_slaves",
     "cst_factorisations", "infeasible_starts", "negative_energy", "contacts", "constrained", "dropped_rows",
+    "cg_iterations", "evaluations",
 ))  # fmt: skip
 
 

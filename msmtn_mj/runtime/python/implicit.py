@@ -79,7 +79,7 @@ GROSS_ROUNDOFF = 1e-11
 NEGATIVE_ENERGY_RTOL = 1e-9
 #: A state continues a step's run where its free positions are ``x_last + h v`` to this (relative, plus an absolute
 #: 1 in the coordinates' unit), as :data:`msmtn_mj.runtime.native.passive.CONTINUED_TOL`: above the round-off of
-# MuJoCo's : position update, far below any real jump.
+#: MuJoCo's position update, far below any real jump.
 CONTINUED_TOL = 1e-11
 
 
