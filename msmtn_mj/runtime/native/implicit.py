@@ -21,8 +21,9 @@ and equal to MSMTN's condensed stiffness at rest (that is how its springs are id
 
 **Solve.** :math:`A` is factored as :math:`L D L^T` on its envelope in reverse Cuthill–McKee order
 (:mod:`msmtn_mj.runtime.native.solve`), and the factor is kept across iterations and steps while it earns its keep. A
-kept factor (positive definite) preconditions conjugate gradients on the current Newton matrix (:func:`~msmtn_mj.runtime.native.potential.pcg`, its
-products forward differences of :math:`\nabla\Phi`: an inexact Newton step, to :data:`CG_RTOL` of the gradient);
+kept factor (positive definite) preconditions conjugate gradients on the current Newton matrix
+(:func:`~msmtn_mj.runtime.native.potential.pcg`, its products forward differences of :math:`\nabla\Phi`: an
+inexact Newton step, to :data:`CG_RTOL` of the gradient);
 when they do not converge in :data:`CG_MAX` iterations the matrix is rebuilt at the next iterate. (Before, a step of
 the kept factor alone had to reduce the gradient norm by :data:`REFACTOR_RATIO`, else it was discarded and the
 matrix rebuilt: 6.8 factorisations a step at 20 ms on 20,000 triangles; that test still holds for an indefinite
