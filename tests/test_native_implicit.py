@@ -38,8 +38,8 @@ def test_step_reaches_the_python_reference_minimiser(model):
     assert step.stats["failed_factorisations"] == 0 and step.stats["unconverged_slaves"] == 0
 
 
-def _loaded(cells=6, model="msmtn"):
-    mesh, fixed, free, masses, kin, nat, step = _setup(model, cells=cells)
+def _loaded(cells=6, model="msmtn", **options):
+    mesh, fixed, free, masses, kin, nat, step = _setup(model, cells=cells, **options)
     f_ext = np.zeros((mesh.n_vertices, 3))
     centre = mesh.vertex_nearest((0, 0))
     f_ext[centre, 2] = 0.1
@@ -55,12 +55,15 @@ def _explicit_limit(masses, free, mesh, x, model="msmtn"):
     return 2.0 / np.sqrt(np.linalg.eigvalsh(k / np.sqrt(np.outer(m, m))).max())
 
 
-def test_at_thirty_times_the_limit_msmtn_settles_on_the_static_solution():
+@pytest.mark.parametrize("cg_max", [0, ni.CG_MAX])
+def test_at_thirty_times_the_limit_msmtn_settles_on_the_static_solution(cg_max):
     """``msmtn``'s energy is the StVK CST's (bounded below): at 30x and 100x the Euler limit it settles.
 
-    From flat, the point-loaded square settles on solve_static's answer with energies that stay bounded.
+    From flat, the point-loaded square settles on solve_static's answer with energies that stay bounded; with the
+    modified Newton step (``cg_max=0``, the default) and with conjugate gradients preconditioned by the kept
+    factor (their iterations counted).
     """
-    mesh, free, masses, nat, step, f_ext, centre, u = _loaded()
+    mesh, free, masses, nat, step, f_ext, centre, u = _loaded(cg_max=cg_max)
     for factor in (30.0, 100.0):
         step.reset()
         h = factor * _explicit_limit(masses, free, mesh, mesh.vertices + u)
@@ -69,6 +72,7 @@ def test_at_thirty_times_the_limit_msmtn_settles_on_the_static_solution():
         assert_close(x - mesh.vertices, u, 1e-5, f"{factor:g}x limit")
         assert step.stats["negative_energy"] == 0 and step.stats["failed_factorisations"] == 0
         assert nat.energy(x) >= 0.0
+        assert (step.stats["cg_iterations"] > 0) == (cg_max > 0)
 
 
 @pytest.mark.slow

@@ -44,9 +44,9 @@ def install_native(model: mujoco.MjModel, membranes, *, implicit: bool = False, 
         implicit: backward Euler of the spring models' elastic forces and mass damping
             (:mod:`msmtn_mj.runtime.native.implicit`), so stiff membranes run at large timesteps; Euler or implicitfast
             only. Other forces (pressure, gravity, contact) stay explicit; Kelvin–Voigt damping is refused.
-        implicit_options: ``{"alpha": ..., "rtol": ..., "max_newton": ..., "solver": ..., "max_rows": ...}`` of
-            :class:`~msmtn_mj.runtime.native.implicit.NativeImplicitStep` (``alpha`` defaults to the membrane's mass
-            damping).
+        implicit_options: ``{"alpha": ..., "rtol": ..., "max_newton": ..., "solver": ..., "max_rows": ...,
+            "cg_max": ...}`` of :class:`~msmtn_mj.runtime.native.implicit.NativeImplicitStep` (``alpha`` defaults to
+            the membrane's mass damping).
         **options: ``steps``, ``tol``, ``max_iter``, ``max_data``, ``guard`` (or ``checks``), ``check_timestep`` of
             :class:`NativeForces` (its guard, the autoreset it disables and the timestep warning).
 

@@ -24,7 +24,8 @@ and equal to MSMTN's condensed stiffness at rest (that is how its springs are id
 kept factor (positive definite) preconditions conjugate gradients on the current Newton matrix
 (:func:`~msmtn_mj.runtime.native.potential.pcg`, its products forward differences of :math:`\nabla\Phi`: an
 inexact Newton step, to :data:`CG_RTOL` of the gradient);
-when they do not converge in :data:`CG_MAX` iterations the matrix is rebuilt at the next iterate. (Before, a step of
+when they do not converge in ``cg_max`` iterations (an option, default 0: none; :data:`CG_MAX` measured) the matrix is
+rebuilt at the next iterate. (Before, a step of
 the kept factor alone had to reduce the gradient norm by :data:`REFACTOR_RATIO`, else it was discarded and the
 matrix rebuilt: 6.8 factorisations a step at 20 ms on 20,000 triangles; that test still holds for an indefinite
 kept factor.) The matrix is also rebuilt when ``h`` changes. A fresh factor takes the step
@@ -364,10 +365,14 @@ class NativeImplicitStep:
         vertices: ``(n, 3)`` rest positions, for the sparse solver's geometric ordering.
         max_rows: constraint rows a step holds at most (``None``: :func:`row_capacity`); more are left out and
             counted (``dropped_rows``).
+        cg_max: conjugate-gradient iterations per Newton step preconditioned by a kept factor (module docstring,
+            "Solve"); 0, the default, is the modified Newton step. :data:`CG_MAX` (2) cut the 20 ms cost on 20,000
+            triangles 2.5x, but is not the default yet: on the gripper's squeezed pillow it settled with the
+            pillow 0.2 mm thicker than the pads' gap allows (``tests/test_parallel_gripper.py``; cause open).
     """
 
     def __init__(self, native, kinematics, masses, free, *, alpha=0.0, rtol=RTOL, max_newton=MAX_NEWTON, steps=0,
-                 tol=1e-13, max_iter=50, solver="auto", vertices=None, max_rows=None):  # fmt: skip
+                 tol=1e-13, max_iter=50, solver="auto", vertices=None, max_rows=None, cg_max=0):  # fmt: skip
         n = native.n_vertices
         free = np.unique(np.asarray(free, dtype=np.int64))
         masses = np.asarray(masses, dtype=np.float64)
@@ -399,7 +404,9 @@ class NativeImplicitStep:
         self.hist = np.zeros(HIST.size)
         self.opts = pack(OPT, np.float64, rtol=rtol, max_newton=max_newton, max_move=max_move(native), dt=0.0,
                          alpha=alpha, energy_floor=energy_floor(kinematics.D, kinematics.at), cg_rtol=CG_RTOL,
-                         cg_max=CG_MAX)  # fmt: skip
+                         cg_max=int(cg_max))  # fmt: skip
+        if not 0 <= self.opts[OPT.cg_max] <= 100:
+            raise ValueError(f"cg_max must be in [0, 100], got {cg_max!r}")
         self.slave = (int(steps), float(tol), int(max_iter))
         self.iterations = 0
 
