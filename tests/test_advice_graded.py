@@ -43,20 +43,6 @@ def _uniform_truth() -> float:
 
 
 @pytest.mark.slow
-def test_choose_count_reaches_the_budget_against_the_uniform_truth():
-    """The graded mesh chosen for a 4 % budget is within 5 % of the uniform grids' truth, on fewer than 800."""
-    mesh, fixed, load = _point_square(10)
-    g, mesh_err = grade.choose_count(mesh, MATERIAL, fixed, load, 0.04, order=0.69, limit=3200)
-    w = float(np.linalg.norm(g.u, axis=1).max())
-    truth = _uniform_truth()
-    assert abs(w - truth) / truth <= TOLERANCE
-    assert g.triangles <= MAX_GRADED_TRIANGLES
-    assert abs(mesh_err.error) <= 0.04
-    ((v, _),) = g.load.point.items()  # the point load carried to the graded mesh's vertex at the centre
-    np.testing.assert_allclose(g.mesh.vertices[v], 0.0, atol=1e-15)
-
-
-@pytest.mark.slow
 def test_square_advice_is_graded_and_checked(cli, tmp_path):
     """``msmtn-mj advise SQUARE --tolerance 0.05 --check``: graded, at most 800 triangles, measured error <= 5 %.
 

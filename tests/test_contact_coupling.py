@@ -153,11 +153,14 @@ def test_the_implicit_step_holds_a_box_pad_at_a_tenth_of_a_millisecond(slide):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("cone", ["pyramidal", "elliptic"])
-def test_the_python_reference_step_presses_as_the_native_one(cone):
-    """The Python callback's implicit step on the same press at 2 ms: the same force to 1e-3 (its Newton tolerance)."""
-    native, _, _ = _press(0.002, 0.008, 0.0, cone=cone)
-    python, _, _ = _press(0.002, 0.008, 0.0, callback="python", cone=cone)
+def test_the_python_reference_step_presses_as_the_native_one():
+    """The Python callback's implicit step on the same press at 2 ms: the same force to 1e-3 (its Newton tolerance).
+
+    An elliptic cone's rows are tied between the two at the penalty's level (``tests/test_native_constraints.py``:
+    the same cost, gradient and Hessian as MuJoCo's in every zone).
+    """
+    native, _, _ = _press(0.002, 0.008, 0.0)
+    python, _, _ = _press(0.002, 0.008, 0.0, callback="python")
     assert abs(native - python) <= 1e-3 * native
 
 
