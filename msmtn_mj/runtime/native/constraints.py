@@ -254,14 +254,15 @@ def active_gap(row, yf, xf, vel, h):
 
 
 @njit(**NJIT_OPTIONS)
-def cone(crow, r, yf, xf, vel, h, dg, hess, want):
+def cone(crow, r, yf, xf, vel, h, gap, dg, hess, want):
     """The elliptic contact whose rows start at ``crow[r]``: its cost at ``yf`` (module docstring, "Elliptic cones").
 
-    Fills ``dg (6,)`` with the cost's gradient in the rows' gaps and, with ``want``, ``hess (6, 6)`` with its
-    Hessian there (MuJoCo's cone Hessian in the middle zone); entries past the contact's ``dim`` are left alone.
+    Fills ``gap (6,)`` with the rows' gaps, ``dg (6,)`` with the cost's gradient in them and, with ``want``,
+    ``hess (6, 6)`` with its Hessian there (MuJoCo's cone Hessian in the middle zone); entries past the contact's
+    ``dim`` are left alone (the caller's scratch, allocated once per call of :func:`penalty` or
+    :func:`add_row_blocks`, not per contact).
     """
     dim, mu, pen0 = int(crow[r, CROW.dim]), crow[r, CROW.cone], crow[r, CROW.pen]
-    gap = np.empty(6)
     t2 = 0.0
     for j in range(dim):
         gap[j] = row_gap(crow[r + j], yf, xf, vel, h)
@@ -312,13 +313,13 @@ def penalty(crow, ncrow, yf, xf, vel, h, g, gradient):
     an elliptic contact's rows together, its cone's cost (:func:`cone`).
     """
     energy = 0.0
-    dg, hess = np.empty(6), np.empty((6, 6))
+    gaps, dg, hess = np.empty(6), np.empty(6), np.empty((6, 6))  # one contact's scratch (:func:`cone`)
     r = 0
     while r < ncrow:
         row = crow[r]
         dim = int(row[CROW.dim])
         if dim > 1:
-            energy += cone(crow, r, yf, xf, vel, h, dg, hess, False)
+            energy += cone(crow, r, yf, xf, vel, h, gaps, dg, hess, False)
             for a in range(dim if gradient else 0):
                 for j in range(9):
                     s = int(crow[r + a, CROW.dof + j])
@@ -357,13 +358,13 @@ def add_row_blocks(values, lin, crow, ncrow, yf, xf, vel, h):
     solver (:mod:`msmtn_mj.runtime.native.linear`). An entry outside the stored pattern (two dofs of one row that share
     no triangle) is left out: the matrix of the Newton step only, not the potential.
     """
-    dg, hess = np.empty(6), np.empty((6, 6))
+    gaps, dg, hess = np.empty(6), np.empty(6), np.empty((6, 6))  # one contact's scratch (:func:`cone`)
     r = 0
     while r < ncrow:
         row = crow[r]
         dim = int(row[CROW.dim])
         if dim > 1:
-            if cone(crow, r, yf, xf, vel, h, dg, hess, True) > 0.0:
+            if cone(crow, r, yf, xf, vel, h, gaps, dg, hess, True) > 0.0:
                 _add_group_blocks(values, lin, crow, r, dim, hess)
             r += dim
             continue
